@@ -1,0 +1,3 @@
+"""moedp: Mixture-of-Experts enhanced Diffusion Policy."""
+
+__version__ = "0.1.0"

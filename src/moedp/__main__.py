@@ -1,0 +1,5 @@
+import sys
+
+from moedp.cli import main
+
+sys.exit(main())

@@ -1,0 +1,47 @@
+"""The `moedp` command. Thin by design: it parses arguments and delegates.
+
+Each subcommand lives in its own module, which exposes `add_arguments(parser)` and
+`run(args) -> int`. Those modules keep heavy imports (torch, robosuite) inside `run`, so
+`moedp --help` stays instant.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from moedp import __version__
+
+# subcommand -> (module implementing it, one-line help)
+COMMANDS: dict[str, tuple[str, str]] = {
+    "selfcheck": ("moedp.selfcheck", "build DP and MoE-DP, train a few steps, sample actions"),
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="moedp",
+        description="Mixture-of-Experts enhanced Diffusion Policy: tasks, training, evaluation, analysis, control.",
+    )
+    parser.add_argument("--version", action="version", version=f"moedp {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name, (module_name, help_text) in COMMANDS.items():
+        module = importlib.import_module(module_name)
+        cmd = sub.add_parser(name, help=help_text, description=help_text)
+        module.add_arguments(cmd)
+        cmd.set_defaults(_run=module.run)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.command is None:
+        parser.print_help()
+        return 0
+    return int(args._run(args) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,143 @@
+"""DiffusionPolicy: Diffusion Policy (Chi et al.) with an optional MoE layer (MoE-DP).
+
+Data flow of one prediction, top to bottom:
+
+    obs (B, To, ...) --ObsEncoder--> z (B, To, d) --MoE--> z' (B, To, d) --flatten--> cond (B, To*d)
+    noise (B, H, Da) --ConditionalUnet1D(., k, cond), K denoising steps--> actions (B, H, Da)
+    execute actions[:, To-1 : To-1+Ta]
+
+With `config.moe = None` the MoE is skipped (z' = z): that is the DP baseline, the same class
+and the same code path otherwise. Training loss: L = L_diff + lambda L_load + beta L_entropy.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from diffusers import DDIMScheduler, DDPMScheduler
+from torch import nn
+
+from moedp.policy.checkpoint import CheckpointError, check_state_dict, load_checkpoint, save_checkpoint
+from moedp.policy.config import PolicyConfig
+from moedp.policy.encoder import ObsEncoder
+from moedp.policy.moe import MoE, RouterOverride, RoutingInfo, entropy_loss, load_balance_loss
+from moedp.policy.normalizer import Normalizer
+from moedp.policy.unet import ConditionalUnet1D
+
+
+@dataclass
+class PolicyOutput:
+    action: torch.Tensor  # (B, Ta, Da) the actions to execute now, unnormalised
+    action_pred: torch.Tensor  # (B, H, Da) the whole predicted sequence
+    routing: RoutingInfo | None  # per observation step (B, To, ...); None for DP
+
+
+class DiffusionPolicy(nn.Module):
+    def __init__(self, config: PolicyConfig):
+        super().__init__()
+        self.config = config
+        levels = len(config.unet.down_dims) - 1
+        if config.horizon % (2 ** levels):
+            raise ValueError(f"horizon {config.horizon} must be divisible by 2**{levels} for down_dims {config.unet.down_dims}")
+        self.normalizer = Normalizer({**config.encoder.lowdim, "action": config.action_dim})
+        self.encoder = ObsEncoder(config.encoder, self.normalizer)
+        d = self.encoder.feature_dim
+        self.moe = MoE(d, config.moe) if config.moe is not None else None
+        self.denoiser = ConditionalUnet1D(config.action_dim, config.n_obs_steps * d, config.unet)
+        schedule = dict(
+            num_train_timesteps=config.diffusion.num_train_timesteps,
+            beta_schedule=config.diffusion.beta_schedule,
+            clip_sample=config.diffusion.clip_sample,
+            prediction_type="epsilon",
+        )
+        self.train_scheduler = DDPMScheduler(**schedule)
+        self.samplers = {"ddpm": DDPMScheduler(**schedule), "ddim": DDIMScheduler(**schedule, set_alpha_to_one=True)}
+
+    # -- set-up ---------------------------------------------------------------------------------
+    def fit_normalizer(self, stats: dict[str, dict[str, np.ndarray]]) -> None:
+        """stats: {key: {"min", "max"}} for every low-dim key and "action"."""
+        self.normalizer.fit(stats)
+
+    def num_parameters(self) -> int:
+        return sum(p.numel() for p in self.parameters())
+
+    # -- the forward path shared by training and inference ---------------------------------------
+    def condition(self, obs: dict[str, torch.Tensor], override: RouterOverride | None = None):
+        """Observations of To steps -> (global condition (B, To*d), routing info or None)."""
+        obs = {k: v[:, : self.config.n_obs_steps] for k, v in obs.items()}
+        z = self.encoder(obs)  # (B, To, d)
+        routing = None
+        if self.moe is not None:
+            z, routing = self.moe(z, override)
+        elif override is not None:
+            raise ValueError("a router override was given, but this policy has no MoE layer (config.moe is None)")
+        return z.flatten(1), routing
+
+    def compute_loss(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, dict[str, float]]:
+        """batch: {"obs": {key: (B, To, ...)}, "action": (B, H, Da)} raw. Returns (loss, scalars to log)."""
+        cond, routing = self.condition(batch["obs"])
+        actions = self.normalizer.normalize("action", batch["action"].float())
+        noise = torch.randn_like(actions)
+        steps = torch.randint(0, self.config.diffusion.num_train_timesteps, (actions.shape[0],), device=actions.device)
+        noisy = self.train_scheduler.add_noise(actions, noise, steps)
+        diffusion_loss = F.mse_loss(self.denoiser(noisy, steps, cond), noise)
+        loss, logs = diffusion_loss, {"diffusion_loss": diffusion_loss.item()}
+        if routing is not None:
+            moe = self.config.moe
+            load = load_balance_loss(routing, moe.load_balance_fraction)
+            entropy = entropy_loss(routing)
+            loss = loss + moe.load_balance_weight * load + moe.entropy_weight * entropy
+            logs |= {"load_balance_loss": load.item(), "entropy_loss": entropy.item()}
+        logs["loss"] = loss.item()
+        return loss, logs
+
+    @torch.no_grad()
+    def predict_action(
+        self,
+        obs: dict[str, torch.Tensor],
+        override: RouterOverride | None = None,
+        sampler: str | None = None,
+        num_inference_steps: int | None = None,
+        generator: torch.Generator | None = None,
+    ) -> PolicyOutput:
+        """Sample an action sequence for each of the B observation histories in `obs`."""
+        sampler = sampler or self.config.diffusion.sampler
+        if sampler not in self.samplers:
+            raise ValueError(f"sampler must be one of {sorted(self.samplers)}, got {sampler!r}")
+        steps = num_inference_steps or (
+            self.config.diffusion.num_inference_steps if sampler == self.config.diffusion.sampler
+            else {"ddpm": self.config.diffusion.num_train_timesteps, "ddim": 10}[sampler]
+        )
+        cond, routing = self.condition(obs, override)
+        scheduler = self.samplers[sampler]
+        scheduler.set_timesteps(steps)
+        shape = (cond.shape[0], self.config.horizon, self.config.action_dim)
+        x = torch.randn(shape, generator=generator, device="cpu" if generator is None else generator.device)
+        x = x.to(cond.device)
+        for t in scheduler.timesteps:
+            t_batch = torch.full((shape[0],), int(t), device=cond.device, dtype=torch.long)
+            x = scheduler.step(self.denoiser(x, t_batch, cond), t, x, generator=generator).prev_sample
+        action_pred = self.normalizer.unnormalize("action", x)
+        start = self.config.n_obs_steps - 1
+        action = action_pred[:, start : start + self.config.n_action_steps]
+        return PolicyOutput(action, action_pred, routing.detach() if routing is not None else None)
+
+    # -- persistence -----------------------------------------------------------------------------
+    def save_pretrained(self, directory: str | Path) -> None:
+        save_checkpoint(directory, self.config.to_dict(), self.state_dict())
+
+    @classmethod
+    def from_pretrained(cls, directory: str | Path, map_location: str | torch.device = "cpu") -> "DiffusionPolicy":
+        config_dict, state = load_checkpoint(directory)
+        try:
+            config = PolicyConfig.from_dict(config_dict)
+        except (TypeError, ValueError) as e:
+            raise CheckpointError(f"{Path(directory) / 'config.json'}: {e}") from None
+        policy = cls(config)
+        check_state_dict(policy.state_dict(), state, str(Path(directory) / "model.safetensors"))
+        policy.load_state_dict(state)
+        return policy.to(map_location).eval()

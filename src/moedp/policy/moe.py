@@ -1,0 +1,175 @@
+"""The Mixture-of-Experts layer of MoE-DP and its two auxiliary losses (paper Sec. III-B).
+
+    g_t  = softmax(W_g z_t)                              router, one distribution per obs step
+    z'_t = sum_{i in TopK(g_t)} g_{t,i} * E_i(z_t)        only the k selected experts are run
+
+`MoE.forward` returns z' and a `RoutingInfo`; the losses are pure functions of RoutingInfo.
+A `RouterOverride` replaces the router's choice at inference without touching any weight:
+that is the handle for steering the policy (oracle, person, VLM).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from moedp.policy.config import MoEConfig
+
+ENTROPY_EPS = 1e-8
+
+
+@dataclass
+class RoutingInfo:
+    """What the router computed and what was actually used, for one forward pass.
+
+    Leading dims `...` are those of the input without its feature dim, e.g. (B, To).
+    """
+
+    logits: torch.Tensor  # (..., N) router logits
+    probs: torch.Tensor  # (..., N) softmax of the logits (the router's opinion, even when overridden)
+    indices: torch.Tensor  # (..., k) experts that were run
+    weights: torch.Tensor  # (..., k) weights applied to those experts' outputs
+    overridden: bool = False
+
+    @property
+    def num_experts(self) -> int:
+        return self.probs.shape[-1]
+
+    def dense_weights(self) -> torch.Tensor:
+        """(..., N) combine weights actually applied (zero for experts that were not run)."""
+        dense = torch.zeros_like(self.probs)
+        return dense.scatter_add(-1, self.indices, self.weights.to(dense.dtype))
+
+    def detach(self) -> "RoutingInfo":
+        return RoutingInfo(self.logits.detach(), self.probs.detach(), self.indices.detach(),
+                           self.weights.detach(), self.overridden)
+
+
+class RouterOverride:
+    """Forces the experts used by an MoE forward pass.
+
+    Build it with one of the constructors; `weights` is (N,) for the whole batch or (B, N) per
+    sample (broadcast over observation steps). Experts with weight 0 are not run.
+    """
+
+    def __init__(self, weights: torch.Tensor):
+        weights = torch.as_tensor(weights, dtype=torch.float32)
+        if weights.ndim not in (1, 2):
+            raise ValueError(f"override weights must be (N,) or (B, N), got shape {tuple(weights.shape)}")
+        if (weights < 0).any() or not (weights > 0).any(dim=-1).all():
+            raise ValueError("override weights must be non-negative with at least one positive entry per sample")
+        self.weights = weights
+
+    @classmethod
+    def expert(cls, index: int, num_experts: int) -> "RouterOverride":
+        """Run only expert `index`, with weight 1."""
+        return cls.experts({index: 1.0}, num_experts)
+
+    @classmethod
+    def experts(cls, weights: dict[int, float], num_experts: int) -> "RouterOverride":
+        """Run the given experts with the given weights, e.g. {3: 0.7, 5: 0.3}."""
+        dense = torch.zeros(num_experts)
+        for index, w in weights.items():
+            if not 0 <= index < num_experts:
+                raise ValueError(f"expert index {index} out of range [0, {num_experts})")
+            dense[index] = w
+        return cls(dense)
+
+    @classmethod
+    def per_sample(cls, indices: list[int] | torch.Tensor, num_experts: int) -> "RouterOverride":
+        """One forced expert per batch element."""
+        indices = torch.as_tensor(indices, dtype=torch.long)
+        if indices.ndim != 1 or ((indices < 0) | (indices >= num_experts)).any():
+            raise ValueError(f"per-sample expert indices must be a 1-D list in [0, {num_experts})")
+        return cls(F.one_hot(indices, num_experts).float())
+
+    def dense(self, leading_shape: torch.Size, num_experts: int, device: torch.device) -> torch.Tensor:
+        """The override as (..., N) weights matching an input with leading dims `leading_shape`."""
+        w = self.weights.to(device)
+        if w.shape[-1] != num_experts:
+            raise ValueError(f"override has {w.shape[-1]} experts, the layer has {num_experts}")
+        if w.ndim == 1:
+            return w.expand(*leading_shape, num_experts)
+        if w.shape[0] != leading_shape[0]:
+            raise ValueError(f"per-sample override has {w.shape[0]} rows, the batch has {leading_shape[0]}")
+        return w.view(w.shape[0], *([1] * (len(leading_shape) - 1)), num_experts).expand(*leading_shape, num_experts)
+
+
+def _mlp(dims: list[int]) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    for i in range(len(dims) - 1):
+        layers.append(nn.Linear(dims[i], dims[i + 1]))
+        if i < len(dims) - 2:
+            layers.append(nn.Mish())
+    return nn.Sequential(*layers)
+
+
+class MoE(nn.Module):
+    """Sparse top-k mixture of expert MLPs, applied independently to every observation step."""
+
+    def __init__(self, dim: int, config: MoEConfig):
+        super().__init__()
+        self.config = config
+        self.num_experts, self.top_k = config.num_experts, config.top_k
+        hidden = config.expert_hidden_dim or 2 * dim
+        if config.router == "linear":
+            self.router = nn.Linear(dim, config.num_experts, bias=False)  # W_g, as in the paper
+        else:
+            self.router = _mlp([dim, hidden, config.num_experts])
+        self.experts = nn.ModuleList(_mlp([dim, hidden, dim]) for _ in range(config.num_experts))
+
+    def forward(self, z: torch.Tensor, override: RouterOverride | None = None) -> tuple[torch.Tensor, RoutingInfo]:
+        logits = self.router(z)
+        probs = logits.softmax(dim=-1)
+        if override is None:
+            weights, indices = probs.topk(self.top_k, dim=-1)
+            if self.config.renormalize:
+                weights = weights / weights.sum(dim=-1, keepdim=True)
+        else:
+            forced = override.dense(z.shape[:-1], self.num_experts, z.device)
+            k = int((forced > 0).sum(dim=-1).max())
+            weights, indices = forced.topk(k, dim=-1)
+        out = self._dispatch(z, indices, weights)
+        return out, RoutingInfo(logits, probs, indices, weights, overridden=override is not None)
+
+    def _dispatch(self, z: torch.Tensor, indices: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
+        """Run each expert only on the rows that selected it, and sum the weighted outputs."""
+        flat_z = z.reshape(-1, z.shape[-1])
+        flat_idx = indices.reshape(-1, indices.shape[-1])
+        flat_w = weights.reshape(-1, weights.shape[-1])
+        out = flat_z.new_zeros(flat_z.shape)
+        for e, expert in enumerate(self.experts):
+            rows, slots = torch.nonzero((flat_idx == e) & (flat_w > 0), as_tuple=True)
+            if rows.numel() == 0:
+                continue
+            contribution = expert(flat_z[rows]) * flat_w[rows, slots].unsqueeze(-1)
+            out = out.index_add(0, rows, contribution.to(out.dtype))
+        return out.view(z.shape)
+
+
+def load_balance_loss(routing: RoutingInfo, fraction: str = "argmax") -> torch.Tensor:
+    """L_load = N * sum_i f_i * P_i over all routed samples (paper Eq. 4).
+
+    f_i: share of samples whose argmax expert is i ("argmax", the paper) or share of top-k
+    assignments that went to i ("topk", the official code). P_i: mean router probability.
+    f is a count and carries no gradient; the gradient flows through P.
+    """
+    probs = routing.probs.reshape(-1, routing.num_experts)
+    n = routing.num_experts
+    if fraction == "argmax":
+        f = F.one_hot(probs.argmax(dim=-1), n).float().mean(dim=0)
+    elif fraction == "topk":
+        chosen = routing.indices.reshape(-1, routing.indices.shape[-1])
+        f = F.one_hot(chosen, n).float().sum(dim=(0, 1)) / chosen.numel()
+    else:
+        raise ValueError(f"fraction must be 'argmax' or 'topk', got {fraction!r}")
+    return n * torch.sum(f.detach() * probs.mean(dim=0))
+
+
+def entropy_loss(routing: RoutingInfo) -> torch.Tensor:
+    """L_entropy = -mean_t sum_i p_ti log(p_ti + eps): low when each sample picks one expert."""
+    probs = routing.probs.reshape(-1, routing.num_experts)
+    return -(probs * torch.log(probs + ENTROPY_EPS)).sum(dim=-1).mean()
