@@ -26,7 +26,8 @@ class CheckpointError(ValueError):
 def save_checkpoint(directory: str | Path, config: dict, state_dict: dict[str, torch.Tensor]) -> None:
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
-    config_json = json.dumps(config, indent=2, sort_keys=True)
+    # no sort_keys: the order of encoder.lowdim is the order features are concatenated in
+    config_json = json.dumps(config, indent=2)
     tensors = {k: v.detach().cpu().contiguous() for k, v in state_dict.items()}
     # The weights carry a copy of their config, so a config.json swapped in from another run is caught.
     with atomic_path(directory / WEIGHTS_FILE) as tmp:
@@ -79,6 +80,8 @@ def check_state_dict(expected: dict[str, torch.Tensor], found: dict[str, torch.T
 def _diff(a, b, path: str = "") -> list[str]:
     if isinstance(a, dict) and isinstance(b, dict):
         out = []
+        if set(a) == set(b) and list(a) != list(b):
+            out.append(f"{path or 'config'}: keys in order {list(a)} in the weights vs {list(b)} in config.json")
         for key in sorted(set(a) | set(b)):
             sub = f"{path}.{key}" if path else key
             if key not in a or key not in b:

@@ -26,6 +26,7 @@ class EncoderConfig:
     backbone_width: float = 1.0  # channel multiplier of the ResNet18 (1.0 = torchvision's)
     num_keypoints: int = 32  # spatial-softmax keypoints per camera
     camera_feature_dim: int = 64  # linear projection of the keypoints
+    # key -> dimension; features are concatenated in this order, so it is part of the config
     lowdim: dict[str, int] = field(default_factory=lambda: dict(DEFAULT_LOWDIM))
 
     @property
@@ -64,7 +65,7 @@ class DiffusionConfig:
     beta_schedule: str = "squaredcos_cap_v2"
     clip_sample: bool = True
     sampler: str = "ddpm"  # "ddpm" or "ddim"
-    num_inference_steps: int = 100  # DDPM uses all training steps; DDIM typically 10
+    num_inference_steps: int | None = None  # None: all training steps for DDPM, 10 for DDIM
 
 
 @dataclass
@@ -103,7 +104,7 @@ class PolicyConfig:
         return dataclasses.asdict(self)
 
     def to_json(self) -> str:
-        return json.dumps(self.to_dict(), indent=2, sort_keys=True)
+        return json.dumps(self.to_dict(), indent=2)  # key order matters (encoder.lowdim)
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> "PolicyConfig":

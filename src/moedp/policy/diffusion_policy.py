@@ -28,6 +28,8 @@ from moedp.policy.moe import MoE, RouterOverride, RoutingInfo, entropy_loss, loa
 from moedp.policy.normalizer import Normalizer
 from moedp.policy.unet import ConditionalUnet1D
 
+DEFAULT_DDIM_STEPS = 10
+
 
 @dataclass
 class PolicyOutput:
@@ -44,7 +46,7 @@ class DiffusionPolicy(nn.Module):
         if config.horizon % (2 ** levels):
             raise ValueError(f"horizon {config.horizon} must be divisible by 2**{levels} for down_dims {config.unet.down_dims}")
         self.normalizer = Normalizer({**config.encoder.lowdim, "action": config.action_dim})
-        self.encoder = ObsEncoder(config.encoder, self.normalizer)
+        self.encoder = ObsEncoder(config.encoder)
         d = self.encoder.feature_dim
         self.moe = MoE(d, config.moe) if config.moe is not None else None
         self.denoiser = ConditionalUnet1D(config.action_dim, config.n_obs_steps * d, config.unet)
@@ -69,7 +71,7 @@ class DiffusionPolicy(nn.Module):
     def condition(self, obs: dict[str, torch.Tensor], override: RouterOverride | None = None):
         """Observations of To steps -> (global condition (B, To*d), routing info or None)."""
         obs = {k: v[:, : self.config.n_obs_steps] for k, v in obs.items()}
-        z = self.encoder(obs)  # (B, To, d)
+        z = self.encoder(obs, self.normalizer)  # (B, To, d)
         routing = None
         if self.moe is not None:
             z, routing = self.moe(z, override)
@@ -108,10 +110,7 @@ class DiffusionPolicy(nn.Module):
         sampler = sampler or self.config.diffusion.sampler
         if sampler not in self.samplers:
             raise ValueError(f"sampler must be one of {sorted(self.samplers)}, got {sampler!r}")
-        steps = num_inference_steps or (
-            self.config.diffusion.num_inference_steps if sampler == self.config.diffusion.sampler
-            else {"ddpm": self.config.diffusion.num_train_timesteps, "ddim": 10}[sampler]
-        )
+        steps = num_inference_steps or self._default_steps(sampler)
         cond, routing = self.condition(obs, override)
         scheduler = self.samplers[sampler]
         scheduler.set_timesteps(steps)
@@ -125,6 +124,12 @@ class DiffusionPolicy(nn.Module):
         start = self.config.n_obs_steps - 1
         action = action_pred[:, start : start + self.config.n_action_steps]
         return PolicyOutput(action, action_pred, routing.detach() if routing is not None else None)
+
+    def _default_steps(self, sampler: str) -> int:
+        d = self.config.diffusion
+        if sampler == d.sampler and d.num_inference_steps:
+            return d.num_inference_steps
+        return d.num_train_timesteps if sampler == "ddpm" else DEFAULT_DDIM_STEPS
 
     # -- persistence -----------------------------------------------------------------------------
     def save_pretrained(self, directory: str | Path) -> None:

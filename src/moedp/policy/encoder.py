@@ -102,14 +102,14 @@ def random_crop(images: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
 class ObsEncoder(nn.Module):
     """dict of (B, T, ...) raw observations -> (B, T, feature_dim)."""
 
-    def __init__(self, config: EncoderConfig, normalizer: Normalizer):
+    def __init__(self, config: EncoderConfig):
         super().__init__()
         self.config = config
-        self.normalizer = normalizer
         self.cameras = nn.ModuleDict({name: CameraEncoder(config) for name in config.cameras})
         self.feature_dim = config.feature_dim
 
-    def forward(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
+    def forward(self, obs: dict[str, torch.Tensor], normalizer: Normalizer) -> torch.Tensor:
+        """`normalizer` is the policy's (it owns the statistics; the encoder only uses them)."""
         missing = [k for k in (*self.config.cameras, *self.config.lowdim) if k not in obs]
         if missing:
             raise KeyError(f"observation is missing key(s) {', '.join(missing)}")
@@ -128,5 +128,5 @@ class ObsEncoder(nn.Module):
             x = obs[key].float()
             if x.shape[-1] != dim:
                 raise ValueError(f"observation {key!r}: expected last dimension {dim}, got {x.shape[-1]}")
-            features.append(self.normalizer.normalize(key, x))
+            features.append(normalizer.normalize(key, x))
         return torch.cat(features, dim=-1)
