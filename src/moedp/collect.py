@@ -1,0 +1,244 @@
+"""`moedp collect`: run a task's scripted expert and save the successful episodes as a
+robomimic-layout hdf5 file (see moedp.data.hdf5 and docs/data.md).
+
+    moedp collect --task hammer_cleanup --episodes 100 --out data/hammer_cleanup.hdf5 \\
+        [--observations lowdim|image] [--workers 2] [--seed 0] [--max-attempts N]
+
+Step convention: step t records the observation, flat MuJoCo state and subtask index
+(``info["subtask_index"]``, the first unfinished subtask) as they were *before* action t,
+then action t and the reward it earned; ``dones`` is 1 on the last step. An episode ends
+as soon as the task succeeds, so the last step's label is the last subtask, and the term
+signal of subtask k turns 1 at the first step whose label exceeds k.
+
+Determinism: attempt i runs with a seed derived from (--seed, i) only, and episodes are
+kept in attempt order (the first --episodes successes), never in the order workers finish
+them. The same --seed therefore gives the same file for any --workers.
+
+Demonstrations are nominal: the disturbance is always off while collecting.
+"""
+
+from __future__ import annotations
+
+import argparse
+import multiprocessing
+import signal
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+from collections.abc import Iterator
+
+import numpy as np
+
+# Robomimic's EnvType.ROBOSUITE_TYPE: the sim is robosuite, though env_name is a moedp task.
+ROBOMIMIC_ROBOSUITE_TYPE = 1
+OBSERVATION_MODES = ("lowdim", "image")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--task", required=True, help="task id (see moedp.sim.TASK_NAMES)")
+    parser.add_argument("--episodes", type=int, required=True, help="number of successful demos to keep")
+    parser.add_argument("--out", type=Path, required=True, help="output .hdf5 path (written atomically)")
+    parser.add_argument("--observations", choices=OBSERVATION_MODES, default="lowdim",
+                        help="lowdim: proprio + object state; image: also agentview and wrist cameras")
+    parser.add_argument("--workers", type=int, default=2, help="parallel worker processes (default 2)")
+    parser.add_argument("--seed", type=int, default=0, help="base seed; same seed gives the same file")
+    parser.add_argument("--max-attempts", type=int, default=None,
+                        help="give up after this many episodes (default: 2 * episodes + 10)")
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        stats = collect(args.task, args.episodes, args.out, observations=args.observations,
+                        workers=args.workers, seed=args.seed, max_attempts=args.max_attempts)
+    except CollectError as err:
+        print(f"moedp collect: error: {err}")
+        return 1
+    print(f"{args.task}: {stats.successes}/{stats.attempts} attempts succeeded "
+          f"({stats.success_rate:.0%}); wrote {stats.steps} steps in {args.episodes} demos to {args.out} "
+          f"in {stats.seconds:.0f} s ({stats.episodes_per_minute:.1f} demos/min)")
+    return 0
+
+
+class CollectError(RuntimeError):
+    """Bad option, or too few successful episodes; nothing was written."""
+
+
+@dataclass
+class CollectStats:
+    attempts: int
+    successes: int
+    steps: int
+    seconds: float
+
+    @property
+    def success_rate(self) -> float:
+        return self.successes / max(self.attempts, 1)
+
+    @property
+    def episodes_per_minute(self) -> float:
+        return 60.0 * self.successes / max(self.seconds, 1e-9)
+
+
+def episode_seed(base_seed: int, attempt: int) -> int:
+    """Seed of attempt ``attempt``: depends on nothing else, so workers cannot change it."""
+    return int(np.random.SeedSequence([base_seed, attempt]).generate_state(1)[0])
+
+
+def collect(task: str, episodes: int, out: str | Path, observations: str = "lowdim", workers: int = 2,
+            seed: int = 0, max_attempts: int | None = None, progress: bool = True) -> CollectStats:
+    """Collect ``episodes`` successful expert demos of ``task`` into ``out``."""
+    from tqdm import tqdm
+
+    from moedp import sim
+    from moedp.data.hdf5 import DatasetWriter
+
+    if episodes < 1:
+        raise CollectError(f"--episodes must be >= 1, got {episodes}")
+    if observations not in OBSERVATION_MODES:
+        raise CollectError(f"--observations {observations!r}: expected one of {OBSERVATION_MODES}")
+    if workers < 1:
+        raise CollectError(f"--workers must be >= 1, got {workers}")
+    max_attempts = 2 * episodes + 10 if max_attempts is None else max_attempts
+    if max_attempts < episodes:
+        raise CollectError(f"--max-attempts ({max_attempts}) must be >= --episodes ({episodes})")
+    try:
+        task_spec = sim.get_task(task)
+    except ValueError as err:
+        raise CollectError(f"--task: {err}") from None
+
+    start = time.monotonic()
+    attempts = successes = steps = 0
+    with _EpisodeRunner(task, observations, workers) as runner:
+        env_args = _dataset_env_args(runner.env_args())
+        seeds = [episode_seed(seed, i) for i in range(max_attempts)]
+        with DatasetWriter(out, env_args, task_spec.subtask_names) as writer, \
+                tqdm(total=episodes, unit="demo", desc=f"collect {task}", disable=not progress) as bar:
+            for episode in runner.episodes(seeds):  # in attempt order
+                attempts += 1
+                if episode is not None:
+                    writer.add_demo(episode)
+                    successes += 1
+                    steps += len(episode["actions"])
+                bar.set_postfix(attempts=attempts, success=f"{successes / attempts:.0%}", refresh=False)
+                bar.update(episode is not None)
+                if successes == episodes:
+                    break
+            if successes < episodes:
+                raise CollectError(f"only {successes} of {attempts} attempts of {task} succeeded, "
+                                   f"{episodes} needed; raise --max-attempts (nothing written to {out})")
+    return CollectStats(attempts, successes, steps, time.monotonic() - start)
+
+
+def _dataset_env_args(env_kwargs: dict[str, Any]) -> dict[str, Any]:
+    """Robomimic's env_args (env_name, type, env_kwargs) plus moedp's task fields.
+    ``env_kwargs`` is ``env.env_args``: ``sim.make_env(**env_kwargs)`` rebuilds the env."""
+    return {"env_name": env_kwargs["task"], "type": ROBOMIMIC_ROBOSUITE_TYPE, "env_kwargs": env_kwargs,
+            "task": env_kwargs["task"], "observations": env_kwargs["observations"],
+            "disturbance": env_kwargs["disturbance"]}
+
+
+class _EpisodeRunner:
+    """Runs expert episodes in this process (1 worker) or in a pool of spawned processes."""
+
+    def __init__(self, task: str, observations: str, workers: int):
+        self.env_spec = (task, observations)
+        self.workers = workers
+        self.pool = None
+
+    def __enter__(self) -> _EpisodeRunner:
+        if self.workers > 1:
+            # spawn, not fork: a forked MuJoCo/EGL context in the children is unsafe.
+            context = multiprocessing.get_context("spawn")
+            self.pool = context.Pool(self.workers, initializer=_ignore_sigint)
+        return self
+
+    def env_args(self) -> dict[str, Any]:
+        if self.pool is None:
+            return _worker_env_args(self.env_spec)
+        return self.pool.apply(_worker_env_args, (self.env_spec,))
+
+    def episodes(self, seeds: list[int]) -> Iterator[dict[str, Any] | None]:
+        """Each seed's episode (None when it failed), in the order of ``seeds``."""
+        jobs = [(self.env_spec, seed) for seed in seeds]
+        if self.pool is None:
+            return map(_run_attempt, jobs)
+        # imap yields in submission order, whatever order the workers finish in.
+        return self.pool.imap(_run_attempt, jobs)
+
+    def __exit__(self, *exc) -> None:
+        if self.pool is not None:
+            self.pool.terminate()  # drop attempts still running beyond the ones we needed
+            self.pool.join()
+        else:
+            _close_worker_env()
+
+
+# One env per process, built on first use and reused across its episodes. Built lazily,
+# not in a Pool initializer: an initializer that raises makes the pool respawn forever,
+# while an error here reaches the parent through apply/imap.
+_worker_env = None
+_worker_env_spec: tuple[str, str] | None = None
+
+
+def _ignore_sigint() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's: it terminates the pool
+
+
+def _env_for(env_spec: tuple[str, str]):
+    global _worker_env, _worker_env_spec
+    if _worker_env_spec != env_spec:
+        from moedp import sim
+
+        _close_worker_env()
+        task, observations = env_spec
+        _worker_env = sim.make_env(task, observations=observations, disturbance=None, seed=0)
+        _worker_env_spec = env_spec
+    return _worker_env
+
+
+def _close_worker_env() -> None:
+    global _worker_env, _worker_env_spec
+    if _worker_env is not None:
+        _worker_env.close()
+    _worker_env, _worker_env_spec = None, None
+
+
+def _worker_env_args(env_spec: tuple[str, str]) -> dict[str, Any]:
+    return _env_for(env_spec).env_args
+
+
+def _run_attempt(job: tuple[tuple[str, str], int]) -> dict[str, Any] | None:
+    from moedp import sim
+
+    env_spec, seed = job
+    return run_episode(_env_for(env_spec), seed, sim.get_task(env_spec[0]).horizon)
+
+
+def run_episode(env, seed: int, horizon: int) -> dict[str, Any] | None:
+    """One expert episode of at most ``horizon`` steps; its arrays if it succeeded, else None."""
+    obs, info = env.reset(seed=seed)
+    expert = env.make_expert(seed)
+    record: dict[str, list] = {"obs": [], "actions": [], "rewards": [], "states": [], "subtask": []}
+    for _ in range(horizon):
+        # Copy: the env may hand out views of buffers it overwrites on the next step.
+        record["obs"].append({key: np.array(value) for key, value in obs.items()})
+        record["states"].append(np.array(env.get_state()))
+        record["subtask"].append(int(info["subtask_index"]))
+        action = np.asarray(expert.act(obs, info), dtype=np.float64)
+        obs, reward, terminated, truncated, info = env.step(action)
+        record["actions"].append(action)
+        record["rewards"].append(float(reward))
+        if info["success"] or terminated or truncated:
+            break
+    if not info["success"]:
+        return None
+    steps = len(record["actions"])
+    return {
+        "obs": {key: np.stack([o[key] for o in record["obs"]]) for key in record["obs"][0]},
+        "actions": np.stack(record["actions"]),
+        "rewards": np.array(record["rewards"]),
+        "dones": (np.arange(steps) == steps - 1).astype(np.int64),
+        "states": np.stack(record["states"]),
+        "subtask": np.array(record["subtask"]),
+    }
