@@ -1,0 +1,124 @@
+"""`moedp replay`: check a dataset by replaying its stored states, like robomimic's
+playback_dataset.py with states.
+
+    moedp replay data/hammer_cleanup.hdf5 --demo 0 --video demo0.mp4 [--camera agentview] [--size 256]
+
+The env is rebuilt from the file's env_args; every stored state is set in turn and the
+observation recomputed from it. The largest difference from the stored observation, per
+key, says whether obs, states and env agree (they should, to float round-off). With
+--video, each state is also rendered into an mp4 (written atomically).
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("file", type=Path, help="dataset .hdf5 written by `moedp collect`")
+    parser.add_argument("--demo", default="0", help="demo index (0) or name (demo_0); default 0")
+    parser.add_argument("--video", type=Path, default=None, help="write the replay to this .mp4")
+    parser.add_argument("--camera", default="agentview", help="camera to render (default agentview)")
+    parser.add_argument("--size", type=int, default=256, help="video frame size in pixels (default 256)")
+    parser.add_argument("--tolerance", type=float, default=1e-6,
+                        help="fail when a low-dim obs deviates more than this (default 1e-6)")
+
+
+def run(args: argparse.Namespace) -> int:
+    from moedp.data.hdf5 import DatasetError
+
+    demo = int(args.demo) if args.demo.isdigit() else args.demo
+    try:
+        deviation = replay(args.file, demo, video=args.video, camera=args.camera, size=args.size)
+    except (DatasetError, FileNotFoundError, ValueError) as err:
+        print(f"moedp replay: error: {err}")
+        return 1
+    print(f"{args.file} {demo}: max |stored obs - obs recomputed from states|")
+    for key, value in deviation.items():
+        print(f"  {key:28s} {value:.3g}{'  (pixels)' if _is_image_key(key) else ''}")
+    if args.video is not None:
+        print(f"wrote {args.video}")
+    worst = max((v for k, v in deviation.items() if not _is_image_key(k)), default=0.0)
+    if worst > args.tolerance:
+        print(f"low-dim obs deviate by {worst:.3g} > --tolerance {args.tolerance:g}: states and obs disagree")
+        return 1
+    return 0
+
+
+def _is_image_key(key: str) -> bool:
+    return key.endswith("_image")
+
+
+def replay(path: str | Path, demo: str | int = 0, video: str | Path | None = None, camera: str = "agentview",
+           size: int = 256) -> dict[str, float]:
+    """Set each stored state of ``demo``; returns the max abs deviation per obs key
+    (images in pixel levels). Renders ``camera`` into ``video`` when given."""
+    from moedp import sim
+    from moedp.data.hdf5 import DatasetError, DemoFile
+    from moedp.video import VideoWriter
+
+    if size < 16:
+        raise ValueError(f"--size {size}: expected at least 16 pixels")
+    with DemoFile(path) as f:
+        env_kwargs = f.env_args.get("env_kwargs")
+        data = f.read_demo(demo)
+    if not isinstance(env_kwargs, dict) or "task" not in env_kwargs:
+        raise DatasetError(f"{path}: data.attrs['env_args'] lacks 'env_kwargs' with a 'task'; "
+                           "expected a file written by `moedp collect`")
+    if "states" not in data:
+        raise DatasetError(f"{path}: missing key 'data/{_demo_name(demo)}/states'; replay needs the stored states")
+
+    env = sim.make_env(**env_kwargs)
+    try:
+        env.reset(seed=0)
+        deviation = {key: 0.0 for key in data["obs"]}
+        with _maybe_video(VideoWriter, video, fps=env.metadata["render_fps"]) as writer:
+            for t, state in enumerate(data["states"]):
+                env.set_state(state)
+                obs = _observation(env)
+                for key, stored in data["obs"].items():
+                    if key not in obs:
+                        raise DatasetError(f"{path}: obs key '{key}' is not produced by the rebuilt env "
+                                           f"(it produces {sorted(obs)})")
+                    diff = np.abs(np.asarray(obs[key], dtype=np.float64) - stored[t])
+                    deviation[key] = max(deviation[key], float(diff.max(initial=0.0)))
+                if writer is not None:
+                    writer.add(_render(env, camera, size))
+    finally:
+        env.close()
+    return deviation
+
+
+def _observation(env) -> dict[str, Any]:
+    # The contract has no public "observe now"; after set_state the env's own observation
+    # function is the one that produced the stored obs, which is exactly what we check.
+    return env._observation()
+
+
+def _render(env, camera: str, size: int) -> np.ndarray:
+    try:
+        return env.render(camera=camera, size=size)
+    except ValueError as err:  # mujoco: 'The camera "x" does not exist.'
+        raise ValueError(f"--camera {camera!r}: {err}") from None
+
+
+def _demo_name(demo: str | int) -> str:
+    return f"demo_{demo}" if isinstance(demo, int) else demo
+
+
+class _maybe_video:
+    """VideoWriter when a path is given, else a no-op context yielding None."""
+
+    def __init__(self, writer_cls, path, fps):
+        self.writer = writer_cls(path, fps=fps) if path is not None else None
+
+    def __enter__(self):
+        return self.writer
+
+    def __exit__(self, *exc):
+        if self.writer is not None:
+            self.writer.__exit__(*exc)
