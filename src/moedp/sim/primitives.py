@@ -62,7 +62,7 @@ class Style:
     @classmethod
     def sample(cls, rng: np.random.Generator) -> "Style":
         return cls(
-            max_step=float(rng.uniform(0.018, 0.03)),
+            max_step=float(rng.uniform(0.035, 0.05)),
             hover=float(rng.uniform(0.06, 0.1)),
             carry=float(rng.uniform(0.03, 0.06)),
             grasp_depth=float(rng.uniform(0.0, 0.008)),
