@@ -1,0 +1,118 @@
+"""`moedp collect` / `moedp replay` on a real robosuite task (table_cleanup, low-dim)."""
+
+import h5py
+import numpy as np
+import pytest
+
+from moedp.cli import main
+from moedp.collect import CollectError, collect, episode_seed
+from moedp.data.hdf5 import DemoFile, write_dataset
+from moedp.replay import replay
+
+TASK = "table_cleanup"
+EPISODES = 2
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    out = tmp_path_factory.mktemp("collect") / f"{TASK}.hdf5"
+    stats = collect(TASK, EPISODES, out, workers=1, seed=0, progress=False)
+    assert stats.successes == EPISODES and stats.attempts >= EPISODES
+    return out
+
+
+def test_episode_seeds_depend_on_seed_and_attempt_only():
+    seeds = {episode_seed(s, i) for s in range(3) for i in range(50)}
+    assert len(seeds) == 150 and episode_seed(0, 7) == episode_seed(0, 7)
+
+
+@pytest.mark.slow
+def test_schema(dataset):
+    from moedp import sim
+
+    task = sim.get_task(TASK)
+    with DemoFile(dataset) as f:
+        assert f.demos == [f"demo_{i}" for i in range(EPISODES)]
+        assert f.subtask_names == list(task.subtask_names)
+        env_args = f.env_args
+        assert env_args["env_name"] == TASK and env_args["type"] == 1 and env_args["disturbance"] is None
+        assert env_args["env_kwargs"]["task"] == TASK and env_args["observations"] == "lowdim"
+        assert sorted(f.mask("train") + f.mask("valid")) == f.demos
+        last = len(task.subtask_names) - 1
+        for name in f.demos:
+            demo = f.read_demo(name)
+            steps = len(demo["actions"])
+            assert demo["actions"].shape == (steps, 7) and demo["states"].ndim == 2
+            assert set(demo["obs"]) == {"robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos", "object"}
+            assert all(len(v) == steps for v in demo["obs"].values())
+            np.testing.assert_array_equal(demo["dones"], np.arange(steps) == steps - 1)
+            assert demo["rewards"][-1] == 1.0 and demo["rewards"][:-1].sum() == 0
+            labels = demo["subtask"]
+            assert labels[0] == 0 and labels[-1] == last and (np.diff(labels) >= 0).all()
+            assert np.unique(labels).tolist() == list(range(last + 1))  # no subtask skipped
+            for k, sub_name in enumerate(task.subtask_names[:-1]):
+                np.testing.assert_array_equal(demo["subtask_term_signals"][sub_name], labels > k)
+    with h5py.File(dataset, "r") as f:
+        assert f["data"].attrs["total"] == sum(f[f"data/demo_{i}"].attrs["num_samples"] for i in range(EPISODES))
+
+
+@pytest.mark.slow
+def test_same_seed_same_file_for_any_worker_count(dataset, tmp_path):
+    out = tmp_path / "two_workers.hdf5"
+    collect(TASK, EPISODES, out, workers=2, seed=0, progress=False)
+    assert out.read_bytes() == dataset.read_bytes()  # byte-identical: actions, states, obs, masks
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["two_workers.hdf5"]
+
+
+@pytest.mark.slow
+def test_replay_matches_stored_obs(dataset):
+    deviation = replay(dataset, 0)
+    assert set(deviation) == {"robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos", "object"}
+    assert max(deviation.values()) < 1e-9, deviation
+
+
+@pytest.mark.slow
+def test_replay_video(dataset, tmp_path):
+    # a 12-step excerpt keeps the (software-rendered) video quick
+    with DemoFile(dataset) as f:
+        env_args, names, demo = f.env_args, f.subtask_names, f.read_demo(1)
+    short = {key: demo[key][:12] for key in ("actions", "rewards", "dones", "states", "subtask")}
+    short["obs"] = {key: value[:12] for key, value in demo["obs"].items()}
+    excerpt = tmp_path / "excerpt.hdf5"
+    write_dataset(excerpt, [short], env_args, names)
+    video = tmp_path / "replay.mp4"
+    assert main(["replay", str(excerpt), "--demo", "0", "--video", str(video), "--size", "64",
+                 "--tolerance", "1"]) == 0
+    frames = np.stack(list(_video_frames(video)))
+    assert frames.shape == (12, 64, 64, 3)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["excerpt.hdf5", "replay.mp4"]
+
+
+def test_bad_options_write_nothing(tmp_path, capsys):
+    out = tmp_path / "x.hdf5"
+    with pytest.raises(CollectError, match="--task: .*no_such_task"):
+        collect("no_such_task", 1, out, workers=1, progress=False)
+    with pytest.raises(CollectError, match=r"--max-attempts \(1\) must be >= --episodes \(2\)"):
+        collect(TASK, 2, out, max_attempts=1, progress=False)
+    with pytest.raises(CollectError, match="--observations 'rgb'"):
+        collect(TASK, 1, out, observations="rgb", progress=False)
+    assert main(["collect", "--task", "no_such_task", "--episodes", "1", "--out", str(out)]) == 1
+    assert "no_such_task" in capsys.readouterr().out
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_replay_errors_name_the_file(tmp_path, capsys):
+    bad = tmp_path / "bad.hdf5"
+    bad.write_text("hello")
+    assert main(["replay", str(bad)]) == 1
+    assert f"{bad}: not an hdf5 file" in capsys.readouterr().out
+
+
+def _video_frames(path):
+    import imageio_ffmpeg
+
+    reader = imageio_ffmpeg.read_frames(str(path))
+    meta = next(reader)
+    width, height = meta["size"]
+    for raw in reader:
+        yield np.frombuffer(raw, dtype=np.uint8).reshape(height, width, 3)
