@@ -1,0 +1,29 @@
+# Two commands do all the set-up on a fresh machine (Python 3.11, pip, gcc, make):
+#   make demo   creates .venv, installs moedp, runs the main job
+#   make test   creates .venv, installs moedp with test extras, runs the test suite
+VENV ?= .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+
+.PHONY: demo test test-fast bench clean
+
+$(STAMP): pyproject.toml
+	python3 -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -e '.[dev]'
+	touch $(STAMP)
+
+demo: $(STAMP)
+	$(VENV)/bin/moedp selfcheck
+
+test: $(STAMP)
+	MUJOCO_GL=egl $(PY) -m pytest -q
+
+test-fast: $(STAMP)
+	MUJOCO_GL=egl $(PY) -m pytest -q -m "not slow"
+
+bench: $(STAMP)
+	$(PY) benchmarks/bench_policy.py
+
+clean:
+	rm -rf $(VENV) build src/*.egg-info
