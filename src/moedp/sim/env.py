@@ -124,6 +124,39 @@ class TaskScene(ManipulationEnv):
         return False
 
 
+ROBOT_VISUAL_GROUP, ROBOT_HULL_GROUP = 4, 3
+ROBOT_HULL_RGBA = (0.82, 0.82, 0.84, 1.0)
+
+
+def robot_render_options(model: mujoco.MjModel) -> dict[bool, mujoco.MjvOption]:
+    """Render options keyed by ``cheap``.
+
+    The Panda's visual meshes (~170k triangles with its pedestal) cost ~30 ms per frame
+    on a CPU rasteriser whatever the image size. Observation cameras (cheap) draw the
+    robot with its collision hulls instead (~15k triangles, recoloured grey): ~7 ms per
+    84x84 frame. `render()` (videos, PNGs) draws the full visual meshes. Objects and
+    fixtures look the same in both. Geom groups only affect drawing, not physics.
+    """
+    robot_prefixes = ("robot0_", "gripper0_", "fixed_mount0_")
+    for g in range(model.ngeom):
+        body = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, model.geom_bodyid[g]) or ""
+        if not body.startswith(robot_prefixes):
+            continue
+        if model.geom_group[g] == 1:  # robosuite: 1 = visual, 0 = collision
+            model.geom_group[g] = ROBOT_VISUAL_GROUP
+        elif model.geom_group[g] == 0:
+            model.geom_group[g] = ROBOT_HULL_GROUP
+            model.geom_rgba[g] = ROBOT_HULL_RGBA
+    options = {}
+    for cheap in (True, False):
+        option = mujoco.MjvOption()
+        option.geomgroup[:] = 0
+        option.geomgroup[1] = 1  # objects, table, fixtures (visual geoms)
+        option.geomgroup[ROBOT_HULL_GROUP if cheap else ROBOT_VISUAL_GROUP] = 1
+        options[cheap] = option
+    return options
+
+
 class TaskEnv(gym.Env):
     """Gymnasium API over `TaskScene`; see docs/sim-contract.md for the surface."""
 
@@ -159,8 +192,7 @@ class TaskEnv(gym.Env):
         self.disturbance = Disturbance(disturbance, delay=disturbance_delay) if disturbance else None
         self._step = 0
         self._renderers: dict[int, mujoco.Renderer] = {}
-        self._render_option = mujoco.MjvOption()
-        self._render_option.geomgroup[0] = 0  # hide robosuite's collision geoms, show visual ones
+        self._render_options = robot_render_options(self.world.model)
 
         self.object_layout = [x for n in self.world.movable_names for x in ((f"{n}_pos", 3), (f"{n}_quat", 4))]
         self.object_layout += [(j, 1) for j in self.world.fixture_joints]
@@ -259,14 +291,20 @@ class TaskEnv(gym.Env):
             model.vis.quality.offsamples = 0 if cheap else 4
             model.vis.global_.offwidth = max(model.vis.global_.offwidth, size)
             model.vis.global_.offheight = max(model.vis.global_.offheight, size)
-            renderer = mujoco.Renderer(model, size, size)
+            try:
+                renderer = mujoco.Renderer(model, size, size)
+            except mujoco.FatalError as error:
+                raise RuntimeError(
+                    f"could not create an offscreen renderer ({error}); with no display, set "
+                    "MUJOCO_GL=egl before anything imports mujoco (importing moedp.sim first does it)"
+                ) from error
             renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = not cheap
             self._renderers[key] = renderer
         return self._renderers[key]
 
     def _render(self, camera: str, size: int, cheap: bool) -> np.ndarray:
         renderer = self._renderer(size, cheap)
-        renderer.update_scene(self.world.data, camera=camera, scene_option=self._render_option)
+        renderer.update_scene(self.world.data, camera=camera, scene_option=self._render_options[cheap])
         return renderer.render()  # mujoco.Renderer already returns rows top-first (upright)
 
     def _observation(self) -> dict:
