@@ -39,7 +39,7 @@ def run(args: argparse.Namespace) -> int:
         return 1
     print(f"{args.file} {demo}: max |stored obs - obs recomputed from states|")
     for key, value in deviation.items():
-        print(f"  {key:28s} {value:.3g}{'  (pixels)' if _is_image_key(key) else ''}")
+        print(f"  {key:28s} {value:.3g}{'  (mean |pixel diff| of the worst frame)' if _is_image_key(key) else ''}")
     if args.video is not None:
         print(f"wrote {args.video}")
     worst = max((v for k, v in deviation.items() if not _is_image_key(k)), default=0.0)
@@ -55,8 +55,9 @@ def _is_image_key(key: str) -> bool:
 
 def replay(path: str | Path, demo: str | int = 0, video: str | Path | None = None, camera: str = "agentview",
            size: int = 256) -> dict[str, float]:
-    """Set each stored state of ``demo``; returns the max abs deviation per obs key
-    (images in pixel levels). Renders ``camera`` into ``video`` when given."""
+    """Set each stored state of ``demo``; returns the max abs deviation per obs key (for
+    images, the mean abs pixel difference of the worst frame). Renders ``camera`` into
+    ``video`` when given."""
     from moedp import sim
     from moedp.data.hdf5 import DatasetError, DemoFile
     from moedp.video import VideoWriter
@@ -85,7 +86,9 @@ def replay(path: str | Path, demo: str | int = 0, video: str | Path | None = Non
                         raise DatasetError(f"{path}: obs key '{key}' is not produced by the rebuilt env "
                                            f"(it produces {sorted(obs)})")
                     diff = np.abs(np.asarray(obs[key], dtype=np.float64) - stored[t])
-                    deviation[key] = max(deviation[key], float(diff.max(initial=0.0)))
+                    # images: a one-pixel shift of an edge is a 255 max, so judge by the frame's mean
+                    frame_deviation = diff.mean() if _is_image_key(key) else diff.max(initial=0.0)
+                    deviation[key] = max(deviation[key], float(frame_deviation))
                 if writer is not None:
                     writer.add(_render(env, camera, size))
     finally:
