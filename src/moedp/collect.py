@@ -54,6 +54,9 @@ def run(args: argparse.Namespace) -> int:
     except CollectError as err:
         print(f"moedp collect: error: {err}")
         return 1
+    except KeyboardInterrupt:
+        print(f"moedp collect: interrupted; nothing written to {args.out}")
+        return 130
     print(f"{args.task}: {stats.successes}/{stats.attempts} attempts succeeded "
           f"({stats.success_rate:.0%}); wrote {stats.steps} steps in {args.episodes} demos to {args.out} "
           f"in {stats.seconds:.0f} s ({stats.episodes_per_minute:.1f} demos/min)")
