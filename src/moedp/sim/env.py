@@ -226,6 +226,9 @@ class TaskEnv(gym.Env):
         if action.shape != (7,):
             raise ValueError(f"action must have shape (7,) (xyz, axis-angle, gripper); got {action.shape}")
         self.scene.step(action)
+        # robosuite ends on mj_step, whose positions are from before the last integration:
+        # recompute kinematics so obs, predicates and get_state() describe the same instant
+        self.scene.sim.forward()
         self._step += 1
         if self.disturbance is not None:
             self.disturbance.step(self.world, self._step)
@@ -234,6 +237,10 @@ class TaskEnv(gym.Env):
         terminated = info["success"] or self.tracker.has_failed
         truncated = not terminated and self._step >= self.task.horizon
         return self._observation(), float(info["success"]), terminated, truncated, info
+
+    def observe(self) -> dict:
+        """The observation of the current state (e.g. after `set_state`)."""
+        return self._observation()
 
     def close(self):
         for renderer in self._renderers.values():

@@ -219,12 +219,24 @@ class PickPlace(Skill):
     keep while travelling (above container rims and other objects).
     """
 
-    def __init__(self, obj: str, release: Target, placed: Predicate, clearance: Callable[[World], float], symmetry: float = np.pi / 2):
+    def __init__(
+        self,
+        obj: str,
+        release: Target,
+        placed: Predicate,
+        clearance: Callable[[World], float],
+        symmetry: float = np.pi / 2,
+        grasp_point: Target | None = None,
+        grasp_yaw: Callable[[World, "Expert"], float] | None = None,
+    ):
+        """``grasp_point`` / ``grasp_yaw`` default to the object's origin (minus the
+        style's grasp depth) and its yaw modulo ``symmetry``; pass them for objects held
+        elsewhere (a mug's rim, a hammer's handle)."""
         self.obj, self.release, self.placed, self.clearance = obj, release, placed, clearance
         self.grasp = Grasp(
             obj,
-            point=lambda w: w.pos(obj) - np.array([0.0, 0.0, self._depth]),
-            yaw=lambda w, e: nearest_symmetric_yaw(w.yaw(obj), e.gripper_yaw, symmetry),
+            point=grasp_point or (lambda w: w.pos(obj) - np.array([0.0, 0.0, self._depth])),
+            yaw=grasp_yaw or (lambda w, e: nearest_symmetric_yaw(w.yaw(obj), e.gripper_yaw, symmetry)),
             safe_z=lambda e: self.clearance(e.world) + e.style.carry,
         )
         self._depth = 0.0
