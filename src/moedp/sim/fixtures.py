@@ -70,7 +70,7 @@ class Drawer:
     WALL_TOP_Z = 0.080
     CABINET_TOP_Z = 0.120
     CABINET_FRONT_X = -0.130  # the part of the drawer in front of this is uncovered
-    HANDLE = np.array([-0.19, 0.0, 0.06])  # where the fingers pinch the knob's stem (drawer frame)
+    HANDLE = np.array([-0.185, 0.0, 0.06])  # where the fingers pinch the knob's stem (drawer frame)
     MAX_OPENING = 0.22
 
     def __init__(self, name: str = "drawer"):
@@ -97,9 +97,10 @@ class Drawer:
     def handle_point(self, world) -> np.ndarray:
         return self.to_world(world, self.HANDLE)
 
-    def contains(self, world, point, margin: float = 0.0, height: float = 0.11) -> bool:
+    def contains(self, world, point, margin: float = 0.0, height: float = 0.07) -> bool:
         """Whether a world point lies in the drawer box: ``margin`` m in from its walls and at
-        most ``height`` m above its floor (the room under the cabinet top)."""
+        most ``height`` m above its floor (default: about its walls' height, so something
+        still falling into the drawer does not count yet)."""
         origin, rot = self._frame(world)
         x, y, z = rot.T @ (np.asarray(point, dtype=float) - origin)
         return bool(
