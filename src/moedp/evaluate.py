@@ -1,0 +1,449 @@
+"""Closed-loop evaluation of a policy in simulation, nominal and disturbed (paper Sec. IV-A).
+
+    from moedp.evaluate import evaluate, conditions_for
+    result = evaluate(policy, "table_cleanup", episodes=50, conditions=conditions_for("table_cleanup", "both"))
+    result.summary["disturbed:red_cube"]["success_rate"]
+    result.save("runs/NAME/eval/best-both")          # eval.json + routing.npz, each written atomically
+
+    moedp eval --run runs/NAME [--checkpoint best|latest] [--episodes 50] [--condition nominal|disturbed|both]
+               [--workers 2] [--sampler ddpm|ddim] [--steps K] [--video-dir D] [--out DIR]
+
+Conditions: "nominal", or "disturbed:<object>" for each of the task's disturbance objects (the
+paper's Table 1 has one row per disturbed object). `conditions_for(task, "disturbed")` expands to
+all of them, "both" to nominal plus all of them.
+
+Seeds: episode k of every condition resets its env with `eval_seed(seed, k)`, so the nominal and
+the disturbed runs of episode k start from the same scene (paired). Evaluation seeds are
+2**32 + a 32-bit hash of (EVAL_SEED_TAG, seed, k); demonstration seeds (`moedp.collect.episode_seed`)
+are 32-bit, so no evaluation scene can be a training scene.
+
+Loop: the envs live in spawned worker processes (`moedp.eval_workers`), one env per worker; the
+policy stays here. Every n_action_steps env steps, the To-step observation histories of all
+running envs (padded at the episode start by repeating the first observation, as Diffusion
+Policy does) go through one batched `predict_action` call, and each env executes the Ta actions
+it got (receding horizon). Only the keys the policy reads are transferred. Runs are repeatable
+for the same seed and worker count (the batch composition feeds the diffusion noise).
+
+Per-episode record (`EvalResult.episodes[i]`, also in eval.json under "episodes"):
+    index              position in the list, the `ep{index}_` prefix in routing.npz
+    condition, episode condition name and episode number within it (0-based)
+    seed               the env reset seed
+    success            bool
+    steps              env steps executed
+    subtasks_completed number of subtasks done at the end; subtasks_done: their names
+    final_subtask_index info["subtask_index"] at the end (== number of subtasks when all done)
+    disturbance_fired, disturbance_step   from info["disturbance"] (False / None for nominal)
+    failure            None on success, else "timeout" (horizon or max_steps reached), "task failed"
+                       (the task's own failure, e.g. wrong order), "non-finite action",
+                       "simulation unstable: ...", "reset failed: ...", "worker crashed: ..."
+    policy_calls       number of policy calls in the episode
+    video              path of the episode's mp4, or None
+    seconds            wall time of the episode
+    routing            (in memory only; saved to routing.npz) the arrays below, without the prefix
+
+routing.npz, for each episode i (C = policy calls of the episode, N = experts, k = experts used):
+    ep{i}_steps        (C,) int64    env step at which the call was made (0, Ta, 2 Ta, ...)
+    ep{i}_subtask      (C,) int64    info["subtask_index"] the simulator reported at that call
+    and for MoE policies only (a DP policy has no router, so these are absent):
+    ep{i}_probs        (C, N) float32  router probabilities at the last observation step (the
+                                       router's opinion, also when overridden)
+    ep{i}_indices      (C, k) int64    experts actually run at the last observation step; k is the
+                                       largest count in the episode, shorter rows padded with -1
+    ep{i}_weights      (C, k) float32  their combine weights (0 where padded)
+    ep{i}_overridden   (C,) bool       a controller override replaced the router's choice
+eval.json "subtask_names" names the subtask indices.
+
+Controller hook (for steering): an object with `reset(env_index, info)`, called when an env
+starts an episode, and `override(env_index, obs, info) -> RouterOverride | None`, called at every
+policy call with the env's latest observation (the keys the policy reads) and info; `info` also
+carries "episode_index", "condition" and "seed". env_index is the worker slot (0..workers-1).
+Envs with an override are predicted in a separate call with per-sample override weights.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from collections import Counter, deque
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from moedp.eval_workers import EnvSpec, EpisodeStart, Reply, WorkerPool, video_tmp_path
+
+NOMINAL = "nominal"
+DISTURBED_PREFIX = "disturbed:"
+CONDITION_GROUPS = ("nominal", "disturbed", "both")
+# Mixed into every evaluation seed, so evaluation and collection draw unrelated streams.
+EVAL_SEED_TAG = 0x6D6F6564  # "moed"
+EVAL_SEED_OFFSET = 2**32  # demo seeds are < 2**32 (uint32), evaluation seeds are >= 2**32
+DEFAULT_VIDEOS_PER_CONDITION = 2
+VIDEO_CAMERA, VIDEO_SIZE = "agentview", 256
+
+
+class EvalError(ValueError):
+    """A bad evaluation option; the message names the option and what it accepts."""
+
+
+# --- conditions and seeds ---------------------------------------------------------------------
+def conditions_for(task: str, which: str) -> list[str]:
+    """"nominal" -> ["nominal"]; "disturbed" -> one "disturbed:<object>" per disturbance object of
+    the task; "both" -> nominal followed by those."""
+    spec = _task(task)
+    if which not in CONDITION_GROUPS:
+        raise EvalError(f"condition group {which!r}: expected one of {', '.join(CONDITION_GROUPS)}")
+    disturbed = [DISTURBED_PREFIX + obj for obj in spec.disturbance_objects]
+    if which != NOMINAL and not disturbed:
+        raise EvalError(f"task {spec.name!r} has no disturbance objects; only 'nominal' is available")
+    return {"nominal": [NOMINAL], "disturbed": disturbed, "both": [NOMINAL, *disturbed]}[which]
+
+
+def disturbance_of(task: str, condition: str) -> str | None:
+    """The object a condition disturbs (None for nominal); a bad name lists the valid ones."""
+    spec = _task(task)
+    valid = [NOMINAL, *(DISTURBED_PREFIX + obj for obj in spec.disturbance_objects)]
+    if condition not in valid:
+        raise EvalError(f"unknown condition {condition!r} for task {spec.name!r}; expected one of "
+                        f"{', '.join(valid)} (or the groups {', '.join(CONDITION_GROUPS)})")
+    return None if condition == NOMINAL else condition[len(DISTURBED_PREFIX):]
+
+
+def eval_seed(seed: int, episode: int) -> int:
+    """Reset seed of evaluation episode `episode`: the same for every condition (paired), and
+    >= 2**32, so it never equals a (32-bit) demonstration seed."""
+    return EVAL_SEED_OFFSET + int(np.random.SeedSequence([EVAL_SEED_TAG, seed, episode]).generate_state(1)[0])
+
+
+def _task(task: str):
+    from moedp import sim
+
+    try:
+        return sim.get_task(task)
+    except ValueError as err:
+        raise EvalError(f"task: {err}") from None
+
+
+def _expand_conditions(task: str, conditions) -> list[str]:
+    if isinstance(conditions, str):
+        conditions = [conditions]
+    expanded: list[str] = []
+    for condition in conditions:
+        names = conditions_for(task, condition) if condition in CONDITION_GROUPS else [condition]
+        for name in names:
+            disturbance_of(task, name)  # validates
+            if name not in expanded:
+                expanded.append(name)
+    if not expanded:
+        raise EvalError("conditions: empty; expected e.g. ['nominal'] or conditions_for(task, 'both')")
+    return expanded
+
+
+# --- results ------------------------------------------------------------------------------------
+@dataclass
+class EvalResult:
+    task: str
+    subtask_names: list[str]
+    conditions: list[str]
+    settings: dict[str, Any]
+    episodes: list[dict[str, Any]]
+    timing: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def summary(self) -> dict[str, dict[str, Any]]:
+        """{condition: success_rate, episodes, mean_steps, mean_subtasks_completed,
+        disturbance_fired_rate, failures {reason category: count}}."""
+        out = {}
+        for condition in self.conditions:
+            eps = [e for e in self.episodes if e["condition"] == condition]
+            n = max(len(eps), 1)
+            out[condition] = {
+                "success_rate": sum(e["success"] for e in eps) / n,
+                "episodes": len(eps),
+                "mean_steps": sum(e["steps"] for e in eps) / n,
+                "mean_subtasks_completed": sum(e["subtasks_completed"] for e in eps) / n,
+                "disturbance_fired_rate": sum(e["disturbance_fired"] for e in eps) / n,
+                # grouped by the part before ":" (the details stay in the episode records)
+                "failures": dict(Counter(e["failure"].split(":")[0] for e in eps if e["failure"])),
+            }
+        return out
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "task": self.task,
+            "subtask_names": self.subtask_names,
+            "conditions": self.conditions,
+            "settings": self.settings,
+            "summary": self.summary,
+            "timing": self.timing,
+            "routing_file": "routing.npz",
+            "episodes": [{k: v for k, v in e.items() if k != "routing"} for e in self.episodes],
+        }
+
+    def routing_arrays(self) -> dict[str, np.ndarray]:
+        return {f"ep{e['index']}_{name}": array for e in self.episodes for name, array in e["routing"].items()}
+
+    def save(self, out_dir: str | Path) -> Path:
+        """Write out_dir/routing.npz, then out_dir/eval.json (each atomically); returns eval.json's path."""
+        from moedp.atomic import atomic_path
+
+        out_dir = Path(out_dir)
+        with atomic_path(out_dir / "routing.npz") as tmp, open(tmp, "wb") as f:
+            np.savez_compressed(f, **self.routing_arrays())  # a file object: savez would append ".npz" to a path
+        with atomic_path(out_dir / "eval.json") as tmp:
+            tmp.write_text(json.dumps(self.to_json(), indent=2) + "\n")
+        return out_dir / "eval.json"
+
+
+# --- the evaluation loop --------------------------------------------------------------------------
+@dataclass
+class _Planned:
+    index: int
+    condition: str
+    disturbance: str | None
+    episode: int
+    seed: int
+    video_path: str | None
+
+
+@dataclass
+class _Running:
+    plan: _Planned
+    history: deque  # the last To observations, oldest first
+    info: dict
+    steps: int = 0
+    calls: list[dict] = field(default_factory=list)
+    started: float = field(default_factory=time.monotonic)
+
+
+def evaluate(policy, task: str, episodes: int = 50, conditions=(NOMINAL,), workers: int = 2,
+             sampler: str | None = None, num_inference_steps: int | None = None, seed: int = 0,
+             video_dir: str | Path | None = None, videos_per_condition: int = DEFAULT_VIDEOS_PER_CONDITION,
+             max_steps: int | None = None, progress: bool = True, controller=None,
+             pool: WorkerPool | None = None) -> EvalResult:
+    """Run `episodes` episodes of `task` per condition with `policy` (a DiffusionPolicy).
+
+    sampler / num_inference_steps: None uses the policy config's. max_steps cuts every episode
+    after that many env steps (counted as "timeout"; default and upper bound: the task horizon),
+    for quick checks and tests. pool: an open `WorkerPool` for the policy's `eval_env_spec` to
+    reuse across evaluations (then `workers` is ignored). The caller sets torch's thread count.
+    """
+    import torch
+    from tqdm import tqdm
+
+    task_spec = _task(task)
+    conditions = _expand_conditions(task, conditions)
+    if episodes < 1:
+        raise EvalError(f"episodes must be >= 1, got {episodes}")
+    if sampler is not None and sampler not in policy.samplers:
+        raise EvalError(f"sampler must be one of {', '.join(sorted(policy.samplers))} or None, got {sampler!r}")
+    if num_inference_steps is not None and num_inference_steps < 1:
+        raise EvalError(f"num_inference_steps must be >= 1 or None, got {num_inference_steps}")
+    if max_steps is not None and max_steps < 1:
+        raise EvalError(f"max_steps must be >= 1 or None, got {max_steps}")
+    if videos_per_condition < 0:
+        raise EvalError(f"videos_per_condition must be >= 0, got {videos_per_condition}")
+    if controller is not None and not (callable(getattr(controller, "reset", None))
+                                       and callable(getattr(controller, "override", None))):
+        raise EvalError("controller must have reset(env_index, info) and override(env_index, obs, info) methods")
+    max_steps = min(max_steps or task_spec.horizon, task_spec.horizon)
+    config = policy.config
+    spec = eval_env_spec(policy, task)
+    plan = _plan(task, conditions, episodes, seed, video_dir, videos_per_condition)
+
+    owns_pool = pool is None
+    if owns_pool:
+        pool = WorkerPool(spec, workers).__enter__()
+    elif pool.spec != spec:
+        raise EvalError(f"pool: built for {pool.spec}, but this policy and task need {spec}")
+    was_training = policy.training
+    policy.eval()
+    generator = torch.Generator().manual_seed(seed)
+    timing = {"policy_seconds": 0.0, "policy_rounds": 0, "env_steps": 0}
+    records: list[dict | None] = [None] * len(plan)
+    started = time.monotonic()
+    try:
+        _check_observations(pool.describe(), config, task)
+        queue, running = deque(plan), {}
+        bar = tqdm(total=len(plan), unit="episode", desc=f"eval {task}", disable=not progress)
+
+        def finish(slot: int, run: _Running, reply: Reply) -> None:
+            records[run.plan.index] = _episode_record(run, reply, config, task_spec.subtask_names)
+            timing["env_steps"] += records[run.plan.index]["steps"]
+            running.pop(slot, None)
+            done = [r for r in records if r is not None]
+            bar.set_postfix(condition=run.plan.condition, success=f"{sum(r['success'] for r in done) / len(done):.0%}",
+                            refresh=False)
+            bar.update(1)
+
+        while queue or running:
+            starts = {slot: queue.popleft() for slot in range(pool.size) if slot not in running and queue}
+            resets = pool.request({slot: ("reset", EpisodeStart(p.disturbance, p.seed, max_steps, p.video_path))
+                                   for slot, p in starts.items()}) if starts else {}
+            for slot, reply in resets.items():
+                run = _Running(starts[slot], deque(reply.obs * config.n_obs_steps, maxlen=config.n_obs_steps),
+                               reply.info or {})
+                if reply.done:
+                    finish(slot, run, reply)
+                    continue
+                running[slot] = run
+                if controller is not None:
+                    controller.reset(slot, _controller_info(run))
+            if not running:
+                continue
+            tic = time.monotonic()
+            actions = _policy_step(policy, running, controller, sampler, num_inference_steps, generator)
+            timing["policy_seconds"] += time.monotonic() - tic
+            timing["policy_rounds"] += 1  # batched calls, over all running envs
+            for slot, reply in pool.request({slot: ("step", a) for slot, a in actions.items()}).items():
+                run = running[slot]
+                run.history.extend(reply.obs)
+                run.info = reply.info or run.info
+                run.steps = reply.steps if reply.info is not None else run.steps
+                if reply.done:
+                    finish(slot, run, reply)
+        bar.close()
+    finally:
+        policy.train(was_training)
+        if owns_pool:
+            pool.close()
+    wall = time.monotonic() - started
+    timing |= {"wall_seconds": wall, "env_steps_per_second": timing["env_steps"] / max(wall, 1e-9),
+               "worker_restarts": pool.restarts}
+    settings = {"episodes_per_condition": episodes, "workers": pool.size, "sampler": sampler or config.diffusion.sampler,
+                "num_inference_steps": num_inference_steps or policy._default_steps(sampler or config.diffusion.sampler),
+                "seed": seed, "eval_seed_tag": EVAL_SEED_TAG, "max_steps": max_steps,
+                "n_obs_steps": config.n_obs_steps, "n_action_steps": config.n_action_steps,
+                "policy": {"moe": config.is_moe, "num_experts": config.moe.num_experts if config.is_moe else None,
+                           "top_k": config.moe.top_k if config.is_moe else None},
+                "controller": type(controller).__name__ if controller is not None else None}
+    return EvalResult(task, list(task_spec.subtask_names), conditions, settings, records, timing)
+
+
+def eval_env_spec(policy, task: str) -> EnvSpec:
+    """The worker env spec a policy needs on a task: its observation keys, cameras and history."""
+    encoder = policy.config.encoder
+    height, width = encoder.image_size
+    if encoder.cameras and height != width:
+        raise EvalError(f"policy encoder.image_size must be square for the simulator's cameras, got {encoder.image_size}")
+    return EnvSpec(task=task, observations="image" if encoder.cameras else "lowdim",
+                   obs_keys=(*encoder.lowdim, *encoder.cameras), image_size=int(height),
+                   history=policy.config.n_obs_steps, video_camera=VIDEO_CAMERA, video_size=VIDEO_SIZE)
+
+
+def _plan(task, conditions, episodes, seed, video_dir, videos_per_condition) -> list[_Planned]:
+    plan = []
+    for condition in conditions:
+        for k in range(episodes):
+            video = None
+            if video_dir is not None and k < videos_per_condition:
+                video = str(Path(video_dir) / f"{condition.replace(':', '-')}_ep{k:03d}.mp4")
+            plan.append(_Planned(len(plan), condition, disturbance_of(task, condition), k, eval_seed(seed, k), video))
+    return plan
+
+
+def _check_observations(description: dict, config, task: str) -> None:
+    shapes = description["obs_shapes"]
+    expected = {key: (dim,) for key, dim in config.encoder.lowdim.items()}
+    expected |= {cam: (*config.encoder.image_size, 3) for cam in config.encoder.cameras}
+    wrong = [f"{key} {shapes.get(key, 'missing')} (policy expects {shape})"
+             for key, shape in expected.items() if shapes.get(key) != shape]
+    if wrong:
+        available = ", ".join(f"{k} {v}" for k, v in shapes.items())
+        raise EvalError(f"the policy's observations do not fit task {task!r}: {'; '.join(wrong)}. "
+                        f"The env provides: {available}")
+
+
+def _controller_info(run: _Running) -> dict:
+    return {**run.info, "episode_index": run.plan.index, "condition": run.plan.condition, "seed": run.plan.seed}
+
+
+def _policy_step(policy, running: dict[int, _Running], controller, sampler, steps, generator) -> dict[int, np.ndarray]:
+    """One policy call for every running env (two when a controller overrides some): slot -> (Ta, 7)."""
+    import torch
+
+    from moedp.policy.moe import RouterOverride
+
+    overrides = {}
+    if controller is not None:
+        for slot, run in running.items():
+            override = controller.override(slot, run.history[-1], _controller_info(run))
+            if override is not None:
+                weights = torch.as_tensor(override.weights).float()
+                if weights.ndim == 2 and weights.shape[0] == 1:
+                    weights = weights[0]
+                if weights.ndim != 1:
+                    raise EvalError(f"controller.override must return a RouterOverride for one env (weights of "
+                                    f"shape (N,)); got weights of shape {tuple(weights.shape)}")
+                overrides[slot] = weights
+    groups = [([s for s in sorted(running) if s not in overrides], None)]
+    if overrides:
+        groups.append((sorted(overrides), RouterOverride(torch.stack([overrides[s] for s in sorted(overrides)]))))
+    device = next(policy.parameters()).device
+    actions = {}
+    for slots, override in groups:
+        if not slots:
+            continue
+        obs = {key: torch.from_numpy(np.stack([np.stack([o[key] for o in running[s].history]) for s in slots]))
+               for key in running[slots[0]].history[0]}
+        obs = {key: (value.float() if value.is_floating_point() else value).to(device) for key, value in obs.items()}
+        out = policy.predict_action(obs, override=override, sampler=sampler, num_inference_steps=steps,
+                                    generator=generator)
+        chunk = out.action.detach().cpu().double().numpy()
+        for row, slot in enumerate(slots):
+            actions[slot] = chunk[row]
+            run = running[slot]
+            call = {"step": run.steps, "subtask": int(run.info.get("subtask_index", -1))}
+            if out.routing is not None:
+                r = out.routing
+                call |= {"probs": r.probs[row, -1].cpu().numpy(), "indices": r.indices[row, -1].cpu().numpy(),
+                         "weights": r.weights[row, -1].cpu().numpy(), "overridden": bool(r.overridden)}
+            run.calls.append(call)
+    return actions
+
+
+def _episode_record(run: _Running, reply: Reply, config, subtask_names) -> dict[str, Any]:
+    if reply.info is None and run.plan.video_path is not None:
+        video_tmp_path(run.plan.video_path).unlink(missing_ok=True)  # the worker died mid-video
+    info = reply.info or run.info  # a crashed worker sends no info: keep the last one it sent
+    done = [name for name, d in zip(subtask_names, info.get("subtasks_done", [])) if d]
+    disturbance = info.get("disturbance") or {}
+    steps = reply.steps if reply.info is not None else run.steps
+    return {
+        "index": run.plan.index,
+        "condition": run.plan.condition,
+        "episode": run.plan.episode,
+        "seed": run.plan.seed,
+        "success": bool(reply.success),
+        "steps": int(steps),
+        "subtasks_completed": len(done),
+        "subtasks_done": done,
+        "final_subtask_index": int(info.get("subtask_index", 0)),
+        "disturbance_fired": bool(disturbance.get("fired", False)),
+        "disturbance_step": disturbance.get("step"),
+        "failure": reply.failure,
+        "policy_calls": len(run.calls),
+        "video": reply.video_path,
+        "seconds": round(time.monotonic() - run.started, 3),
+        "routing": _routing_arrays(run.calls, config),
+    }
+
+
+def _routing_arrays(calls: list[dict], config) -> dict[str, np.ndarray]:
+    arrays = {"steps": np.array([c["step"] for c in calls], dtype=np.int64),
+              "subtask": np.array([c["subtask"] for c in calls], dtype=np.int64)}
+    if not config.is_moe:
+        return arrays
+    n = config.moe.num_experts
+    k = max((len(c["indices"]) for c in calls), default=config.moe.top_k)
+    indices = np.full((len(calls), k), -1, dtype=np.int64)
+    weights = np.zeros((len(calls), k), dtype=np.float32)
+    for row, c in enumerate(calls):
+        indices[row, : len(c["indices"])] = c["indices"]
+        weights[row, : len(c["weights"])] = c["weights"]
+    arrays |= {"probs": np.array([c["probs"] for c in calls], dtype=np.float32).reshape(len(calls), n),
+               "indices": indices, "weights": weights,
+               "overridden": np.array([c["overridden"] for c in calls], dtype=bool)}
+    return arrays
