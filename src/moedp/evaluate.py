@@ -447,3 +447,82 @@ def _routing_arrays(calls: list[dict], config) -> dict[str, np.ndarray]:
                "indices": indices, "weights": weights,
                "overridden": np.array([c["overridden"] for c in calls], dtype=bool)}
     return arrays
+
+
+# --- `moedp eval` --------------------------------------------------------------------------------
+CHECKPOINTS = ("best", "latest")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--run", type=Path, required=True, help="run folder written by `moedp train` (runs/NAME)")
+    parser.add_argument("--checkpoint", choices=CHECKPOINTS, default="best", help="which checkpoint (default best)")
+    parser.add_argument("--episodes", type=int, default=None, help="episodes per condition (default: the run's eval.episodes, else 50)")
+    parser.add_argument("--condition", choices=CONDITION_GROUPS, default=None,
+                        help="nominal, disturbed (every disturbance object) or both (default: the run's eval.conditions, else both)")
+    parser.add_argument("--workers", type=int, default=None, help="env worker processes (default: the run's eval.workers, else 2)")
+    parser.add_argument("--sampler", choices=("ddpm", "ddim"), default=None, help="default: the run's eval.sampler")
+    parser.add_argument("--steps", type=int, default=None, help="denoising steps (default: the run's, else the sampler's)")
+    parser.add_argument("--seed", type=int, default=0, help="evaluation seed; episode k gets the same scene in every condition")
+    parser.add_argument("--max-steps", type=int, default=None, help="cut episodes after this many env steps (default: task horizon)")
+    parser.add_argument("--video-dir", type=Path, default=None, help="write mp4s of the first --videos episodes per condition here")
+    parser.add_argument("--videos", type=int, default=DEFAULT_VIDEOS_PER_CONDITION, help="videos per condition (default 2)")
+    parser.add_argument("--out", type=Path, default=None, help="output folder (default: RUN/eval/<checkpoint>-<condition>)")
+    parser.add_argument("--device", default=None, help="torch device for the policy (default: cuda if available, else cpu)")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads for the policy (default 1: small nets, busy CPUs)")
+
+
+def run(args: argparse.Namespace) -> int:
+    import torch
+
+    from moedp.policy import DiffusionPolicy
+    from moedp.policy.checkpoint import CheckpointError
+
+    try:
+        run_config = _read_run_config(args.run)
+        eval_config = run_config.get("eval") or {}
+        policy_dir = args.run / "checkpoints" / args.checkpoint / "policy"
+        if not policy_dir.is_dir():
+            found = sorted(p.name for p in (args.run / "checkpoints").glob("*") if (p / "policy").is_dir())
+            raise EvalError(f"--checkpoint {args.checkpoint}: {policy_dir} does not exist; "
+                            f"checkpoints in this run: {', '.join(found) or 'none'}")
+        condition = args.condition or eval_config.get("conditions", "both")
+        torch.set_num_threads(args.threads)
+        device = args.device or ("cuda" if torch.cuda.is_available() else "cpu")
+        policy = DiffusionPolicy.from_pretrained(policy_dir, map_location=device)
+        result = evaluate(policy, run_config["task"], episodes=args.episodes or eval_config.get("episodes", 50),
+                          conditions=conditions_for(run_config["task"], condition),
+                          workers=args.workers or eval_config.get("workers", 2),
+                          sampler=args.sampler or eval_config.get("sampler"),
+                          num_inference_steps=args.steps or (None if args.sampler else eval_config.get("num_inference_steps")),
+                          seed=args.seed, video_dir=args.video_dir, videos_per_condition=args.videos,
+                          max_steps=args.max_steps)
+    except (EvalError, CheckpointError) as err:
+        print(f"moedp eval: error: {err}")
+        return 1
+    out = args.out or args.run / "eval" / f"{args.checkpoint}-{condition}"
+    path = result.save(out)
+    print(format_summary(result))
+    print(f"wrote {path} and {out / 'routing.npz'}")
+    return 0
+
+
+def _read_run_config(run_dir: Path) -> dict:
+    path = run_dir / "config.json"
+    if not path.is_file():
+        raise EvalError(f"--run {run_dir}: no config.json; expected a run folder written by `moedp train`")
+    config = json.loads(path.read_text())
+    if not config.get("task"):
+        raise EvalError(f"{path}: no 'task' key; cannot tell which task to evaluate")
+    return config
+
+
+def format_summary(result: EvalResult) -> str:
+    t = result.timing
+    lines = [f"{result.task}: {result.settings['sampler']}-{result.settings['num_inference_steps']}, "
+             f"{t['env_steps']} env steps in {t['wall_seconds']:.0f} s ({t['env_steps_per_second']:.0f} steps/s)",
+             f"  {'condition':28s} {'success':>8s} {'steps':>7s} {'subtasks':>8s} {'fired':>6s}  failures"]
+    for condition, s in result.summary.items():
+        failures = ", ".join(f"{k} {v}" for k, v in s["failures"].items()) or "-"
+        lines.append(f"  {condition:28s} {s['success_rate']:8.0%} {s['mean_steps']:7.1f} "
+                     f"{s['mean_subtasks_completed']:8.2f} {s['disturbance_fired_rate']:6.0%}  {failures}")
+    return "\n".join(lines)
