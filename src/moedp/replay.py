@@ -13,8 +13,6 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
-from typing import Any
-
 import numpy as np
 
 
@@ -80,7 +78,7 @@ def replay(path: str | Path, demo: str | int = 0, video: str | Path | None = Non
         with _maybe_video(VideoWriter, video, fps=env.metadata["render_fps"]) as writer:
             for t, state in enumerate(data["states"]):
                 env.set_state(state)
-                obs = _observation(env)
+                obs = env.observe()
                 for key, stored in data["obs"].items():
                     if key not in obs:
                         raise DatasetError(f"{path}: obs key '{key}' is not produced by the rebuilt env "
@@ -94,12 +92,6 @@ def replay(path: str | Path, demo: str | int = 0, video: str | Path | None = Non
     finally:
         env.close()
     return deviation
-
-
-def _observation(env) -> dict[str, Any]:
-    # The contract has no public "observe now"; after set_state the env's own observation
-    # function is the one that produced the stored obs, which is exactly what we check.
-    return env._observation()
 
 
 def _render(env, camera: str, size: int) -> np.ndarray:
