@@ -18,6 +18,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "selfcheck": ("moedp.selfcheck", "build DP and MoE-DP, train a few steps, sample actions"),
     "collect": ("moedp.collect", "run a task's scripted expert and save successful demos as robomimic hdf5"),
     "replay": ("moedp.replay", "replay a demo's stored states: check obs, render an mp4"),
+    "train": ("moedp.train", "train DP or MoE-DP on demonstrations (resumable; accelerate launch for multi-GPU)"),
     "eval": ("moedp.evaluate", "evaluate a trained run in simulation, nominal and disturbed (eval.json + routing.npz)"),
     "tasks": ("moedp.sim.commands_tasks", "list simulation tasks, their subtasks and disturbance objects"),
 }

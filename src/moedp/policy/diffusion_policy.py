@@ -97,6 +97,10 @@ class DiffusionPolicy(nn.Module):
         logs["loss"] = loss.item()
         return loss, logs
 
+    def forward(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, dict[str, float]]:
+        """The training forward pass (what DDP / Accelerate wrap): the same as compute_loss."""
+        return self.compute_loss(batch)
+
     @torch.no_grad()
     def predict_action(
         self,

@@ -1,0 +1,73 @@
+"""Training presets: `paper_image` (the paper's setting, a GPU job) and CPU-sized ones.
+
+A preset is a function of (task, method) returning a TrainConfig; `--set` overrides follow.
+The MoE settings per task are the paper's Table 2.
+"""
+
+from __future__ import annotations
+
+from moedp.config import INFER_FROM_DATA, DataConfig, EvalConfig, OptimConfig, TrainConfig
+from moedp.policy.config import DiffusionConfig, EncoderConfig, MoEConfig, PolicyConfig, UnetConfig
+
+# task -> (experts, top-k, lambda (load balance), beta (entropy)); paper Table 2
+PAPER_MOE: dict[str, tuple[int, int, float, float]] = {
+    "hammer_cleanup": (8, 2, 0.1, 0.01),
+    "kitchen": (16, 2, 0.1, 0.007),
+    "coffee_preparation": (16, 4, 0.1, 0.01),
+    "mug_cleanup": (16, 4, 0.1, 0.01),
+    "kitchen_cleanup": (16, 2, 0.1, 0.01),
+    "table_cleanup": (16, 2, 0.1, 0.01),
+    "pick_two_cubes": (16, 2, 0.1, 0.03),
+    "duck_place_drawer_close": (16, 2, 0.1, 0.04),
+    "duck_place_bowl_transport": (16, 2, 0.1, 0.03),
+}
+DEFAULT_MOE = (16, 2, 0.1, 0.01)  # a user's own dataset or a task not in the table
+
+PROPRIO = {"robot0_eef_pos": 3, "robot0_eef_quat": 4, "robot0_gripper_qpos": 2}
+
+
+def moe_for(task: str | None) -> MoEConfig:
+    experts, top_k, lam, beta = PAPER_MOE.get(task or "", DEFAULT_MOE)
+    return MoEConfig(num_experts=experts, top_k=top_k, load_balance_weight=lam, entropy_weight=beta)
+
+
+def paper_image(task: str | None, method: str) -> TrainConfig:
+    """Both 84x84 cameras + proprioception, ResNet18, DP's UNet (512, 1024, 2048), batch 128,
+    500 epochs, 50 rollouts every 10 epochs, DDPM-100 at evaluation (DP's settings)."""
+    policy = PolicyConfig(encoder=EncoderConfig(lowdim=dict(PROPRIO)), moe=moe_for(task) if method == "moe_dp" else None)
+    return TrainConfig(task=task, method=method, preset="paper_image", policy=policy,
+                       optim=OptimConfig(), eval=EvalConfig(sampler="ddpm"))
+
+
+def cpu_lowdim(task: str | None, method: str) -> TrainConfig:
+    """State-only policy sized for 2 cores: proprioception + object state, UNet (32, 64, 128),
+    batch 64, lr 1e-3 with 200 warm-up steps, 20 epochs (~12k steps on 100 demos), DDIM-10."""
+    encoder = EncoderConfig(cameras=(), lowdim={**PROPRIO, "object": INFER_FROM_DATA})
+    policy = PolicyConfig(encoder=encoder, moe=moe_for(task) if method == "moe_dp" else None,
+                          unet=UnetConfig(down_dims=(32, 64, 128)),
+                          diffusion=DiffusionConfig(sampler="ddim", num_inference_steps=10))
+    return TrainConfig(task=task, method=method, preset="cpu_lowdim", policy=policy, threads=1,
+                       optim=OptimConfig(lr=1e-3, warmup_steps=200, batch_size=64, num_epochs=20),
+                       eval=EvalConfig(every_epochs=5, sampler="ddim", num_inference_steps=10))
+
+
+def cpu_image(task: str | None, method: str) -> TrainConfig:
+    """Both cameras at a quarter-width ResNet18 and a small UNet, batch 32: a CPU smoke-scale
+    image run (hours on 2 cores; image training at paper scale is a GPU job)."""
+    encoder = EncoderConfig(lowdim=dict(PROPRIO), backbone_width=0.25)
+    policy = PolicyConfig(encoder=encoder, moe=moe_for(task) if method == "moe_dp" else None,
+                          unet=UnetConfig(down_dims=(64, 128, 256)),
+                          diffusion=DiffusionConfig(sampler="ddim", num_inference_steps=10))
+    return TrainConfig(task=task, method=method, preset="cpu_image", policy=policy,
+                       data=DataConfig(num_workers=1),
+                       optim=OptimConfig(lr=3e-4, warmup_steps=200, batch_size=32, num_epochs=10),
+                       eval=EvalConfig(every_epochs=5, episodes=20, sampler="ddim", num_inference_steps=10))
+
+
+PRESETS = {"paper_image": paper_image, "cpu_lowdim": cpu_lowdim, "cpu_image": cpu_image}
+
+
+def make_preset(name: str, task: str | None, method: str) -> TrainConfig:
+    if name not in PRESETS:
+        raise ValueError(f"unknown preset {name!r}; expected one of {sorted(PRESETS)}")
+    return PRESETS[name](task, method)

@@ -1,0 +1,397 @@
+"""`moedp train`: fit DP or MoE-DP on demonstrations, with periodic nominal/disturbed evaluation.
+
+    moedp train --task table_cleanup --policy moe_dp --preset cpu_lowdim --out runs/tc_moe [--seed S] [--set k=v]
+    moedp train --resume runs/tc_moe
+    accelerate launch -m moedp train ...      (one process per device; rank 0 writes files)
+
+Run folder: config.json (resolved), metrics.jsonl, summary.json, tb/ (TensorBoard),
+checkpoints/{latest,best}/ (see training_checkpoint.py), eval/.
+
+Every step reseeds torch from (seed, rank, step), so a resumed run draws exactly the noise,
+diffusion steps and crops the uninterrupted run would have drawn; the batch order is a
+permutation seeded by (seed, epoch), resumed at the batch where the checkpoint stopped.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+from pathlib import Path
+from typing import Any
+
+DEFAULT_DATA_DIR = Path("data")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from moedp.config import METHODS
+    from moedp.presets import PRESETS
+
+    parser.add_argument("--task", help="simulation task (moedp tasks); its demos default to data/<task>.hdf5")
+    parser.add_argument("--dataset", help="hdf5 demonstrations (ours, robomimic or MimicGen layout)")
+    parser.add_argument("--policy", choices=METHODS, default="moe_dp", help="moe_dp (default) or dp")
+    parser.add_argument("--preset", choices=sorted(PRESETS), default="cpu_lowdim")
+    parser.add_argument("--out", help="run folder to create, e.g. runs/table_cleanup_moe")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--num-demos", type=int, help="train on the first N demos of the file")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="override a config value, e.g. --set optim.lr=3e-4 --set policy.moe.top_k=1")
+    parser.add_argument("--resume", metavar="RUN", help="continue the run in this folder from its last checkpoint")
+    parser.add_argument("--max-steps", type=int, help="stop (with a checkpoint) after this many steps in total")
+
+
+def build_config(args: argparse.Namespace):
+    from moedp.config import TrainConfig, apply_overrides
+    from moedp.presets import make_preset
+
+    if args.task is None and args.dataset is None:
+        raise SystemExit("moedp train: give --task, --dataset, or --resume RUN")
+    config = make_preset(args.preset, args.task, args.policy)
+    config.seed = args.seed
+    config.data.dataset = args.dataset
+    if args.num_demos is not None:
+        config.data.num_demos = args.num_demos
+    try:
+        return TrainConfig.from_dict(apply_overrides(config.to_dict(), args.set))
+    except (TypeError, ValueError) as e:
+        raise SystemExit(f"moedp train: {e}") from None
+
+
+def run(args: argparse.Namespace) -> int:
+    from moedp.config import TrainConfig
+
+    if args.resume:
+        run_dir = Path(args.resume)
+        config_path = run_dir / "config.json"
+        if not config_path.is_file():
+            raise SystemExit(f"moedp train --resume: {config_path} not found; is {run_dir} a run folder?")
+        config = TrainConfig.from_dict(json.loads(config_path.read_text()))
+        resume = True
+    else:
+        if not args.out:
+            raise SystemExit("moedp train: --out RUN_DIR is required (or --resume RUN_DIR)")
+        run_dir = Path(args.out)
+        if (run_dir / "config.json").exists():
+            raise SystemExit(f"moedp train: {run_dir} already holds a run; continue it with --resume {run_dir}")
+        config = build_config(args)
+        resume = False
+    trainer = Trainer(config, run_dir, resume=resume)
+    summary = trainer.fit(until_step=args.max_steps)
+    if trainer.is_main:
+        print(json.dumps(summary, indent=1))
+    return 0
+
+
+def lr_at(step: int, base_lr: float, warmup: int, total: int) -> float:
+    """Linear warm-up, then cosine decay to 0 at `total` (diffusers' cosine schedule)."""
+    if step < warmup:
+        return base_lr * step / max(1, warmup)
+    progress = (step - warmup) / max(1, total - warmup)
+    return base_lr * 0.5 * (1.0 + math.cos(math.pi * min(1.0, progress)))
+
+
+def step_seed(seed: int, rank: int, step: int) -> int:
+    import numpy as np
+
+    return int(np.random.SeedSequence([seed, rank, step]).generate_state(1)[0])
+
+
+class Trainer:
+    def __init__(self, config, run_dir: str | Path, resume: bool = False):
+        import torch
+        from accelerate import Accelerator, DistributedDataParallelKwargs
+
+        from moedp.config import INFER_FROM_DATA
+        from moedp.data.dataset import SequenceDataset, load_episodes, resolve_lowdim, split_demos
+        from moedp.policy import EMA, DiffusionPolicy
+        from moedp.training_checkpoint import find_checkpoint, load_training_checkpoint
+
+        self.config, self.run_dir = config, Path(run_dir)
+        if config.threads:
+            torch.set_num_threads(config.threads)
+        # unselected experts get no gradient on some ranks: DDP must not wait for them
+        # cpu=True on a machine without CUDA lets torchrun-launched processes use gloo (MULTI_CPU)
+        self.accelerator = Accelerator(cpu=not torch.cuda.is_available(),
+                                       kwargs_handlers=[DistributedDataParallelKwargs(find_unused_parameters=True)])
+        self.is_main = self.accelerator.is_main_process
+        self.device = self.accelerator.device
+
+        dataset_path = Path(config.data.dataset or DEFAULT_DATA_DIR / f"{config.task}.hdf5")
+        if not dataset_path.is_file():
+            hint = f"; make it with: moedp collect --task {config.task} --out {dataset_path}" if config.task else ""
+            raise SystemExit(f"moedp train: dataset {dataset_path} not found{hint}")
+        config.data.dataset = str(dataset_path)
+        encoder = config.policy.encoder
+        encoder.lowdim = resolve_lowdim(dataset_path, encoder.lowdim, config.data.key_map, INFER_FROM_DATA)
+        if config.method == "dp":
+            config.policy.moe = None
+        train_demos, valid_demos = split_demos(dataset_path, config.data.num_demos, config.data.valid_fraction,
+                                               config.seed)
+        load = dict(lowdim=encoder.lowdim, cameras=encoder.cameras, image_size=tuple(encoder.image_size),
+                    action_dim=config.policy.action_dim, key_map=config.data.key_map)
+        p = config.policy
+        self.train_set = SequenceDataset(load_episodes(dataset_path, demos=train_demos, **load),
+                                         p.horizon, p.n_obs_steps, p.n_action_steps)
+        self.valid_set = (SequenceDataset(load_episodes(dataset_path, demos=valid_demos, **load),
+                                          p.horizon, p.n_obs_steps, p.n_action_steps) if valid_demos else None)
+
+        world = self.accelerator.num_processes
+        self.steps_per_epoch = len(self.train_set) // config.optim.batch_size // world
+        if self.steps_per_epoch == 0:
+            raise SystemExit(f"moedp train: {len(self.train_set)} windows cannot fill one batch of "
+                             f"{config.optim.batch_size} per process; lower optim.batch_size")
+        self.total_steps = config.optim.num_epochs * self.steps_per_epoch
+        if config.optim.max_steps:
+            self.total_steps = min(self.total_steps, config.optim.max_steps)
+
+        torch.manual_seed(config.seed)  # identical initial weights on every rank
+        policy = DiffusionPolicy(config.policy)
+        policy.fit_normalizer(self.train_set.normalizer_stats())
+        optimizer = torch.optim.AdamW(policy.parameters(), lr=config.optim.lr, betas=tuple(config.optim.betas),
+                                      weight_decay=config.optim.weight_decay)
+        self.step = self.epoch = self.batch_in_epoch = 0
+        self.history: list[dict[str, Any]] = []
+        self.best_score = -1.0
+        self.wall_time = 0.0
+        ema_state = None
+        checkpoint = find_checkpoint(self.run_dir / "checkpoints") if resume else None
+        if resume and checkpoint is None:
+            if self.is_main:
+                print(f"moedp train: no checkpoint in {self.run_dir / 'checkpoints'} yet; starting from step 0")
+        if checkpoint is not None:
+            model_state, optim_state, state = load_training_checkpoint(checkpoint)
+            policy.load_state_dict(model_state)
+            optimizer.load_state_dict(optim_state)
+            self.step, self.epoch, self.batch_in_epoch = state["step"], state["epoch"], state["batch_in_epoch"]
+            self.history, self.best_score, self.wall_time = state["history"], state["best_score"], state["wall_time"]
+            ema_state = (state["ema_step"], DiffusionPolicy.from_pretrained(checkpoint / "policy").state_dict())
+        policy.to(self.device)
+        self.ema = EMA(policy, power=config.ema_power, max_decay=config.ema_max_decay)
+        if ema_state is not None:
+            self.ema.load_state_dict({"step": ema_state[0], "model": ema_state[1]})
+        self.model, self.optimizer = self.accelerator.prepare(policy, optimizer)
+
+        if self.is_main:
+            self.run_dir.mkdir(parents=True, exist_ok=True)
+            (self.run_dir / "config.json").write_text(config.to_json() + "\n")
+            self._trim_metrics()
+        self.logger = _Logger(self.run_dir, config, enabled=self.is_main)
+
+    # -- the loop ----------------------------------------------------------------------------------
+    def fit(self, until_step: int | None = None) -> dict[str, Any]:
+        import torch
+        from tqdm import tqdm
+
+        cfg = self.config
+        stop = self.total_steps if until_step is None else min(until_step, self.total_steps)
+        bar = tqdm(total=self.total_steps, initial=self.step, desc="train", disable=not self.is_main,
+                   dynamic_ncols=True)
+        rank = self.accelerator.process_index
+        started = last_log = time.perf_counter()
+        window: list[dict[str, float]] = []
+        while self.step < stop:
+            loader = self._loader(self.epoch, self.batch_in_epoch)
+            self.model.train()
+            for batch in loader:
+                torch.manual_seed(step_seed(cfg.seed, rank, self.step))
+                batch = _to_device(batch, self.device)
+                lr = lr_at(self.step, cfg.optim.lr, cfg.optim.warmup_steps, self.total_steps)
+                for group in self.optimizer.param_groups:
+                    group["lr"] = lr
+                loss, logs = self.model(batch)
+                self.accelerator.backward(loss)
+                if cfg.optim.grad_clip_norm:
+                    self.accelerator.clip_grad_norm_(self.model.parameters(), cfg.optim.grad_clip_norm)
+                self.optimizer.step()
+                self.optimizer.zero_grad(set_to_none=True)
+                self.ema.update(self.accelerator.unwrap_model(self.model))
+                self.step += 1
+                self.batch_in_epoch += 1
+                window.append(logs)
+                bar.update(1)
+                bar.set_postfix(loss=f"{logs['loss']:.4f}", epoch=self.epoch, refresh=False)
+                if self.step % cfg.log.every_steps == 0:
+                    now = time.perf_counter()
+                    samples = len(window) * cfg.optim.batch_size * self.accelerator.num_processes
+                    means = {f"train/{k}": sum(w[k] for w in window) / len(window) for k in window[0]}
+                    self.logger.scalars(self.step, {**means, "train/lr": lr,
+                                                    "train/samples_per_s": samples / max(1e-9, now - last_log)})
+                    last_log, window = now, []
+                if self.step % cfg.log.checkpoint_every_steps == 0:
+                    self._save("latest", started)
+                if self.step >= stop:
+                    break
+            if self.batch_in_epoch >= self.steps_per_epoch:  # epoch finished
+                self.epoch += 1
+                self.batch_in_epoch = 0
+                self._end_of_epoch(started)
+        bar.close()
+        self._save("latest", started)
+        self._check_replicas()
+        return self._summary()
+
+    def _loader(self, epoch: int, skip: int):
+        import numpy as np
+        import torch
+
+        cfg, world, rank = self.config, self.accelerator.num_processes, self.accelerator.process_index
+        order = np.random.default_rng([cfg.seed, epoch]).permutation(len(self.train_set))
+        bs = cfg.optim.batch_size
+        batches = [order[i * bs:(i + 1) * bs].tolist() for i in range(self.steps_per_epoch * world)]
+        mine = batches[rank::world][skip:]
+        return torch.utils.data.DataLoader(
+            self.train_set, batch_sampler=mine, num_workers=cfg.data.num_workers,
+            pin_memory=self.device.type == "cuda", persistent_workers=False)
+
+    def _end_of_epoch(self, started: float) -> None:
+        cfg = self.config
+        if self.valid_set is not None:
+            self.logger.scalars(self.step, {"valid/loss": self._validation_loss()})
+        last_epoch = self.epoch >= cfg.optim.num_epochs or self.step >= self.total_steps
+        due = cfg.eval.every_epochs and (self.epoch % cfg.eval.every_epochs == 0 or last_epoch)
+        if due and cfg.task is not None:
+            self._evaluate()
+            if self.history and self.history[-1]["score"] > self.best_score:
+                self.best_score = self.history[-1]["score"]
+                self._save("best", started)
+        self._save("latest", started)
+
+    def _validation_loss(self) -> float:
+        import torch
+
+        policy = self.ema.model
+        loader = torch.utils.data.DataLoader(self.valid_set, batch_size=self.config.optim.batch_size)
+        total, count = 0.0, 0
+        with torch.no_grad(), _seeded(self.config.seed):
+            for batch in loader:
+                batch = _to_device(batch, self.device)
+                _, logs = policy.compute_loss(batch)
+                total += logs["diffusion_loss"] * len(batch["action"])
+                count += len(batch["action"])
+        return total / max(1, count)
+
+    def _evaluate(self) -> None:
+        from moedp import sim
+        from moedp.evaluate import conditions_for, evaluate
+
+        cfg = self.config
+        if self.is_main:
+            conditions = conditions_for(sim.get_task(cfg.task), cfg.eval.conditions)
+            result = evaluate(self.ema.model, task=cfg.task, episodes=cfg.eval.episodes, conditions=conditions,
+                              workers=cfg.eval.workers, sampler=cfg.eval.sampler,
+                              num_inference_steps=cfg.eval.num_inference_steps, seed=cfg.seed, progress=True)
+            result.save(self.run_dir / "eval" / f"epoch_{self.epoch:04d}")
+            rates = {c: s["success_rate"] for c, s in result.summary.items()}
+            entry = {"step": self.step, "epoch": self.epoch, "success": rates,
+                     "score": sum(rates.values()) / len(rates)}
+            self.history.append(entry)
+            self.logger.scalars(self.step, {f"eval/{c}/success_rate": r for c, r in rates.items()})
+        self.accelerator.wait_for_everyone()
+
+    def _save(self, name: str, started: float) -> None:
+        from moedp.training_checkpoint import save_training_checkpoint
+
+        self.accelerator.wait_for_everyone()
+        if self.is_main:
+            state = {"step": self.step, "epoch": self.epoch, "batch_in_epoch": self.batch_in_epoch,
+                     "ema_step": self.ema.step, "history": self.history, "best_score": self.best_score,
+                     "wall_time": self.wall_time + time.perf_counter() - started}
+            unwrapped = self.accelerator.unwrap_model(self.model)
+            save_training_checkpoint(self.run_dir / "checkpoints" / name, self.ema.model, unwrapped.state_dict(),
+                                     self.optimizer.state_dict(), state)
+            (self.run_dir / "summary.json").write_text(json.dumps(self._summary(), indent=1) + "\n")
+        self.accelerator.wait_for_everyone()
+
+    def _summary(self) -> dict[str, Any]:
+        conditions = sorted({c for h in self.history for c in h["success"]})
+        return {
+            "step": self.step, "epoch": self.epoch, "total_steps": self.total_steps,
+            "evaluations": len(self.history),
+            # the paper's metric: the best success over evaluations during training
+            "max_success": {c: max(h["success"].get(c, 0.0) for h in self.history) for c in conditions},
+            "last_success": self.history[-1]["success"] if self.history else {},
+            "best_score": self.best_score if self.history else None,
+        }
+
+    def _check_replicas(self) -> None:
+        """Multi-process runs: record a checksum of every replica's weights (they must agree)."""
+        import torch
+
+        if self.accelerator.num_processes == 1:
+            return
+        model = self.accelerator.unwrap_model(self.model)
+        checksum = torch.stack([p.detach().double().sum() for p in model.parameters()]).sum().reshape(1)
+        sums = self.accelerator.gather(checksum.to(self.device)).tolist()
+        self.logger.record({"step": self.step, "replica_checksums": sums})
+
+    def _trim_metrics(self) -> None:
+        """On resume, drop metric lines logged after the checkpoint (they will be logged again)."""
+        path = self.run_dir / "metrics.jsonl"
+        if not path.exists():
+            return
+        kept = [line for line in path.read_text().splitlines() if line and json.loads(line).get("step", 0) <= self.step]
+        path.write_text("".join(line + "\n" for line in kept))
+
+
+class _Logger:
+    """metrics.jsonl always, TensorBoard unless disabled, W&B when asked; main process only."""
+
+    def __init__(self, run_dir: Path, config, enabled: bool):
+        self.enabled = enabled
+        self.path = run_dir / "metrics.jsonl"
+        self.tb = self.wandb = None
+        if not enabled:
+            return
+        if config.log.tensorboard:
+            from torch.utils.tensorboard import SummaryWriter
+
+            self.tb = SummaryWriter(str(run_dir / "tb"))
+        if config.log.wandb:
+            try:
+                import wandb
+            except ImportError:
+                raise SystemExit("moedp train: log.wandb=true needs the wandb extra: pip install 'moedp[wandb]'") from None
+            self.wandb = wandb.init(project=config.log.wandb_project, name=run_dir.name, id=run_dir.name,
+                                    dir=str(run_dir), config=config.to_dict(), resume="allow")
+
+    def record(self, entry: dict[str, Any]) -> None:
+        if self.enabled:
+            with open(self.path, "a") as f:
+                f.write(json.dumps(entry) + "\n")
+
+    def scalars(self, step: int, values: dict[str, float]) -> None:
+        if not self.enabled:
+            return
+        self.record({"step": step, **values})
+        for key, value in values.items():
+            if self.tb is not None:
+                self.tb.add_scalar(key, value, step)
+        if self.tb is not None:
+            self.tb.flush()
+        if self.wandb is not None:
+            self.wandb.log(values, step=step)
+
+
+def _to_device(batch, device):
+    if isinstance(batch, dict):
+        return {k: _to_device(v, device) for k, v in batch.items()}
+    return batch.to(device, non_blocking=True)
+
+
+class _seeded:
+    """Run a block under a fixed torch seed without disturbing the global RNG stream."""
+
+    def __init__(self, seed: int):
+        self.seed = seed
+
+    def __enter__(self):
+        import torch
+
+        self.state = torch.get_rng_state()
+        torch.manual_seed(self.seed)
+
+    def __exit__(self, *exc):
+        import torch
+
+        torch.set_rng_state(self.state)

@@ -1,0 +1,33 @@
+"""Small real hdf5 datasets for tests of the data and training code (no simulator needed)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from moedp.data.hdf5 import write_dataset
+
+OBJECT_DIM = 5
+
+
+def synthetic_demo(length: int, seed: int, images: bool = False) -> dict:
+    """A demo whose step t is recognisable: eef_pos[t, 0] == t (so windows can be checked)."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(length, dtype=np.float64)
+    obs = {
+        "robot0_eef_pos": np.stack([t, rng.normal(size=length), rng.normal(size=length)], axis=1),
+        "robot0_eef_quat": np.tile([0.0, 0.0, 0.0, 1.0], (length, 1)) + rng.normal(scale=0.01, size=(length, 4)),
+        "robot0_gripper_qpos": rng.uniform(-0.04, 0.04, size=(length, 2)),
+        "object": rng.normal(size=(length, OBJECT_DIM)),
+    }
+    if images:
+        obs["agentview_image"] = rng.integers(0, 256, size=(length, 84, 84, 3), dtype=np.uint8)
+    actions = np.concatenate([np.tanh(rng.normal(size=(length, 6))), np.sign(rng.normal(size=(length, 1)))], axis=1)
+    actions[:, 0] = t / 100.0
+    return {"obs": obs, "actions": actions, "rewards": np.zeros(length), "dones": (t == length - 1).astype(int),
+            "states": rng.normal(size=(length, 10)), "subtask": (t >= length // 2).astype(int)}
+
+
+def write_synthetic(path, lengths=(30, 25, 40), images: bool = False) -> str:
+    demos = [synthetic_demo(n, i, images) for i, n in enumerate(lengths)]
+    write_dataset(path, demos, env_args={"env_name": "synthetic", "type": 1, "env_kwargs": {}}, subtask_names=["a", "b"])
+    return str(path)

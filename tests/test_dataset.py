@@ -1,0 +1,92 @@
+"""Training windows, padding and input validation on small real hdf5 files."""
+
+import h5py
+import numpy as np
+import pytest
+
+from helpers import OBJECT_DIM, write_synthetic
+from moedp.data.dataset import SequenceDataset, load_episodes, resolve_lowdim, split_demos, window_starts
+from moedp.data.hdf5 import DatasetError
+
+LOWDIM = {"robot0_eef_pos": 3, "robot0_gripper_qpos": 2, "object": OBJECT_DIM}
+
+
+def test_window_starts_follow_diffusion_policy_padding():
+    # one episode of 10 steps, H=16, To=2 (pad_before 1), Ta=8 (pad_after 7): starts -1 .. 10-16+7=1
+    starts = window_starts(np.array([[0, 10]]), horizon=16, pad_before=1, pad_after=7)
+    assert starts[:, 1].tolist() == [-1, 0, 1]
+
+
+def test_windows_are_edge_padded_inside_their_episode(tmp_path):
+    path = write_synthetic(tmp_path / "d.hdf5", lengths=(30, 25))
+    ds = SequenceDataset(load_episodes(path, LOWDIM), horizon=16, n_obs_steps=2, n_action_steps=8)
+    assert len(ds) == (30 - 16 + 7 + 1 + 1) + (25 - 16 + 7 + 1 + 1)
+    first = ds[0]  # starts one step before the episode: step 0 repeated
+    assert first["obs"]["robot0_eef_pos"][:, 0].tolist() == [0.0, 0.0]
+    np.testing.assert_allclose(first["action"][:3, 0].numpy(), [0.0, 0.0, 0.01], atol=1e-6)
+    last = ds[len(ds) - 1]  # the second episode's last window runs 7 steps past its end
+    steps = last["action"][:, 0].numpy() * 100
+    np.testing.assert_allclose(steps[-8:], [24] * 8, atol=1e-4)
+    assert last["obs"]["robot0_eef_pos"].shape == (2, 3)
+    assert last["obs"]["object"].dtype.is_floating_point
+
+
+def test_images_stay_uint8(tmp_path):
+    path = write_synthetic(tmp_path / "d.hdf5", lengths=(20,), images=True)
+    eps = load_episodes(path, LOWDIM, cameras=("agentview_image",))
+    assert eps.obs["agentview_image"].dtype == np.uint8
+    sample = SequenceDataset(eps, 16, 2, 8)[3]
+    assert sample["obs"]["agentview_image"].shape == (2, 84, 84, 3)
+
+
+def test_normalizer_stats_cover_lowdim_and_actions(tmp_path):
+    path = write_synthetic(tmp_path / "d.hdf5", lengths=(30,))
+    stats = SequenceDataset(load_episodes(path, LOWDIM), 16, 2, 8).normalizer_stats()
+    assert set(stats) == {*LOWDIM, "action"}
+    assert stats["robot0_eef_pos"]["max"][0] == 29.0 and stats["action"]["min"].shape == (7,)
+
+
+def test_num_demos_and_split(tmp_path):
+    path = write_synthetic(tmp_path / "d.hdf5", lengths=(20, 20, 20))
+    assert split_demos(path, 2, 0.0, 0) == (["demo_0", "demo_1"], [])
+    train, valid = split_demos(path, None, 0.34, 0)
+    assert len(valid) == 1 and sorted(train + valid) == ["demo_0", "demo_1", "demo_2"]
+    with pytest.raises(DatasetError, match="--num-demos 5 requested, the file has 3 demos"):
+        split_demos(path, 5, 0.0, 0)
+
+
+def test_inferred_object_size(tmp_path):
+    path = write_synthetic(tmp_path / "d.hdf5")
+    assert resolve_lowdim(path, {"robot0_eef_pos": 3, "object": -1}) == {"robot0_eef_pos": 3, "object": OBJECT_DIM}
+
+
+def test_missing_key_names_file_and_key(tmp_path):
+    path = write_synthetic(tmp_path / "d.hdf5")
+    with pytest.raises(DatasetError, match=r"d\.hdf5: missing key 'data/demo_0/obs/object-state'"):
+        load_episodes(path, LOWDIM, key_map={"object": "object-state"})
+
+
+def test_shape_mismatch_names_key_and_shapes(tmp_path):
+    path = write_synthetic(tmp_path / "d.hdf5")
+    with pytest.raises(DatasetError, match=r"'data/demo_0/obs/object' has shape \(30, 5\), the policy config expects \(30, 9\)"):
+        load_episodes(path, {**LOWDIM, "object": 9})
+
+
+def test_key_map_reads_robomimic_names(tmp_path):
+    path = write_synthetic(tmp_path / "d.hdf5")
+    with h5py.File(path, "a") as f:  # rename as robomimic's datasets call it
+        for demo in f["data"]:
+            f.move(f"data/{demo}/obs/object", f"data/{demo}/obs/object-state")
+    eps = load_episodes(path, LOWDIM, key_map={"object": "object-state"})
+    assert eps.obs["object"].shape[1] == OBJECT_DIM
+
+
+def test_empty_and_non_hdf5_files_fail_clearly(tmp_path):
+    empty = tmp_path / "empty.hdf5"
+    empty.write_bytes(b"")
+    with pytest.raises(DatasetError, match="empty.hdf5: file is empty"):
+        load_episodes(empty, LOWDIM)
+    text = tmp_path / "notes.hdf5"
+    text.write_text("not a dataset")
+    with pytest.raises(DatasetError, match="notes.hdf5: not an hdf5 file"):
+        load_episodes(text, LOWDIM)
