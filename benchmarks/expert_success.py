@@ -14,7 +14,7 @@ import sys
 import time
 
 
-def run_episodes(job: tuple[str, str | None, list[int]]) -> list[tuple[bool, int, bool]]:
+def run_episodes(job: tuple[str, str | None, list[int]]) -> list[tuple[bool, int, bool, int]]:
     from moedp import sim
 
     task, disturbance, seeds = job
@@ -28,7 +28,7 @@ def run_episodes(job: tuple[str, str | None, list[int]]) -> list[tuple[bool, int
                 obs, _, terminated, truncated, info = env.step(expert.act(obs, info))
                 if terminated or truncated:
                     break
-            results.append((bool(info["success"]), env.step_count, bool(info["disturbance"]["fired"])))
+            results.append((bool(info["success"]), env.step_count, bool(info["disturbance"]["fired"]), seed))
     finally:
         env.close()
     return results
@@ -63,6 +63,10 @@ def main(argv: list[str] | None = None) -> int:
         fired = "-" if dist is None else f"{sum(r[2] for r in res) / n:.0%}"
         cond = "nominal" if dist is None else f"disturb {dist}"
         print(f"{task:<16} {cond:<22} {success:>8.0%} {mean_len:>9.1f} {fired:>6}")
+    failures = {cond: [r[3] for r in res if not r[0]] for cond, res in results.items()}
+    for (task, dist), seeds in failures.items():
+        if seeds:
+            print(f"failed seeds, {task} {dist or 'nominal'}: {seeds}")
     print(f"({args.episodes} episodes per row, {time.time() - start:.0f} s)")
     return 0
 

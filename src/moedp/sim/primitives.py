@@ -203,7 +203,7 @@ class Grasp:
         hover = grasp_point + np.array([0.0, 0.0, style.hover])
         aligned = abs(wrap_angle(expert.gripper_yaw - yaw)) < 0.1
         opened = world.gripper_opening > GRIPPER_OPEN_WIDTH
-        if at(world, grasp_point, tol_xy=0.008, tol_z=0.008):
+        if opened and at(world, grasp_point, tol_xy=0.008, tol_z=0.008):
             self.closing = 1
             return expert.servo_to(grasp_point, yaw, CLOSE), False
         near_above = np.linalg.norm(world.eef_pos[:2] - grasp_point[:2]) < 0.015
