@@ -44,6 +44,7 @@ class EvalConfig:
     workers: int = 2
     sampler: str = "ddpm"
     num_inference_steps: int | None = None  # None: the sampler's default (DDPM 100, DDIM 10)
+    max_steps: int | None = None  # cut episodes short (quick checks); None: the task's horizon
 
 
 @dataclass

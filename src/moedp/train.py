@@ -272,15 +272,14 @@ class Trainer:
         return total / max(1, count)
 
     def _evaluate(self) -> None:
-        from moedp import sim
         from moedp.evaluate import conditions_for, evaluate
 
         cfg = self.config
         if self.is_main:
-            conditions = conditions_for(sim.get_task(cfg.task), cfg.eval.conditions)
-            result = evaluate(self.ema.model, task=cfg.task, episodes=cfg.eval.episodes, conditions=conditions,
-                              workers=cfg.eval.workers, sampler=cfg.eval.sampler,
-                              num_inference_steps=cfg.eval.num_inference_steps, seed=cfg.seed, progress=True)
+            result = evaluate(self.ema.model, task=cfg.task, episodes=cfg.eval.episodes,
+                              conditions=conditions_for(cfg.task, cfg.eval.conditions), workers=cfg.eval.workers,
+                              sampler=cfg.eval.sampler, num_inference_steps=cfg.eval.num_inference_steps,
+                              seed=cfg.seed, max_steps=cfg.eval.max_steps, progress=True)
             result.save(self.run_dir / "eval" / f"epoch_{self.epoch:04d}")
             rates = {c: s["success_rate"] for c, s in result.summary.items()}
             entry = {"step": self.step, "epoch": self.epoch, "success": rates,
