@@ -215,8 +215,10 @@ class Trainer:
                     now = time.perf_counter()
                     samples = len(window) * cfg.optim.batch_size * self.accelerator.num_processes
                     means = {f"train/{k}": sum(w[k] for w in window) / len(window) for k in window[0]}
-                    self.logger.scalars(self.step, {**means, "train/lr": lr,
-                                                    "train/samples_per_s": samples / max(1e-9, now - last_log)})
+                    extra = {"train/lr": lr, "train/samples_per_s": samples / max(1e-9, now - last_log)}
+                    if self.device.type == "cuda":
+                        extra["train/peak_gpu_memory_gb"] = torch.cuda.max_memory_allocated(self.device) / 2**30
+                    self.logger.scalars(self.step, {**means, **extra})
                     last_log, window = now, []
                 if self.step % cfg.log.checkpoint_every_steps == 0:
                     self._save("latest", started)
