@@ -40,7 +40,7 @@ class OptimConfig:
 class EvalConfig:
     every_epochs: int = 10  # 0 disables periodic evaluation
     episodes: int = 50  # per condition
-    conditions: str = "both"  # nominal | disturbed | both
+    conditions: str = "both"  # nominal | disturbed | both, or a list like "nominal,disturbed:red_cube"
     workers: int = 2
     sampler: str = "ddpm"
     num_inference_steps: int | None = None  # None: the sampler's default (DDPM 100, DDIM 10)
@@ -74,8 +74,10 @@ class TrainConfig:
     def __post_init__(self) -> None:
         if self.method not in METHODS:
             raise ValueError(f"method must be one of {METHODS}, got {self.method!r}")
-        if self.eval.conditions not in ("nominal", "disturbed", "both"):
-            raise ValueError(f"eval.conditions must be nominal, disturbed or both, got {self.eval.conditions!r}")
+        for condition in self.eval.conditions.split(","):
+            if condition not in ("nominal", "disturbed", "both") and not condition.startswith("disturbed:"):
+                raise ValueError(f"eval.conditions: {condition!r} is not nominal, disturbed, both or "
+                                 "disturbed:<object> (comma-separated lists allowed)")
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)

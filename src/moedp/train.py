@@ -126,6 +126,13 @@ class Trainer:
         encoder.lowdim = resolve_lowdim(dataset_path, encoder.lowdim, config.data.key_map, INFER_FROM_DATA)
         if config.method == "dp":
             config.policy.moe = None
+        if config.task is not None and config.eval.every_epochs:
+            from moedp.evaluate import EvalError, _expand_conditions
+
+            try:  # fail now, not after the first epochs of training
+                _expand_conditions(config.task, config.eval.conditions.split(","))
+            except EvalError as e:
+                raise SystemExit(f"moedp train: eval.conditions: {e}") from None
         train_demos, valid_demos = split_demos(dataset_path, config.data.num_demos, config.data.valid_fraction,
                                                config.seed)
         load = dict(lowdim=encoder.lowdim, cameras=encoder.cameras, image_size=tuple(encoder.image_size),
@@ -274,12 +281,12 @@ class Trainer:
         return total / max(1, count)
 
     def _evaluate(self) -> None:
-        from moedp.evaluate import conditions_for, evaluate
+        from moedp.evaluate import evaluate
 
         cfg = self.config
         if self.is_main:
             result = evaluate(self.ema.model, task=cfg.task, episodes=cfg.eval.episodes,
-                              conditions=conditions_for(cfg.task, cfg.eval.conditions), workers=cfg.eval.workers,
+                              conditions=cfg.eval.conditions.split(","), workers=cfg.eval.workers,
                               sampler=cfg.eval.sampler, num_inference_steps=cfg.eval.num_inference_steps,
                               seed=cfg.seed, max_steps=cfg.eval.max_steps, progress=True)
             result.save(self.run_dir / "eval" / f"epoch_{self.epoch:04d}")
