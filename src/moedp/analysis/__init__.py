@@ -1,0 +1,9 @@
+"""Skill-decomposition analysis of MoE-DP runs (`moedp analyze`; paper Sec. III-C, IV-E).
+
+metrics.py  utilisation, router entropy, expert x subtask co-occurrence, purity, NMI (numpy only)
+demos.py    the trained encoder + router over every demonstration step, offline
+skills.py   SkillMap: subtask -> experts that carry it, expert -> phase (read by the controllers)
+plots.py    activation timelines, co-occurrence matrix, utilisation bars (PNG)
+overlay.py  rollout videos with the dominant expert and the subtask drawn on every frame
+analyze.py  the `moedp analyze` command
+"""
