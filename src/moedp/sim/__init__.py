@@ -39,7 +39,9 @@ def make_env(
     """Build the gymnasium env of a registered task.
 
     ``options``: ``disturbance_delay`` (steps, default 5), ``image_size`` (default 84),
-    ``controller`` (robosuite composite controller config; default BASIC / OSC_POSE).
+    ``controller`` (robosuite composite controller config; default BASIC / OSC_POSE),
+    ``task_failure`` (default True; False: the task's own failure, e.g. a wrong order, does not
+    end the episode).
     ``make_env(**env.env_args)`` rebuilds an equivalent env.
     """
     return TaskEnv(get_task(task), observations=observations, disturbance=disturbance, seed=seed, **options)

@@ -172,6 +172,7 @@ class TaskEnv(gym.Env):
         disturbance_delay: int = 5,
         image_size: int = 84,
         controller: dict | None = None,
+        task_failure: bool = True,
     ):
         if observations not in OBSERVATION_MODES:
             raise ValueError(f"observations={observations!r}: expected one of {OBSERVATION_MODES}")
@@ -188,7 +189,7 @@ class TaskEnv(gym.Env):
         for name in list(self.scene.observation_names):  # we read state directly; skip robosuite's sensors
             self.scene.modify_observable(name, "enabled", False)
         self.world = self.scene.world
-        self.tracker = SubtaskTracker(task)
+        self.tracker = SubtaskTracker(task, check_failure=bool(task_failure))
         self.disturbance = Disturbance(disturbance, delay=disturbance_delay) if disturbance else None
         self._step = 0
         self._renderers: dict[int, mujoco.Renderer] = {}
@@ -269,6 +270,7 @@ class TaskEnv(gym.Env):
             "disturbance_delay": self.disturbance.delay if self.disturbance else 5,
             "image_size": self.image_size,
             "controller": copy.deepcopy(self.controller),
+            "task_failure": self.tracker.check_failure,
         }
 
     @property

@@ -107,11 +107,16 @@ class Task:
 
 @dataclass
 class SubtaskTracker:
-    """Per-episode progress: latched subtask flags, success and failure."""
+    """Per-episode progress: latched subtask flags, success and failure.
+
+    check_failure=False ignores the task's `failed()`: an order-based failure must not end an
+    episode whose subtask order is commanded from outside (`moedp control`).
+    """
 
     task: Task
     done: list[bool] = field(default_factory=list)
     has_failed: bool = False
+    check_failure: bool = True
 
     def reset(self, world: "World") -> None:
         self.done = [False] * len(self.task.subtasks)
@@ -126,7 +131,7 @@ class SubtaskTracker:
                 self.done[i] = not sub.lost(world)
             else:
                 self.done[i] = sub.achieved(world)
-        self.has_failed = self.has_failed or self.task.failed(world)
+        self.has_failed = self.has_failed or (self.check_failure and self.task.failed(world))
 
     def success(self, world: "World") -> bool:
         return not self.has_failed and self.task.success(world, self.done)
