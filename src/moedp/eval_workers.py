@@ -54,7 +54,8 @@ class Reply:
     """A worker's answer to a reset or a chunk of actions."""
 
     obs: list[dict[str, np.ndarray]]  # the latest observations, oldest first (at most `history`)
-    info: dict | None  # the env's info after the last step (None when the worker crashed)
+    info: dict | None  # the env's info after the last good step; None only when the worker crashed
+    # or the reset failed
     steps: int  # env steps since the reset
     done: bool = False
     success: bool = False
@@ -93,6 +94,7 @@ class EpisodeRunner:
             self.envs.pop(start.disturbance, None)
             return Reply([], None, 0, done=True, failure=f"reset failed: {_describe(err)}")
         self._warnings = self._instability_counts()
+        self._info = info
         if start.video_path is not None:
             from moedp.video import VideoWriter
 
@@ -103,7 +105,7 @@ class EpisodeRunner:
     def step(self, actions: np.ndarray) -> Reply:
         env, start = self.env, self.start
         history: list[dict] = []
-        info, success, failure, done = None, False, None, False
+        info, success, failure, done = self._info, False, None, False  # info: of the last good step
         for action in np.asarray(actions, dtype=np.float64):
             if not np.isfinite(action).all():
                 failure, done = "non-finite action", True
@@ -119,6 +121,7 @@ class EpisodeRunner:
                 failure, done = f"simulation unstable: {unstable}", True
                 break
             history.append(self._keep(obs))
+            self._info = info
             if self.video is not None:
                 self.video.add(env.render(camera=self.spec.video_camera, size=self.spec.video_size))
             success = bool(info["success"])

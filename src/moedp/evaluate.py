@@ -23,6 +23,11 @@ running envs (padded at the episode start by repeating the first observation, as
 Policy does) go through one batched `predict_action` call, and each env executes the Ta actions
 it got (receding horizon). Only the keys the policy reads are transferred. Runs are repeatable
 for the same seed and worker count (the batch composition feeds the diffusion noise).
+Starting workers costs seconds (robosuite import, env build); a trainer that evaluates
+periodically can keep one pool open and pass it in:
+
+    with WorkerPool(eval_env_spec(policy, task), size=2) as pool:
+        ...  evaluate(ema_policy, task, ..., pool=pool)  # every N epochs
 
 Per-episode record (`EvalResult.episodes[i]`, also in eval.json under "episodes"):
     index              position in the list, the `ep{index}_` prefix in routing.npz
@@ -300,8 +305,8 @@ def evaluate(policy, task: str, episodes: int = 50, conditions=(NOMINAL,), worke
             for slot, reply in pool.request({slot: ("step", a) for slot, a in actions.items()}).items():
                 run = running[slot]
                 run.history.extend(reply.obs)
-                run.info = reply.info or run.info
-                run.steps = reply.steps if reply.info is not None else run.steps
+                if reply.info is not None:  # None: the worker crashed; keep what it last reported
+                    run.info, run.steps = reply.info, reply.steps
                 if reply.done:
                     finish(slot, run, reply)
         bar.close()
