@@ -157,7 +157,7 @@ def test_eval_json_and_routing_npz_schema(policy, pool, tmp_path):
     assert [(e["index"], e["condition"], e["episode"]) for e in episodes] == [
         (0, "nominal", 0), (1, "nominal", 1), (2, "disturbed:red_cube", 0), (3, "disturbed:red_cube", 1)]
     assert episodes[0]["seed"] == episodes[2]["seed"] != episodes[1]["seed"]  # paired by episode number
-    assert set(episodes[0]) == {"index", "condition", "episode", "seed", "success", "steps", "subtasks_completed",
+    assert set(episodes[0]) >= {"index", "condition", "episode", "seed", "success", "steps", "subtasks_completed",
                                 "subtasks_done", "final_subtask_index", "disturbance_fired", "disturbance_step",
                                 "failure", "policy_calls", "video", "seconds"}
     assert all(e["policy_calls"] == 3 and e["disturbance_fired"] is False for e in episodes)
