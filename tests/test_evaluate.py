@@ -216,7 +216,7 @@ def test_killed_worker_fails_its_episode_and_the_rest_completes(policy, pool):
     assert result.episodes[0]["steps"] == TA and result.episodes[0]["policy_calls"] == 2
     assert [e["steps"] for e in result.episodes[1:]] == [3 * TA, 3 * TA]  # episode 2 ran on the new worker
     assert result.summary["nominal"]["failures"] == {"worker crashed": 1, "timeout": 2}
-    assert pool.restarts == restarts + 1 and result.timing["worker_restarts"] == pool.restarts
+    assert pool.restarts == restarts + 1 and result.timing["worker_restarts"] == 1
 
 
 class ForceExpert:

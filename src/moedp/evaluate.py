@@ -268,7 +268,7 @@ def evaluate(policy, task: str, episodes: int = 50, conditions=(NOMINAL,), worke
     generator = torch.Generator().manual_seed(seed)
     timing = {"policy_seconds": 0.0, "policy_rounds": 0, "env_steps": 0}
     records: list[dict | None] = [None] * len(plan)
-    started = time.monotonic()
+    started, restarts = time.monotonic(), pool.restarts
     try:
         _check_observations(pool.describe(), config, task)
         queue, running = deque(plan), {}
@@ -316,7 +316,7 @@ def evaluate(policy, task: str, episodes: int = 50, conditions=(NOMINAL,), worke
             pool.close()
     wall = time.monotonic() - started
     timing |= {"wall_seconds": wall, "env_steps_per_second": timing["env_steps"] / max(wall, 1e-9),
-               "worker_restarts": pool.restarts}
+               "worker_restarts": pool.restarts - restarts}
     settings = {"episodes_per_condition": episodes, "workers": pool.size, "sampler": sampler or config.diffusion.sampler,
                 "num_inference_steps": num_inference_steps or policy._default_steps(sampler or config.diffusion.sampler),
                 "seed": seed, "eval_seed_tag": EVAL_SEED_TAG, "max_steps": max_steps,
