@@ -39,6 +39,9 @@ class EnvSpec:
     history: int = 2  # observations returned per reply (the policy's n_obs_steps)
     video_camera: str = "agentview"
     video_size: int = 256
+    frame_camera: str | None = None  # render this camera after each reply, for a controller to look at
+    frame_size: int = 256
+    task_failure: bool = True  # False: the task's own failure (e.g. a wrong order) does not end episodes
 
 
 @dataclass
@@ -63,6 +66,8 @@ class Reply:
     # "simulation unstable: ...", "reset failed: ...", "worker crashed: ..."; None otherwise
     failure: str | None = None
     video_path: str | None = None  # the finished video (written when the episode ended)
+    frame: np.ndarray | None = None  # spec.frame_camera's view of the latest state (None when not asked)
+    subtask_done_steps: list[int | None] | None = None  # first env step each subtask was done (None: not yet)
 
 
 class EpisodeRunner:
@@ -94,13 +99,14 @@ class EpisodeRunner:
             self.envs.pop(start.disturbance, None)
             return Reply([], None, 0, done=True, failure=f"reset failed: {_describe(err)}")
         self._warnings = self._instability_counts()
+        self._done_steps = [0 if done else None for done in info["subtasks_done"]]
         self._info = info
         if start.video_path is not None:
             from moedp.video import VideoWriter
 
             self.video = VideoWriter(start.video_path, fps=20)
             self.video.add(self.env.render(camera=self.spec.video_camera, size=self.spec.video_size))
-        return Reply([self._keep(obs)], info, 0)
+        return Reply([self._keep(obs)], info, 0, frame=self._frame(), subtask_done_steps=list(self._done_steps))
 
     def step(self, actions: np.ndarray) -> Reply:
         env, start = self.env, self.start
@@ -121,6 +127,9 @@ class EpisodeRunner:
                 failure, done = f"simulation unstable: {unstable}", True
                 break
             history.append(self._keep(obs))
+            for i, subtask_done in enumerate(info["subtasks_done"]):
+                if subtask_done and self._done_steps[i] is None:
+                    self._done_steps[i] = env.step_count
             self._info = info
             if self.video is not None:
                 self.video.add(env.render(camera=self.spec.video_camera, size=self.spec.video_size))
@@ -129,7 +138,8 @@ class EpisodeRunner:
                 done = True
                 failure = None if success else ("task failed" if terminated else "timeout")
                 break
-        reply = Reply(history[-self.spec.history:], info, env.step_count, done, success, failure)
+        reply = Reply(history[-self.spec.history:], info, env.step_count, done, success, failure,
+                      frame=None if done else self._frame(), subtask_done_steps=list(self._done_steps))
         if done:
             reply.video_path = self._close_video(keep=True)
         return reply
@@ -147,8 +157,13 @@ class EpisodeRunner:
 
             self.envs[disturbance] = sim.make_env(
                 self.spec.task, observations=self.spec.observations, disturbance=disturbance, seed=0,
-                image_size=self.spec.image_size)
+                image_size=self.spec.image_size, task_failure=self.spec.task_failure)
         return self.envs[disturbance]
+
+    def _frame(self) -> np.ndarray | None:
+        if self.spec.frame_camera is None:
+            return None
+        return self.env.render(camera=self.spec.frame_camera, size=self.spec.frame_size)
 
     def _keep(self, obs: dict) -> dict[str, np.ndarray]:
         # copy: the env may hand out views of buffers it overwrites on the next step

@@ -38,6 +38,8 @@ Per-episode record (`EvalResult.episodes[i]`, also in eval.json under "episodes"
     subtasks_completed number of subtasks done at the end; subtasks_done: their names
     final_subtask_index info["subtask_index"] at the end (== number of subtasks when all done)
     disturbance_fired, disturbance_step   from info["disturbance"] (False / None for nominal)
+    subtask_done_steps {subtask name: env step at which it was first done, or None}: the order in
+                       which subtasks were done (`moedp control` judges a commanded order by it)
     failure            None on success, else "timeout" (horizon or max_steps reached), "task failed"
                        (the task's own failure, e.g. wrong order), "non-finite action",
                        "simulation unstable: ...", "reset failed: ...", "worker crashed: ..."
@@ -61,8 +63,13 @@ eval.json "subtask_names" names the subtask indices.
 Controller hook (for steering): an object with `reset(env_index, info)`, called when an env
 starts an episode, and `override(env_index, obs, info) -> RouterOverride | None`, called at every
 policy call with the env's latest observation (the keys the policy reads) and info; `info` also
-carries "episode_index", "condition" and "seed". env_index is the worker slot (0..workers-1).
+carries "episode_index", "condition", "seed" and "step" (env steps so far). env_index is the
+worker slot (0..workers-1).
 Envs with an override are predicted in a separate call with per-sample override weights.
+A controller that sets `frame_request = (camera, size)` also gets info["frame"], that camera's
+uint8 (size, size, 3) view of the env after the latest chunk (rendered in the worker).
+`evaluate(..., task_failure=False)` builds envs whose task failure (e.g. pick_two_cubes' order)
+does not end an episode, for a controller that commands another subtask order.
 """
 
 from __future__ import annotations
@@ -221,19 +228,22 @@ class _Running:
     steps: int = 0
     calls: list[dict] = field(default_factory=list)
     started: float = field(default_factory=time.monotonic)
+    frame: np.ndarray | None = None  # the controller's view (when it asked for one)
+    done_steps: list | None = None  # first env step each subtask was done, from the worker
 
 
 def evaluate(policy, task: str, episodes: int = 50, conditions=(NOMINAL,), workers: int = 2,
              sampler: str | None = None, num_inference_steps: int | None = None, seed: int = 0,
              video_dir: str | Path | None = None, videos_per_condition: int = DEFAULT_VIDEOS_PER_CONDITION,
              max_steps: int | None = None, progress: bool = True, controller=None,
-             pool: WorkerPool | None = None) -> EvalResult:
+             pool: WorkerPool | None = None, task_failure: bool = True) -> EvalResult:
     """Run `episodes` episodes of `task` per condition with `policy` (a DiffusionPolicy).
 
     sampler / num_inference_steps: None uses the policy config's. max_steps cuts every episode
     after that many env steps (counted as "timeout"; default and upper bound: the task horizon),
     for quick checks and tests. pool: an open `WorkerPool` for the policy's `eval_env_spec` to
-    reuse across evaluations (then `workers` is ignored). The caller sets torch's thread count.
+    reuse across evaluations (then `workers` is ignored). task_failure=False: the task's own
+    failure does not end episodes (see the module docstring). The caller sets torch's thread count.
     """
     import torch
     from tqdm import tqdm
@@ -255,7 +265,7 @@ def evaluate(policy, task: str, episodes: int = 50, conditions=(NOMINAL,), worke
         raise EvalError("controller must have reset(env_index, info) and override(env_index, obs, info) methods")
     max_steps = min(max_steps or task_spec.horizon, task_spec.horizon)
     config = policy.config
-    spec = eval_env_spec(policy, task)
+    spec = eval_env_spec(policy, task, frame=getattr(controller, "frame_request", None), task_failure=task_failure)
     plan = _plan(task, conditions, episodes, seed, video_dir, videos_per_condition)
 
     owns_pool = pool is None
@@ -289,7 +299,7 @@ def evaluate(policy, task: str, episodes: int = 50, conditions=(NOMINAL,), worke
                                    for slot, p in starts.items()}) if starts else {}
             for slot, reply in resets.items():
                 run = _Running(starts[slot], deque(reply.obs * config.n_obs_steps, maxlen=config.n_obs_steps),
-                               reply.info or {})
+                               reply.info or {}, frame=reply.frame, done_steps=reply.subtask_done_steps)
                 if reply.done:
                     finish(slot, run, reply)
                     continue
@@ -307,6 +317,7 @@ def evaluate(policy, task: str, episodes: int = 50, conditions=(NOMINAL,), worke
                 run.history.extend(reply.obs)
                 if reply.info is not None:  # None: the worker crashed; keep what it last reported
                     run.info, run.steps = reply.info, reply.steps
+                    run.frame, run.done_steps = reply.frame, reply.subtask_done_steps
                 if reply.done:
                     finish(slot, run, reply)
         bar.close()
@@ -327,15 +338,18 @@ def evaluate(policy, task: str, episodes: int = 50, conditions=(NOMINAL,), worke
     return EvalResult(task, list(task_spec.subtask_names), conditions, settings, records, timing)
 
 
-def eval_env_spec(policy, task: str) -> EnvSpec:
-    """The worker env spec a policy needs on a task: its observation keys, cameras and history."""
+def eval_env_spec(policy, task: str, frame: tuple[str, int] | None = None, task_failure: bool = True) -> EnvSpec:
+    """The worker env spec a policy needs on a task: its observation keys, cameras and history;
+    frame: (camera, size) rendered for a controller after every chunk (None: no frames)."""
     encoder = policy.config.encoder
     height, width = encoder.image_size
     if encoder.cameras and height != width:
         raise EvalError(f"policy encoder.image_size must be square for the simulator's cameras, got {encoder.image_size}")
     return EnvSpec(task=task, observations="image" if encoder.cameras else "lowdim",
                    obs_keys=(*encoder.lowdim, *encoder.cameras), image_size=int(height),
-                   history=policy.config.n_obs_steps, video_camera=VIDEO_CAMERA, video_size=VIDEO_SIZE)
+                   history=policy.config.n_obs_steps, video_camera=VIDEO_CAMERA, video_size=VIDEO_SIZE,
+                   frame_camera=frame[0] if frame else None, frame_size=int(frame[1]) if frame else VIDEO_SIZE,
+                   task_failure=bool(task_failure))
 
 
 def _plan(task, conditions, episodes, seed, video_dir, videos_per_condition) -> list[_Planned]:
@@ -362,7 +376,11 @@ def _check_observations(description: dict, config, task: str) -> None:
 
 
 def _controller_info(run: _Running) -> dict:
-    return {**run.info, "episode_index": run.plan.index, "condition": run.plan.condition, "seed": run.plan.seed}
+    info = {**run.info, "episode_index": run.plan.index, "condition": run.plan.condition, "seed": run.plan.seed,
+            "step": run.steps}
+    if run.frame is not None:
+        info["frame"] = run.frame
+    return info
 
 
 def _policy_step(policy, running: dict[int, _Running], controller, sampler, steps, generator) -> dict[int, np.ndarray]:
@@ -416,6 +434,7 @@ def _episode_record(run: _Running, reply: Reply, config, subtask_names) -> dict[
     done = [name for name, d in zip(subtask_names, info.get("subtasks_done", [])) if d]
     disturbance = info.get("disturbance") or {}
     steps = reply.steps if reply.info is not None else run.steps
+    done_steps = (reply.subtask_done_steps if reply.info is not None else run.done_steps) or [None] * len(subtask_names)
     return {
         "index": run.plan.index,
         "condition": run.plan.condition,
@@ -428,6 +447,7 @@ def _episode_record(run: _Running, reply: Reply, config, subtask_names) -> dict[
         "final_subtask_index": int(info.get("subtask_index", 0)),
         "disturbance_fired": bool(disturbance.get("fired", False)),
         "disturbance_step": disturbance.get("step"),
+        "subtask_done_steps": dict(zip(subtask_names, done_steps)),
         "failure": reply.failure,
         "policy_calls": len(run.calls),
         "video": reply.video_path,
