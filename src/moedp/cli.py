@@ -20,6 +20,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "replay": ("moedp.replay", "replay a demo's stored states: check obs, render an mp4"),
     "train": ("moedp.train", "train DP or MoE-DP on demonstrations (resumable; accelerate launch for multi-GPU)"),
     "eval": ("moedp.evaluate", "evaluate a trained run in simulation, nominal and disturbed (eval.json + routing.npz)"),
+    "control": ("moedp.control.command", "roll out a run with its experts commanded by an oracle, a person or a VLM"),
     "analyze": ("moedp.analysis.analyze", "skill decomposition of an MoE-DP run: metrics, timelines, skill map, overlay videos"),
     "tasks": ("moedp.sim.commands_tasks", "list simulation tasks, their subtasks and disturbance objects"),
 }

@@ -1,0 +1,66 @@
+"""Commanded subtask orders: parsing "--order" and judging an episode against it.
+
+An order names every subtask of the task once, as 1-based numbers ("3,4,1,2"), subtask names
+("pick_red_cube,place_red_cube,...") or object names, which stand for that object's subtasks in
+task order ("red_cube,green_cube" == "pick_red_cube,place_red_cube,pick_green_cube,place_green_cube").
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+
+class ControlError(ValueError):
+    """A bad control option; the message names the option and what it accepts."""
+
+
+def describe_subtasks(subtask_names: Sequence[str]) -> str:
+    return ", ".join(f"{i + 1} {name}" for i, name in enumerate(subtask_names))
+
+
+def parse_order(text: str, subtask_names: Sequence[str], option: str = "--order") -> list[int]:
+    """Subtask indices (0-based) in commanded order; every subtask exactly once."""
+    names = list(subtask_names)
+    order: list[int] = []
+    for token in (t.strip() for t in text.split(",")):
+        if not token:
+            continue
+        if token.isdigit():
+            if not 1 <= int(token) <= len(names):
+                raise ControlError(f"{option}: subtask number {token} is out of range 1..{len(names)}; "
+                                   f"subtasks: {describe_subtasks(names)}")
+            order.append(int(token) - 1)
+        elif token in names:
+            order.append(names.index(token))
+        elif of_object := [i for i, name in enumerate(names) if name.endswith("_" + token)]:
+            order.extend(of_object)
+        else:
+            raise ControlError(f"{option}: {token!r} is not a subtask number, subtask name or object; "
+                               f"subtasks: {describe_subtasks(names)}")
+    repeated = sorted({names[i] for i in order if order.count(i) > 1})
+    missing = [name for i, name in enumerate(names) if i not in order]
+    if repeated or missing:
+        problems = ([f"repeats {', '.join(repeated)}"] if repeated else []) + \
+                   ([f"leaves out {', '.join(missing)}"] if missing else [])
+        raise ControlError(f"{option} {text!r} {' and '.join(problems)}; expected every subtask exactly once "
+                           f"(subtasks: {describe_subtasks(names)})")
+    return order
+
+
+def next_unfinished(order: Sequence[int], subtasks_done: Sequence[bool]) -> int | None:
+    """The first subtask of the commanded order that is not done (None when all are)."""
+    return next((i for i in order if not subtasks_done[i]), None)
+
+
+def completion_order(done_steps: dict[str, int | None], commanded: Sequence[str]) -> list[str]:
+    """Subtask names in the order they were first done; ties (same env step) in commanded order."""
+    position = {name: k for k, name in enumerate(commanded)}
+    finished = [name for name, step in done_steps.items() if step is not None]
+    return sorted(finished, key=lambda name: (done_steps[name], position.get(name, len(position))))
+
+
+def followed_order(episode: dict, commanded: Sequence[str]) -> bool:
+    """An episode record of `moedp.evaluate` succeeded in the commanded order: the task reached
+    its goal, every subtask is done at the end, and they were first done in that order."""
+    return (bool(episode["success"]) and set(episode["subtasks_done"]) == set(commanded)
+            and completion_order(episode["subtask_done_steps"], commanded) == list(commanded))

@@ -1,0 +1,346 @@
+"""A vision-language model directs the policy (the paper's VLM_Control, Fig. 2, Table 3).
+
+Two stages, against any OpenAI-compatible chat-completions server with image input (a local vLLM
+or Ollama, or a hosted API): POST {url}/chat/completions with text and
+{"type": "image_url", "image_url": {"url": "data:image/png;base64,..."}} parts.
+
+1. Skill summarisation (once per run, cached in RUN/vlm_knowledge.json): frames of one training
+   demo, each annotated with the subtask in progress and the expert the router activated there,
+   go to the VLM, which writes a textual knowledge base of the skills.
+2. Task execution: every `every` policy calls, the goal (the commanded order in words), the
+   knowledge base and the current camera image go to the VLM; its reply names the skill
+   (subtask) to run, whose skill-map experts are then forced until the next query.
+
+The reply is read as JSON when it contains any ({"subtask": "place_red_cube"} or a number),
+else as the last subtask name (or "subtask N") in the text. A timeout, an HTTP error, an
+unreachable server or an unreadable reply leaves the router in charge until the next query,
+is logged, and is counted per episode; nothing of it stops the rollouts.
+Settings come from the arguments or the environment: MOEDP_VLM_URL, MOEDP_VLM_MODEL,
+MOEDP_VLM_API_KEY.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import os
+import re
+import socket
+import urllib.error
+import urllib.request
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from moedp.control.base import Command, SkillController
+from moedp.control.frames import png_data_url
+from moedp.control.order import ControlError, describe_subtasks
+
+log = logging.getLogger(__name__)
+
+KNOWLEDGE_FILE = "vlm_knowledge.json"
+PROMPT_VERSION = 1  # bump when the prompts change, so cached knowledge bases are rebuilt
+ENV_URL, ENV_MODEL, ENV_KEY = "MOEDP_VLM_URL", "MOEDP_VLM_MODEL", "MOEDP_VLM_API_KEY"
+FAILURE_KINDS = ("timeout", "http_error", "unreachable", "malformed")
+MAX_LOGGED_ERRORS = 20
+
+
+@dataclass
+class VLMSettings:
+    url: str  # base URL, e.g. http://127.0.0.1:8000/v1 (".../chat/completions" is appended)
+    model: str
+    api_key: str | None = None
+    timeout_s: float = 30.0
+    every: int = 5  # policy calls between queries
+    camera: str = "agentview"
+    size: int = 256  # pixels of the square frames sent
+    max_tokens: int = 400
+
+    @classmethod
+    def resolve(cls, url: str | None = None, model: str | None = None, api_key: str | None = None,
+                **options) -> "VLMSettings":
+        """Arguments first, then MOEDP_VLM_URL / MOEDP_VLM_MODEL / MOEDP_VLM_API_KEY."""
+        url, model = url or os.environ.get(ENV_URL), model or os.environ.get(ENV_MODEL)
+        if not url:
+            raise ControlError(f"--vlm-url (or {ENV_URL}) is required for the vlm controller: the base URL of an "
+                               "OpenAI-compatible server, e.g. http://127.0.0.1:8000/v1")
+        if not model:
+            raise ControlError(f"--vlm-model (or {ENV_MODEL}) is required for the vlm controller: the model name "
+                               "the server serves, e.g. Qwen/Qwen2.5-VL-7B-Instruct")
+        settings = cls(url.rstrip("/"), model, api_key or os.environ.get(ENV_KEY) or None, **options)
+        if settings.timeout_s <= 0:
+            raise ControlError(f"--vlm-timeout must be > 0 seconds, got {settings.timeout_s}")
+        if settings.every < 1:
+            raise ControlError(f"--vlm-every must be >= 1 policy call, got {settings.every}")
+        return settings
+
+
+class VLMFailure(Exception):
+    """A query that produced no usable answer; `kind` is one of FAILURE_KINDS."""
+
+    def __init__(self, kind: str, detail: str):
+        super().__init__(f"{kind}: {detail}")
+        self.kind, self.detail = kind, detail
+
+
+class ChatClient:
+    """Minimal chat-completions client on urllib (no dependency)."""
+
+    def __init__(self, settings: VLMSettings):
+        self.settings = settings
+        self.endpoint = settings.url + "/chat/completions"
+
+    def complete(self, messages: list[dict]) -> str:
+        """The text of the first choice; raises VLMFailure."""
+        s = self.settings
+        body = json.dumps({"model": s.model, "messages": messages, "temperature": 0.0,
+                           "max_tokens": s.max_tokens}).encode()
+        headers = {"Content-Type": "application/json"}
+        if s.api_key:
+            headers["Authorization"] = f"Bearer {s.api_key}"
+        request = urllib.request.Request(self.endpoint, data=body, headers=headers, method="POST")
+        try:
+            with urllib.request.urlopen(request, timeout=s.timeout_s) as response:
+                raw = response.read()
+        except urllib.error.HTTPError as err:
+            detail = err.read()[:300].decode(errors="replace").strip()
+            raise VLMFailure("http_error", f"HTTP {err.code} from {self.endpoint}: {detail}") from None
+        except urllib.error.URLError as err:
+            if isinstance(err.reason, (TimeoutError, socket.timeout)):
+                raise VLMFailure("timeout", f"no answer from {self.endpoint} in {s.timeout_s:g} s") from None
+            raise VLMFailure("unreachable", f"{self.endpoint}: {err.reason}") from None
+        except (TimeoutError, socket.timeout):
+            raise VLMFailure("timeout", f"no answer from {self.endpoint} in {s.timeout_s:g} s") from None
+        except (ConnectionError, OSError) as err:  # reset or closed mid-answer
+            raise VLMFailure("unreachable", f"{self.endpoint}: {type(err).__name__}: {err}") from None
+        try:
+            content = json.loads(raw)["choices"][0]["message"]["content"]
+        except (ValueError, KeyError, IndexError, TypeError):
+            raise VLMFailure("malformed", f"not a chat completion: {raw[:200]!r}") from None
+        if isinstance(content, list):  # content parts
+            content = "".join(p.get("text", "") for p in content if isinstance(p, dict))
+        if not isinstance(content, str) or not content.strip():
+            raise VLMFailure("malformed", f"empty message content: {raw[:200]!r}")
+        return content
+
+
+def text_part(text: str) -> dict:
+    return {"type": "text", "text": text}
+
+
+def image_part(frame: np.ndarray) -> dict:
+    return {"type": "image_url", "image_url": {"url": png_data_url(frame)}}
+
+
+# --- reading a reply ------------------------------------------------------------------------------
+DONE = "done"
+
+
+def parse_choice(text: str, subtask_names: Sequence[str]) -> int | None:
+    """The subtask (0-based) a reply names, None when it says the goal is done.
+
+    JSON first ({"subtask": name | 1-based number | "done"}, also under "skill"), anywhere in the
+    text (code fences are fine); else the last subtask name or "subtask N" mentioned. Raises
+    VLMFailure("malformed") when the reply names no subtask or an unknown one.
+    """
+    names = list(subtask_names)
+    decoder = json.JSONDecoder()
+    for start in (m.start() for m in re.finditer(r"\{", text)):
+        try:
+            value, _ = decoder.raw_decode(text, start)
+        except ValueError:
+            continue
+        if isinstance(value, dict) and any(key in value for key in ("subtask", "skill")):
+            return _subtask_value(value.get("subtask", value.get("skill")), names, text)
+    lowered = text.lower()
+    mentions = []
+    for index, name in enumerate(names):
+        for spelling in {name, name.replace("_", " ")}:
+            mentions += [(m.start(), index) for m in re.finditer(rf"(?<![\w]){re.escape(spelling)}(?![\w])", lowered)]
+    mentions += [(m.start(), int(m.group(1)) - 1) for m in re.finditer(r"\b(?:subtask|skill)\s*#?\s*(\d+)\b", lowered)
+                 if 1 <= int(m.group(1)) <= len(names)]
+    if mentions:
+        return max(mentions)[1]
+    if re.fullmatch(r"\W*(done|finished|complete)\W*", lowered):
+        return None
+    raise VLMFailure("malformed", f"no subtask named in the reply: {text[:200]!r}")
+
+
+def _subtask_value(value, names: list[str], text: str) -> int | None:
+    if isinstance(value, str) and value.strip().lower() == DONE:
+        return None
+    if isinstance(value, str) and value.strip().isdigit():
+        value = int(value.strip())
+    if isinstance(value, int) and not isinstance(value, bool) and 1 <= value <= len(names):
+        return value - 1
+    if isinstance(value, str) and value.strip().lower().replace(" ", "_") in names:
+        return names.index(value.strip().lower().replace(" ", "_"))
+    raise VLMFailure("malformed", f"the reply names no known subtask ({value!r}); expected one of "
+                                  f"{', '.join(names)} or done: {text[:200]!r}")
+
+
+# --- stage 1: skill summarisation -----------------------------------------------------------------
+@dataclass
+class AnnotatedFrame:
+    frame: np.ndarray
+    step: int
+    subtask: int
+    expert: int  # the expert the router activated at that step (dominant, top-1)
+
+
+def demo_frames(policy, dataset: str | Path, key_map: dict | None, frames_per_subtask: int = 2,
+                camera: str = "agentview", size: int = 256, demo: str | None = None) -> tuple[str, list[AnnotatedFrame]]:
+    """Frames of one demo (the file's first unless named), `frames_per_subtask` spread over each
+    subtask's steps, rendered from the stored states, with the router's expert at that step."""
+    from moedp import sim
+    from moedp.analysis.demos import route_demos
+    from moedp.data.hdf5 import DemoFile
+
+    with DemoFile(dataset) as f:
+        demo = demo or f.demos[0]
+        env_kwargs = (f.env_args or {}).get("env_kwargs")
+        data = f.read_demo(demo)
+    if "states" not in data or not isinstance(env_kwargs, dict) or "task" not in env_kwargs:
+        raise ControlError(f"--vlm-demos {dataset}: demo {demo} needs stored states and env_args "
+                           "(a file written by `moedp collect`) to render the annotated frames")
+    experts = route_demos(policy, dataset, key_map, [demo]).indices[:, 0]
+    labels = np.asarray(data["subtask"])
+    picked = []
+    for subtask in np.unique(labels):
+        steps = np.flatnonzero(labels == subtask)
+        picked += [(int(steps[int((k + 0.5) * len(steps) / frames_per_subtask)]), int(subtask))
+                   for k in range(frames_per_subtask)]
+    env = sim.make_env(**env_kwargs)
+    try:
+        env.reset(seed=0)
+        frames = []
+        for step, subtask in picked:
+            env.set_state(data["states"][step])
+            frames.append(AnnotatedFrame(env.render(camera=camera, size=size), step, subtask, int(experts[step])))
+    finally:
+        env.close()
+    return demo, frames
+
+
+def summarisation_messages(task_description: str, subtask_names: Sequence[str], frames: list[AnnotatedFrame],
+                           skills) -> list[dict]:
+    parts = [text_part(
+        f"A robot arm runs a learned policy made of {skills.num_experts} experts; a router activates one "
+        f"expert at a time. Task: {task_description}\nIts skills (subtasks), numbered: "
+        f"{describe_subtasks(subtask_names)}.\nBelow are frames of one demonstration in the training order, "
+        "each labelled with the skill in progress and the expert the router activated.")]
+    for f in frames:
+        phase = skills.phase_of(f.expert) or "no fixed phase"
+        parts += [text_part(f"Frame at step {f.step}: skill {f.subtask + 1} '{subtask_names[f.subtask]}' in "
+                            f"progress; expert e{f.expert} active (this expert mostly serves {phase})."),
+                  image_part(f.frame)]
+    parts.append(text_part(
+        "Write a concise knowledge base for a planner that will see one image at a time: for every skill, "
+        "what the scene looks like while it is in progress and once it is finished, and what must be true "
+        "before it can start. Use the skill names exactly as given."))
+    return [{"role": "user", "content": parts}]
+
+
+def fallback_knowledge(task_description: str, subtask_names: Sequence[str]) -> str:
+    """What the execution prompt says when no knowledge base could be made (the VLM failed)."""
+    return f"Task: {task_description}. Skills: {describe_subtasks(subtask_names)}."
+
+
+def load_or_summarise(run_dir: str | Path, client: ChatClient, policy, task: str, skills,
+                      dataset: str | Path, key_map: dict | None, frames_per_subtask: int = 2,
+                      refresh: bool = False) -> tuple[str, dict]:
+    """(knowledge base text, provenance). Reads RUN/vlm_knowledge.json when it was made for the same
+    model, task, demo file and prompt; else asks the VLM and caches the answer. A failed VLM gives
+    a plain description of the skills (not cached) and provenance["source"] = "fallback"."""
+    from moedp.atomic import atomic_path
+    from moedp.sim import get_task
+
+    spec = get_task(task)
+    s = client.settings
+    key = {"model": s.model, "task": task, "dataset": str(Path(dataset).resolve()),
+           "frames_per_subtask": frames_per_subtask, "camera": s.camera, "size": s.size,
+           "skill_map": hashlib.sha256(skills.to_json().encode()).hexdigest()[:16], "prompt_version": PROMPT_VERSION}
+    path = Path(run_dir) / KNOWLEDGE_FILE
+    if path.is_file() and not refresh:
+        try:
+            cached = json.loads(path.read_text())
+            if cached.get("key") == key and isinstance(cached.get("text"), str):
+                return cached["text"], {"source": "cache", "path": str(path)}
+        except ValueError:
+            pass  # a damaged cache is rebuilt
+    demo, frames = demo_frames(policy, dataset, key_map, frames_per_subtask, s.camera, s.size)
+    try:
+        text = client.complete(summarisation_messages(spec.description, spec.subtask_names, frames, skills))
+    except VLMFailure as failure:
+        log.warning("vlm skill summarisation failed (%s); the execution prompt lists the skills only", failure)
+        return fallback_knowledge(spec.description, spec.subtask_names), {"source": "fallback",
+                                                                          "failure": failure.kind,
+                                                                          "detail": failure.detail}
+    with atomic_path(path) as tmp:
+        tmp.write_text(json.dumps({"key": key, "demo": demo, "frames": len(frames), "text": text}, indent=2) + "\n")
+    return text, {"source": "vlm", "path": str(path), "demo": demo, "frames": len(frames)}
+
+
+# --- stage 2: task execution ----------------------------------------------------------------------
+def execution_messages(knowledge: str, goal: Sequence[str], subtask_names: Sequence[str], frame: np.ndarray,
+                       previous: str | None) -> list[dict]:
+    system = ("You direct a robot arm by choosing which of its learned skills runs next. Knowledge base of "
+              f"the skills:\n{knowledge}")
+    steps = "; ".join(f"{k + 1}) {name}" for k, name in enumerate(goal))
+    user = (f"Goal: do the skills in exactly this order: {steps}.\nSkills: {describe_subtasks(subtask_names)}.\n"
+            f"Your previous choice: {previous or 'none yet'}.\nThe image shows the scene now. Decide which skills "
+            "of the goal are finished and which one must run now. Answer with JSON only: "
+            '{"subtask": "<skill name>"}, or {"subtask": "done"} when the whole goal is finished.')
+    return [{"role": "system", "content": system},
+            {"role": "user", "content": [text_part(user), image_part(frame)]}]
+
+
+class VLMController(SkillController):
+    name = "vlm"
+
+    def __init__(self, skills, order: Sequence[int], max_experts: int, client: ChatClient, knowledge: str):
+        super().__init__(skills, order, max_experts)
+        self.client, self.knowledge = client, knowledge
+        self.frame_request = (client.settings.camera, client.settings.size)
+        self.goal = [self.subtask_names[i] for i in self.order]
+        self.errors: list[str] = []  # the first MAX_LOGGED_ERRORS failures, for control.json
+        self._calls: dict[int, int] = {}
+        self._command: dict[int, Command | None] = {}
+
+    def start_episode(self, env_index: int, info: dict) -> None:
+        self._calls[env_index], self._command[env_index] = 0, None
+
+    def choose(self, env_index: int, obs: dict, info: dict) -> Command | None:
+        calls = self._calls[env_index]
+        self._calls[env_index] = calls + 1
+        if calls % self.client.settings.every == 0:
+            self._command[env_index] = self._query(env_index, info)
+        return self._command[env_index]
+
+    def _query(self, env_index: int, info: dict) -> Command | None:
+        episode = self.logs[self._episode[env_index]]
+        episode.queries += 1
+        previous = self._command[env_index]
+        try:
+            if "frame" not in info:
+                raise VLMFailure("malformed", "evaluate sent no frame (controller.frame_request was not honoured)")
+            reply = self.client.complete(execution_messages(
+                self.knowledge, self.goal, self.subtask_names, info["frame"],
+                previous.label(self.subtask_names) if previous else None))
+            subtask = parse_choice(reply, self.subtask_names)
+        except VLMFailure as failure:
+            self.fallback(env_index, failure.kind)
+            message = f"episode {info['episode_index']} step {info.get('step')}: {failure}"
+            log.warning("vlm query failed, the router decides: %s", message)
+            if len(self.errors) < MAX_LOGGED_ERRORS:
+                self.errors.append(message)
+            return None
+        return Command(subtask=subtask) if subtask is not None else None
+
+
+def settings_json(settings: VLMSettings) -> dict:
+    """The settings for control.json, without the API key."""
+    return {k: v for k, v in asdict(settings).items() if k != "api_key"} | {"api_key_set": bool(settings.api_key)}

@@ -1,0 +1,371 @@
+"""moedp.control: commanded orders, the oracle, the terminal and VLM controllers, `moedp control`.
+
+Real pieces throughout: a tiny untrained DiffusionPolicy on real pick_two_cubes envs, a real
+HTTP server on 127.0.0.1 for the VLM, a real pipe for the terminal.
+"""
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+import threading
+import time
+from collections import deque
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+
+import numpy as np
+import pytest
+import torch
+
+from moedp.analysis.skills import skill_map_from_counts
+from moedp.cli import main
+from moedp.control import ControlError, OracleController, completion_order, followed_order, parse_order
+from moedp.control.command import control_report
+from moedp.control.vlm import ChatClient, VLMController, VLMFailure, VLMSettings, parse_choice
+from moedp.eval_workers import WorkerPool
+from moedp.evaluate import eval_env_spec, evaluate
+from moedp.policy import DiffusionConfig, DiffusionPolicy, EncoderConfig, MoEConfig, PolicyConfig, UnetConfig
+
+TASK = "pick_two_cubes"
+NAMES = ["pick_green_cube", "place_green_cube", "pick_red_cube", "place_red_cube"]
+RED_FIRST = [2, 3, 0, 1]
+NUM_EXPERTS = 4
+TA = 8
+
+
+def skill_map(experts_of_subtask=((0, 1), (1,), (2, 3), (3,)), num_experts=NUM_EXPERTS):
+    """A hand-made skill map: subtask s carried by the given experts (the first with share 0.8)."""
+    counts = np.zeros((num_experts, len(NAMES)), dtype=np.int64)
+    for s, experts in enumerate(experts_of_subtask):
+        counts[experts[0], s] += 80
+        for e in experts[1:]:
+            counts[e, s] += 20
+    return skill_map_from_counts(counts, NAMES, task=TASK)
+
+
+def forced(override) -> dict[int, float] | None:
+    if override is None:
+        return None
+    w = override.weights.numpy()
+    return {int(i): round(float(w[i]), 3) for i in np.flatnonzero(w)}
+
+
+def info(done, episode=0, **extra):
+    index = next((i for i, d in enumerate(done) if not d), len(done))
+    return {"subtasks_done": list(done), "subtask_index": index, "episode_index": episode, "step": 0, **extra}
+
+
+# --- orders --------------------------------------------------------------------------------------
+def test_orders_parse_numbers_names_and_objects():
+    assert parse_order("3,4,1,2", NAMES) == RED_FIRST
+    assert parse_order("pick_red_cube, place_red_cube,1,2", NAMES) == RED_FIRST
+    assert parse_order("red_cube,green_cube", NAMES) == RED_FIRST
+    with pytest.raises(ControlError, match=r"--order '3,4,1' leaves out place_green_cube; expected every subtask"):
+        parse_order("3,4,1", NAMES)
+    with pytest.raises(ControlError, match="repeats pick_red_cube"):
+        parse_order("3,3,4,1,2", NAMES)
+    with pytest.raises(ControlError, match=r"subtask number 5 is out of range 1..4; subtasks: 1 pick_green_cube"):
+        parse_order("5,1,2,3", NAMES)
+    with pytest.raises(ControlError, match="'blue_cube' is not a subtask number, subtask name or object"):
+        parse_order("blue_cube,1,2,3,4", NAMES)
+
+
+def test_success_needs_the_commanded_completion_order():
+    commanded = [NAMES[i] for i in RED_FIRST]
+    red_first = {"pick_green_cube": 200, "place_green_cube": 260, "pick_red_cube": 40, "place_red_cube": 120}
+    episode = {"success": True, "subtasks_done": NAMES, "subtask_done_steps": red_first}
+    assert completion_order(red_first, commanded) == commanded and followed_order(episode, commanded)
+    demo_order = {"pick_green_cube": 40, "place_green_cube": 120, "pick_red_cube": 200, "place_red_cube": 260}
+    assert not followed_order({**episode, "subtask_done_steps": demo_order}, commanded)
+    assert not followed_order({**episode, "success": False}, commanded)
+    unfinished = {**red_first, "place_green_cube": None}
+    assert completion_order(unfinished, commanded) == commanded[:3]
+
+
+# --- oracle --------------------------------------------------------------------------------------
+def test_oracle_forces_the_experts_of_the_next_subtask_of_the_commanded_order():
+    oracle = OracleController(skill_map(), RED_FIRST, max_experts=2)
+    oracle.reset(0, info([False] * 4))
+    script = [  # simulator subtask state -> experts the oracle must force
+        ([False, False, False, False], {2: 0.8, 3: 0.2}),  # pick_red_cube first, though the demos start with green
+        ([False, False, False, False], {2: 0.8, 3: 0.2}),
+        ([False, False, True, False], {3: 1.0}),  # place_red_cube
+        ([False, False, False, False], {2: 0.8, 3: 0.2}),  # the red cube was put back: pick it again
+        ([False, False, True, True], {0: 0.8, 1: 0.2}),  # pick_green_cube
+        ([True, False, True, True], {1: 1.0}),  # place_green_cube
+        ([True, True, True, True], None),  # all done: the router decides
+    ]
+    for done, experts in script:
+        assert forced(oracle.override(0, {}, info(done))) == experts, done
+    log = oracle.logs[0]
+    assert [c["command"] for c in log.commands] == ["pick_red_cube", "place_red_cube", "pick_red_cube",
+                                                    "pick_green_cube", "place_green_cube", "router"]
+    assert log.forced_calls == 6 and not log.fallbacks
+    one = OracleController(skill_map(), RED_FIRST, max_experts=1)
+    one.reset(0, info([False] * 4))
+    assert forced(one.override(0, {}, info([False] * 4))) == {2: 1.0}  # capped at top_k experts
+
+
+def test_oracle_refuses_a_subtask_the_skill_map_has_no_expert_for():
+    counts = np.zeros((NUM_EXPERTS, 4), dtype=np.int64)
+    counts[0, :3] = 10  # place_red_cube never seen
+    with pytest.raises(ControlError, match="no expert for subtask 'place_red_cube'"):
+        OracleController(skill_map_from_counts(counts, NAMES), RED_FIRST, max_experts=2)
+
+
+# --- the simulator option ------------------------------------------------------------------------
+def test_task_failure_false_lets_red_before_green_go_on():
+    from moedp import sim
+
+    outcomes = {}
+    for task_failure in (True, False):
+        env = sim.make_env(TASK, task_failure=task_failure)
+        try:
+            env.reset(seed=3)
+            inside = env.world.pos("container") + np.array([0.03, 0.0, -0.03 + 0.01 + 0.025])
+            env.world.set_pose("red_cube", inside, [1, 0, 0, 0])
+            for _ in range(3):
+                _, _, terminated, _, step_info = env.step(np.zeros(7))
+            outcomes[task_failure] = (terminated, step_info["subtasks_done"], env.env_args["task_failure"])
+        finally:
+            env.close()
+    assert outcomes[True] == (True, [False, False, True, True], True)  # the task's own order failure
+    assert outcomes[False] == (False, [False, False, True, True], False)
+
+
+# --- the override through evaluate's hook --------------------------------------------------------
+def untrained_policy() -> DiffusionPolicy:
+    """Low-dim, down_dims (16, 32), 4 experts top-2; normaliser from the env's ranges."""
+    object_dim = 14  # two cubes: pos (3) + quat (4) each
+    lowdim = {"robot0_eef_pos": 3, "robot0_eef_quat": 4, "robot0_gripper_qpos": 2, "object": object_dim}
+    config = PolicyConfig(encoder=EncoderConfig(cameras=(), lowdim=lowdim),
+                          moe=MoEConfig(num_experts=NUM_EXPERTS, top_k=2),
+                          unet=UnetConfig(down_dims=(16, 32), step_embed_dim=16),
+                          diffusion=DiffusionConfig(sampler="ddim", num_inference_steps=2))
+    torch.manual_seed(0)
+    policy = DiffusionPolicy(config)
+    box = {"min": np.tile([-0.5, -0.5, 0.8, -1, -1, -1, -1], 2), "max": np.tile([0.5, 0.5, 1.2, 1, 1, 1, 1], 2)}
+    policy.fit_normalizer({
+        "robot0_eef_pos": {"min": [-0.5, -0.5, 0.8], "max": [0.5, 0.5, 1.3]},
+        "robot0_eef_quat": {"min": -np.ones(4), "max": np.ones(4)},
+        "robot0_gripper_qpos": {"min": -0.05 * np.ones(2), "max": 0.05 * np.ones(2)},
+        "object": box, "action": {"min": -np.ones(7), "max": np.ones(7)},
+    })
+    return policy.eval()
+
+
+@pytest.mark.slow
+def test_oracle_override_reaches_the_policy_and_changes_the_expert():
+    policy = untrained_policy()
+    with WorkerPool(eval_env_spec(policy, TASK, task_failure=False), size=1) as pool:
+        free = evaluate(policy, TASK, episodes=1, pool=pool, max_steps=2 * TA, progress=False,
+                        task_failure=False).episodes[0]
+        router_choice = set(free["routing"]["indices"][0].tolist())
+        # give pick_red_cube the two experts the router did not choose at the first call
+        others = tuple(e for e in range(NUM_EXPERTS) if e not in router_choice)
+        skills = skill_map(((0,), (1,), others, (3,)))
+        oracle = OracleController(skills, RED_FIRST, max_experts=2)
+        steered = evaluate(policy, TASK, episodes=1, pool=pool, max_steps=2 * TA, progress=False,
+                           controller=oracle, task_failure=False).episodes[0]
+    routing = steered["routing"]
+    assert routing["overridden"].all() and not free["routing"]["overridden"].any()
+    np.testing.assert_array_equal(routing["indices"], [list(others)] * 2)
+    np.testing.assert_allclose(routing["weights"], [[0.8, 0.2]] * 2)
+    assert set(routing["indices"][0].tolist()).isdisjoint(router_choice)  # the expert really changed
+    assert steered["subtask_done_steps"] == {name: None for name in NAMES}  # 16 steps: nothing done yet
+    report = control_report([steered], [NAMES[i] for i in RED_FIRST], oracle)
+    assert report["summary"] == {"episodes": 1, "successes": 0, "success_rate": 0.0, "task_successes": 0,
+                                 "fallbacks": {}}
+    assert report["episodes"][0]["forced_calls"] == 2 and report["episodes"][0]["completion_order"] == []
+
+
+# --- VLM against a real HTTP server --------------------------------------------------------------
+class CannedVLM:
+    """An OpenAI-style /chat/completions endpoint on 127.0.0.1 answering from a script of
+    ("reply", text) | ("status", code) | ("sleep", seconds) | ("garbage", body)."""
+
+    def __init__(self):
+        self.script, self.requests = deque(), []
+        canned = self
+
+        class Handler(BaseHTTPRequestHandler):
+            def do_POST(self):
+                body = json.loads(self.rfile.read(int(self.headers["Content-Length"])))
+                canned.requests.append({"path": self.path, "auth": self.headers.get("Authorization"), "body": body})
+                kind, value = canned.script.popleft() if canned.script else ("reply", '{"subtask": "done"}')
+                if kind == "sleep":
+                    time.sleep(value)
+                    kind, value = "reply", '{"subtask": "pick_red_cube"}'
+                if kind == "status":
+                    payload, code = b'{"error": "internal"}', value
+                elif kind == "garbage":
+                    payload, code = value.encode(), 200
+                else:
+                    payload, code = json.dumps({"choices": [{"message": {"role": "assistant", "content": value}}]}
+                                               ).encode(), 200
+                try:
+                    self.send_response(code)
+                    self.send_header("Content-Type", "application/json")
+                    self.send_header("Content-Length", str(len(payload)))
+                    self.end_headers()
+                    self.wfile.write(payload)
+                except (BrokenPipeError, ConnectionResetError):
+                    pass  # the client gave up (the timeout case)
+
+            def log_message(self, *args):
+                pass
+
+        self.server = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
+        self.server.daemon_threads = True
+        self.url = f"http://127.0.0.1:{self.server.server_address[1]}/v1"
+        self.thread = threading.Thread(target=self.server.serve_forever, daemon=True)
+
+    def __enter__(self):
+        self.thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self.server.shutdown()
+        self.server.server_close()
+
+
+def test_vlm_replies_are_parsed_robustly():
+    assert parse_choice('{"subtask": "place_red_cube"}', NAMES) == 3
+    assert parse_choice('Sure.\n```json\n{"subtask": 3, "why": "green is in"}\n```', NAMES) == 2
+    assert parse_choice('{"skill": "pick red cube"}', NAMES) == 2
+    assert parse_choice('{"subtask": "done"}', NAMES) is None
+    assert parse_choice("The green cube is in the box, so now place_red_cube.", NAMES) == 3
+    assert parse_choice("Red is placed; next is subtask 1.", NAMES) == 0
+    for bad in ("I cannot tell.", '{"subtask": "fly"}', '{"subtask": 9}'):
+        with pytest.raises(VLMFailure) as failure:
+            parse_choice(bad, NAMES)
+        assert failure.value.kind == "malformed"
+
+
+def test_vlm_controller_falls_back_to_the_router_and_counts_each_failure():
+    with CannedVLM() as server:
+        settings = VLMSettings.resolve(server.url, "canned-vl", api_key="k", timeout_s=0.5, every=2)
+        controller = VLMController(skill_map(), RED_FIRST, 2, ChatClient(settings), knowledge="red cube first")
+        controller.reset(0, info([False] * 4))
+        server.script.extend([("reply", 'Looking at it: {"subtask": "pick_red_cube"}'), ("reply", "no idea"),
+                              ("status", 500), ("sleep", 1.5), ("garbage", "<html>oops</html>")])
+        frame = np.zeros((16, 16, 3), dtype=np.uint8)
+        decisions = [forced(controller.override(0, {}, info([False] * 4, frame=frame))) for _ in range(10)]
+    pick_red = {2: 0.8, 3: 0.2}
+    # every 2nd call asks; a good answer holds for the next call, a failure leaves the router in charge
+    assert decisions == [pick_red, pick_red, None, None, None, None, None, None, None, None]
+    log = controller.logs[0]
+    assert log.queries == 5
+    assert dict(log.fallbacks) == {"malformed": 2, "http_error": 1, "timeout": 1}
+    assert [e.split(": ")[1] for e in controller.errors] == ["malformed", "http_error", "timeout", "malformed"]
+    first = server.requests[0]
+    assert first["path"] == "/v1/chat/completions" and first["auth"] == "Bearer k"
+    assert first["body"]["model"] == "canned-vl"
+    system, user = first["body"]["messages"]
+    assert "red cube first" in system["content"]
+    goal, image = user["content"]
+    assert "1) pick_red_cube; 2) place_red_cube; 3) pick_green_cube; 4) place_green_cube" in goal["text"]
+    assert image["image_url"]["url"].startswith("data:image/png;base64,")
+
+
+def test_vlm_missing_server_and_settings():
+    with CannedVLM() as server:  # take a free port, then close it: nothing listens there
+        url = server.url
+    settings = VLMSettings.resolve(url, "m", timeout_s=2, every=1)
+    controller = VLMController(skill_map(), RED_FIRST, 2, ChatClient(settings), knowledge="")
+    controller.reset(0, info([False] * 4))
+    assert controller.override(0, {}, info([False] * 4, frame=np.zeros((8, 8, 3), np.uint8))) is None
+    assert dict(controller.logs[0].fallbacks) == {"unreachable": 1}
+    env = {k: v for k, v in os.environ.items() if not k.startswith("MOEDP_VLM")}
+    os.environ.clear()
+    os.environ.update(env)
+    with pytest.raises(ControlError, match=r"--vlm-url \(or MOEDP_VLM_URL\) is required"):
+        VLMSettings.resolve(None, "m")
+    os.environ["MOEDP_VLM_URL"], os.environ["MOEDP_VLM_MODEL"] = "http://h:1/v1/", "env-model"
+    try:
+        resolved = VLMSettings.resolve()
+        assert (resolved.url, resolved.model, resolved.api_key) == ("http://h:1/v1", "env-model", None)
+        with pytest.raises(ControlError, match="--vlm-every must be >= 1"):
+            VLMSettings.resolve(every=0)
+    finally:
+        del os.environ["MOEDP_VLM_URL"], os.environ["MOEDP_VLM_MODEL"]
+
+
+# --- terminal through a pipe ---------------------------------------------------------------------
+TERMINAL_CHILD = textwrap.dedent("""
+    import json, os, sys
+    import numpy as np
+    sys.path.insert(0, {tests!r})
+    from test_control import skill_map, info
+    from moedp.control.terminal import TerminalController
+
+    go = os.fdopen(int(sys.argv[2]))  # the test writes a line here before each policy call
+    controller = TerminalController(skill_map(), [2, 3, 0, 1], 2, frame_path=sys.argv[1], stdout=sys.stderr)
+    controller.reset(0, info([False] * 4))
+    for call, done in enumerate(json.loads(sys.argv[3])):
+        if not go.readline():
+            break
+        frame = np.full((8, 8, 3), call, dtype=np.uint8)
+        override = controller.override(0, {{}}, info(done, frame=frame, step=8 * call))
+        weights = None if override is None else {{int(i): round(float(override.weights[i]), 3)
+                                                  for i in np.flatnonzero(override.weights.numpy())}}
+        print(json.dumps(weights), flush=True)
+""")
+
+
+def test_terminal_controller_driven_through_a_pipe(tmp_path):
+    import imageio.v3 as iio
+
+    states = [[False] * 4] * 6 + [[False, True, False, False]] * 2
+    typed = [None, "3", "e1", "r", "bogus", "place_green_cube", None, None]  # None: nothing typed before the call
+    go_read, go_write = os.pipe()
+    frame = tmp_path / "frame.png"
+    child = subprocess.Popen(
+        [sys.executable, "-c", TERMINAL_CHILD.format(tests=os.path.dirname(__file__)), str(frame), str(go_read),
+         json.dumps(states)],
+        stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, pass_fds=(go_read,), text=True)
+    os.close(go_read)
+    results = []
+    try:
+        for call, line in enumerate(typed):
+            if line is not None:
+                child.stdin.write(line + "\n")
+                child.stdin.flush()
+            if call == len(typed) - 1:
+                child.stdin.close()  # EOF: the person is gone, the rollout goes on
+            os.write(go_write, b"go\n")
+            results.append(json.loads(child.stdout.readline()))
+    finally:
+        os.close(go_write)
+        chatter = child.stderr.read()  # not communicate(): it would flush the stdin we closed
+        child.wait(timeout=60)
+    assert child.returncode == 0, chatter
+    pick_red, expert_1, place_green = {"2": 0.8, "3": 0.2}, {"1": 1.0}, {"1": 1.0}
+    assert results == [None, pick_red, expert_1, None, None, place_green, None, None], chatter
+    assert "not understood: 'bogus'" in chatter
+    assert "place_green_cube is done; the router decides" in chatter
+    assert "no more input" in chatter and str(frame.resolve()) in chatter
+    assert iio.imread(frame)[0, 0, 0] == len(typed) - 1  # refreshed at every call
+
+
+# --- the command ---------------------------------------------------------------------------------
+@pytest.mark.slow
+def test_cli_runs_the_oracle_and_writes_control_json(tmp_path, capsys):
+    run = tmp_path / "runs" / "tiny"
+    untrained_policy().save_pretrained(run / "checkpoints" / "best" / "policy")
+    (run / "config.json").write_text(json.dumps({"task": TASK, "method": "moe_dp", "policy": {"moe": {}},
+                                                 "eval": {"sampler": "ddim"}}))
+    skill_map().save(run / "skill_map.json")
+    assert main(["control", "--run", str(run), "--controller", "oracle", "--order", "red_cube,blue_cube"]) == 1
+    assert "'blue_cube' is not a subtask number" in capsys.readouterr().out
+    assert main(["control", "--run", str(run), "--controller", "oracle", "--order", "red_cube,green_cube",
+                 "--episodes", "1", "--workers", "1", "--max-steps", str(TA)]) == 0
+    out = run / "control" / "oracle-3-4-1-2"
+    report = json.loads((out / "control.json").read_text())
+    assert report["order"] == [NAMES[i] for i in RED_FIRST] and report["summary"]["episodes"] == 1
+    episode = report["episodes"][0]
+    assert episode["commanded_order"] == report["order"] and episode["success"] is False
+    assert episode["forced_calls"] == 1 and episode["commands"][0]["command"] == "pick_red_cube"
+    assert json.loads((out / "eval.json").read_text())["settings"]["controller"] == "OracleController"
+    assert (out / "routing.npz").is_file() and (out / "skill_map.json").is_file()
