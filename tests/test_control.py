@@ -369,3 +369,42 @@ def test_cli_runs_the_oracle_and_writes_control_json(tmp_path, capsys):
     assert episode["forced_calls"] == 1 and episode["commands"][0]["command"] == "pick_red_cube"
     assert json.loads((out / "eval.json").read_text())["settings"]["controller"] == "OracleController"
     assert (out / "routing.npz").is_file() and (out / "skill_map.json").is_file()
+
+
+@pytest.mark.slow
+def test_vlm_two_stages_through_the_cli(tmp_path, capsys):
+    from moedp.collect import collect
+
+    data = tmp_path / "pick_two_cubes.hdf5"
+    collect(TASK, 1, data, workers=1, progress=False)
+    run = tmp_path / "runs" / "tiny"
+    untrained_policy().save_pretrained(run / "checkpoints" / "best" / "policy")
+    (run / "config.json").write_text(json.dumps({"task": TASK, "method": "moe_dp", "policy": {"moe": {}},
+                                                 "data": {"dataset": str(data)}, "eval": {"sampler": "ddim"}}))
+    skill_map().save(run / "skill_map.json")
+    command = ["control", "--run", str(run), "--controller", "vlm", "--order", "3,4,1,2", "--vlm-model", "canned",
+               "--vlm-every", "1", "--vlm-demo-frames", "1", "--vlm-size", "64", "--episodes", "1", "--workers", "1",
+               "--max-steps", str(2 * TA)]
+    with CannedVLM() as server:
+        server.script.extend([("reply", "KNOWLEDGE: the green cube goes in first in the demos."),
+                              ("reply", '{"subtask": "pick_red_cube"}'), ("status", 500)])
+        assert main([*command, "--vlm-url", server.url]) == 0
+        stage1, *stage2 = server.requests
+        server.script.extend([("reply", '{"subtask": "pick_red_cube"}')] * 2)
+        assert main([*command, "--vlm-url", server.url]) == 0  # the knowledge base now comes from the cache
+        assert len(server.requests) == 3 + 2
+    parts = stage1["body"]["messages"][0]["content"]
+    images = [p for p in parts if p["type"] == "image_url"]
+    captions = [p["text"] for p in parts if p["type"] == "text" and p["text"].startswith("Frame at step")]
+    assert len(images) == len(captions) == 4  # one frame per subtask
+    assert "skill 1 'pick_green_cube' in progress; expert e" in captions[0]
+    assert "KNOWLEDGE" in stage2[0]["body"]["messages"][0]["content"]
+    cached = json.loads((run / "vlm_knowledge.json").read_text())
+    assert cached["text"].startswith("KNOWLEDGE") and cached["key"]["model"] == "canned"
+    report = json.loads((run / "control" / "vlm-3-4-1-2" / "control.json").read_text())
+    assert report["knowledge"]["source"] == "cache" and report["vlm"]["model"] == "canned"
+    assert "api_key" not in report["vlm"]
+    episode = report["episodes"][0]
+    assert episode["queries"] == 2 and episode["forced_calls"] == 2 and episode["fallbacks"] == {}
+    out = capsys.readouterr().out
+    assert "fallbacks to the router: http_error 1" in out  # the first run
