@@ -126,7 +126,8 @@ def run_dataset(run_dir: str | os.PathLike) -> tuple[Path, dict, list[str] | Non
 
 def route_run_demos(run_dir: str | os.PathLike, checkpoint: str | None = None,
                     batch_size: int = DEFAULT_BATCH_SIZE) -> DemoRouting:
-    """Route the demos a run was trained on through its policy (CPU)."""
+    """Route the run's demos (the first data.num_demos of its file, validation demos included)
+    through its policy (CPU)."""
     policy, checkpoint_name = load_run_policy(run_dir, checkpoint)
     path, key_map, demos = run_dataset(run_dir)
     routing = route_demos(policy, path, key_map, demos, batch_size)
