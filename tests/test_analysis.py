@@ -215,3 +215,11 @@ def test_overlay_video_pairs_nominal_and_disturbed_episodes(tmp_path):
     assert len(frames) == 17  # the reset frame and one per step
     assert frames[0].shape[1] > 2 * 256  # two panels side by side
     assert not (tmp_path / ".overlay_raw").exists()
+
+
+def test_analyze_option_errors_name_the_option(tiny_run, tmp_path, capsys):
+    base = ["analyze", "--run", str(tiny_run), "--out", str(tmp_path)]
+    assert main([*base, "--share-threshold", "1.5"]) == 1
+    assert "--share-threshold must be in [0, 1]" in capsys.readouterr().out
+    assert main([*base, "--video", "--video-condition", "nominal"]) == 1
+    assert "--video-condition 'nominal': expected a disturbed condition" in capsys.readouterr().out

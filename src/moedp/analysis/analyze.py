@@ -87,6 +87,11 @@ def analyze(args: argparse.Namespace) -> dict:
     for option, value in (("--timelines", args.timelines), ("--video-episodes", args.video_episodes)):
         if value < 0:
             raise AnalysisError(f"{option} must be >= 0, got {value}")
+    if not 0 <= args.share_threshold <= 1:
+        raise AnalysisError(f"--share-threshold must be in [0, 1], got {args.share_threshold}")
+    if args.video_condition is not None and not args.video_condition.startswith("disturbed:"):
+        raise AnalysisError(f"--video-condition {args.video_condition!r}: expected a disturbed condition, "
+                            f"e.g. disturbed:red_cube (nominal is always the left panel)")
     run_config = read_run_config(args.run)
     policy, checkpoint = load_run_policy(args.run, args.checkpoint)  # refuses DP runs
     out = args.out or args.run / "analysis"
