@@ -155,7 +155,6 @@ def untrained_policy() -> DiffusionPolicy:
     return policy.eval()
 
 
-@pytest.mark.slow
 def test_oracle_override_reaches_the_policy_and_changes_the_expert():
     policy = untrained_policy()
     with WorkerPool(eval_env_spec(policy, TASK, task_failure=False), size=1) as pool:
@@ -168,12 +167,25 @@ def test_oracle_override_reaches_the_policy_and_changes_the_expert():
         oracle = OracleController(skills, RED_FIRST, max_experts=2)
         steered = evaluate(policy, TASK, episodes=1, pool=pool, max_steps=2 * TA, progress=False,
                            controller=oracle, task_failure=False).episodes[0]
+        # masked over every expert is the router's own choice; masked over `others` stays inside them
+        masked = {}
+        for name, allowed in (("all", tuple(range(NUM_EXPERTS))), ("others", others)):
+            masked_oracle = OracleController(skill_map(((0,), (1,), allowed, (3,))), RED_FIRST, max_experts=2,
+                                             expert_choice="masked", policy=policy)
+            masked[name] = evaluate(policy, TASK, episodes=1, pool=pool, max_steps=2 * TA, progress=False,
+                                    controller=masked_oracle, task_failure=False).episodes[0]["routing"]
     routing = steered["routing"]
     assert routing["overridden"].all() and not free["routing"]["overridden"].any()
     np.testing.assert_array_equal(routing["indices"], [list(others)] * 2)
     np.testing.assert_allclose(routing["weights"], [[0.8, 0.2]] * 2)
     assert set(routing["indices"][0].tolist()).isdisjoint(router_choice)  # the expert really changed
     assert steered["subtask_done_steps"] == {name: None for name in NAMES}  # 16 steps: nothing done yet
+    assert masked["all"]["overridden"].all()
+    np.testing.assert_array_equal(masked["all"]["indices"], free["routing"]["indices"])
+    np.testing.assert_allclose(masked["all"]["weights"], free["routing"]["weights"], rtol=1e-5)
+    assert set(masked["others"]["indices"].ravel().tolist()) <= set(others)
+    with pytest.raises(ControlError, match="--expert-choice masked needs the MoE-DP policy"):
+        OracleController(skills, RED_FIRST, 2, expert_choice="masked")
     report = control_report([steered], [NAMES[i] for i in RED_FIRST], oracle)
     assert report["summary"] == {"episodes": 1, "successes": 0, "success_rate": 0.0, "task_successes": 0,
                                  "fallbacks": {}}

@@ -4,6 +4,13 @@
 A controller is the `controller` hook of `moedp.evaluate`: `reset(env_index, info)` at every
 episode start, `override(env_index, obs, info) -> RouterOverride | None` at every policy call.
 Subclasses implement `choose(env_index, obs, info) -> Command | None` (None: the router decides).
+
+How a subtask becomes experts (`expert_choice`):
+- "shares": the skill map's experts for the subtask, at most top_k of them, weighted by their
+  share of the subtask's demo steps. Fixed for the whole subtask.
+- "masked": the router itself chooses, but only among the skill map's experts for the subtask
+  (the other experts' logits are masked out before the softmax and top-k). A subtask carried
+  by several phase experts (approach, grasp, lift) then still switches between them.
 """
 
 from __future__ import annotations
@@ -12,8 +19,12 @@ from collections import Counter
 from dataclasses import dataclass, field
 from typing import Sequence
 
+import numpy as np
+
 from moedp.control.order import ControlError
 from moedp.policy.moe import RouterOverride
+
+EXPERT_CHOICES = ("shares", "masked")
 
 
 @dataclass(frozen=True)
@@ -42,22 +53,29 @@ class EpisodeLog:
 class SkillController:
     """Base class. `skills` is a `moedp.analysis.skills.SkillMap`; `order` the commanded subtask
     indices; `max_experts` caps how many of a subtask's experts are forced at once (the policy's
-    top_k, so the forced mixture looks like one the router produced in training)."""
+    top_k, so the forced mixture looks like one the router produced in training); `policy` (the
+    DiffusionPolicy) is needed for expert_choice="masked" only."""
 
     name = "controller"
     frame_request: tuple[str, int] | None = None  # ask evaluate for info["frame"]
 
-    def __init__(self, skills, order: Sequence[int], max_experts: int):
+    def __init__(self, skills, order: Sequence[int], max_experts: int, expert_choice: str = "shares",
+                 policy=None):
         if max_experts < 1:
             raise ControlError(f"max_experts must be >= 1, got {max_experts}")
+        if expert_choice not in EXPERT_CHOICES:
+            raise ControlError(f"--expert-choice {expert_choice!r}: expected one of {', '.join(EXPERT_CHOICES)}")
+        if expert_choice == "masked" and getattr(policy, "moe", None) is None:
+            raise ControlError("--expert-choice masked needs the MoE-DP policy (its router); none was given")
         self.skills, self.order, self.max_experts = skills, list(order), max_experts
+        self.expert_choice, self.policy = expert_choice, policy
         self.subtask_names = list(skills.subtask_names)
         self.num_experts = skills.num_experts
         self.logs: dict[int, EpisodeLog] = {}
         self._episode: dict[int, int] = {}  # env slot -> episode index
         self._last: dict[int, Command | None] = {}
         for i in self.order:  # fail before the rollouts, not in the middle of them
-            self.subtask_override(i)
+            self.subtask_experts(i)
 
     # --- the evaluate hook -------------------------------------------------------------------
     def reset(self, env_index: int, info: dict) -> None:
@@ -77,8 +95,11 @@ class SkillController:
         if command is None:
             return None
         log.forced_calls += 1
-        return self.subtask_override(command.subtask) if command.subtask is not None \
-            else RouterOverride.expert(command.expert, self.num_experts)
+        if command.expert is not None:
+            return RouterOverride.expert(command.expert, self.num_experts)
+        if self.expert_choice == "masked":
+            return self.masked_router(command.subtask, obs)
+        return self.subtask_override(command.subtask)
 
     # --- for subclasses ----------------------------------------------------------------------
     def start_episode(self, env_index: int, info: dict) -> None:
@@ -91,11 +112,35 @@ class SkillController:
         """Record that the router decides this call because of `reason` (e.g. "timeout")."""
         self.logs[self._episode[env_index]].fallbacks[reason] += 1
 
-    def subtask_override(self, subtask: int) -> RouterOverride:
-        """The skill map's experts for the subtask (at most max_experts), weighted by their share."""
-        shares = dict(list(self.skills.shares_for(subtask).items())[: self.max_experts])
+    def subtask_experts(self, subtask: int) -> dict[int, float]:
+        """{expert: share} the skill map gives the subtask, largest first."""
+        shares = self.skills.shares_for(subtask)
         if not shares:
             raise ControlError(f"the skill map has no expert for subtask {self.subtask_names[subtask]!r} "
                                f"(no routed demo step was labelled with it); rebuild it with more demos")
+        return shares
+
+    def subtask_override(self, subtask: int) -> RouterOverride:
+        """expert_choice "shares": the subtask's experts (at most max_experts), weighted by share."""
+        shares = dict(list(self.subtask_experts(subtask).items())[: self.max_experts])
         total = sum(shares.values())
         return RouterOverride.experts({e: s / total for e, s in shares.items()}, self.num_experts)
+
+    def masked_router(self, subtask: int, obs: dict) -> RouterOverride:
+        """expert_choice "masked": the router's top-k on the latest observation, among the subtask's
+        experts only (as evaluate records routing: at the last observation step)."""
+        import torch
+
+        policy = self.policy
+        allowed = list(self.subtask_experts(subtask))
+        device = next(policy.parameters()).device
+        batch = {key: torch.from_numpy(np.asarray(value)[None, None]).to(device) for key, value in obs.items()}
+        batch = {key: value.float() if value.is_floating_point() else value for key, value in batch.items()}
+        with torch.no_grad():
+            logits = policy.moe.router(policy.encoder(batch, policy.normalizer))[0, -1].float().cpu()
+        masked = torch.full_like(logits, float("-inf"))
+        masked[allowed] = logits[allowed]
+        weights, indices = masked.softmax(-1).topk(min(policy.moe.top_k, len(allowed)))
+        if policy.moe.config.renormalize:
+            weights = weights / weights.sum()
+        return RouterOverride.experts(dict(zip(indices.tolist(), weights.tolist())), self.num_experts)

@@ -7,10 +7,10 @@
 The task's own failure (e.g. pick_two_cubes' "red before green") is switched off for these
 rollouts (make_env task_failure=False); an episode succeeds when the task reaches its goal and
 its subtasks were first done in the commanded order. Output in DIR (default
-RUN/control/<controller>-<order>): eval.json + routing.npz as `moedp eval` writes them, and
+RUN/control/<controller>-<order>[-masked]): eval.json + routing.npz as `moedp eval` writes them, and
 control.json:
 
-    {"controller", "order": [names], "run", "checkpoint", "skill_map": {source, checkpoint},
+    {"controller", "order": [names], "expert_choice", "run", "checkpoint", "skill_map": {source, checkpoint},
      "summary": {"episodes", "successes", "success_rate", "task_successes", "fallbacks": {kind: n}},
      "episodes": [{"index", "condition", "seed", "commanded_order", "completion_order", "success",
                    "task_success", "failure", "steps", "subtask_done_steps", "fallbacks", "forced_calls",
@@ -26,6 +26,7 @@ import logging
 from collections import Counter
 from pathlib import Path
 
+from moedp.control.base import EXPERT_CHOICES
 from moedp.control.order import ControlError, completion_order, followed_order, parse_order
 
 CONTROLLERS = ("oracle", "terminal", "vlm")
@@ -49,9 +50,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--steps", type=int, default=None, help="denoising steps (default: the run's, else the sampler's)")
     parser.add_argument("--video-dir", type=Path, default=None, help="write mp4s of the first --videos episodes here")
     parser.add_argument("--videos", type=int, default=2, help="videos with --video-dir (default 2)")
-    parser.add_argument("--out", type=Path, default=None, help="output folder (default RUN/control/<controller>-<order>)")
+    parser.add_argument("--out", type=Path, default=None, help="output folder (default RUN/control/<controller>-<order>[-masked])")
     parser.add_argument("--device", default=None, help="torch device (default: cuda if available, else cpu)")
     parser.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
+    parser.add_argument("--expert-choice", choices=EXPERT_CHOICES, default="shares",
+                        help="how a subtask becomes experts: shares (the skill map's experts, weighted by share; "
+                             "default) or masked (the router chooses among the skill map's experts only)")
     terminal = parser.add_argument_group("terminal controller")
     terminal.add_argument("--frame", type=Path, default=None, help="PNG of the camera view (default OUT/frame.png)")
     vlm = parser.add_argument_group("vlm controller (an OpenAI-compatible chat-completions server)")
@@ -101,9 +105,10 @@ def _run(args: argparse.Namespace) -> int:
         raise ControlError(f"{args.run / SKILL_MAP_FILE}: made for task {skills.task!r} with {skills.num_experts} "
                            f"experts, but the run is {task!r} with {policy.config.moe.num_experts}; rebuild it")
     order = parse_order(args.order, skills.subtask_names)
-    out = args.out or args.run / "control" / f"{args.controller}-{'-'.join(str(i + 1) for i in order)}"
+    name = f"{args.controller}-{'-'.join(str(i + 1) for i in order)}"
+    out = args.out or args.run / "control" / (name if args.expert_choice == "shares" else f"{name}-{args.expert_choice}")
     report: dict = {"controller": args.controller, "order": [skills.subtask_names[i] for i in order],
-                    "run": str(args.run), "checkpoint": checkpoint,
+                    "expert_choice": args.expert_choice, "run": str(args.run), "checkpoint": checkpoint,
                     "skill_map": {"source": skills.source, "checkpoint": skills.checkpoint}}
     controller = _controller(args, policy, skills, order, out, task, report)
     eval_settings = run_config.get("eval") or {}
@@ -127,14 +132,15 @@ def _run(args: argparse.Namespace) -> int:
 
 def _controller(args, policy, skills, order, out: Path, task: str, report: dict):
     max_experts = policy.config.moe.top_k
+    choice = {"expert_choice": args.expert_choice, "policy": policy}
     if args.controller == "oracle":
         from moedp.control.oracle import OracleController
 
-        return OracleController(skills, order, max_experts)
+        return OracleController(skills, order, max_experts, **choice)
     if args.controller == "terminal":
         from moedp.control.terminal import TerminalController
 
-        return TerminalController(skills, order, max_experts, frame_path=args.frame or out / "frame.png")
+        return TerminalController(skills, order, max_experts, frame_path=args.frame or out / "frame.png", **choice)
     from moedp.analysis.demos import run_dataset
     from moedp.control import vlm
 
@@ -148,7 +154,7 @@ def _controller(args, policy, skills, order, out: Path, task: str, report: dict)
     knowledge, provenance = vlm.load_or_summarise(args.run, client, policy, task, skills, dataset, key_map,
                                                   args.vlm_demo_frames, refresh=args.vlm_refresh)
     report |= {"vlm": vlm.settings_json(settings), "knowledge": provenance}
-    controller = vlm.VLMController(skills, order, max_experts, client, knowledge)
+    controller = vlm.VLMController(skills, order, max_experts, client, knowledge, **choice)
     report["vlm_errors"] = controller.errors  # filled during the rollouts
     return controller
 

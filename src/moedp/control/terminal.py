@@ -64,8 +64,9 @@ class TerminalController(SkillController):
     name = "terminal"
 
     def __init__(self, skills, order: Sequence[int], max_experts: int, frame_path: str | Path,
-                 stdin=None, stdout: TextIO | None = None, camera: str = "agentview", size: int = 256):
-        super().__init__(skills, order, max_experts)
+                 stdin=None, stdout: TextIO | None = None, camera: str = "agentview", size: int = 256,
+                 **expert_choice):
+        super().__init__(skills, order, max_experts, **expert_choice)
         self.frame_request = (camera, size)
         self.frame_path = Path(frame_path)
         self.reader = LineReader(stdin)
@@ -134,11 +135,10 @@ class TerminalController(SkillController):
 
     def _run_subtask(self, index: int) -> None:
         self.command = Command(subtask=index)
-        experts = ", ".join(f"e{e}" for e in self.subtask_override_experts(index))
-        self.say(f"running {self.subtask_names[index]} (experts {experts})")
-
-    def subtask_override_experts(self, index: int) -> list[int]:
-        return self.skills.experts_for(index)[: self.max_experts]
+        experts = list(self.subtask_experts(index))
+        if self.expert_choice == "shares":
+            experts = experts[: self.max_experts]
+        self.say(f"running {self.subtask_names[index]} (experts {', '.join(f'e{e}' for e in experts)})")
 
     def _note_closed(self) -> None:
         if not self._told_closed:

@@ -301,8 +301,9 @@ def execution_messages(knowledge: str, goal: Sequence[str], subtask_names: Seque
 class VLMController(SkillController):
     name = "vlm"
 
-    def __init__(self, skills, order: Sequence[int], max_experts: int, client: ChatClient, knowledge: str):
-        super().__init__(skills, order, max_experts)
+    def __init__(self, skills, order: Sequence[int], max_experts: int, client: ChatClient, knowledge: str,
+                 **expert_choice):
+        super().__init__(skills, order, max_experts, **expert_choice)
         self.client, self.knowledge = client, knowledge
         self.frame_request = (client.settings.camera, client.settings.size)
         self.goal = [self.subtask_names[i] for i in self.order]
