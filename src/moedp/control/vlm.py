@@ -22,6 +22,7 @@ MOEDP_VLM_API_KEY.
 from __future__ import annotations
 
 import hashlib
+import http.client
 import json
 import logging
 import os
@@ -106,7 +107,10 @@ class ChatClient:
             with urllib.request.urlopen(request, timeout=s.timeout_s) as response:
                 raw = response.read()
         except urllib.error.HTTPError as err:
-            detail = err.read()[:300].decode(errors="replace").strip()
+            try:
+                detail = err.read()[:300].decode(errors="replace").strip()
+            except (OSError, http.client.HTTPException):
+                detail = ""
             raise VLMFailure("http_error", f"HTTP {err.code} from {self.endpoint}: {detail}") from None
         except urllib.error.URLError as err:
             if isinstance(err.reason, (TimeoutError, socket.timeout)):
@@ -116,6 +120,8 @@ class ChatClient:
             raise VLMFailure("timeout", f"no answer from {self.endpoint} in {s.timeout_s:g} s") from None
         except (ConnectionError, OSError) as err:  # reset or closed mid-answer
             raise VLMFailure("unreachable", f"{self.endpoint}: {type(err).__name__}: {err}") from None
+        except http.client.HTTPException as err:  # a bad status line, a truncated body
+            raise VLMFailure("malformed", f"{self.endpoint}: {type(err).__name__}: {err}") from None
         try:
             content = json.loads(raw)["choices"][0]["message"]["content"]
         except (ValueError, KeyError, IndexError, TypeError):
