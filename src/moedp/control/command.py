@@ -116,7 +116,8 @@ def _run(args: argparse.Namespace) -> int:
                       sampler=args.sampler or eval_settings.get("sampler"),
                       num_inference_steps=args.steps or (None if args.sampler else eval_settings.get("num_inference_steps")),
                       seed=args.seed, video_dir=args.video_dir, videos_per_condition=args.videos,
-                      max_steps=args.max_steps, controller=controller, task_failure=False)
+                      max_steps=args.max_steps, controller=controller, task_failure=False,
+                      progress=args.controller != "terminal")  # a progress bar would garble the person's view
     result.save(out)
     skills.save(out / SKILL_MAP_FILE)  # the map these rollouts were steered with
     report |= control_report(result.episodes, report["order"], controller)
