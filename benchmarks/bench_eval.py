@@ -1,0 +1,81 @@
+"""Wall time of an evaluation: N nominal + N disturbed episodes with a tiny untrained policy.
+
+    python benchmarks/bench_eval.py [--task table_cleanup] [--episodes 50] [--workers 2] [--max-steps K]
+
+An untrained policy never succeeds, so every episode runs to the horizon: the worst case.
+Prints figures; asserts nothing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+
+import numpy as np
+
+
+def untrained_policy(task: str, moe: bool = True):
+    """Low-dim MoE-DP with down_dims (16, 32); normaliser from the env's observation ranges."""
+    import torch
+
+    from moedp import sim
+    from moedp.policy import DiffusionConfig, DiffusionPolicy, EncoderConfig, MoEConfig, PolicyConfig, UnetConfig
+
+    env = sim.make_env(task)
+    layout = env.object_layout
+    env.close()
+    lo = [v for label, size in layout for v in ([-0.5, -0.5, 0.8] if label.endswith("_pos") else [-1.0] * size)]
+    hi = [v for label, size in layout for v in ([0.5, 0.5, 1.2] if label.endswith("_pos") else [1.0] * size)]
+    config = PolicyConfig(
+        encoder=EncoderConfig(cameras=(), lowdim={"robot0_eef_pos": 3, "robot0_eef_quat": 4,
+                                                  "robot0_gripper_qpos": 2, "object": len(lo)}),
+        moe=MoEConfig(num_experts=8, top_k=2) if moe else None,
+        unet=UnetConfig(down_dims=(16, 32), step_embed_dim=16),
+        diffusion=DiffusionConfig(sampler="ddim", num_inference_steps=10))
+    torch.manual_seed(0)
+    policy = DiffusionPolicy(config)
+    policy.fit_normalizer({
+        "robot0_eef_pos": {"min": [-0.5, -0.5, 0.8], "max": [0.5, 0.5, 1.3]},
+        "robot0_eef_quat": {"min": -np.ones(4), "max": np.ones(4)},
+        "robot0_gripper_qpos": {"min": -0.05 * np.ones(2), "max": 0.05 * np.ones(2)},
+        "object": {"min": np.array(lo), "max": np.array(hi)},
+        "action": {"min": -np.ones(7), "max": np.ones(7)},
+    })
+    return policy.eval()
+
+
+def main(argv: list[str] | None = None) -> int:
+    import torch
+
+    from moedp import sim
+    from moedp.evaluate import evaluate, format_summary
+
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--task", default="table_cleanup", choices=sim.TASK_NAMES)
+    parser.add_argument("--episodes", type=int, default=50, help="per condition")
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--max-steps", type=int, default=None)
+    parser.add_argument("--out", default=None, help="also save eval.json + routing.npz here")
+    args = parser.parse_args(argv)
+
+    torch.set_num_threads(1)
+    policy = untrained_policy(args.task)
+    disturbed = "disturbed:" + sim.get_task(args.task).disturbance_objects[0]
+    start = time.monotonic()
+    result = evaluate(policy, args.task, episodes=args.episodes, conditions=["nominal", disturbed],
+                      workers=args.workers, sampler="ddim", num_inference_steps=10, max_steps=args.max_steps)
+    wall = time.monotonic() - start
+    print(format_summary(result))
+    t = result.timing
+    print(json.dumps({"episodes": len(result.episodes), "workers": args.workers, "wall_seconds": round(wall, 1),
+                      "env_steps": t["env_steps"], "env_steps_per_second": round(t["env_steps"] / wall, 1),
+                      "policy_seconds": round(t["policy_seconds"], 1), "policy_rounds": t["policy_rounds"]}))
+    if args.out:
+        result.save(args.out)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
