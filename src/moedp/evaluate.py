@@ -244,6 +244,8 @@ def evaluate(policy, task: str, episodes: int = 50, conditions=(NOMINAL,), worke
     for quick checks and tests. pool: an open `WorkerPool` for the policy's `eval_env_spec` to
     reuse across evaluations (then `workers` is ignored). task_failure=False: the task's own
     failure does not end episodes (see the module docstring). The caller sets torch's thread count.
+    The sim dominates the time; workers above the CPU core count still help a little, since
+    cores idle while the (lockstep) policy call runs.
     """
     import torch
     from tqdm import tqdm
