@@ -138,7 +138,8 @@ def _task(task: str):
         raise EvalError(f"task: {err}") from None
 
 
-def _expand_conditions(task: str, conditions) -> list[str]:
+def expand_conditions(task: str, conditions) -> list[str]:
+    """Condition names and groups -> the distinct condition names, validated against the task."""
     if isinstance(conditions, str):
         conditions = [conditions]
     expanded: list[str] = []
@@ -251,7 +252,7 @@ def evaluate(policy, task: str, episodes: int = 50, conditions=(NOMINAL,), worke
     from tqdm import tqdm
 
     task_spec = _task(task)
-    conditions = _expand_conditions(task, conditions)
+    conditions = expand_conditions(task, conditions)
     if episodes < 1:
         raise EvalError(f"episodes must be >= 1, got {episodes}")
     if sampler is not None and sampler not in policy.samplers:
@@ -331,7 +332,7 @@ def evaluate(policy, task: str, episodes: int = 50, conditions=(NOMINAL,), worke
     timing |= {"wall_seconds": wall, "env_steps_per_second": timing["env_steps"] / max(wall, 1e-9),
                "worker_restarts": pool.restarts - restarts}
     settings = {"episodes_per_condition": episodes, "workers": pool.size, "sampler": sampler or config.diffusion.sampler,
-                "num_inference_steps": num_inference_steps or policy._default_steps(sampler or config.diffusion.sampler),
+                "num_inference_steps": num_inference_steps or policy.default_inference_steps(sampler or config.diffusion.sampler),
                 "seed": seed, "eval_seed_tag": EVAL_SEED_TAG, "max_steps": max_steps,
                 "n_obs_steps": config.n_obs_steps, "n_action_steps": config.n_action_steps,
                 "policy": {"moe": config.is_moe, "num_experts": config.moe.num_experts if config.is_moe else None,

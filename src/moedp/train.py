@@ -127,10 +127,10 @@ class Trainer:
         if config.method == "dp":
             config.policy.moe = None
         if config.task is not None and config.eval.every_epochs:
-            from moedp.evaluate import EvalError, _expand_conditions
+            from moedp.evaluate import EvalError, expand_conditions
 
             try:  # fail now, not after the first epochs of training
-                _expand_conditions(config.task, config.eval.conditions.split(","))
+                expand_conditions(config.task, config.eval.conditions.split(","))
             except EvalError as e:
                 raise SystemExit(f"moedp train: eval.conditions: {e}") from None
         train_demos, valid_demos = split_demos(dataset_path, config.data.num_demos, config.data.valid_fraction,

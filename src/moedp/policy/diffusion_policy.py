@@ -114,7 +114,7 @@ class DiffusionPolicy(nn.Module):
         sampler = sampler or self.config.diffusion.sampler
         if sampler not in self.samplers:
             raise ValueError(f"sampler must be one of {sorted(self.samplers)}, got {sampler!r}")
-        steps = num_inference_steps or self._default_steps(sampler)
+        steps = num_inference_steps or self.default_inference_steps(sampler)
         cond, routing = self.condition(obs, override)
         scheduler = self.samplers[sampler]
         scheduler.set_timesteps(steps)
@@ -129,7 +129,9 @@ class DiffusionPolicy(nn.Module):
         action = action_pred[:, start : start + self.config.n_action_steps]
         return PolicyOutput(action, action_pred, routing.detach() if routing is not None else None)
 
-    def _default_steps(self, sampler: str) -> int:
+    def default_inference_steps(self, sampler: str) -> int:
+        """Denoising steps used when a caller gives none: the config's for its own sampler,
+        else all training steps for DDPM and 10 for DDIM."""
         d = self.config.diffusion
         if sampler == d.sampler and d.num_inference_steps:
             return d.num_inference_steps
