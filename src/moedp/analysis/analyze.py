@@ -79,7 +79,7 @@ def run(args: argparse.Namespace) -> int:
 def analyze(args: argparse.Namespace) -> dict:
     from moedp.analysis import plots
     from moedp.analysis.demos import route_demos, run_dataset
-    from moedp.analysis.evaluations import latest_evaluation, load_evaluation
+    from moedp.analysis.evaluations import episode_record, latest_evaluation, load_evaluation
     from moedp.analysis.metrics import co_occurrence, summarize
     from moedp.analysis.runs import AnalysisError, load_run_policy, read_run_config
     from moedp.analysis.skills import SKILL_MAP_FILE, skill_map_from_counts
@@ -150,6 +150,7 @@ def analyze(args: argparse.Namespace) -> dict:
                 figure(plots.plot_timeline(
                     out / name, routing["probs"], routing["subtask"], names, steps=routing["steps"],
                     end_step=episode["steps"], overridden=routing["overridden"],
+                    dominant=episode_record(routing).dominant,
                     disturbance_step=episode.get("disturbance_step") if episode.get("disturbance_fired") else None,
                     title=f"{condition} episode {episode['episode']} ({outcome})"))
         analysis["eval"] = {"dir": str(eval_dir), "seed": evaluation.meta.get("settings", {}).get("seed", 0),

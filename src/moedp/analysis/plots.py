@@ -1,8 +1,8 @@
 """PNG figures of routing (matplotlib, Agg backend; nothing is shown on screen).
 
-    plot_timeline        router probabilities over one episode (experts on y, env step on x) with
-                         a band above for the subtask the simulator / demo reported and a line at
-                         the disturbance step (paper Fig. 4, top)
+    plot_timeline        router probabilities over one episode (experts on y, env step on x), the
+                         dominant expert as white ticks, a band above for the subtask the
+                         simulator / demo reported, a line at the disturbance step (Fig. 4, top)
     plot_co_occurrence   expert x subtask matrix: share of each subtask's calls each expert dominated
     plot_utilisation     share of calls each expert dominated, one bar group per record
 
@@ -57,8 +57,12 @@ def _cell_edges(steps: np.ndarray, end_step: int | None) -> np.ndarray:
 def plot_timeline(path: str | os.PathLike, probs: np.ndarray, subtask: np.ndarray, subtask_names: list[str],
                   steps: np.ndarray | None = None, end_step: int | None = None,
                   disturbance_step: int | None = None, overridden: np.ndarray | None = None,
-                  title: str = "") -> Path:
-    """probs (C, N) per call, subtask (C,) labels, steps (C,) env step of each call (default 0..C-1)."""
+                  dominant: np.ndarray | None = None, title: str = "") -> Path:
+    """probs (C, N) per call, subtask (C,) labels, steps (C,) env step of each call (default 0..C-1).
+
+    dominant (C,): the expert that carried each call (default: argmax of probs), drawn as white
+    ticks, so the decomposition shows even while the router is still far from one-hot.
+    """
     plt = _pyplot()
     from matplotlib.patches import Patch
 
@@ -81,12 +85,15 @@ def plot_timeline(path: str | os.PathLike, probs: np.ndarray, subtask: np.ndarra
                 bbox_to_anchor=(0, 1.02), ncol=min(len(shown), 5), fontsize=8, frameon=False)
     mesh = heat.pcolormesh(edges, np.arange(experts + 1) - 0.5, probs.T, cmap="viridis", vmin=0, vmax=1,
                            shading="flat")
+    centres = (edges[:-1] + edges[1:]) / 2
+    dominant = probs.argmax(axis=1) if dominant is None else np.asarray(dominant)
+    heat.scatter(centres, dominant, marker="_", s=max(4.0, 2000 / calls), c="white", linewidths=1.2,
+                 label="dominant expert")
     heat.set_ylabel("expert")
     heat.set_yticks(range(experts))
     heat.tick_params(axis="y", labelsize=7)
     heat.set_xlabel("env step")
     if overridden is not None and np.any(overridden):
-        centres = (edges[:-1] + edges[1:]) / 2
         heat.plot(centres[np.asarray(overridden)], np.full(int(np.sum(overridden)), -0.5), "rv", ms=4,
                   clip_on=False, label="override")
     if disturbance_step is not None:
