@@ -1,6 +1,7 @@
 """Hammer Cleanup and Mug Cleanup on real robosuite/MuJoCo: the drawer fixture, the task
 specs, the scripted expert and the disturbance."""
 
+import mujoco
 import numpy as np
 import pytest
 
@@ -84,12 +85,10 @@ def test_drawer_geometry_follows_the_opening(hammer_env):
     hammer_env.reset(seed=0)
     world, drawer = hammer_env.world, Drawer()
     out = drawer.open_direction(world)
-    assert np.allclose(out, [0, -1, 0], atol=1e-6)  # the drawer faces the table centre
+    assert np.allclose(out, [-1, 0, 0], atol=1e-6)  # the drawer faces the robot
     closed_handle = drawer.handle_point(world)
     assert drawer.uncovered_length(world) == 0.0
     world.data.qpos[world.model.joint(drawer.joint).qposadr[0]] = 0.18
-    import mujoco
-
     mujoco.mj_forward(world.model, world.data)
     assert np.allclose(drawer.handle_point(world), closed_handle + 0.18 * out)
     assert drawer.uncovered_length(world) == pytest.approx(0.177)

@@ -47,7 +47,7 @@ class HammerObject(MujocoXMLObject):
     so a yaw-only placement and the yaw of its frame (the handle's heading) mean what they say.
     """
 
-    CENTRE = np.array([-0.025, 0.0, 0.0])  # middle of its footprint, in its frame
+    CENTRE = np.array([-0.01, 0.0, 0.0])  # middle of its footprint, in its frame
     HALF_HEIGHT = 0.02
 
     def __init__(self, name: str = "hammer"):
@@ -80,6 +80,10 @@ class Drawer:
     def opening(self, world) -> float:
         """How far the drawer is open, metres."""
         return world.joint_qpos(self.joint)
+
+    def speed(self, world) -> float:
+        """Opening speed, m/s (negative while closing)."""
+        return float(world.data.joint(self.joint).qvel[0])
 
     def _frame(self, world) -> tuple[np.ndarray, np.ndarray]:
         """Origin and rotation of the drawer box (the cabinet frame moved out by the opening)."""

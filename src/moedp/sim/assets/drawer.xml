@@ -27,16 +27,17 @@
                brushed, yet the gripper moves it easily (a few newtons). Stiff limits
                (solreflimit) keep a slammed drawer from sinking through its stops. -->
           <joint name="slide" type="slide" axis="-1 0 0" range="0 0.22" limited="true"
-                 damping="10" frictionloss="1" armature="0.05"
+                 damping="6" frictionloss="1.5" armature="0.05"
                  solreflimit="0.004 1" solimplimit="0.95 0.99 0.001"/>
           <geom name="tray_front" type="box" pos="-0.139 0 0.06" size="0.006 0.14 0.048" material="wood_light" group="0" density="500"/>
           <geom name="tray_bottom" type="box" pos="-0.0115 0 0.017" size="0.1215 0.125 0.004" material="wood_light" group="0" density="500"/>
           <geom name="tray_back" type="box" pos="0.105 0 0.0505" size="0.005 0.125 0.0295" material="wood_light" group="0" density="500"/>
           <geom name="tray_left" type="box" pos="-0.0115 0.122 0.0505" size="0.1215 0.003 0.0295" material="wood_light" group="0" density="500"/>
           <geom name="tray_right" type="box" pos="-0.0115 -0.122 0.0505" size="0.1215 0.003 0.0295" material="wood_light" group="0" density="500"/>
-          <!-- knob: a stem along -x with a wide cap at its end. A top-down Panda grasp (fingers
-               closing along y) pinches the stem; the cap stops the fingers sliding off when pulling. -->
-          <geom name="knob_stem" type="capsule" fromto="-0.145 0 0.06 -0.205 0 0.06" size="0.009" material="knob_metal" group="0" friction="1.5 0.005 0.0001" density="500"/>
+          <!-- knob: a flat-sided stem along -x with a wider cap at its end. A top-down Panda grasp
+               (fingers closing along y) pinches the stem, both pads flat on its sides; the cap
+               stops the fingers sliding off when pulling. -->
+          <geom name="knob_stem" type="box" pos="-0.175 0 0.06" size="0.03 0.01 0.015" material="knob_metal" group="0" friction="2 0.005 0.0001" density="500"/>
           <geom name="knob_cap" type="box" pos="-0.21 0 0.06" size="0.005 0.025 0.018" material="knob_metal" group="0" density="500"/>
           <site name="handle" pos="-0.185 0 0.06" size="0.006" rgba="0 0 1 0"/>
           <!-- centre of the drawer floor and of its front inner edge (for predicates and the expert) -->
@@ -46,7 +47,7 @@
       </body>
       <site name="bottom_site" pos="0 0 0" rgba="0 0 0 0" size="0.005"/>
       <site name="top_site" pos="0 0 0.12" rgba="0 0 0 0" size="0.005"/>
-      <site name="horizontal_radius_site" pos="0.2 0.2 0" rgba="0 0 0 0" size="0.005"/>
+      <site name="horizontal_radius_site" pos="0.19 0.19 0" rgba="0 0 0 0" size="0.005"/>
     </body>
   </worldbody>
 </mujoco>
