@@ -29,7 +29,8 @@ class PickTwoCubes(Task):
     disturbance_objects = ORDER
 
     def movables(self) -> list[Movable]:
-        spots = Placement(x=(-0.12, 0.12), y=(-0.24, 0.0))
+        # y <= -0.03 keeps each cube 12 cm from the container wall (y = 0.09), room for the hand
+        spots = Placement(x=(-0.12, 0.12), y=(-0.24, -0.03))
         return [
             Movable(cube, lambda name: objects.cube(name, CUBE_HALF, objects.COLOURS[name.split("_")[0]]), spots)
             for cube in ORDER

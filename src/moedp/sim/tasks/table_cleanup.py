@@ -31,7 +31,9 @@ class TableCleanup(Task):
     disturbance_objects = CUBES
 
     def movables(self) -> list[Movable]:
-        spots = Placement(x=(-0.14, 0.14), y=(-0.25, 0.05))
+        # y <= -0.03 keeps each cube 13 cm from the bin wall (y = 0.10): the Panda hand is
+        # ~20 cm long along the finger axis and hit the wall when grasping closer cubes
+        spots = Placement(x=(-0.14, 0.14), y=(-0.26, -0.03))
         return [
             Movable(cube, lambda name: objects.cube(name, CUBE_HALF, objects.COLOURS[name.split("_")[0]]), spots)
             for cube in CUBES
