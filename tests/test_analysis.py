@@ -41,6 +41,8 @@ def test_independent_assignment_has_nmi_near_zero():
     counts = co_occurrence(rng.integers(0, 8, 200_000), rng.integers(0, 4, 200_000), 8, 4)
     assert nmi(counts) < 1e-3
     assert purity(counts) == pytest.approx(0.25, abs=0.01)  # the largest of 4 equal shares
+    record = RoutingRecord.from_probs(np.eye(8)[rng.integers(0, 8, 1000)], rng.integers(0, 4, 1000))
+    assert summarize(record, 4)["purity_chance"] == pytest.approx(0.25, abs=0.05)
 
 
 def test_hand_computed_case():
@@ -175,7 +177,7 @@ def test_analyze_writes_metrics_figures_and_the_skill_map(tiny_run, tmp_path, ca
     assert analysis["format"] == "moedp-analysis/1" and analysis["num_experts"] == NUM_EXPERTS
     assert analysis["subtask_names"] == ["a", "b"] and analysis["demos"]["demos"] == 3
     metric_keys = {"calls", "labelled_calls", "utilisation", "experts_used", "mean_entropy",
-                   "mean_entropy_normalised", "co_occurrence", "purity", "nmi"}
+                   "mean_entropy_normalised", "co_occurrence", "purity", "purity_chance", "nmi"}
     assert metric_keys <= set(analysis["demos"])
     conditions = analysis["eval"]["conditions"]
     assert set(conditions) == {"nominal", "disturbed:a_obj"} and analysis["eval"]["seed"] == 3

@@ -19,7 +19,7 @@ analysis.json:
     success_rate, <metrics>}}}, skill_map, figures [file names], videos [overlay records]
     <metrics> (moedp.analysis.metrics.summarize): calls, labelled_calls, utilisation (N,),
     experts_used, mean_entropy (nats), mean_entropy_normalised, co_occurrence (N x S counts),
-    purity, nmi (arithmetic-mean normalisation)
+    purity, purity_chance, nmi (arithmetic-mean normalisation)
 
 A DP run has no router: the command says so and exits with status 1.
 """
@@ -196,12 +196,14 @@ def purity_nmi(analysis: dict, name: str) -> str:
 def format_summary(analysis: dict) -> str:
     lines = [f"{analysis['task'] or analysis['run']}: {analysis['num_experts']} experts, top-{analysis['top_k']}, "
              f"{analysis['checkpoint']} checkpoint",
-             f"  {'record':28s} {'calls':>7s} {'purity':>7s} {'NMI':>6s} {'entropy':>8s} {'experts':>8s} {'success':>8s}"]
+             f"  {'record':28s} {'calls':>7s} {'purity':>7s} {'(chance)':>8s} {'NMI':>6s} {'entropy':>8s} "
+             f"{'experts':>8s} {'success':>8s}"]
     names = ["demos", *((analysis["eval"] or {}).get("conditions") or {})]
     for name in names:
         m = _metrics(analysis, name)
         success = m.get("success_rate")
-        lines.append(f"  {name:28s} {m['calls']:7d} {m['purity']:7.3f} {m['nmi']:6.3f} {m['mean_entropy']:8.3f} "
+        lines.append(f"  {name:28s} {m['calls']:7d} {m['purity']:7.3f} {m['purity_chance']:8.3f} {m['nmi']:6.3f} "
+                     f"{m['mean_entropy']:8.3f} "
                      f"{m['experts_used']:8d} {'-' if success is None else f'{success:.0%}':>8s}")
     if analysis["eval"] is None:
         lines.append("  (no evaluation folder with routing.npz; demos only)")

@@ -14,6 +14,8 @@ Metrics:
     co_occurrence  (N, S) counts: calls with dominant expert e in subtask s
     purity         sum_e max_s C[e, s] / sum C: the share of each expert's calls that fall in its
                    most frequent subtask, weighted by the expert's number of calls
+    purity_chance  max_s p(s): the purity (for many calls) of experts assigned independently of the
+                   subtask, the baseline to read purity against
     nmi            normalised mutual information between dominant expert E and subtask S with
                    arithmetic-mean normalisation, I(E; S) / ((H(E) + H(S)) / 2) (sklearn's default).
                    1 for a one-to-one expert/subtask correspondence, ~0 for independent ones.
@@ -143,5 +145,6 @@ def summarize(record: RoutingRecord, num_subtasks: int) -> dict:
         "mean_entropy_normalised": entropy / np.log(n) if n > 1 else 0.0,
         "co_occurrence": counts.tolist(),
         "purity": purity(counts),
+        "purity_chance": float(counts.sum(axis=0).max() / counts.sum()) if counts.sum() else 0.0,
         "nmi": nmi(counts),
     }

@@ -83,8 +83,9 @@ def plot_timeline(path: str | os.PathLike, probs: np.ndarray, subtask: np.ndarra
     labels = [subtask_names[k] if 0 <= k < s else "done" for k in shown]
     band.legend([Patch(color=subtask_colour(k, s)) for k in shown], labels, loc="lower left",
                 bbox_to_anchor=(0, 1.02), ncol=min(len(shown), 5), fontsize=8, frameon=False)
-    mesh = heat.pcolormesh(edges, np.arange(experts + 1) - 0.5, probs.T, cmap="viridis", vmin=0, vmax=1,
-                           shading="flat")
+    # scaled to the episode's largest probability: a soft router (all ~1/N) would be one flat colour on [0, 1]
+    mesh = heat.pcolormesh(edges, np.arange(experts + 1) - 0.5, probs.T, cmap="viridis", vmin=0,
+                           vmax=max(float(probs.max()), 1e-6), shading="flat")
     centres = (edges[:-1] + edges[1:]) / 2
     dominant = probs.argmax(axis=1) if dominant is None else np.asarray(dominant)
     heat.scatter(centres, dominant, marker="_", s=max(4.0, 2000 / calls), c="white", linewidths=1.2,
