@@ -28,7 +28,7 @@ class DrawerObject(MujocoXMLObject):
 
 
 class MugObject(MujocoXMLObject):
-    """A light mug (~0.11 kg) with its handle on local +x; origin at the centre of its bottom."""
+    """A light mug (0.09 kg) with its handle on local +x; origin at the centre of its bottom."""
 
     RIM_HEIGHT = 0.070
     WALL_RADIUS = 0.033  # radius of the middle of the cup wall, where a rim grasp pinches
@@ -40,7 +40,7 @@ class MugObject(MujocoXMLObject):
 
 
 class HammerObject(MujocoXMLObject):
-    """A hammer lying on its side (~0.2 kg), handle along local +x towards the head.
+    """A hammer lying on its side (0.22 kg), handle along local +x towards the head.
 
     Origin: on the handle's axis where it is best grasped. robosuite's own HammerObject stands
     upright in its frame (handle along z) and samples its size; this one lies flat as placed,

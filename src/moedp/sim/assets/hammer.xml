@@ -5,7 +5,7 @@
      (3.6 cm wide) stay clear of the head's face and claw.
      The head and the rubber butt cap are 4 cm thick and the handle is centred between them, so
      the hammer lies flat and the handle stands 8 mm off the table for the fingertips.
-     Length 0.16 m, head 0.11 m across, mass about 0.2 kg. -->
+     Length 0.16 m, head 0.11 m across, mass 0.22 kg. -->
 <mujoco model="hammer">
   <asset>
     <material name="hammer_wood" rgba="0.72 0.5 0.28 1" specular="0.2" shininess="0.1"/>

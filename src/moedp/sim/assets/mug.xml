@@ -1,9 +1,9 @@
 <?xml version="1.0" encoding="utf-8"?>
 <!-- A mug with a handle (moedp's own model). Frame: origin at the centre of the mug's bottom face.
      The cup is a 12-sided ring of 6 mm plates (outer radius 0.036 m, height 0.07 m) on a
-     disc; the handle is a capsule loop on the +x side. A top-down Panda grasp pinches one wall
-     plate at the rim (one finger inside the cup, one outside); the plates at +-y are centred
-     there, so the wall between the fingers is flat. Mass about 0.09 kg. -->
+     disc; the handle is a capsule loop on the +x side. Plate k is centred at heading k * 30 deg,
+     so a top-down Panda grasp pinching a plate at the rim (one finger inside the cup, one
+     outside) closes on a flat wall; plate 0 carries the handle. Mass 0.09 kg. -->
 <mujoco model="mug">
   <asset>
     <material name="mug_glaze" rgba="0.85 0.2 0.15 1" specular="0.5" shininess="0.5"/>

@@ -4,8 +4,8 @@ The cabinet stands at the back left of the table (seen from the robot) with its 
 facing the robot (world -x); the object starts at the front right. The agentview camera
 (behind the table, looking at the robot) sees the object, the cabinet and, over the cabinet,
 the opened drawer. The object zone keeps to x >= -0.1 m: nearer the robot's base the arm
-tracks the expert's fast descents poorly (2-3 cm off at x = -0.22 m). A subclass names the object (``item``), its placement, where its
-middle is, and how the expert picks it.
+tracks the expert's fast descents poorly (2-3 cm off at x = -0.22 m). A subclass names the
+object (``item``), its placement, where its middle is, and how the expert picks it.
 """
 
 from __future__ import annotations
@@ -30,8 +30,6 @@ SETTLED_SPEED = 0.05  # m/s: an object moving slower than this relative to the d
 # mid-range (0), so a grasp that works at yaw a or a + pi takes the one nearer 3pi/4 and the
 # wrist never turns more than pi/2 from there (q7 limits +-2.9 rad).
 PREFERRED_YAW = 0.75 * np.pi
-RELEASE_ABOVE_TOP = 0.0  # release with the grip site at the cabinet-top height: the hand
-# (2 cm above the grip site, 21 cm long) then clears the cabinet top and the drawer front
 
 
 def pick_at(obj, release, placed, clearance, point, finger_heading) -> PickPlace:
@@ -124,18 +122,20 @@ class DrawerCleanup(Task):
         knob_clearance = lambda w: w.table_top + 0.1  # noqa: E731  (nothing tall near the knob)
 
         def release(w):
-            """Grip-site position at which the object's middle hangs over the drop point."""
+            """Grip-site position at which the object's middle hangs over the drop point, at
+            cabinet-top height: the hand (2 cm above the grip site, 21 cm long, longer than
+            the uncovered drawer) then clears the cabinet top and the drawer front."""
             target = drawer.drop_point(w)
-            target[2] = drawer.top_z(w) + RELEASE_ABOVE_TOP
+            target[2] = drawer.top_z(w)
             if w.is_grasped(self.item):
                 target[:2] += (w.eef_pos - self.item_centre(w))[:2]
             return target
 
         skills = [
             KnobPull(DRAWER, drawer.handle_point, knob_yaw, out,
-                 finished=lambda w: drawer.opening(w) >= OPEN_TARGET or self.placed(w), clearance=knob_clearance),
+                     finished=lambda w: drawer.opening(w) >= OPEN_TARGET or self.placed(w), clearance=knob_clearance),
             self.item_skill(world, drawer, release),
             KnobPull(DRAWER, drawer.handle_point, knob_yaw, -out,
-                 finished=lambda w: drawer.opening(w) < CLOSED, clearance=knob_clearance),
+                     finished=lambda w: drawer.opening(w) < CLOSED, clearance=knob_clearance),
         ]
         return Expert(world, skills, Servo(output_max), seed)
