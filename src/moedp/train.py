@@ -160,6 +160,7 @@ class Trainer:
         self.step = self.epoch = self.batch_in_epoch = 0
         self.history: list[dict[str, Any]] = []
         self.best_score = -1.0
+        self._last_saved: tuple | None = None  # (name, step, epoch, batch) of the last checkpoint written
         self.wall_time = 0.0
         ema_state = None
         checkpoint = find_checkpoint(self.run_dir / "checkpoints") if resume else None
@@ -300,6 +301,10 @@ class Trainer:
     def _save(self, name: str, started: float) -> None:
         from moedp.training_checkpoint import save_training_checkpoint
 
+        position = (name, self.step, self.epoch, self.batch_in_epoch)
+        if position == self._last_saved:  # e.g. the final epoch's end, then the end of fit()
+            return
+        self._last_saved = position
         self.accelerator.wait_for_everyone()
         if self.is_main:
             state = {"step": self.step, "epoch": self.epoch, "batch_in_epoch": self.batch_in_epoch,
