@@ -1,19 +1,29 @@
-"""Resumable CPU-scale experiments: collect demos, train DP and MoE-DP, evaluate.
+"""Resumable CPU-scale experiments, one command per table of the paper, then `export` + report.
 
-    python scripts/experiments.py table1 --tasks table_cleanup --seeds 0 [--methods moe_dp dp]
-        [--root runs/cpu_lowdim] [--data data] [--demos 100] [--episodes 50] [--conditions both]
-        [--eval-every N] [--set key=value ...]
+    python scripts/experiments.py table1 --tasks table_cleanup pick_two_cubes --seeds 0 1 2
+        [--methods moe_dp dp] [--root runs/cpu_lowdim] [--data data] [--demos 100] [--episodes 50]
+        [--conditions both] [--eval-every N] [--set key=value ...]
+    python scripts/experiments.py ablation --tasks hammer_cleanup table_cleanup --seeds 0 1 2
+        [--variants LE L E N] [same options]
+    python scripts/experiments.py control --tasks pick_two_cubes --order red_cube,green_cube
+        [--seeds 0] [--episodes 10] [--controller oracle]
+    python scripts/experiments.py export --root runs/cpu_lowdim --to results/cpu_lowdim
+    moedp report results/cpu_lowdim --out docs/results.md --notes results/NOTES.md
 
-Every stage is skipped when its output exists and resumed when it was interrupted, so the
+Every stage is skipped when its output exists and resumed when it was interrupted, so a
 command can be run again and again, a few runs at a time, on a machine that may stop at any
-moment. Per (task, method, seed) the run folder is ROOT/<task>/<method>/seed<k>/ and its final
-evaluation ROOT/<task>/<method>/seed<k>/eval/final/eval.json.
+moment. Per (task, method, seed) the run folder is ROOT/<task>/<method>/seed<k>/ (ablation
+variants: ROOT/<task>/moe_dp_<variant>/seed<k>/, LE being the plain moe_dp run) and its final
+evaluation RUN/eval/final/eval.json. `control` steers the table1 MoE-DP run (RUN/control/...).
+`export` copies the small JSON files (config, summary, metrics, evaluations, control) without
+checkpoints, for committing.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import sys
 from pathlib import Path
 
@@ -54,38 +64,113 @@ def ensure_evaluated(run: Path, task: str, episodes: int, conditions: list[str],
     return json.loads((out / "eval.json").read_text())
 
 
-def table1(args: argparse.Namespace) -> None:
+# auxiliary-loss variants of the ablation (paper Table V): which of lambda, beta are zeroed
+VARIANTS = {"LE": [], "L": ["policy.moe.entropy_weight=0"], "E": ["policy.moe.load_balance_weight=0"],
+            "N": ["policy.moe.load_balance_weight=0", "policy.moe.entropy_weight=0"]}
+
+
+def run_folder(root: Path, task: str, method: str, seed: int) -> Path:
+    return root / task / method / f"seed{seed}"
+
+
+def train_and_evaluate(args: argparse.Namespace, task: str, method: str, seed: int, folder: str,
+                       extra: list[str]) -> None:
     # periodic evaluation is costly on 2 cores: by default only the final evaluation is run
-    sets = [f"eval.every_epochs={args.eval_every}", *args.set]
+    sets = [f"eval.every_epochs={args.eval_every}", *extra, *args.set]
+    dataset = ensure_demos(task, args.data, args.demos, args.workers)
+    run = run_folder(args.root, task, folder, seed)
+    ensure_trained(run, task, method, seed, dataset, sets)
+    result = ensure_evaluated(run, task, args.episodes, args.conditions.split(","), args.workers)
+    rates = {c: round(s["success_rate"], 3) for c, s in result["summary"].items()}
+    print(f"{task} {folder} seed{seed}: {rates}", flush=True)
+
+
+def table1(args: argparse.Namespace) -> None:
     for task in args.tasks:
-        dataset = ensure_demos(task, args.data, args.demos, args.workers)
         for seed in args.seeds:
             for method in args.methods:
-                run = args.root / task / method / f"seed{seed}"
-                ensure_trained(run, task, method, seed, dataset, sets)
-                result = ensure_evaluated(run, task, args.episodes, args.conditions.split(","), args.workers)
-                rates = {c: round(s["success_rate"], 3) for c, s in result["summary"].items()}
-                print(f"{task} {method} seed{seed}: {rates}", flush=True)
+                train_and_evaluate(args, task, method, seed, method, [])
+
+
+def ablation(args: argparse.Namespace) -> None:
+    for task in args.tasks:
+        for seed in args.seeds:
+            for variant in args.variants:
+                folder = "moe_dp" if variant == "LE" else f"moe_dp_{variant}"
+                train_and_evaluate(args, task, "moe_dp", seed, folder, VARIANTS[variant])
+
+
+def control(args: argparse.Namespace) -> None:
+    """Steer each seed's table1 MoE-DP run through a commanded order (the run must exist)."""
+    for task in args.tasks:
+        for seed in args.seeds:
+            run = run_folder(args.root, task, "moe_dp", seed)
+            if not (run / "summary.json").exists():
+                raise SystemExit(f"{run}: no trained MoE-DP run; run `table1 --tasks {task} --seeds {seed}` first")
+            if not (run / "analysis" / "skill_map.json").exists():
+                assert moedp(["analyze", "--run", str(run), "--workers", str(args.workers)]) == 0
+            out = run / "control" / f"{args.controller}-{args.order}"
+            if not (out / "control.json").exists():
+                assert moedp(["control", "--run", str(run), "--controller", args.controller, "--order", args.order,
+                              "--episodes", str(args.episodes), "--workers", str(args.workers),
+                              "--checkpoint", "latest", "--out", str(out)]) == 0
+            summary = json.loads((out / "control.json").read_text())["summary"]
+            print(f"{task} seed{seed} {args.controller} {args.order}: {summary['successes']}/{summary['episodes']}")
+
+
+EXPORTED = ("config.json", "summary.json", "metrics.jsonl", "eval/*/eval.json", "control/*/control.json",
+            "analysis/analysis.json", "analysis/skill_map.json")
+
+
+def export(args: argparse.Namespace) -> None:
+    """Copy every run's small JSON files from ROOT to TO, keeping the layout (no checkpoints)."""
+    copied = 0
+    for config in sorted(args.root.rglob("config.json")):
+        run = config.parent
+        for pattern in EXPORTED:
+            for src in run.glob(pattern):
+                dst = args.to / src.relative_to(args.root)
+                dst.parent.mkdir(parents=True, exist_ok=True)
+                shutil.copyfile(src, dst)
+                copied += 1
+        summary = args.to / run.relative_to(args.root) / "summary.json"
+        state = run / "checkpoints" / "latest" / "train_state.json"
+        if summary.exists() and state.exists():  # runs from before summary.json carried the wall time
+            data = json.loads(summary.read_text())
+            if data.get("wall_seconds") is None:
+                data["wall_seconds"] = round(json.loads(state.read_text())["wall_time"], 1)
+                summary.write_text(json.dumps(data, indent=1) + "\n")
+    print(f"copied {copied} files from {args.root} to {args.to}")
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="experiment", required=True)
-    t1 = sub.add_parser("table1", help="DP vs MoE-DP, nominal and disturbed (the paper's Table 1)")
-    t1.add_argument("--tasks", nargs="+", required=True)
-    t1.add_argument("--seeds", nargs="+", type=int, default=[0])
+    t1 = sub.add_parser("table1", help="DP vs MoE-DP, nominal and disturbed (the paper's Table I)")
     t1.add_argument("--methods", nargs="+", default=["moe_dp", "dp"], choices=["moe_dp", "dp"])
-    t1.add_argument("--root", type=Path, default=Path("runs/cpu_lowdim"))
-    t1.add_argument("--data", type=Path, default=Path("data"))
-    t1.add_argument("--demos", type=int, default=100)
-    t1.add_argument("--episodes", type=int, default=50, help="evaluation episodes per condition")
-    t1.add_argument("--conditions", default="both",
-                    help="nominal | disturbed | both, or a list such as nominal,disturbed:red_cube")
-    t1.add_argument("--workers", type=int, default=2)
-    t1.add_argument("--eval-every", type=int, default=0, help="periodic evaluation every N epochs (0: final only)")
-    t1.add_argument("--set", action="append", default=[], help="extra training overrides")
+    ab = sub.add_parser("ablation", help="MoE-DP auxiliary-loss variants LE / L / E / N (the paper's Table V)")
+    ab.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
+    ct = sub.add_parser("control", help="commanded subtask order on the table1 MoE-DP runs (the paper's Table IV)")
+    ct.add_argument("--order", required=True, help="e.g. red_cube,green_cube (see `moedp control --help`)")
+    ct.add_argument("--controller", default="oracle", choices=["oracle", "vlm"])
+    for p in (t1, ab, ct):
+        p.add_argument("--tasks", nargs="+", required=True)
+        p.add_argument("--seeds", nargs="+", type=int, default=[0])
+        p.add_argument("--root", type=Path, default=Path("runs/cpu_lowdim"))
+        p.add_argument("--workers", type=int, default=2)
+        p.add_argument("--episodes", type=int, default=10 if p is ct else 50, help="evaluation episodes per condition")
+    for p in (t1, ab):
+        p.add_argument("--data", type=Path, default=Path("data"))
+        p.add_argument("--demos", type=int, default=100)
+        p.add_argument("--conditions", default="both",
+                       help="nominal | disturbed | both, or a list such as nominal,disturbed:red_cube")
+        p.add_argument("--eval-every", type=int, default=0, help="periodic evaluation every N epochs (0: final only)")
+        p.add_argument("--set", action="append", default=[], help="extra training overrides")
+    ex = sub.add_parser("export", help="copy the runs' JSON files (no checkpoints) for committing")
+    ex.add_argument("--root", type=Path, default=Path("runs/cpu_lowdim"))
+    ex.add_argument("--to", type=Path, default=Path("results/cpu_lowdim"))
     args = parser.parse_args()
-    {"table1": table1}[args.experiment](args)
+    {"table1": table1, "ablation": ablation, "control": control, "export": export}[args.experiment](args)
 
 
 if __name__ == "__main__":

@@ -83,16 +83,22 @@ def test_gradients_reach_router_and_selected_experts_only():
     assert layer.router.weight.grad.abs().sum() > 0
     for i in (0, 1, 3):  # selected by some sample
         assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in layer.experts[i].parameters())
-    assert all(p.grad is None for p in layer.experts[2].parameters())  # never selected, never run
+    # never selected: it is computed in the batched matmul, but with weight 0 it gets no gradient
+    assert all(p.grad is not None and p.grad.abs().sum() == 0 for p in layer.experts[2].parameters())
 
 
-def test_unselected_expert_is_not_evaluated():
-    layer, z = make_layer()
-    calls = []
-    layer.experts[2].register_forward_hook(lambda *a: calls.append(2))
-    layer.experts[0].register_forward_hook(lambda *a: calls.append(0))
-    layer(z)
-    assert calls == [0]  # expert 0 runs once on its two rows; expert 2 never
+def test_batched_dispatch_equals_running_each_selected_expert_on_its_rows():
+    torch.manual_seed(1)
+    layer = MoE(6, MoEConfig(num_experts=5, top_k=3))
+    z = torch.randn(4, 2, 6)
+    out, routing = layer(z)
+    expected = torch.zeros_like(z)
+    for b in range(4):
+        for t in range(2):
+            for slot in range(3):
+                e = routing.indices[b, t, slot]
+                expected[b, t] += routing.weights[b, t, slot] * layer.experts[e](z[b, t])
+    torch.testing.assert_close(out, expected)
 
 
 def test_override_forces_one_expert_and_changes_output():

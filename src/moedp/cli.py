@@ -22,6 +22,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "eval": ("moedp.evaluate", "evaluate a trained run in simulation, nominal and disturbed (eval.json + routing.npz)"),
     "control": ("moedp.control.command", "roll out a run with its experts commanded by an oracle, a person or a VLM"),
     "analyze": ("moedp.analysis.analyze", "skill decomposition of an MoE-DP run: metrics, timelines, skill map, overlay videos"),
+    "report": ("moedp.report.command", "the paper's tables (DP vs MoE-DP, ablation, control) and figures from run folders"),
     "tasks": ("moedp.sim.commands_tasks", "list simulation tasks, their subtasks and disturbance objects"),
 }
 

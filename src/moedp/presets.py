@@ -39,15 +39,23 @@ def paper_image(task: str | None, method: str) -> TrainConfig:
                        optim=OptimConfig(), eval=EvalConfig(sampler="ddpm"))
 
 
+# A step budget, not epochs: the same training time whatever the demos' length. 9500 steps of
+# UNet (32, 64, 128) at batch 64 take ~27 min (DP) / ~29 min (MoE-DP) with two runs side by
+# side on 2 cores (docs/cpu_recipe.md).
+CPU_LOWDIM_STEPS = 9500
+
+
 def cpu_lowdim(task: str | None, method: str) -> TrainConfig:
-    """State-only policy sized for 2 cores: proprioception + object state, UNet (32, 64, 128),
-    batch 64, lr 1e-3 with 200 warm-up steps, 20 epochs (~12k steps on 100 demos), DDIM-10."""
+    """State-only policy sized for 2 cores: proprioception + object state (with object-minus-
+    gripper offsets), UNet (32, 64, 128), batch 64, lr 1e-3 with 200 warm-up steps and a cosine
+    decay over 9500 steps, DDIM-10."""
     encoder = EncoderConfig(cameras=(), lowdim={**PROPRIO, "object": INFER_FROM_DATA})
     policy = PolicyConfig(encoder=encoder, moe=moe_for(task) if method == "moe_dp" else None,
                           unet=UnetConfig(down_dims=(32, 64, 128)),
                           diffusion=DiffusionConfig(sampler="ddim", num_inference_steps=10))
     return TrainConfig(task=task, method=method, preset="cpu_lowdim", policy=policy, threads=1,
-                       optim=OptimConfig(lr=1e-3, warmup_steps=200, batch_size=64, num_epochs=20),
+                       optim=OptimConfig(lr=1e-3, warmup_steps=200, batch_size=64, num_epochs=1000,
+                                             max_steps=CPU_LOWDIM_STEPS),
                        eval=EvalConfig(every_epochs=5, sampler="ddim", num_inference_steps=10))
 
 

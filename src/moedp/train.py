@@ -110,7 +110,8 @@ class Trainer:
         self.config, self.run_dir = config, Path(run_dir)
         if config.threads:
             torch.set_num_threads(config.threads)
-        # unselected experts get no gradient on some ranks: DDP must not wait for them
+        # find_unused_parameters: a parameter some step leaves out of the loss must not stall DDP
+        # (every parameter of DP and MoE-DP is used today; the check is cheap at our sizes)
         # cpu=True on a machine without CUDA lets torchrun-launched processes use gloo (MULTI_CPU)
         self.accelerator = Accelerator(cpu=not torch.cuda.is_available(),
                                        kwargs_handlers=[DistributedDataParallelKwargs(find_unused_parameters=True)])
@@ -156,12 +157,13 @@ class Trainer:
         policy = DiffusionPolicy(config.policy)
         policy.fit_normalizer(self.train_set.normalizer_stats())
         optimizer = torch.optim.AdamW(policy.parameters(), lr=config.optim.lr, betas=tuple(config.optim.betas),
-                                      weight_decay=config.optim.weight_decay)
+                                      weight_decay=config.optim.weight_decay,
+                                      fused=True)  # one kernel for all tensors: ~15% of a small CPU step
         self.step = self.epoch = self.batch_in_epoch = 0
         self.history: list[dict[str, Any]] = []
         self.best_score = -1.0
         self._last_saved: tuple | None = None  # (name, step, epoch, batch) of the last checkpoint written
-        self.wall_time = 0.0
+        self.wall_time = self.wall_seconds = 0.0
         ema_state = None
         checkpoint = find_checkpoint(self.run_dir / "checkpoints") if resume else None
         if resume and checkpoint is None:
@@ -173,6 +175,7 @@ class Trainer:
             optimizer.load_state_dict(optim_state)
             self.step, self.epoch, self.batch_in_epoch = state["step"], state["epoch"], state["batch_in_epoch"]
             self.history, self.best_score, self.wall_time = state["history"], state["best_score"], state["wall_time"]
+            self.wall_seconds = self.wall_time
             ema_state = (state["ema_step"], DiffusionPolicy.from_pretrained(checkpoint / "policy").state_dict())
         policy.to(self.device)
         self.ema = EMA(policy, power=config.ema_power, max_decay=config.ema_max_decay)
@@ -307,9 +310,10 @@ class Trainer:
         self._last_saved = position
         self.accelerator.wait_for_everyone()
         if self.is_main:
+            self.wall_seconds = self.wall_time + time.perf_counter() - started
             state = {"step": self.step, "epoch": self.epoch, "batch_in_epoch": self.batch_in_epoch,
                      "ema_step": self.ema.step, "history": self.history, "best_score": self.best_score,
-                     "wall_time": self.wall_time + time.perf_counter() - started}
+                     "wall_time": self.wall_seconds}
             unwrapped = self.accelerator.unwrap_model(self.model)
             save_training_checkpoint(self.run_dir / "checkpoints" / name, self.ema.model, unwrapped.state_dict(),
                                      self.optimizer.state_dict(), state)
@@ -325,6 +329,8 @@ class Trainer:
             "max_success": {c: max(h["success"].get(c, 0.0) for h in self.history) for c in conditions},
             "last_success": self.history[-1]["success"] if self.history else {},
             "best_score": self.best_score if self.history else None,
+            # training wall time up to the last checkpoint, evaluations during training included
+            "wall_seconds": round(self.wall_seconds, 1),
         }
 
     def _check_replicas(self) -> None:

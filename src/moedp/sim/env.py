@@ -195,7 +195,11 @@ class TaskEnv(gym.Env):
         self._renderers: dict[int, mujoco.Renderer] = {}
         self._render_options = robot_render_options(self.world.model)
 
-        self.object_layout = [x for n in self.world.movable_names for x in ((f"{n}_pos", 3), (f"{n}_quat", 4))]
+        # Like robosuite's object-state: absolute pose plus the object's offset from the gripper
+        # (world frame). The offset is what a reaching policy needs; learning it from two
+        # absolute positions costs a small CPU-trained denoiser most of its budget.
+        self.object_layout = [x for n in self.world.movable_names
+                              for x in ((f"{n}_pos", 3), (f"{n}_quat", 4), (f"{n}_to_robot0_eef_pos", 3))]
         self.object_layout += [(j, 1) for j in self.world.fixture_joints]
         object_dim = sum(size for _, size in self.object_layout)
         spaces = {
@@ -319,12 +323,13 @@ class TaskEnv(gym.Env):
     def _observation(self) -> dict:
         w = self.world
         parts = []
+        eef = w.eef_pos
         for name in w.movable_names:
-            parts.append(w.pos(name))
-            parts.append(quat_wxyz_to_xyzw(w.quat(name)))
+            pos = w.pos(name)
+            parts.extend((pos, quat_wxyz_to_xyzw(w.quat(name)), pos - eef))
         parts.extend(np.array([w.joint_qpos(j)]) for j in w.fixture_joints)
         obs = {
-            "robot0_eef_pos": w.eef_pos,
+            "robot0_eef_pos": eef,
             "robot0_eef_quat": w.eef_body_quat_xyzw,
             "robot0_gripper_qpos": w.gripper_qpos,
             "object": np.concatenate(parts) if parts else np.zeros(0),

@@ -1,0 +1,1 @@
+"""`moedp report`: the paper's tables and figures rebuilt from run folders (runs, tables, figures)."""

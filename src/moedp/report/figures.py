@@ -1,0 +1,80 @@
+"""Figures next to the report's tables: a bar chart of Table I and learning curves (PNG)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from moedp.analysis.plots import _pyplot
+from moedp.report.runs import Run
+from moedp.report.tables import _conditions, _group, cell
+
+METHOD_COLOURS = {"dp": "#8c8c8c", "LE": "#d95f02"}
+METHOD_LABELS = {"dp": "DP", "LE": "MoE-DP"}
+
+
+def table1_bars(runs: list[Run], path: Path, metric: str = "max") -> Path | None:
+    """One bar pair (DP, MoE-DP) per (preset, task, condition); error bars are the std over seeds."""
+    groups = _group([r for r in runs if r.variant in ("dp", "LE")])
+    labels, values = [], {v: ([], []) for v in METHOD_COLOURS}
+    for preset, task in sorted({(p, t) for p, t, _ in groups}):
+        members = {v: groups.get((preset, task, v), []) for v in METHOD_COLOURS}
+        for condition in _conditions(members["dp"] + members["LE"]):
+            labels.append(f"{task}\n{condition.replace('disturbed:', 'dist. ')}")
+            for variant, (means, stds) in values.items():
+                c = cell(members[variant], condition, metric)
+                means.append(c.mean or 0.0)
+                stds.append(100 * float(np.std(c.rates)) if c.rates else 0.0)
+    if not labels:
+        return None
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(max(4.0, 1.3 * len(labels)), 3.2))
+    x = np.arange(len(labels))
+    for i, (variant, (means, stds)) in enumerate(values.items()):
+        ax.bar(x + (i - 0.5) * 0.38, means, 0.38, yerr=stds, capsize=3, color=METHOD_COLOURS[variant],
+               label=METHOD_LABELS[variant])
+    ax.set_xticks(x, labels, fontsize=7)
+    ax.set_ylabel("success (%)")
+    ax.set_ylim(0, 105)
+    ax.legend(fontsize=8, loc="upper right")
+    ax.set_title(f"DP vs MoE-DP ({'best evaluation' if metric == 'max' else 'last evaluation'})", fontsize=9)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def learning_curves(runs: list[Run], path: Path) -> Path | None:
+    """Diffusion loss against step for every run (and success against step where a run was
+    evaluated more than once), one colour per method."""
+    runs = [r for r in runs if r.losses]
+    if not runs:
+        return None
+    evaluated = [r for r in runs if len([e for e in r.evaluations if e.name.startswith("epoch_")]) > 1]
+    plt = _pyplot()
+    fig, axes = plt.subplots(1, 2 if evaluated else 1, figsize=(9 if evaluated else 5, 3.2), squeeze=False)
+    ax = axes[0, 0]
+    for run in sorted(runs, key=lambda r: (r.task, r.variant, r.seed)):
+        steps, losses = zip(*run.losses)
+        ax.plot(steps, losses, lw=1, color=METHOD_COLOURS.get(run.variant), alpha=0.8,
+                label=f"{run.task} {METHOD_LABELS.get(run.variant, run.variant)} s{run.seed}")
+    ax.set_yscale("log")
+    ax.set_xlabel("step")
+    ax.set_ylabel("diffusion loss")
+    ax.legend(fontsize=6)
+    if evaluated:
+        ax = axes[0, 1]
+        for run in evaluated:
+            points = [(e.order[1], e.success.get("nominal")) for e in run.evaluations if e.name.startswith("epoch_")]
+            ax.plot(*zip(*points), marker="o", ms=3, color=METHOD_COLOURS.get(run.variant),
+                    label=f"{run.task} {METHOD_LABELS.get(run.variant, run.variant)} s{run.seed}")
+        ax.set_xlabel("epoch")
+        ax.set_ylabel("nominal success")
+        ax.legend(fontsize=6)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path

@@ -1,0 +1,156 @@
+"""Reading finished runs for the report: what was trained, and every evaluation of it.
+
+A run folder (written by `moedp train`) holds config.json, summary.json, metrics.jsonl and
+eval/<name>/eval.json: `epoch_NNNN` for evaluations during training, `final` (or any other
+name) for those made afterwards (`moedp eval --out RUN/eval/final`). Control rollouts live in
+RUN/control/<name>/control.json.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+
+
+class ReportError(ValueError):
+    """A path or file the report cannot use; the message names it and what was expected."""
+
+
+@dataclass
+class Evaluation:
+    name: str  # "epoch_0010", "final", ...
+    order: tuple  # sort key: training evaluations by epoch, then the others by name
+    success: dict[str, float]  # condition -> success rate
+    episodes: dict[str, int]  # condition -> episodes
+
+
+@dataclass
+class Run:
+    path: Path
+    task: str
+    method: str  # "dp" | "moe_dp"
+    variant: str  # "dp" or the auxiliary-loss variant of an MoE-DP run: LE, L, E, N
+    seed: int
+    preset: str
+    steps: int
+    wall_seconds: float | None
+    evaluations: list[Evaluation] = field(default_factory=list)
+    losses: list[tuple[int, float]] = field(default_factory=list)  # (step, train/diffusion_loss)
+
+    def max_success(self, condition: str) -> float | None:
+        """The paper's metric: the best success rate over all evaluations of the run."""
+        rates = [e.success[condition] for e in self.evaluations if condition in e.success]
+        return max(rates) if rates else None
+
+    def last_success(self, condition: str) -> float | None:
+        rates = [e.success[condition] for e in self.evaluations if condition in e.success]
+        return rates[-1] if rates else None
+
+    def episodes(self, condition: str) -> int | None:
+        counts = [e.episodes[condition] for e in self.evaluations if condition in e.episodes]
+        return counts[-1] if counts else None
+
+    @property
+    def conditions(self) -> list[str]:
+        seen: dict[str, None] = {}
+        for e in self.evaluations:
+            seen.update(dict.fromkeys(e.success))
+        return list(seen)
+
+
+@dataclass
+class ControlResult:
+    path: Path
+    task: str
+    controller: str
+    order: list[str]
+    successes: int
+    episodes: int
+    run: Path
+
+
+def aux_variant(moe: dict | None) -> str:
+    """"dp" without an MoE layer; else which auxiliary losses were on (paper Table V):
+    LE both, L load balance only, E entropy only, N neither."""
+    if moe is None:
+        return "dp"
+    load, entropy = moe.get("load_balance_weight", 0) > 0, moe.get("entropy_weight", 0) > 0
+    return {(True, True): "LE", (True, False): "L", (False, True): "E", (False, False): "N"}[(load, entropy)]
+
+
+def _json(path: Path) -> dict:
+    try:
+        return json.loads(path.read_text())
+    except json.JSONDecodeError as err:
+        raise ReportError(f"{path}: not valid JSON ({err})") from None
+
+
+def _evaluation(path: Path) -> Evaluation:
+    data = _json(path)
+    if "summary" not in data:
+        raise ReportError(f"{path}: no 'summary' key; expected an eval.json written by `moedp eval`")
+    name = path.parent.name
+    match = re.fullmatch(r"epoch_(\d+)", name)
+    order = (0, int(match.group(1)), "") if match else (1, 0, name)
+    return Evaluation(name, order,
+                      success={c: float(s["success_rate"]) for c, s in data["summary"].items()},
+                      episodes={c: int(s["episodes"]) for c, s in data["summary"].items()})
+
+
+def read_run(path: str | os.PathLike) -> Run:
+    path = Path(path)
+    config = _json(path / "config.json")
+    for key in ("task", "method", "seed", "policy"):
+        if key not in config:
+            raise ReportError(f"{path / 'config.json'}: no {key!r} key; expected a config written by `moedp train`")
+    if config["task"] is None:
+        raise ReportError(f"{path}: trained without a task, so it has no simulated evaluation to report")
+    summary = _json(path / "summary.json") if (path / "summary.json").is_file() else {}
+    evaluations = sorted((_evaluation(p) for p in path.glob("eval/*/eval.json")), key=lambda e: e.order)
+    losses = []
+    if (path / "metrics.jsonl").is_file():
+        for line in (path / "metrics.jsonl").read_text().splitlines():
+            record = json.loads(line)
+            if "train/diffusion_loss" in record:
+                losses.append((int(record["step"]), float(record["train/diffusion_loss"])))
+    wall = summary.get("wall_seconds")
+    if wall is None:  # runs from before summary.json carried it: the checkpoint state has it
+        state = path / "checkpoints" / "latest" / "train_state.json"
+        wall = _json(state).get("wall_time") if state.is_file() else None
+    return Run(path=path, task=config["task"], method=config["method"], variant=aux_variant(config["policy"]["moe"]),
+               seed=int(config["seed"]), preset=config.get("preset") or "custom", steps=int(summary.get("step", 0)),
+               wall_seconds=wall, evaluations=evaluations, losses=losses)
+
+
+def read_control(path: Path) -> ControlResult:
+    data = _json(path)
+    run = path.parent.parent.parent  # RUN/control/<name>/control.json
+    task = _json(run / "config.json")["task"] if (run / "config.json").is_file() else "?"
+    summary = data["summary"]
+    return ControlResult(path=path, task=task, controller=data["controller"], order=list(data["order"]),
+                         successes=int(summary["successes"]), episodes=int(summary["episodes"]), run=run)
+
+
+def find(paths: list[str | os.PathLike]) -> tuple[list[Run], list[ControlResult]]:
+    """Every run folder (a folder with config.json and an eval/ or summary.json) at or below
+    the given paths, and every control.json below them."""
+    runs: dict[Path, Run] = {}
+    controls: dict[Path, ControlResult] = {}
+    for given in paths:
+        root = Path(given)
+        if not root.exists():
+            raise ReportError(f"{root}: no such file or folder; expected run folders or a folder holding them")
+        configs = [root / "config.json"] if (root / "config.json").is_file() else sorted(root.rglob("config.json"))
+        for config in configs:
+            folder = config.parent
+            if (folder / "summary.json").is_file() or (folder / "eval").is_dir():
+                runs.setdefault(folder.resolve(), read_run(folder))
+        for control in sorted(root.rglob("control/*/control.json")):
+            controls.setdefault(control.resolve(), read_control(control))
+    if not runs and not controls:
+        raise ReportError(f"no run folders under {', '.join(map(str, paths))}: expected folders written by "
+                          "`moedp train` (config.json + summary.json)")
+    return list(runs.values()), list(controls.values())

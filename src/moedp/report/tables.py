@@ -1,0 +1,179 @@
+"""The paper's tables, rebuilt from our runs: cells are mean ± std over seeds of success rates
+(in %), each with the seeds and episodes behind it, beside the paper's number for reference.
+
+    table1_rows   DP vs MoE-DP per (task, condition), plus the average rows   (paper Tab. I / II)
+    ablation_rows MoE-DP auxiliary-loss variants LE / L / E / N               (paper Tab. V)
+    control_rows  commanded subtask orders, successes / episodes              (paper Tab. IV)
+"""
+
+from __future__ import annotations
+
+import statistics
+from collections import defaultdict
+from dataclasses import dataclass
+
+from moedp.report.runs import ControlResult, Run
+
+NOMINAL = "nominal"
+METRICS = ("max", "last")  # max: the paper's (best evaluation during training); last: the final one
+
+# The paper's success rates (%), (DP, MoE-DP), per task and condition. Simulation tasks are its
+# Table I, the three "real-world" tasks (simulated here) its Table II. Where the paper names a
+# disturbance object only by kind ("Cube"), it is listed for each of our objects of that kind.
+PAPER_TABLE1: dict[str, dict[str, tuple[float, float]]] = {
+    "hammer_cleanup": {NOMINAL: (86.7, 84.0), "disturbed:hammer": (17.3, 33.3)},
+    "kitchen": {NOMINAL: (93.3, 80.7), "disturbed:cube": (32.0, 48.7), "disturbed:pot": (18.7, 62.7)},
+    "coffee_preparation": {NOMINAL: (52.7, 51.3), "disturbed:mug": (10.0, 16.0)},
+    "mug_cleanup": {NOMINAL: (59.3, 62.0), "disturbed:mug": (32.7, 35.3)},
+    "kitchen_cleanup": {NOMINAL: (52.7, 96.7), "disturbed:hammer": (12.0, 82.7)},
+    "table_cleanup": {NOMINAL: (100.0, 100.0), **{f"disturbed:{c}_cube": (2.0, 98.0) for c in ("red", "green", "blue")}},
+    "pick_two_cubes": {NOMINAL: (85.0, 90.0), "disturbed:green_cube": (5.0, 60.0), "disturbed:red_cube": (75.0, 90.0)},
+    "duck_place_drawer_close": {NOMINAL: (90.0, 90.0), "disturbed:cube": (5.0, 70.0)},
+    "duck_place_bowl_transport": {NOMINAL: (95.0, 100.0), "disturbed:duck": (20.0, 55.0),
+                                  "disturbed:strawberry": (35.0, 80.0)},
+}
+PAPER_AVERAGE = {"sim": {NOMINAL: (74.1, 79.1), "disturbed": (17.8, 53.8)},
+                 "real": {NOMINAL: (90.0, 93.3), "disturbed": (28.0, 71.0)}}
+# Table V: (LE, L, E, N) per task and condition
+PAPER_ABLATION: dict[str, dict[str, tuple[float, float, float, float]]] = {
+    "hammer_cleanup": {NOMINAL: (84.0, 82.0, 83.0, 82.7), "disturbed:hammer": (33.3, 19.7, 26.5, 22.7)},
+    "kitchen_cleanup": {NOMINAL: (96.7, 86.0, 93.0, 86.0), "disturbed:hammer": (82.7, 65.3, 74.7, 54.7)},
+    "table_cleanup": {NOMINAL: (100.0, 96.7, 98.3, 99.3),
+                      **{f"disturbed:{c}_cube": (98.0, 33.3, 64.7, 44.0) for c in ("red", "green", "blue")}},
+}
+# Table IV: (human, VLM) successes out of 10, for a new subtask order
+PAPER_CONTROL = {"pick_two_cubes": (7, 6), "duck_place_drawer_close": (9, 5), "duck_place_bowl_transport": (9, 5)}
+ABLATION_VARIANTS = ("LE", "L", "E", "N")
+
+
+@dataclass
+class Cell:
+    """Success over seeds for one (group, condition, metric): rates in [0, 1]."""
+
+    rates: list[float]
+    episodes: list[int]
+
+    @property
+    def seeds(self) -> int:
+        return len(self.rates)
+
+    def text(self) -> str:
+        if not self.rates:
+            return "–"
+        mean = 100 * statistics.fmean(self.rates)
+        std = 100 * statistics.pstdev(self.rates) if len(self.rates) > 1 else 0.0
+        episodes = "/".join(str(e) for e in sorted(set(self.episodes)))
+        return f"{mean:.1f} ± {std:.1f} ({self.seeds}×{episodes})"
+
+    @property
+    def mean(self) -> float | None:
+        return 100 * statistics.fmean(self.rates) if self.rates else None
+
+
+def cell(runs: list[Run], condition: str, metric: str) -> Cell:
+    rates, episodes = [], []
+    for run in runs:
+        rate = run.max_success(condition) if metric == "max" else run.last_success(condition)
+        if rate is not None:
+            rates.append(rate)
+            episodes.append(run.episodes(condition) or 0)
+    return Cell(rates, episodes)
+
+
+def _group(runs: list[Run]) -> dict[tuple[str, str, str], list[Run]]:
+    groups: dict[tuple[str, str, str], list[Run]] = defaultdict(list)
+    for run in runs:
+        groups[(run.preset, run.task, run.variant)].append(run)
+    for members in groups.values():
+        members.sort(key=lambda r: r.seed)
+    return groups
+
+
+def _conditions(runs: list[Run]) -> list[str]:
+    seen: dict[str, None] = {}
+    for run in runs:
+        seen.update(dict.fromkeys(run.conditions))
+    return sorted(seen, key=lambda c: (c != NOMINAL, c))
+
+
+def _fmt(value: float | None) -> str:
+    return "–" if value is None else f"{value:.1f}"
+
+
+def _mean(values: list[float | None]) -> float | None:
+    present = [v for v in values if v is not None]
+    return statistics.fmean(present) if present else None
+
+
+def table1_markdown(runs: list[Run], metric: str) -> list[str]:
+    """DP vs MoE-DP (the paper's auxiliary-loss setting, variant LE), one table per preset."""
+    groups = _group([r for r in runs if r.variant in ("dp", "LE")])
+    lines: list[str] = []
+    for preset in sorted({p for p, _, _ in groups}):
+        tasks = sorted({t for p, t, _ in groups if p == preset})
+        lines += [f"**{preset}** — metric: {_metric_name(metric)}", "",
+                  "| task | condition | DP | MoE-DP | paper DP | paper MoE-DP |",
+                  "| --- | --- | --- | --- | --- | --- |"]
+        averages: dict[str, list[tuple[float | None, float | None]]] = defaultdict(list)
+        for task in tasks:
+            dp, moe = groups.get((preset, task, "dp"), []), groups.get((preset, task, "LE"), [])
+            for condition in _conditions(dp + moe):
+                a, b = cell(dp, condition, metric), cell(moe, condition, metric)
+                paper = PAPER_TABLE1.get(task, {}).get(condition)
+                kind = NOMINAL if condition == NOMINAL else "disturbed"
+                if a.rates and b.rates:  # the average compares like with like: rows both methods have
+                    averages[kind].append((a.mean, b.mean))
+                lines.append(f"| {task} | {condition} | {a.text()} | {b.text()} | "
+                             f"{_fmt(paper[0]) if paper else '–'} | {_fmt(paper[1]) if paper else '–'} |")
+        for kind in (NOMINAL, "disturbed"):
+            rows = averages.get(kind, [])
+            lines.append(f"| **average** | {kind} ({len(rows)} rows) | {_fmt(_mean([r[0] for r in rows]))} | "
+                         f"{_fmt(_mean([r[1] for r in rows]))} | {_fmt(PAPER_AVERAGE['sim'][kind][0])} (sim) | "
+                         f"{_fmt(PAPER_AVERAGE['sim'][kind][1])} (sim) |")
+        lines.append("")
+    return lines
+
+
+def ablation_markdown(runs: list[Run], metric: str) -> list[str]:
+    groups = _group([r for r in runs if r.variant in ABLATION_VARIANTS])
+    tasks = sorted({(p, t) for p, t, v in groups if sum((p, t, x) in groups for x in ABLATION_VARIANTS) > 1})
+    if not tasks:
+        return []
+    lines = [f"metric: {_metric_name(metric)}", "",
+             "| preset | task | condition | " + " | ".join(ABLATION_VARIANTS) + " | paper LE / L / E / N |",
+             "| --- | --- | --- | " + " | ".join("---" for _ in ABLATION_VARIANTS) + " | --- |"]
+    for preset, task in tasks:
+        members = [r for v in ABLATION_VARIANTS for r in groups.get((preset, task, v), [])]
+        for condition in _conditions(members):
+            cells = [cell(groups.get((preset, task, v), []), condition, metric).text() for v in ABLATION_VARIANTS]
+            paper = PAPER_ABLATION.get(task, {}).get(condition)
+            lines.append(f"| {preset} | {task} | {condition} | " + " | ".join(cells) + " | "
+                         + (" / ".join(_fmt(p) for p in paper) if paper else "–") + " |")
+    return lines + [""]
+
+
+def control_markdown(controls: list[ControlResult]) -> list[str]:
+    if not controls:
+        return []
+    lines = ["| task | controller | commanded order | successes | paper (human / VLM) | run |",
+             "| --- | --- | --- | --- | --- | --- |"]
+    for c in sorted(controls, key=lambda c: (c.task, c.controller, c.order)):
+        paper = PAPER_CONTROL.get(c.task)
+        lines.append(f"| {c.task} | {c.controller} | {' → '.join(c.order)} | {c.successes}/{c.episodes} | "
+                     f"{f'{paper[0]}/10 / {paper[1]}/10' if paper else '–'} | `{c.run.name}` |")
+    return lines + [""]
+
+
+def runs_markdown(runs: list[Run]) -> list[str]:
+    lines = ["| preset | task | variant | seed | steps | train wall (min) | evaluations | folder |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for r in sorted(runs, key=lambda r: (r.preset, r.task, r.variant, r.seed)):
+        wall = f"{r.wall_seconds / 60:.1f}" if r.wall_seconds else "–"
+        evals = ", ".join(e.name for e in r.evaluations) or "none"
+        lines.append(f"| {r.preset} | {r.task} | {r.variant} | {r.seed} | {r.steps} | {wall} | {evals} | `{r.path}` |")
+    return lines + [""]
+
+
+def _metric_name(metric: str) -> str:
+    return {"max": "best evaluation during training (the paper's metric)",
+            "last": "last evaluation"}[metric]

@@ -1,0 +1,108 @@
+"""`moedp report`: tables from run folders laid out as `moedp train` / `eval` / `control` write them."""
+
+import json
+
+import pytest
+
+from moedp.cli import main as moedp
+from moedp.report.runs import ReportError, aux_variant, find
+from moedp.report.tables import ablation_markdown, cell, control_markdown, table1_markdown
+
+TASK = "table_cleanup"
+MOE = {"num_experts": 16, "top_k": 2, "load_balance_weight": 0.1, "entropy_weight": 0.01}
+
+
+def write_run(root, method, seed, evals, moe=MOE, task=TASK, episodes=50, wall=600.0):
+    """evals: {eval folder name: {condition: success rate}}"""
+    run = root / task / method / f"seed{seed}"
+    run.mkdir(parents=True)
+    config = {"task": task, "method": method, "preset": "cpu_lowdim", "seed": seed,
+              "policy": {"moe": None if method == "dp" else moe}}
+    (run / "config.json").write_text(json.dumps(config))
+    (run / "summary.json").write_text(json.dumps({"step": 9500, "total_steps": 9500, "wall_seconds": wall}))
+    (run / "metrics.jsonl").write_text("\n".join(json.dumps({"step": s, "train/diffusion_loss": 1.0 / s})
+                                                 for s in (50, 100, 150)) + "\n")
+    for name, rates in evals.items():
+        folder = run / "eval" / name
+        folder.mkdir(parents=True)
+        summary = {c: {"success_rate": r, "episodes": episodes} for c, r in rates.items()}
+        (folder / "eval.json").write_text(json.dumps({"task": task, "summary": summary}))
+    return run
+
+
+def test_aux_variant_names_the_loss_combination():
+    assert aux_variant(None) == "dp"
+    assert aux_variant(MOE) == "LE"
+    assert aux_variant({**MOE, "entropy_weight": 0}) == "L"
+    assert aux_variant({**MOE, "load_balance_weight": 0}) == "E"
+    assert aux_variant({**MOE, "load_balance_weight": 0, "entropy_weight": 0.0}) == "N"
+
+
+def test_max_is_over_all_evaluations_and_last_is_the_final_one(tmp_path):
+    # epoch_0010 sorts after epoch_0005 by number, and "final" after both
+    write_run(tmp_path, "moe_dp", 0, {"epoch_0010": {"nominal": 0.9}, "epoch_0005": {"nominal": 0.5},
+                                      "final": {"nominal": 0.7}})
+    (run,), _ = find([tmp_path])
+    assert [e.name for e in run.evaluations] == ["epoch_0005", "epoch_0010", "final"]
+    assert run.max_success("nominal") == 0.9 and run.last_success("nominal") == 0.7
+    assert run.wall_seconds == 600.0 and run.losses[0] == (50, 0.02)
+
+
+def test_cells_average_over_seeds_and_name_what_is_behind_them(tmp_path):
+    write_run(tmp_path, "dp", 0, {"final": {"nominal": 0.8, "disturbed:red_cube": 0.0}})
+    write_run(tmp_path, "dp", 1, {"final": {"nominal": 1.0, "disturbed:red_cube": 0.2}})
+    write_run(tmp_path, "moe_dp", 0, {"final": {"nominal": 0.9, "disturbed:red_cube": 0.6}})
+    runs, _ = find([tmp_path])
+    dp = [r for r in runs if r.variant == "dp"]
+    assert cell(dp, "nominal", "max").text() == "90.0 ± 10.0 (2×50)"
+    text = "\n".join(table1_markdown(runs, "last"))
+    row = next(line for line in text.splitlines() if "disturbed:red_cube" in line and TASK in line)
+    assert "10.0 ± 10.0 (2×50)" in row and "60.0 ± 0.0 (1×50)" in row
+    assert "| 2.0 | 98.0 |" in row  # the paper's Table I numbers for Table Cleanup's cube
+    average = next(line for line in text.splitlines() if "average** | disturbed" in line)
+    assert "| 10.0 | 60.0 |" in average
+
+
+def test_ablation_needs_two_variants_and_lists_the_papers_numbers(tmp_path):
+    write_run(tmp_path, "moe_dp", 0, {"final": {"nominal": 1.0}})
+    runs, _ = find([tmp_path])
+    assert ablation_markdown(runs, "max") == []  # LE alone is not an ablation
+    write_run(tmp_path / "n", "moe_dp", 0, {"final": {"nominal": 0.4}}, moe={**MOE, "load_balance_weight": 0,
+                                                                           "entropy_weight": 0})
+    runs, _ = find([tmp_path])
+    row = next(line for line in ablation_markdown(runs, "max") if "nominal" in line)
+    assert "100.0 ± 0.0 (1×50) | – | – | 40.0 ± 0.0 (1×50)" in row
+    assert "100.0 / 96.7 / 98.3 / 99.3" in row
+
+
+def test_control_results_are_read_from_the_run_they_steered(tmp_path):
+    run = write_run(tmp_path, "moe_dp", 0, {"final": {"nominal": 1.0}}, task="pick_two_cubes")
+    folder = run / "control" / "oracle-red_cube,green_cube"
+    folder.mkdir(parents=True)
+    (folder / "control.json").write_text(json.dumps({"controller": "oracle", "order": ["red_cube", "green_cube"],
+                                                     "summary": {"successes": 7, "episodes": 10}}))
+    _, controls = find([tmp_path])
+    (line,) = [x for x in control_markdown(controls) if "oracle" in x]
+    assert "pick_two_cubes | oracle | red_cube → green_cube | 7/10 | 7/10 / 6/10" in line
+
+
+def test_cli_writes_markdown_and_figures_and_rejects_a_path_without_runs(tmp_path, capsys):
+    write_run(tmp_path / "runs", "dp", 0, {"final": {"nominal": 0.5}})
+    write_run(tmp_path / "runs", "moe_dp", 0, {"final": {"nominal": 0.75}})
+    notes = tmp_path / "notes.md"
+    notes.write_text("Our honest paragraph.\n")
+    out = tmp_path / "docs" / "results.md"
+    assert moedp(["report", str(tmp_path / "runs"), "--out", str(out), "--notes", str(notes)]) == 0
+    text = out.read_text()
+    assert "Our honest paragraph." in text and "(the paper's metric)" in text and "last evaluation" in text
+    assert "50.0 ± 0.0 (1×50) | 75.0 ± 0.0 (1×50)" in text
+    assert (tmp_path / "docs" / "results_figures" / "table1.png").stat().st_size > 1000
+    assert (tmp_path / "docs" / "results_figures" / "learning_curves.png").is_file()
+
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert moedp(["report", str(empty), "--out", str(tmp_path / "x.md")]) == 2
+    assert "no run folders under" in capsys.readouterr().err
+    assert not (tmp_path / "x.md").exists()
+    with pytest.raises(ReportError, match="no such file"):
+        find([tmp_path / "missing"])
