@@ -24,6 +24,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "analyze": ("moedp.analysis.analyze", "skill decomposition of an MoE-DP run: metrics, timelines, skill map, overlay videos"),
     "report": ("moedp.report.command", "the paper's tables (DP vs MoE-DP, ablation, control) and figures from run folders"),
     "tasks": ("moedp.sim.commands_tasks", "list simulation tasks, their subtasks and disturbance objects"),
+    "serve": ("moedp.serve.command", "serve a run's policy to a robot over WebSocket (act, reset, expert override)"),
 }
 
 

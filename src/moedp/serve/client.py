@@ -1,0 +1,98 @@
+"""The client a robot script imports to talk to `moedp serve`::
+
+    from moedp.serve.client import PolicyClient
+
+    with PolicyClient("ws://127.0.0.1:8765", token=None) as policy:
+        policy.reset()
+        while running:
+            result = policy.act({"robot0_eef_pos": eef_pos, ..., "agentview_image": rgb_uint8})
+            for action in result.action:          # (n_action_steps, action_dim)
+                robot.apply(action)
+        policy.override(skill="pick_red_cube")    # or experts=[3, 5], or None to clear
+
+Needs only numpy, msgpack and websockets (no torch), so it runs on the robot's computer.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from moedp.serve.protocol import DEFAULT_MAX_MESSAGE_BYTES, DEFAULT_PORT, pack, request, unpack
+
+
+class PolicyServerError(RuntimeError):
+    """The server refused a request (error reply) or closed the connection; `kind` says which."""
+
+    def __init__(self, kind: str, message: str):
+        super().__init__(f"{kind}: {message}")
+        self.kind = kind
+
+
+@dataclass
+class ActResult:
+    action: np.ndarray  # (n_action_steps, action_dim) float32, execute in order
+    routing: dict[str, Any] | None  # indices / weights (To, k), probs (To, N), overridden; None for DP
+    step: int  # observations received since the last reset
+
+
+class PolicyClient:
+    def __init__(self, url: str = f"ws://127.0.0.1:{DEFAULT_PORT}", token: str | None = None,
+                 timeout: float = 30.0, max_message_bytes: int = DEFAULT_MAX_MESSAGE_BYTES):
+        from websockets.sync.client import connect
+
+        self.token, self.timeout = token, timeout
+        self._next_id = 0
+        self._connection = connect(url, max_size=max_message_bytes, open_timeout=timeout)
+
+    def call(self, method: str, params: dict[str, Any] | None = None) -> dict[str, Any]:
+        """Send one request and wait for its reply; PolicyServerError if refused."""
+        from websockets.exceptions import ConnectionClosed
+
+        self._next_id += 1
+        try:
+            self._connection.send(pack(request(method, params, self._next_id, self.token)))
+            answer = unpack(self._connection.recv(timeout=self.timeout))
+        except ConnectionClosed as err:
+            reason = err.rcvd.reason if err.rcvd is not None else "no close frame"
+            code = err.rcvd.code if err.rcvd is not None else None
+            raise PolicyServerError("connection_closed", f"the server closed the connection (code {code}: {reason})") from None
+        if answer.get("id") != self._next_id:
+            raise PolicyServerError("protocol", f"reply id {answer.get('id')!r} for request {self._next_id}")
+        if not answer.get("ok"):
+            error = answer.get("error") or {}
+            raise PolicyServerError(error.get("type", "error"), error.get("message", "no message"))
+        return answer["result"]
+
+    def info(self) -> dict[str, Any]:
+        """Observation keys and shapes, action size, n_obs_steps / n_action_steps, experts, skills."""
+        return self.call("info")
+
+    def reset(self) -> None:
+        """Start a new episode: the server forgets this connection's observation history."""
+        self.call("reset")
+
+    def act(self, observation: dict[str, Any], seed: int | None = None) -> ActResult:
+        """One observation step (low-dim (D,), cameras (H, W, 3) uint8) -> the next action chunk."""
+        observation = {k: np.asarray(v, dtype=np.float32) if not isinstance(v, np.ndarray) else v
+                       for k, v in observation.items()}
+        result = self.call("act", {"observation": observation, "seed": seed})
+        return ActResult(result["action"], result["routing"], result["step"])
+
+    def override(self, experts: list[int] | dict[int, float] | None = None, skill: str | None = None) -> dict | None:
+        """Force experts (indices, or index -> weight), or a skill's experts; neither clears it."""
+        if experts is not None and skill is not None:
+            raise ValueError("give experts or skill, not both")
+        params = {"experts": experts} if experts is not None else {"skill": skill} if skill is not None else {"none": True}
+        return self.call("override", params)["override"]
+
+    def close(self) -> None:
+        self._connection.close()
+
+    def __enter__(self) -> "PolicyClient":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

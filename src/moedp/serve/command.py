@@ -1,0 +1,68 @@
+"""`moedp serve`: serve a run's policy to a robot over WebSocket.
+
+    moedp serve --run runs/tc_moe [--host 127.0.0.1] [--port 8765] [--token T] [--checkpoint latest|best]
+
+Loads the run's EMA policy (best, else latest, unless --checkpoint says) and, for MoE-DP, the
+run's skill map (RUN/skill_map.json, written by `moedp analyze`) so that clients can force
+experts by subtask name. Any host but a loopback address needs --token.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from moedp.serve.protocol import DEFAULT_MAX_MESSAGE_BYTES, DEFAULT_PORT
+
+    parser.add_argument("--run", required=True, type=Path, help="run folder written by moedp train")
+    parser.add_argument("--checkpoint", choices=("latest", "best"), help="default: best if the run has one, else latest")
+    parser.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1; others need --token)")
+    parser.add_argument("--port", type=int, default=DEFAULT_PORT, help=f"default {DEFAULT_PORT}; 0 picks a free one")
+    parser.add_argument("--token", help="shared secret every request must carry (required off loopback)")
+    parser.add_argument("--device", default="cpu", help="torch device for the policy, e.g. cuda (default cpu)")
+    parser.add_argument("--sampler", choices=("ddpm", "ddim"), help="default: the run's own sampler")
+    parser.add_argument("--num-inference-steps", type=int, help="denoising steps (default: the run's)")
+    parser.add_argument("--max-message-mb", type=float, default=DEFAULT_MAX_MESSAGE_BYTES / 2**20,
+                        help="largest request accepted, in MiB (bigger ones close the connection, code 1009)")
+
+
+def run(args: argparse.Namespace) -> int:
+    from moedp.serve.protocol import is_loopback
+
+    if not is_loopback(args.host) and not args.token:  # before loading anything
+        raise SystemExit(f"moedp serve: --host {args.host} needs --token (every request must carry it); "
+                         "bind to 127.0.0.1 for local use")
+    from moedp.analysis.runs import AnalysisError, checkpoint_dir, read_run_config
+    from moedp.analysis.skills import SKILL_MAP_FILE, SkillMap, SkillMapError
+    from moedp.policy import CheckpointError, DiffusionPolicy
+    from moedp.serve.server import PolicyServer, PolicyService
+
+    try:
+        read_run_config(args.run)
+        name, path = checkpoint_dir(args.run, args.checkpoint)
+        policy = DiffusionPolicy.from_pretrained(path, map_location=args.device)
+        skills_path = args.run / SKILL_MAP_FILE
+        skills = SkillMap.load(skills_path) if policy.moe is not None and skills_path.is_file() else None
+        server = PolicyServer(PolicyService(policy, skills, args.sampler, args.num_inference_steps),
+                              host=args.host, port=args.port, token=args.token,
+                              max_message_bytes=int(args.max_message_mb * 2**20))
+    except (AnalysisError, CheckpointError, SkillMapError, ValueError) as err:
+        raise SystemExit(f"moedp serve: {err}") from None
+    c = policy.config
+    print(f"moedp serve: {args.run} ({name}, {'MoE-DP' if policy.moe is not None else 'DP'}), "
+          f"obs {sorted([*c.encoder.lowdim, *c.encoder.cameras])}, action {c.n_action_steps} x {c.action_dim}, "
+          f"skills {'from ' + str(skills_path) if skills else 'none'}")
+    try:
+        server.start()
+    except OSError as err:  # e.g. address already in use
+        raise SystemExit(f"moedp serve: cannot listen on {args.host}:{args.port} ({err})") from None
+    print(f"listening on {server.url}{' (token required)' if args.token else ''}; Ctrl-C stops", flush=True)
+    try:
+        server.wait()
+    except KeyboardInterrupt:
+        pass
+    finally:
+        server.stop()
+    return 0

@@ -1,0 +1,113 @@
+"""Wire format of `moedp serve`: msgpack messages over WebSocket binary frames.
+
+Any language with msgpack and WebSocket can talk to the server. Every message is one map.
+
+Request::
+
+    {"id": 7, "method": "act", "params": {...}, "token": "..."}   token only when the server has one
+
+Reply (same id)::
+
+    {"id": 7, "ok": true,  "result": {...}}
+    {"id": 7, "ok": false, "error": {"type": "bad_request" | "unauthorized" | "policy_error", "message": "..."}}
+
+A numpy array travels as the map {"dtype": "float32", "shape": [8, 7], "bytes": <raw C-order bytes>},
+with dtype a numpy name of a plain numeric type (little-endian on the wire). Methods and
+their params are documented in moedp.serve.server and docs/robot.md.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import msgpack
+import numpy as np
+
+DEFAULT_PORT = 8765
+# Large enough for a few 256x256 camera frames; small enough that a bad client cannot make the
+# server buffer gigabytes. Bigger frames are refused by the WebSocket layer (close code 1009).
+DEFAULT_MAX_MESSAGE_BYTES = 8 * 2**20
+METHODS = ("info", "reset", "act", "override")
+ARRAY_KEYS = frozenset({"dtype", "shape", "bytes"})
+# numeric dtypes only: no object/void/str arrays can be built from a message
+ALLOWED_DTYPES = frozenset({"bool", "uint8", "int8", "uint16", "int16", "uint32", "int32", "uint64", "int64",
+                            "float16", "float32", "float64"})
+
+
+def is_loopback(host: str) -> bool:
+    """True for addresses only this machine can reach (the server's no-token rule)."""
+    import ipaddress
+
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+class ProtocolError(ValueError):
+    """A message that is not valid msgpack, or does not follow the format above."""
+
+
+def _encode_default(obj: Any) -> Any:
+    if isinstance(obj, np.ndarray):
+        if obj.dtype.name not in ALLOWED_DTYPES:
+            raise TypeError(f"cannot send an array of dtype {obj.dtype}; expected one of {sorted(ALLOWED_DTYPES)}")
+        array = np.ascontiguousarray(obj, dtype=obj.dtype.newbyteorder("<"))
+        return {"dtype": obj.dtype.name, "shape": list(array.shape), "bytes": array.tobytes()}
+    if isinstance(obj, np.generic):
+        return obj.item()
+    raise TypeError(f"cannot encode {type(obj).__name__} in a moedp message")
+
+
+def _decode_array(obj: dict) -> Any:
+    """A map with exactly the keys dtype, shape, bytes is an array; any other map stays a dict."""
+    if obj.keys() != ARRAY_KEYS:
+        return obj
+    dtype, shape, raw = obj["dtype"], obj["shape"], obj["bytes"]
+    if dtype not in ALLOWED_DTYPES:
+        raise ProtocolError(f"array dtype {dtype!r} not allowed; expected one of {sorted(ALLOWED_DTYPES)}")
+    if not isinstance(shape, list) or not all(isinstance(n, int) and n >= 0 for n in shape):
+        raise ProtocolError(f"array shape must be a list of non-negative ints, got {shape!r}")
+    if not isinstance(raw, bytes):
+        raise ProtocolError("array 'bytes' must be a msgpack bin value")
+    expected = int(np.prod(shape, dtype=np.int64)) * np.dtype(dtype).itemsize
+    if len(raw) != expected:
+        raise ProtocolError(f"array of dtype {dtype} and shape {shape} needs {expected} bytes, got {len(raw)}")
+    return np.frombuffer(raw, dtype=np.dtype(dtype).newbyteorder("<")).reshape(shape).astype(dtype)  # a writable, native-order copy
+
+
+def pack(message: dict[str, Any]) -> bytes:
+    return msgpack.packb(message, default=_encode_default, use_bin_type=True)
+
+
+def unpack(data: bytes | str) -> dict[str, Any]:
+    """Decode one message; ProtocolError for anything that is not a msgpack map."""
+    if isinstance(data, str):
+        raise ProtocolError("expected a binary WebSocket frame holding msgpack, got a text frame")
+    try:
+        message = msgpack.unpackb(data, object_hook=_decode_array, raw=False, strict_map_key=False)
+    except ProtocolError:
+        raise
+    except Exception as err:  # msgpack raises several unrelated types for corrupt input
+        raise ProtocolError(f"not valid msgpack ({type(err).__name__}: {err})") from None
+    if not isinstance(message, dict):
+        raise ProtocolError(f"a message must be a msgpack map, got {type(message).__name__}")
+    return message
+
+
+def request(method: str, params: dict[str, Any] | None = None, request_id: int = 0,
+            token: str | None = None) -> dict[str, Any]:
+    message: dict[str, Any] = {"id": request_id, "method": method, "params": params or {}}
+    if token is not None:
+        message["token"] = token
+    return message
+
+
+def reply(request_id: Any, result: dict[str, Any]) -> dict[str, Any]:
+    return {"id": request_id, "ok": True, "result": result}
+
+
+def error_reply(request_id: Any, kind: str, message: str) -> dict[str, Any]:
+    return {"id": request_id, "ok": False, "error": {"type": kind, "message": message}}

@@ -1,0 +1,320 @@
+"""Serve a trained policy to a robot over WebSocket (msgpack messages, see protocol.py).
+
+Methods (params -> result):
+
+    info      {}                                     -> observation keys/shapes, action_dim, n_obs_steps,
+                                                        n_action_steps, num_experts, skills
+    reset     {}                                     -> {}            forget the observation history
+    act       {"observation": {key: array}, "seed": int | None}
+                                                     -> {"action": (Ta, Da) float32, "step": n,
+                                                         "routing": {"indices", "weights", "probs": (To, .),
+                                                                     "overridden": bool} | None}
+    override  exactly one of {"experts": [i, ...] | {i: w}}, {"skill": name}, {"none": true}
+                                                     -> {"override": {"experts": [...], "weights": [...]} | None}
+
+One observation step per `act`, without batch or time dims: low-dim keys (D,), cameras
+(H, W, 3) uint8. Each connection keeps its own history of the last n_obs_steps observations
+(the first one repeated until there are enough, as Diffusion Policy's runners do) and its own
+override, which lasts until changed (`reset` keeps it). A `seed` makes `act` reproducible:
+the diffusion noise is drawn from torch.Generator().manual_seed(seed), exactly as an
+in-process `policy.predict_action(obs, generator=...)` draws it.
+
+Policy calls run one at a time on a worker thread (the samplers keep per-call state), so the
+event loop keeps answering pings and other clients while a prediction runs.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import concurrent.futures
+import hmac
+import threading
+from collections import deque
+from typing import Any
+
+import numpy as np
+import torch
+
+from moedp.serve.protocol import (
+    DEFAULT_MAX_MESSAGE_BYTES, METHODS, ProtocolError, error_reply, is_loopback, pack, reply, unpack,
+)
+
+
+class RequestError(ValueError):
+    """A request the server refuses (bad params, wrong observation); sent back as an error reply."""
+
+    def __init__(self, message: str, kind: str = "bad_request"):
+        super().__init__(message)
+        self.kind = kind
+
+
+class Session:
+    """What one connection remembers between requests."""
+
+    def __init__(self, n_obs_steps: int):
+        self.history: deque[dict[str, torch.Tensor]] = deque(maxlen=n_obs_steps)
+        self.override = None  # RouterOverride | None
+        self.override_summary: dict[str, list] | None = None
+        self.steps = 0
+
+    def reset(self) -> None:
+        self.history.clear()
+        self.steps = 0
+
+
+class PolicyService:
+    """The methods of the protocol on one policy, independent of the transport."""
+
+    def __init__(self, policy, skills=None, sampler: str | None = None, num_inference_steps: int | None = None):
+        self.policy = policy.eval()
+        self.skills = skills
+        self.sampler, self.num_inference_steps = sampler, num_inference_steps
+        config = policy.config
+        self.device = next(policy.parameters()).device
+        self.lowdim = dict(config.encoder.lowdim)
+        self.cameras = {name: (*config.encoder.image_size, 3) for name in config.encoder.cameras}
+        self.num_experts = config.moe.num_experts if config.moe is not None else 0
+        # one worker: predictions are serialised (DDIM/DDPM schedulers are stateful)
+        self.executor = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="moedp-policy")
+
+    def new_session(self) -> Session:
+        return Session(self.policy.config.n_obs_steps)
+
+    # -- methods ------------------------------------------------------------------------------------
+    def info(self, session: Session, params: dict) -> dict:
+        c = self.policy.config
+        return {
+            "observation": {**{k: {"shape": [d], "dtype": "float32"} for k, d in self.lowdim.items()},
+                            **{k: {"shape": list(s), "dtype": "uint8"} for k, s in self.cameras.items()}},
+            "action_dim": c.action_dim, "n_obs_steps": c.n_obs_steps, "n_action_steps": c.n_action_steps,
+            "horizon": c.horizon, "num_experts": self.num_experts,
+            "skills": list(self.skills.subtask_names) if self.skills is not None else [],
+        }
+
+    def reset(self, session: Session, params: dict) -> dict:
+        session.reset()
+        return {}
+
+    def check_observation(self, observation: Any) -> dict[str, torch.Tensor]:
+        """One observation step -> {key: tensor}, or RequestError naming the key and what was expected."""
+        if not isinstance(observation, dict):
+            raise RequestError(f"params.observation must be a map of key -> array, got {type(observation).__name__}")
+        missing = [k for k in (*self.lowdim, *self.cameras) if k not in observation]
+        if missing:
+            raise RequestError(f"observation is missing key(s) {missing}; expected {self._expected()}")
+        out = {}
+        for key, dim in self.lowdim.items():
+            value = observation[key]
+            if isinstance(value, list):
+                value = np.asarray(value, dtype=np.float32)
+            if not isinstance(value, np.ndarray) or value.dtype.kind not in "fiu" or value.shape != (dim,):
+                raise RequestError(f"observation {key!r}: expected a numeric array of shape ({dim},), got {_describe(value)}")
+            out[key] = torch.from_numpy(value.astype(np.float32))
+        for key, shape in self.cameras.items():
+            value = observation[key]
+            if not isinstance(value, np.ndarray) or value.dtype != np.uint8 or value.shape != shape:
+                raise RequestError(f"observation {key!r}: expected a uint8 array of shape {shape} (H, W, RGB), "
+                                   f"got {_describe(value)}")
+            out[key] = torch.from_numpy(value.copy())
+        return out
+
+    def prepare_act(self, session: Session, params: dict) -> tuple[dict, torch.Generator | None]:
+        """Validate and record the observation (event-loop side; cheap)."""
+        seed = params.get("seed")
+        if seed is not None and (not isinstance(seed, int) or isinstance(seed, bool) or not 0 <= seed < 2**63):
+            raise RequestError(f"params.seed must be a non-negative integer or null, got {seed!r}")
+        step = self.check_observation(params.get("observation"))
+        session.history.append(step)
+        history = list(session.history)
+        history = [history[0]] * (session.history.maxlen - len(history)) + history
+        obs = {key: torch.stack([h[key] for h in history])[None].to(self.device) for key in step}
+        generator = torch.Generator(device="cpu").manual_seed(seed) if seed is not None else None
+        session.steps += 1
+        return obs, generator
+
+    def predict(self, session: Session, obs: dict, generator) -> dict:
+        """The policy call (worker thread)."""
+        try:
+            out = self.policy.predict_action(obs, override=session.override, sampler=self.sampler,
+                                             num_inference_steps=self.num_inference_steps, generator=generator)
+        except (ValueError, KeyError, RuntimeError) as err:
+            raise RequestError(f"the policy failed on this observation: {err}", "policy_error") from None
+        result: dict[str, Any] = {"action": out.action[0].float().cpu().numpy(), "step": session.steps,
+                                  "routing": None}
+        if out.routing is not None:
+            r = out.routing
+            result["routing"] = {"indices": r.indices[0].cpu().numpy().astype(np.int64),
+                                 "weights": r.weights[0].float().cpu().numpy(),
+                                 "probs": r.probs[0].float().cpu().numpy(), "overridden": bool(r.overridden)}
+        return result
+
+    def override(self, session: Session, params: dict) -> dict:
+        from moedp.policy.moe import RouterOverride
+
+        given = [k for k in ("experts", "skill", "none") if k in params]
+        if len(given) != 1:
+            raise RequestError("override: give exactly one of params.experts ([i, ...] or {i: weight}), "
+                               f"params.skill (a subtask name) or params.none (true); got {sorted(params)}")
+        if given == ["none"]:
+            session.override = session.override_summary = None
+            return {"override": None}
+        if self.num_experts == 0:
+            raise RequestError("override: this policy has no MoE layer (a DP run); only {'none': true} applies")
+        if given == ["experts"]:
+            experts = params["experts"]
+            if isinstance(experts, list):
+                weights = {e: 1.0 / max(1, len(experts)) for e in experts}
+            elif isinstance(experts, dict):
+                weights = experts
+            else:
+                raise RequestError(f"override: params.experts must be a list of indices or a map index -> weight, "
+                                   f"got {type(experts).__name__}")
+            if not weights or not all(isinstance(e, int) and isinstance(w, (int, float)) for e, w in weights.items()):
+                raise RequestError(f"override: params.experts must name integer experts in [0, {self.num_experts}) "
+                                   f"with numeric weights, got {experts!r}")
+        else:
+            weights = self._skill_weights(params["skill"])
+        try:
+            session.override = RouterOverride.experts({int(e): float(w) for e, w in weights.items()}, self.num_experts)
+        except ValueError as err:
+            raise RequestError(f"override: {err}") from None
+        session.override_summary = {"experts": [int(e) for e in weights], "weights": [float(w) for w in weights.values()]}
+        return {"override": session.override_summary}
+
+    def _skill_weights(self, skill: Any) -> dict[int, float]:
+        """A subtask's skill-map experts (at most top_k), weighted by their share, as `moedp control` does."""
+        from moedp.analysis.skills import SkillMapError
+
+        if self.skills is None:
+            raise RequestError("override: this run has no skill map (RUN/skill_map.json); make it with "
+                               "`moedp analyze --run RUN`, or override by expert index")
+        try:
+            shares = self.skills.shares_for(skill)
+        except SkillMapError as err:
+            raise RequestError(f"override: {err}") from None
+        if not shares:
+            raise RequestError(f"override: the skill map has no expert for subtask {skill!r}")
+        shares = dict(list(shares.items())[: self.policy.config.moe.top_k])
+        total = sum(shares.values())
+        return {e: s / total for e, s in shares.items()}
+
+    def _expected(self) -> str:
+        parts = [f"{k}: ({d},) float" for k, d in self.lowdim.items()]
+        parts += [f"{k}: {s} uint8" for k, s in self.cameras.items()]
+        return "{" + ", ".join(parts) + "}"
+
+    def close(self) -> None:
+        self.executor.shutdown(wait=True)
+
+
+def _describe(value: Any) -> str:
+    if isinstance(value, np.ndarray):
+        return f"{value.dtype} array of shape {value.shape}"
+    return type(value).__name__
+
+
+class PolicyServer:
+    """WebSocket transport for a PolicyService. `start()` runs it on a background thread,
+    `wait()` blocks until it stops, `stop()` stops it (the CLI, tests and notebooks alike)."""
+
+    def __init__(self, service: PolicyService, host: str = "127.0.0.1", port: int = 0, token: str | None = None,
+                 max_message_bytes: int = DEFAULT_MAX_MESSAGE_BYTES):
+        if not is_loopback(host) and not token:
+            raise ValueError(f"--host {host}: serving beyond this machine needs --token (every request must carry it); "
+                             "bind to 127.0.0.1 for local use")
+        self.service, self.host, self.port, self.token = service, host, port, token
+        self.max_message_bytes = max_message_bytes
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._thread: threading.Thread | None = None
+        self._stopped: asyncio.Event | None = None
+        self._ready = threading.Event()
+        self._error: BaseException | None = None
+
+    @property
+    def url(self) -> str:
+        return f"ws://{self.host}:{self.port}"
+
+    async def _handle(self, connection) -> None:
+        session = self.service.new_session()
+        try:
+            async for data in connection:
+                answer = await self._answer(session, data)
+                await connection.send(pack(answer))
+        except Exception as err:  # a client that vanished mid-request: drop its session only
+            from websockets.exceptions import ConnectionClosed
+
+            if not isinstance(err, ConnectionClosed):
+                raise
+
+    async def _answer(self, session: Session, data: bytes | str) -> dict:
+        request_id = None
+        try:
+            message = unpack(data)
+            request_id = message.get("id")
+            if self.token is not None and not (isinstance(message.get("token"), str)
+                                               and hmac.compare_digest(message["token"], self.token)):
+                return error_reply(request_id, "unauthorized", "missing or wrong token")
+            method, params = message.get("method"), message.get("params", {})
+            if method not in METHODS:
+                raise RequestError(f"unknown method {method!r}; expected one of {list(METHODS)}")
+            if not isinstance(params, dict):
+                raise RequestError(f"params must be a map, got {type(params).__name__}")
+            if method == "act":
+                obs, generator = self.service.prepare_act(session, params)
+                loop = asyncio.get_running_loop()
+                result = await loop.run_in_executor(self.service.executor, self.service.predict, session, obs, generator)
+            else:
+                result = getattr(self.service, method)(session, params)
+            return reply(request_id, result)
+        except ProtocolError as err:
+            return error_reply(request_id, "bad_request", str(err))
+        except RequestError as err:
+            return error_reply(request_id, err.kind, str(err))
+        except Exception as err:  # a bug must cost one reply, not the connection or the server
+            return error_reply(request_id, "internal_error", f"{type(err).__name__}: {err}")
+
+    async def _serve(self) -> None:
+        from websockets.asyncio.server import serve
+
+        self._stopped = asyncio.Event()
+        async with serve(self._handle, self.host, self.port, max_size=self.max_message_bytes) as server:
+            self.port = server.sockets[0].getsockname()[1]  # the real one when port 0 was asked
+            self._ready.set()
+            await self._stopped.wait()
+
+    def wait(self) -> None:
+        """Block until the server stops (Ctrl-C reaches the caller)."""
+        while self._thread is not None and self._thread.is_alive():
+            self._thread.join(0.5)
+
+    def start(self, timeout: float = 10.0) -> "PolicyServer":
+        def main():
+            self._loop = asyncio.new_event_loop()
+            try:
+                self._loop.run_until_complete(self._serve())
+            except BaseException as err:  # e.g. the port is taken: report it to start()
+                self._error = err
+                self._ready.set()
+            finally:
+                self._loop.close()
+
+        self._thread = threading.Thread(target=main, name="moedp-serve", daemon=True)
+        self._thread.start()
+        self._ready.wait(timeout)
+        if self._error is not None:
+            raise self._error
+        if not self._ready.is_set():
+            raise TimeoutError(f"the policy server did not start within {timeout} s")
+        return self
+
+    def stop(self) -> None:
+        if self._loop is not None and self._stopped is not None and self._loop.is_running():
+            self._loop.call_soon_threadsafe(self._stopped.set)
+        if self._thread is not None:
+            self._thread.join(10)
+
+    def __enter__(self) -> "PolicyServer":
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
