@@ -91,6 +91,25 @@ def lr_at(step: int, base_lr: float, warmup: int, total: int) -> float:
     return base_lr * 0.5 * (1.0 + math.cos(math.pi * min(1.0, progress)))
 
 
+LEROBOT_IMPORT_FILE = "dataset.hdf5"
+
+
+def _import_lerobot(folder: Path, out: Path, config, accelerator, reuse: bool) -> Path:
+    """--dataset DIR holding meta/info.json: a LeRobot v3 dataset, written as our hdf5 to `out`
+    (cameras resized to the policy's image size) by the main process; a resumed run reuses it."""
+    from moedp.data.hdf5 import DatasetError
+    from moedp.data.lerobot import convert
+
+    if accelerator.is_main_process and not (reuse and out.is_file()):
+        print(f"moedp train: importing LeRobot dataset {folder} into {out}")
+        try:
+            convert(folder, out, image_size=tuple(config.policy.encoder.image_size), progress=True)
+        except DatasetError as e:
+            raise SystemExit(f"moedp train: {e}") from None
+    accelerator.wait_for_everyone()
+    return out
+
+
 def step_seed(seed: int, rank: int, step: int) -> int:
     import numpy as np
 
@@ -104,6 +123,7 @@ class Trainer:
 
         from moedp.config import INFER_FROM_DATA
         from moedp.data.dataset import SequenceDataset, load_episodes, resolve_lowdim, split_demos
+        from moedp.data.lerobot import is_lerobot_folder
         from moedp.policy import EMA, DiffusionPolicy
         from moedp.training_checkpoint import find_checkpoint, load_training_checkpoint
 
@@ -119,6 +139,9 @@ class Trainer:
         self.device = self.accelerator.device
 
         dataset_path = Path(config.data.dataset or DEFAULT_DATA_DIR / f"{config.task}.hdf5")
+        if is_lerobot_folder(dataset_path):  # converted once into the run folder, then trained from there
+            dataset_path = _import_lerobot(dataset_path, self.run_dir / LEROBOT_IMPORT_FILE, config,
+                                           self.accelerator, reuse=resume)
         if not dataset_path.is_file():
             hint = f"; make it with: moedp collect --task {config.task} --out {dataset_path}" if config.task else ""
             raise SystemExit(f"moedp train: dataset {dataset_path} not found{hint}")
