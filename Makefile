@@ -14,7 +14,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(VENV)/bin/moedp selfcheck
+	MUJOCO_GL=egl $(VENV)/bin/moedp demo
 
 test: $(STAMP)
 	MUJOCO_GL=egl $(PY) -m pytest -q

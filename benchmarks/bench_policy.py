@@ -16,14 +16,14 @@ import torch
 
 from moedp.policy import DiffusionConfig, DiffusionPolicy, EncoderConfig, MoEConfig, PolicyConfig, UnetConfig
 
-CPU_LOWDIM = dict(
+CPU_LOWDIM = dict(  # the cpu_lowdim preset's shapes (table_cleanup's 30-dim object vector)
     encoder=EncoderConfig(cameras=(), lowdim={"robot0_eef_pos": 3, "robot0_eef_quat": 4, "robot0_gripper_qpos": 2,
                                                "object": 30}),
-    unet=UnetConfig(down_dims=(64, 128, 256)),
+    unet=UnetConfig(down_dims=(32, 64, 128)),
 )
 CONFIGS = {
     "paper_image": dict(batch=16, overrides={}),
-    "cpu_lowdim": dict(batch=128, overrides=CPU_LOWDIM),
+    "cpu_lowdim": dict(batch=64, overrides=CPU_LOWDIM),
 }
 
 

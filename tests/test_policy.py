@@ -182,3 +182,39 @@ def test_lowdim_key_order_survives_save_and_a_reordered_config_is_rejected(tmp_p
     (tmp_path / CONFIG_FILE).write_text(json.dumps(config))
     with pytest.raises(CheckpointError, match="encoder.lowdim: keys in order"):
         DiffusionPolicy.from_pretrained(tmp_path)
+
+
+def test_mlp_denoiser_learns_a_fixed_batch_and_round_trips(tmp_path):
+    from moedp.policy import MlpDenoiserConfig
+
+    config = tiny_config(denoiser="mlp", mlp=MlpDenoiserConfig(hidden_dim=64, num_blocks=2, step_embed_dim=16))
+    policy = fitted(config)
+    assert not any("denoiser.down" in k for k in policy.state_dict())  # no UNet inside
+    batch = {"obs": fake_obs(config, 16), "action": torch.rand(16, config.horizon, config.action_dim) - 0.5}
+    optim = torch.optim.AdamW(policy.parameters(), lr=3e-3)
+    losses = []
+    for step in range(60):
+        torch.manual_seed(step % 4)  # the same few noise draws again and again: the loss must fall
+        loss, logs = policy.compute_loss(batch)
+        optim.zero_grad()
+        loss.backward()
+        optim.step()
+        losses.append(logs["diffusion_loss"])
+    assert np.mean(losses[-8:]) < 0.7 * np.mean(losses[:8])
+    policy.eval()
+    before = policy.predict_action(batch["obs"], sampler="ddim", num_inference_steps=5,
+                                   generator=torch.Generator().manual_seed(3)).action
+    policy.save_pretrained(tmp_path / "mlp")
+    loaded = DiffusionPolicy.from_pretrained(tmp_path / "mlp")
+    assert loaded.config.denoiser == "mlp" and loaded.config == config
+    after = loaded.predict_action(batch["obs"], sampler="ddim", num_inference_steps=5,
+                                  generator=torch.Generator().manual_seed(3)).action
+    torch.testing.assert_close(before, after, rtol=0, atol=0)
+
+
+def test_config_without_a_denoiser_key_is_a_unet_policy():
+    data = tiny_config().to_dict()
+    del data["denoiser"], data["mlp"]  # a config.json written before the MLP denoiser existed
+    assert PolicyConfig.from_dict(data).denoiser == "unet"
+    with pytest.raises(ValueError, match="denoiser must be 'unet' or 'mlp'"):
+        tiny_config(denoiser="transformer")

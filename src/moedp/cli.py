@@ -15,6 +15,7 @@ from moedp import __version__
 
 # subcommand -> (module implementing it, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
+    "demo": ("moedp.demo", "roll out the bundled DP and MoE-DP (or your runs): videos, timeline, success table"),
     "selfcheck": ("moedp.selfcheck", "build DP and MoE-DP, train a few steps, sample actions"),
     "collect": ("moedp.collect", "run a task's scripted expert and save successful demos as robomimic hdf5"),
     "replay": ("moedp.replay", "replay a demo's stored states: check obs, render an mp4"),

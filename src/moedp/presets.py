@@ -56,7 +56,9 @@ def cpu_lowdim(task: str | None, method: str) -> TrainConfig:
     return TrainConfig(task=task, method=method, preset="cpu_lowdim", policy=policy, threads=1,
                        optim=OptimConfig(lr=1e-3, warmup_steps=200, batch_size=64, num_epochs=1000,
                                              max_steps=CPU_LOWDIM_STEPS),
-                       eval=EvalConfig(every_epochs=5, sampler="ddim", num_inference_steps=10))
+                       # no evaluation during training: 100 rollouts cost as much CPU as the
+                       # training itself; `moedp eval` (or scripts/experiments.py) evaluates after
+                       eval=EvalConfig(every_epochs=0, sampler="ddim", num_inference_steps=10))
 
 
 def cpu_image(task: str | None, method: str) -> TrainConfig:

@@ -258,7 +258,9 @@ class Trainer:
                     self._save("latest", started)
                 if self.step >= stop:
                     break
-            if self.batch_in_epoch >= self.steps_per_epoch:  # epoch finished
+            # an epoch ends when its batches are done, or when a step budget (optim.max_steps)
+            # ends training inside it: that last partial epoch gets the final evaluation
+            if self.batch_in_epoch >= self.steps_per_epoch or self.step >= self.total_steps:
                 self.epoch += 1
                 self.batch_in_epoch = 0
                 self._end_of_epoch(started)

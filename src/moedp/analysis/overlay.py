@@ -100,6 +100,29 @@ def annotate_episode(frames: list[np.ndarray], episode: dict, subtask_names: lis
     return out
 
 
+def annotate_plain(frames: list[np.ndarray], episode: dict, title: str) -> list[np.ndarray]:
+    """The same panel geometry as `annotate_episode`, for a policy without a router (DP): a grey
+    frame, the title and the step; the disturbance flag as there."""
+    from PIL import Image, ImageDraw
+
+    font, small = _font(14), _font(12)
+    height, width = frames[0].shape[:2]
+    panel_w, panel_h = width + 2 * BORDER, HEADER + height + 2 * BORDER + FOOTER
+    disturbance = episode.get("disturbance_step") if episode.get("disturbance_fired") else None
+    out = []
+    for j, frame in enumerate(frames):
+        panel = Image.new("RGB", (panel_w, panel_h), (20, 20, 20))
+        draw = ImageDraw.Draw(panel)
+        draw.rectangle([0, 0, panel_w - 1, HEADER + height + 2 * BORDER - 1], fill=(110, 110, 110))
+        panel.paste(Image.fromarray(frame), (BORDER, HEADER + BORDER))
+        draw.text((6, 3), title, fill=(255, 255, 255), font=small)
+        draw.text((BORDER + 16, HEADER + height + 2 * BORDER + 1), f"step {j}", fill=(235, 235, 235), font=font)
+        if disturbance is not None and disturbance <= j < disturbance + DISTURBANCE_FLAG_STEPS:
+            draw.text((BORDER + 6, HEADER + BORDER + 4), "disturbance: object put back", fill=(255, 40, 40), font=font)
+        out.append(np.asarray(panel))
+    return out
+
+
 def _ink(rgb: tuple[int, int, int]) -> tuple[int, int, int]:
     """Black or white text, whichever reads better on `rgb`."""
     return (0, 0, 0) if 0.299 * rgb[0] + 0.587 * rgb[1] + 0.114 * rgb[2] > 140 else (255, 255, 255)

@@ -60,6 +60,15 @@ class UnetConfig:
 
 
 @dataclass
+class MlpDenoiserConfig:
+    """MlpDenoiser (a deviation from DP, for CPU-scale low-dim training)."""
+
+    hidden_dim: int = 512
+    num_blocks: int = 4
+    step_embed_dim: int = 128
+
+
+@dataclass
 class DiffusionConfig:
     num_train_timesteps: int = 100
     beta_schedule: str = "squaredcos_cap_v2"
@@ -76,7 +85,9 @@ class PolicyConfig:
     n_action_steps: int = 8  # Ta: actions executed per prediction
     encoder: EncoderConfig = field(default_factory=EncoderConfig)
     moe: MoEConfig | None = field(default_factory=MoEConfig)  # None -> plain Diffusion Policy
+    denoiser: str = "unet"  # "unet": DP's ConditionalUnet1D; "mlp": MlpDenoiser (config in `mlp`)
     unet: UnetConfig = field(default_factory=UnetConfig)
+    mlp: MlpDenoiserConfig = field(default_factory=MlpDenoiserConfig)
     diffusion: DiffusionConfig = field(default_factory=DiffusionConfig)
 
     def __post_init__(self) -> None:
@@ -87,6 +98,8 @@ class PolicyConfig:
             )
         if self.moe is not None and not 1 <= self.moe.top_k <= self.moe.num_experts:
             raise ValueError(f"moe.top_k must be in [1, num_experts={self.moe.num_experts}], got {self.moe.top_k}")
+        if self.denoiser not in ("unet", "mlp"):
+            raise ValueError(f"denoiser must be 'unet' or 'mlp', got {self.denoiser!r}")
         if self.diffusion.sampler not in ("ddpm", "ddim"):
             raise ValueError(f"diffusion.sampler must be 'ddpm' or 'ddim', got {self.diffusion.sampler!r}")
         if self.moe is not None and self.moe.router not in ("linear", "mlp"):
@@ -119,7 +132,8 @@ def _from_dict(cls: type, data: Any, path: str) -> Any:
     unknown = sorted(set(data) - set(fields))
     if unknown:
         raise ValueError(f"unknown config key(s) {', '.join(path + '.' + k if path else k for k in unknown)}")
-    nested = {"encoder": EncoderConfig, "moe": MoEConfig, "unet": UnetConfig, "diffusion": DiffusionConfig}
+    nested = {"encoder": EncoderConfig, "moe": MoEConfig, "unet": UnetConfig, "mlp": MlpDenoiserConfig,
+              "diffusion": DiffusionConfig}
     kwargs = {}
     for name, value in data.items():
         if cls is PolicyConfig and name in nested and value is not None:

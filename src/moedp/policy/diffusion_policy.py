@@ -26,6 +26,7 @@ from moedp.policy.config import PolicyConfig
 from moedp.policy.encoder import ObsEncoder
 from moedp.policy.moe import MoE, RouterOverride, RoutingInfo, entropy_loss, load_balance_loss
 from moedp.policy.normalizer import Normalizer
+from moedp.policy.mlp_denoiser import MlpDenoiser
 from moedp.policy.unet import ConditionalUnet1D
 
 DEFAULT_DDIM_STEPS = 10
@@ -43,13 +44,15 @@ class DiffusionPolicy(nn.Module):
         super().__init__()
         self.config = config
         levels = len(config.unet.down_dims) - 1
-        if config.horizon % (2 ** levels):
+        if config.denoiser == "unet" and config.horizon % (2 ** levels):
             raise ValueError(f"horizon {config.horizon} must be divisible by 2**{levels} for down_dims {config.unet.down_dims}")
         self.normalizer = Normalizer({**config.encoder.lowdim, "action": config.action_dim})
         self.encoder = ObsEncoder(config.encoder)
         d = self.encoder.feature_dim
         self.moe = MoE(d, config.moe) if config.moe is not None else None
-        self.denoiser = ConditionalUnet1D(config.action_dim, config.n_obs_steps * d, config.unet)
+        cond_dim = config.n_obs_steps * d
+        self.denoiser = (ConditionalUnet1D(config.action_dim, cond_dim, config.unet) if config.denoiser == "unet"
+                         else MlpDenoiser(config.action_dim, config.horizon, cond_dim, config.mlp))
         schedule = dict(
             num_train_timesteps=config.diffusion.num_train_timesteps,
             beta_schedule=config.diffusion.beta_schedule,

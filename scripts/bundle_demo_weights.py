@@ -1,0 +1,59 @@
+"""Copy two trained runs' EMA policies into the package as `moedp demo`'s bundled weights.
+
+    python scripts/bundle_demo_weights.py --dp runs/cpu_lowdim/pick_two_cubes/dp/seed0 \
+        --moe-dp runs/cpu_lowdim/pick_two_cubes/moe_dp/seed0
+
+Float tensors are stored as float16 (half the size; `from_pretrained` casts them back to the
+model's float32 when loading). Writes src/moedp/demo_weights/<task>/{dp,moe_dp}/ and a README
+with where they came from and how they evaluated.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import torch
+
+from moedp.policy.checkpoint import load_checkpoint, save_checkpoint
+
+PACKAGE = Path(__file__).resolve().parents[1] / "src" / "moedp" / "demo_weights"
+
+
+def bundle(run: Path, out: Path) -> dict:
+    config, state = load_checkpoint(run / "checkpoints" / "latest" / "policy")
+    half = {k: v.half() if v.dtype == torch.float32 else v for k, v in state.items()}
+    save_checkpoint(out, config, half)
+    run_config = json.loads((run / "config.json").read_text())
+    summary = json.loads((run / "summary.json").read_text())
+    final = run / "eval" / "final" / "eval.json"
+    rates = {c: s["success_rate"] for c, s in json.loads(final.read_text())["summary"].items()} if final.is_file() else {}
+    return {"run": str(run), "task": run_config["task"], "preset": run_config["preset"], "seed": run_config["seed"],
+            "steps": summary["step"], "final_eval": rates, "episodes": json.loads(final.read_text())["settings"]
+            ["episodes_per_condition"] if final.is_file() else None}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--dp", type=Path, required=True)
+    parser.add_argument("--moe-dp", type=Path, required=True)
+    args = parser.parse_args()
+    info = {}
+    for name, run in (("dp", args.dp), ("moe_dp", args.moe_dp)):
+        task = json.loads((run / "config.json").read_text())["task"]
+        info[name] = bundle(run, PACKAGE / task / name)
+    lines = ["# Bundled demo weights", "",
+             "Small low-dim policies for `moedp demo`, trained by the project (EMA weights of the final",
+             "checkpoint, stored as float16). Regenerate with `scripts/bundle_demo_weights.py`.", "",
+             "| policy | task | preset | seed | steps | final evaluation (success) |", "| --- | --- | --- | --- | --- | --- |"]
+    for name, i in info.items():
+        rates = ", ".join(f"{c} {100 * r:.0f}%" for c, r in i["final_eval"].items())
+        lines.append(f"| {name} | {i['task']} | {i['preset']} | {i['seed']} | {i['steps']} | "
+                     f"{rates} ({i['episodes']} episodes each) |")
+    (PACKAGE / "README.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,192 @@
+"""`moedp demo`: see MoE-DP against DP in a few minutes, without training anything.
+
+    moedp demo [--episodes 3] [--out moedp-demo] [--workers 2]
+    moedp demo --checkpoint RUN_OR_POLICY [--checkpoint ...] [--task TASK]   # your own runs
+
+By default it loads the small low-dim DP and MoE-DP checkpoints shipped in the package
+(pick_two_cubes, trained by the project with the `cpu_lowdim` preset, see
+src/moedp/demo_weights/README.md), rolls each out for --episodes nominal and --episodes
+disturbed episodes (the same scenes for both policies), and writes into --out:
+
+    results.md / results.json        success per policy and condition
+    dp_vs_moe_dp_disturbed.mp4       disturbed episode 0, DP | MoE-DP (expert overlay)
+    moe_dp_nominal_vs_disturbed.mp4  MoE-DP's episode 0, nominal | disturbed (expert overlay)
+    timeline_moe_dp_disturbed.png    MoE-DP's router over disturbed episode 0
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import sys
+import time
+from pathlib import Path
+
+BUNDLED_TASK = "pick_two_cubes"
+BUNDLED = Path(__file__).parent / "demo_weights" / BUNDLED_TASK  # dp/ and moe_dp/ policy folders
+
+
+class DemoError(ValueError):
+    """A checkpoint or option the demo cannot use; the message names it."""
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--checkpoint", type=Path, action="append", default=None,
+                        help="a run folder (its latest checkpoint) or a policy folder; repeat for two "
+                             "(default: the bundled DP and MoE-DP)")
+    parser.add_argument("--task", help=f"task to run (default: the run's task, or {BUNDLED_TASK} for the bundled ones)")
+    parser.add_argument("--condition", help="disturbed condition (default: the task's first disturbance object)")
+    parser.add_argument("--episodes", type=int, default=3, help="episodes per condition and policy (default 3)")
+    parser.add_argument("--workers", type=int, default=2, help="env worker processes (default 2)")
+    parser.add_argument("--max-steps", type=int, default=None, help="cut episodes after this many env steps (quick checks)")
+    parser.add_argument("--out", type=Path, default=Path("moedp-demo"), help="output folder (default ./moedp-demo)")
+
+
+def _policy_dir(path: Path) -> tuple[Path, str | None]:
+    """(policy folder, task from the run's config or None)."""
+    if (path / "config.json").is_file() and (path / "checkpoints").is_dir():  # a run folder
+        task = json.loads((path / "config.json").read_text()).get("task")
+        for name in ("latest", "best"):
+            if (path / "checkpoints" / name / "policy").is_dir():
+                return path / "checkpoints" / name / "policy", task
+        raise DemoError(f"--checkpoint {path}: a run folder without checkpoints/latest/policy")
+    if (path / "model.safetensors").is_file():
+        return path, None
+    raise DemoError(f"--checkpoint {path}: expected a run folder written by `moedp train` or a policy folder "
+                    "(model.safetensors + config.json)")
+
+
+def load_policies(checkpoints: list[Path] | None, task: str | None):
+    """[(label, policy)], DP first, and the task they run."""
+    from moedp.policy import DiffusionPolicy
+
+    if not checkpoints:
+        if not BUNDLED.is_dir():
+            raise DemoError(f"the bundled demo weights are missing ({BUNDLED}); reinstall moedp or pass --checkpoint")
+        dirs, tasks = [BUNDLED / "dp", BUNDLED / "moe_dp"], [BUNDLED_TASK]
+    else:
+        if len(checkpoints) > 2:
+            raise DemoError(f"--checkpoint given {len(checkpoints)} times; the demo compares at most two policies")
+        found = [_policy_dir(p) for p in checkpoints]
+        dirs, tasks = [d for d, _ in found], [t for _, t in found if t]
+    task = task or (tasks[0] if tasks else None)
+    if task is None:
+        raise DemoError("--task is needed: a bare policy folder does not say which task it was trained on")
+    policies = []
+    for d in dirs:
+        policy = DiffusionPolicy.from_pretrained(d)
+        policy.eval()
+        policies.append(("MoE-DP" if policy.config.is_moe else "DP", policy))
+    labels = [label for label, _ in policies]
+    if len(set(labels)) < len(labels):  # two of a kind: tell them apart by folder
+        policies = [(f"{label} ({d.parent.parent.name if d.name == 'policy' else d.name})", p)
+                    for (label, p), d in zip(policies, dirs)]
+    return sorted(policies, key=lambda lp: lp[1].config.is_moe), task
+
+
+def _slug(label: str) -> str:
+    return "".join(c if c.isalnum() else "_" for c in label.lower()).strip("_").replace("__", "_")
+
+
+def write_outputs(out: Path, task: str, disturbed: str, results: dict, subtask_names: list[str]) -> list[Path]:
+    """Videos, timeline and tables from {label: EvalResult}; returns the files written."""
+    from moedp.analysis.evaluations import episode_record
+    from moedp.analysis.overlay import annotate_episode, annotate_plain, read_frames, side_by_side
+    from moedp.analysis.plots import plot_timeline
+    from moedp.video import VideoWriter
+
+    def first(label, condition):
+        return next(e for e in results[label].episodes if e["condition"] == condition and e["episode"] == 0)
+
+    def panel(label, condition):
+        e = first(label, condition)
+        if e["video"] is None or not len(e["routing"]["steps"]):
+            return None
+        title = f"{label}  {condition.replace('disturbed:', 'dist. ')}  {'success' if e['success'] else 'fail'}"
+        frames = read_frames(e["video"])
+        return annotate_episode(frames, e, subtask_names, title) if "probs" in e["routing"] else \
+            annotate_plain(frames, e, title)
+
+    written = []
+    labels = list(results)
+    pairs = []
+    if len(labels) == 2:
+        pairs.append((f"{_slug(labels[0])}_vs_{_slug(labels[1])}_disturbed.mp4", (labels[0], disturbed), (labels[1], disturbed)))
+    for label in labels:
+        pairs.append((f"{_slug(label)}_nominal_vs_disturbed.mp4", (label, "nominal"), (label, disturbed)))
+    for name, left, right in pairs:
+        panels = [panel(*left), panel(*right)]
+        if any(p is None for p in panels):
+            continue
+        with VideoWriter(out / name, fps=20) as video:
+            for frame in side_by_side(*panels):
+                video.add(frame)
+        written.append(out / name)
+
+    for label in labels:
+        e = first(label, disturbed)
+        routing = e["routing"]
+        if "probs" not in routing or not len(routing["steps"]):
+            continue
+        path = out / f"timeline_{_slug(label)}_disturbed.png"
+        plot_timeline(path, routing["probs"], routing["subtask"], subtask_names, steps=routing["steps"],
+                      end_step=e["steps"], disturbance_step=e["disturbance_step"] if e["disturbance_fired"] else None,
+                      overridden=routing["overridden"], dominant=episode_record(routing).dominant,
+                      title=f"{label} on {task}, {disturbed}, episode 0")
+        written.append(path)
+
+    table = {label: {c: {k: s[k] for k in ("success_rate", "episodes", "mean_subtasks_completed",
+                                           "disturbance_fired_rate")}
+                     for c, s in r.summary.items()} for label, r in results.items()}
+    (out / "results.json").write_text(json.dumps({"task": task, "conditions": ["nominal", disturbed],
+                                                  "results": table}, indent=2) + "\n")
+    lines = [f"# moedp demo: {task}", "", "| policy | condition | success | subtasks done / episode |",
+             "| --- | --- | --- | --- |"]
+    for label, conditions in table.items():
+        for c, s in conditions.items():
+            n = s["episodes"]
+            lines.append(f"| {label} | {c} | {round(s['success_rate'] * n)}/{n} | {s['mean_subtasks_completed']:.2f} |")
+    (out / "results.md").write_text("\n".join(lines) + "\n")
+    return [out / "results.md", out / "results.json", *written]
+
+
+def demo(args: argparse.Namespace) -> int:
+    import torch
+
+    from moedp.evaluate import conditions_for, disturbance_of, evaluate
+
+    if args.episodes < 1:
+        raise DemoError(f"--episodes must be >= 1, got {args.episodes}")
+    torch.set_num_threads(1)  # the env workers take the other cores
+    started = time.monotonic()
+    policies, task = load_policies(args.checkpoint, args.task)
+    disturbed = args.condition or conditions_for(task, "disturbed")[0]
+    disturbance_of(task, disturbed)  # a bad name fails here, listing the valid ones
+    args.out.mkdir(parents=True, exist_ok=True)
+    raw = args.out / ".raw"
+    results = {}
+    try:
+        for label, policy in policies:
+            print(f"{label}: {args.episodes} nominal + {args.episodes} {disturbed} episodes of {task}", flush=True)
+            results[label] = evaluate(policy, task, episodes=args.episodes, conditions=["nominal", disturbed],
+                                      workers=args.workers, seed=0, video_dir=raw / _slug(label),
+                                      videos_per_condition=1, max_steps=args.max_steps, progress=True)
+        names = next(iter(results.values())).subtask_names
+        written = write_outputs(args.out, task, disturbed, results, names)
+    finally:
+        shutil.rmtree(raw, ignore_errors=True)
+    print((args.out / "results.md").read_text())
+    print("wrote:\n" + "\n".join(f"  {p}" for p in written))
+    print(f"done in {time.monotonic() - started:.0f} s")
+    return 0
+
+
+def run(args: argparse.Namespace) -> int:
+    from moedp.evaluate import EvalError
+
+    try:
+        return demo(args)
+    except (DemoError, EvalError) as err:
+        print(f"moedp demo: {err}", file=sys.stderr)
+        return 2

@@ -1,0 +1,49 @@
+"""MlpDenoiser: a residual MLP over the whole flattened action sequence, with FiLM conditioning
+on (diffusion step embedding, observation features). A deviation from Diffusion Policy, offered
+for CPU-scale low-dim training: one step costs a fraction of the UNet's (docs/cpu_recipe.md).
+Same interface as ConditionalUnet1D: (noisy actions (B, H, Da), steps (B,), cond) -> noise.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from moedp.policy.config import MlpDenoiserConfig
+from moedp.policy.unet import SinusoidalStepEmbedding
+
+
+class FiLMResidualMlpBlock(nn.Module):
+    """LayerNorm -> Linear -> FiLM(condition) -> Mish -> Linear, added to the input."""
+
+    def __init__(self, dim: int, film_dim: int):
+        super().__init__()
+        self.norm = nn.LayerNorm(dim)
+        self.fc1, self.fc2 = nn.Linear(dim, dim), nn.Linear(dim, dim)
+        self.film = nn.Sequential(nn.Mish(), nn.Linear(film_dim, 2 * dim))
+        self.act = nn.Mish()
+
+    def forward(self, h: torch.Tensor, film: torch.Tensor) -> torch.Tensor:
+        scale, bias = self.film(film).chunk(2, dim=-1)
+        return h + self.fc2(self.act(self.fc1(self.norm(h)) * (1 + scale) + bias))
+
+
+class MlpDenoiser(nn.Module):
+    def __init__(self, action_dim: int, horizon: int, cond_dim: int, config: MlpDenoiserConfig):
+        super().__init__()
+        e, d = config.step_embed_dim, config.hidden_dim
+        self.step_encoder = nn.Sequential(
+            SinusoidalStepEmbedding(e), nn.Linear(e, 4 * e), nn.Mish(), nn.Linear(4 * e, e)
+        )
+        film_dim = e + cond_dim
+        self.inp = nn.Linear(horizon * action_dim + film_dim, d)
+        self.blocks = nn.ModuleList(FiLMResidualMlpBlock(d, film_dim) for _ in range(config.num_blocks))
+        self.head = nn.Sequential(nn.LayerNorm(d), nn.Mish(), nn.Linear(d, horizon * action_dim))
+
+    def forward(self, actions: torch.Tensor, steps: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
+        """actions: (B, H, Da) noisy; steps: (B,) diffusion steps; cond: (B, cond_dim) -> noise (B, H, Da)."""
+        film = torch.cat([self.step_encoder(steps), cond], dim=-1)
+        h = self.inp(torch.cat([actions.flatten(1), film], dim=-1))
+        for block in self.blocks:
+            h = block(h, film)
+        return self.head(h).view_as(actions)
