@@ -25,6 +25,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "analyze": ("moedp.analysis.analyze", "skill decomposition of an MoE-DP run: metrics, timelines, skill map, overlay videos"),
     "report": ("moedp.report.command", "the paper's tables (DP vs MoE-DP, ablation, control) and figures from run folders"),
     "tasks": ("moedp.sim.commands_tasks", "list simulation tasks, their subtasks and disturbance objects"),
+    "inspect": ("moedp.data.inspect", "summarise a demo file (ours, robomimic, MimicGen) or a LeRobot v3 folder: keys, shapes, actions"),
     "serve": ("moedp.serve.command", "serve a run's policy to a robot over WebSocket (act, reset, expert override)"),
 }
 
