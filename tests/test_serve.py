@@ -85,7 +85,7 @@ def test_act_round_trip_matches_in_process(server, policy):
         for t in range(3):
             result = client.act(steps[t], seed=100 + t)
             expected = in_process(policy, steps[: t + 1], seed=100 + t)
-            assert result.step == t + 1
+            assert result.step == t + 1 and result.compute_ms > 0
             assert result.action.shape == (8, 7) and result.action.dtype == np.float32
             np.testing.assert_array_equal(result.action, expected.action[0].numpy())
             np.testing.assert_array_equal(result.routing["indices"], expected.routing.indices[0].numpy())

@@ -36,6 +36,7 @@ class ActResult:
     action: np.ndarray  # (n_action_steps, action_dim) float32, execute in order
     routing: dict[str, Any] | None  # indices / weights (To, k), probs (To, N), overridden; None for DP
     step: int  # observations received since the last reset
+    compute_ms: float = 0.0  # time the server spent in the policy (round trip minus this: transport)
 
 
 class PolicyClient:
@@ -79,7 +80,7 @@ class PolicyClient:
         observation = {k: np.asarray(v, dtype=np.float32) if not isinstance(v, np.ndarray) else v
                        for k, v in observation.items()}
         result = self.call("act", {"observation": observation, "seed": seed})
-        return ActResult(result["action"], result["routing"], result["step"])
+        return ActResult(result["action"], result["routing"], result["step"], result.get("compute_ms", 0.0))
 
     def override(self, experts: list[int] | dict[int, float] | None = None, skill: str | None = None) -> dict | None:
         """Force experts (indices, or index -> weight), or a skill's experts; neither clears it."""

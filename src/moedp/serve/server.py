@@ -6,7 +6,7 @@ Methods (params -> result):
                                                         n_action_steps, num_experts, skills
     reset     {}                                     -> {}            forget the observation history
     act       {"observation": {key: array}, "seed": int | None}
-                                                     -> {"action": (Ta, Da) float32, "step": n,
+                                                     -> {"action": (Ta, Da) float32, "step": n, "compute_ms": t,
                                                          "routing": {"indices", "weights", "probs": (To, .),
                                                                      "overridden": bool} | None}
     override  exactly one of {"experts": [i, ...] | {i: w}}, {"skill": name}, {"none": true}
@@ -29,6 +29,7 @@ import asyncio
 import concurrent.futures
 import hmac
 import threading
+import time
 from collections import deque
 from typing import Any
 
@@ -134,13 +135,16 @@ class PolicyService:
 
     def predict(self, session: Session, obs: dict, generator) -> dict:
         """The policy call (worker thread)."""
+        started = time.perf_counter()
         try:
             out = self.policy.predict_action(obs, override=session.override, sampler=self.sampler,
                                              num_inference_steps=self.num_inference_steps, generator=generator)
         except (ValueError, KeyError, RuntimeError) as err:
             raise RequestError(f"the policy failed on this observation: {err}", "policy_error") from None
         result: dict[str, Any] = {"action": out.action[0].float().cpu().numpy(), "step": session.steps,
-                                  "routing": None}
+                                  "routing": None,
+                                  # time inside the policy: the client's round trip minus this is transport
+                                  "compute_ms": (time.perf_counter() - started) * 1e3}
         if out.routing is not None:
             r = out.routing
             result["routing"] = {"indices": r.indices[0].cpu().numpy().astype(np.int64),
