@@ -1,0 +1,99 @@
+"""`moedp serve` overhead: round-trip latency of `act` over a loopback WebSocket vs the same
+prediction in-process, batch 1, for the cpu_lowdim and cpu_image presets (MoE-DP, untrained
+weights, the presets' DDIM-10 sampling). Prints p50 / p95 of both, their difference, and the
+transport time (round trip minus the server's reported compute_ms, paired per call); figures only.
+
+    python benchmarks/bench_server.py [--repeats 50] [--threads 1] [--task table_cleanup] [--presets cpu_lowdim ...]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+import torch
+
+from moedp.policy import DiffusionPolicy
+from moedp.presets import make_preset
+from moedp.serve.client import PolicyClient
+from moedp.serve.server import PolicyServer, PolicyService
+
+OBJECT_DIM = 30  # table_cleanup's object vector (the presets infer it from data)
+
+
+def build(preset: str, task: str) -> DiffusionPolicy:
+    config = make_preset(preset, task, "moe_dp").policy
+    config.encoder.lowdim = {k: OBJECT_DIM if d < 0 else d for k, d in config.encoder.lowdim.items()}
+    torch.manual_seed(0)
+    policy = DiffusionPolicy(config)
+    stats = {k: {"min": -np.ones(d), "max": np.ones(d)} for k, d in config.encoder.lowdim.items()}
+    stats["action"] = {"min": -np.ones(config.action_dim), "max": np.ones(config.action_dim)}
+    policy.fit_normalizer(stats)
+    return policy.eval()
+
+
+def observation(policy: DiffusionPolicy, rng: np.random.Generator) -> dict[str, np.ndarray]:
+    enc = policy.config.encoder
+    obs = {k: rng.normal(size=d).astype(np.float32) for k, d in enc.lowdim.items()}
+    obs |= {k: rng.integers(0, 256, (*enc.image_size, 3), dtype=np.uint8) for k in enc.cameras}
+    return obs
+
+
+def in_process_ms(policy: DiffusionPolicy, obs: dict, repeats: int) -> list[float]:
+    """What a robot script embedding the policy pays: history of To steps, predict, to numpy."""
+    to = policy.config.n_obs_steps
+    times = []
+    for i in range(repeats):
+        start = time.perf_counter()
+        batch = {k: torch.from_numpy(np.stack([v] * to))[None] for k, v in obs.items()}
+        batch = {k: v.float() if v.dtype != torch.uint8 else v for k, v in batch.items()}
+        policy.predict_action(batch, generator=torch.Generator().manual_seed(i)).action[0].numpy()
+        times.append((time.perf_counter() - start) * 1e3)
+    return times
+
+
+def server_ms(url: str, obs: dict, repeats: int) -> tuple[list[float], list[float]]:
+    """Round trips, and round trip minus the server's own time in the policy (paired per call,
+    so a busy machine slowing the policy down does not blur the transport overhead)."""
+    times, overheads = [], []
+    with PolicyClient(url) as client:
+        client.act(obs, seed=0)  # connection and first-call warm-up
+        for i in range(repeats):
+            start = time.perf_counter()
+            result = client.act(obs, seed=i)
+            times.append((time.perf_counter() - start) * 1e3)
+            overheads.append(times[-1] - result.compute_ms)
+    return times, overheads
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=50)
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--task", default="table_cleanup")
+    parser.add_argument("--presets", nargs="+", default=["cpu_lowdim", "cpu_image"])
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    rng = np.random.default_rng(0)
+    print(f"batch 1, {args.repeats} calls each, torch threads {args.threads}; latency in ms")
+    print(f"{'preset':<11} {'in-process p50/p95':>19} {'server p50/p95':>16} {'difference p50':>15} "
+          f"{'transport p50/p95':>18}")
+    for preset in args.presets:
+        policy = build(preset, args.task)
+        obs = observation(policy, rng)
+        in_process_ms(policy, obs, 3)  # warm-up
+        with PolicyServer(PolicyService(policy), port=0) as server:
+            # interleave the two measurements so that load changes hit both alike
+            local, remote, transport = [], [], []
+            for _ in range(5):
+                local += in_process_ms(policy, obs, max(1, args.repeats // 5))
+                times, overheads = server_ms(server.url, obs, max(1, args.repeats // 5))
+                remote, transport = remote + times, transport + overheads
+        lp, rp, tp = (np.percentile(x, [50, 95]) for x in (local, remote, transport))
+        print(f"{preset:<11} {lp[0]:>9.2f} / {lp[1]:>7.2f} {rp[0]:>7.2f} / {rp[1]:>6.2f} {rp[0] - lp[0]:>+15.2f} "
+              f"{tp[0]:>8.2f} / {tp[1]:>6.2f}", flush=True)
+
+
+if __name__ == "__main__":
+    main()
