@@ -6,7 +6,7 @@
     python scripts/experiments.py ablation --tasks hammer_cleanup table_cleanup --seeds 0 1 2
         [--variants LE L E N] [same options]
     python scripts/experiments.py control --tasks pick_two_cubes --order red_cube,green_cube
-        [--seeds 0] [--episodes 10] [--controller oracle]
+        [--seeds 0] [--episodes 10] [--controller oracle] [--expert-choice shares|masked]
     python scripts/experiments.py export --root runs/cpu_lowdim --to results/cpu_lowdim
     moedp report results/cpu_lowdim --out docs/results.md --notes results/NOTES.md
 
@@ -109,24 +109,26 @@ def control(args: argparse.Namespace) -> None:
                 raise SystemExit(f"{run}: no trained MoE-DP run; run `table1 --tasks {task} --seeds {seed}` first")
             if not (run / "analysis" / "skill_map.json").exists():
                 assert moedp(["analyze", "--run", str(run), "--workers", str(args.workers)]) == 0
-            out = run / "control" / f"{args.controller}-{args.order}"
+            suffix = "" if args.expert_choice == "shares" else f"-{args.expert_choice}"
+            out = run / "control" / f"{args.controller}-{args.order}{suffix}"
             if not (out / "control.json").exists():
                 assert moedp(["control", "--run", str(run), "--controller", args.controller, "--order", args.order,
                               "--episodes", str(args.episodes), "--workers", str(args.workers),
-                              "--checkpoint", "latest", "--out", str(out)]) == 0
+                              "--checkpoint", "latest", "--expert-choice", args.expert_choice,
+                              "--out", str(out)]) == 0
             summary = json.loads((out / "control.json").read_text())["summary"]
             print(f"{task} seed{seed} {args.controller} {args.order}: {summary['successes']}/{summary['episodes']}")
 
 
-EXPORTED = ("config.json", "summary.json", "metrics.jsonl", "eval/*/eval.json", "control/*/control.json",
+EXPORTED = ("config.json", "summary.json", "metrics.jsonl", "eval/*/eval.json", "control/*/control.json", "control/*/eval.json",
             "analysis/analysis.json", "analysis/skill_map.json")
 
 
 def export(args: argparse.Namespace) -> None:
     """Copy every run's small JSON files from ROOT to TO, keeping the layout (no checkpoints)."""
     copied = 0
-    for config in sorted(args.root.rglob("config.json")):
-        run = config.parent
+    for marker in sorted(args.root.rglob("summary.json")):  # a run folder (checkpoints hold config.json too)
+        run = marker.parent
         for pattern in EXPORTED:
             for src in run.glob(pattern):
                 dst = args.to / src.relative_to(args.root)
@@ -153,6 +155,7 @@ def main() -> None:
     ct = sub.add_parser("control", help="commanded subtask order on the table1 MoE-DP runs (the paper's Table IV)")
     ct.add_argument("--order", required=True, help="e.g. red_cube,green_cube (see `moedp control --help`)")
     ct.add_argument("--controller", default="oracle", choices=["oracle", "vlm"])
+    ct.add_argument("--expert-choice", default="shares", choices=["shares", "masked"])
     for p in (t1, ab, ct):
         p.add_argument("--tasks", nargs="+", required=True)
         p.add_argument("--seeds", nargs="+", type=int, default=[0])

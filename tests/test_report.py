@@ -79,11 +79,19 @@ def test_control_results_are_read_from_the_run_they_steered(tmp_path):
     run = write_run(tmp_path, "moe_dp", 0, {"final": {"nominal": 1.0}}, task="pick_two_cubes")
     folder = run / "control" / "oracle-red_cube,green_cube"
     folder.mkdir(parents=True)
-    (folder / "control.json").write_text(json.dumps({"controller": "oracle", "order": ["red_cube", "green_cube"],
+    (folder / "control.json").write_text(json.dumps({"controller": "oracle", "order": ["pick_red", "pick_green"],
+                                                     "expert_choice": "masked",
                                                      "summary": {"successes": 7, "episodes": 10}}))
+    (folder / "eval.json").write_text(json.dumps({"subtask_names": ["pick_green", "pick_red"], "summary": {}}))
+    seen = run / "control" / "oracle-green-red"
+    seen.mkdir(parents=True)
+    (seen / "control.json").write_text(json.dumps({"controller": "oracle", "order": ["pick_green", "pick_red"],
+                                                   "summary": {"successes": 9, "episodes": 10}}))
+    (seen / "eval.json").write_text(json.dumps({"subtask_names": ["pick_green", "pick_red"], "summary": {}}))
     _, controls = find([tmp_path])
-    (line,) = [x for x in control_markdown(controls) if "oracle" in x]
-    assert "pick_two_cubes | oracle | red_cube → green_cube | 7/10 | 7/10 / 6/10" in line
+    rows = [x for x in control_markdown(controls) if "oracle" in x]
+    assert "| pick_two_cubes | oracle | shares | pick_green → pick_red | yes | 9/10 | – | `moe_dp/seed0` |" == rows[0]
+    assert "| pick_two_cubes | oracle | masked | pick_red → pick_green | no | 7/10 | 7/10 / 6/10 |" in rows[1]
 
 
 def test_cli_writes_markdown_and_figures_and_rejects_a_path_without_runs(tmp_path, capsys):

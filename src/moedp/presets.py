@@ -7,7 +7,9 @@ The MoE settings per task are the paper's Table 2.
 from __future__ import annotations
 
 from moedp.config import INFER_FROM_DATA, DataConfig, EvalConfig, OptimConfig, TrainConfig
-from moedp.policy.config import DiffusionConfig, EncoderConfig, MoEConfig, PolicyConfig, UnetConfig
+from moedp.policy.config import (
+    DiffusionConfig, EncoderConfig, MlpDenoiserConfig, MoEConfig, PolicyConfig, UnetConfig,
+)
 
 # task -> (experts, top-k, lambda (load balance), beta (entropy)); paper Table 2
 PAPER_MOE: dict[str, tuple[int, int, float, float]] = {
@@ -39,23 +41,26 @@ def paper_image(task: str | None, method: str) -> TrainConfig:
                        optim=OptimConfig(), eval=EvalConfig(sampler="ddpm"))
 
 
-# A step budget, not epochs: the same training time whatever the demos' length. 9500 steps of
-# UNet (32, 64, 128) at batch 64 take ~27 min (DP) / ~29 min (MoE-DP) with two runs side by
-# side on 2 cores (docs/cpu_recipe.md).
-CPU_LOWDIM_STEPS = 9500
+# A step budget, not epochs: the same training time whatever the demos' length. The denoiser
+# is a residual MLP (a deviation from DP's UNet): on 2 cores it sees ~4x more samples per second
+# than UNet (32, 64, 128) and reached higher success in the same time (docs/cpu_recipe.md).
+# 10k steps at batch 256 take ~27 min (DP) / ~31 min (MoE-DP) with two runs side by side.
+CPU_LOWDIM_STEPS = 10_000
 
 
 def cpu_lowdim(task: str | None, method: str) -> TrainConfig:
     """State-only policy sized for 2 cores: proprioception + object state (with object-minus-
-    gripper offsets), UNet (32, 64, 128), batch 64, lr 1e-3 with 200 warm-up steps and a cosine
-    decay over 9500 steps, DDIM-10."""
+    gripper offsets), MLP denoiser 512 x 3 residual blocks, batch 256, lr 1e-3 with 200 warm-up
+    steps and a cosine decay over 10k steps, DDIM-10. `--set policy.denoiser=unet` with
+    `policy.unet.down_dims=[32,64,128]` and `optim.batch_size=64` gives the UNet recipe."""
     encoder = EncoderConfig(cameras=(), lowdim={**PROPRIO, "object": INFER_FROM_DATA})
     policy = PolicyConfig(encoder=encoder, moe=moe_for(task) if method == "moe_dp" else None,
+                          denoiser="mlp", mlp=MlpDenoiserConfig(hidden_dim=512, num_blocks=3),
                           unet=UnetConfig(down_dims=(32, 64, 128)),
                           diffusion=DiffusionConfig(sampler="ddim", num_inference_steps=10))
     return TrainConfig(task=task, method=method, preset="cpu_lowdim", policy=policy, threads=1,
-                       optim=OptimConfig(lr=1e-3, warmup_steps=200, batch_size=64, num_epochs=1000,
-                                             max_steps=CPU_LOWDIM_STEPS),
+                       optim=OptimConfig(lr=1e-3, warmup_steps=200, batch_size=256, num_epochs=1000,
+                                         max_steps=CPU_LOWDIM_STEPS),
                        # no evaluation during training: 100 rollouts cost as much CPU as the
                        # training itself; `moedp eval` (or scripts/experiments.py) evaluates after
                        eval=EvalConfig(every_epochs=0, sampler="ddim", num_inference_steps=10))

@@ -70,6 +70,8 @@ class ControlResult:
     successes: int
     episodes: int
     run: Path
+    expert_choice: str = "shares"
+    demonstrated: bool | None = None  # the order is the task's own (the demos'); None: unknown
 
 
 def aux_variant(moe: dict | None) -> str:
@@ -130,8 +132,12 @@ def read_control(path: Path) -> ControlResult:
     run = path.parent.parent.parent  # RUN/control/<name>/control.json
     task = _json(run / "config.json")["task"] if (run / "config.json").is_file() else "?"
     summary = data["summary"]
+    evaluation = path.parent / "eval.json"  # written beside control.json; it names the task's own order
+    names = _json(evaluation).get("subtask_names") if evaluation.is_file() else None
     return ControlResult(path=path, task=task, controller=data["controller"], order=list(data["order"]),
-                         successes=int(summary["successes"]), episodes=int(summary["episodes"]), run=run)
+                         successes=int(summary["successes"]), episodes=int(summary["episodes"]), run=run,
+                         expert_choice=data.get("expert_choice", "shares"),
+                         demonstrated=None if names is None else list(data["order"]) == list(names))
 
 
 def find(paths: list[str | os.PathLike]) -> tuple[list[Run], list[ControlResult]]:

@@ -127,7 +127,7 @@ def table1_markdown(runs: list[Run], metric: str) -> list[str]:
                              f"{_fmt(paper[0]) if paper else '–'} | {_fmt(paper[1]) if paper else '–'} |")
         for kind in (NOMINAL, "disturbed"):
             rows = averages.get(kind, [])
-            lines.append(f"| **average** | {kind} ({len(rows)} rows) | {_fmt(_mean([r[0] for r in rows]))} | "
+            lines.append(f"| **average** | {kind} ({len(rows)} row{'s' if len(rows) != 1 else ''}) | {_fmt(_mean([r[0] for r in rows]))} | "
                          f"{_fmt(_mean([r[1] for r in rows]))} | {_fmt(PAPER_AVERAGE['sim'][kind][0])} (sim) | "
                          f"{_fmt(PAPER_AVERAGE['sim'][kind][1])} (sim) |")
         lines.append("")
@@ -153,14 +153,17 @@ def ablation_markdown(runs: list[Run], metric: str) -> list[str]:
 
 
 def control_markdown(controls: list[ControlResult]) -> list[str]:
+    """The paper's numbers apply to new orders only; a demonstrated order is the control's baseline."""
     if not controls:
         return []
-    lines = ["| task | controller | commanded order | successes | paper (human / VLM) | run |",
-             "| --- | --- | --- | --- | --- | --- |"]
-    for c in sorted(controls, key=lambda c: (c.task, c.controller, c.order)):
-        paper = PAPER_CONTROL.get(c.task)
-        lines.append(f"| {c.task} | {c.controller} | {' → '.join(c.order)} | {c.successes}/{c.episodes} | "
-                     f"{f'{paper[0]}/10 / {paper[1]}/10' if paper else '–'} | `{c.run.name}` |")
+    lines = ["| task | controller | experts | commanded order | order seen in demos | successes | "
+             "paper, new order (human / VLM) | run |", "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for c in sorted(controls, key=lambda c: (c.task, c.controller, c.demonstrated is False, c.order, c.expert_choice)):
+        paper = PAPER_CONTROL.get(c.task) if c.demonstrated is not True else None
+        seen = {True: "yes", False: "no", None: "?"}[c.demonstrated]
+        lines.append(f"| {c.task} | {c.controller} | {c.expert_choice} | {' → '.join(c.order)} | {seen} | "
+                     f"{c.successes}/{c.episodes} | {f'{paper[0]}/10 / {paper[1]}/10' if paper else '–'} | "
+                     f"`{'/'.join(c.run.parts[-2:])}` |")
     return lines + [""]
 
 

@@ -1,0 +1,46 @@
+"""`moedp demo` on the weights shipped in the package, and its input checks."""
+
+import json
+
+import pytest
+
+from moedp.cli import main as moedp
+from moedp.demo import BUNDLED
+
+
+def test_bundled_weights_are_a_dp_and_an_moe_dp_of_the_same_task():
+    from moedp.policy import DiffusionPolicy
+
+    dp, moe = (DiffusionPolicy.from_pretrained(BUNDLED / name) for name in ("dp", "moe_dp"))
+    assert not dp.config.is_moe and moe.config.is_moe
+    assert dp.config.encoder == moe.config.encoder and dp.config.unet == moe.config.unet  # only the MoE differs
+    assert all(p.dtype.is_floating_point and p.dtype != __import__("torch").float16 for p in moe.parameters())
+
+
+@pytest.mark.slow
+def test_demo_writes_videos_timeline_and_table(tmp_path):
+    out = tmp_path / "moedp-demo"
+    assert moedp(["demo", "--episodes", "1", "--workers", "1", "--max-steps", "24", "--out", str(out)]) == 0
+    for name in ("results.md", "results.json", "dp_vs_moe_dp_disturbed.mp4", "moe_dp_nominal_vs_disturbed.mp4",
+                 "timeline_moe_dp_disturbed.png"):
+        assert (out / name).stat().st_size > 0, name
+    results = json.loads((out / "results.json").read_text())
+    assert set(results["results"]) == {"DP", "MoE-DP"}
+    assert results["conditions"] == ["nominal", "disturbed:green_cube"]
+    assert not (out / ".raw").exists()  # raw frames are removed
+
+
+def test_demo_rejects_a_folder_that_is_not_a_checkpoint(tmp_path, capsys):
+    assert moedp(["demo", "--checkpoint", str(tmp_path), "--out", str(tmp_path / "out")]) == 2
+    assert "expected a run folder written by `moedp train` or a policy folder" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
+
+
+def test_demo_needs_a_task_for_a_bare_policy_folder(tmp_path, capsys):
+    assert moedp(["demo", "--checkpoint", str(BUNDLED / "dp"), "--out", str(tmp_path / "out")]) == 2
+    assert "--task is needed" in capsys.readouterr().err
+
+
+def test_demo_rejects_an_unknown_condition(tmp_path, capsys):
+    assert moedp(["demo", "--condition", "disturbed:blue_cube", "--out", str(tmp_path / "out")]) == 2
+    assert "disturbed:blue_cube" in capsys.readouterr().err
