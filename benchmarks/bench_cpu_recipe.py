@@ -1,6 +1,7 @@
-"""Training throughput of the `cpu_lowdim` preset beside the reference configuration
-(UNet down_dims (64, 128, 256), batch 128: the one measured at 3/20 on PickPlaceCan), for DP
-and MoE-DP, in the same process. Prints steps/s and samples/s; no thresholds asserted.
+"""Training throughput of the `cpu_lowdim` preset (MLP denoiser) beside the reference
+configuration (UNet down_dims (64, 128, 256), batch 128: the one measured at 3/20 on
+PickPlaceCan), for DP and MoE-DP, in the same process. Prints steps/s and samples/s; no
+thresholds asserted.
 
     python benchmarks/bench_cpu_recipe.py [--task table_cleanup] [--object-dim 30] [--seconds 20]
         [--threads 1]
@@ -54,6 +55,12 @@ def steps_per_second(policy: DiffusionPolicy, batch_size: int, lr: float, second
     return steps / (time.perf_counter() - start)
 
 
+def _denoiser(config: PolicyConfig) -> str:
+    if config.denoiser == "mlp":
+        return f"MLP {config.mlp.hidden_dim} x {config.mlp.num_blocks}"
+    return f"UNet {tuple(config.unet.down_dims)}"
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--task", default="table_cleanup", help="task whose MoE settings (paper Table 2) are used")
@@ -67,18 +74,18 @@ def main() -> None:
     rows = []
     for method in ("dp", "moe_dp"):
         preset = make_preset("cpu_lowdim", args.task, method)
-        reference = dataclasses.replace(preset.policy, unet=UnetConfig(down_dims=(64, 128, 256)))
+        reference = dataclasses.replace(preset.policy, denoiser="unet", unet=UnetConfig(down_dims=(64, 128, 256)))
         for label, config, batch in (("cpu_lowdim", preset.policy, preset.optim.batch_size),
                                      ("reference (64,128,256)/128", reference, 128)):
             torch.manual_seed(0)
             policy = policy_for(config, args.object_dim)
             rate = steps_per_second(policy, batch, preset.optim.lr, args.seconds)
-            rows.append((method, label, tuple(config.unet.down_dims), batch, policy.num_parameters(), rate))
-            print(f"{method:7s} {label:27s} down_dims {str(tuple(config.unet.down_dims)):15s} batch {batch:4d} "
+            rows.append((method, label, batch, policy.num_parameters(), rate))
+            print(f"{method:7s} {label:27s} {_denoiser(config):22s} batch {batch:4d} "
                   f"params {policy.num_parameters() / 1e6:6.2f}M | {rate:6.2f} steps/s | "
                   f"{rate * batch:7.0f} samples/s", flush=True)
     for method in ("dp", "moe_dp"):
-        ours, ref = (r[5] for r in rows if r[0] == method)
+        ours, ref = (r[4] for r in rows if r[0] == method)
         print(f"{method:7s} cpu_lowdim / reference: {ours / ref:.2f}x steps/s")
 
 
