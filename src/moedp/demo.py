@@ -184,9 +184,10 @@ def demo(args: argparse.Namespace) -> int:
 
 def run(args: argparse.Namespace) -> int:
     from moedp.evaluate import EvalError
+    from moedp.policy import CheckpointError
 
     try:
         return demo(args)
-    except (DemoError, EvalError) as err:
+    except (DemoError, EvalError, CheckpointError) as err:
         print(f"moedp demo: {err}", file=sys.stderr)
         return 2

@@ -140,8 +140,8 @@ class MoE(nn.Module):
 
         All experts run as one batched matmul and the unselected ones get weight 0, so outputs
         and gradients equal those of running only the top-k. At MoE-DP's sizes (d of a few
-        hundred, 8-16 experts) this is several times cheaper than gathering rows per expert,
-        whose small kernels cost MoE-DP ~18% of a CPU training step.
+        hundred, 8-16 experts) one batched matmul beats 16 small gathers (MoE-DP/DP step time
+        on the UNet CPU preset: 1.08 with per-expert gathers, 1.04 batched).
         """
         flat_z = z.reshape(-1, z.shape[-1])
         combine = torch.zeros(flat_z.shape[0], self.num_experts, dtype=flat_z.dtype, device=flat_z.device)
@@ -158,6 +158,7 @@ class MoE(nn.Module):
                 h = first(h)  # the activation (no parameters), the same for every expert
         out = torch.einsum("rn,nrd->rd", combine, h)
         return out.view(z.shape)
+
 
 def load_balance_loss(routing: RoutingInfo, fraction: str = "argmax") -> torch.Tensor:
     """L_load = N * sum_i f_i * P_i over all routed samples (paper Eq. 4).

@@ -196,8 +196,8 @@ class TaskEnv(gym.Env):
         self._render_options = robot_render_options(self.world.model)
 
         # Like robosuite's object-state: absolute pose plus the object's offset from the gripper
-        # (world frame). The offset is what a reaching policy needs; learning it from two
-        # absolute positions costs a small CPU-trained denoiser most of its budget.
+        # (world frame): the quantity a reaching policy needs, given directly instead of
+        # leaving a small CPU-trained network to learn the subtraction.
         self.object_layout = [x for n in self.world.movable_names
                               for x in ((f"{n}_pos", 3), (f"{n}_quat", 4), (f"{n}_to_robot0_eef_pos", 3))]
         self.object_layout += [(j, 1) for j in self.world.fixture_joints]
