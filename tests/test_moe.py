@@ -87,18 +87,25 @@ def test_gradients_reach_router_and_selected_experts_only():
     assert all(p.grad is not None and p.grad.abs().sum() == 0 for p in layer.experts[2].parameters())
 
 
-def test_batched_dispatch_equals_running_each_selected_expert_on_its_rows():
+@pytest.mark.parametrize("batch", [4, 200], ids=["batched", "gathered"])  # 8 / 400 rows: both dispatches
+def test_dispatch_equals_running_each_selected_expert_on_its_rows(batch):
+    from moedp.policy.moe import BATCHED_DISPATCH_MAX_ROWS
+
+    assert (batch * 2 <= BATCHED_DISPATCH_MAX_ROWS) == (batch == 4)
     torch.manual_seed(1)
     layer = MoE(6, MoEConfig(num_experts=5, top_k=3))
-    z = torch.randn(4, 2, 6)
+    z = torch.randn(batch, 2, 6)
     out, routing = layer(z)
     expected = torch.zeros_like(z)
-    for b in range(4):
+    for b in range(batch):
         for t in range(2):
             for slot in range(3):
                 e = routing.indices[b, t, slot]
                 expected[b, t] += routing.weights[b, t, slot] * layer.experts[e](z[b, t])
     torch.testing.assert_close(out, expected)
+    out.sum().backward()  # both paths give every selected expert a gradient
+    assert all(p.grad is not None and p.grad.abs().sum() > 0 for e in set(routing.indices.flatten().tolist())
+               for p in layer.experts[e].parameters())
 
 
 def test_override_forces_one_expert_and_changes_output():

@@ -44,7 +44,8 @@ def paper_image(task: str | None, method: str) -> TrainConfig:
 # A step budget, not epochs: the same training time whatever the demos' length. The denoiser
 # is a residual MLP (a deviation from DP's UNet): on 2 cores it sees ~4x more samples per second
 # than UNet (32, 64, 128) and reached higher success in the same time (docs/cpu_recipe.md).
-# 10k steps at batch 256 take ~27 min (DP) / ~31 min (MoE-DP) with two runs side by side.
+# 10k steps at batch 256 took 26.5 min (DP) / 31.4 min (MoE-DP, before the MoE layer's gathered
+# dispatch cut its step from 1.20x to 1.09x DP's: ~29 min expected) with two runs side by side.
 CPU_LOWDIM_STEPS = 10_000
 
 

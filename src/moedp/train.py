@@ -130,8 +130,8 @@ class Trainer:
         self.config, self.run_dir = config, Path(run_dir)
         if config.threads:
             torch.set_num_threads(config.threads)
-        # find_unused_parameters: a parameter some step leaves out of the loss must not stall DDP
-        # (every parameter of DP and MoE-DP is used today; the check is cheap at our sizes)
+        # find_unused_parameters: an expert that no row of a rank's batch selected gets no gradient
+        # there (MoE's gathered dispatch, used for large batches); DDP must not wait for it
         # cpu=True on a machine without CUDA lets torchrun-launched processes use gloo (MULTI_CPU)
         self.accelerator = Accelerator(cpu=not torch.cuda.is_available(),
                                        kwargs_handlers=[DistributedDataParallelKwargs(find_unused_parameters=True)])

@@ -19,6 +19,10 @@ from torch import nn
 from moedp.policy.config import MoEConfig
 
 ENTROPY_EPS = 1e-8
+# Up to this many rows (batch x observation steps) all experts run as one batched matmul; above
+# it each expert runs on its own rows. CPU, one thread: batched wins at 128 rows (MoE-DP/DP step
+# 1.04 vs 1.08, UNet preset), gathered at 512 (1.10 vs 1.20, MLP preset).
+BATCHED_DISPATCH_MAX_ROWS = 256
 
 
 @dataclass
@@ -136,18 +140,23 @@ class MoE(nn.Module):
         return out, RoutingInfo(logits, probs, indices, weights, overridden=override is not None)
 
     def _dispatch(self, z: torch.Tensor, indices: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
-        """Sum of the selected experts' outputs, weighted.
-
-        All experts run as one batched matmul and the unselected ones get weight 0, so outputs
-        and gradients equal those of running only the top-k. At MoE-DP's sizes (d of a few
-        hundred, 8-16 experts) one batched matmul beats 16 small gathers (MoE-DP/DP step time
-        on the UNet CPU preset: 1.08 with per-expert gathers, 1.04 batched).
-        """
+        """Sum of the selected experts' outputs, weighted. Two exact implementations; which is
+        faster depends on the number of rows (measured on CPU, docs/architecture.md)."""
         flat_z = z.reshape(-1, z.shape[-1])
-        combine = torch.zeros(flat_z.shape[0], self.num_experts, dtype=flat_z.dtype, device=flat_z.device)
-        combine = combine.scatter_add(-1, indices.reshape(flat_z.shape[0], -1),
-                                      weights.reshape(flat_z.shape[0], -1).to(flat_z.dtype))
-        h = flat_z.unsqueeze(0).expand(self.num_experts, -1, -1)  # (N, rows, d)
+        flat_idx = indices.reshape(flat_z.shape[0], -1)
+        flat_w = weights.reshape(flat_z.shape[0], -1).to(flat_z.dtype)
+        if flat_z.shape[0] <= BATCHED_DISPATCH_MAX_ROWS:
+            out = self._dispatch_batched(flat_z, flat_idx, flat_w)
+        else:
+            out = self._dispatch_gathered(flat_z, flat_idx, flat_w)
+        return out.view(z.shape)
+
+    def _dispatch_batched(self, z: torch.Tensor, indices: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
+        """All experts in one batched matmul, unselected ones weighted 0: few kernels, N/k times
+        the arithmetic. Outputs and gradients (zero for an unselected expert) equal top-k's."""
+        combine = torch.zeros(z.shape[0], self.num_experts, dtype=z.dtype, device=z.device)
+        combine = combine.scatter_add(-1, indices, weights)
+        h = z.unsqueeze(0).expand(self.num_experts, -1, -1)  # (N, rows, d)
         for layer in range(len(self.experts[0])):
             first = self.experts[0][layer]
             if isinstance(first, nn.Linear):
@@ -156,8 +165,17 @@ class MoE(nn.Module):
                 h = torch.baddbmm(bias.unsqueeze(1), h, weight.transpose(1, 2))
             else:
                 h = first(h)  # the activation (no parameters), the same for every expert
-        out = torch.einsum("rn,nrd->rd", combine, h)
-        return out.view(z.shape)
+        return torch.einsum("rn,nrd->rd", combine, h)
+
+    def _dispatch_gathered(self, z: torch.Tensor, indices: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
+        """Each expert on the rows that selected it only: k/N of the arithmetic, 3 small
+        kernels per expert. An expert no row selected gets no gradient at all."""
+        out = z.new_zeros(z.shape)
+        for e, expert in enumerate(self.experts):
+            rows, slots = torch.nonzero((indices == e) & (weights > 0), as_tuple=True)
+            if rows.numel():
+                out = out.index_add(0, rows, expert(z[rows]) * weights[rows, slots].unsqueeze(-1))
+        return out
 
 
 def load_balance_loss(routing: RoutingInfo, fraction: str = "argmax") -> torch.Tensor:
