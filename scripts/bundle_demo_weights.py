@@ -28,10 +28,11 @@ def bundle(run: Path, out: Path) -> dict:
     run_config = json.loads((run / "config.json").read_text())
     summary = json.loads((run / "summary.json").read_text())
     final = run / "eval" / "final" / "eval.json"
-    rates = {c: s["success_rate"] for c, s in json.loads(final.read_text())["summary"].items()} if final.is_file() else {}
+    evaluation = json.loads(final.read_text()) if final.is_file() else None
     return {"run": str(run), "task": run_config["task"], "preset": run_config["preset"], "seed": run_config["seed"],
-            "steps": summary["step"], "final_eval": rates, "episodes": json.loads(final.read_text())["settings"]
-            ["episodes_per_condition"] if final.is_file() else None}
+            "steps": summary["step"],
+            "final_eval": {c: s["success_rate"] for c, s in evaluation["summary"].items()} if evaluation else {},
+            "episodes": evaluation["settings"]["episodes_per_condition"] if evaluation else None}
 
 
 def main() -> None:

@@ -28,6 +28,7 @@ import sys
 from pathlib import Path
 
 from moedp.cli import main as moedp
+from moedp.report.runs import read_run
 
 
 def ensure_demos(task: str, data: Path, demos: int, workers: int) -> Path:
@@ -135,13 +136,13 @@ def export(args: argparse.Namespace) -> None:
                 dst.parent.mkdir(parents=True, exist_ok=True)
                 shutil.copyfile(src, dst)
                 copied += 1
+        # runs from before summary.json carried the wall time: keep the one the report found in
+        # the checkpoint, which is not exported
         summary = args.to / run.relative_to(args.root) / "summary.json"
-        state = run / "checkpoints" / "latest" / "train_state.json"
-        if summary.exists() and state.exists():  # runs from before summary.json carried the wall time
-            data = json.loads(summary.read_text())
-            if data.get("wall_seconds") is None:
-                data["wall_seconds"] = round(json.loads(state.read_text())["wall_time"], 1)
-                summary.write_text(json.dumps(data, indent=1) + "\n")
+        data = json.loads(summary.read_text())
+        if data.get("wall_seconds") is None and (wall := read_run(run).wall_seconds) is not None:
+            data["wall_seconds"] = round(wall, 1)
+            summary.write_text(json.dumps(data, indent=1) + "\n")
     print(f"copied {copied} files from {args.root} to {args.to}")
 
 

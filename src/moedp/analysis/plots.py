@@ -20,7 +20,7 @@ import numpy as np
 DONE_COLOUR = (0.6, 0.6, 0.6)  # the simulator's "all subtasks done" index, or an unknown label
 
 
-def _pyplot():
+def pyplot():
     import matplotlib
 
     matplotlib.use("Agg")  # headless: CI, workers, ssh
@@ -63,7 +63,7 @@ def plot_timeline(path: str | os.PathLike, probs: np.ndarray, subtask: np.ndarra
     dominant (C,): the expert that carried each call (default: argmax of probs), drawn as white
     ticks, so the decomposition shows even while the router is still far from one-hot.
     """
-    plt = _pyplot()
+    plt = pyplot()
     from matplotlib.patches import Patch
 
     probs, subtask = np.asarray(probs), np.asarray(subtask)
@@ -110,7 +110,7 @@ def plot_timeline(path: str | os.PathLike, probs: np.ndarray, subtask: np.ndarra
 def plot_co_occurrence(path: str | os.PathLike, counts: np.ndarray, subtask_names: list[str],
                        title: str = "") -> Path:
     """counts (N, S): colour = share of the subtask's calls (columns sum to 1), text = the count."""
-    plt = _pyplot()
+    plt = pyplot()
     counts = np.asarray(counts, dtype=np.float64)
     experts, s = counts.shape
     shares = counts / np.maximum(counts.sum(axis=0, keepdims=True), 1)
@@ -132,7 +132,7 @@ def plot_co_occurrence(path: str | os.PathLike, counts: np.ndarray, subtask_name
 
 def plot_utilisation(path: str | os.PathLike, utilisation: dict[str, np.ndarray], title: str = "") -> Path:
     """utilisation: {record name: (N,) shares}; one bar group per expert, one bar per record."""
-    plt = _pyplot()
+    plt = pyplot()
     names = list(utilisation)
     experts = len(next(iter(utilisation.values())))
     width = 0.8 / len(names)

@@ -6,9 +6,9 @@ from pathlib import Path
 
 import numpy as np
 
-from moedp.analysis.plots import _pyplot
+from moedp.analysis.plots import pyplot
 from moedp.report.runs import Run
-from moedp.report.tables import _conditions, _group, cell
+from moedp.report.tables import TABLE1_VARIANTS, cell, conditions_of, group_runs
 
 METHOD_COLOURS = {"dp": "#8c8c8c", "LE": "#d95f02"}
 METHOD_LABELS = {"dp": "DP", "LE": "MoE-DP"}
@@ -16,19 +16,19 @@ METHOD_LABELS = {"dp": "DP", "LE": "MoE-DP"}
 
 def table1_bars(runs: list[Run], path: Path, metric: str = "max") -> Path | None:
     """One bar pair (DP, MoE-DP) per (preset, task, condition); error bars are the std over seeds."""
-    groups = _group([r for r in runs if r.variant in ("dp", "LE")])
+    groups = group_runs([r for r in runs if r.variant in TABLE1_VARIANTS])
     labels, values = [], {v: ([], []) for v in METHOD_COLOURS}
     for preset, task in sorted({(p, t) for p, t, _ in groups}):
         members = {v: groups.get((preset, task, v), []) for v in METHOD_COLOURS}
-        for condition in _conditions(members["dp"] + members["LE"]):
+        for condition in conditions_of(members["dp"] + members["LE"]):
             labels.append(f"{task}\n{condition.replace('disturbed:', 'dist. ')}")
             for variant, (means, stds) in values.items():
                 c = cell(members[variant], condition, metric)
                 means.append(c.mean or 0.0)
-                stds.append(100 * float(np.std(c.rates)) if c.rates else 0.0)
+                stds.append(c.std)
     if not labels:
         return None
-    plt = _pyplot()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(max(4.0, 1.3 * len(labels)), 3.2))
     x = np.arange(len(labels))
     for i, (variant, (means, stds)) in enumerate(values.items()):
@@ -53,7 +53,7 @@ def learning_curves(runs: list[Run], path: Path) -> Path | None:
     if not runs:
         return None
     evaluated = [r for r in runs if len([e for e in r.evaluations if e.name.startswith("epoch_")]) > 1]
-    plt = _pyplot()
+    plt = pyplot()
     fig, axes = plt.subplots(1, 2 if evaluated else 1, figsize=(9 if evaluated else 5, 3.2), squeeze=False)
     ax = axes[0, 0]
     for run in sorted(runs, key=lambda r: (r.task, r.variant, r.seed)):

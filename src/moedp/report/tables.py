@@ -44,6 +44,7 @@ PAPER_ABLATION: dict[str, dict[str, tuple[float, float, float, float]]] = {
 # Table IV: (human, VLM) successes out of 10, for a new subtask order
 PAPER_CONTROL = {"pick_two_cubes": (7, 6), "duck_place_drawer_close": (9, 5), "duck_place_bowl_transport": (9, 5)}
 ABLATION_VARIANTS = ("LE", "L", "E", "N")
+TABLE1_VARIANTS = ("dp", "LE")  # DP against MoE-DP with the paper's two auxiliary losses
 
 
 @dataclass
@@ -60,14 +61,17 @@ class Cell:
     def text(self) -> str:
         if not self.rates:
             return "–"
-        mean = 100 * statistics.fmean(self.rates)
-        std = 100 * statistics.pstdev(self.rates) if len(self.rates) > 1 else 0.0
         episodes = "/".join(str(e) for e in sorted(set(self.episodes)))
-        return f"{mean:.1f} ± {std:.1f} ({self.seeds}×{episodes})"
+        return f"{self.mean:.1f} ± {self.std:.1f} ({self.seeds}×{episodes})"
 
     @property
     def mean(self) -> float | None:
         return 100 * statistics.fmean(self.rates) if self.rates else None
+
+    @property
+    def std(self) -> float:
+        """Population std over seeds, in %; 0 for fewer than two seeds."""
+        return 100 * statistics.pstdev(self.rates) if len(self.rates) > 1 else 0.0
 
 
 def cell(runs: list[Run], condition: str, metric: str) -> Cell:
@@ -80,7 +84,8 @@ def cell(runs: list[Run], condition: str, metric: str) -> Cell:
     return Cell(rates, episodes)
 
 
-def _group(runs: list[Run]) -> dict[tuple[str, str, str], list[Run]]:
+def group_runs(runs: list[Run]) -> dict[tuple[str, str, str], list[Run]]:
+    """(preset, task, variant) -> its runs, by seed."""
     groups: dict[tuple[str, str, str], list[Run]] = defaultdict(list)
     for run in runs:
         groups[(run.preset, run.task, run.variant)].append(run)
@@ -89,7 +94,8 @@ def _group(runs: list[Run]) -> dict[tuple[str, str, str], list[Run]]:
     return groups
 
 
-def _conditions(runs: list[Run]) -> list[str]:
+def conditions_of(runs: list[Run]) -> list[str]:
+    """Every condition any of the runs was evaluated on, nominal first."""
     seen: dict[str, None] = {}
     for run in runs:
         seen.update(dict.fromkeys(run.conditions))
@@ -107,7 +113,7 @@ def _mean(values: list[float | None]) -> float | None:
 
 def table1_markdown(runs: list[Run], metric: str) -> list[str]:
     """DP vs MoE-DP (the paper's auxiliary-loss setting, variant LE), one table per preset."""
-    groups = _group([r for r in runs if r.variant in ("dp", "LE")])
+    groups = group_runs([r for r in runs if r.variant in TABLE1_VARIANTS])
     lines: list[str] = []
     for preset in sorted({p for p, _, _ in groups}):
         tasks = sorted({t for p, t, _ in groups if p == preset})
@@ -117,7 +123,7 @@ def table1_markdown(runs: list[Run], metric: str) -> list[str]:
         averages: dict[str, list[tuple[float | None, float | None]]] = defaultdict(list)
         for task in tasks:
             dp, moe = groups.get((preset, task, "dp"), []), groups.get((preset, task, "LE"), [])
-            for condition in _conditions(dp + moe):
+            for condition in conditions_of(dp + moe):
                 a, b = cell(dp, condition, metric), cell(moe, condition, metric)
                 paper = PAPER_TABLE1.get(task, {}).get(condition)
                 kind = NOMINAL if condition == NOMINAL else "disturbed"
@@ -135,7 +141,7 @@ def table1_markdown(runs: list[Run], metric: str) -> list[str]:
 
 
 def ablation_markdown(runs: list[Run], metric: str) -> list[str]:
-    groups = _group([r for r in runs if r.variant in ABLATION_VARIANTS])
+    groups = group_runs([r for r in runs if r.variant in ABLATION_VARIANTS])
     tasks = sorted({(p, t) for p, t, v in groups if sum((p, t, x) in groups for x in ABLATION_VARIANTS) > 1})
     if not tasks:
         return []
@@ -144,7 +150,7 @@ def ablation_markdown(runs: list[Run], metric: str) -> list[str]:
              "| --- | --- | --- | " + " | ".join("---" for _ in ABLATION_VARIANTS) + " | --- |"]
     for preset, task in tasks:
         members = [r for v in ABLATION_VARIANTS for r in groups.get((preset, task, v), [])]
-        for condition in _conditions(members):
+        for condition in conditions_of(members):
             cells = [cell(groups.get((preset, task, v), []), condition, metric).text() for v in ABLATION_VARIANTS]
             paper = PAPER_ABLATION.get(task, {}).get(condition)
             lines.append(f"| {preset} | {task} | {condition} | " + " | ".join(cells) + " | "
