@@ -31,6 +31,24 @@ def test_windows_are_edge_padded_inside_their_episode(tmp_path):
     assert last["obs"]["object"].dtype.is_floating_point
 
 
+def test_batch_gather_equals_stacked_samples(tmp_path):
+    # __getitems__ (one gather per key, what the trainer's DataLoader uses) must give exactly the
+    # per-window samples stacked, padded windows at both episode ends included
+    import torch
+
+    path = write_synthetic(tmp_path / "d.hdf5", lengths=(30, 25), images=True)
+    ds = SequenceDataset(load_episodes(path, LOWDIM, cameras=("agentview_image",)), 16, 2, 8)
+    indices = [0, len(ds) - 1, 5, 23, 24, 5]  # first/last (padded), the episode boundary, a repeat
+    batch = ds.__getitems__(indices)
+    samples = [ds[i] for i in indices]
+    torch.testing.assert_close(batch["action"], torch.stack([s["action"] for s in samples]), rtol=0, atol=0)
+    for key in (*LOWDIM, "agentview_image"):
+        torch.testing.assert_close(batch["obs"][key], torch.stack([s["obs"][key] for s in samples]), rtol=0, atol=0)
+    assert batch["obs"]["agentview_image"].dtype == torch.uint8
+    loader = torch.utils.data.DataLoader(ds, batch_sampler=[indices], collate_fn=lambda b: b)
+    torch.testing.assert_close(next(iter(loader))["action"], batch["action"], rtol=0, atol=0)
+
+
 def test_images_stay_uint8(tmp_path):
     path = write_synthetic(tmp_path / "d.hdf5", lengths=(20,), images=True)
     eps = load_episodes(path, LOWDIM, cameras=("agentview_image",))

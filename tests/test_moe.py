@@ -83,15 +83,12 @@ def test_gradients_reach_router_and_selected_experts_only():
     assert layer.router.weight.grad.abs().sum() > 0
     for i in (0, 1, 3):  # selected by some sample
         assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in layer.experts[i].parameters())
-    # never selected: it is computed in the batched matmul, but with weight 0 it gets no gradient
+    # never selected: its weights are in the batched matmul, but no row reaches it: zero gradient
     assert all(p.grad is not None and p.grad.abs().sum() == 0 for p in layer.experts[2].parameters())
 
 
-@pytest.mark.parametrize("batch", [4, 200], ids=["batched", "gathered"])  # 8 / 400 rows: both dispatches
+@pytest.mark.parametrize("batch", [1, 4, 200])
 def test_dispatch_equals_running_each_selected_expert_on_its_rows(batch):
-    from moedp.policy.moe import BATCHED_DISPATCH_MAX_ROWS
-
-    assert (batch * 2 <= BATCHED_DISPATCH_MAX_ROWS) == (batch == 4)
     torch.manual_seed(1)
     layer = MoE(6, MoEConfig(num_experts=5, top_k=3))
     z = torch.randn(batch, 2, 6)
@@ -103,7 +100,7 @@ def test_dispatch_equals_running_each_selected_expert_on_its_rows(batch):
                 e = routing.indices[b, t, slot]
                 expected[b, t] += routing.weights[b, t, slot] * layer.experts[e](z[b, t])
     torch.testing.assert_close(out, expected)
-    out.sum().backward()  # both paths give every selected expert a gradient
+    out.sum().backward()  # every selected expert gets a gradient
     assert all(p.grad is not None and p.grad.abs().sum() > 0 for e in set(routing.indices.flatten().tolist())
                for p in layer.experts[e].parameters())
 

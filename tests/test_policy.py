@@ -184,12 +184,17 @@ def test_lowdim_key_order_survives_save_and_a_reordered_config_is_rejected(tmp_p
         DiffusionPolicy.from_pretrained(tmp_path)
 
 
-def test_mlp_denoiser_learns_a_fixed_batch_and_round_trips(tmp_path):
+@pytest.mark.parametrize("activation", ["mish", "silu"])
+def test_mlp_denoiser_learns_a_fixed_batch_and_round_trips(tmp_path, activation):
     from moedp.policy import MlpDenoiserConfig
 
-    config = tiny_config(denoiser="mlp", mlp=MlpDenoiserConfig(hidden_dim=64, num_blocks=2, step_embed_dim=16))
+    config = tiny_config(denoiser="mlp", mlp=MlpDenoiserConfig(hidden_dim=64, num_blocks=2, step_embed_dim=16,
+                                                               activation=activation))
+    config.moe.activation = activation
     policy = fitted(config)
     assert not any("denoiser.down" in k for k in policy.state_dict())  # no UNet inside
+    used = {type(m) for m in policy.modules()} & {torch.nn.Mish, torch.nn.SiLU}
+    assert used == {torch.nn.Mish if activation == "mish" else torch.nn.SiLU}
     batch = {"obs": fake_obs(config, 16), "action": torch.rand(16, config.horizon, config.action_dim) - 0.5}
     optim = torch.optim.AdamW(policy.parameters(), lr=3e-3)
     losses = []
@@ -210,6 +215,18 @@ def test_mlp_denoiser_learns_a_fixed_batch_and_round_trips(tmp_path):
     after = loaded.predict_action(batch["obs"], sampler="ddim", num_inference_steps=5,
                                   generator=torch.Generator().manual_seed(3)).action
     torch.testing.assert_close(before, after, rtol=0, atol=0)
+
+
+def test_activation_defaults_to_mish_and_a_bad_name_is_named():
+    from moedp.policy import MlpDenoiserConfig
+
+    data = tiny_config(denoiser="mlp").to_dict()
+    del data["mlp"]["activation"], data["moe"]["activation"]  # configs written before the option
+    config = PolicyConfig.from_dict(data)
+    assert config.mlp.activation == "mish" and config.moe.activation == "mish"
+    with pytest.raises(ValueError, match=r"mlp.activation must be one of \['mish', 'silu'\], got 'tanh'"):
+        DiffusionPolicy(tiny_config(denoiser="mlp", mlp=MlpDenoiserConfig(hidden_dim=32, num_blocks=1,
+                                                                           activation="tanh")))
 
 
 def test_config_without_a_denoiser_key_is_a_unet_policy():

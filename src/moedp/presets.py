@@ -42,21 +42,25 @@ def paper_image(task: str | None, method: str) -> TrainConfig:
 
 
 # A step budget, not epochs: the same training time whatever the demos' length. The denoiser
-# is a residual MLP (a deviation from DP's UNet): on 2 cores it sees ~4x more samples per second
-# than UNet (32, 64, 128) and reached higher success in the same time (docs/cpu_recipe.md).
-# 10k steps at batch 256 took 26.5 min (DP) / 31.4 min (MoE-DP, before the MoE layer's gathered
-# dispatch cut its step from 1.20x to 1.09x DP's: ~29 min expected) with two runs side by side.
-CPU_LOWDIM_STEPS = 10_000
+# is a residual MLP (a deviation from DP's UNet) with SiLU instead of Mish (4.5x cheaper on the
+# CPU): on 2 cores it sees far more samples per second than UNet (32, 64, 128) and reached higher
+# success in the same time (docs/cpu_recipe.md). One thread, unloaded: DP 20.1, MoE-DP 16.9
+# steps/s, so 28k steps take ~23 / ~28 minutes with two runs side by side.
+CPU_LOWDIM_STEPS = 28_000
 
 
 def cpu_lowdim(task: str | None, method: str) -> TrainConfig:
     """State-only policy sized for 2 cores: proprioception + object state (with object-minus-
-    gripper offsets), MLP denoiser 512 x 3 residual blocks, batch 256, lr 1e-3 with 200 warm-up
-    steps and a cosine decay over 10k steps, DDIM-10. `--set policy.denoiser=unet` with
-    `policy.unet.down_dims=[32,64,128]` and `optim.batch_size=64` gives the UNet recipe."""
+    gripper offsets), MLP denoiser 256 x 3 residual blocks, SiLU (denoiser and MoE experts),
+    batch 256, lr 1e-3 with 200 warm-up steps and a cosine decay over 28k steps, DDIM-10.
+    `--set policy.denoiser=unet` with `policy.unet.down_dims=[32,64,128]` and
+    `optim.batch_size=64` gives the UNet recipe."""
     encoder = EncoderConfig(cameras=(), lowdim={**PROPRIO, "object": INFER_FROM_DATA})
-    policy = PolicyConfig(encoder=encoder, moe=moe_for(task) if method == "moe_dp" else None,
-                          denoiser="mlp", mlp=MlpDenoiserConfig(hidden_dim=512, num_blocks=3),
+    moe = moe_for(task) if method == "moe_dp" else None
+    if moe is not None:
+        moe.activation = "silu"
+    policy = PolicyConfig(encoder=encoder, moe=moe,
+                          denoiser="mlp", mlp=MlpDenoiserConfig(hidden_dim=256, num_blocks=3, activation="silu"),
                           unet=UnetConfig(down_dims=(32, 64, 128)),
                           diffusion=DiffusionConfig(sampler="ddim", num_inference_steps=10))
     return TrainConfig(task=task, method=method, preset="cpu_lowdim", policy=policy, threads=1,

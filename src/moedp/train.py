@@ -130,8 +130,8 @@ class Trainer:
         self.config, self.run_dir = config, Path(run_dir)
         if config.threads:
             torch.set_num_threads(config.threads)
-        # find_unused_parameters: an expert that no row of a rank's batch selected gets no gradient
-        # there (MoE's gathered dispatch, used for large batches); DDP must not wait for it
+        # find_unused_parameters: DDP must not wait for a parameter a config leaves out of the loss
+        # (MoE experts are always in the graph: an unselected one gets a zero gradient)
         # cpu=True on a machine without CUDA lets torchrun-launched processes use gloo (MULTI_CPU)
         self.accelerator = Accelerator(cpu=not torch.cuda.is_available(),
                                        kwargs_handlers=[DistributedDataParallelKwargs(find_unused_parameters=True)])
@@ -278,8 +278,9 @@ class Trainer:
         bs = cfg.optim.batch_size
         batches = [order[i * bs:(i + 1) * bs].tolist() for i in range(self.steps_per_epoch * world)]
         mine = batches[rank::world][skip:]
+        # the dataset's __getitems__ returns the batch already stacked: collate passes it through
         return torch.utils.data.DataLoader(
-            self.train_set, batch_sampler=mine, num_workers=cfg.data.num_workers,
+            self.train_set, batch_sampler=mine, num_workers=cfg.data.num_workers, collate_fn=_batched,
             pin_memory=self.device.type == "cuda", persistent_workers=False)
 
     def _end_of_epoch(self, started: float) -> None:
@@ -299,7 +300,7 @@ class Trainer:
         import torch
 
         policy = self.ema.model
-        loader = torch.utils.data.DataLoader(self.valid_set, batch_size=self.config.optim.batch_size)
+        loader = torch.utils.data.DataLoader(self.valid_set, batch_size=self.config.optim.batch_size, collate_fn=_batched)
         total, count = 0.0, 0
         with torch.no_grad(), _seeded(self.config.seed):
             for batch in loader:
@@ -415,6 +416,11 @@ class _Logger:
             self.tb.flush()
         if self.wandb is not None:
             self.wandb.log(values, step=step)
+
+
+def _batched(batch):
+    """collate_fn for SequenceDataset.__getitems__, which returns whole batches."""
+    return batch
 
 
 def _to_device(batch, device):

@@ -47,6 +47,7 @@ class MoEConfig:
     load_balance_fraction: str = "argmax"  # f_i from argmax (paper) or "topk" assignments (official code)
     load_balance_weight: float = 0.1  # lambda
     entropy_weight: float = 0.01  # beta
+    activation: str = "mish"  # inside each expert MLP: "mish" (as DP's nets) or "silu" (cheaper on CPU)
 
 
 @dataclass
@@ -66,6 +67,7 @@ class MlpDenoiserConfig:
     hidden_dim: int = 512
     num_blocks: int = 4
     step_embed_dim: int = 128
+    activation: str = "mish"  # "mish" (as DP's UNet) or "silu": 4.5x cheaper fwd+bwd on CPU
 
 
 @dataclass

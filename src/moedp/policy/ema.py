@@ -29,10 +29,12 @@ class EMA:
     @torch.no_grad()
     def update(self, model: nn.Module) -> None:
         decay = self.decay(self.step)
-        for ema_p, p in zip(self.model.parameters(), model.parameters()):
-            if p.requires_grad:
-                ema_p.lerp_(p.detach(), 1.0 - decay)
-            else:
+        pairs = list(zip(self.model.parameters(), model.parameters()))
+        trained = [(e, p) for e, p in pairs if p.requires_grad]
+        if trained:  # one fused call: a per-tensor loop costs ~1.5 ms a step for MoE-DP's ~200 tensors
+            torch._foreach_lerp_([e for e, _ in trained], [p.detach() for _, p in trained], 1.0 - decay)
+        for ema_p, p in pairs:
+            if not p.requires_grad:
                 ema_p.copy_(p)
         for ema_b, b in zip(self.model.buffers(), model.buffers()):
             ema_b.copy_(b)  # normaliser statistics etc. are copied, not averaged

@@ -9,19 +9,20 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from moedp.policy.activations import make_activation
 from moedp.policy.config import MlpDenoiserConfig
 from moedp.policy.unet import SinusoidalStepEmbedding
 
 
 class FiLMResidualMlpBlock(nn.Module):
-    """LayerNorm -> Linear -> FiLM(condition) -> Mish -> Linear, added to the input."""
+    """LayerNorm -> Linear -> FiLM(condition) -> activation -> Linear, added to the input."""
 
-    def __init__(self, dim: int, film_dim: int):
+    def __init__(self, dim: int, film_dim: int, activation: str = "mish"):
         super().__init__()
         self.norm = nn.LayerNorm(dim)
         self.fc1, self.fc2 = nn.Linear(dim, dim), nn.Linear(dim, dim)
-        self.film = nn.Sequential(nn.Mish(), nn.Linear(film_dim, 2 * dim))
-        self.act = nn.Mish()
+        self.film = nn.Sequential(make_activation(activation, "mlp.activation"), nn.Linear(film_dim, 2 * dim))
+        self.act = make_activation(activation, "mlp.activation")
 
     def forward(self, h: torch.Tensor, film: torch.Tensor) -> torch.Tensor:
         scale, bias = self.film(film).chunk(2, dim=-1)
@@ -31,14 +32,14 @@ class FiLMResidualMlpBlock(nn.Module):
 class MlpDenoiser(nn.Module):
     def __init__(self, action_dim: int, horizon: int, cond_dim: int, config: MlpDenoiserConfig):
         super().__init__()
-        e, d = config.step_embed_dim, config.hidden_dim
+        e, d, act = config.step_embed_dim, config.hidden_dim, config.activation
         self.step_encoder = nn.Sequential(
-            SinusoidalStepEmbedding(e), nn.Linear(e, 4 * e), nn.Mish(), nn.Linear(4 * e, e)
+            SinusoidalStepEmbedding(e), nn.Linear(e, 4 * e), make_activation(act, "mlp.activation"), nn.Linear(4 * e, e)
         )
         film_dim = e + cond_dim
         self.inp = nn.Linear(horizon * action_dim + film_dim, d)
-        self.blocks = nn.ModuleList(FiLMResidualMlpBlock(d, film_dim) for _ in range(config.num_blocks))
-        self.head = nn.Sequential(nn.LayerNorm(d), nn.Mish(), nn.Linear(d, horizon * action_dim))
+        self.blocks = nn.ModuleList(FiLMResidualMlpBlock(d, film_dim, act) for _ in range(config.num_blocks))
+        self.head = nn.Sequential(nn.LayerNorm(d), make_activation(act, "mlp.activation"), nn.Linear(d, horizon * action_dim))
 
     def forward(self, actions: torch.Tensor, steps: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
         """actions: (B, H, Da) noisy; steps: (B,) diffusion steps; cond: (B, cond_dim) -> noise (B, H, Da)."""

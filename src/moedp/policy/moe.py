@@ -16,13 +16,10 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from moedp.policy.activations import make_activation
 from moedp.policy.config import MoEConfig
 
 ENTROPY_EPS = 1e-8
-# Up to this many rows (batch x observation steps) all experts run as one batched matmul; above
-# it each expert runs on its own rows. CPU, one thread: batched wins at 128 rows (MoE-DP/DP step
-# 1.04 vs 1.08, UNet preset), gathered at 512 (1.10 vs 1.20, MLP preset).
-BATCHED_DISPATCH_MAX_ROWS = 256
 
 
 @dataclass
@@ -102,12 +99,12 @@ class RouterOverride:
         return w.view(w.shape[0], *([1] * (len(leading_shape) - 1)), num_experts).expand(*leading_shape, num_experts)
 
 
-def _mlp(dims: list[int]) -> nn.Sequential:
+def _mlp(dims: list[int], activation: str) -> nn.Sequential:
     layers: list[nn.Module] = []
     for i in range(len(dims) - 1):
         layers.append(nn.Linear(dims[i], dims[i + 1]))
         if i < len(dims) - 2:
-            layers.append(nn.Mish())
+            layers.append(make_activation(activation, "moe.activation"))
     return nn.Sequential(*layers)
 
 
@@ -122,8 +119,8 @@ class MoE(nn.Module):
         if config.router == "linear":
             self.router = nn.Linear(dim, config.num_experts, bias=False)  # W_g, as in the paper
         else:
-            self.router = _mlp([dim, hidden, config.num_experts])
-        self.experts = nn.ModuleList(_mlp([dim, hidden, dim]) for _ in range(config.num_experts))
+            self.router = _mlp([dim, hidden, config.num_experts], config.activation)
+        self.experts = nn.ModuleList(_mlp([dim, hidden, dim], config.activation) for _ in range(config.num_experts))
 
     def forward(self, z: torch.Tensor, override: RouterOverride | None = None) -> tuple[torch.Tensor, RoutingInfo]:
         logits = self.router(z)
@@ -140,42 +137,33 @@ class MoE(nn.Module):
         return out, RoutingInfo(logits, probs, indices, weights, overridden=override is not None)
 
     def _dispatch(self, z: torch.Tensor, indices: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
-        """Sum of the selected experts' outputs, weighted. Two exact implementations; which is
-        faster depends on the number of rows (measured on CPU, docs/architecture.md)."""
+        """Sum of the selected experts' outputs, weighted, with a fixed number of kernels: the
+        (row, slot) assignments are sorted by expert and packed into an (N, capacity, d) tensor,
+        every expert layer is one batched matmul over it, and the outputs are scattered back.
+        Only assigned rows are computed (plus padding up to the busiest expert); an expert no row
+        selected gets a zero gradient. CPU, one thread, d = 29, 16 experts, top-2: 2-2.5x faster
+        than one matmul per expert or all experts on every row (docs/architecture.md)."""
         flat_z = z.reshape(-1, z.shape[-1])
-        flat_idx = indices.reshape(flat_z.shape[0], -1)
-        flat_w = weights.reshape(flat_z.shape[0], -1).to(flat_z.dtype)
-        if flat_z.shape[0] <= BATCHED_DISPATCH_MAX_ROWS:
-            out = self._dispatch_batched(flat_z, flat_idx, flat_w)
-        else:
-            out = self._dispatch_gathered(flat_z, flat_idx, flat_w)
-        return out.view(z.shape)
-
-    def _dispatch_batched(self, z: torch.Tensor, indices: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
-        """All experts in one batched matmul, unselected ones weighted 0: few kernels, N/k times
-        the arithmetic. Outputs and gradients (zero for an unselected expert) equal top-k's."""
-        combine = torch.zeros(z.shape[0], self.num_experts, dtype=z.dtype, device=z.device)
-        combine = combine.scatter_add(-1, indices, weights)
-        h = z.unsqueeze(0).expand(self.num_experts, -1, -1)  # (N, rows, d)
+        rows, k = flat_z.shape[0], indices.shape[-1]
+        expert = indices.reshape(-1)
+        row = torch.arange(rows, device=z.device).repeat_interleave(k)
+        weight = weights.reshape(-1).to(flat_z.dtype)
+        expert, order = expert.sort(stable=True)
+        row, weight = row[order], weight[order]
+        counts = torch.bincount(expert, minlength=self.num_experts)
+        slot = torch.arange(expert.numel(), device=z.device) - (counts.cumsum(0) - counts)[expert]
+        h = flat_z.new_zeros(self.num_experts, int(counts.max()), flat_z.shape[-1])
+        h = h.index_put((expert, slot), flat_z[row])
         for layer in range(len(self.experts[0])):
             first = self.experts[0][layer]
             if isinstance(first, nn.Linear):
-                weight = torch.stack([e[layer].weight for e in self.experts])  # (N, out, in)
+                weight_stack = torch.stack([e[layer].weight for e in self.experts])  # (N, out, in)
                 bias = torch.stack([e[layer].bias for e in self.experts])  # (N, out)
-                h = torch.baddbmm(bias.unsqueeze(1), h, weight.transpose(1, 2))
+                h = torch.baddbmm(bias.unsqueeze(1), h, weight_stack.transpose(1, 2))
             else:
                 h = first(h)  # the activation (no parameters), the same for every expert
-        return torch.einsum("rn,nrd->rd", combine, h)
-
-    def _dispatch_gathered(self, z: torch.Tensor, indices: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
-        """Each expert on the rows that selected it only: k/N of the arithmetic, 3 small
-        kernels per expert. An expert no row selected gets no gradient at all."""
-        out = z.new_zeros(z.shape)
-        for e, expert in enumerate(self.experts):
-            rows, slots = torch.nonzero((indices == e) & (weights > 0), as_tuple=True)
-            if rows.numel():
-                out = out.index_add(0, rows, expert(z[rows]) * weights[rows, slots].unsqueeze(-1))
-        return out
+        out = flat_z.new_zeros(flat_z.shape).index_add(0, row, h[expert, slot] * weight.unsqueeze(-1))
+        return out.view(z.shape)
 
 
 def load_balance_loss(routing: RoutingInfo, fraction: str = "argmax") -> torch.Tensor:
