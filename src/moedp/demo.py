@@ -46,11 +46,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def _policy_dir(path: Path) -> tuple[Path, str | None]:
     """(policy folder, task from the run's config or None)."""
     if (path / "config.json").is_file() and (path / "checkpoints").is_dir():  # a run folder
+        from moedp.analysis.runs import AnalysisError, checkpoint_dir
+
         task = json.loads((path / "config.json").read_text()).get("task")
-        for name in ("latest", "best"):
-            if (path / "checkpoints" / name / "policy").is_dir():
-                return path / "checkpoints" / name / "policy", task
-        raise DemoError(f"--checkpoint {path}: a run folder without checkpoints/latest/policy")
+        try:  # the same choice as `moedp analyze` and `moedp serve`: best if evaluated, else latest
+            return checkpoint_dir(path)[1], task
+        except AnalysisError as e:
+            raise DemoError(f"--checkpoint {path}: {e}") from None
     if (path / "model.safetensors").is_file():
         return path, None
     raise DemoError(f"--checkpoint {path}: expected a run folder written by `moedp train` or a policy folder "
