@@ -93,6 +93,7 @@ class TaskScene(ManipulationEnv):
             self.world = World(self, self.movables, self.fixtures)
         for name, (pos, quat) in self.sample_placements().items():
             self.world.set_pose(name, pos, quat)
+        self.task.arrange(self.world, self.rng)
 
     def sample_placements(self, tries: int = 200) -> dict:
         """Uniform placement per movable, rejecting overlaps with earlier objects and fixtures."""
@@ -101,6 +102,8 @@ class TaskScene(ManipulationEnv):
         ]
         poses = {}
         for spec in self.movable_specs:
+            if spec.placement is None:  # the task's arrange() places it
+                continue
             obj = self.movables[spec.name]
             radius = obj.horizontal_radius
             p = spec.placement

@@ -30,11 +30,14 @@ class Placement:
 
 @dataclass(frozen=True)
 class Movable:
-    """A free object placed at random at reset. ``build(name)`` returns a robosuite object."""
+    """A free object placed at random at reset. ``build(name)`` returns a robosuite object.
+
+    ``placement`` None: not put on the table; the task's `Task.arrange` places it (e.g. inside
+    a drawer)."""
 
     name: str
     build: Callable[[str], object]
-    placement: Placement
+    placement: Placement | None
 
 
 @dataclass(frozen=True)
@@ -87,6 +90,11 @@ class Task:
 
     def build_subtasks(self) -> list[Subtask]:
         raise NotImplementedError
+
+    def arrange(self, world: "World", rng: np.random.Generator) -> None:
+        """Task-specific initial state, applied after the table placements at every reset:
+        set fixture joints (a drawer that starts open) or place movables whose placement is
+        None (a pod inside a drawer). Draw any randomness from ``rng``. Default: nothing."""
 
     def success(self, world: "World", done: list[bool]) -> bool:
         """Default: every subtask done (in any order)."""

@@ -160,3 +160,10 @@ class World:
         self.data.qpos[qa + 3 : qa + 7] = quat_wxyz
         self.data.qvel[va : va + 6] = 0.0
         mujoco.mj_forward(self.model, self.data)
+
+    def set_joint_qpos(self, joint: str, value: float) -> None:
+        """Set a fixture joint (e.g. a drawer's slide) and zero its velocity (initial states)."""
+        jid = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_JOINT, joint)
+        self.data.qpos[self._joint_adr[joint]] = value
+        self.data.qvel[self.model.jnt_dofadr[jid]] = 0.0
+        mujoco.mj_forward(self.model, self.data)
