@@ -356,3 +356,60 @@ class Press(Skill):
         if np.linalg.norm(world.eef_pos[:2] - point[:2]) > 0.01:
             return expert.move(above, None, CLOSE, safe_z=self.clearance(world) + expert.style.carry)
         return expert.servo_to(point - np.array([0.0, 0.0, self.depth]), None, CLOSE, speed=0.4)
+
+
+class Swing(Skill):
+    """Grasp a handle that turns about a vertical hinge axis through ``pivot(world)`` (a lid on
+    a vertical hinge, a door) and carry it round until ``finished(world)``.
+
+    ``turn`` is the sense: +1 counter-clockwise seen from above, -1 clockwise. The fingers close
+    along the handle's path (its tangent), so the hand drives the handle through the pads'
+    normal forces rather than by friction, and the gripper's yaw follows the turn. Each step
+    aims ``lead`` rad further round the circle. Like `drawer_common.KnobPull` it keeps going
+    through a few steps in which one pad's contact flickers (the handle cannot follow the
+    hand's jitter off its circle).
+    """
+
+    GRACE_STEPS = 4
+
+    def __init__(self, handle: str, handle_point: Target, pivot: Target, turn: int, finished: Predicate,
+                 clearance: Callable[[World], float], yaw_near: float = 0.75 * np.pi, lead: float = 0.3):
+        if turn not in (-1, 1):
+            raise ValueError(f"turn must be +1 (counter-clockwise) or -1 (clockwise), got {turn!r}")
+        self.handle, self.handle_point, self.pivot, self.turn = handle, handle_point, pivot, turn
+        self.finished, self.clearance, self.lead = finished, clearance, lead
+        self.grasp = Grasp(handle, handle_point, yaw=lambda w, e: self._tangent_yaw(w, yaw_near),
+                           safe_z=lambda e: clearance(e.world) + e.style.carry)
+        self.swinging = False
+        self.ungripped = 0
+
+    def reset(self) -> None:
+        self.grasp.reset()
+        self.swinging = False
+        self.ungripped = 0
+
+    def done(self, world: World) -> bool:
+        return self.finished(world)
+
+    def _tangent_yaw(self, world: World, near: float) -> float:
+        radius = self.handle_point(world) - self.pivot(world)
+        heading = float(np.arctan2(radius[1], radius[0])) + self.turn * np.pi / 2
+        return nearest_symmetric_yaw(heading, near, np.pi)
+
+    def act(self, expert: Expert) -> np.ndarray:
+        world = expert.world
+        held = world.is_grasped(self.handle)
+        if self.swinging and (held or self.ungripped < self.GRACE_STEPS):
+            self.ungripped = 0 if held else self.ungripped + 1
+            pivot, point = self.pivot(world), self.handle_point(world)
+            c, s = np.cos(self.turn * self.lead), np.sin(self.turn * self.lead)
+            r = point - pivot
+            target = pivot + np.array([c * r[0] - s * r[1], s * r[0] + c * r[1], r[2]])
+            return expert.servo_to(target, self._tangent_yaw(world, expert.gripper_yaw), CLOSE, speed=0.5)
+        self.swinging = False
+        action, squeezed = self.grasp.step(expert)
+        if squeezed:
+            self.swinging = True
+            self.ungripped = 0
+            self.grasp.reset()
+        return action

@@ -35,21 +35,21 @@ class DuckObject(MujocoXMLObject):
     """
 
     BODY_HALF = np.array([0.03, 0.022, 0.018])
-    GRASP_POINT = np.array([-0.012, 0.0, 0.02])  # behind the head, mid-height of the body (duck frame)
-    HEIGHT = 0.066
+    GRASP_POINT = np.array([-0.012, 0.0, 0.024])  # behind the head, in the upper body (duck frame)
+    HEIGHT = 0.061
 
     def __init__(self, name: str = "duck"):
         super().__init__(str(ASSETS / "duck.xml"), name=name, joints=[dict(FREE_JOINT)], obj_type="all", duplicate_collision_geoms=True)
 
 
 class StrawberryObject(MujocoXMLObject):
-    """A strawberry (about 0.02 kg): an upright red cylinder with a green calyx and stem.
+    """A strawberry (about 0.015 kg): an upright red cylinder with a green calyx and stem.
 
     Origin at the centre of its bottom face. Round, so any grasp heading works.
     """
 
-    GRASP_HEIGHT = 0.02  # middle of the cylinder
-    HEIGHT = 0.065
+    GRASP_HEIGHT = 0.02  # upper part of the cylinder
+    HEIGHT = 0.0535
 
     def __init__(self, name: str = "strawberry"):
         super().__init__(str(ASSETS / "strawberry.xml"), name=name, joints=[dict(FREE_JOINT)], obj_type="all", duplicate_collision_geoms=True)

@@ -14,14 +14,14 @@
     <body>
       <body name="object">
         <geom name="body" type="box" pos="0 0 0.018" size="0.03 0.022 0.018" material="duck_yellow" group="0" density="300" friction="1.5 0.005 0.0001"/>
-        <geom name="head" type="sphere" pos="0.016 0 0.05" size="0.016" material="duck_yellow" group="0" density="300" friction="1.5 0.005 0.0001"/>
-        <geom name="beak" type="box" pos="0.036 0 0.047" size="0.009 0.008 0.004" material="duck_orange" group="0" density="300" friction="1.5 0.005 0.0001"/>
+        <geom name="head" type="sphere" pos="0.016 0 0.046" size="0.015" material="duck_yellow" group="0" density="300" friction="1.5 0.005 0.0001"/>
+        <geom name="beak" type="box" pos="0.035 0 0.044" size="0.009 0.008 0.004" material="duck_orange" group="0" density="300" friction="1.5 0.005 0.0001"/>
         <geom name="tail" type="box" pos="-0.033 0 0.03" size="0.006 0.012 0.006" quat="0.9659 0 -0.2588 0" material="duck_yellow" group="0" density="300" friction="1.5 0.005 0.0001"/>
-        <geom name="eye_left" type="sphere" pos="0.027 0.01 0.056" size="0.003" material="duck_eye" group="0" density="300"/>
-        <geom name="eye_right" type="sphere" pos="0.027 -0.01 0.056" size="0.003" material="duck_eye" group="0" density="300"/>
+        <geom name="eye_left" type="sphere" pos="0.026 0.0095 0.052" size="0.003" material="duck_eye" group="0" density="300"/>
+        <geom name="eye_right" type="sphere" pos="0.026 -0.0095 0.052" size="0.003" material="duck_eye" group="0" density="300"/>
       </body>
       <site name="bottom_site" pos="0 0 0" rgba="0 0 0 0" size="0.005"/>
-      <site name="top_site" pos="0 0 0.066" rgba="0 0 0 0" size="0.005"/>
+      <site name="top_site" pos="0 0 0.061" rgba="0 0 0 0" size="0.005"/>
       <site name="horizontal_radius_site" pos="0.045 0 0" rgba="0 0 0 0" size="0.005"/>
     </body>
   </worldbody>
