@@ -5,9 +5,9 @@
      - column: 12 x 14 x 18 cm; a short spout sticks out of its front above the tray;
      - pod holder: a square cup on top of the column, 6.2 x 6.2 cm inside, 3.5 cm deep, its floor
        the column top (z 0.18), open upwards;
-     - lid: a plate over the holder on a vertical hinge at the holder's back-left corner, joint
-       "lid_hinge" (qpos = radians open, 0 = closed .. 1.75). Opening swings it to the machine's
-       left (+y), uncovering the holder; a vertical post near its free corner is the handle, pinched
+     - lid: a plate over the holder on a vertical hinge at the holder's back corner on the +y side, joint
+       "lid_hinge" (qpos = radians open, 0 = closed .. 1.75). Opening (clockwise seen from above)
+       swings it towards +y, uncovering the holder; a vertical post near its free corner is the handle, pinched
        from above. The lid clears the holder walls by 2 mm and, as the machine's child, never
        collides with it, so only the hinge's damping and friction act: it stays where it is left.
      Sizes leave the Panda's hand (about 20 cm along the finger axis, 3.7 cm from the grip site to the

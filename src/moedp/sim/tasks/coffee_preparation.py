@@ -3,10 +3,10 @@ the drawer, take the pod out of the drawer and put it into the pod holder, close
 
 The machine stands at the back right, facing the robot; the drawer cabinet (the drawer tasks'
 fixture) at the back left, closed, with the pod lying in the front of its drawer; the mug at
-the front. The lid turns on a vertical hinge at the holder's back corner and swings to the
-machine's left (clockwise seen from above) to uncover the holder.
+the front. The lid turns on a vertical hinge at the holder's back corner and swings towards
++y, the robot's left (clockwise seen from above), to uncover the holder.
 
-Expert: pinch the mug's rim on the side facing the machine's right (fingers closing along y:
+Expert: pinch the mug's rim on the side facing -y (fingers closing along y:
 the hand, long along the finger axis, then stays clear of the column) and set it on the tray;
 pinch the lid's post and swing the lid open; pull the drawer open by its knob; pick the pod
 (fingers along y, clear of the drawer's front and the cabinet) and drop it into the holder;
@@ -33,7 +33,7 @@ DRAWER_POS = (0.2, 0.2, 0.0)
 # which the opened drawer uncovers, 4 cm or more from its front wall and from the cabinet so the
 # hand fits, and near the middle across (the hand spans the drawer's width)
 POD_X, POD_Y = (-0.095, -0.03), (-0.02, 0.02)
-LID_OPENED = 1.45  # rad: the "open_lid" subtask (the holder is uncovered from ~1.4 rad)
+LID_OPENED = 1.45  # rad: the "open_lid" subtask (the pod's way in is clear from 1.3 rad, all the holder from 1.55)
 LID_OPEN_TARGET = 1.6  # rad the expert swings it to
 LID_CLOSED = 0.05  # rad or less counts as closed
 SETTLED_SPEED = 0.05  # m/s
@@ -145,14 +145,19 @@ class CoffeePreparation(Task):
         lid_clearance = lambda w: machine.top_z(w) - 0.015  # noqa: E731  (the post's middle, plus the style's carry)
         pod_started = lambda w: not drawer.contains(w, w.pos(POD), height=0.2)  # noqa: E731
 
+        def lid_opened(w):
+            # swing on to the target while holding the post; once let go of, open enough counts,
+            # so the lid nudged back a little as the fingers open does not call the hand back
+            angle = machine.lid_angle(w)
+            held = w.is_grasped(MACHINE)
+            return self.pod_in_holder(w) or angle >= LID_OPEN_TARGET or (angle >= LID_OPENED and not held)
+
         skills = [
             PickPlace(MUG, mug_release, placed=self.mug_on_tray,
                       clearance=lambda w: machine.to_world(w, machine.TRAY_CENTRE)[2] + MugObject.RIM_HEIGHT,
                       grasp_point=mug_rim_point,
                       grasp_yaw=lambda w, e: nearest_symmetric_yaw(mug_rim_heading(w), PREFERRED_YAW, np.pi)),
-            Swing(MACHINE, machine.post_point, machine.pin, turn=-1,
-                  finished=lambda w: machine.lid_angle(w) >= LID_OPEN_TARGET or self.pod_in_holder(w),
-                  clearance=lid_clearance),
+            Swing(MACHINE, machine.post_point, machine.pin, turn=-1, finished=lid_opened, clearance=lid_clearance),
             KnobPull(DRAWER, drawer.handle_point, knob_yaw, out,
                      finished=lambda w: drawer.opening(w) >= OPEN_TARGET or pod_started(w),
                      clearance=lambda w: w.table_top + 0.1),
