@@ -95,7 +95,7 @@ class TaskScene(ManipulationEnv):
             self.world.set_pose(name, pos, quat)
         self.task.arrange(self.world, self.rng)
 
-    def sample_placements(self, tries: int = 200) -> dict:
+    def sample_placements(self, tries: int = 2000) -> dict:
         """Uniform placement per movable, rejecting overlaps with earlier objects and fixtures."""
         placed: list[tuple[np.ndarray, float]] = [
             (self.world.pos(name)[:2], obj.horizontal_radius) for name, obj in self.fixtures.items()
