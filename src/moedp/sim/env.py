@@ -96,25 +96,34 @@ class TaskScene(ManipulationEnv):
 
     def sample_placements(self, tries: int = 200) -> dict:
         """Uniform placement per movable, rejecting overlaps with earlier objects and fixtures."""
-        placed: list[tuple[np.ndarray, float]] = [
+        fixtures: list[tuple[np.ndarray, float]] = [
             (self.world.pos(name)[:2], obj.horizontal_radius) for name, obj in self.fixtures.items()
         ]
+        movables: list[tuple[np.ndarray, float]] = []
         poses = {}
         for spec in self.movable_specs:
             obj = self.movables[spec.name]
             radius = obj.horizontal_radius
             p = spec.placement
+            if p.on is None:
+                origin, surface, placed = self.table_offset[:2], self.table_offset[2], fixtures + movables
+            else:  # on top of a fixture (e.g. a pot on the stove)
+                if p.on not in self.fixtures:
+                    raise ValueError(f"{self.task.name}: {spec.name} is placed on {p.on!r}, which is not a fixture of the task")
+                origin = self.world.pos(p.on)[:2]
+                surface = self.world.pos(p.on)[2] + self.fixtures[p.on].top_offset[2]
+                placed = movables
             for _ in range(tries):
-                xy = np.array([self.rng.uniform(*p.x), self.rng.uniform(*p.y)]) + self.table_offset[:2]
+                xy = np.array([self.rng.uniform(*p.x), self.rng.uniform(*p.y)]) + origin
                 # keep room for the open fingers (~3 cm) between objects
                 if all(np.linalg.norm(xy - c) > radius + r + 0.03 for c, r in placed):
                     break
             else:
                 raise RuntimeError(f"{self.task.name}: could not place {spec.name} without overlap")
             yaw = self.rng.uniform(*p.yaw)
-            z = self.table_offset[2] - obj.bottom_offset[2] + 0.001
+            z = surface - obj.bottom_offset[2] + 0.001
             poses[spec.name] = (np.array([*xy, z]), np.array([np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)]))
-            placed.append((xy, radius))
+            movables.append((xy, radius))
         return poses
 
     def reward(self, action=None):

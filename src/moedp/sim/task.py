@@ -21,11 +21,17 @@ Predicate = Callable[["World"], bool]
 
 @dataclass(frozen=True)
 class Placement:
-    """Uniform initial placement on the table, relative to the table-top centre (m, rad)."""
+    """Uniform initial placement on the table, relative to the table-top centre (m, rad).
+
+    With ``on`` (a fixture's name) the object starts on that fixture's top instead, x and y
+    relative to the fixture's origin, and is kept clear of other movables only: the task
+    puts the fixture where nothing else is.
+    """
 
     x: tuple[float, float]
     y: tuple[float, float]
     yaw: tuple[float, float] = (-np.pi, np.pi)
+    on: str | None = None
 
 
 @dataclass(frozen=True)
