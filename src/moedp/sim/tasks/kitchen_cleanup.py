@@ -2,8 +2,9 @@
 from the stove onto the cabinet.
 
 The scene of Hammer Cleanup (cabinet at the back left, drawer towards the robot, hammer at the
-front right) plus the stove of the Kitchen task at the far left, clear of the opened drawer,
-with the pot on its hob, handles pointing front and back. The expert does the drawer and the
+front right) plus the stove of the Kitchen task at the back right, with the pot on its hob,
+handles pointing front and back; the agentview camera (behind the table) sees it in front of
+the cabinet. The expert does the drawer and the
 hammer as in Hammer Cleanup, then carries the pot by its front handle onto the cabinet top.
 Disturbable: the hammer.
 """
@@ -21,8 +22,8 @@ from moedp.sim.tasks.hammer_cleanup import HammerCleanup
 from moedp.sim.tasks.kitchen_common import POT, carry_pot
 
 STOVE = "stove"
-# Left of the cabinet: its right edge (y = 0.245 m) stays 5 mm clear of the opened drawer's front
-STOVE_POS = (-0.03, 0.32, 0.0)
+# back right, behind the hammer's spots (the hammer is drawn again if it comes too close)
+STOVE_POS = (0.2, -0.27, 0.0)
 HANDLE_SIDE = (-1.0, 0.0)  # the expert holds the pot by the handle nearer the robot
 SHELF_SPOT = np.array([0.03, 0.0])  # where on the cabinet top (cabinet frame) the pot goes
 # the pot's centre must be this far inside the cabinet top's edges (cabinet frame, x and y):
@@ -39,7 +40,8 @@ class KitchenCleanup(HammerCleanup):
     def movables(self) -> list[Movable]:
         # on the hob (2 cm behind the stove's middle), handles within 11 deg of front-back
         on_hob = Placement(x=(0.015, 0.025), y=(-0.005, 0.005), yaw=(-0.2, 0.2), on=STOVE)
-        return [*super().movables(), Movable(POT, PotObject, on_hob)]
+        # the pot first: its spot is fixed by the stove, and the hammer keeps clear of it
+        return [Movable(POT, PotObject, on_hob), *super().movables()]
 
     def fixtures(self) -> list[Fixture]:
         return [*super().fixtures(), Fixture(STOVE, StoveObject, STOVE_POS)]
