@@ -3,10 +3,10 @@ from the stove onto the cabinet.
 
 The scene of Hammer Cleanup (cabinet at the back left, drawer towards the robot, hammer at the
 front right) plus the stove of the Kitchen task at the back right, with the pot on its hob,
-handles pointing front and back; the agentview camera (behind the table) sees it in front of
-the cabinet. The expert does the drawer and the
-hammer as in Hammer Cleanup, then carries the pot by its front handle onto the cabinet top.
-Disturbable: the hammer.
+handles pointing front and back. (At the far left the cabinet hid the pot from the agentview
+camera; at the back right the pot is in a lower corner of that image, partly cut off.) The
+expert does the drawer and the hammer as in Hammer Cleanup, then carries the pot by its front
+handle onto the cabinet top. Disturbable: the hammer.
 """
 
 from __future__ import annotations
