@@ -13,6 +13,8 @@ import multiprocessing as mp
 import sys
 import time
 
+from tqdm import tqdm
+
 
 def run_episodes(job: tuple[str, str | None, list[int]]) -> list[tuple[bool, int, bool, int]]:
     from moedp import sim
@@ -34,6 +36,15 @@ def run_episodes(job: tuple[str, str | None, list[int]]) -> list[tuple[bool, int
     return results
 
 
+def _row(task: str, dist: str | None, res: list[tuple[bool, int, bool, int]]) -> str:
+    n = len(res)
+    success = sum(r[0] for r in res) / n
+    mean_len = sum(r[1] for r in res) / n
+    fired = "-" if dist is None else f"{sum(r[2] for r in res) / n:.0%}"
+    cond = "nominal" if dist is None else f"disturb {dist}"
+    return f"{task:<26} {cond:<22} {success:>8.0%} {mean_len:>9.1f} {fired:>6}"
+
+
 def main(argv: list[str] | None = None) -> int:
     from moedp import sim
 
@@ -52,17 +63,18 @@ def main(argv: list[str] | None = None) -> int:
             owner.append(cond)
     start = time.time()
     results: dict = {cond: [] for cond in conditions}
+    # a row is printed as soon as its condition is done (imap keeps job order), so a run stopped
+    # early still leaves the finished rows
+    print(f"{'task':<26} {'condition':<22} {'success':>8} {'mean len':>9} {'fired':>6}", flush=True)
     with mp.get_context("spawn").Pool(args.workers) as pool:
+        bar = tqdm(total=len(conditions) * args.episodes, desc="expert episodes", unit="ep", file=sys.stderr)
         for cond, res in zip(owner, pool.imap(run_episodes, jobs)):
             results[cond].extend(res)
-    print(f"{'task':<16} {'condition':<22} {'success':>8} {'mean len':>9} {'fired':>6}")
-    for (task, dist), res in results.items():
-        n = len(res)
-        success = sum(r[0] for r in res) / n
-        mean_len = sum(r[1] for r in res) / n
-        fired = "-" if dist is None else f"{sum(r[2] for r in res) / n:.0%}"
-        cond = "nominal" if dist is None else f"disturb {dist}"
-        print(f"{task:<16} {cond:<22} {success:>8.0%} {mean_len:>9.1f} {fired:>6}")
+            bar.update(len(res))
+            if len(results[cond]) == args.episodes:
+                bar.write(_row(*cond, results[cond]))
+                sys.stdout.flush()
+        bar.close()
     failures = {cond: [r[3] for r in res if not r[0]] for cond, res in results.items()}
     for (task, dist), seeds in failures.items():
         if seeds:

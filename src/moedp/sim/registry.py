@@ -13,7 +13,8 @@ from moedp.sim.task import Task
 
 _TASKS: dict[str, type[Task]] = {}
 # Paper order first; tasks not listed here follow alphabetically.
-PREFERRED_ORDER = ("table_cleanup", "hammer_cleanup", "mug_cleanup", "pick_two_cubes")
+PREFERRED_ORDER = ("table_cleanup", "hammer_cleanup", "mug_cleanup", "kitchen", "kitchen_cleanup", "coffee_preparation",
+                   "pick_two_cubes", "duck_place_drawer_close", "duck_place_bowl_transport")
 
 
 def register(cls: type[Task]) -> type[Task]:
