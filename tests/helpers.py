@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from moedp import sim
 from moedp.data.hdf5 import write_dataset
 
 OBJECT_DIM = 5
@@ -31,3 +32,25 @@ def write_synthetic(path, lengths=(30, 25, 40), images: bool = False) -> str:
     demos = [synthetic_demo(n, i, images) for i, n in enumerate(lengths)]
     write_dataset(path, demos, env_args={"env_name": "synthetic", "type": 1, "env_kwargs": {}}, subtask_names=["a", "b"])
     return str(path)
+
+
+def run_expert_episode(task, seed, disturbance=None):
+    """One expert episode; returns the per-step infos and, if the disturbance fired, the
+    object's initial pose and its pose right after the firing step."""
+    env = sim.make_env(task, disturbance=disturbance)
+    try:
+        obs, info = env.reset(seed=seed)
+        expert = env.make_expert(seed)
+        infos = [info]
+        initial = (env.world.pos(disturbance), env.world.quat(disturbance)) if disturbance else None
+        at_fire = []
+        while True:
+            obs, _, terminated, truncated, info = env.step(expert.act(obs, info))
+            infos.append(info)
+            if disturbance and info["disturbance"]["step"] == env.step_count:
+                at_fire.append((env.world.pos(disturbance), env.world.quat(disturbance)))
+            if terminated or truncated:
+                break
+    finally:
+        env.close()
+    return infos, initial, at_fire

@@ -6,6 +6,7 @@ import mujoco
 import numpy as np
 import pytest
 
+from helpers import run_expert_episode
 from moedp import sim
 from moedp.sim.coffee_machine import CoffeeMachine
 from moedp.sim.fixtures import Drawer
@@ -141,28 +142,6 @@ def test_coffee_machine_lid_turns_on_its_hinge_and_uncovers_the_holder():
         env.close()
 
 
-def run_expert(task, seed, disturbance=None):
-    """One expert episode; returns the per-step infos and, if the disturbance fired, the
-    object's initial pose and its pose right after the firing step."""
-    env = sim.make_env(task, disturbance=disturbance)
-    try:
-        obs, info = env.reset(seed=seed)
-        expert = env.make_expert(seed)
-        infos = [info]
-        initial = (env.world.pos(disturbance), env.world.quat(disturbance)) if disturbance else None
-        at_fire = []
-        while True:
-            obs, _, terminated, truncated, info = env.step(expert.act(obs, info))
-            infos.append(info)
-            if disturbance and info["disturbance"]["step"] == env.step_count:
-                at_fire.append((env.world.pos(disturbance), env.world.quat(disturbance)))
-            if terminated or truncated:
-                break
-    finally:
-        env.close()
-    return infos, initial, at_fire
-
-
 def assert_in_order(infos, n):
     done = np.array([i["subtasks_done"] for i in infos])
     assert infos[-1]["success"] and infos[-1]["subtask_name"] == "done", infos[-1]
@@ -176,7 +155,7 @@ def assert_in_order(infos, n):
 @pytest.mark.slow
 @pytest.mark.parametrize("task", ["duck_place_drawer_close", "duck_place_bowl_transport", "coffee_preparation"])
 def test_expert_completes_subtasks_in_order(task):
-    infos, _, _ = run_expert(task, seed=0)
+    infos, _, _ = run_expert_episode(task, seed=0)
     assert_in_order(infos, len(SUBTASKS[task]))
 
 
@@ -184,7 +163,7 @@ def test_expert_completes_subtasks_in_order(task):
 @pytest.mark.parametrize("task, obj", [("duck_place_drawer_close", "duck"), ("duck_place_bowl_transport", "duck"),
                                        ("duck_place_bowl_transport", "strawberry"), ("coffee_preparation", "mug")])
 def test_disturbance_fires_once_restores_the_pose_and_the_expert_recovers(task, obj):
-    infos, initial, at_fire = run_expert(task, seed=1, disturbance=obj)
+    infos, initial, at_fire = run_expert_episode(task, seed=1, disturbance=obj)
     assert infos[-1]["disturbance"]["fired"] and len(at_fire) == 1
     assert infos[-1]["disturbance"]["object"] == obj
     pos, quat = at_fire[0]

@@ -5,6 +5,7 @@ import mujoco
 import numpy as np
 import pytest
 
+from helpers import run_expert_episode
 from moedp import sim
 from moedp.sim.fixtures import Drawer
 from moedp.sim.env import TaskEnv
@@ -156,31 +157,10 @@ def test_wrong_disturbance_object_is_refused(task, obj):
         sim.make_env(task, disturbance=obj)
 
 
-def run_expert(task, seed, disturbance=None):
-    """One expert episode; returns the per-step infos, the switch angles (kitchen) and, if
-    disturbed, the object's initial pose and its pose on the step the disturbance fired."""
-    env = sim.make_env(task, disturbance=disturbance)
-    obs, info = env.reset(seed=seed)
-    expert = env.make_expert(seed)
-    infos = [info]
-    initial = (env.world.pos(disturbance), env.world.quat(disturbance)) if disturbance else None
-    at_fire = []
-    while True:
-        obs, _, terminated, truncated, info = env.step(expert.act(obs, info))
-        infos.append(info)
-        if disturbance and info["disturbance"]["step"] == env.step_count:
-            at_fire.append((env.world.pos(disturbance), env.world.quat(disturbance)))
-        if terminated or truncated:
-            break
-    final = {name: env.world.pos(name) for name in env.world.movable_names}
-    env.close()
-    return infos, initial, at_fire, final
-
-
 @pytest.mark.slow
 @pytest.mark.parametrize("task", SUBTASKS)
 def test_expert_completes_subtasks_in_order(task):
-    infos, _, _, _ = run_expert(task, seed=0)
+    infos, _, _ = run_expert_episode(task, seed=0)
     assert infos[-1]["success"] and infos[-1]["subtask_name"] == "done"
     index = [i["subtask_index"] for i in infos]
     assert np.all(np.diff(index) >= 0), "a subtask came undone under the nominal expert"
@@ -191,7 +171,7 @@ def test_expert_completes_subtasks_in_order(task):
 @pytest.mark.slow
 @pytest.mark.parametrize("task,obj", [(t, o) for t, objs in DISTURBANCES.items() for o in objs])
 def test_disturbance_fires_once_restores_the_pose_and_the_expert_recovers(task, obj):
-    infos, initial, at_fire, _ = run_expert(task, seed=0, disturbance=obj)
+    infos, initial, at_fire = run_expert_episode(task, seed=0, disturbance=obj)
     assert infos[-1]["disturbance"]["fired"] and len(at_fire) == 1  # fired, on exactly one step
     assert infos[-1]["disturbance"]["object"] == obj
     pos, quat = at_fire[0]
