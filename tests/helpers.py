@@ -34,23 +34,27 @@ def write_synthetic(path, lengths=(30, 25, 40), images: bool = False) -> str:
     return str(path)
 
 
-def run_expert_episode(task, seed, disturbance=None):
+def run_expert_episode(task, seed, disturbance=None, probe=None):
     """One expert episode; returns the per-step infos and, if the disturbance fired, the
-    object's initial pose and its pose right after the firing step."""
+    object's initial pose and its pose right after the firing step. ``probe(env)``, when
+    given, is called after reset and after every step; its values come back as a fourth item."""
     env = sim.make_env(task, disturbance=disturbance)
     try:
         obs, info = env.reset(seed=seed)
         expert = env.make_expert(seed)
         infos = [info]
+        probed = [probe(env)] if probe else []
         initial = (env.world.pos(disturbance), env.world.quat(disturbance)) if disturbance else None
         at_fire = []
         while True:
             obs, _, terminated, truncated, info = env.step(expert.act(obs, info))
             infos.append(info)
+            if probe:
+                probed.append(probe(env))
             if disturbance and info["disturbance"]["step"] == env.step_count:
                 at_fire.append((env.world.pos(disturbance), env.world.quat(disturbance)))
             if terminated or truncated:
                 break
     finally:
         env.close()
-    return infos, initial, at_fire
+    return (infos, initial, at_fire, probed) if probe else (infos, initial, at_fire)

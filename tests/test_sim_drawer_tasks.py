@@ -7,6 +7,7 @@ import pytest
 
 from moedp import sim
 from moedp.sim.fixtures import Drawer
+from helpers import run_expert_episode
 
 TASKS = {"hammer_cleanup": "hammer", "mug_cleanup": "mug"}  # task -> its object
 SUBTASKS = {
@@ -102,30 +103,11 @@ def test_wrong_disturbance_object_is_refused():
         sim.make_env("hammer_cleanup", disturbance="mug")
 
 
-def run_expert(task, seed, disturbance=None):
-    """One expert episode; returns the per-step infos, drawer openings and the env."""
-    env = sim.make_env(task, disturbance=disturbance)
-    obs, info = env.reset(seed=seed)
-    expert = env.make_expert(seed)
-    infos, openings = [info], [Drawer().opening(env.world)]
-    initial = (env.world.pos(TASKS[task]), env.world.quat(TASKS[task]))
-    poses_at_fire = []
-    while True:
-        obs, _, terminated, truncated, info = env.step(expert.act(obs, info))
-        infos.append(info)
-        openings.append(Drawer().opening(env.world))
-        if info["disturbance"]["step"] == env.step_count:
-            poses_at_fire.append((env.world.pos(TASKS[task]), env.world.quat(TASKS[task])))
-        if terminated or truncated:
-            break
-    env.close()
-    return infos, np.array(openings), initial, poses_at_fire
-
-
 @pytest.mark.slow
 @pytest.mark.parametrize("task", TASKS)
 def test_expert_completes_subtasks_in_order(task):
-    infos, openings, _, _ = run_expert(task, seed=0)
+    infos, _, _, openings = run_expert_episode(task, seed=0, probe=lambda env: Drawer().opening(env.world))
+    openings = np.array(openings)
     assert infos[-1]["success"] and infos[-1]["subtask_name"] == "done"
     index = [i["subtask_index"] for i in infos]
     assert np.all(np.diff(index) >= 0), "a subtask came undone under the nominal expert"
@@ -140,7 +122,7 @@ def test_expert_completes_subtasks_in_order(task):
 @pytest.mark.parametrize("task", TASKS)
 def test_disturbance_fires_once_restores_the_pose_and_the_expert_recovers(task):
     obj = TASKS[task]
-    infos, _, initial, at_fire = run_expert(task, seed=0, disturbance=obj)
+    infos, initial, at_fire = run_expert_episode(task, seed=0, disturbance=obj)
     fired = [i["disturbance"]["fired"] for i in infos]
     assert fired[-1] and len(at_fire) == 1  # fired, on exactly one step
     assert infos[-1]["disturbance"]["object"] == obj

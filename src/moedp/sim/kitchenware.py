@@ -62,6 +62,12 @@ def resting_on(world, obj: str, surface_z: float, tol: float = 0.01, settled: bo
     return bool(upright and level and still and not world.is_grasped(obj))
 
 
+def stands_on(world, obj: str, centre, tol_xy: float, settled: bool = True) -> bool:
+    """``obj`` rests on the surface whose top centre is ``centre``, within ``tol_xy`` of it."""
+    near = np.linalg.norm(world.pos(obj)[:2] - np.asarray(centre)[:2]) < tol_xy
+    return bool(near and resting_on(world, obj, centre[2], settled=settled))
+
+
 class Stove:
     """Geometry and state of a `StoveObject` named ``name`` in a running scene."""
 
@@ -103,9 +109,7 @@ class Stove:
     def holds(self, world, obj: str, tol_xy: float = 0.035, settled: bool = True) -> bool:
         """``obj`` (origin at its bottom) stands on the hob, its centre within ``tol_xy`` of the
         hob's; ``settled``: and has come to rest."""
-        centre = self.hob_centre(world)
-        near = np.linalg.norm(world.pos(obj)[:2] - centre[:2]) < tol_xy
-        return bool(near and resting_on(world, obj, centre[2], settled=settled))
+        return stands_on(world, obj, self.hob_centre(world), tol_xy, settled)
 
 
 class ServingBoard:
@@ -123,9 +127,7 @@ class ServingBoard:
     def holds(self, world, obj: str, tol_xy: float = 0.04, settled: bool = True) -> bool:
         """``obj`` (origin at its bottom) stands on the board, its centre within ``tol_xy`` of the
         board's; ``settled``: and has come to rest."""
-        centre = self.centre(world)
-        near = np.linalg.norm(world.pos(obj)[:2] - centre[:2]) < tol_xy
-        return bool(near and resting_on(world, obj, centre[2], settled=settled))
+        return stands_on(world, obj, self.centre(world), tol_xy, settled)
 
 
 class Pot:
