@@ -42,15 +42,16 @@ def main(argv: list[str] | None = None) -> int:
     )
     lift_sps = steps_per_second(lift.step, lift.reset, actions)
     lift.close()
-    print(f"{'env':<34} {'steps/s':>8} {'vs Lift':>8}")
-    print(f"{'robosuite Lift (no cameras)':<34} {lift_sps:>8.1f} {'100%':>8}")
+    width = max(len("robosuite Lift (no cameras)"), *(len(f"{t} (2 cams 84x84)") for t in args.tasks))
+    print(f"{'env':<{width}} {'steps/s':>8} {'vs Lift':>8}")
+    print(f"{'robosuite Lift (no cameras)':<{width}} {lift_sps:>8.1f} {'100%':>8}")
     for task in args.tasks:
         for mode in ("lowdim", "image"):
             env = sim.make_env(task, observations=mode, seed=0)
             sps = steps_per_second(env.step, lambda: env.reset(seed=0), actions if mode == "lowdim" else actions[: args.steps // 3])
             env.close()
             label = f"{task} ({'no cameras' if mode == 'lowdim' else '2 cams 84x84'})"
-            print(f"{label:<34} {sps:>8.1f} {sps / lift_sps:>8.0%}")
+            print(f"{label:<{width}} {sps:>8.1f} {sps / lift_sps:>8.0%}")
     return 0
 
 
