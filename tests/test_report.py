@@ -59,8 +59,21 @@ def test_cells_average_over_seeds_and_name_what_is_behind_them(tmp_path):
     row = next(line for line in text.splitlines() if "disturbed:red_cube" in line and TASK in line)
     assert "10.0 ± 10.0 (2×50)" in row and "60.0 ± 0.0 (1×50)" in row
     assert "| 2.0 | 98.0 |" in row  # the paper's Table I numbers for Table Cleanup's cube
-    average = next(line for line in text.splitlines() if "average** | disturbed" in line)
-    assert "| 10.0 | 60.0 |" in average
+    average = next(line for line in text.splitlines() if "average, simulation tasks** | disturbed" in line)
+    assert "| 10.0 | 60.0 | 17.8 | 53.8 |" in average  # beside the paper's simulation average
+    assert "real-robot tasks" not in text  # no such task here
+
+
+def test_real_robot_tasks_are_averaged_apart_like_the_papers_table_ii(tmp_path):
+    write_run(tmp_path, "dp", 0, {"final": {"nominal": 0.2}})
+    write_run(tmp_path, "moe_dp", 0, {"final": {"nominal": 0.4}})
+    write_run(tmp_path / "p2c", "dp", 0, {"final": {"nominal": 0.6}}, task="pick_two_cubes")
+    write_run(tmp_path / "p2c", "moe_dp", 0, {"final": {"nominal": 1.0}}, task="pick_two_cubes")
+    text = "\n".join(table1_markdown(find([tmp_path])[0], "max"))
+    sim = next(line for line in text.splitlines() if "average, simulation tasks** | nominal" in line)
+    real = next(line for line in text.splitlines() if "average, real-robot tasks** | nominal" in line)
+    assert "(1 row) | 20.0 | 40.0 | 74.1 | 79.1 |" in sim
+    assert "(1 row) | 60.0 | 100.0 | 90.0 | 93.3 |" in real
 
 
 def test_ablation_needs_two_variants_and_lists_the_papers_numbers(tmp_path):

@@ -22,18 +22,22 @@ METRICS = ("max", "last")  # max: the paper's (best evaluation during training);
 # disturbance object only by kind ("Cube"), it is listed for each of our objects of that kind.
 PAPER_TABLE1: dict[str, dict[str, tuple[float, float]]] = {
     "hammer_cleanup": {NOMINAL: (86.7, 84.0), "disturbed:hammer": (17.3, 33.3)},
-    "kitchen": {NOMINAL: (93.3, 80.7), "disturbed:cube": (32.0, 48.7), "disturbed:pot": (18.7, 62.7)},
+    "kitchen": {NOMINAL: (93.3, 80.7), "disturbed:bread": (32.0, 48.7), "disturbed:pot": (18.7, 62.7)},
     "coffee_preparation": {NOMINAL: (52.7, 51.3), "disturbed:mug": (10.0, 16.0)},
     "mug_cleanup": {NOMINAL: (59.3, 62.0), "disturbed:mug": (32.7, 35.3)},
     "kitchen_cleanup": {NOMINAL: (52.7, 96.7), "disturbed:hammer": (12.0, 82.7)},
     "table_cleanup": {NOMINAL: (100.0, 100.0), **{f"disturbed:{c}_cube": (2.0, 98.0) for c in ("red", "green", "blue")}},
     "pick_two_cubes": {NOMINAL: (85.0, 90.0), "disturbed:green_cube": (5.0, 60.0), "disturbed:red_cube": (75.0, 90.0)},
-    "duck_place_drawer_close": {NOMINAL: (90.0, 90.0), "disturbed:cube": (5.0, 70.0)},
+    # the paper's row says "Cube" for the object put back; the issue and our task disturb the duck
+    "duck_place_drawer_close": {NOMINAL: (90.0, 90.0), "disturbed:duck": (5.0, 70.0)},
     "duck_place_bowl_transport": {NOMINAL: (95.0, 100.0), "disturbed:duck": (20.0, 55.0),
                                   "disturbed:strawberry": (35.0, 80.0)},
 }
 PAPER_AVERAGE = {"sim": {NOMINAL: (74.1, 79.1), "disturbed": (17.8, 53.8)},
                  "real": {NOMINAL: (90.0, 93.3), "disturbed": (28.0, 71.0)}}
+# The paper's Table II ("real-world") tasks; averaged apart from the simulation tasks, as there.
+REAL_ROBOT_TASKS = ("pick_two_cubes", "duck_place_drawer_close", "duck_place_bowl_transport")
+AVERAGE_LABEL = {"sim": "average, simulation tasks", "real": "average, real-robot tasks"}
 # Table V: (LE, L, E, N) per task and condition
 PAPER_ABLATION: dict[str, dict[str, tuple[float, float, float, float]]] = {
     "hammer_cleanup": {NOMINAL: (84.0, 82.0, 83.0, 82.7), "disturbed:hammer": (33.3, 19.7, 26.5, 22.7)},
@@ -120,22 +124,27 @@ def table1_markdown(runs: list[Run], metric: str) -> list[str]:
         lines += [f"**{preset}** — metric: {_metric_name(metric)}", "",
                   "| task | condition | DP | MoE-DP | paper DP | paper MoE-DP |",
                   "| --- | --- | --- | --- | --- | --- |"]
-        averages: dict[str, list[tuple[float | None, float | None]]] = defaultdict(list)
+        # (group, kind) -> [(DP, MoE-DP)]; the average compares like with like: rows both methods have
+        averages: dict[tuple[str, str], list[tuple[float | None, float | None]]] = defaultdict(list)
         for task in tasks:
+            group = "real" if task in REAL_ROBOT_TASKS else "sim"
             dp, moe = groups.get((preset, task, "dp"), []), groups.get((preset, task, "LE"), [])
             for condition in conditions_of(dp + moe):
                 a, b = cell(dp, condition, metric), cell(moe, condition, metric)
                 paper = PAPER_TABLE1.get(task, {}).get(condition)
-                kind = NOMINAL if condition == NOMINAL else "disturbed"
-                if a.rates and b.rates:  # the average compares like with like: rows both methods have
-                    averages[kind].append((a.mean, b.mean))
+                if a.rates and b.rates:
+                    averages[group, NOMINAL if condition == NOMINAL else "disturbed"].append((a.mean, b.mean))
                 lines.append(f"| {task} | {condition} | {a.text()} | {b.text()} | "
                              f"{_fmt(paper[0]) if paper else '–'} | {_fmt(paper[1]) if paper else '–'} |")
-        for kind in (NOMINAL, "disturbed"):
-            rows = averages.get(kind, [])
-            lines.append(f"| **average** | {kind} ({len(rows)} row{'s' if len(rows) != 1 else ''}) | {_fmt(_mean([r[0] for r in rows]))} | "
-                         f"{_fmt(_mean([r[1] for r in rows]))} | {_fmt(PAPER_AVERAGE['sim'][kind][0])} (sim) | "
-                         f"{_fmt(PAPER_AVERAGE['sim'][kind][1])} (sim) |")
+        for group in ("sim", "real"):
+            for kind in (NOMINAL, "disturbed"):
+                rows = averages.get((group, kind), [])
+                if not rows:
+                    continue
+                paper = PAPER_AVERAGE[group][kind]
+                lines.append(f"| **{AVERAGE_LABEL[group]}** | {kind} ({len(rows)} row{'s' if len(rows) != 1 else ''}) | "
+                             f"{_fmt(_mean([r[0] for r in rows]))} | {_fmt(_mean([r[1] for r in rows]))} | "
+                             f"{_fmt(paper[0])} | {_fmt(paper[1])} |")
         lines.append("")
     return lines
 
