@@ -26,7 +26,7 @@ def test_demo_writes_videos_timeline_and_table(tmp_path):
         assert (out / name).stat().st_size > 0, name
     results = json.loads((out / "results.json").read_text())
     assert set(results["results"]) == {"DP", "MoE-DP"}
-    assert results["conditions"] == ["nominal", "disturbed:green_cube"]
+    assert results["conditions"] == ["nominal", "disturbed:hammer"]
     assert not (out / ".raw").exists()  # raw frames are removed
 
 

@@ -4,7 +4,7 @@
     moedp demo --checkpoint RUN_OR_POLICY [--checkpoint ...] [--task TASK]   # your own runs
 
 By default it loads the small low-dim DP and MoE-DP checkpoints shipped in the package
-(pick_two_cubes, trained by the project with the `cpu_lowdim` preset, see
+(hammer_cleanup, trained by the project with the `cpu_lowdim` preset, see
 src/moedp/demo_weights/README.md), rolls each out for --episodes nominal and --episodes
 disturbed episodes (the same scenes for both policies), and writes into --out:
 
@@ -23,7 +23,7 @@ import sys
 import time
 from pathlib import Path
 
-BUNDLED_TASK = "pick_two_cubes"
+BUNDLED_TASK = "hammer_cleanup"
 BUNDLED = Path(__file__).parent / "demo_weights" / BUNDLED_TASK  # dp/ and moe_dp/ policy folders
 
 
