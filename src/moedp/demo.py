@@ -11,6 +11,7 @@ disturbed episodes (the same scenes for both policies), and writes into --out:
     results.md / results.json        success per policy and condition
     dp_vs_moe_dp_disturbed.mp4       disturbed episode 0, DP | MoE-DP (expert overlay)
     moe_dp_nominal_vs_disturbed.mp4  MoE-DP's episode 0, nominal | disturbed (expert overlay)
+    dp_nominal_vs_disturbed.mp4      the same for DP
     timeline_moe_dp_disturbed.png    MoE-DP's router over disturbed episode 0
 """
 
