@@ -1,7 +1,6 @@
 """Hammer Cleanup and Mug Cleanup on real robosuite/MuJoCo: the drawer fixture, the task
 specs, the scripted expert and the disturbance."""
 
-import mujoco
 import numpy as np
 import pytest
 
@@ -89,8 +88,7 @@ def test_drawer_geometry_follows_the_opening(hammer_env):
     assert np.allclose(out, [-1, 0, 0], atol=1e-6)  # the drawer faces the robot
     closed_handle = drawer.handle_point(world)
     assert drawer.uncovered_length(world) == 0.0
-    world.data.qpos[world.model.joint(drawer.joint).qposadr[0]] = 0.18
-    mujoco.mj_forward(world.model, world.data)
+    world.set_joint_qpos(drawer.joint, 0.18)
     assert np.allclose(drawer.handle_point(world), closed_handle + 0.18 * out)
     assert drawer.uncovered_length(world) == pytest.approx(0.177)
     drop = drawer.drop_point(world)

@@ -2,7 +2,6 @@
 robosuite/MuJoCo: the new objects and fixtures, the task specs, the scripted expert (subtasks
 in order) and the disturbance (fires once, the expert recovers)."""
 
-import mujoco
 import numpy as np
 import pytest
 
@@ -135,8 +134,7 @@ def test_coffee_machine_lid_turns_on_its_hinge_and_uncovers_the_holder():
         # a point in the holder counts as in it, one above the walls does not
         assert machine.in_holder(world, machine.holder_point(world, 0.015))
         assert not machine.in_holder(world, machine.holder_point(world, 0.06))
-        world.data.qpos[world.model.joint(machine.joint).qposadr[0]] = 0.0
-        mujoco.mj_forward(world.model, world.data)
+        world.set_joint_qpos(machine.joint, 0.0)
         assert np.allclose(machine.post_point(world), closed_post, atol=1e-9)
     finally:
         env.close()

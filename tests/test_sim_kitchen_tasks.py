@@ -1,7 +1,6 @@
 """Kitchen and Kitchen Cleanup on real robosuite/MuJoCo: the kitchenware (stove switch, pot,
 serving board), the task specs, the scripted expert and the disturbance."""
 
-import mujoco
 import numpy as np
 import pytest
 
@@ -26,11 +25,6 @@ def kitchen_env():
     env = sim.make_env("kitchen")
     yield env
     env.close()
-
-
-def set_joint(world, joint, value):
-    world.data.qpos[world.model.joint(joint).qposadr[0]] = value
-    mujoco.mj_forward(world.model, world.data)
 
 
 @pytest.mark.parametrize("task", SUBTASKS)
@@ -106,7 +100,7 @@ def test_pot_handle_takes_a_top_down_grasp():
         env.reset(seed=0)
         world = env.world
         skill = env.make_expert(0).skills[1]  # carry the pot onto the stove
-        set_joint(world, Stove().joint, Stove.ON_ANGLE)
+        world.set_joint_qpos(Stove().joint, Stove.ON_ANGLE)
         expert = Expert(world, [skill], Servo(env.controller_output_max), seed=0)
         lifted = False
         for _ in range(200):
@@ -131,7 +125,7 @@ def test_kitchen_cleanup_starts_with_the_pot_on_the_stove():
         assert info["subtasks_done"] == [False] * 4
         # the opened drawer keeps clear of the stove and the pot: nothing moves when it opens all the way
         before = world.pos("pot")
-        set_joint(world, Drawer().joint, Drawer.MAX_OPENING)
+        world.set_joint_qpos(Drawer().joint, Drawer.MAX_OPENING)
         for _ in range(5):
             env.step(np.array([0, 0, 0, 0, 0, 0, -1.0]))
         assert Drawer().opening(world) > 0.2
