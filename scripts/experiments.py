@@ -65,6 +65,13 @@ def ensure_evaluated(run: Path, task: str, episodes: int, conditions: list[str],
     return json.loads((out / "eval.json").read_text())
 
 
+def ensure_analyzed(run: Path, workers: int) -> None:
+    """Skill scores on the demos + skill map (no videos): the ablation's specialisation columns and
+    what `control` steers with."""
+    if not (run / "analysis" / "analysis.json").exists() or not (run / "analysis" / "skill_map.json").exists():
+        assert moedp(["analyze", "--run", str(run), "--workers", str(workers)]) == 0
+
+
 # auxiliary-loss variants of the ablation (paper Table V): which of lambda, beta are zeroed
 VARIANTS = {"LE": [], "L": ["policy.moe.entropy_weight=0"], "E": ["policy.moe.load_balance_weight=0"],
             "N": ["policy.moe.load_balance_weight=0", "policy.moe.entropy_weight=0"]}
@@ -82,6 +89,8 @@ def train_and_evaluate(args: argparse.Namespace, task: str, method: str, seed: i
     run = run_folder(args.root, task, folder, seed)
     ensure_trained(run, task, method, seed, dataset, sets)
     result = ensure_evaluated(run, task, args.episodes, args.conditions.split(","), args.workers)
+    if method == "moe_dp":
+        ensure_analyzed(run, args.workers)
     rates = {c: round(s["success_rate"], 3) for c, s in result["summary"].items()}
     print(f"{task} {folder} seed{seed}: {rates}", flush=True)
 
@@ -108,8 +117,7 @@ def control(args: argparse.Namespace) -> None:
             run = run_folder(args.root, task, "moe_dp", seed)
             if not (run / "summary.json").exists():
                 raise SystemExit(f"{run}: no trained MoE-DP run; run `table1 --tasks {task} --seeds {seed}` first")
-            if not (run / "analysis" / "skill_map.json").exists():
-                assert moedp(["analyze", "--run", str(run), "--workers", str(args.workers)]) == 0
+            ensure_analyzed(run, args.workers)
             suffix = "" if args.expert_choice == "shares" else f"-{args.expert_choice}"
             out = run / "control" / f"{args.controller}-{args.order}{suffix}"
             if not (out / "control.json").exists():

@@ -6,7 +6,7 @@ import pytest
 
 from moedp.cli import main as moedp
 from moedp.report.runs import ReportError, aux_variant, find
-from moedp.report.tables import ablation_markdown, cell, control_markdown, table1_markdown
+from moedp.report.tables import ablation_markdown, ablation_skills_markdown, cell, control_markdown, table1_markdown
 
 TASK = "table_cleanup"
 MOE = {"num_experts": 16, "top_k": 2, "load_balance_weight": 0.1, "entropy_weight": 0.01}
@@ -86,6 +86,48 @@ def test_ablation_needs_two_variants_and_lists_the_papers_numbers(tmp_path):
     row = next(line for line in ablation_markdown(runs, "max") if "nominal" in line)
     assert "100.0 ± 0.0 (1×50) | – | – | 40.0 ± 0.0 (1×50)" in row
     assert "100.0 / 96.7 / 98.3 / 99.3" in row
+
+
+def test_ablation_average_rows_use_only_rows_every_variant_has(tmp_path):
+    variants = {"LE": MOE, "L": {**MOE, "entropy_weight": 0}, "E": {**MOE, "load_balance_weight": 0},
+                "N": {**MOE, "load_balance_weight": 0, "entropy_weight": 0}}
+    for i, (name, moe) in enumerate(variants.items()):
+        rates = {"nominal": 1.0 - 0.1 * i, "disturbed:red_cube": 0.8 - 0.2 * i}
+        if name == "N":
+            rates["disturbed:green_cube"] = 0.5  # only N has it: left out of the average
+        write_run(tmp_path / name, "moe_dp", 0, {"final": rates}, moe=moe)
+    lines = ablation_markdown(find([tmp_path])[0], "last")
+    nominal = next(line for line in lines if "**average**" in line and "nominal" in line)
+    disturbed = next(line for line in lines if "**average**" in line and "disturbed" in line)
+    assert "nominal (1 row) | 100.0 | 90.0 | 80.0 | 70.0 | 100.0 / 96.7 / 98.3 / 99.3 |" in nominal
+    assert "disturbed (1 row) | 80.0 | 60.0 | 40.0 | 20.0 | 98.0 / 33.3 / 64.7 / 44.0 |" in disturbed
+
+
+def write_analysis(run, purity, entropy, utilisation):
+    demos = {"purity": purity, "purity_chance": 0.3, "nmi": purity / 2, "mean_entropy_normalised": entropy,
+             "experts_used": sum(u > 0 for u in utilisation), "utilisation": utilisation}
+    (run / "analysis").mkdir()
+    (run / "analysis" / "analysis.json").write_text(json.dumps({"num_experts": len(utilisation), "demos": demos}))
+
+
+def test_ablation_skill_scores_show_uniform_and_collapsed_routers_apart(tmp_path):
+    le = write_run(tmp_path / "LE", "moe_dp", 0, {"final": {"nominal": 1.0}})
+    e = write_run(tmp_path / "E", "moe_dp", 0, {"final": {"nominal": 0.5}}, moe={**MOE, "load_balance_weight": 0})
+    write_analysis(le, 0.9, 0.1, [0.25, 0.25, 0.25, 0.25])
+    runs, _ = find([tmp_path])
+    assert ablation_skills_markdown(runs) == []  # one analysed variant compares with nothing
+    write_analysis(e, 0.4, 0.02, [0.9, 0.1, 0.0, 0.0])
+    rows = {line.split(" | ")[2]: line for line in ablation_skills_markdown(find([tmp_path])[0]) if TASK in line}
+    assert "| 1 | 0.90 (0.30) | 0.45 | 0.10 | 4.0 of 4 | 0.25 |" in rows["LE"]
+    assert "| 1 | 0.40 (0.30) | 0.20 | 0.02 | 2.0 of 4 | 0.90 |" in rows["E"]
+
+
+def test_a_broken_analysis_json_is_named(tmp_path):
+    run = write_run(tmp_path, "moe_dp", 0, {"final": {"nominal": 1.0}})
+    (run / "analysis").mkdir()
+    (run / "analysis" / "analysis.json").write_text(json.dumps({"num_experts": 4, "demos": {"purity": 1.0}}))
+    with pytest.raises(ReportError, match="analysis.json: no usable demos scores"):
+        find([tmp_path])
 
 
 def test_control_results_are_read_from_the_run_they_steered(tmp_path):

@@ -5,7 +5,7 @@
 RUNS are run folders or folders holding them (searched recursively). The markdown gets
 Table I (DP vs MoE-DP, nominal and each disturbance, average rows) under both metrics — the
 paper's (best evaluation during training) and the last evaluation —, the auxiliary-loss
-ablation (Table V) where LE/L/E/N runs exist, the control results (Table IV) from
+ablation (Table V) where LE/L/E/N runs exist, with each variant's skill scores, the control results (Table IV) from
 RUN/control/*/control.json, a list of the runs behind them, and two figures written to
 <out stem>_figures/ beside it. --notes puts a hand-written file (the discussion) at the top.
 """
@@ -18,7 +18,8 @@ import sys
 from pathlib import Path
 
 from moedp.report.runs import ReportError, find
-from moedp.report.tables import ablation_markdown, control_markdown, runs_markdown, table1_markdown
+from moedp.report.tables import (ablation_markdown, ablation_skills_markdown, control_markdown, runs_markdown,
+                                 table1_markdown)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -52,6 +53,9 @@ def build(runs_paths: list[Path], out: Path, notes: Path | None = None, title: s
         lines += ["## Auxiliary-loss ablation (paper Table V)", "",
                   "LE: load balance + entropy (the paper's), L: load balance only, E: entropy only, N: neither.",
                   "", *ablation]
+        if skills := ablation_skills_markdown(runs):
+            lines += ["Skill decomposition per variant (`moedp analyze` on the training demos, mean over seeds):",
+                      "", *skills]
     if control := control_markdown(controls):
         lines += ["## Commanded subtask order (paper Table IV)", "", *control]
     if runs:

@@ -3,7 +3,8 @@
 A run folder (written by `moedp train`) holds config.json, summary.json, metrics.jsonl and
 eval/<name>/eval.json: `epoch_NNNN` for evaluations during training, `final` (or any other
 name) for those made afterwards (`moedp eval --out RUN/eval/final`). Control rollouts live in
-RUN/control/<name>/control.json.
+RUN/control/<name>/control.json, the skill decomposition of an MoE-DP run (`moedp analyze`) in
+RUN/analysis/analysis.json.
 """
 
 from __future__ import annotations
@@ -28,6 +29,19 @@ class Evaluation:
 
 
 @dataclass
+class SkillScores:
+    """How the router splits the demos (analysis.json's "demos" part, see `moedp analyze`)."""
+
+    purity: float  # share of router calls whose expert's majority subtask is the call's own
+    purity_chance: float  # the same for a router that ignores the observation
+    nmi: float  # normalised mutual information between expert and subtask
+    entropy: float  # mean routing entropy / ln(num_experts): 1 uniform, 0 one expert per call
+    experts_used: int
+    num_experts: int
+    busiest_share: float  # the most-used expert's share of calls: 1/N balanced, near 1 collapsed
+
+
+@dataclass
 class Run:
     path: Path
     task: str
@@ -39,6 +53,7 @@ class Run:
     wall_seconds: float | None
     evaluations: list[Evaluation] = field(default_factory=list)
     losses: list[tuple[int, float]] = field(default_factory=list)  # (step, train/diffusion_loss)
+    skills: SkillScores | None = None  # MoE-DP runs that `moedp analyze` has seen
 
     def max_success(self, condition: str) -> float | None:
         """The paper's metric: the best success rate over all evaluations of the run."""
@@ -102,6 +117,21 @@ def _evaluation(path: Path) -> Evaluation:
                       episodes={c: int(s["episodes"]) for c, s in data["summary"].items()})
 
 
+def _skill_scores(path: Path) -> SkillScores | None:
+    if not path.is_file():
+        return None
+    data = _json(path)
+    demos, experts = data.get("demos") or {}, data.get("num_experts")
+    try:
+        return SkillScores(purity=float(demos["purity"]), purity_chance=float(demos["purity_chance"]),
+                           nmi=float(demos["nmi"]), entropy=float(demos["mean_entropy_normalised"]),
+                           experts_used=int(demos["experts_used"]), num_experts=int(experts),
+                           busiest_share=max(map(float, demos["utilisation"])))
+    except (KeyError, TypeError, ValueError) as err:
+        raise ReportError(f"{path}: no usable demos scores ({err!r}); expected an analysis.json written by "
+                          "`moedp analyze`") from None
+
+
 def read_run(path: str | os.PathLike) -> Run:
     path = Path(path)
     config = _json(path / "config.json")
@@ -124,7 +154,8 @@ def read_run(path: str | os.PathLike) -> Run:
         wall = _json(state).get("wall_time") if state.is_file() else None
     return Run(path=path, task=config["task"], method=config["method"], variant=aux_variant(config["policy"]["moe"]),
                seed=int(config["seed"]), preset=config.get("preset") or "custom", steps=int(summary.get("step", 0)),
-               wall_seconds=wall, evaluations=evaluations, losses=losses)
+               wall_seconds=wall, evaluations=evaluations, losses=losses,
+               skills=_skill_scores(path / "analysis" / "analysis.json"))
 
 
 def read_control(path: Path) -> ControlResult:

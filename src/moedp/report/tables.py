@@ -1,9 +1,10 @@
 """The paper's tables, rebuilt from our runs: cells are mean ± std over seeds of success rates
 (in %), each with the seeds and episodes behind it, beside the paper's number for reference.
 
-    table1_rows   DP vs MoE-DP per (task, condition), plus the average rows   (paper Tab. I / II)
-    ablation_rows MoE-DP auxiliary-loss variants LE / L / E / N               (paper Tab. V)
-    control_rows  commanded subtask orders, successes / episodes              (paper Tab. IV)
+    table1_markdown          DP vs MoE-DP per (task, condition), plus the average rows (paper Tab. I / II)
+    ablation_markdown        MoE-DP auxiliary-loss variants LE / L / E / N, plus the average rows (Tab. V)
+    ablation_skills_markdown the router's split of the demos per variant (the ablation's discussion)
+    control_markdown         commanded subtask orders, successes / episodes (paper Tab. IV)
 """
 
 from __future__ import annotations
@@ -157,13 +158,48 @@ def ablation_markdown(runs: list[Run], metric: str) -> list[str]:
     lines = [f"metric: {_metric_name(metric)}", "",
              "| preset | task | condition | " + " | ".join(ABLATION_VARIANTS) + " | paper LE / L / E / N |",
              "| --- | --- | --- | " + " | ".join("---" for _ in ABLATION_VARIANTS) + " | --- |"]
+    # (preset, kind) -> [(our LE, L, E, N means, the paper's row)]; averaged over rows every variant has
+    averages: dict[tuple[str, str], list[tuple[list[float], tuple | None]]] = defaultdict(list)
     for preset, task in tasks:
         members = [r for v in ABLATION_VARIANTS for r in groups.get((preset, task, v), [])]
         for condition in conditions_of(members):
-            cells = [cell(groups.get((preset, task, v), []), condition, metric).text() for v in ABLATION_VARIANTS]
+            cells = [cell(groups.get((preset, task, v), []), condition, metric) for v in ABLATION_VARIANTS]
             paper = PAPER_ABLATION.get(task, {}).get(condition)
-            lines.append(f"| {preset} | {task} | {condition} | " + " | ".join(cells) + " | "
+            if all(c.rates for c in cells):
+                averages[preset, NOMINAL if condition == NOMINAL else "disturbed"].append(([c.mean for c in cells], paper))
+            lines.append(f"| {preset} | {task} | {condition} | " + " | ".join(c.text() for c in cells) + " | "
                          + (" / ".join(_fmt(p) for p in paper) if paper else "–") + " |")
+    for (preset, kind), rows in sorted(averages.items(), key=lambda kv: (kv[0][0], kv[0][1] != NOMINAL)):
+        ours = [_fmt(_mean([r[0][i] for r in rows])) for i in range(len(ABLATION_VARIANTS))]
+        papers = [r[1] for r in rows if r[1] is not None]
+        paper = " / ".join(_fmt(_mean([p[i] for p in papers])) for i in range(len(ABLATION_VARIANTS))) if papers else "–"
+        lines.append(f"| {preset} | **average** | {kind} ({len(rows)} row{'s' if len(rows) != 1 else ''}) | "
+                     + " | ".join(ours) + f" | {paper} |")
+    return lines + [""]
+
+
+def ablation_skills_markdown(runs: list[Run]) -> list[str]:
+    """The router's split of the demos per ablation variant: the paper's qualitative finding is
+    that L alone stays near uniform (no specialisation) and E alone collapses onto few experts."""
+    groups = group_runs([r for r in runs if r.variant in ABLATION_VARIANTS and r.skills is not None])
+    tasks = sorted({(p, t) for p, t, _ in groups})
+    if not any(sum((p, t, v) in groups for v in ABLATION_VARIANTS) > 1 for p, t in tasks):
+        return []
+    lines = ["| preset | task | variant | seeds | purity (chance) | NMI | routing entropy / ln N | experts used "
+             "| busiest expert's share |", "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for preset, task in tasks:
+        for variant in ABLATION_VARIANTS:
+            members = groups.get((preset, task, variant), [])
+            if not members:
+                continue
+            scores = [r.skills for r in members]
+
+            def avg(name: str) -> float:
+                return statistics.fmean(getattr(s, name) for s in scores)
+
+            lines.append(f"| {preset} | {task} | {variant} | {len(scores)} | {avg('purity'):.2f} ({avg('purity_chance'):.2f}) "
+                         f"| {avg('nmi'):.2f} | {avg('entropy'):.2f} | {avg('experts_used'):.1f} of {scores[0].num_experts} "
+                         f"| {avg('busiest_share'):.2f} |")
     return lines + [""]
 
 
