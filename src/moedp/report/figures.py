@@ -1,4 +1,4 @@
-"""Figures next to the report's tables: a bar chart of Table I and learning curves (PNG)."""
+"""Figures next to the report's tables: bar charts of Table I and of the ablation, learning curves (PNG)."""
 
 from __future__ import annotations
 
@@ -8,42 +8,69 @@ import numpy as np
 
 from moedp.analysis.plots import pyplot
 from moedp.report.runs import Run
-from moedp.report.tables import TABLE1_VARIANTS, cell, conditions_of, group_runs
+from moedp.report.tables import ABLATION_VARIANTS, TABLE1_VARIANTS, cell, conditions_of, group_runs
 
-METHOD_COLOURS = {"dp": "#8c8c8c", "LE": "#d95f02"}
+METHOD_COLOURS = {"dp": "#8c8c8c", "LE": "#d95f02", "L": "#1b9e77", "E": "#7570b3", "N": "#e7298a"}
 METHOD_LABELS = {"dp": "DP", "LE": "MoE-DP"}
 
 
-def table1_bars(runs: list[Run], path: Path, metric: str = "max") -> Path | None:
-    """One bar pair (DP, MoE-DP) per (preset, task, condition); error bars are the std over seeds."""
-    groups = group_runs([r for r in runs if r.variant in TABLE1_VARIANTS])
-    labels, values = [], {v: ([], []) for v in METHOD_COLOURS}
-    for preset, task in sorted({(p, t) for p, t, _ in groups}):
-        members = {v: groups.get((preset, task, v), []) for v in METHOD_COLOURS}
-        for condition in conditions_of(members["dp"] + members["LE"]):
-            labels.append(f"{task}\n{condition.replace('disturbed:', 'dist. ')}")
-            for variant, (means, stds) in values.items():
-                c = cell(members[variant], condition, metric)
-                means.append(c.mean or 0.0)
-                stds.append(c.std)
-    if not labels:
-        return None
+def _bar_values(groups: dict, preset: str, task: str, variants: tuple[str, ...], metric: str,
+                labels: list[str], values: dict[str, tuple[list, list]]) -> None:
+    """Append one bar group per condition of (preset, task): mean and std over seeds per variant."""
+    members = {v: groups.get((preset, task, v), []) for v in variants}
+    for condition in conditions_of([r for v in variants for r in members[v]]):
+        labels.append(f"{task}\n{condition.replace('disturbed:', 'dist. ')}")
+        for variant in variants:
+            c = cell(members[variant], condition, metric)
+            values[variant][0].append(c.mean or 0.0)
+            values[variant][1].append(c.std)
+
+
+def _grouped_bars(labels: list[str], values: dict[str, tuple[list, list]], names: dict[str, str], title: str,
+                  path: Path) -> Path:
     plt = pyplot()
-    fig, ax = plt.subplots(figsize=(max(4.0, 1.3 * len(labels)), 3.2))
-    x = np.arange(len(labels))
+    fig, ax = plt.subplots(figsize=(max(4.0, 0.65 * len(values) * len(labels)), 3.2))
+    x, width = np.arange(len(labels)), 0.76 / len(values)
     for i, (variant, (means, stds)) in enumerate(values.items()):
-        ax.bar(x + (i - 0.5) * 0.38, means, 0.38, yerr=stds, capsize=3, color=METHOD_COLOURS[variant],
-               label=METHOD_LABELS[variant])
+        ax.bar(x + (i - (len(values) - 1) / 2) * width, means, width, yerr=stds, capsize=3,
+               color=METHOD_COLOURS[variant], label=names.get(variant, variant))
     ax.set_xticks(x, labels, fontsize=7)
     ax.set_ylabel("success (%)")
     ax.set_ylim(0, 105)
     ax.legend(fontsize=8, loc="upper right")
-    ax.set_title(f"DP vs MoE-DP ({'best evaluation' if metric == 'max' else 'last evaluation'})", fontsize=9)
+    ax.set_title(title, fontsize=9)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path
+
+
+def _metric_title(metric: str) -> str:
+    return "best evaluation" if metric == "max" else "last evaluation"
+
+
+def table1_bars(runs: list[Run], path: Path, metric: str = "max") -> Path | None:
+    """One bar pair (DP, MoE-DP) per (preset, task, condition); error bars are the std over seeds."""
+    groups = group_runs([r for r in runs if r.variant in TABLE1_VARIANTS])
+    labels, values = [], {v: ([], []) for v in TABLE1_VARIANTS}
+    for preset, task in sorted({(p, t) for p, t, _ in groups}):
+        _bar_values(groups, preset, task, TABLE1_VARIANTS, metric, labels, values)
+    if not labels:
+        return None
+    return _grouped_bars(labels, values, METHOD_LABELS, f"DP vs MoE-DP ({_metric_title(metric)})", path)
+
+
+def ablation_bars(runs: list[Run], path: Path, metric: str = "max") -> Path | None:
+    """LE / L / E / N bars per (preset, task, condition) for the tasks with two or more variants."""
+    groups = group_runs([r for r in runs if r.variant in ABLATION_VARIANTS])
+    labels, values = [], {v: ([], []) for v in ABLATION_VARIANTS}
+    for preset, task in sorted({(p, t) for p, t, _ in groups}):
+        if sum((preset, task, v) in groups for v in ABLATION_VARIANTS) > 1:
+            _bar_values(groups, preset, task, ABLATION_VARIANTS, metric, labels, values)
+    if not labels:
+        return None
+    return _grouped_bars(labels, values, {}, f"auxiliary-loss ablation ({_metric_title(metric)})", path)
 
 
 def learning_curves(runs: list[Run], path: Path) -> Path | None:
