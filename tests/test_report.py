@@ -117,7 +117,11 @@ def test_ablation_skill_scores_show_uniform_and_collapsed_routers_apart(tmp_path
     runs, _ = find([tmp_path])
     assert ablation_skills_markdown(runs) == []  # one analysed variant compares with nothing
     write_analysis(e, 0.4, 0.02, [0.9, 0.1, 0.0, 0.0])
-    rows = {line.split(" | ")[2]: line for line in ablation_skills_markdown(find([tmp_path])[0]) if TASK in line}
+    other = write_run(tmp_path / "LE", "moe_dp", 0, {"final": {"nominal": 1.0}}, task="pick_two_cubes")
+    write_analysis(other, 0.8, 0.1, [0.5, 0.5])  # a task with LE only is not part of the ablation
+    table = ablation_skills_markdown(find([tmp_path])[0])
+    assert not any("pick_two_cubes" in line for line in table)
+    rows = {line.split(" | ")[2]: line for line in table if TASK in line}
     assert "| 1 | 0.90 (0.30) | 0.45 | 0.10 | 4.0 of 4 | 0.25 |" in rows["LE"]
     assert "| 1 | 0.40 (0.30) | 0.20 | 0.02 | 2.0 of 4 | 0.90 |" in rows["E"]
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import textwrap
 from pathlib import Path
 
 import numpy as np
@@ -19,7 +20,8 @@ def _bar_values(groups: dict, preset: str, task: str, variants: tuple[str, ...],
     """Append one bar group per condition of (preset, task): mean and std over seeds per variant."""
     members = {v: groups.get((preset, task, v), []) for v in variants}
     for condition in conditions_of([r for v in variants for r in members[v]]):
-        labels.append(f"{task}\n{condition.replace('disturbed:', 'dist. ')}")
+        # long task ids would run into their neighbours: wrap them on the underscores
+        labels.append(f"{textwrap.fill(task.replace('_', ' '), 16)}\n{condition.replace('disturbed:', 'dist. ')}")
         for variant in variants:
             c = cell(members[variant], condition, metric)
             values[variant][0].append(c.mean or 0.0)
@@ -36,8 +38,9 @@ def _grouped_bars(labels: list[str], values: dict[str, tuple[list, list]], names
                color=METHOD_COLOURS[variant], label=names.get(variant, variant))
     ax.set_xticks(x, labels, fontsize=7)
     ax.set_ylabel("success (%)")
-    ax.set_ylim(0, 105)
-    ax.legend(fontsize=8, loc="upper right")
+    ax.set_ylim(0, 122)  # room above 100 % for a one-row legend that covers no bar
+    ax.set_yticks(range(0, 101, 20))
+    ax.legend(fontsize=8, loc="upper center", ncol=len(values), frameon=False)
     ax.set_title(title, fontsize=9)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)

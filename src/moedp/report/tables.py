@@ -182,8 +182,8 @@ def ablation_skills_markdown(runs: list[Run]) -> list[str]:
     """The router's split of the demos per ablation variant: the paper's qualitative finding is
     that L alone stays near uniform (no specialisation) and E alone collapses onto few experts."""
     groups = group_runs([r for r in runs if r.variant in ABLATION_VARIANTS and r.skills is not None])
-    tasks = sorted({(p, t) for p, t, _ in groups})
-    if not any(sum((p, t, v) in groups for v in ABLATION_VARIANTS) > 1 for p, t in tasks):
+    tasks = sorted({(p, t) for p, t, _ in groups if sum((p, t, v) in groups for v in ABLATION_VARIANTS) > 1})
+    if not tasks:
         return []
     lines = ["| preset | task | variant | seeds | purity (chance) | NMI | routing entropy / ln N | experts used "
              "| busiest expert's share |", "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
