@@ -9,7 +9,7 @@ import numpy as np
 
 from moedp.analysis.plots import pyplot
 from moedp.report.runs import Run
-from moedp.report.tables import ABLATION_VARIANTS, TABLE1_VARIANTS, cell, conditions_of, group_runs
+from moedp.report.tables import ABLATION_VARIANTS, TABLE1_VARIANTS, ablation_tasks, cell, conditions_of, group_runs
 
 METHOD_COLOURS = {"dp": "#8c8c8c", "LE": "#d95f02", "L": "#1b9e77", "E": "#7570b3", "N": "#e7298a"}
 METHOD_LABELS = {"dp": "DP", "LE": "MoE-DP"}
@@ -68,9 +68,8 @@ def ablation_bars(runs: list[Run], path: Path, metric: str = "max") -> Path | No
     """LE / L / E / N bars per (preset, task, condition) for the tasks with two or more variants."""
     groups = group_runs([r for r in runs if r.variant in ABLATION_VARIANTS])
     labels, values = [], {v: ([], []) for v in ABLATION_VARIANTS}
-    for preset, task in sorted({(p, t) for p, t, _ in groups}):
-        if sum((preset, task, v) in groups for v in ABLATION_VARIANTS) > 1:
-            _bar_values(groups, preset, task, ABLATION_VARIANTS, metric, labels, values)
+    for preset, task in ablation_tasks(groups):
+        _bar_values(groups, preset, task, ABLATION_VARIANTS, metric, labels, values)
     if not labels:
         return None
     return _grouped_bars(labels, values, {}, f"auxiliary-loss ablation ({_metric_title(metric)})", path)

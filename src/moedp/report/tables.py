@@ -116,6 +116,20 @@ def _mean(values: list[float | None]) -> float | None:
     return statistics.fmean(present) if present else None
 
 
+def ablation_tasks(groups: dict[tuple[str, str, str], list[Run]]) -> list[tuple[str, str]]:
+    """(preset, task) pairs with runs of two or more auxiliary-loss variants: LE alone is no ablation."""
+    return sorted({(p, t) for p, t, _ in groups if sum((p, t, v) in groups for v in ABLATION_VARIANTS) > 1})
+
+
+def _kind(condition: str) -> str:
+    """What an average row pools: the nominal rows, or every disturbance's."""
+    return NOMINAL if condition == NOMINAL else "disturbed"
+
+
+def _rows_label(kind: str, rows: list) -> str:
+    return f"{kind} ({len(rows)} row{'s' if len(rows) != 1 else ''})"
+
+
 def table1_markdown(runs: list[Run], metric: str) -> list[str]:
     """DP vs MoE-DP (the paper's auxiliary-loss setting, variant LE), one table per preset."""
     groups = group_runs([r for r in runs if r.variant in TABLE1_VARIANTS])
@@ -134,7 +148,7 @@ def table1_markdown(runs: list[Run], metric: str) -> list[str]:
                 a, b = cell(dp, condition, metric), cell(moe, condition, metric)
                 paper = PAPER_TABLE1.get(task, {}).get(condition)
                 if a.rates and b.rates:
-                    averages[group, NOMINAL if condition == NOMINAL else "disturbed"].append((a.mean, b.mean))
+                    averages[group, _kind(condition)].append((a.mean, b.mean))
                 lines.append(f"| {task} | {condition} | {a.text()} | {b.text()} | "
                              f"{_fmt(paper[0]) if paper else '–'} | {_fmt(paper[1]) if paper else '–'} |")
         for group in ("sim", "real"):
@@ -143,7 +157,7 @@ def table1_markdown(runs: list[Run], metric: str) -> list[str]:
                 if not rows:
                     continue
                 paper = PAPER_AVERAGE[group][kind]
-                lines.append(f"| **{AVERAGE_LABEL[group]}** | {kind} ({len(rows)} row{'s' if len(rows) != 1 else ''}) | "
+                lines.append(f"| **{AVERAGE_LABEL[group]}** | {_rows_label(kind, rows)} | "
                              f"{_fmt(_mean([r[0] for r in rows]))} | {_fmt(_mean([r[1] for r in rows]))} | "
                              f"{_fmt(paper[0])} | {_fmt(paper[1])} |")
         lines.append("")
@@ -152,7 +166,7 @@ def table1_markdown(runs: list[Run], metric: str) -> list[str]:
 
 def ablation_markdown(runs: list[Run], metric: str) -> list[str]:
     groups = group_runs([r for r in runs if r.variant in ABLATION_VARIANTS])
-    tasks = sorted({(p, t) for p, t, v in groups if sum((p, t, x) in groups for x in ABLATION_VARIANTS) > 1})
+    tasks = ablation_tasks(groups)
     if not tasks:
         return []
     lines = [f"metric: {_metric_name(metric)}", "",
@@ -166,14 +180,14 @@ def ablation_markdown(runs: list[Run], metric: str) -> list[str]:
             cells = [cell(groups.get((preset, task, v), []), condition, metric) for v in ABLATION_VARIANTS]
             paper = PAPER_ABLATION.get(task, {}).get(condition)
             if all(c.rates for c in cells):
-                averages[preset, NOMINAL if condition == NOMINAL else "disturbed"].append(([c.mean for c in cells], paper))
+                averages[preset, _kind(condition)].append(([c.mean for c in cells], paper))
             lines.append(f"| {preset} | {task} | {condition} | " + " | ".join(c.text() for c in cells) + " | "
                          + (" / ".join(_fmt(p) for p in paper) if paper else "–") + " |")
     for (preset, kind), rows in sorted(averages.items(), key=lambda kv: (kv[0][0], kv[0][1] != NOMINAL)):
         ours = [_fmt(_mean([r[0][i] for r in rows])) for i in range(len(ABLATION_VARIANTS))]
         papers = [r[1] for r in rows if r[1] is not None]
         paper = " / ".join(_fmt(_mean([p[i] for p in papers])) for i in range(len(ABLATION_VARIANTS))) if papers else "–"
-        lines.append(f"| {preset} | **average** | {kind} ({len(rows)} row{'s' if len(rows) != 1 else ''}) | "
+        lines.append(f"| {preset} | **average** | {_rows_label(kind, rows)} | "
                      + " | ".join(ours) + f" | {paper} |")
     return lines + [""]
 
@@ -182,7 +196,7 @@ def ablation_skills_markdown(runs: list[Run]) -> list[str]:
     """The router's split of the demos per ablation variant: the paper's qualitative finding is
     that L alone stays near uniform (no specialisation) and E alone collapses onto few experts."""
     groups = group_runs([r for r in runs if r.variant in ABLATION_VARIANTS and r.skills is not None])
-    tasks = sorted({(p, t) for p, t, _ in groups if sum((p, t, v) in groups for v in ABLATION_VARIANTS) > 1})
+    tasks = ablation_tasks(groups)
     if not tasks:
         return []
     lines = ["| preset | task | variant | seeds | purity (chance) | NMI | routing entropy / ln N | experts used "
