@@ -57,7 +57,7 @@ def test_cells_average_over_seeds_and_name_what_is_behind_them(tmp_path):
     assert cell(dp, "nominal", "max").text() == "90.0 ± 10.0 (2×50)"
     text = "\n".join(table1_markdown(runs, "last"))
     row = next(line for line in text.splitlines() if "disturbed:red_cube" in line and TASK in line)
-    assert "10.0 ± 10.0 (2×50)" in row and "60.0 ± 0.0 (1×50)" in row
+    assert "10.0 ± 10.0 (2×50)" in row and "60.0 (1×50)" in row
     assert "| 2.0 | 98.0 |" in row  # the paper's Table I numbers for Table Cleanup's cube
     average = next(line for line in text.splitlines() if "average, simulation tasks** | disturbed" in line)
     assert "| 10.0 | 60.0 | 17.8 | 53.8 |" in average  # beside the paper's simulation average
@@ -84,7 +84,7 @@ def test_ablation_needs_two_variants_and_lists_the_papers_numbers(tmp_path):
                                                                            "entropy_weight": 0})
     runs, _ = find([tmp_path])
     row = next(line for line in ablation_markdown(runs, "max") if "nominal" in line)
-    assert "100.0 ± 0.0 (1×50) | – | – | 40.0 ± 0.0 (1×50)" in row
+    assert "100.0 (1×50) | – | – | 40.0 (1×50)" in row
     assert "100.0 / 96.7 / 98.3 / 99.3" in row
 
 
@@ -162,7 +162,7 @@ def test_cli_writes_markdown_and_figures_and_rejects_a_path_without_runs(tmp_pat
     assert moedp(["report", str(tmp_path / "runs"), "--out", str(out), "--notes", str(notes)]) == 0
     text = out.read_text()
     assert "Our honest paragraph." in text and "(the paper's metric)" in text and "last evaluation" in text
-    assert "50.0 ± 0.0 (1×50) | 75.0 ± 0.0 (1×50)" in text
+    assert "50.0 (1×50) | 75.0 (1×50)" in text
     assert (tmp_path / "docs" / "results_figures" / "table1.png").stat().st_size > 1000
     assert (tmp_path / "docs" / "results_figures" / "learning_curves.png").is_file()
     assert not (tmp_path / "docs" / "results_figures" / "ablation.png").exists()  # LE alone: no ablation

@@ -67,7 +67,8 @@ class Cell:
         if not self.rates:
             return "–"
         episodes = "/".join(str(e) for e in sorted(set(self.episodes)))
-        return f"{self.mean:.1f} ± {self.std:.1f} ({self.seeds}×{episodes})"
+        spread = f" ± {self.std:.1f}" if self.seeds > 1 else ""  # one seed has no spread to show
+        return f"{self.mean:.1f}{spread} ({self.seeds}×{episodes})"
 
     @property
     def mean(self) -> float | None:
