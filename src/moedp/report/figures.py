@@ -76,31 +76,48 @@ def ablation_bars(runs: list[Run], path: Path, metric: str = "max") -> Path | No
 
 
 def learning_curves(runs: list[Run], path: Path) -> Path | None:
-    """Diffusion loss against step for every run (and success against step where a run was
-    evaluated more than once), one colour per method."""
+    """One panel per (preset, task): diffusion loss against step, one colour per variant and a
+    line per seed; then a success-against-epoch panel per task where runs were evaluated during
+    training. (All tasks on one axis hid which curve was which once there were a dozen runs.)"""
     runs = [r for r in runs if r.losses]
     if not runs:
         return None
-    evaluated = [r for r in runs if len([e for e in r.evaluations if e.name.startswith("epoch_")]) > 1]
+
+    def periodic(run):
+        return [(e.order[1], e.success.get("nominal")) for e in run.evaluations if e.name.startswith("epoch_")]
+
+    by_task: dict[tuple[str, str], list[Run]] = {}
+    order = {v: i for i, v in enumerate(METHOD_COLOURS)}  # DP, MoE-DP, then the ablation's variants
+    for run in sorted(runs, key=lambda r: (r.preset, r.task, order.get(r.variant, len(order)), r.variant, r.seed)):
+        by_task.setdefault((run.preset, run.task), []).append(run)
+    panels = [("loss", key, members) for key, members in by_task.items()]
+    panels += [("success", key, [r for r in members if len(periodic(r)) > 1])
+               for key, members in by_task.items() if any(len(periodic(r)) > 1 for r in members)]
+    one_preset = len({preset for preset, _ in by_task}) == 1
+    cols = min(3, len(panels))
+    rows = -(-len(panels) // cols)
     plt = pyplot()
-    fig, axes = plt.subplots(1, 2 if evaluated else 1, figsize=(9 if evaluated else 5, 3.2), squeeze=False)
-    ax = axes[0, 0]
-    for run in sorted(runs, key=lambda r: (r.task, r.variant, r.seed)):
-        steps, losses = zip(*run.losses)
-        ax.plot(steps, losses, lw=1, color=METHOD_COLOURS.get(run.variant), alpha=0.8,
-                label=f"{run.task} {METHOD_LABELS.get(run.variant, run.variant)} s{run.seed}")
-    ax.set_yscale("log")
-    ax.set_xlabel("step")
-    ax.set_ylabel("diffusion loss")
-    ax.legend(fontsize=6)
-    if evaluated:
-        ax = axes[0, 1]
-        for run in evaluated:
-            points = [(e.order[1], e.success.get("nominal")) for e in run.evaluations if e.name.startswith("epoch_")]
-            ax.plot(*zip(*points), marker="o", ms=3, color=METHOD_COLOURS.get(run.variant),
-                    label=f"{run.task} {METHOD_LABELS.get(run.variant, run.variant)} s{run.seed}")
-        ax.set_xlabel("epoch")
-        ax.set_ylabel("nominal success")
+    fig, axes = plt.subplots(rows, cols, figsize=(3.4 * cols, 2.6 * rows), squeeze=False)
+    for ax in axes.flat[len(panels):]:
+        ax.set_visible(False)
+    for ax, (kind, (preset, task), members) in zip(axes.flat, panels):
+        seeds: dict[str, int] = {}
+        for run in members:
+            seeds[run.variant] = seeds.get(run.variant, 0) + 1
+        labelled = set()
+        for run in members:
+            name = METHOD_LABELS.get(run.variant, run.variant)
+            label = None if run.variant in labelled else f"{name} ({seeds[run.variant]} seed{'s' * (seeds[run.variant] > 1)})"
+            labelled.add(run.variant)
+            xy = zip(*run.losses) if kind == "loss" else zip(*periodic(run))
+            ax.plot(*xy, lw=1, alpha=0.8, color=METHOD_COLOURS.get(run.variant), label=label,
+                    **({} if kind == "loss" else {"marker": "o", "ms": 3}))
+        if kind == "loss":
+            ax.set_yscale("log")
+        ax.set_xlabel("step" if kind == "loss" else "epoch", fontsize=8)
+        ax.set_ylabel("diffusion loss" if kind == "loss" else "nominal success", fontsize=8)
+        ax.set_title(task if one_preset else f"{preset}: {task}", fontsize=8)
+        ax.tick_params(labelsize=7)
         ax.legend(fontsize=6)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
