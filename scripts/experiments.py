@@ -138,6 +138,10 @@ def export(args: argparse.Namespace) -> None:
     copied = 0
     for marker in sorted(args.root.rglob("summary.json")):  # a run folder (checkpoints hold config.json too)
         run = marker.parent
+        progress = json.loads(marker.read_text())
+        if progress.get("step", 0) < progress.get("total_steps", 0):  # summary.json is rewritten at each checkpoint
+            print(f"skipped {run}: still training ({progress['step']}/{progress['total_steps']} steps)")
+            continue
         for pattern in EXPORTED:
             for src in run.glob(pattern):
                 dst = args.to / src.relative_to(args.root)

@@ -179,3 +179,23 @@ def test_cli_writes_markdown_and_figures_and_rejects_a_path_without_runs(tmp_pat
     assert not (tmp_path / "x.md").exists()
     with pytest.raises(ReportError, match="no such file"):
         find([tmp_path / "missing"])
+
+
+def test_export_copies_finished_runs_without_checkpoints_and_skips_runs_still_training(tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root, to = tmp_path / "runs", tmp_path / "results"
+    done = write_run(root, "dp", 0, {"final": {"nominal": 0.5}})
+    (done / "checkpoints" / "latest").mkdir(parents=True)
+    (done / "checkpoints" / "latest" / "model.safetensors").write_bytes(b"weights")
+    training = write_run(root, "moe_dp", 0, {})
+    (training / "summary.json").write_text(json.dumps({"step": 4000, "total_steps": 9500, "wall_seconds": 60.0}))
+    script = Path(__file__).parents[1] / "scripts" / "experiments.py"
+    out = subprocess.run([sys.executable, str(script), "export", "--root", str(root), "--to", str(to)],
+                         capture_output=True, text=True, check=True).stdout
+    exported = to / TASK / "dp" / "seed0"
+    assert (exported / "eval" / "final" / "eval.json").is_file() and (exported / "metrics.jsonl").is_file()
+    assert not (exported / "checkpoints").exists()
+    assert not (to / TASK / "moe_dp").exists() and "still training (4000/9500 steps)" in out
