@@ -25,7 +25,7 @@ def _bar_values(groups: dict, preset: str, task: str, variants: tuple[str, ...],
         for variant in variants:
             c = cell(members[variant], condition, metric)
             values[variant][0].append(c.mean or 0.0)
-            values[variant][1].append(c.std)
+            values[variant][1].append(c.std if c.seeds > 1 else np.nan)  # no error bar from one seed
 
 
 def _grouped_bars(labels: list[str], values: dict[str, tuple[list, list]], names: dict[str, str], title: str,
