@@ -1,6 +1,9 @@
 """`moedp report`: tables from run folders laid out as `moedp train` / `eval` / `control` write them."""
 
 import json
+import subprocess
+import sys
+from pathlib import Path
 
 import pytest
 
@@ -182,10 +185,6 @@ def test_cli_writes_markdown_and_figures_and_rejects_a_path_without_runs(tmp_pat
 
 
 def test_export_copies_finished_runs_without_checkpoints_and_skips_runs_still_training(tmp_path):
-    import subprocess
-    import sys
-    from pathlib import Path
-
     root, to = tmp_path / "runs", tmp_path / "results"
     done = write_run(root, "dp", 0, {"final": {"nominal": 0.5}})
     (done / "checkpoints" / "latest").mkdir(parents=True)
