@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import textwrap
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -25,7 +26,7 @@ def _bar_values(groups: dict, preset: str, task: str, variants: tuple[str, ...],
         for variant in variants:
             c = cell(members[variant], condition, metric)
             values[variant][0].append(c.mean or 0.0)
-            values[variant][1].append(c.std if c.seeds > 1 else np.nan)  # no error bar from one seed
+            values[variant][1].append(np.nan if c.std is None else c.std)  # no error bar from one seed
 
 
 def _grouped_bars(labels: list[str], values: dict[str, tuple[list, list]], names: dict[str, str], title: str,
@@ -91,8 +92,9 @@ def learning_curves(runs: list[Run], path: Path) -> Path | None:
     for run in sorted(runs, key=lambda r: (r.preset, r.task, order.get(r.variant, len(order)), r.variant, r.seed)):
         by_task.setdefault((run.preset, run.task), []).append(run)
     panels = [("loss", key, members) for key, members in by_task.items()]
-    panels += [("success", key, [r for r in members if len(periodic(r)) > 1])
-               for key, members in by_task.items() if any(len(periodic(r)) > 1 for r in members)]
+    for key, members in by_task.items():
+        if evaluated := [r for r in members if len(periodic(r)) > 1]:
+            panels.append(("success", key, evaluated))
     one_preset = len({preset for preset, _ in by_task}) == 1
     cols = min(3, len(panels))
     rows = -(-len(panels) // cols)
@@ -101,14 +103,10 @@ def learning_curves(runs: list[Run], path: Path) -> Path | None:
     for ax in axes.flat[len(panels):]:
         ax.set_visible(False)
     for ax, (kind, (preset, task), members) in zip(axes.flat, panels):
-        seeds: dict[str, int] = {}
+        seeds = Counter(run.variant for run in members)
         for run in members:
-            seeds[run.variant] = seeds.get(run.variant, 0) + 1
-        labelled = set()
-        for run in members:
-            name = METHOD_LABELS.get(run.variant, run.variant)
-            label = None if run.variant in labelled else f"{name} ({seeds[run.variant]} seed{'s' * (seeds[run.variant] > 1)})"
-            labelled.add(run.variant)
+            n = seeds.pop(run.variant, None)  # one legend entry per variant, on its first run
+            label = None if n is None else f"{METHOD_LABELS.get(run.variant, run.variant)} ({n} seed{'s' * (n > 1)})"
             xy = zip(*run.losses) if kind == "loss" else zip(*periodic(run))
             ax.plot(*xy, lw=1, alpha=0.8, color=METHOD_COLOURS.get(run.variant), label=label,
                     **({} if kind == "loss" else {"marker": "o", "ms": 3}))

@@ -67,7 +67,7 @@ class Cell:
         if not self.rates:
             return "–"
         episodes = "/".join(str(e) for e in sorted(set(self.episodes)))
-        spread = f" ± {self.std:.1f}" if self.seeds > 1 else ""  # one seed has no spread to show
+        spread = "" if self.std is None else f" ± {self.std:.1f}"
         return f"{self.mean:.1f}{spread} ({self.seeds}×{episodes})"
 
     @property
@@ -75,9 +75,10 @@ class Cell:
         return 100 * statistics.fmean(self.rates) if self.rates else None
 
     @property
-    def std(self) -> float:
-        """Population std over seeds, in %; 0 for fewer than two seeds."""
-        return 100 * statistics.pstdev(self.rates) if len(self.rates) > 1 else 0.0
+    def std(self) -> float | None:
+        """Population std over seeds, in %; None for fewer than two seeds (a "± 0.0" there would
+        read as zero spread)."""
+        return 100 * statistics.pstdev(self.rates) if len(self.rates) > 1 else None
 
 
 def cell(runs: list[Run], condition: str, metric: str) -> Cell:
