@@ -13,36 +13,27 @@ import json
 import sys
 import time
 
-import numpy as np
-
 
 def untrained_policy(task: str, moe: bool = True):
-    """Low-dim MoE-DP with down_dims (16, 32); normaliser from the env's observation ranges."""
+    """Low-dim MoE-DP with down_dims (16, 32); normaliser from the env's workspace ranges."""
     import torch
 
     from moedp import sim
     from moedp.policy import DiffusionConfig, DiffusionPolicy, EncoderConfig, MoEConfig, PolicyConfig, UnetConfig
 
     env = sim.make_env(task)
-    layout = env.object_layout
+    ranges = env.workspace_ranges()
     env.close()
-    lo = [v for label, size in layout for v in ([-0.5, -0.5, 0.8] if label.endswith("_pos") else [-1.0] * size)]
-    hi = [v for label, size in layout for v in ([0.5, 0.5, 1.2] if label.endswith("_pos") else [1.0] * size)]
     config = PolicyConfig(
         encoder=EncoderConfig(cameras=(), lowdim={"robot0_eef_pos": 3, "robot0_eef_quat": 4,
-                                                  "robot0_gripper_qpos": 2, "object": len(lo)}),
+                                                  "robot0_gripper_qpos": 2,
+                                                  "object": len(ranges["object"]["min"])}),
         moe=MoEConfig(num_experts=8, top_k=2) if moe else None,
         unet=UnetConfig(down_dims=(16, 32), step_embed_dim=16),
         diffusion=DiffusionConfig(sampler="ddim", num_inference_steps=10))
     torch.manual_seed(0)
     policy = DiffusionPolicy(config)
-    policy.fit_normalizer({
-        "robot0_eef_pos": {"min": [-0.5, -0.5, 0.8], "max": [0.5, 0.5, 1.3]},
-        "robot0_eef_quat": {"min": -np.ones(4), "max": np.ones(4)},
-        "robot0_gripper_qpos": {"min": -0.05 * np.ones(2), "max": 0.05 * np.ones(2)},
-        "object": {"min": np.array(lo), "max": np.array(hi)},
-        "action": {"min": -np.ones(7), "max": np.ones(7)},
-    })
+    policy.fit_normalizer(ranges)
     return policy.eval()
 
 

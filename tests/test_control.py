@@ -136,23 +136,20 @@ def test_task_failure_false_lets_red_before_green_go_on():
 
 # --- the override through evaluate's hook --------------------------------------------------------
 def untrained_policy() -> DiffusionPolicy:
-    """Low-dim, down_dims (16, 32), 4 experts top-2; normaliser from the env's ranges."""
-    object_dim = 20  # two cubes: pos (3) + quat (4) + offset from the gripper (3) each
-    lowdim = {"robot0_eef_pos": 3, "robot0_eef_quat": 4, "robot0_gripper_qpos": 2, "object": object_dim}
+    """Low-dim, down_dims (16, 32), 4 experts top-2; normaliser from the env's workspace ranges."""
+    from moedp import sim
+
+    env = sim.make_env(TASK)
+    ranges = env.workspace_ranges()
+    env.close()
+    lowdim = {"robot0_eef_pos": 3, "robot0_eef_quat": 4, "robot0_gripper_qpos": 2, "object": len(ranges["object"]["min"])}
     config = PolicyConfig(encoder=EncoderConfig(cameras=(), lowdim=lowdim),
                           moe=MoEConfig(num_experts=NUM_EXPERTS, top_k=2),
                           unet=UnetConfig(down_dims=(16, 32), step_embed_dim=16),
                           diffusion=DiffusionConfig(sampler="ddim", num_inference_steps=2))
     torch.manual_seed(0)
     policy = DiffusionPolicy(config)
-    box = {"min": np.tile([-0.5, -0.5, 0.8, -1, -1, -1, -1, -0.5, -0.5, -0.5], 2),
-           "max": np.tile([0.5, 0.5, 1.2, 1, 1, 1, 1, 0.5, 0.5, 0.5], 2)}
-    policy.fit_normalizer({
-        "robot0_eef_pos": {"min": [-0.5, -0.5, 0.8], "max": [0.5, 0.5, 1.3]},
-        "robot0_eef_quat": {"min": -np.ones(4), "max": np.ones(4)},
-        "robot0_gripper_qpos": {"min": -0.05 * np.ones(2), "max": 0.05 * np.ones(2)},
-        "object": box, "action": {"min": -np.ones(7), "max": np.ones(7)},
-    })
+    policy.fit_normalizer(ranges)
     return policy.eval()
 
 

@@ -26,34 +26,20 @@ TA = 8  # n_action_steps
 
 
 def untrained_policy(moe: bool = True) -> DiffusionPolicy:
-    """Low-dim only, down_dims (16, 32); normaliser from the env's observation ranges."""
+    """Low-dim only, down_dims (16, 32); normaliser from the env's workspace ranges."""
     from moedp import sim
 
     env = sim.make_env(TASK)
-    layout = env.object_layout
+    ranges = env.workspace_ranges()
     env.close()
-    lo, hi = [], []
-    for label, size in layout:
-        if label.endswith("_pos"):
-            lo += [-0.5, -0.5, 0.8]
-            hi += [0.5, 0.5, 1.2]
-        else:  # quaternions and joint positions
-            lo += [-1.0] * size
-            hi += [1.0] * size
-    lowdim = {"robot0_eef_pos": 3, "robot0_eef_quat": 4, "robot0_gripper_qpos": 2, "object": len(lo)}
+    lowdim = {"robot0_eef_pos": 3, "robot0_eef_quat": 4, "robot0_gripper_qpos": 2, "object": len(ranges["object"]["min"])}
     config = PolicyConfig(encoder=EncoderConfig(cameras=(), lowdim=lowdim),
                           moe=MoEConfig(num_experts=NUM_EXPERTS, top_k=2) if moe else None,
                           unet=UnetConfig(down_dims=(16, 32), step_embed_dim=16),
                           diffusion=DiffusionConfig(sampler="ddim", num_inference_steps=4))
     torch.manual_seed(0)
     policy = DiffusionPolicy(config)
-    policy.fit_normalizer({
-        "robot0_eef_pos": {"min": [-0.5, -0.5, 0.8], "max": [0.5, 0.5, 1.3]},
-        "robot0_eef_quat": {"min": -np.ones(4), "max": np.ones(4)},
-        "robot0_gripper_qpos": {"min": -0.05 * np.ones(2), "max": 0.05 * np.ones(2)},
-        "object": {"min": np.array(lo), "max": np.array(hi)},
-        "action": {"min": -np.ones(7), "max": np.ones(7)},
-    })
+    policy.fit_normalizer(ranges)
     return policy.eval()
 
 

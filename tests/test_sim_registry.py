@@ -41,6 +41,11 @@ def test_every_task_builds_and_steps(name):
         assert env.observation_space.contains(obs) or set(obs) == set(env.observation_space.spaces)
         assert obs["object"].shape == (sum(size for _, size in env.object_layout),)
         assert info["subtask_index"] == 0 and info["subtask_name"] == task.subtask_names[0]
+        ranges = env.workspace_ranges()  # what untrained policies normalise with: the start lies inside it
+        assert set(ranges) == {"robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos", "object", "action"}
+        for key in ("robot0_eef_pos", "robot0_gripper_qpos", "object"):
+            assert np.all(ranges[key]["min"] <= obs[key]) and np.all(obs[key] <= ranges[key]["max"]), key
+        assert ranges["action"]["min"].shape == env.action_space.shape
         assert info["disturbance"] == {"object": None, "fired": False, "step": None}
         obs, reward, terminated, truncated, info = env.step(np.zeros(7))
         assert not terminated and not truncated

@@ -293,6 +293,31 @@ class TaskEnv(gym.Env):
     def controller_output_max(self) -> list[float]:
         return list(self.controller["body_parts"]["right"]["output_max"])
 
+    def workspace_ranges(self) -> dict[str, dict[str, np.ndarray]]:
+        """Rough min/max of each low-dim key and the action, for a policy that has seen no data.
+
+        `DiffusionPolicy.fit_normalizer` takes it as it takes a dataset's stats: benchmarks and
+        tests run untrained policies in the real env with it (positions: the table's box;
+        offsets from the gripper: +-0.5 m; quaternions and fixture joints: +-1).
+        """
+        table_lo, table_hi = np.array([-0.5, -0.5, 0.8]), np.array([0.5, 0.5, 1.2])
+        bounds = []
+        for label, size in self.object_layout:
+            if label.endswith("_to_robot0_eef_pos"):
+                bounds.append((-0.5 * np.ones(3), 0.5 * np.ones(3)))
+            elif label.endswith("_pos"):
+                bounds.append((table_lo, table_hi))
+            else:
+                bounds.append((-np.ones(size), np.ones(size)))
+        lo, hi = zip(*bounds)
+        return {
+            "robot0_eef_pos": {"min": table_lo, "max": table_hi + [0, 0, 0.1]},
+            "robot0_eef_quat": {"min": -np.ones(4), "max": np.ones(4)},
+            "robot0_gripper_qpos": {"min": -0.05 * np.ones(2), "max": 0.05 * np.ones(2)},
+            "object": {"min": np.concatenate(lo), "max": np.concatenate(hi)},
+            "action": {"min": self.action_space.low.astype(np.float64), "max": self.action_space.high.astype(np.float64)},
+        }
+
     @property
     def step_count(self) -> int:
         return self._step
