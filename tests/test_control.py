@@ -16,7 +16,6 @@ from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 
 import numpy as np
 import pytest
-import torch
 
 from moedp.analysis.skills import skill_map_from_counts
 from moedp.cli import main
@@ -25,7 +24,9 @@ from moedp.control.command import control_report
 from moedp.control.vlm import ChatClient, VLMController, VLMFailure, VLMSettings, parse_choice
 from moedp.eval_workers import WorkerPool
 from moedp.evaluate import eval_env_spec, evaluate
-from moedp.policy import DiffusionConfig, DiffusionPolicy, EncoderConfig, MoEConfig, PolicyConfig, UnetConfig
+from moedp.policy import DiffusionPolicy
+
+import helpers
 
 TASK = "pick_two_cubes"
 NAMES = ["pick_green_cube", "place_green_cube", "pick_red_cube", "place_red_cube"]
@@ -136,21 +137,7 @@ def test_task_failure_false_lets_red_before_green_go_on():
 
 # --- the override through evaluate's hook --------------------------------------------------------
 def untrained_policy() -> DiffusionPolicy:
-    """Low-dim, down_dims (16, 32), 4 experts top-2; normaliser from the env's workspace ranges."""
-    from moedp import sim
-
-    env = sim.make_env(TASK)
-    ranges = env.workspace_ranges()
-    env.close()
-    lowdim = {"robot0_eef_pos": 3, "robot0_eef_quat": 4, "robot0_gripper_qpos": 2, "object": len(ranges["object"]["min"])}
-    config = PolicyConfig(encoder=EncoderConfig(cameras=(), lowdim=lowdim),
-                          moe=MoEConfig(num_experts=NUM_EXPERTS, top_k=2),
-                          unet=UnetConfig(down_dims=(16, 32), step_embed_dim=16),
-                          diffusion=DiffusionConfig(sampler="ddim", num_inference_steps=2))
-    torch.manual_seed(0)
-    policy = DiffusionPolicy(config)
-    policy.fit_normalizer(ranges)
-    return policy.eval()
+    return helpers.untrained_policy(TASK, NUM_EXPERTS, inference_steps=2)
 
 
 def test_oracle_override_reaches_the_policy_and_changes_the_expert():

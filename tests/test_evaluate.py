@@ -10,15 +10,16 @@ import signal
 
 import numpy as np
 import pytest
-import torch
 
 from moedp.cli import main
 from moedp.collect import episode_seed
 from moedp.eval_workers import EpisodeRunner, EpisodeStart, WorkerPool
 from moedp.evaluate import (EVAL_SEED_OFFSET, EvalError, conditions_for, disturbance_of, eval_env_spec, eval_seed,
                             evaluate)
-from moedp.policy import DiffusionConfig, DiffusionPolicy, EncoderConfig, MoEConfig, PolicyConfig, UnetConfig
+from moedp.policy import DiffusionPolicy
 from moedp.policy.moe import RouterOverride
+
+import helpers
 
 TASK = "table_cleanup"
 NUM_EXPERTS = 4
@@ -26,21 +27,7 @@ TA = 8  # n_action_steps
 
 
 def untrained_policy(moe: bool = True) -> DiffusionPolicy:
-    """Low-dim only, down_dims (16, 32); normaliser from the env's workspace ranges."""
-    from moedp import sim
-
-    env = sim.make_env(TASK)
-    ranges = env.workspace_ranges()
-    env.close()
-    lowdim = {"robot0_eef_pos": 3, "robot0_eef_quat": 4, "robot0_gripper_qpos": 2, "object": len(ranges["object"]["min"])}
-    config = PolicyConfig(encoder=EncoderConfig(cameras=(), lowdim=lowdim),
-                          moe=MoEConfig(num_experts=NUM_EXPERTS, top_k=2) if moe else None,
-                          unet=UnetConfig(down_dims=(16, 32), step_embed_dim=16),
-                          diffusion=DiffusionConfig(sampler="ddim", num_inference_steps=4))
-    torch.manual_seed(0)
-    policy = DiffusionPolicy(config)
-    policy.fit_normalizer(ranges)
-    return policy.eval()
+    return helpers.untrained_policy(TASK, NUM_EXPERTS if moe else None, inference_steps=4)
 
 
 @pytest.fixture(scope="module")
