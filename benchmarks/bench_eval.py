@@ -14,34 +14,12 @@ import sys
 import time
 
 
-def untrained_policy(task: str, moe: bool = True):
-    """Low-dim MoE-DP with down_dims (16, 32); normaliser from the env's workspace ranges."""
-    import torch
-
-    from moedp import sim
-    from moedp.policy import DiffusionConfig, DiffusionPolicy, EncoderConfig, MoEConfig, PolicyConfig, UnetConfig
-
-    env = sim.make_env(task)
-    ranges = env.workspace_ranges()
-    env.close()
-    config = PolicyConfig(
-        encoder=EncoderConfig(cameras=(), lowdim={"robot0_eef_pos": 3, "robot0_eef_quat": 4,
-                                                  "robot0_gripper_qpos": 2,
-                                                  "object": len(ranges["object"]["min"])}),
-        moe=MoEConfig(num_experts=8, top_k=2) if moe else None,
-        unet=UnetConfig(down_dims=(16, 32), step_embed_dim=16),
-        diffusion=DiffusionConfig(sampler="ddim", num_inference_steps=10))
-    torch.manual_seed(0)
-    policy = DiffusionPolicy(config)
-    policy.fit_normalizer(ranges)
-    return policy.eval()
-
-
 def main(argv: list[str] | None = None) -> int:
     import torch
 
     from moedp import sim
     from moedp.evaluate import evaluate, format_summary
+    from moedp.presets import untrained_policy
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--task", default="table_cleanup", choices=sim.TASK_NAMES)

@@ -4,11 +4,10 @@ real env, and a scripted expert episode."""
 from __future__ import annotations
 
 import numpy as np
-import torch
 
 from moedp import sim
 from moedp.data.hdf5 import write_dataset
-from moedp.policy import DiffusionConfig, DiffusionPolicy, EncoderConfig, MoEConfig, PolicyConfig, UnetConfig
+from moedp.presets import untrained_policy  # noqa: F401  (tests take it from here)
 
 OBJECT_DIM = 5
 
@@ -61,20 +60,3 @@ def run_expert_episode(task, seed, disturbance=None, probe=None):
     finally:
         env.close()
     return (infos, initial, at_fire, probed) if probe else (infos, initial, at_fire)
-
-
-def untrained_policy(task: str, num_experts: int | None, inference_steps: int) -> DiffusionPolicy:
-    """Low-dim, down_dims (16, 32), top-2 of `num_experts` (None: plain DP); normaliser from the
-    env's workspace ranges. Fixed seed, so a test sees the same network every time."""
-    env = sim.make_env(task)
-    ranges = env.workspace_ranges()
-    env.close()
-    lowdim = {"robot0_eef_pos": 3, "robot0_eef_quat": 4, "robot0_gripper_qpos": 2, "object": len(ranges["object"]["min"])}
-    config = PolicyConfig(encoder=EncoderConfig(cameras=(), lowdim=lowdim),
-                          moe=MoEConfig(num_experts=num_experts, top_k=2) if num_experts else None,
-                          unet=UnetConfig(down_dims=(16, 32), step_embed_dim=16),
-                          diffusion=DiffusionConfig(sampler="ddim", num_inference_steps=inference_steps))
-    torch.manual_seed(0)
-    policy = DiffusionPolicy(config)
-    policy.fit_normalizer(ranges)
-    return policy.eval()

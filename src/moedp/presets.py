@@ -91,3 +91,26 @@ def make_preset(name: str, task: str | None, method: str) -> TrainConfig:
     if name not in PRESETS:
         raise ValueError(f"unknown preset {name!r}; expected one of {sorted(PRESETS)}")
     return PRESETS[name](task, method)
+
+
+def untrained_policy(task: str, num_experts: int | None = 8, inference_steps: int = 10, seed: int = 0):
+    """A tiny low-dim policy (down_dims (16, 32), top-2 of `num_experts`; None: plain DP) that has
+    seen no data, normalised from the env's workspace ranges: benchmarks and tests run it in the
+    real env. Fixed seed, so every caller gets the same network."""
+    import torch
+
+    from moedp import sim
+    from moedp.policy import DiffusionPolicy
+
+    env = sim.make_env(task)
+    ranges = env.workspace_ranges()
+    env.close()
+    config = PolicyConfig(
+        encoder=EncoderConfig(cameras=(), lowdim={**PROPRIO, "object": len(ranges["object"]["min"])}),
+        moe=MoEConfig(num_experts=num_experts, top_k=2) if num_experts else None,
+        unet=UnetConfig(down_dims=(16, 32), step_embed_dim=16),
+        diffusion=DiffusionConfig(sampler="ddim", num_inference_steps=inference_steps))
+    torch.manual_seed(seed)
+    policy = DiffusionPolicy(config)
+    policy.fit_normalizer(ranges)
+    return policy.eval()
