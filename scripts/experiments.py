@@ -16,7 +16,7 @@ moment. Per (task, method, seed) the run folder is ROOT/<task>/<method>/seed<k>/
 variants: ROOT/<task>/moe_dp_<variant>/seed<k>/, LE being the plain moe_dp run) and its final
 evaluation RUN/eval/final/eval.json. `control` steers the table1 MoE-DP run (RUN/control/...).
 `export` copies the small JSON files (config, summary, metrics, evaluations, control) without
-checkpoints, for committing.
+checkpoints, for committing; it skips runs still training or not yet evaluated.
 """
 
 from __future__ import annotations
@@ -141,6 +141,9 @@ def export(args: argparse.Namespace) -> None:
         progress = json.loads(marker.read_text())
         if progress.get("step", 0) < progress.get("total_steps", 0):  # summary.json is rewritten at each checkpoint
             print(f"skipped {run}: still training ({progress['step']}/{progress['total_steps']} steps)")
+            continue
+        if not (run / "eval" / "final" / "eval.json").is_file():  # evaluating now: the table needs its final cell
+            print(f"skipped {run}: trained, final evaluation not written yet")
             continue
         for pattern in EXPORTED:
             for src in run.glob(pattern):

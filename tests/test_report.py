@@ -184,13 +184,14 @@ def test_cli_writes_markdown_and_figures_and_rejects_a_path_without_runs(tmp_pat
         find([tmp_path / "missing"])
 
 
-def test_export_copies_finished_runs_without_checkpoints_and_skips_runs_still_training(tmp_path):
+def test_export_copies_finished_runs_without_checkpoints_and_skips_runs_still_training_or_evaluating(tmp_path):
     root, to = tmp_path / "runs", tmp_path / "results"
     done = write_run(root, "dp", 0, {"final": {"nominal": 0.5}})
     (done / "checkpoints" / "latest").mkdir(parents=True)
     (done / "checkpoints" / "latest" / "model.safetensors").write_bytes(b"weights")
     training = write_run(root, "moe_dp", 0, {})
     (training / "summary.json").write_text(json.dumps({"step": 4000, "total_steps": 9500, "wall_seconds": 60.0}))
+    write_run(root, "dp", 1, {})  # trained (write_run's summary says 9500 of 9500), not evaluated yet
     script = Path(__file__).parents[1] / "scripts" / "experiments.py"
     out = subprocess.run([sys.executable, str(script), "export", "--root", str(root), "--to", str(to)],
                          capture_output=True, text=True, check=True).stdout
@@ -198,3 +199,4 @@ def test_export_copies_finished_runs_without_checkpoints_and_skips_runs_still_tr
     assert (exported / "eval" / "final" / "eval.json").is_file() and (exported / "metrics.jsonl").is_file()
     assert not (exported / "checkpoints").exists()
     assert not (to / TASK / "moe_dp").exists() and "still training (4000/9500 steps)" in out
+    assert not (to / TASK / "dp" / "seed1").exists() and "final evaluation not written yet" in out
