@@ -51,9 +51,14 @@ def ensure_trained(run: Path, task: str, method: str, seed: int, dataset: Path, 
         assert moedp(args + [a for s in sets for a in ("--set", s)]) == 0
 
 
+def final_eval_file(run: Path) -> Path:
+    """The run's final evaluation: the cell the tables read."""
+    return run / "eval" / "final" / "eval.json"
+
+
 def ensure_evaluated(run: Path, task: str, episodes: int, conditions: list[str], workers: int) -> dict:
-    out = run / "eval" / "final"
-    if not (out / "eval.json").exists():
+    path = final_eval_file(run)
+    if not path.exists():
         import torch
 
         from moedp.evaluate import evaluate
@@ -61,8 +66,8 @@ def ensure_evaluated(run: Path, task: str, episodes: int, conditions: list[str],
 
         torch.set_num_threads(1)
         policy = DiffusionPolicy.from_pretrained(run / "checkpoints" / "latest" / "policy")
-        evaluate(policy, task, episodes=episodes, conditions=conditions, workers=workers).save(out)
-    return json.loads((out / "eval.json").read_text())
+        evaluate(policy, task, episodes=episodes, conditions=conditions, workers=workers).save(path.parent)
+    return json.loads(path.read_text())
 
 
 def ensure_analyzed(run: Path, workers: int) -> None:
@@ -142,7 +147,7 @@ def export(args: argparse.Namespace) -> None:
         if progress.get("step", 0) < progress.get("total_steps", 0):  # summary.json is rewritten at each checkpoint
             print(f"skipped {run}: still training ({progress['step']}/{progress['total_steps']} steps)")
             continue
-        if not (run / "eval" / "final" / "eval.json").is_file():  # evaluating now: the table needs its final cell
+        if not final_eval_file(run).is_file():  # being evaluated now: the tables need its final cell
             print(f"skipped {run}: trained, final evaluation not written yet")
             continue
         for pattern in EXPORTED:
