@@ -1,7 +1,7 @@
 """Resumable CPU-scale experiments, one command per table of the paper, then `export` + report.
 
     python scripts/experiments.py table1 --tasks table_cleanup pick_two_cubes --seeds 0 1 2
-        [--methods moe_dp dp] [--root runs/cpu_lowdim] [--data data] [--demos 100] [--episodes 50]
+        [--methods moe_dp dp dp_mlp dp_mlp_wide] [--root runs/cpu_lowdim] [--data data] [--demos 100] [--episodes 50]
         [--conditions both] [--eval-every N] [--set key=value ...]
     python scripts/experiments.py ablation --tasks hammer_cleanup table_cleanup --seeds 0 1 2
         [--variants LE L E N] [same options]
@@ -28,6 +28,7 @@ import sys
 from pathlib import Path
 
 from moedp.cli import main as moedp
+from moedp.config import METHODS
 from moedp.report.runs import read_run
 
 
@@ -170,7 +171,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="experiment", required=True)
     t1 = sub.add_parser("table1", help="DP vs MoE-DP, nominal and disturbed (the paper's Table I)")
-    t1.add_argument("--methods", nargs="+", default=["moe_dp", "dp"], choices=["moe_dp", "dp"])
+    t1.add_argument("--methods", nargs="+", default=["moe_dp", "dp"], choices=list(METHODS),
+                    help="dp_mlp / dp_mlp_wide: the dense baselines (moedp train --help)")
     ab = sub.add_parser("ablation", help="MoE-DP auxiliary-loss variants LE / L / E / N (the paper's Table V)")
     ab.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
     ct = sub.add_parser("control", help="commanded subtask order on the table1 MoE-DP runs (the paper's Table IV)")

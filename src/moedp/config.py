@@ -11,7 +11,7 @@ from typing import Any
 
 from moedp.policy.config import PolicyConfig
 
-METHODS = ("moe_dp", "dp")
+METHODS = ("moe_dp", "dp", "dp_mlp", "dp_mlp_wide")  # presets.bottleneck_for says what each is
 INFER_FROM_DATA = -1  # a low-dim size of -1 in a preset is read from the dataset at start-up
 
 

@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING
 
 from moedp.config import INFER_FROM_DATA, DataConfig, EvalConfig, OptimConfig, TrainConfig
 from moedp.policy.config import (
-    DiffusionConfig, EncoderConfig, MlpDenoiserConfig, MoEConfig, PolicyConfig, UnetConfig,
+    DenseMlpConfig, DiffusionConfig, EncoderConfig, MlpDenoiserConfig, MoEConfig, PolicyConfig, UnetConfig,
 )
 
 if TYPE_CHECKING:  # torch only when a policy is built
@@ -38,10 +38,28 @@ def moe_for(task: str | None) -> MoEConfig:
     return MoEConfig(num_experts=experts, top_k=top_k, load_balance_weight=lam, entropy_weight=beta)
 
 
+def bottleneck_for(task: str | None, method: str, activation: str = "mish") -> tuple[MoEConfig | None, DenseMlpConfig | None]:
+    """What sits between encoder and denoiser for each method: (moe, dense).
+
+    moe_dp: the task's MoE layer; dp: nothing; dp_mlp: one dense MLP with the MoE's active
+    compute (hidden = top_k x the experts' 2d); dp_mlp_wide: one dense MLP with about the
+    MoE layer's total parameters (hidden = num_experts x 2d)."""
+    moe = moe_for(task)
+    moe.activation = activation
+    if method == "moe_dp":
+        return moe, None
+    if method == "dp_mlp":
+        return None, DenseMlpConfig(hidden_factor=2 * moe.top_k, activation=activation)
+    if method == "dp_mlp_wide":
+        return None, DenseMlpConfig(hidden_factor=2 * moe.num_experts, activation=activation)
+    return None, None
+
+
 def paper_image(task: str | None, method: str) -> TrainConfig:
     """Both 84x84 cameras + proprioception, ResNet18, DP's UNet (512, 1024, 2048), batch 128,
     500 epochs, 50 rollouts every 10 epochs, DDPM-100 at evaluation (DP's settings)."""
-    policy = PolicyConfig(encoder=EncoderConfig(lowdim=dict(PROPRIO)), moe=moe_for(task) if method == "moe_dp" else None)
+    moe, dense = bottleneck_for(task, method)
+    policy = PolicyConfig(encoder=EncoderConfig(lowdim=dict(PROPRIO)), moe=moe, dense=dense)
     return TrainConfig(task=task, method=method, preset="paper_image", policy=policy,
                        optim=OptimConfig(), eval=EvalConfig(sampler="ddpm"))
 
@@ -61,10 +79,8 @@ def cpu_lowdim(task: str | None, method: str) -> TrainConfig:
     `--set policy.denoiser=unet` with `policy.unet.down_dims=[32,64,128]` and
     `optim.batch_size=64` gives the UNet recipe."""
     encoder = EncoderConfig(cameras=(), lowdim={**PROPRIO, "object": INFER_FROM_DATA})
-    moe = moe_for(task) if method == "moe_dp" else None
-    if moe is not None:
-        moe.activation = "silu"
-    policy = PolicyConfig(encoder=encoder, moe=moe,
+    moe, dense = bottleneck_for(task, method, activation="silu")
+    policy = PolicyConfig(encoder=encoder, moe=moe, dense=dense,
                           denoiser="mlp", mlp=MlpDenoiserConfig(hidden_dim=256, num_blocks=3, activation="silu"),
                           unet=UnetConfig(down_dims=(32, 64, 128)),
                           diffusion=DiffusionConfig(sampler="ddim", num_inference_steps=10))
@@ -80,7 +96,8 @@ def cpu_image(task: str | None, method: str) -> TrainConfig:
     """Both cameras at a quarter-width ResNet18 and a small UNet, batch 32: a CPU smoke-scale
     image run (hours on 2 cores; image training at paper scale is a GPU job)."""
     encoder = EncoderConfig(lowdim=dict(PROPRIO), backbone_width=0.25)
-    policy = PolicyConfig(encoder=encoder, moe=moe_for(task) if method == "moe_dp" else None,
+    moe, dense = bottleneck_for(task, method)
+    policy = PolicyConfig(encoder=encoder, moe=moe, dense=dense,
                           unet=UnetConfig(down_dims=(64, 128, 256)),
                           diffusion=DiffusionConfig(sampler="ddim", num_inference_steps=10))
     return TrainConfig(task=task, method=method, preset="cpu_image", policy=policy,

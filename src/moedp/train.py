@@ -30,7 +30,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
     parser.add_argument("--task", help="simulation task (moedp tasks); its demos default to data/<task>.hdf5")
     parser.add_argument("--dataset", help="hdf5 demonstrations (ours, robomimic or MimicGen layout)")
-    parser.add_argument("--policy", choices=METHODS, default="moe_dp", help="moe_dp (default) or dp")
+    parser.add_argument("--policy", choices=METHODS, default="moe_dp", help="moe_dp (default); dp; dp_mlp: DP with a dense MLP of MoE-DP's active compute; "
+                             "dp_mlp_wide: of its total parameters")
     parser.add_argument("--preset", choices=sorted(PRESETS), default="cpu_lowdim")
     parser.add_argument("--out", help="run folder to create, e.g. runs/table_cleanup_moe")
     parser.add_argument("--seed", type=int, default=0)
@@ -148,7 +149,7 @@ class Trainer:
         config.data.dataset = str(dataset_path)
         encoder = config.policy.encoder
         encoder.lowdim = resolve_lowdim(dataset_path, encoder.lowdim, config.data.key_map, INFER_FROM_DATA)
-        if config.method == "dp":
+        if config.method != "moe_dp":
             config.policy.moe = None
         if config.task is not None and config.eval.every_epochs:
             from moedp.evaluate import EvalError, expand_conditions

@@ -51,13 +51,25 @@ class MoEConfig:
 
 
 @dataclass
+class DenseMlpConfig:
+    """A dense MLP d -> hidden -> d in the MoE layer's place: the `dp_mlp` baseline, which asks
+    whether MoE-DP's gain is routing or just one more learned layer between encoder and denoiser.
+    hidden_factor = 2 x top_k matches the compute of a top-k MoE whose experts are d -> 2d -> d;
+    2 x num_experts comes within ~2 % of the whole MoE layer's parameters."""
+
+    hidden_factor: int = 4  # hidden width = factor x feature dim
+    activation: str = "mish"
+
+
+@dataclass
 class UnetConfig:
-    """ConditionalUnet1D (Diffusion Policy's defaults)."""
+    """ConditionalUnet1D (Diffusion Policy's settings; its image configs use a step embedding
+    of 128, the class default there is 256)."""
 
     down_dims: tuple[int, ...] = (512, 1024, 2048)
     kernel_size: int = 5
     n_groups: int = 8
-    step_embed_dim: int = 256
+    step_embed_dim: int = 128
 
 
 @dataclass
@@ -87,6 +99,7 @@ class PolicyConfig:
     n_action_steps: int = 8  # Ta: actions executed per prediction
     encoder: EncoderConfig = field(default_factory=EncoderConfig)
     moe: MoEConfig | None = field(default_factory=MoEConfig)  # None -> plain Diffusion Policy
+    dense: DenseMlpConfig | None = None  # the dp_mlp baseline's dense layer (only without moe)
     denoiser: str = "unet"  # "unet": DP's ConditionalUnet1D; "mlp": MlpDenoiser (config in `mlp`)
     unet: UnetConfig = field(default_factory=UnetConfig)
     mlp: MlpDenoiserConfig = field(default_factory=MlpDenoiserConfig)
@@ -100,6 +113,10 @@ class PolicyConfig:
             )
         if self.moe is not None and not 1 <= self.moe.top_k <= self.moe.num_experts:
             raise ValueError(f"moe.top_k must be in [1, num_experts={self.moe.num_experts}], got {self.moe.top_k}")
+        if self.moe is not None and self.dense is not None:
+            raise ValueError("moe and dense are alternatives: set at most one of them")
+        if self.dense is not None and self.dense.hidden_factor < 1:
+            raise ValueError(f"dense.hidden_factor must be >= 1, got {self.dense.hidden_factor}")
         if self.denoiser not in ("unet", "mlp"):
             raise ValueError(f"denoiser must be 'unet' or 'mlp', got {self.denoiser!r}")
         if self.diffusion.sampler not in ("ddpm", "ddim"):
@@ -134,7 +151,7 @@ def _from_dict(cls: type, data: Any, path: str) -> Any:
     unknown = sorted(set(data) - set(fields))
     if unknown:
         raise ValueError(f"unknown config key(s) {', '.join(path + '.' + k if path else k for k in unknown)}")
-    nested = {"encoder": EncoderConfig, "moe": MoEConfig, "unet": UnetConfig, "mlp": MlpDenoiserConfig,
+    nested = {"encoder": EncoderConfig, "moe": MoEConfig, "dense": DenseMlpConfig, "unet": UnetConfig, "mlp": MlpDenoiserConfig,
               "diffusion": DiffusionConfig}
     kwargs = {}
     for name, value in data.items():

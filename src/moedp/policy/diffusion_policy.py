@@ -7,7 +7,8 @@ Data flow of one prediction, top to bottom:
     execute actions[:, To-1 : To-1+Ta]
 
 With `config.moe = None` the MoE is skipped (z' = z): that is the DP baseline, the same class
-and the same code path otherwise. Training loss: L = L_diff + lambda L_load + beta L_entropy.
+and the same code path otherwise. With `config.dense` set instead, z' = MLP(z), one dense MLP
+of the MoE's active width (the dp_mlp baseline: DP plus the MoE's extra compute, no routing). Training loss: L = L_diff + lambda L_load + beta L_entropy.
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ from torch import nn
 from moedp.policy.checkpoint import CheckpointError, check_state_dict, load_checkpoint, save_checkpoint
 from moedp.policy.config import PolicyConfig
 from moedp.policy.encoder import ObsEncoder
-from moedp.policy.moe import MoE, RouterOverride, RoutingInfo, entropy_loss, load_balance_loss
+from moedp.policy.moe import DenseMlp, MoE, RouterOverride, RoutingInfo, entropy_loss, load_balance_loss
 from moedp.policy.normalizer import Normalizer
 from moedp.policy.mlp_denoiser import MlpDenoiser
 from moedp.policy.unet import ConditionalUnet1D
@@ -50,6 +51,7 @@ class DiffusionPolicy(nn.Module):
         self.encoder = ObsEncoder(config.encoder)
         d = self.encoder.feature_dim
         self.moe = MoE(d, config.moe) if config.moe is not None else None
+        self.dense = DenseMlp(d, config.dense) if config.dense is not None else None
         cond_dim = config.n_obs_steps * d
         self.denoiser = (ConditionalUnet1D(config.action_dim, cond_dim, config.unet) if config.denoiser == "unet"
                          else MlpDenoiser(config.action_dim, config.horizon, cond_dim, config.mlp))
@@ -76,6 +78,8 @@ class DiffusionPolicy(nn.Module):
         obs = {k: v[:, : self.config.n_obs_steps] for k, v in obs.items()}
         z = self.encoder(obs, self.normalizer)  # (B, To, d)
         routing = None
+        if self.dense is not None:
+            z = self.dense(z)
         if self.moe is not None:
             z, routing = self.moe(z, override)
         elif override is not None:

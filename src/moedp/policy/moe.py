@@ -17,7 +17,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from moedp.policy.activations import make_activation
-from moedp.policy.config import MoEConfig
+from moedp.policy.config import DenseMlpConfig, MoEConfig
 
 ENTROPY_EPS = 1e-8
 
@@ -106,6 +106,17 @@ def _mlp(dims: list[int], activation: str) -> nn.Sequential:
         if i < len(dims) - 2:
             layers.append(make_activation(activation, "moe.activation"))
     return nn.Sequential(*layers)
+
+
+class DenseMlp(nn.Module):
+    """One expert-shaped MLP d -> hidden -> d run on every row: the MoE layer without routing."""
+
+    def __init__(self, dim: int, config: DenseMlpConfig):
+        super().__init__()
+        self.net = _mlp([dim, config.hidden_factor * dim, dim], config.activation)
+
+    def forward(self, z: torch.Tensor) -> torch.Tensor:
+        return self.net(z)
 
 
 class MoE(nn.Module):
