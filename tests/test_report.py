@@ -9,18 +9,23 @@ import pytest
 
 from moedp.cli import main as moedp
 from moedp.report.runs import ReportError, aux_variant, find
-from moedp.report.tables import ablation_markdown, ablation_skills_markdown, cell, control_markdown, table1_markdown
+from moedp.report.tables import (ablation_markdown, ablation_skills_markdown, cell, control_markdown, headline_markdown,
+                                 parameters_markdown, table1_markdown)
 
 TASK = "table_cleanup"
 MOE = {"num_experts": 16, "top_k": 2, "load_balance_weight": 0.1, "entropy_weight": 0.01}
 
 
-def write_run(root, method, seed, evals, moe=MOE, task=TASK, episodes=50, wall=600.0):
-    """evals: {eval folder name: {condition: success rate}}"""
-    run = root / task / method / f"seed{seed}"
+def write_run(root, folder, seed, evals, moe=MOE, task=TASK, episodes=50, wall=600.0):
+    """evals: {eval folder name: {condition: success rate}}; folder: the method, or moe_dp_<variant>"""
+    run = root / task / folder / f"seed{seed}"
+    method = "moe_dp" if folder.startswith("moe_dp") else folder
     run.mkdir(parents=True)
-    config = {"task": task, "method": method, "preset": "cpu_lowdim", "seed": seed,
-              "policy": {"moe": None if method == "dp" else moe}}
+    policy = {"moe": moe if method == "moe_dp" else None, "encoder": {"cameras": [], "lowdim": {"object": 6}},
+              "denoiser": "mlp", "mlp": {"hidden_dim": 16, "num_blocks": 1, "step_embed_dim": 8}}
+    if method.startswith("dp_mlp"):
+        policy["dense"] = {"hidden_factor": 4 if method == "dp_mlp" else 32}
+    config = {"task": task, "method": method, "preset": "cpu_lowdim", "seed": seed, "policy": policy}
     (run / "config.json").write_text(json.dumps(config))
     (run / "summary.json").write_text(json.dumps({"step": 9500, "total_steps": 9500, "wall_seconds": wall}))
     (run / "metrics.jsonl").write_text("\n".join(json.dumps({"step": s, "train/diffusion_loss": 1.0 / s})
@@ -63,8 +68,9 @@ def test_cells_average_over_seeds_and_name_what_is_behind_them(tmp_path):
     assert "10.0 ± 10.0 (2×50)" in row and "60.0 (1×50)" in row
     assert "| 2.0 | 98.0 |" in row  # the paper's Table I numbers for Table Cleanup's cube
     average = next(line for line in text.splitlines() if "average, simulation tasks** | disturbed" in line)
-    assert "| 10.0 | 60.0 | 17.8 | 53.8 |" in average  # beside the paper's simulation average
-    assert "real-robot tasks" not in text  # no such task here
+    assert "| 10.0 | 60.0 | 2.0 | 98.0 |" in average  # beside the paper's mean over the same row
+    assert "over all its rows (DP / MoE-DP): simulation tasks nominal 74.1 / 79.1" in text  # its own, quoted
+    assert "average, real-robot tasks" not in text  # no such task here
 
 
 def test_real_robot_tasks_are_averaged_apart_like_the_papers_table_ii(tmp_path):
@@ -75,8 +81,8 @@ def test_real_robot_tasks_are_averaged_apart_like_the_papers_table_ii(tmp_path):
     text = "\n".join(table1_markdown(find([tmp_path])[0], "max"))
     sim = next(line for line in text.splitlines() if "average, simulation tasks** | nominal" in line)
     real = next(line for line in text.splitlines() if "average, real-robot tasks** | nominal" in line)
-    assert "(1 row) | 20.0 | 40.0 | 74.1 | 79.1 |" in sim
-    assert "(1 row) | 60.0 | 100.0 | 90.0 | 93.3 |" in real
+    assert "(1 row) | 20.0 | 40.0 | 100.0 | 100.0 |" in sim  # the paper's Table Cleanup row
+    assert "(1 row) | 60.0 | 100.0 | 85.0 | 90.0 |" in real  # and its Pick Two Cubes row
 
 
 def test_ablation_needs_two_variants_and_lists_the_papers_numbers(tmp_path):
@@ -200,3 +206,32 @@ def test_export_copies_finished_runs_without_checkpoints_and_skips_runs_still_tr
     assert not (exported / "checkpoints").exists()
     assert not (to / TASK / "moe_dp").exists() and "still training (4000/9500 steps)" in out
     assert not (to / TASK / "dp" / "seed1").exists() and "final evaluation not written yet" in out
+
+
+def test_dense_baseline_is_a_column_of_table1_ablation_and_headline_with_parameter_counts(tmp_path):
+    for task in (TASK, "hammer_cleanup"):
+        write_run(tmp_path, "dp", 0, {"final": {"nominal": 0.2, "disturbed:hammer": 0.1}}, task=task)
+        write_run(tmp_path, "moe_dp", 0, {"final": {"nominal": 0.8, "disturbed:hammer": 0.6}}, task=task)
+        write_run(tmp_path, "moe_dp_N", 0, {"final": {"nominal": 0.7, "disturbed:hammer": 0.3}}, task=task,
+                  moe={**MOE, "load_balance_weight": 0, "entropy_weight": 0})
+    write_run(tmp_path, "dp_mlp", 0, {"final": {"nominal": 0.5, "disturbed:hammer": 0.4}}, task=TASK)
+    runs, _ = find([tmp_path])
+    assert {r.variant for r in runs} == {"dp", "LE", "N", "dp_mlp"}
+    table = "\n".join(table1_markdown(runs, "last")).splitlines()
+    assert "| task | condition | DP | DP-MLP | MoE-DP | paper DP | paper MoE-DP |" in table
+    assert f"| {TASK} | nominal | 20.0 (1×50) | 50.0 (1×50) | 80.0 (1×50) | 100.0 | 100.0 |" in table
+    # hammer_cleanup has no DP-MLP run: its average over the two nominal rows is not given
+    average = next(line for line in table if "average, simulation tasks** | nominal" in line)
+    assert average.startswith("| **average, simulation tasks** | nominal (2 rows) | 20.0 | – | 80.0 |")
+    ablation = "\n".join(ablation_markdown(runs, "last"))
+    assert "| LE | L | E | N | DP-MLP |" in ablation
+    headline = "\n".join(headline_markdown(runs))
+    assert "| rows | DP | DP-MLP | MoE-DP | MoE-DP N | paper DP | paper MoE-DP |" in headline
+    assert "| simulation tasks (Table I), nominal (2 rows) | 20.0 | – | 80.0 | 70.0 | 93.3 | 92.0 |" in headline
+    params = "\n".join(parameters_markdown(runs)).splitlines()
+    row = next(line for line in params if TASK in line)
+    dp, dense, moe = (cell.strip() for cell in row.split("|")[3:6])
+    total = {name: float(text.split("k")[0]) for name, text in (("dp", dp), ("dense", dense), ("moe", moe))}
+    assert total["dp"] < total["dense"] < total["moe"]
+    assert moe.split(" / ")[0] != moe.split(" / ")[1]  # MoE-DP runs 2 of its 16 experts per step
+    assert dense.split(" / ")[0] == dense.split(" / ")[1]

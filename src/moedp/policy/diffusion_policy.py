@@ -72,6 +72,14 @@ class DiffusionPolicy(nn.Module):
     def num_parameters(self) -> int:
         return sum(p.numel() for p in self.parameters())
 
+    def num_active_parameters(self) -> int:
+        """Parameters one observation step runs through: all but the N - k experts the router
+        leaves out (MoE-DP); all of them for DP and the dense baselines."""
+        if self.moe is None:
+            return self.num_parameters()
+        per_expert = sum(p.numel() for p in self.moe.experts[0].parameters())
+        return self.num_parameters() - (self.moe.num_experts - self.moe.top_k) * per_expert
+
     # -- the forward path shared by training and inference ---------------------------------------
     def condition(self, obs: dict[str, torch.Tensor], override: RouterOverride | None = None):
         """Observations of To steps -> (global condition (B, To*d), routing info or None)."""

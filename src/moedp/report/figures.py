@@ -12,8 +12,9 @@ from moedp.analysis.plots import pyplot
 from moedp.report.runs import Run
 from moedp.report.tables import ABLATION_VARIANTS, TABLE1_VARIANTS, ablation_tasks, cell, conditions_of, group_runs
 
-METHOD_COLOURS = {"dp": "#8c8c8c", "LE": "#d95f02", "L": "#1b9e77", "E": "#7570b3", "N": "#e7298a"}
-METHOD_LABELS = {"dp": "DP", "LE": "MoE-DP"}
+METHOD_COLOURS = {"dp": "#8c8c8c", "dp_mlp": "#4d4d4d", "dp_mlp_wide": "#1f78b4", "LE": "#d95f02", "L": "#1b9e77",
+                  "E": "#7570b3", "N": "#e7298a"}
+METHOD_LABELS = {"dp": "DP", "dp_mlp": "DP-MLP", "dp_mlp_wide": "DP-MLP-wide", "LE": "MoE-DP"}
 
 
 def _bar_values(groups: dict, preset: str, task: str, variants: tuple[str, ...], metric: str,
@@ -55,11 +56,13 @@ def _metric_title(metric: str) -> str:
 
 
 def table1_bars(runs: list[Run], path: Path, metric: str = "max") -> Path | None:
-    """One bar pair (DP, MoE-DP) per (preset, task, condition); error bars are the std over seeds."""
+    """One bar per method (DP, the dense baselines where run, MoE-DP) per (preset, task, condition);
+    error bars are the std over seeds."""
     groups = group_runs([r for r in runs if r.variant in TABLE1_VARIANTS])
-    labels, values = [], {v: ([], []) for v in TABLE1_VARIANTS}
+    variants = tuple(v for v in TABLE1_VARIANTS if any(g == v for _, _, g in groups))
+    labels, values = [], {v: ([], []) for v in variants}
     for preset, task in sorted({(p, t) for p, t, _ in groups}):
-        _bar_values(groups, preset, task, TABLE1_VARIANTS, metric, labels, values)
+        _bar_values(groups, preset, task, variants, metric, labels, values)
     if not labels:
         return None
     return _grouped_bars(labels, values, METHOD_LABELS, f"DP vs MoE-DP ({_metric_title(metric)})", path)

@@ -45,8 +45,8 @@ class SkillScores:
 class Run:
     path: Path
     task: str
-    method: str  # "dp" | "moe_dp"
-    variant: str  # "dp" or the auxiliary-loss variant of an MoE-DP run: LE, L, E, N
+    method: str  # "dp" | "dp_mlp" | "dp_mlp_wide" | "moe_dp"
+    variant: str  # the method, or for an MoE-DP run its auxiliary-loss variant: LE, L, E, N
     seed: int
     preset: str
     steps: int
@@ -54,6 +54,7 @@ class Run:
     evaluations: list[Evaluation] = field(default_factory=list)
     losses: list[tuple[int, float]] = field(default_factory=list)  # (step, train/diffusion_loss)
     skills: SkillScores | None = None  # MoE-DP runs that `moedp analyze` has seen
+    policy: dict = field(default_factory=dict)  # config.json's "policy" (sizes for parameter counts)
 
     def max_success(self, condition: str) -> float | None:
         """The paper's metric: the best success rate over all evaluations of the run."""
@@ -152,7 +153,9 @@ def read_run(path: str | os.PathLike) -> Run:
     if wall is None:  # runs from before summary.json carried it: the checkpoint state has it
         state = path / "checkpoints" / "latest" / "train_state.json"
         wall = _json(state).get("wall_time") if state.is_file() else None
-    return Run(path=path, task=config["task"], method=config["method"], variant=aux_variant(config["policy"]["moe"]),
+    method = config["method"]
+    variant = aux_variant(config["policy"]["moe"]) if method == "moe_dp" else method
+    return Run(path=path, task=config["task"], method=method, variant=variant, policy=config["policy"],
                seed=int(config["seed"]), preset=config.get("preset") or "custom", steps=int(summary.get("step", 0)),
                wall_seconds=wall, evaluations=evaluations, losses=losses,
                skills=_skill_scores(path / "analysis" / "analysis.json"))

@@ -1,7 +1,9 @@
 """The paper's tables, rebuilt from our runs: cells are mean ± std over seeds of success rates
 (in %), each with the seeds and episodes behind it, beside the paper's number for reference.
 
-    table1_markdown          DP vs MoE-DP per (task, condition), plus the average rows (paper Tab. I / II)
+    headline_markdown        every method's averages on the same rows, beside the paper's on those rows
+    table1_markdown          DP (and the dense baselines) vs MoE-DP per (task, condition), plus the average rows (paper Tab. I / II)
+    parameters_markdown      total and active parameters of every method per task
     ablation_markdown        MoE-DP auxiliary-loss variants LE / L / E / N, plus the average rows (Tab. V)
     ablation_skills_markdown the router's split of the demos per variant (the ablation's discussion)
     control_markdown         commanded subtask orders, successes / episodes (paper Tab. IV)
@@ -34,6 +36,8 @@ PAPER_TABLE1: dict[str, dict[str, tuple[float, float]]] = {
     "duck_place_bowl_transport": {NOMINAL: (95.0, 100.0), "disturbed:duck": (20.0, 55.0),
                                   "disturbed:strawberry": (35.0, 80.0)},
 }
+# The paper's own average rows, over all of its rows (7 nominal + disturbed rows in Table I, 5 in
+# Table II): quoted beside the tables; the tables compare with the paper's mean over *our* rows.
 PAPER_AVERAGE = {"sim": {NOMINAL: (74.1, 79.1), "disturbed": (17.8, 53.8)},
                  "real": {NOMINAL: (90.0, 93.3), "disturbed": (28.0, 71.0)}}
 # The paper's Table II ("real-world") tasks; averaged apart from the simulation tasks, as there.
@@ -49,7 +53,12 @@ PAPER_ABLATION: dict[str, dict[str, tuple[float, float, float, float]]] = {
 # Table IV: (human, VLM) successes out of 10, for a new subtask order
 PAPER_CONTROL = {"pick_two_cubes": (7, 6), "duck_place_drawer_close": (9, 5), "duck_place_bowl_transport": (9, 5)}
 ABLATION_VARIANTS = ("LE", "L", "E", "N")
-TABLE1_VARIANTS = ("dp", "LE")  # DP against MoE-DP with the paper's two auxiliary losses
+# DP, the dense baselines (DP + one MLP of MoE-DP's active compute / total parameters) and MoE-DP
+# with the paper's two auxiliary losses; a dense column appears where such runs exist
+TABLE1_VARIANTS = ("dp", "dp_mlp", "dp_mlp_wide", "LE")
+DENSE_VARIANTS = ("dp_mlp", "dp_mlp_wide")
+VARIANT_LABELS = {"dp": "DP", "dp_mlp": "DP-MLP", "dp_mlp_wide": "DP-MLP-wide", "LE": "MoE-DP",
+                  "L": "MoE-DP L", "E": "MoE-DP E", "N": "MoE-DP N"}
 
 
 @dataclass
@@ -132,61 +141,155 @@ def _rows_label(kind: str, rows: list) -> str:
     return f"{kind} ({len(rows)} row{'s' if len(rows) != 1 else ''})"
 
 
+def _present(groups: dict, preset: str, variants: tuple[str, ...]) -> list[str]:
+    return [v for v in variants if any(p == preset and g == v for p, _, g in groups)]
+
+
+def _paper_row(task: str, condition: str) -> tuple[float, float] | None:
+    return PAPER_TABLE1.get(task, {}).get(condition)
+
+
+def _same_rows_mean(rows: list[dict[str, float | None]], key: str) -> float | None:
+    """The mean of one column over the rows, or None unless every row has it (like with like)."""
+    values = [r.get(key) for r in rows]
+    return statistics.fmean(values) if values and all(v is not None for v in values) else None
+
+
 def table1_markdown(runs: list[Run], metric: str) -> list[str]:
-    """DP vs MoE-DP (the paper's auxiliary-loss setting, variant LE), one table per preset."""
+    """DP (and the dense baselines, where run) vs MoE-DP with the paper's auxiliary losses, one
+    table per preset. Average rows pool the rows that DP and MoE-DP both have; a dense column's
+    average is given only where it has all of them, and the paper's over the same rows."""
     groups = group_runs([r for r in runs if r.variant in TABLE1_VARIANTS])
     lines: list[str] = []
     for preset in sorted({p for p, _, _ in groups}):
+        variants = _present(groups, preset, TABLE1_VARIANTS)
         tasks = sorted({t for p, t, _ in groups if p == preset})
         lines += [f"**{preset}** — metric: {_metric_name(metric)}", "",
-                  "| task | condition | DP | MoE-DP | paper DP | paper MoE-DP |",
-                  "| --- | --- | --- | --- | --- | --- |"]
-        # (group, kind) -> [(DP, MoE-DP)]; the average compares like with like: rows both methods have
-        averages: dict[tuple[str, str], list[tuple[float | None, float | None]]] = defaultdict(list)
+                  "| task | condition | " + " | ".join(VARIANT_LABELS[v] for v in variants) + " | paper DP | paper MoE-DP |",
+                  "| --- | --- | " + " | ".join("---" for _ in variants) + " | --- | --- |"]
+        averages: dict[tuple[str, str], list[dict[str, float | None]]] = defaultdict(list)
         for task in tasks:
             group = "real" if task in REAL_ROBOT_TASKS else "sim"
-            dp, moe = groups.get((preset, task, "dp"), []), groups.get((preset, task, "LE"), [])
-            for condition in conditions_of(dp + moe):
-                a, b = cell(dp, condition, metric), cell(moe, condition, metric)
-                paper = PAPER_TABLE1.get(task, {}).get(condition)
-                if a.rates and b.rates:
-                    averages[group, _kind(condition)].append((a.mean, b.mean))
-                lines.append(f"| {task} | {condition} | {a.text()} | {b.text()} | "
+            members = {v: groups.get((preset, task, v), []) for v in variants}
+            for condition in conditions_of([r for m in members.values() for r in m]):
+                cells = {v: cell(members[v], condition, metric) for v in variants}
+                paper = _paper_row(task, condition)
+                if cells.get("dp") and cells["dp"].rates and cells.get("LE") and cells["LE"].rates:
+                    averages[group, _kind(condition)].append(
+                        {**{v: c.mean for v, c in cells.items()},
+                         "paper dp": paper[0] if paper else None, "paper LE": paper[1] if paper else None})
+                lines.append(f"| {task} | {condition} | " + " | ".join(cells[v].text() for v in variants) + " | "
                              f"{_fmt(paper[0]) if paper else '–'} | {_fmt(paper[1]) if paper else '–'} |")
         for group in ("sim", "real"):
             for kind in (NOMINAL, "disturbed"):
                 rows = averages.get((group, kind), [])
                 if not rows:
                     continue
-                paper = PAPER_AVERAGE[group][kind]
                 lines.append(f"| **{AVERAGE_LABEL[group]}** | {_rows_label(kind, rows)} | "
-                             f"{_fmt(_mean([r[0] for r in rows]))} | {_fmt(_mean([r[1] for r in rows]))} | "
-                             f"{_fmt(paper[0])} | {_fmt(paper[1])} |")
+                             + " | ".join(_fmt(_same_rows_mean(rows, v)) for v in variants) + " | "
+                             f"{_fmt(_same_rows_mean(rows, 'paper dp'))} | {_fmt(_same_rows_mean(rows, 'paper LE'))} |")
+        if averages:
+            quoted = "; ".join(f"{AVERAGE_LABEL[g].split(', ')[1]} {k} {PAPER_AVERAGE[g][k][0]} / {PAPER_AVERAGE[g][k][1]}"
+                               for g in ("sim", "real") for k in (NOMINAL, "disturbed"))
+            lines += ["", "Average rows: ours over the rows both DP and MoE-DP have, the paper's over the same "
+                      f"rows. The paper's own averages over all its rows (DP / MoE-DP): {quoted}."]
         lines.append("")
     return lines
 
 
+def headline_markdown(runs: list[Run], metric: str = "last") -> list[str]:
+    """One short table: every method's mean success on one set of rows per scope (Table I's
+    simulation tasks, Table II's real-robot tasks, the ablation's tasks), the rows that DP and
+    MoE-DP both have; a method without all of a scope's rows gets '–'. The paper's means over the
+    same rows beside them."""
+    variants = [v for v in (*TABLE1_VARIANTS, "L", "E", "N") if any(r.variant == v for r in runs)]
+    if "dp" not in variants or "LE" not in variants:
+        return []
+    groups = group_runs(runs)
+    ablation = {t for _, t in ablation_tasks(groups)} | {t for _, t, v in groups if v in DENSE_VARIANTS}
+    scopes = [("simulation tasks (Table I)", lambda t: t not in REAL_ROBOT_TASKS),
+              ("real-robot tasks (Table II)", lambda t: t in REAL_ROBOT_TASKS),
+              ("ablation tasks (" + ", ".join(sorted(ablation)) + ")", lambda t: t in ablation)]
+    lines = [f"metric: {_metric_name(metric)}; mean over rows (task × condition) of the mean over seeds", "",
+             "| rows | " + " | ".join(VARIANT_LABELS[v] for v in variants) + " | paper DP | paper MoE-DP |",
+             "| --- | " + " | ".join("---" for _ in variants) + " | --- | --- |"]
+    presets = sorted({p for p, _, _ in groups})
+    for preset in presets:
+        for name, in_scope in scopes:
+            for kind in (NOMINAL, "disturbed"):
+                rows: list[dict[str, float | None]] = []
+                for task in sorted({t for p, t, _ in groups if p == preset and in_scope(t)}):
+                    members = {v: groups.get((preset, task, v), []) for v in variants}
+                    for condition in conditions_of(members["dp"] + members["LE"]):
+                        if _kind(condition) != kind:
+                            continue
+                        cells = {v: cell(members[v], condition, metric) for v in variants}
+                        if not (cells["dp"].rates and cells["LE"].rates):
+                            continue
+                        paper = _paper_row(task, condition)
+                        rows.append({**{v: c.mean for v, c in cells.items()},
+                                     "paper dp": paper[0] if paper else None, "paper LE": paper[1] if paper else None})
+                if rows:
+                    label = f"{name}, {_rows_label(kind, rows)}"
+                    label = f"{preset}: {label}" if len(presets) > 1 else label
+                    lines.append(f"| {label} | " + " | ".join(_fmt(_same_rows_mean(rows, v)) for v in variants)
+                                 + f" | {_fmt(_same_rows_mean(rows, 'paper dp'))} | {_fmt(_same_rows_mean(rows, 'paper LE'))} |")
+    return lines + [""]
+
+
+def parameters_markdown(runs: list[Run]) -> list[str]:
+    """Total and active parameters (what one observation step runs through) per method and task,
+    built from each run's config (the sizes depend on the task's state and its MoE setting)."""
+    from moedp.policy import DiffusionPolicy, PolicyConfig
+
+    seen: dict[tuple[str, str, str], tuple[int, int]] = {}
+    for run in runs:
+        key = (run.preset, run.task, run.variant)
+        if key in seen or run.variant not in TABLE1_VARIANTS or not run.policy:
+            continue
+        policy = DiffusionPolicy(PolicyConfig.from_dict(run.policy))
+        seen[key] = (policy.num_parameters(), policy.num_active_parameters())
+    if not seen:
+        return []
+    variants = [v for v in TABLE1_VARIANTS if any(k[2] == v for k in seen)]
+    lines = ["| preset | task | " + " | ".join(VARIANT_LABELS[v] for v in variants) + " |",
+             "| --- | --- | " + " | ".join("---" for _ in variants) + " |"]
+    for preset, task in sorted({(p, t) for p, t, _ in seen}):
+        texts = []
+        for v in variants:
+            counts = seen.get((preset, task, v))
+            texts.append("–" if counts is None else f"{counts[0] / 1e3:.1f}k / {counts[1] / 1e3:.1f}k")
+        lines.append(f"| {preset} | {task} | " + " | ".join(texts) + " |")
+    return lines + [""]
+
+
 def ablation_markdown(runs: list[Run], metric: str) -> list[str]:
-    groups = group_runs([r for r in runs if r.variant in ABLATION_VARIANTS])
+    """LE / L / E / N per (task, condition), and the dense baseline where it was run: the
+    ablation's "no routing at all" end. Averages over the rows all four variants have; a dense
+    column's only where it has every one of them."""
+    groups = group_runs([r for r in runs if r.variant in ABLATION_VARIANTS + DENSE_VARIANTS])
     tasks = ablation_tasks(groups)
     if not tasks:
         return []
+    dense = [v for v in DENSE_VARIANTS if any(g == v and (p, t) in tasks for p, t, g in groups)]
+    columns = [*ABLATION_VARIANTS, *dense]
     lines = [f"metric: {_metric_name(metric)}", "",
-             "| preset | task | condition | " + " | ".join(ABLATION_VARIANTS) + " | paper LE / L / E / N |",
-             "| --- | --- | --- | " + " | ".join("---" for _ in ABLATION_VARIANTS) + " | --- |"]
-    # (preset, kind) -> [(our LE, L, E, N means, the paper's row)]; averaged over rows every variant has
-    averages: dict[tuple[str, str], list[tuple[list[float], tuple | None]]] = defaultdict(list)
+             "| preset | task | condition | " + " | ".join(VARIANT_LABELS[v] if v in dense else v for v in columns)
+             + " | paper LE / L / E / N |",
+             "| --- | --- | --- | " + " | ".join("---" for _ in columns) + " | --- |"]
+    # (preset, kind) -> [({variant: our mean}, the paper's row)]
+    averages: dict[tuple[str, str], list[tuple[dict[str, float | None], tuple | None]]] = defaultdict(list)
     for preset, task in tasks:
         members = [r for v in ABLATION_VARIANTS for r in groups.get((preset, task, v), [])]
         for condition in conditions_of(members):
-            cells = [cell(groups.get((preset, task, v), []), condition, metric) for v in ABLATION_VARIANTS]
+            cells = {v: cell(groups.get((preset, task, v), []), condition, metric) for v in columns}
             paper = PAPER_ABLATION.get(task, {}).get(condition)
-            if all(c.rates for c in cells):
-                averages[preset, _kind(condition)].append(([c.mean for c in cells], paper))
-            lines.append(f"| {preset} | {task} | {condition} | " + " | ".join(c.text() for c in cells) + " | "
+            if all(cells[v].rates for v in ABLATION_VARIANTS):
+                averages[preset, _kind(condition)].append(({v: c.mean for v, c in cells.items()}, paper))
+            lines.append(f"| {preset} | {task} | {condition} | " + " | ".join(cells[v].text() for v in columns) + " | "
                          + (" / ".join(_fmt(p) for p in paper) if paper else "–") + " |")
     for (preset, kind), rows in sorted(averages.items(), key=lambda kv: (kv[0][0], kv[0][1] != NOMINAL)):
-        ours = [_fmt(_mean([r[0][i] for r in rows])) for i in range(len(ABLATION_VARIANTS))]
+        ours = [_fmt(_same_rows_mean([r[0] for r in rows], v)) for v in columns]
         papers = [r[1] for r in rows if r[1] is not None]
         paper = " / ".join(_fmt(_mean([p[i] for p in papers])) for i in range(len(ABLATION_VARIANTS))) if papers else "–"
         lines.append(f"| {preset} | **average** | {_rows_label(kind, rows)} | "
