@@ -14,17 +14,13 @@ import argparse
 import json
 from pathlib import Path
 
-import torch
-
-from moedp.policy.checkpoint import load_checkpoint, save_checkpoint
+from moedp.policy import DiffusionPolicy
 
 PACKAGE = Path(__file__).resolve().parents[1] / "src" / "moedp" / "demo_weights"
 
 
 def bundle(run: Path, out: Path) -> dict:
-    config, state = load_checkpoint(run / "checkpoints" / "latest" / "policy")
-    half = {k: v.half() if v.dtype == torch.float32 else v for k, v in state.items()}
-    save_checkpoint(out, config, half)
+    DiffusionPolicy.from_pretrained(run / "checkpoints" / "latest" / "policy").save_pretrained(out, half=True)
     run_config = json.loads((run / "config.json").read_text())
     summary = json.loads((run / "summary.json").read_text())
     final = run / "eval" / "final" / "eval.json"

@@ -15,8 +15,9 @@ command can be run again and again, a few runs at a time, on a machine that may 
 moment. Per (task, method, seed) the run folder is ROOT/<task>/<method>/seed<k>/ (ablation
 variants: ROOT/<task>/moe_dp_<variant>/seed<k>/, LE being the plain moe_dp run) and its final
 evaluation RUN/eval/final/eval.json. `control` steers the table1 MoE-DP run (RUN/control/...).
-`export` copies the small JSON files (config, summary, metrics, evaluations, control) without
-checkpoints, for committing; it skips runs still training or not yet evaluated.
+`export` copies the small JSON files (config, summary, metrics, evaluations, control) and the
+final EMA weights in float16 (RUN/checkpoints/latest/policy, ~1-2 MB; no optimiser state), for
+committing; it skips runs still training or not yet evaluated.
 """
 
 from __future__ import annotations
@@ -135,13 +136,29 @@ def control(args: argparse.Namespace) -> None:
             print(f"{task} seed{seed} {args.controller} {args.order}: {summary['successes']}/{summary['episodes']}")
 
 
+KEPT_WEIGHTS = Path("checkpoints") / "latest" / "policy"  # the final EMA policy, what `moedp eval --run` loads
+
+
+def keep_weights(run: Path, dst: Path) -> bool:
+    """The run's final EMA weights as float16 (~1-2 MB), so that evaluation, control and analysis
+    run on them later without retraining; False where the run has none (runs before 2026-12-18)."""
+    src, out = run / KEPT_WEIGHTS, dst / KEPT_WEIGHTS
+    if out.is_dir() or not src.is_dir():
+        return out.is_dir()
+    from moedp.policy import DiffusionPolicy
+
+    DiffusionPolicy.from_pretrained(src).save_pretrained(out, half=True)
+    return True
+
+
 EXPORTED = ("config.json", "summary.json", "metrics.jsonl", "eval/*/eval.json", "control/*/control.json", "control/*/eval.json",
             "analysis/analysis.json", "analysis/skill_map.json")
 
 
 def export(args: argparse.Namespace) -> None:
-    """Copy every run's small JSON files from ROOT to TO, keeping the layout (no checkpoints)."""
-    copied = 0
+    """Copy every run's small JSON files from ROOT to TO, keeping the layout, and its final EMA
+    weights in float16 (not the training checkpoints: optimiser state, full-precision copies)."""
+    copied = weights = 0
     for marker in sorted(args.root.rglob("summary.json")):  # a run folder (checkpoints hold config.json too)
         run = marker.parent
         progress = json.loads(marker.read_text())
@@ -157,6 +174,7 @@ def export(args: argparse.Namespace) -> None:
                 dst.parent.mkdir(parents=True, exist_ok=True)
                 shutil.copyfile(src, dst)
                 copied += 1
+        weights += keep_weights(run, args.to / run.relative_to(args.root))
         # runs from before summary.json carried the wall time: keep the one the report found in
         # the checkpoint, which is not exported
         summary = args.to / run.relative_to(args.root) / "summary.json"
@@ -164,7 +182,7 @@ def export(args: argparse.Namespace) -> None:
         if data.get("wall_seconds") is None and (wall := read_run(run).wall_seconds) is not None:
             data["wall_seconds"] = round(wall, 1)
             summary.write_text(json.dumps(data, indent=1) + "\n")
-    print(f"copied {copied} files from {args.root} to {args.to}")
+    print(f"copied {copied} files from {args.root} to {args.to}; {weights} runs there have kept weights")
 
 
 def main() -> None:
@@ -192,7 +210,7 @@ def main() -> None:
                        help="nominal | disturbed | both, or a list such as nominal,disturbed:red_cube")
         p.add_argument("--eval-every", type=int, default=0, help="periodic evaluation every N epochs (0: final only)")
         p.add_argument("--set", action="append", default=[], help="extra training overrides")
-    ex = sub.add_parser("export", help="copy the runs' JSON files (no checkpoints) for committing")
+    ex = sub.add_parser("export", help="copy the runs' JSON files and float16 EMA weights for committing")
     ex.add_argument("--root", type=Path, default=Path("runs/cpu_lowdim"))
     ex.add_argument("--to", type=Path, default=Path("results/cpu_lowdim"))
     args = parser.parse_args()

@@ -190,11 +190,17 @@ def test_cli_writes_markdown_and_figures_and_rejects_a_path_without_runs(tmp_pat
         find([tmp_path / "missing"])
 
 
-def test_export_copies_finished_runs_without_checkpoints_and_skips_runs_still_training_or_evaluating(tmp_path):
+def test_export_keeps_float16_weights_not_training_checkpoints_and_skips_unfinished_runs(tmp_path):
+    import torch
+    from safetensors import safe_open
+
+    from moedp.policy import DiffusionPolicy, PolicyConfig
+
     root, to = tmp_path / "runs", tmp_path / "results"
     done = write_run(root, "dp", 0, {"final": {"nominal": 0.5}})
-    (done / "checkpoints" / "latest").mkdir(parents=True)
-    (done / "checkpoints" / "latest" / "model.safetensors").write_bytes(b"weights")
+    policy = DiffusionPolicy(PolicyConfig.from_dict(json.loads((done / "config.json").read_text())["policy"]))
+    policy.save_pretrained(done / "checkpoints" / "latest" / "policy")
+    (done / "checkpoints" / "latest" / "optimizer.safetensors").write_bytes(b"optimiser state")
     training = write_run(root, "moe_dp", 0, {})
     (training / "summary.json").write_text(json.dumps({"step": 4000, "total_steps": 9500, "wall_seconds": 60.0}))
     write_run(root, "dp", 1, {})  # trained (write_run's summary says 9500 of 9500), not evaluated yet
@@ -203,7 +209,14 @@ def test_export_copies_finished_runs_without_checkpoints_and_skips_runs_still_tr
                          capture_output=True, text=True, check=True).stdout
     exported = to / TASK / "dp" / "seed0"
     assert (exported / "eval" / "final" / "eval.json").is_file() and (exported / "metrics.jsonl").is_file()
-    assert not (exported / "checkpoints").exists()
+    kept = exported / "checkpoints" / "latest" / "policy"
+    assert sorted(p.name for p in (exported / "checkpoints" / "latest").iterdir()) == ["policy"]
+    with safe_open(str(kept / "model.safetensors"), framework="pt") as f:
+        assert {f.get_tensor(k).dtype for k in f.keys() if f.get_tensor(k).is_floating_point()} == {torch.float16}
+    again = DiffusionPolicy.from_pretrained(kept)
+    for name, tensor in policy.state_dict().items():
+        torch.testing.assert_close(again.state_dict()[name], tensor, atol=1e-3, rtol=1e-3)
+    assert "1 runs there have kept weights" in out
     assert not (to / TASK / "moe_dp").exists() and "still training (4000/9500 steps)" in out
     assert not (to / TASK / "dp" / "seed1").exists() and "final evaluation not written yet" in out
 

@@ -153,8 +153,13 @@ class DiffusionPolicy(nn.Module):
         return d.num_train_timesteps if sampler == "ddpm" else DEFAULT_DDIM_STEPS
 
     # -- persistence -----------------------------------------------------------------------------
-    def save_pretrained(self, directory: str | Path) -> None:
-        save_checkpoint(directory, self.config.to_dict(), self.state_dict())
+    def save_pretrained(self, directory: str | Path, half: bool = False) -> None:
+        """half: float tensors stored as float16 (half the size, for kept and shipped weights;
+        `from_pretrained` casts them back to the model's float32)."""
+        state = self.state_dict()
+        if half:
+            state = {k: v.half() if v.is_floating_point() else v for k, v in state.items()}
+        save_checkpoint(directory, self.config.to_dict(), state)
 
     @classmethod
     def from_pretrained(cls, directory: str | Path, map_location: str | torch.device = "cpu") -> "DiffusionPolicy":
