@@ -80,7 +80,8 @@ def load_policies(checkpoints: list[Path] | None, task: str | None):
     for d in dirs:
         policy = DiffusionPolicy.from_pretrained(d)
         policy.eval()
-        policies.append(("MoE-DP" if policy.config.is_moe else "DP", policy))
+        config = policy.config
+        policies.append(("MoE-DP" if config.is_moe else "DP-MLP" if config.dense is not None else "DP", policy))
     labels = [label for label, _ in policies]
     if len(set(labels)) < len(labels):  # two of a kind: tell them apart by folder
         policies = [(f"{label} ({d.parent.parent.name if d.name == 'policy' else d.name})", p)
