@@ -17,10 +17,14 @@ INFER_FROM_DATA = -1  # a low-dim size of -1 in a preset is read from the datase
 
 @dataclass
 class DataConfig:
-    dataset: str | None = None  # hdf5 file; default data/<task>.hdf5
-    num_demos: int | None = None  # first N demos of the file; None: all
-    valid_fraction: float = 0.0  # demos held out for a validation loss
+    dataset: str | None = None  # hdf5 file or LeRobot v3 folder; default data/<task>.hdf5 (stored absolute)
+    # robomimic filter key: train on mask/<filter_key>; "auto": mask/train when the file has it (its
+    # mask/valid then gives valid/loss), else every demo; None: every demo
+    filter_key: str | None = "auto"
+    num_demos: int | None = None  # first N demos (of the filter key's); None: all
+    valid_fraction: float = 0.0  # > 0: hold out this fraction of the training demos instead of mask/valid
     key_map: dict[str, str] = field(default_factory=dict)  # policy obs key -> key in the file
+    subtask_column: str | None = None  # LeRobot import: per-frame column of subtask labels (None: one subtask)
     num_workers: int = 0  # DataLoader worker processes
 
 
@@ -92,6 +96,8 @@ class TrainConfig:
         unknown = sorted(set(data) - known)
         if unknown:
             raise ValueError(f"unknown config key(s) {', '.join(unknown)}")
+        if isinstance(data.get("data"), dict) and "filter_key" not in data["data"]:
+            data["data"] = {**data["data"], "filter_key": None}  # a run from before filter keys used every demo
         sections = {"data": DataConfig, "optim": OptimConfig, "eval": EvalConfig, "log": LogConfig}
         for name, section in sections.items():
             if name in data:
@@ -111,28 +117,150 @@ def _section(cls: type, values: dict[str, Any], path: str) -> Any:
     return cls(**values)
 
 
-def apply_overrides(config: dict[str, Any], assignments: list[str]) -> dict[str, Any]:
-    """Apply `key.sub=value` strings (values parsed as JSON, else taken as strings) to a config dict."""
+def apply_overrides(config: dict[str, Any], assignments: list[str], schema: type | None = None) -> dict[str, Any]:
+    """Apply `key.sub=value` strings to a config dict, each value parsed against the type of its
+    field in `schema` (default TrainConfig): JSON for lists, tuples and dicts, `true`/`false` for
+    booleans, numbers for int / float, `null` where the field may be None, anything else as text.
+    `data.key_map.object=object-state` sets one entry of a dict field. Errors (ValueError) are one
+    line naming the key, the expected type and the value."""
+    import typing
+
+    node_type: Any = TrainConfig if schema is None else schema
     for assignment in assignments:
         key, sep, raw = assignment.partition("=")
         if not sep or not key:
             raise ValueError(f"--set {assignment!r}: expected key=value, e.g. optim.lr=3e-4")
+        node, field_type = config, node_type
+        parts = key.split(".")
+        for i, part in enumerate(parts):
+            where = ".".join(parts[:i]) or "config"
+            if not isinstance(node, dict):
+                if part and parts[i - 1] == "moe" and node is None:
+                    raise ValueError(f"--set {key}: this policy has no MoE layer (method {config.get('method', 'dp')})")
+                raise ValueError(f"--set {key}: {where} is not a config section")
+            inner = _dataclass_of(field_type)
+            if inner is not None:
+                hints = typing.get_type_hints(inner)
+                if part not in hints:
+                    raise ValueError(f"--set {key}: unknown key; {where} has {sorted(node)}")
+                field_type = hints[part]
+            else:  # an entry of a dict field: dict[str, V]
+                args = typing.get_args(_strip_optional(field_type))
+                if typing.get_origin(_strip_optional(field_type)) is not dict:
+                    raise ValueError(f"--set {key}: {where} is not a config section")
+                field_type = args[1] if args else Any
+            if i < len(parts) - 1:
+                node = node.get(part)
+        node[parts[-1]] = parse_value(key, raw, field_type)
+    return config
+
+
+def _strip_optional(tp: Any) -> Any:
+    import types
+    import typing
+
+    if typing.get_origin(tp) in (typing.Union, types.UnionType):
+        args = [a for a in typing.get_args(tp) if a is not type(None)]
+        if len(args) == 1:
+            return args[0]
+    return tp
+
+
+def _dataclass_of(tp: Any) -> type | None:
+    tp = _strip_optional(tp)
+    return tp if dataclasses.is_dataclass(tp) else None
+
+
+def _type_name(tp: Any) -> str:
+    import typing
+
+    if tp is Any:
+        return "any value"
+    inner = _strip_optional(tp)
+    name = {bool: "true or false", int: "an integer", float: "a number", str: "text"}.get(inner)
+    if name is None:
+        origin, args = typing.get_origin(inner), typing.get_args(inner)
+        if dataclasses.is_dataclass(inner):
+            name = "a JSON object (a config section)"
+        elif origin is dict:
+            name = f"a JSON object {{name: {_type_name(args[1])}}}" if args else "a JSON object"
+        elif origin in (tuple, list):
+            if origin is tuple and args and args[-1] is not Ellipsis:
+                name = f"a JSON list [{', '.join(_type_name(a) for a in args)}]"
+            else:
+                name = f"a JSON list [{_type_name(args[0])}, ...]" if args else "a JSON list"
+        else:
+            name = str(inner)
+    return name + (" or null" if inner is not tp else "")
+
+
+class _Mismatch(Exception):
+    pass
+
+
+def parse_value(key: str, raw: str, field_type: Any) -> Any:
+    """`raw` (the text after `=`) as a value of `field_type`, or a one-line ValueError."""
+    try:
+        if _strip_optional(field_type) is not field_type and raw.strip() in ("null", "None", "none"):
+            return None
+        if _strip_optional(field_type) is str:
+            return raw
         try:
             value = json.loads(raw)
         except json.JSONDecodeError:
-            value = raw
-        node = config
-        parts = key.split(".")
-        for i, part in enumerate(parts[:-1]):
-            if not isinstance(node.get(part), dict):
-                if part == "moe" and node.get(part) is None:
-                    raise ValueError(f"--set {key}: this policy has no MoE layer (method dp)")
-                raise ValueError(f"--set {key}: {'.'.join(parts[:i + 1])} is not a config section")
-            node = node[part]
-        if parts[-1] not in node:
-            raise ValueError(f"--set {key}: unknown key; {'.'.join(parts[:-1]) or 'config'} has {sorted(node)}")
-        node[parts[-1]] = value
-    return config
+            if _strip_optional(field_type) is Any:
+                return raw
+            raise _Mismatch from None
+        return _convert(value, field_type)
+    except _Mismatch:
+        raise ValueError(f"--set {key}: expected {_type_name(field_type)}, got {raw!r}") from None
+
+
+def _convert(value: Any, tp: Any) -> Any:
+    """A JSON value checked (and converted: lists to tuples, ints to floats) against a field type."""
+    import typing
+
+    if tp is Any:
+        return value
+    inner = _strip_optional(tp)
+    if value is None:
+        if inner is tp:
+            raise _Mismatch
+        return None
+    origin, args = typing.get_origin(inner), typing.get_args(inner)
+    if inner is bool:
+        if not isinstance(value, bool):
+            raise _Mismatch
+        return value
+    if inner is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise _Mismatch
+        return value
+    if inner is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise _Mismatch
+        return float(value)
+    if inner is str:
+        if not isinstance(value, str):
+            raise _Mismatch
+        return value
+    if dataclasses.is_dataclass(inner):
+        if not isinstance(value, dict):
+            raise _Mismatch
+        return value  # checked field by field when the config is built
+    if origin is dict:
+        if not isinstance(value, dict):
+            raise _Mismatch
+        return {str(k): _convert(v, args[1] if args else Any) for k, v in value.items()}
+    if origin in (tuple, list):
+        if not isinstance(value, list):
+            raise _Mismatch
+        if origin is tuple and args and args[-1] is not Ellipsis:
+            if len(value) != len(args):
+                raise _Mismatch
+            return [_convert(v, a) for v, a in zip(value, args)]
+        return [_convert(v, args[0] if args else Any) for v in value]
+    return value
 
 
 __all__ = ["DataConfig", "EvalConfig", "INFER_FROM_DATA", "LogConfig", "METHODS", "OptimConfig", "TrainConfig",

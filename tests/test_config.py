@@ -1,0 +1,54 @@
+"""Typed `--set`: each value parsed against its config field's type, bad values one line naming key,
+expected type and value."""
+
+import subprocess
+import sys
+
+import pytest
+
+from moedp.config import TrainConfig, apply_overrides
+from moedp.presets import make_preset
+
+
+def overridden(*assignments, method="moe_dp") -> TrainConfig:
+    config = make_preset("cpu_lowdim", None, method)
+    return TrainConfig.from_dict(apply_overrides(config.to_dict(), list(assignments)))
+
+
+def test_values_take_their_field_types():
+    config = overridden('data.key_map={"object": "object_state"}', "optim.lr=1", "log.wandb=false",
+                        "policy.unet.down_dims=[8,16]", "optim.betas=[0.9,0.99]", "optim.max_steps=null",
+                        "eval.conditions=nominal", "data.dataset=/data/x.hdf5", 'policy.encoder.cameras=["top_image"]',
+                        "data.key_map.robot0_eef_pos=eef_pos", "data.filter_key=valid")
+    assert config.data.key_map == {"object": "object_state", "robot0_eef_pos": "eef_pos"}
+    assert config.optim.lr == 1.0 and isinstance(config.optim.lr, float)
+    assert config.log.wandb is False and config.optim.max_steps is None
+    assert config.policy.unet.down_dims == (8, 16) and config.optim.betas == (0.9, 0.99)
+    assert config.policy.encoder.cameras == ("top_image",) and config.data.filter_key == "valid"
+    assert overridden("data.filter_key=null").data.filter_key is None
+
+
+@pytest.mark.parametrize("assignment, message", [
+    ('data.key_map={"object": object-state}', r"--set data.key_map: expected a JSON object \{name: text\}, "
+                                              r"got '\{\"object\": object-state\}'"),
+    ("log.wandb=yes", r"--set log.wandb: expected true or false, got 'yes'"),
+    ("optim.lr=1e-3x", r"--set optim.lr: expected a number, got '1e-3x'"),
+    ("optim.batch_size=1.5", r"--set optim.batch_size: expected an integer, got '1.5'"),
+    ("optim.max_steps=true", r"--set optim.max_steps: expected an integer or null, got 'true'"),
+    ("optim.betas=[1]", r"--set optim.betas: expected a JSON list \[a number, a number\], got '\[1\]'"),
+    ('policy.encoder.lowdim={"state": "x"}', r"--set policy.encoder.lowdim: expected a JSON object \{name: an integer\}"),
+    ("policy.encoder.cameras=top", r"--set policy.encoder.cameras: expected a JSON list \[text, ...\], got 'top'"),
+    ("optim.lr.x=1", r"--set optim.lr.x: optim.lr is not a config section"),
+])
+def test_bad_values_name_key_type_and_value(assignment, message):
+    with pytest.raises(ValueError, match=message):
+        overridden(assignment)
+
+
+def test_cli_bad_set_is_one_line_before_any_work(tmp_path):
+    out = tmp_path / "run"
+    proc = subprocess.run([sys.executable, "-m", "moedp", "train", "--dataset", str(tmp_path / "missing.hdf5"),
+                           "--out", str(out), "--set", "log.wandb=yes"], capture_output=True, text=True, timeout=120)
+    assert proc.returncode != 0
+    assert proc.stderr.strip() == "moedp train: --set log.wandb: expected true or false, got 'yes'"
+    assert not out.exists()
