@@ -80,14 +80,23 @@ def test_inferred_object_size(tmp_path):
 
 def test_missing_key_names_file_and_key(tmp_path):
     path = write_synthetic(tmp_path / "d.hdf5")
-    with pytest.raises(DatasetError, match=r"d\.hdf5: missing key 'data/demo_0/obs/object-state'"):
+    with pytest.raises(DatasetError, match=r"d\.hdf5: data.key_map maps policy.encoder.lowdim key 'object' to "
+                                           r"'object-state', which is not in 'data/demo_0/obs' \(it has object, robot0_eef_pos"):
         load_episodes(path, LOWDIM, key_map={"object": "object-state"})
+    with pytest.raises(DatasetError, match=r"policy.encoder.cameras key 'front_image' is not in 'data/demo_0/obs'"):
+        load_episodes(path, LOWDIM, cameras=("front_image",))
+    # the README's example on a file that already stores obs/object: one line, no AttributeError
+    with pytest.raises(DatasetError, match=r"maps policy.encoder.lowdim key 'object' to 'object-state'"):
+        resolve_lowdim(path, {"object": -1}, key_map={"object": "object-state"})
 
 
 def test_shape_mismatch_names_key_and_shapes(tmp_path):
     path = write_synthetic(tmp_path / "d.hdf5")
-    with pytest.raises(DatasetError, match=r"'data/demo_0/obs/object' has shape \(30, 5\), the policy config expects \(30, 9\)"):
+    with pytest.raises(DatasetError, match=r"'data/demo_0/obs/object' has shape \(30, 5\), "
+                                           r"policy.encoder.lowdim\['object'\] is 9"):
         load_episodes(path, {**LOWDIM, "object": 9})
+    with pytest.raises(DatasetError, match=r"'data/demo_0/actions' has shape \(30, 7\), policy.action_dim is 6"):
+        load_episodes(path, LOWDIM, action_dim=6)
 
 
 def test_key_map_reads_robomimic_names(tmp_path):

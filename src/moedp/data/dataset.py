@@ -6,12 +6,12 @@ the first / last step. All demos are loaded into memory once (images stay uint8)
 is a gather, and DataLoader workers only slice arrays.
 
 Works on our files and on robomimic / MimicGen files (same layout); `key_map` maps a policy's
-observation key to the key in the file, e.g. {"object": "object-state"}.
+observation key to the key in the file, e.g. {"robot0_eef_pos": "eef_pos"}.
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -40,28 +40,30 @@ def load_episodes(
     key_map: Mapping[str, str] | None = None,
     demos: Sequence[str] | None = None,
 ) -> Episodes:
-    """Read the listed demos (all when None) of a file, checking keys and shapes against the policy's."""
+    """Read the listed demos (all when None) of a file, checking keys and shapes against the policy's;
+    errors name the config option (policy.encoder.lowdim / cameras / image_size, policy.action_dim,
+    data.key_map) that disagrees with the file."""
     key_map = dict(key_map or {})
     obs: dict[str, list[np.ndarray]] = {k: [] for k in (*lowdim, *cameras)}
+    file_keys = {key: key_map.get(key, key) for key in obs}
     actions, bounds, names, row = [], [], [], 0
     with DemoFile(path) as f:
         for demo in (demos if demos is not None else f.demos):
-            data = f.read_demo(demo)
+            check_obs_keys(f, demo, lowdim, cameras, key_map)
+            data = f.read_demo(demo, obs_keys=list(file_keys.values()))
             length = len(data["actions"])
             if data["actions"].ndim != 2 or data["actions"].shape[1] != action_dim:
                 raise DatasetError(f"{path}: 'data/{demo}/actions' has shape {data['actions'].shape}, "
-                                   f"expected (T, {action_dim})")
-            for key in obs:
-                file_key = key_map.get(key, key)
-                if file_key not in data["obs"]:
-                    raise DatasetError(f"{path}: missing key 'data/{demo}/obs/{file_key}'"
-                                       + (f" (policy key {key!r})" if file_key != key else "")
-                                       + f"; the file has {sorted(data['obs'])}")
+                                   f"policy.action_dim is {action_dim}")
+            for key, file_key in file_keys.items():
                 value = data["obs"][file_key]
-                expected = (length, lowdim[key]) if key in lowdim else (length, *image_size, 3)
-                if value.shape != expected:
+                if key in lowdim:
+                    if value.shape != (length, lowdim[key]):
+                        raise DatasetError(f"{path}: 'data/{demo}/obs/{file_key}' has shape {value.shape}, "
+                                           f"policy.encoder.lowdim[{key!r}] is {lowdim[key]} (-1 reads it from the data)")
+                elif value.shape != (length, *image_size, 3):
                     raise DatasetError(f"{path}: 'data/{demo}/obs/{file_key}' has shape {value.shape}, "
-                                       f"the policy config expects {expected}")
+                                       f"policy.encoder.image_size is {tuple(image_size)} (frames (T, H, W, 3) uint8)")
                 obs[key].append(value if key in cameras else value.astype(np.float32))
             actions.append(data["actions"].astype(np.float32))
             bounds.append((row, row + length))
@@ -71,6 +73,24 @@ def load_episodes(
         raise DatasetError(f"{path}: no demos selected")
     return Episodes({k: np.concatenate(v) for k, v in obs.items()}, np.concatenate(actions),
                     np.asarray(bounds, dtype=np.int64), names)
+
+
+def check_obs_keys(f: DemoFile, demo: str, lowdim: Iterable[str], cameras: Iterable[str],
+                   key_map: Mapping[str, str] | None = None) -> None:
+    """Every policy key (through `key_map`) is an obs key of `demo`; the error names the option."""
+    key_map = dict(key_map or {})
+    available = f.obs_keys(demo)
+    for option, keys in (("policy.encoder.lowdim", lowdim), ("policy.encoder.cameras", cameras)):
+        for key in keys:
+            file_key = key_map.get(key, key)
+            if file_key in available:
+                continue
+            where = f"'data/{demo}/obs' (it has {', '.join(available)})"
+            if file_key != key:
+                raise DatasetError(f"{f.path}: data.key_map maps {option} key {key!r} to {file_key!r}, "
+                                   f"which is not in {where}")
+            raise DatasetError(f"{f.path}: {option} key {key!r} is not in {where}; name the file's key "
+                               f"with --set 'data.key_map={{\"{key}\": \"FILE_KEY\"}}'")
 
 
 def window_starts(bounds: np.ndarray, horizon: int, pad_before: int, pad_after: int) -> np.ndarray:
@@ -129,31 +149,49 @@ class SequenceDataset(torch.utils.data.Dataset):
         return stats
 
 
-def split_demos(path: str | Path, num_demos: int | None, valid_fraction: float, seed: int) -> tuple[list[str], list[str]]:
-    """The first `num_demos` demos of a file (all when None), split into train / validation."""
+AUTO_FILTER_KEY = "auto"  # data.filter_key default: mask/train when the file has it, else every demo
+
+
+def split_demos(path: str | Path, num_demos: int | None, valid_fraction: float, seed: int,
+                filter_key: str | None = None) -> tuple[list[str], list[str]]:
+    """(train, validation) demo names. filter_key: robomimic's ``mask/<key>`` to train on (None: every
+    demo; AUTO_FILTER_KEY: "train" when the file has it); training on mask/train holds out mask/valid
+    for validation. Then the first `num_demos` (None: all); valid_fraction > 0 splits those anew
+    instead."""
     with DemoFile(path) as f:
-        names = f.demos
+        if filter_key == AUTO_FILTER_KEY:
+            filter_key = "train" if "train" in f.filter_keys else None
+        names = f.mask(filter_key) if filter_key else f.demos
+        held_out = f.mask("valid") if filter_key == "train" and "valid" in f.filter_keys else []
+    where = f"'mask/{filter_key}' holds" if filter_key else "the file has"
+    if not names:
+        raise DatasetError(f"{path}: data.filter_key {filter_key!r}: 'mask/{filter_key}' lists no demos")
     if num_demos is not None:
         if num_demos > len(names):
-            raise DatasetError(f"{path}: --num-demos {num_demos} requested, the file has {len(names)} demos")
+            raise DatasetError(f"{path}: --num-demos {num_demos} requested, {where} {len(names)} demos")
         names = names[:num_demos]
-    if valid_fraction <= 0:
-        return names, []
-    return train_valid_split(names, valid_fraction, seed)
+    if valid_fraction > 0:
+        return train_valid_split(names, valid_fraction, seed)
+    return names, held_out
 
 
 def resolve_lowdim(path: str | Path, lowdim: Mapping[str, int], key_map: Mapping[str, str] | None = None,
-                   infer: int = -1) -> dict[str, int]:
-    """Fill sizes marked `infer` from the first demo of the file (e.g. a task's `object` vector)."""
-    key_map = dict(key_map or {})
+                   infer: int = -1, cameras: Sequence[str] = ()) -> dict[str, int]:
+    """Fill sizes marked `infer` from the first demo of the file (e.g. a task's `object` vector),
+    after checking that it has every low-dim and camera key."""
     with DemoFile(path) as f:
-        first = f.read_demo(f.demos[0])["obs"]
-    out = {}
-    for key, dim in lowdim.items():
-        if dim == infer:
-            file_key = key_map.get(key, key)
-            if file_key not in first:
-                raise DatasetError(f"{path}: missing key 'data/{f.demos[0]}/obs/{file_key}'; the file has {sorted(first)}")
-            dim = int(np.prod(first[file_key].shape[1:]))
-        out[key] = dim
-    return out
+        demo = f.demos[0]
+        check_obs_keys(f, demo, lowdim, cameras, key_map)
+        shapes = f.obs_shapes(demo)
+    key_map = dict(key_map or {})
+    return {key: int(np.prod(shapes[key_map.get(key, key)])) if dim == infer else dim for key, dim in lowdim.items()}
+
+
+def action_dim_of(path: str | Path) -> int:
+    """Size of the first demo's actions (T, A)."""
+    with DemoFile(path) as f:
+        demo = f.demos[0]
+        shape = f.step_shape(demo, "actions")
+    if len(shape) != 1:
+        raise DatasetError(f"{path}: 'data/{demo}/actions' has per-step shape {shape}, expected (A,)")
+    return int(shape[0])

@@ -43,6 +43,7 @@ import numpy as np
 STEP_KEYS = ("actions", "rewards", "dones", "states", "subtask")
 REQUIRED_READ_KEYS = ("obs", "actions")
 TERM_SIGNALS_KEY = "datagen_info/subtask_term_signals"
+FINAL_SUBTASK = "final"  # name of the last subtask of a file labelled by term signals only (it has no signal)
 IMAGE_GZIP_LEVEL = 4  # robomimic's image datasets use gzip; 4 is near max ratio at half the time
 
 
@@ -54,6 +55,21 @@ def subtask_term_signals(subtask: np.ndarray, subtask_names: Sequence[str]) -> d
     """MimicGen-style 0/1 signals per subtask (all but the last), latched from first completion."""
     reached = np.maximum.accumulate(np.asarray(subtask, dtype=np.int64))
     return {name: (reached > k).astype(np.int64) for k, name in enumerate(subtask_names[:-1])}
+
+
+def labels_from_term_signals(signals: Mapping[str, np.ndarray], order: Sequence[str], length: int) -> np.ndarray:
+    """Per-step subtask indices from term signals, the inverse of `subtask_term_signals`: subtask k
+    ends at the first step (not before subtask k-1 ends) at which signal `order[k]` is 1; a
+    signal that never turns 1 leaves the rest of the demo in its subtask."""
+    labels = np.zeros(length, dtype=np.int64)
+    boundary = 0
+    for k, name in enumerate(order):
+        hits = np.flatnonzero(np.asarray(signals[name]).reshape(-1)[boundary:length] > 0)
+        if not len(hits):
+            break
+        boundary += int(hits[0])
+        labels[boundary:] = k + 1
+    return labels
 
 
 def demo_sort_key(name: str) -> tuple[int, int, str]:
@@ -205,6 +221,7 @@ class DemoFile:
             self._file = h5py.File(self.path, "r")
         except OSError as err:  # right signature but truncated or corrupt
             raise DatasetError(f"{self.path}: cannot be opened as hdf5 ({err})") from None
+        self._signal_order: list[str] | None = None
 
     def _require(self, key: str, where: h5py.Group | None = None) -> Any:
         group = self._file if where is None else where
@@ -227,7 +244,52 @@ class DemoFile:
 
     @property
     def subtask_names(self) -> list[str]:
-        return self._json_attr("subtask_names")
+        """data.attrs["subtask_names"]; for a MimicGen file without it, the term signals in the order
+        they first turn 1 (median over demos) plus FINAL_SUBTASK, the last subtask, which has none."""
+        if "subtask_names" in self._require("data").attrs:
+            return self._json_attr("subtask_names")
+        return [*self.term_signal_order(), FINAL_SUBTASK]
+
+    def term_signal_order(self) -> list[str]:
+        """The datagen_info/subtask_term_signals names, ordered by when they first turn 1."""
+        if "subtask_names" in self._require("data").attrs:
+            return self.subtask_names[:-1]
+        if self._signal_order is None:
+            self._signal_order = self._order_term_signals()
+        return list(self._signal_order)
+
+    def _order_term_signals(self) -> list[str]:
+        onsets: dict[str, list[float]] = {}
+        for demo in self.demos:
+            group = self._file["data"][demo]
+            if TERM_SIGNALS_KEY not in group:
+                raise DatasetError(f"{self.path}: no subtask labels: 'data' has no attribute 'subtask_names' and "
+                                   f"'data/{demo}' no '{TERM_SIGNALS_KEY}' (MimicGen) nor 'subtask' (moedp collect)")
+            signals = group[TERM_SIGNALS_KEY]
+            if onsets and set(signals) != set(onsets):
+                raise DatasetError(f"{self.path}: 'data/{demo}/{TERM_SIGNALS_KEY}' has signals {sorted(signals)}, "
+                                   f"the demos before it {sorted(onsets)}")
+            for name, value in signals.items():
+                value = value[()].reshape(-1)
+                hits = np.flatnonzero(value > 0)
+                onsets.setdefault(name, []).append(hits[0] / len(value) if len(hits) else 1.0)
+        return sorted(onsets, key=lambda name: (float(np.median(onsets[name])), name))
+
+    def subtask_labels(self, demo: str) -> np.ndarray:
+        """(T,) int64 subtask index per step: the demo's `subtask` array, else (MimicGen) derived
+        from its term signals with `labels_from_term_signals`."""
+        group = self._require(demo, self._require("data"))
+        if "subtask" in group:
+            return group["subtask"][()].astype(np.int64)
+        if TERM_SIGNALS_KEY not in group:
+            raise DatasetError(f"{self.path}: 'data/{demo}' has no per-step subtask labels: no 'subtask' "
+                               f"(moedp collect) and no '{TERM_SIGNALS_KEY}' (MimicGen)")
+        signals = {k: v[()] for k, v in group[TERM_SIGNALS_KEY].items()}
+        order = self.term_signal_order()
+        missing = [name for name in order if name not in signals]
+        if missing:
+            raise DatasetError(f"{self.path}: missing key(s) {[f'data/{demo}/{TERM_SIGNALS_KEY}/{m}' for m in missing]}")
+        return labels_from_term_signals(signals, order, len(self._require("actions", group)))
 
     def _json_attr(self, name: str) -> Any:
         attrs = self._require("data").attrs
@@ -238,18 +300,46 @@ class DemoFile:
         except (TypeError, json.JSONDecodeError) as err:
             raise DatasetError(f"{self.path}: attribute 'data.attrs[{name!r}]' is not valid JSON ({err})") from None
 
-    def mask(self, filter_key: str = "train") -> list[str]:
-        """Demo names under robomimic filter key ``mask/<filter_key>``."""
-        return [name.decode() for name in self._require(f"mask/{filter_key}")[()]]
+    @property
+    def filter_keys(self) -> list[str]:
+        """robomimic filter keys: the names under ``mask/``."""
+        return sorted(self._file["mask"]) if "mask" in self._file else []
 
-    def read_demo(self, demo: str | int) -> dict[str, Any]:
-        """One demo as arrays: obs (dict), actions, and whichever of rewards, dones, states,
-        subtask and subtask_term_signals (dict) the file has."""
+    def mask(self, filter_key: str = "train") -> list[str]:
+        """Demo names under robomimic filter key ``mask/<filter_key>``, in demo order."""
+        if filter_key not in self.filter_keys:
+            raise DatasetError(f"{self.path}: no filter key 'mask/{filter_key}'; the file has "
+                               f"{', '.join(self.filter_keys) or 'no mask/ group'}")
+        names = [name.decode() if isinstance(name, bytes) else str(name) for name in self._file["mask"][filter_key][()]]
+        unknown = sorted(set(names) - set(self.demos))
+        if unknown:
+            raise DatasetError(f"{self.path}: 'mask/{filter_key}' lists demos not in 'data': {unknown[:5]}")
+        return sorted(names, key=demo_sort_key)
+
+    def _demo_group(self, demo: str | int) -> h5py.Group:
         name = f"demo_{demo}" if isinstance(demo, int) else demo
         group = self._require(name, self._require("data"))
         for key in REQUIRED_READ_KEYS:
             self._require(key, group)
-        out: dict[str, Any] = {"obs": {key: value[()] for key, value in group["obs"].items()}}
+        return group
+
+    def obs_keys(self, demo: str | int) -> list[str]:
+        return sorted(self._demo_group(demo)["obs"])
+
+    def obs_shapes(self, demo: str | int) -> dict[str, tuple[int, ...]]:
+        """Per-step shape of every obs key (read from the metadata, no data)."""
+        return {key: tuple(value.shape[1:]) for key, value in self._demo_group(demo)["obs"].items()}
+
+    def step_shape(self, demo: str | int, key: str) -> tuple[int, ...]:
+        return tuple(self._require(key, self._demo_group(demo)).shape[1:])
+
+    def read_demo(self, demo: str | int, obs_keys: Sequence[str] | None = None) -> dict[str, Any]:
+        """One demo as arrays: obs (dict; only `obs_keys` when given), actions, and whichever of
+        rewards, dones, states, subtask and subtask_term_signals (dict) the file has."""
+        group = self._demo_group(demo)
+        obs = group["obs"]
+        keys = list(obs) if obs_keys is None else [k for k in obs_keys if self._require(k, obs) is not None]
+        out: dict[str, Any] = {"obs": {key: obs[key][()] for key in keys}}
         for key in STEP_KEYS:
             if key in group:
                 out[key] = group[key][()]
