@@ -20,6 +20,7 @@ TINY = [
     "optim.batch_size=16", "optim.num_epochs=3", "optim.warmup_steps=2", "log.every_steps=1",
     "log.checkpoint_every_steps=1000", "policy.unet.down_dims=[16,32]", "policy.unet.step_embed_dim=16",
     "threads=1", "eval.every_epochs=0",
+    "data.filter_key=null",  # every demo: the window counts below assume all three
 ]
 
 

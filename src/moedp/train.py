@@ -40,10 +40,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="override a config value, e.g. --set optim.lr=3e-4 --set policy.moe.top_k=1")
     parser.add_argument("--resume", metavar="RUN", help="continue the run in this folder from its last checkpoint")
     parser.add_argument("--max-steps", type=int, help="stop (with a checkpoint) after this many steps in total")
+    parser.add_argument("--debug", action="store_true", help="show the traceback of a dataset or checkpoint error")
 
 
 def build_config(args: argparse.Namespace):
-    from moedp.config import TrainConfig, apply_overrides
+    from moedp.config import INFER_FROM_DATA, TrainConfig, apply_overrides
     from moedp.presets import make_preset
 
     if args.task is None and args.dataset is None:
@@ -53,14 +54,23 @@ def build_config(args: argparse.Namespace):
     config.data.dataset = args.dataset
     if args.num_demos is not None:
         config.data.num_demos = args.num_demos
+    if args.dataset:
+        config.data.dataset = str(Path(args.dataset).expanduser().absolute())
     try:
-        return TrainConfig.from_dict(apply_overrides(config.to_dict(), args.set))
+        values = apply_overrides(config.to_dict(), args.set)
+        if not any(a.partition("=")[0] == "policy.action_dim" for a in args.set):
+            values["policy"]["action_dim"] = INFER_FROM_DATA  # read from the data by the Trainer
+        return TrainConfig.from_dict(values)
     except (TypeError, ValueError) as e:
         raise SystemExit(f"moedp train: {e}") from None
 
 
 def run(args: argparse.Namespace) -> int:
+    import shutil
+
     from moedp.config import TrainConfig
+    from moedp.data.hdf5 import DatasetError
+    from moedp.policy.checkpoint import CheckpointError
 
     if args.resume:
         run_dir = Path(args.resume)
@@ -77,8 +87,19 @@ def run(args: argparse.Namespace) -> int:
             raise SystemExit(f"moedp train: {run_dir} already holds a run; continue it with --resume {run_dir}")
         config = build_config(args)
         resume = False
-    trainer = Trainer(config, run_dir, resume=resume)
-    summary = trainer.fit(until_step=args.max_steps)
+    fresh_dir = not resume and not run_dir.exists()
+    try:
+        try:
+            trainer = Trainer(config, run_dir, resume=resume)
+        except BaseException:  # a failed start leaves no run folder behind (it would block --out)
+            if fresh_dir:
+                shutil.rmtree(run_dir, ignore_errors=True)
+            raise
+        summary = trainer.fit(until_step=args.max_steps)
+    except (DatasetError, CheckpointError) as e:
+        if args.debug:
+            raise
+        raise SystemExit(f"moedp train: {e}") from None
     if trainer.is_main:
         print(json.dumps(summary, indent=1))
     return 0
@@ -97,16 +118,17 @@ LEROBOT_IMPORT_FILE = "dataset.hdf5"
 
 def _import_lerobot(folder: Path, out: Path, config, accelerator, reuse: bool) -> Path:
     """--dataset DIR holding meta/info.json: a LeRobot v3 dataset, written as our hdf5 to `out`
-    (cameras resized to the policy's image size) by the main process; a resumed run reuses it."""
-    from moedp.data.hdf5 import DatasetError
-    from moedp.data.lerobot import convert
+    (the features the policy uses; cameras resized to its image size) by the main process; a resumed
+    run reuses it. Keys, sizes and the subtask column are checked before converting."""
+    from moedp.data.lerobot import convert, policy_features
 
+    encoder = config.policy.encoder
+    cameras, lowdim = policy_features(folder, encoder.lowdim, encoder.cameras, config.data.key_map,
+                                      config.policy.action_dim, config.data.subtask_column)
     if accelerator.is_main_process and not (reuse and out.is_file()):
         print(f"moedp train: importing LeRobot dataset {folder} into {out}")
-        try:
-            convert(folder, out, image_size=tuple(config.policy.encoder.image_size), progress=True)
-        except DatasetError as e:
-            raise SystemExit(f"moedp train: {e}") from None
+        convert(folder, out, image_size=tuple(encoder.image_size), cameras=cameras, lowdim=lowdim,
+                subtask_column=config.data.subtask_column, progress=True)
     accelerator.wait_for_everyone()
     return out
 
@@ -123,7 +145,7 @@ class Trainer:
         from accelerate import Accelerator, DistributedDataParallelKwargs
 
         from moedp.config import INFER_FROM_DATA
-        from moedp.data.dataset import SequenceDataset, load_episodes, resolve_lowdim, split_demos
+        from moedp.data.dataset import SequenceDataset, action_dim_of, load_episodes, resolve_lowdim, split_demos
         from moedp.data.lerobot import is_lerobot_folder
         from moedp.policy import EMA, DiffusionPolicy
         from moedp.training_checkpoint import find_checkpoint, load_training_checkpoint
@@ -139,16 +161,19 @@ class Trainer:
         self.is_main = self.accelerator.is_main_process
         self.device = self.accelerator.device
 
-        dataset_path = Path(config.data.dataset or DEFAULT_DATA_DIR / f"{config.task}.hdf5")
+        dataset_path = Path(config.data.dataset or DEFAULT_DATA_DIR / f"{config.task}.hdf5").expanduser().absolute()
         if is_lerobot_folder(dataset_path):  # converted once into the run folder, then trained from there
-            dataset_path = _import_lerobot(dataset_path, self.run_dir / LEROBOT_IMPORT_FILE, config,
+            dataset_path = _import_lerobot(dataset_path, self.run_dir.absolute() / LEROBOT_IMPORT_FILE, config,
                                            self.accelerator, reuse=resume)
         if not dataset_path.is_file():
             hint = f"; make it with: moedp collect --task {config.task} --out {dataset_path}" if config.task else ""
             raise SystemExit(f"moedp train: dataset {dataset_path} not found{hint}")
         config.data.dataset = str(dataset_path)
         encoder = config.policy.encoder
-        encoder.lowdim = resolve_lowdim(dataset_path, encoder.lowdim, config.data.key_map, INFER_FROM_DATA)
+        encoder.lowdim = resolve_lowdim(dataset_path, encoder.lowdim, config.data.key_map, INFER_FROM_DATA,
+                                        cameras=encoder.cameras)
+        if config.policy.action_dim == INFER_FROM_DATA:
+            config.policy.action_dim = action_dim_of(dataset_path)
         if config.method != "moe_dp":
             config.policy.moe = None
         if config.task is not None and config.eval.every_epochs:
@@ -159,7 +184,11 @@ class Trainer:
             except EvalError as e:
                 raise SystemExit(f"moedp train: eval.conditions: {e}") from None
         train_demos, valid_demos = split_demos(dataset_path, config.data.num_demos, config.data.valid_fraction,
-                                               config.seed)
+                                               config.seed, filter_key=config.data.filter_key)
+        if self.is_main and not resume:
+            print(f"moedp train: {len(train_demos)} training demos"
+                  + (f", {len(valid_demos)} for valid/loss" if valid_demos else "")
+                  + f" (data.filter_key {config.data.filter_key}, data.valid_fraction {config.data.valid_fraction})")
         load = dict(lowdim=encoder.lowdim, cameras=encoder.cameras, image_size=tuple(encoder.image_size),
                     action_dim=config.policy.action_dim, key_map=config.data.key_map)
         p = config.policy
@@ -209,9 +238,10 @@ class Trainer:
 
         if self.is_main:
             self.run_dir.mkdir(parents=True, exist_ok=True)
+        self.logger = _Logger(self.run_dir, config, enabled=self.is_main)
+        if self.is_main:  # last: a start that failed (e.g. W&B) leaves no config.json to block --out
             (self.run_dir / "config.json").write_text(config.to_json() + "\n")
             self._trim_metrics()
-        self.logger = _Logger(self.run_dir, config, enabled=self.is_main)
 
     # -- the loop ----------------------------------------------------------------------------------
     def fit(self, until_step: int | None = None) -> dict[str, Any]:

@@ -23,7 +23,9 @@ Feature -> hdf5 key (override with `key_map`):
 Episode frames are decoded with PyAV (its wheel carries FFmpeg with an AV1 decoder) and
 matched to rows by time: frame i of an episode is the one at from_timestamp + i / fps.
 LeRobot has no subtask labels and no simulator state: every step gets subtask 0 of a single
-subtask "episode", and `states` is (T, 0). The episode's task strings go into env_args.
+subtask "episode", unless `subtask_column` names a per-frame column holding the labels (text, or
+integers: `task_index` takes its names from meta/tasks.parquet, other integer columns become
+subtask_<i>), and `states` is (T, 0). The episode's task strings go into env_args.
 """
 
 from __future__ import annotations
@@ -174,6 +176,82 @@ class _DataFiles:
         return {c: _column_array(rows[c], f"{path}: column {c!r}") for c in self.columns}
 
 
+def policy_features(folder: str | os.PathLike, lowdim: Mapping[str, int], cameras: Sequence[str],
+                    key_map: Mapping[str, str] | None = None, action_dim: int = -1,
+                    subtask_column: str | None = None) -> tuple[list[str], list[str]]:
+    """(camera features, low-dim features) behind a policy's keys, checked before any conversion: a
+    policy key (or its data.key_map target) must be the `default_key` of a feature, sizes that are
+    not -1 must match, and so must policy.action_dim. Errors name the option and list what the
+    dataset offers."""
+    meta = LeRobotFolder(folder)
+    key_map = dict(key_map or {})
+    by_key = {default_key(f): f for f in (*meta.camera_features, *meta.lowdim_features)}
+    offered = ", ".join(f"{k} ({f})" for k, f in by_key.items()) or "no observation.* features"
+
+    def feature_of(option: str, key: str, kind: list[str]) -> str:
+        file_key = key_map.get(key, key)
+        via = f" (data.key_map: {file_key!r})" if file_key != key else ""
+        if file_key not in by_key or by_key[file_key] not in kind:
+            raise DatasetError(f"{meta.info_path}: {option} key {key!r}{via} is not one of this dataset's "
+                               f"{'cameras' if kind is meta.camera_features else 'low-dim features'}; "
+                               f"it offers {offered}")
+        return by_key[file_key]
+
+    camera_features = [feature_of("policy.encoder.cameras", k, meta.camera_features) for k in cameras]
+    lowdim_features = []
+    for key, dim in lowdim.items():
+        feature = feature_of("policy.encoder.lowdim", key, meta.lowdim_features)
+        size = int(np.prod(meta.features[feature].get("shape") or [1]))
+        if dim != -1 and dim != size:
+            raise DatasetError(f"{meta.info_path}: policy.encoder.lowdim[{key!r}] is {dim}, feature {feature!r} has "
+                               f"shape {meta.features[feature].get('shape')} (-1 reads it from the data)")
+        lowdim_features.append(feature)
+    action_size = int(np.prod(meta.feature(ACTION_FEATURE).get("shape") or [1]))
+    if action_dim != -1 and action_dim != action_size:
+        raise DatasetError(f"{meta.info_path}: policy.action_dim is {action_dim}, feature 'action' has shape "
+                           f"{meta.features[ACTION_FEATURE].get('shape')}")
+    if subtask_column is not None and subtask_column not in meta.features:
+        raise DatasetError(f"{meta.info_path}: data.subtask_column {subtask_column!r} is not in 'features'; the dataset "
+                           f"has {sorted(meta.features)}")
+    return camera_features, lowdim_features
+
+
+def _subtask_labels(meta: LeRobotFolder, column: str, episodes: Sequence[Mapping[str, Any]]
+                    ) -> tuple[list[str], dict[int, np.ndarray]]:
+    """(subtask names, per-episode labels) from the per-frame `column` of the data files."""
+    import pyarrow.compute as pc
+    import pyarrow.parquet as pq
+
+    values: dict[int, list] = {}
+    by_file: dict[Path, list[int]] = {}
+    for episode in episodes:
+        by_file.setdefault(meta.data_file(episode), []).append(int(episode["episode_index"]))
+    for path, indices in by_file.items():
+        if not path.is_file():
+            raise DatasetError(f"{path}: data file not found (from info.json data_path)")
+        if column not in pq.read_schema(path).names:
+            raise DatasetError(f"{path}: missing column {column!r} (data.subtask_column)")
+        table = pq.read_table(path, columns=[column, "episode_index", "frame_index"])
+        for index in indices:
+            rows = table.filter(pc.equal(table["episode_index"], index)).sort_by("frame_index")
+            values[index] = [v[0] if isinstance(v, list) and len(v) == 1 else v for v in rows[column].to_pylist()]
+    cells = [v for episode in values.values() for v in episode]
+    if all(isinstance(v, str) for v in cells):
+        names = list(dict.fromkeys(cells))  # first appearance order
+        lookup = {name: i for i, name in enumerate(names)}
+        return names, {i: np.array([lookup[v] for v in vs], dtype=np.int64) for i, vs in values.items()}
+    bad = [v for v in cells if isinstance(v, bool) or not isinstance(v, int) or v < 0]
+    if bad:
+        raise DatasetError(f"{meta.root}: data.subtask_column {column!r}: expected text or non-negative integer "
+                           f"labels per frame, found {bad[0]!r}")
+    count = max(cells) + 1
+    if column == "task_index" and all(i in meta.tasks for i in range(count)):
+        names = [meta.tasks[i] for i in range(count)]
+    else:
+        names = [f"subtask_{i}" for i in range(count)]
+    return names, {i: np.asarray(vs, dtype=np.int64) for i, vs in values.items()}
+
+
 def _column_array(column, where: str) -> np.ndarray:
     """A parquet column of scalars or fixed-size lists -> (T,) or (T, D) numpy."""
     values = column.to_pylist()
@@ -269,13 +347,15 @@ def convert(
     cameras: Sequence[str] | None = None,
     lowdim: Sequence[str] | None = None,
     episodes: Sequence[int] | None = None,
+    subtask_column: str | None = None,
     progress: bool = False,
 ) -> Path:
     """Write `out` (atomically) from the LeRobot v3 dataset in `folder`; returns `out`.
 
     cameras / lowdim: LeRobot feature names to import (None: every camera / every low-dim
     observation feature). key_map: LeRobot feature -> our obs key (default `default_key`).
-    episodes: episode indices to import (None: all).
+    episodes: episode indices to import (None: all). subtask_column: per-frame column of subtask
+    labels (None: one subtask, "episode").
     """
     import pyarrow.parquet as pq
 
@@ -294,12 +374,17 @@ def convert(
     selected = meta.episodes if episodes is None else [e for e in meta.episodes if e["episode_index"] in set(episodes)]
     if not selected:
         raise DatasetError(f"{meta.root}: no episodes selected (the dataset has {len(meta.episodes)})")
+    subtask_names, labels = SUBTASK_NAMES, {}
+    if subtask_column is not None:
+        meta.feature(subtask_column)
+        subtask_names, labels = _subtask_labels(meta, subtask_column, selected)
     readers: dict[Path, _VideoReader] = {}
     env_args = {
         "env_name": meta.info.get("robot_type") or "lerobot", "type": None, "env_kwargs": {},
         "source": {"format": "lerobot", "codebase_version": meta.info["codebase_version"], "path": str(meta.root),
                    "fps": meta.fps, "robot_type": meta.info.get("robot_type"), "features": names,
-                   "action_names": action.get("names"), "tasks": [meta.tasks[i] for i in sorted(meta.tasks)]},
+                   "action_names": action.get("names"), "tasks": [meta.tasks[i] for i in sorted(meta.tasks)],
+                   "subtask_column": subtask_column},
     }
     bar = None
     if progress:
@@ -307,7 +392,7 @@ def convert(
 
         bar = tqdm(total=len(selected), desc="lerobot -> hdf5", dynamic_ncols=True)
     try:
-        with DatasetWriter(out, env_args, SUBTASK_NAMES) as writer:
+        with DatasetWriter(out, env_args, subtask_names) as writer:
             for episode in selected:
                 index, length = int(episode["episode_index"]), int(episode["length"])
                 path = meta.data_file(episode)
@@ -328,7 +413,8 @@ def convert(
                 writer.add_demo({
                     "obs": obs, "actions": frames[ACTION_FEATURE].reshape(length, -1),
                     "rewards": frames.get("next.reward", np.zeros(length)).reshape(length),
-                    "dones": dones, "states": np.zeros((length, 0)), "subtask": np.zeros(length, np.int64),
+                    "dones": dones, "states": np.zeros((length, 0)),
+                    "subtask": labels.get(index, np.zeros(length, np.int64)),
                 })
                 if bar is not None:
                     bar.update(1)
