@@ -117,3 +117,22 @@ def test_empty_and_non_hdf5_files_fail_clearly(tmp_path):
     text.write_text("not a dataset")
     with pytest.raises(DatasetError, match="notes.hdf5: not an hdf5 file"):
         load_episodes(text, LOWDIM)
+
+
+def test_filter_keys_pick_training_and_validation_demos(tmp_path):
+    from external_formats import write_mimicgen_hdf5
+
+    path = write_mimicgen_hdf5(tmp_path / "mg.hdf5", valid=("demo_3",))
+    train = ["demo_0", "demo_1", "demo_2", "demo_4"]
+    assert split_demos(path, None, 0.0, 0, filter_key="auto") == (train, ["demo_3"])  # robomimic's default
+    assert split_demos(path, None, 0.0, 0, filter_key="valid") == (["demo_3"], [])
+    assert split_demos(path, 2, 0.0, 0, filter_key="train") == (train[:2], ["demo_3"])
+    assert split_demos(path, None, 0.0, 0, filter_key=None) == ([f"demo_{i}" for i in range(5)], [])
+    plain = write_synthetic(tmp_path / "plain.hdf5")
+    with h5py.File(plain, "a") as f:
+        del f["mask"]
+    assert split_demos(plain, None, 0.0, 0, filter_key="auto") == (["demo_0", "demo_1", "demo_2"], [])
+    with pytest.raises(DatasetError, match=r"mg\.hdf5: no filter key 'mask/test'; the file has train, valid"):
+        split_demos(path, None, 0.0, 0, filter_key="test")
+    with pytest.raises(DatasetError, match=r"--num-demos 5 requested, 'mask/train' holds 4 demos"):
+        split_demos(path, 5, 0.0, 0, filter_key="auto")

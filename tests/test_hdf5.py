@@ -148,3 +148,46 @@ def test_reading_needs_no_robosuite():
     import sys
     code = "import sys, moedp.data.hdf5; assert 'robosuite' not in sys.modules and 'mujoco' not in sys.modules"
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_subtask_labels_from_mimicgen_term_signals(tmp_path):
+    from external_formats import MIMICGEN_SIGNALS, mimicgen_labels, write_mimicgen_hdf5
+
+    path = write_mimicgen_hdf5(tmp_path / "mg.hdf5", lengths=(40, 36), valid=("demo_1",))
+    with DemoFile(path) as f:
+        # ordered by when each signal first turns 1, not alphabetically; the last subtask has no signal
+        assert f.subtask_names == [*MIMICGEN_SIGNALS, "final"]
+        for demo, n in (("demo_0", 40), ("demo_1", 36)):
+            # grasp_1 drops back to 0 after the release: the subtask still ends where it first turned 1
+            np.testing.assert_array_equal(f.subtask_labels(demo), mimicgen_labels(n))
+        assert f.filter_keys == ["train", "valid"] and f.mask("train") == ["demo_0"] and f.mask("valid") == ["demo_1"]
+        with pytest.raises(DatasetError, match=r"mg\.hdf5: no filter key 'mask/test'; the file has train, valid"):
+            f.mask("test")
+
+
+def test_term_signals_give_back_our_own_labels(tmp_path):
+    rng = np.random.default_rng(0)
+    path = tmp_path / "ours.hdf5"
+    write_dataset(path, [make_demo(rng, 12), make_demo(rng, 9, (2, 8))], ENV_ARGS, SUBTASKS)
+    with h5py.File(path, "a") as f:  # what a tool that keeps only MimicGen's keys would leave
+        del f["data"].attrs["subtask_names"]
+        for demo in ("demo_0", "demo_1"):
+            f[f"data/{demo}/stored"] = f[f"data/{demo}/subtask"][()]
+            del f[f"data/{demo}/subtask"]
+    with DemoFile(path) as f:
+        assert f.subtask_names == [*SUBTASKS[:-1], "final"]
+        for demo in ("demo_0", "demo_1"):
+            np.testing.assert_array_equal(f.subtask_labels(demo), f._file[f"data/{demo}/stored"][()])
+
+
+def test_no_subtask_labels_is_one_line(tmp_path):
+    rng = np.random.default_rng(0)
+    path = tmp_path / "plain.hdf5"
+    write_dataset(path, [make_demo(rng, 12)], ENV_ARGS, SUBTASKS)
+    with h5py.File(path, "a") as f:  # a plain robomimic file: no labels of either kind
+        del f["data"].attrs["subtask_names"]
+        del f["data/demo_0/subtask"], f["data/demo_0/datagen_info"]
+    with DemoFile(path) as f:
+        with pytest.raises(DatasetError, match=r"plain\.hdf5: no subtask labels: 'data' has no attribute "
+                                               r"'subtask_names' and 'data/demo_0' no 'datagen_info/subtask_term_signals'"):
+            f.subtask_names

@@ -14,7 +14,7 @@
      overlay_ep*.mp4            with --video: nominal | disturbed rollouts with the dominant expert drawn
 
 analysis.json:
-    format "moedp-analysis/1", run, task, checkpoint, num_experts, top_k, subtask_names,
+    format "moedp-analysis/1", run, task, checkpoint, num_experts, top_k, subtask_names, warnings [text],
     demos: {dataset, demos, <metrics>}, eval: null | {dir, seed, conditions: {name: {episodes,
     success_rate, <metrics>}}}, skill_map, figures [file names], videos [overlay records]
     <metrics> (moedp.analysis.metrics.summarize): calls, labelled_calls, utilisation (N,),
@@ -70,6 +70,8 @@ def run(args: argparse.Namespace) -> int:
     except (AnalysisError, CheckpointError, DatasetError, EvalError, FileNotFoundError) as err:
         print(f"moedp analyze: error: {err}")
         return 1
+    for warning in analysis["warnings"]:
+        print(f"moedp analyze: warning: {warning}")
     print(format_summary(analysis))
     print(f"wrote {analysis['out']}/analysis.json, {len(analysis['figures'])} figures"
           + (f", {len(analysis['videos'])} videos" if analysis["videos"] else ""))
@@ -77,6 +79,8 @@ def run(args: argparse.Namespace) -> int:
 
 
 def analyze(args: argparse.Namespace) -> dict:
+    import numpy as np
+
     from moedp.analysis import plots
     from moedp.analysis.demos import route_demos, run_dataset
     from moedp.analysis.evaluations import episode_record, latest_evaluation, load_evaluation
@@ -108,8 +112,16 @@ def analyze(args: argparse.Namespace) -> dict:
     names, s = demos.subtask_names, len(demos.subtask_names)
     demo_record = demos.record()
     records = {"demos": demo_record}
+    used = np.unique(demos.subtask)
+    warnings = []
+    if len(used) < 2:
+        warnings.append(f"{dataset}: every demo step has one subtask label "
+                        f"({names[int(used[0])] if len(used) else 'none'!r}), so purity and NMI are 1 by construction "
+                        "and the skill map is trivial; label subtasks (moedp collect, MimicGen term signals, "
+                        "LeRobot data.subtask_column)")
     analysis = {"format": FORMAT, "run": str(args.run), "task": task, "checkpoint": checkpoint,
                 "num_experts": policy.moe.num_experts, "top_k": policy.moe.top_k, "subtask_names": names,
+                "warnings": warnings,
                 "demos": {"dataset": str(dataset), "demos": len(demos.demo_names), **summarize(demo_record, s)}}
     for i in range(min(args.timelines, len(demos.demo_names))):
         ep = demos.episode(i)

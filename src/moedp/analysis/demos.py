@@ -18,6 +18,7 @@ import numpy as np
 
 from moedp.analysis.metrics import RoutingRecord
 from moedp.analysis.runs import AnalysisError, load_run_policy, read_run_config
+from moedp.data.hdf5 import demo_sort_key
 
 DEFAULT_BATCH_SIZE = 512
 
@@ -44,22 +45,12 @@ class DemoRouting:
 
 
 def read_subtask_labels(path: str | os.PathLike, demos: list[str]) -> tuple[list[str], list[np.ndarray]]:
-    """(subtask_names, per-demo label arrays), read without loading the observations."""
-    import h5py
-
+    """(subtask_names, per-demo label arrays), read without loading the observations: moedp's
+    `subtask` arrays, or labels derived from MimicGen's datagen_info/subtask_term_signals."""
     from moedp.data.hdf5 import DemoFile
 
     with DemoFile(path) as f:
-        names = f.subtask_names
-    with h5py.File(path, "r") as f:
-        labels = []
-        for demo in demos:
-            key = f"data/{demo}/subtask"
-            if key not in f:
-                raise AnalysisError(f"{path}: missing key '{key}'; the analysis needs per-step subtask labels "
-                                    f"(datasets written by `moedp collect` have them)")
-            labels.append(f[key][()].astype(np.int64))
-    return names, labels
+        return f.subtask_names, [f.subtask_labels(demo) for demo in demos]
 
 
 def route_demos(policy, dataset: str | os.PathLike, key_map: dict | None = None, demos: list[str] | None = None,
@@ -106,27 +97,32 @@ def route_demos(policy, dataset: str | os.PathLike, key_map: dict | None = None,
 
 
 def run_dataset(run_dir: str | os.PathLike) -> tuple[Path, dict, list[str] | None]:
-    """(dataset path, key_map, demo names or None for all) the run was trained on."""
-    from moedp.data.hdf5 import DemoFile
+    """(dataset path, key_map, demo names or None for all) the run was trained on: its training
+    and validation demos (data.filter_key, data.num_demos)."""
+    from moedp.data.dataset import split_demos
 
     run_config = read_run_config(run_dir)
     data = run_config.get("data") or {}
     if not data.get("dataset"):
         raise AnalysisError(f"{Path(run_dir) / 'config.json'}: no data.dataset; cannot tell which demos to route")
     path = Path(data["dataset"])
+    beside = Path(run_dir) / path.name  # a LeRobot import lives in the run folder: follow a moved run
+    if not path.is_file() and beside.is_file() and path.parent.name == Path(run_dir).name:
+        path = beside
     if not path.is_file():
         raise AnalysisError(f"{Path(run_dir) / 'config.json'}: data.dataset {path} does not exist "
-                            f"(moved? run from the folder the run was trained in)")
+                            f"(moved? runs from before absolute paths stored it relative to where train ran)")
     demos = None
-    if data.get("num_demos"):  # the run used the first num_demos demos of the file
-        with DemoFile(path) as f:
-            demos = f.demos[: data["num_demos"]]
+    if data.get("num_demos") or data.get("filter_key"):
+        train, valid = split_demos(path, data.get("num_demos"), data.get("valid_fraction", 0.0),
+                                   run_config.get("seed", 0), filter_key=data.get("filter_key"))
+        demos = sorted(train + valid, key=demo_sort_key)
     return path, dict(data.get("key_map") or {}), demos
 
 
 def route_run_demos(run_dir: str | os.PathLike, checkpoint: str | None = None,
                     batch_size: int = DEFAULT_BATCH_SIZE) -> DemoRouting:
-    """Route the run's demos (the first data.num_demos of its file, validation demos included)
+    """Route the run's demos (those it trained on, validation demos included)
     through its policy (CPU)."""
     policy, checkpoint_name = load_run_policy(run_dir, checkpoint)
     path, key_map, demos = run_dataset(run_dir)

@@ -60,12 +60,15 @@ def hdf5_summary(path: str | Path) -> dict[str, Any]:
             "masks": {k: len(v) for k, v in f._file["mask"].items()} if "mask" in f._file else {},
             "per_step": sorted(k for k in first if k not in ("obs", "next_obs")),
         }
-        names = _json_attr(data, "subtask_names")
-        if names is not None and all("subtask" in data[d] for d in demos):
+        try:
+            names = f.subtask_names
             counts = np.zeros(len(names), dtype=np.int64)
             for d in demos:
-                counts += np.bincount(data[d]["subtask"][()], minlength=len(names))[: len(names)]
+                counts += np.bincount(f.subtask_labels(d), minlength=len(names))[: len(names)]
             summary["subtasks"] = dict(zip(names, counts.tolist()))
+            summary["subtask_source"] = "subtask" if all("subtask" in data[d] for d in demos) else "term_signals"
+        except DatasetError:  # no labels: a plain robomimic file
+            pass
         if "datagen_info" in first:
             summary["datagen_info"] = sorted(_dataset_names(first["datagen_info"]))
     return summary
@@ -78,36 +81,73 @@ def inspect_hdf5(path: Path) -> list[str]:
              "obs (per step):"]
     width = max(len(k) for k in s["obs"])
     lines += [f"  {k:<{width}}  {tuple(v['shape'])}  {v['dtype']}" for k, v in s["obs"].items()]
-    ranges = ", ".join(f"[{lo:.3g}, {hi:.3g}]" for lo, hi in zip(s["action_min"], s["action_max"]))
-    lines += [f"actions: ({s['action_dim']},) per step, range per dim {ranges}",
+    lines += [f"actions: ({s['action_dim']},) per step, range per dim {_ranges(s)}",
               f"per-step arrays: {', '.join(s['per_step'])}",
               f"filter keys: {', '.join(f'{k} ({n})' for k, n in s['masks'].items()) or 'none'}",
               f"env_args: {json.dumps(s['env_args'], sort_keys=True) if s['env_args'] is not None else 'none'}"]
     if "subtasks" in s:
-        lines.append("subtasks (steps labelled): " + ", ".join(f"{k} ({n})" for k, n in s["subtasks"].items()))
+        source = "" if s["subtask_source"] == "subtask" else ", from datagen_info/subtask_term_signals"
+        lines.append(f"subtasks (steps labelled{source}): " + ", ".join(f"{k} ({n})" for k, n in s["subtasks"].items()))
     else:
-        lines.append("subtasks: no moedp labels (data.attrs['subtask_names'] + per-demo 'subtask')")
+        lines.append("subtasks: none (no per-demo 'subtask' labels nor MimicGen subtask_term_signals)")
     if "datagen_info" in s:
         lines.append(f"datagen_info (MimicGen): {', '.join(s['datagen_info'])}")
     return lines
 
 
-def inspect_lerobot(folder: Path) -> list[str]:
-    from moedp.data.lerobot import INDEX_FEATURES, LeRobotFolder, default_key
+def lerobot_summary(folder: str | Path) -> dict[str, Any]:
+    """`hdf5_summary`'s facts for a LeRobot v3 folder, plus each feature's moedp key after import."""
+    import numpy as np
+    import pyarrow.parquet as pq
+
+    from moedp.data.hdf5 import DatasetError
+    from moedp.data.lerobot import ACTION_FEATURE, INDEX_FEATURES, LeRobotFolder, default_key
 
     meta = LeRobotFolder(folder)
     lengths = [int(e["length"]) for e in meta.episodes]
-    lines = [f"{folder}: LeRobot {meta.info['codebase_version']}, robot {meta.info.get('robot_type')}, "
-             f"{len(lengths)} episodes, {sum(lengths)} frames at {meta.fps:g} fps",
-             "features (-> moedp key when imported):"]
+    action = meta.feature(ACTION_FEATURE)
+    low = high = None
+    for path in sorted({meta.data_file(e) for e in meta.episodes}):
+        if not path.is_file():
+            raise DatasetError(f"{path}: data file not found (from info.json data_path)")
+        values = np.asarray(pq.read_table(path, columns=[ACTION_FEATURE])[ACTION_FEATURE].to_pylist(), dtype=np.float64)
+        values = values.reshape(len(values), -1)
+        low = values.min(0) if low is None else np.minimum(low, values.min(0))
+        high = values.max(0) if high is None else np.maximum(high, values.max(0))
+    features = {}
     for key, feature in meta.features.items():
         if key in INDEX_FEATURES:
             continue
-        target = ("actions" if key == "action" else default_key(key) if key.startswith("observation.") else "-")
-        lines.append(f"  {key}  {tuple(feature.get('shape', ()))}  {feature.get('dtype')}  -> {target}")
-    tasks = [meta.tasks[i] for i in sorted(meta.tasks)]
+        target = "actions" if key == ACTION_FEATURE else default_key(key) if key.startswith("observation.") else None
+        features[key] = {"shape": list(feature.get("shape") or []), "dtype": feature.get("dtype"), "key": target}
+    return {
+        "path": str(folder), "format": f"LeRobot {meta.info['codebase_version']}", "robot_type": meta.info.get("robot_type"),
+        "fps": meta.fps, "demos": len(lengths), "steps": int(sum(lengths)),
+        "length": {"min": min(lengths), "mean": float(np.mean(lengths)), "max": max(lengths)},
+        "features": features, "action_dim": int(np.prod(action.get("shape") or [1])),
+        "action_min": low.tolist(), "action_max": high.tolist(),
+        "tasks": [meta.tasks[i] for i in sorted(meta.tasks)],
+    }
+
+
+def inspect_lerobot(folder: Path) -> list[str]:
+    s = lerobot_summary(folder)
+    lines = [f"{s['path']}: {s['format']}, robot {s['robot_type']}, {s['demos']} episodes, {s['steps']} frames "
+             f"at {s['fps']:g} fps (length {s['length']['min']} / {s['length']['mean']:.1f} / {s['length']['max']} "
+             "min/mean/max)",
+             "features (-> moedp key when imported):"]
+    width = max(len(k) for k in s["features"])
+    lines += [f"  {k:<{width}}  {tuple(v['shape'])}  {v['dtype']}  -> {v['key'] or '-'}" for k, v in s["features"].items()]
+    lines.append(f"actions: ({s['action_dim']},) per step, range per dim {_ranges(s)}")
+    tasks = s["tasks"]
     lines.append(f"tasks ({len(tasks)}): {'; '.join(tasks[:10])}{' ...' if len(tasks) > 10 else ''}")
+    lines.append("subtasks: one per episode unless `moedp train --set data.subtask_column=COLUMN` names a per-frame "
+                 "label column")
     return lines
+
+
+def _ranges(summary: dict[str, Any]) -> str:
+    return ", ".join(f"[{lo:.3g}, {hi:.3g}]" for lo, hi in zip(summary["action_min"], summary["action_max"]))
 
 
 def _json_attr(group, name: str) -> Any:
