@@ -2,6 +2,7 @@
 
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -16,7 +17,7 @@ from moedp.analysis.skills import SkillMap, SkillMapError, load_or_build_skill_m
 from moedp.cli import main
 from moedp.evaluate import EvalResult
 from moedp.train import Trainer
-from test_train import tiny_config
+from test_train import TINY, tiny_config
 
 NUM_EXPERTS = 4
 
@@ -225,3 +226,32 @@ def test_analyze_option_errors_name_the_option(tiny_run, tmp_path, capsys):
     assert "--share-threshold must be in [0, 1]" in capsys.readouterr().out
     assert main([*base, "--video", "--video-condition", "nominal"]) == 1
     assert "--video-condition 'nominal': expected a disturbed condition" in capsys.readouterr().out
+
+
+def test_analyze_a_mimicgen_run_uses_its_term_signals(tmp_path, capsys):
+    from external_formats import MIMICGEN_SIGNALS, mimicgen_labels, write_mimicgen_hdf5
+
+    lengths = (40, 36, 44, 48, 32)
+    dataset = write_mimicgen_hdf5(tmp_path / "stack_three_d0.hdf5", lengths=lengths, valid=("demo_3",))
+    run = tmp_path / "run"
+    sets = [*TINY, "optim.max_steps=20", "log.tensorboard=false", f"policy.moe.num_experts={NUM_EXPERTS}",
+            "data.filter_key=auto"]
+    assert main(["train", "--dataset", dataset, "--out", str(run), *[a for s in sets for a in ("--set", s)]]) == 0
+    capsys.readouterr()
+    assert main(["analyze", "--run", str(run), "--timelines", "1"]) == 0
+    out = capsys.readouterr().out
+    assert "warning" not in out
+    analysis = json.loads((run / "analysis" / "analysis.json").read_text())
+    assert analysis["subtask_names"] == [*MIMICGEN_SIGNALS, "final"]
+    assert analysis["demos"]["demos"] == 5  # the training demos (mask/train) and the validation one (mask/valid)
+    expected = np.bincount(np.concatenate([mimicgen_labels(n) for n in lengths]), minlength=4)
+    assert np.array(analysis["demos"]["co_occurrence"]).sum(0).tolist() == expected.tolist()
+    skills = SkillMap.load(run / "skill_map.json")
+    assert [s.name for s in skills.subtasks] == [*MIMICGEN_SIGNALS, "final"]
+
+
+def test_analyze_finds_a_run_whose_dataset_path_was_relative(tiny_run, tmp_path, monkeypatch, capsys):
+    config = json.loads((tiny_run / "config.json").read_text())
+    assert Path(config["data"]["dataset"]).is_absolute()  # train stores it absolute
+    monkeypatch.chdir(tmp_path)  # analyze from another folder than train ran in
+    assert main(["analyze", "--run", str(tiny_run), "--out", str(tmp_path / "a"), "--timelines", "0"]) == 0

@@ -30,6 +30,11 @@ def state_of(episode: int, t: int) -> np.ndarray:
     return np.array([episode, t, episode * 100 + t, 0.5], dtype=np.float32)
 
 
+def subtask_of(t: int, length: int) -> int:
+    """A per-frame label column (a user's own): reach for the first third, grasp, then lift."""
+    return 3 * t // length
+
+
 def write_video(path, camera: str, total: int) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     height, width = CAMERAS[camera]
@@ -56,7 +61,7 @@ def write_lerobot_v3(root, lengths=LENGTHS):
            for key, (h, w) in CAMERAS.items()},
         **{key: {"dtype": dtype, "shape": [1], "names": None}
            for key, dtype in (("timestamp", "float32"), ("frame_index", "int64"), ("episode_index", "int64"),
-                              ("index", "int64"), ("task_index", "int64"))},
+                              ("index", "int64"), ("task_index", "int64"), ("subtask_index", "int64"))},
     }
     info = {"codebase_version": "v3.0", "robot_type": "so100", "total_episodes": len(lengths), "total_frames": total,
             "total_tasks": 2, "chunks_size": 1000, "data_files_size_in_mb": 100, "video_files_size_in_mb": 500,
@@ -71,7 +76,7 @@ def write_lerobot_v3(root, lengths=LENGTHS):
     pq.write_table(pa.table({"task_index": [0, 1], "task": ["pick the cube", "push the cube"]}),
                    root / "meta" / "tasks.parquet")
     rows = {k: [] for k in ("observation.state", "action", "timestamp", "frame_index", "episode_index", "index",
-                            "task_index")}
+                            "task_index", "subtask_index")}
     episodes = []
     start = 0
     for e, n in enumerate(lengths):
@@ -83,6 +88,7 @@ def write_lerobot_v3(root, lengths=LENGTHS):
             rows["episode_index"].append(e)
             rows["index"].append(start + t)
             rows["task_index"].append(e % 2)
+            rows["subtask_index"].append(subtask_of(t, n))
         episode = {"episode_index": e, "tasks": [["pick the cube", "push the cube"][e % 2]], "length": n,
                    "data/chunk_index": 0, "data/file_index": 0,
                    "dataset_from_index": start, "dataset_to_index": start + n,
@@ -95,7 +101,7 @@ def write_lerobot_v3(root, lengths=LENGTHS):
     schema = pa.schema([("observation.state", pa.list_(pa.float32(), STATE_DIM)),
                         ("action", pa.list_(pa.float32(), ACTION_DIM)), ("timestamp", pa.float32()),
                         ("frame_index", pa.int64()), ("episode_index", pa.int64()), ("index", pa.int64()),
-                        ("task_index", pa.int64())])
+                        ("task_index", pa.int64()), ("subtask_index", pa.int64())])
     pq.write_table(pa.table(rows, schema=schema), root / "data" / "chunk-000" / "file-000.parquet")
     pq.write_table(pa.Table.from_pylist(episodes), root / "meta" / "episodes" / "chunk-000" / "file-000.parquet")
     for key in CAMERAS:
@@ -178,3 +184,80 @@ def test_train_from_a_lerobot_folder_and_resume(lerobot_dir, tmp_path):
     assert moedp(["train", "--resume", str(run)]) == 0
     assert converted.stat().st_mtime_ns == stamp  # reused, not converted again
     assert json.loads((run / "summary.json").read_text())["step"] == 3
+
+
+def test_subtask_labels_from_a_per_frame_column(lerobot_dir, tmp_path):
+    out = convert(lerobot_dir, tmp_path / "labelled.hdf5", cameras=[], subtask_column="subtask_index")
+    with DemoFile(out) as f:
+        assert f.subtask_names == ["subtask_0", "subtask_1", "subtask_2"]
+        for e, n in enumerate(LENGTHS):
+            assert f.subtask_labels(f"demo_{e}").tolist() == [subtask_of(t, n) for t in range(n)]
+    out = convert(lerobot_dir, tmp_path / "tasks.hdf5", cameras=[], subtask_column="task_index")
+    with DemoFile(out) as f:  # task_index takes its names from meta/tasks.parquet
+        assert f.subtask_names == ["pick the cube", "push the cube"]
+        assert f.subtask_labels("demo_1").tolist() == [1] * LENGTHS[1]
+    with pytest.raises(DatasetError, match=r"feature 'next.subtask' not in 'features'"):
+        convert(lerobot_dir, tmp_path / "x.hdf5", cameras=[], subtask_column="next.subtask")
+
+
+TRAIN_SETS = ['policy.encoder.lowdim={"state": -1}', "optim.batch_size=4", "optim.max_steps=3",
+              "optim.warmup_steps=1", "log.every_steps=1", "log.tensorboard=false", "policy.unet.down_dims=[8,16]",
+              "policy.unet.step_embed_dim=8", "eval.every_epochs=0"]
+
+
+def _train(lerobot_dir, run, *sets):
+    return ["train", "--dataset", str(lerobot_dir), "--policy", "moe_dp", "--preset", "cpu_lowdim", "--out", str(run),
+            "--max-steps", "2"] + [a for s in (*TRAIN_SETS, *sets) for a in ("--set", s)]
+
+
+@pytest.mark.parametrize("sets, message", [
+    (['policy.encoder.cameras=["front_image"]'],
+     r"info\.json: policy.encoder.cameras key 'front_image' is not one of this dataset's cameras; it offers "
+     r"top_image \(observation.images.top\), wrist_image \(observation.images.wrist\), state \(observation.state\)"),
+    (['policy.encoder.lowdim={"joints": -1}'], r"policy.encoder.lowdim key 'joints' is not one of this dataset's "
+                                               r"low-dim features"),
+    (['policy.encoder.lowdim={"state": 9}'], r"policy.encoder.lowdim\['state'\] is 9, feature 'observation.state' "
+                                             r"has shape \[4\]"),
+    (["policy.action_dim=7"], r"policy.action_dim is 7, feature 'action' has shape \[3\]"),
+    (["data.subtask_column=skill"], r"data.subtask_column 'skill' is not in 'features'"),
+])
+def test_keys_are_checked_before_the_conversion(lerobot_dir, tmp_path, sets, message):
+    run = tmp_path / "run"
+    with pytest.raises(SystemExit, match=message):
+        moedp(_train(lerobot_dir, run, *sets))
+    assert not run.exists()  # nothing converted, no run folder to block the next --out
+
+
+def test_failed_start_leaves_no_run_folder(lerobot_dir, tmp_path):
+    run = tmp_path / "run"
+    try:
+        import wandb  # noqa: F401
+        pytest.skip("wandb is installed: its start would not fail here")
+    except ImportError:
+        pass
+    with pytest.raises(SystemExit, match=r"log.wandb=true needs the wandb extra"):
+        moedp(_train(lerobot_dir, run, "log.wandb=true"))
+    assert not run.exists()
+    assert moedp(_train(lerobot_dir, run)) == 0  # the same --out now starts
+
+
+def test_train_on_subtask_labels_and_analyze(lerobot_dir, tmp_path, capsys):
+    run = tmp_path / "run"
+    assert moedp(_train(lerobot_dir, run, "data.subtask_column=subtask_index", "policy.moe.num_experts=4")) == 0
+    config = json.loads((run / "config.json").read_text())
+    assert config["policy"]["action_dim"] == ACTION_DIM  # from the data, without --set policy.action_dim
+    capsys.readouterr()
+    assert moedp(["analyze", "--run", str(run), "--timelines", "0"]) == 0
+    analysis = json.loads((run / "analysis" / "analysis.json").read_text())
+    assert analysis["subtask_names"] == ["subtask_0", "subtask_1", "subtask_2"] and analysis["warnings"] == []
+    assert np.array(analysis["demos"]["co_occurrence"]).sum(0).tolist() == [
+        sum(subtask_of(t, n) == k for n in LENGTHS for t in range(n)) for k in range(3)]
+
+
+def test_analyze_warns_when_there_is_one_subtask(lerobot_dir, tmp_path, capsys):
+    run = tmp_path / "run"
+    assert moedp(_train(lerobot_dir, run, "policy.moe.num_experts=4")) == 0
+    capsys.readouterr()
+    assert moedp(["analyze", "--run", str(run), "--timelines", "0"]) == 0
+    out = capsys.readouterr().out
+    assert "moedp analyze: warning: " in out and "one subtask label ('episode'), so purity and NMI are 1" in out

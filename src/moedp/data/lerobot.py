@@ -188,19 +188,18 @@ def policy_features(folder: str | os.PathLike, lowdim: Mapping[str, int], camera
     by_key = {default_key(f): f for f in (*meta.camera_features, *meta.lowdim_features)}
     offered = ", ".join(f"{k} ({f})" for k, f in by_key.items()) or "no observation.* features"
 
-    def feature_of(option: str, key: str, kind: list[str]) -> str:
+    def feature_of(option: str, key: str, kind: str, features: list[str]) -> str:
         file_key = key_map.get(key, key)
         via = f" (data.key_map: {file_key!r})" if file_key != key else ""
-        if file_key not in by_key or by_key[file_key] not in kind:
-            raise DatasetError(f"{meta.info_path}: {option} key {key!r}{via} is not one of this dataset's "
-                               f"{'cameras' if kind is meta.camera_features else 'low-dim features'}; "
+        if file_key not in by_key or by_key[file_key] not in features:
+            raise DatasetError(f"{meta.info_path}: {option} key {key!r}{via} is not one of this dataset's {kind}; "
                                f"it offers {offered}")
         return by_key[file_key]
 
-    camera_features = [feature_of("policy.encoder.cameras", k, meta.camera_features) for k in cameras]
+    camera_features = [feature_of("policy.encoder.cameras", k, "cameras", meta.camera_features) for k in cameras]
     lowdim_features = []
     for key, dim in lowdim.items():
-        feature = feature_of("policy.encoder.lowdim", key, meta.lowdim_features)
+        feature = feature_of("policy.encoder.lowdim", key, "low-dim features", meta.lowdim_features)
         size = int(np.prod(meta.features[feature].get("shape") or [1]))
         if dim != -1 and dim != size:
             raise DatasetError(f"{meta.info_path}: policy.encoder.lowdim[{key!r}] is {dim}, feature {feature!r} has "
