@@ -52,3 +52,12 @@ def test_cli_bad_set_is_one_line_before_any_work(tmp_path):
     assert proc.returncode != 0
     assert proc.stderr.strip() == "moedp train: --set log.wandb: expected true or false, got 'yes'"
     assert not out.exists()
+
+
+def test_every_package_data_pattern_matches_a_file():
+    import tomllib
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    patterns = tomllib.loads((root / "pyproject.toml").read_text())["tool"]["setuptools"]["package-data"]["moedp"]
+    assert [p for p in patterns if not list((root / "src" / "moedp").glob(p))] == []
