@@ -478,12 +478,12 @@ def _routing_arrays(calls: list[dict], config) -> dict[str, np.ndarray]:
 
 
 # --- `moedp eval` --------------------------------------------------------------------------------
-CHECKPOINTS = ("best", "latest")
-
-
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from moedp.analysis.runs import CHECKPOINTS
+
     parser.add_argument("--run", type=Path, required=True, help="run folder written by `moedp train` (runs/NAME)")
-    parser.add_argument("--checkpoint", choices=CHECKPOINTS, default="best", help="which checkpoint (default best)")
+    parser.add_argument("--checkpoint", choices=CHECKPOINTS, default=None,
+                        help="which checkpoint (default: best if the run has one, else latest)")
     parser.add_argument("--episodes", type=int, default=None, help="episodes per condition (default: the run's eval.episodes, else 50)")
     parser.add_argument("--condition", choices=CONDITION_GROUPS, default=None,
                         help="nominal, disturbed (every disturbance object) or both (default: the run's eval.conditions, else both)")
@@ -502,17 +502,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import torch
 
+    from moedp.analysis.runs import AnalysisError, checkpoint_dir
     from moedp.policy import DiffusionPolicy
     from moedp.policy.checkpoint import CheckpointError
 
     try:
         run_config = _read_run_config(args.run)
         eval_config = run_config.get("eval") or {}
-        policy_dir = args.run / "checkpoints" / args.checkpoint / "policy"
-        if not policy_dir.is_dir():
-            found = sorted(p.name for p in (args.run / "checkpoints").glob("*") if (p / "policy").is_dir())
-            raise EvalError(f"--checkpoint {args.checkpoint}: {policy_dir} does not exist; "
-                            f"checkpoints in this run: {', '.join(found) or 'none'}")
+        checkpoint, policy_dir = checkpoint_dir(args.run, args.checkpoint)
         condition = args.condition or eval_config.get("conditions", "both")
         torch.set_num_threads(args.threads)
         device = args.device or ("cuda" if torch.cuda.is_available() else "cpu")
@@ -524,10 +521,10 @@ def run(args: argparse.Namespace) -> int:
                           num_inference_steps=args.steps or (None if args.sampler else eval_config.get("num_inference_steps")),
                           seed=args.seed, video_dir=args.video_dir, videos_per_condition=args.videos,
                           max_steps=args.max_steps)
-    except (EvalError, CheckpointError) as err:
+    except (EvalError, CheckpointError, AnalysisError) as err:
         print(f"moedp eval: error: {err}")
         return 1
-    out = args.out or args.run / "eval" / f"{args.checkpoint}-{condition}"
+    out = args.out or args.run / "eval" / f"{checkpoint}-{condition}"
     path = result.save(out)
     print(format_summary(result))
     print(f"wrote {path} and {out / 'routing.npz'}")

@@ -25,13 +25,16 @@ def read_run_config(run_dir: str | os.PathLike) -> dict:
 
 def checkpoint_dir(run_dir: str | os.PathLike, checkpoint: str | None = None) -> tuple[str, Path]:
     """(name, RUN/checkpoints/<name>/policy). None: "best" when the run has one (it only exists
-    once an evaluation ran), else "latest"."""
+    once an evaluation ran), else "latest", said once on stdout. The one rule for eval, control,
+    analyze, serve and demo."""
     run_dir = Path(run_dir)
     if checkpoint is not None and checkpoint not in CHECKPOINTS:
         raise AnalysisError(f"--checkpoint {checkpoint!r}: expected one of {', '.join(CHECKPOINTS)}")
     for name in ([checkpoint] if checkpoint else CHECKPOINTS):
         path = run_dir / "checkpoints" / name / "policy"
         if path.is_dir():
+            if checkpoint is None and name != CHECKPOINTS[0]:
+                print(f"{run_dir}: no {CHECKPOINTS[0]} checkpoint (no evaluation during training); using {name}")
             return name, path
     found = sorted(p.name for p in (run_dir / "checkpoints").glob("*") if (p / "policy").is_dir())
     wanted = checkpoint or " or ".join(CHECKPOINTS)

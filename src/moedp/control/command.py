@@ -30,7 +30,6 @@ from moedp.control.base import EXPERT_CHOICES
 from moedp.control.order import ControlError, completion_order, followed_order, parse_order
 
 CONTROLLERS = ("oracle", "terminal", "vlm")
-CHECKPOINTS = ("best", "latest")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -42,7 +41,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              'subtask names, or object names ("red_cube,green_cube")')
     parser.add_argument("--episodes", type=int, default=10, help="episodes (default 10, as in the paper's Table 3)")
     parser.add_argument("--workers", type=int, default=2, help="env worker processes (default 2; terminal uses 1)")
-    parser.add_argument("--checkpoint", choices=CHECKPOINTS, default="best", help="which checkpoint (default best)")
+    from moedp.analysis.runs import CHECKPOINTS
+
+    parser.add_argument("--checkpoint", choices=CHECKPOINTS, default=None,
+                        help="which checkpoint (default: best if the run has one, else latest)")
     parser.add_argument("--condition", default="nominal", help="nominal (default) or disturbed:<object>")
     parser.add_argument("--seed", type=int, default=0, help="evaluation seed (episode k: the same scene as `moedp eval`)")
     parser.add_argument("--max-steps", type=int, default=None, help="cut episodes after this many env steps")
