@@ -136,3 +136,35 @@ def test_filter_keys_pick_training_and_validation_demos(tmp_path):
         split_demos(path, None, 0.0, 0, filter_key="test")
     with pytest.raises(DatasetError, match=r"--num-demos 5 requested, 'mask/train' holds 4 demos"):
         split_demos(path, 5, 0.0, 0, filter_key="auto")
+
+
+@pytest.mark.parametrize("sets, message", [
+    (['data.key_map={"object": "object-state"}'],  # the README's old example on a file with obs/object
+     "maps policy.encoder.lowdim key 'object' to 'object-state', which is not in 'data/demo_0/obs'"),
+    (['policy.encoder.cameras=["agentview_image"]'], "policy.encoder.cameras key 'agentview_image' is not in"),
+    (["data.filter_key=test"], "no filter key 'mask/test'; the file has train, valid"),
+    (["policy.action_dim=6"], "'data/demo_0/actions' has shape (30, 7), policy.action_dim is 6"),
+])
+def test_train_dataset_errors_name_the_option(tmp_path, sets, message):
+    from moedp.cli import main
+
+    path = write_synthetic(tmp_path / "d.hdf5")
+    out = tmp_path / "run"
+    with pytest.raises(SystemExit) as exit_info:
+        main(["train", "--dataset", path, "--out", str(out), *[a for s in sets for a in ("--set", s)]])
+    assert str(exit_info.value).startswith(f"moedp train: {path}: ") and message in str(exit_info.value)
+    assert not out.exists()
+
+
+def test_train_error_is_one_line_without_debug(tmp_path):
+    import subprocess
+    import sys
+
+    path = write_synthetic(tmp_path / "d.hdf5")
+    args = [sys.executable, "-m", "moedp", "train", "--dataset", path, "--out", str(tmp_path / "run"),
+            "--set", "data.filter_key=test"]
+    proc = subprocess.run(args, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 1
+    assert proc.stderr.strip().splitlines() == [f"moedp train: {path}: no filter key 'mask/test'; the file has train, valid"]
+    debug = subprocess.run([*args, "--debug"], capture_output=True, text=True, timeout=300)
+    assert debug.returncode == 1 and "Traceback" in debug.stderr and "DatasetError" in debug.stderr

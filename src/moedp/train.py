@@ -165,6 +165,9 @@ class Trainer:
         if is_lerobot_folder(dataset_path):  # converted once into the run folder, then trained from there
             dataset_path = _import_lerobot(dataset_path, self.run_dir.absolute() / LEROBOT_IMPORT_FILE, config,
                                            self.accelerator, reuse=resume)
+        if dataset_path.is_dir():
+            raise SystemExit(f"moedp train: --dataset {dataset_path} is a folder without meta/info.json; expected an "
+                             "hdf5 file or a LeRobot v3 dataset folder")
         if not dataset_path.is_file():
             hint = f"; make it with: moedp collect --task {config.task} --out {dataset_path}" if config.task else ""
             raise SystemExit(f"moedp train: dataset {dataset_path} not found{hint}")
