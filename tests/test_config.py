@@ -61,3 +61,14 @@ def test_every_package_data_pattern_matches_a_file():
     root = Path(__file__).resolve().parents[1]
     patterns = tomllib.loads((root / "pyproject.toml").read_text())["tool"]["setuptools"]["package-data"]["moedp"]
     assert [p for p in patterns if not list((root / "src" / "moedp").glob(p))] == []
+
+
+def test_resume_with_a_bad_config_is_one_line(tmp_path):
+    from moedp.cli import main
+
+    (tmp_path / "config.json").write_text('{"optim": {"learning_rate": 1}}')
+    with pytest.raises(SystemExit, match=r"--resume: .*config\.json: unknown config key\(s\) optim.learning_rate"):
+        main(["train", "--resume", str(tmp_path)])
+    (tmp_path / "config.json").write_text('{"optim": ')
+    with pytest.raises(SystemExit, match=r"--resume: .*config\.json: Expecting value"):
+        main(["train", "--resume", str(tmp_path)])

@@ -77,7 +77,10 @@ def run(args: argparse.Namespace) -> int:
         config_path = run_dir / "config.json"
         if not config_path.is_file():
             raise SystemExit(f"moedp train --resume: {config_path} not found; is {run_dir} a run folder?")
-        config = TrainConfig.from_dict(json.loads(config_path.read_text()))
+        try:
+            config = TrainConfig.from_dict(json.loads(config_path.read_text()))
+        except (TypeError, ValueError) as e:  # json.JSONDecodeError is a ValueError
+            raise SystemExit(f"moedp train --resume: {config_path}: {e}") from None
         resume = True
     else:
         if not args.out:

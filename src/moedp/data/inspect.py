@@ -110,8 +110,9 @@ def lerobot_summary(folder: str | Path) -> dict[str, Any]:
     for path in sorted({meta.data_file(e) for e in meta.episodes}):
         if not path.is_file():
             raise DatasetError(f"{path}: data file not found (from info.json data_path)")
-        values = np.asarray(pq.read_table(path, columns=[ACTION_FEATURE])[ACTION_FEATURE].to_pylist(), dtype=np.float64)
-        values = values.reshape(len(values), -1)
+        column = pq.read_table(path, columns=[ACTION_FEATURE])[ACTION_FEATURE].combine_chunks()
+        flat = column.flatten() if hasattr(column, "flatten") else column  # (fixed-size) list per frame
+        values = flat.to_numpy(zero_copy_only=False).astype(np.float64).reshape(len(column), -1)
         low = values.min(0) if low is None else np.minimum(low, values.min(0))
         high = values.max(0) if high is None else np.maximum(high, values.max(0))
     features = {}
