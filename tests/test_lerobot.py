@@ -261,3 +261,12 @@ def test_analyze_warns_when_there_is_one_subtask(lerobot_dir, tmp_path, capsys):
     assert moedp(["analyze", "--run", str(run), "--timelines", "0"]) == 0
     out = capsys.readouterr().out
     assert "moedp analyze: warning: " in out and "one subtask label ('episode'), so purity and NMI are 1" in out
+
+
+def test_subtask_column_on_an_hdf5_file_is_refused(tmp_path):
+    from helpers import write_synthetic
+
+    path = write_synthetic(tmp_path / "d.hdf5")
+    with pytest.raises(SystemExit, match=r"data.subtask_column names a column of a LeRobot dataset; .*d\.hdf5 is not one"):
+        moedp(["train", "--dataset", path, "--out", str(tmp_path / "run"), "--set", "data.subtask_column=skill"])
+    assert not (tmp_path / "run").exists()

@@ -51,11 +51,9 @@ def build_config(args: argparse.Namespace):
         raise SystemExit("moedp train: give --task, --dataset, or --resume RUN")
     config = make_preset(args.preset, args.task, args.policy)
     config.seed = args.seed
-    config.data.dataset = args.dataset
+    config.data.dataset = str(Path(args.dataset).expanduser().absolute()) if args.dataset else None
     if args.num_demos is not None:
         config.data.num_demos = args.num_demos
-    if args.dataset:
-        config.data.dataset = str(Path(args.dataset).expanduser().absolute())
     try:
         values = apply_overrides(config.to_dict(), args.set)
         if not any(a.partition("=")[0] == "policy.action_dim" for a in args.set):
@@ -168,6 +166,9 @@ class Trainer:
         if is_lerobot_folder(dataset_path):  # converted once into the run folder, then trained from there
             dataset_path = _import_lerobot(dataset_path, self.run_dir.absolute() / LEROBOT_IMPORT_FILE, config,
                                            self.accelerator, reuse=resume)
+        elif config.data.subtask_column and not resume:
+            raise SystemExit(f"moedp train: data.subtask_column names a column of a LeRobot dataset; {dataset_path} "
+                             "is not one (hdf5 files carry per-demo 'subtask' labels or MimicGen term signals)")
         if dataset_path.is_dir():
             raise SystemExit(f"moedp train: --dataset {dataset_path} is a folder without meta/info.json; expected an "
                              "hdf5 file or a LeRobot v3 dataset folder")

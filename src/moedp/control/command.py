@@ -33,6 +33,8 @@ CONTROLLERS = ("oracle", "terminal", "vlm")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from moedp.analysis.runs import CHECKPOINTS
+
     parser.add_argument("--run", type=Path, required=True, help="MoE-DP run folder written by `moedp train`")
     parser.add_argument("--controller", choices=CONTROLLERS, required=True,
                         help="oracle (reads the simulator's subtask state), terminal (you type), vlm")
@@ -41,8 +43,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              'subtask names, or object names ("red_cube,green_cube")')
     parser.add_argument("--episodes", type=int, default=10, help="episodes (default 10, as in the paper's Table 3)")
     parser.add_argument("--workers", type=int, default=2, help="env worker processes (default 2; terminal uses 1)")
-    from moedp.analysis.runs import CHECKPOINTS
-
     parser.add_argument("--checkpoint", choices=CHECKPOINTS, default=None,
                         help="which checkpoint (default: best if the run has one, else latest)")
     parser.add_argument("--condition", default="nominal", help="nominal (default) or disturbed:<object>")
