@@ -90,8 +90,9 @@ def run_folder(root: Path, task: str, method: str, seed: int) -> Path:
 
 def train_and_evaluate(args: argparse.Namespace, task: str, method: str, seed: int, folder: str,
                        extra: list[str]) -> None:
-    # periodic evaluation is costly on 2 cores: by default only the final evaluation is run
-    sets = [f"eval.every_epochs={args.eval_every}", *extra, *args.set]
+    # periodic evaluation is costly on 2 cores: by default only the final evaluation is run; every
+    # demo trains (no robomimic mask), as in every run in results/, so the tables stay comparable
+    sets = [f"eval.every_epochs={args.eval_every}", "data.filter_key=null", *extra, *args.set]
     dataset = ensure_demos(task, args.data, args.demos, args.workers)
     run = run_folder(args.root, task, folder, seed)
     ensure_trained(run, task, method, seed, dataset, sets)
