@@ -1,8 +1,9 @@
 """The `moedp` command. Thin by design: it parses arguments and delegates.
 
 Each subcommand lives in its own module, which exposes `add_arguments(parser)` and
-`run(args) -> int`. Those modules keep heavy imports (torch, robosuite) inside `run`, so
-`moedp --help` stays instant.
+`run(args) -> int`. Only the module of the command given is imported, and those modules keep
+heavy imports (torch, diffusers, robosuite, mujoco, h5py, matplotlib) inside `run`, so
+`moedp --help` and `moedp COMMAND --help` answer at once (tests/test_cli.py checks the imports).
 """
 
 from __future__ import annotations
@@ -10,6 +11,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
+from collections.abc import Iterable
 
 from moedp import __version__
 
@@ -24,13 +26,20 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "control": ("moedp.control.command", "roll out a run with its experts commanded by an oracle, a person or a VLM"),
     "analyze": ("moedp.analysis.analyze", "skill decomposition of an MoE-DP run: metrics, timelines, skill map, overlay videos"),
     "report": ("moedp.report.command", "the paper's tables (DP vs MoE-DP, ablation, control) and figures from run folders"),
-    "tasks": ("moedp.sim.commands_tasks", "list simulation tasks, their subtasks and disturbance objects"),
+    "tasks": ("moedp.tasks", "list simulation tasks, their subtasks and disturbance objects"),
     "inspect": ("moedp.data.inspect", "summarise a demo file (ours, robomimic, MimicGen) or a LeRobot v3 folder: keys, shapes, actions"),
     "serve": ("moedp.serve.command", "serve a run's policy to a robot over WebSocket (act, reset, expert override)"),
 }
 
 
-def build_parser() -> argparse.ArgumentParser:
+def chosen_command(argv: list[str]) -> str | None:
+    """The subcommand named in argv (the top-level parser has no option taking a value)."""
+    return next((a for a in argv if a in COMMANDS), None)
+
+
+def build_parser(full: Iterable[str] = COMMANDS) -> argparse.ArgumentParser:
+    """The CLI with every command's one-line help; the modules of the commands in `full` are
+    imported and their arguments added (all by default)."""
     parser = argparse.ArgumentParser(
         prog="moedp",
         description="Mixture-of-Experts enhanced Diffusion Policy: tasks, training, evaluation, analysis, control.",
@@ -38,15 +47,18 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"moedp {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, (module_name, help_text) in COMMANDS.items():
-        module = importlib.import_module(module_name)
         cmd = sub.add_parser(name, help=help_text, description=help_text)
-        module.add_arguments(cmd)
-        cmd.set_defaults(_run=module.run)
+        if name in full:
+            module = importlib.import_module(module_name)
+            module.add_arguments(cmd)
+            cmd.set_defaults(_run=module.run)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else argv
+    command = chosen_command(argv)
+    parser = build_parser([command] if command else [])
     args = parser.parse_args(argv)
     if args.command is None:
         parser.print_help()

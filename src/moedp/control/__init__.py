@@ -12,9 +12,21 @@ Controllers: `oracle.OracleController` (reads the simulator's subtask state), `t
 (`command.py`), which also judges every episode against the commanded order.
 """
 
-from moedp.control.base import Command, SkillController
-from moedp.control.oracle import OracleController
 from moedp.control.order import ControlError, completion_order, followed_order, next_unfinished, parse_order
+
+# The controllers import torch (through the policy's RouterOverride): loaded on first use, so that
+# `moedp control --help`, which imports this package, stays instant.
+_LAZY = {"Command": "moedp.control.base", "SkillController": "moedp.control.base",
+         "OracleController": "moedp.control.oracle"}
+
+
+def __getattr__(name: str):
+    if name in _LAZY:
+        import importlib
+
+        return getattr(importlib.import_module(_LAZY[name]), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 __all__ = ["Command", "ControlError", "OracleController", "SkillController", "completion_order", "followed_order",
            "next_unfinished", "parse_order"]

@@ -21,10 +21,8 @@ from typing import Sequence
 
 import numpy as np
 
-from moedp.control.order import ControlError
+from moedp.control.order import EXPERT_CHOICES, ControlError
 from moedp.policy.moe import RouterOverride
-
-EXPERT_CHOICES = ("shares", "masked")
 
 
 @dataclass(frozen=True)

@@ -26,8 +26,7 @@ import logging
 from collections import Counter
 from pathlib import Path
 
-from moedp.control.base import EXPERT_CHOICES
-from moedp.control.order import ControlError, completion_order, followed_order, parse_order
+from moedp.control.order import EXPERT_CHOICES, ControlError, completion_order, followed_order, parse_order
 
 CONTROLLERS = ("oracle", "terminal", "vlm")
 

@@ -10,6 +10,11 @@ from __future__ import annotations
 from typing import Sequence
 
 
+# how a commanded subtask becomes experts (`--expert-choice`); here, not in base.py, so that
+# `moedp control --help` needs no torch
+EXPERT_CHOICES = ("shares", "masked")
+
+
 class ControlError(ValueError):
     """A bad control option; the message names the option and what it accepts."""
 

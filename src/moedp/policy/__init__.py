@@ -2,16 +2,30 @@
 
 This package imports neither the simulator nor the trainer, so the same policy runs on a
 real robot. Start reading at `diffusion_policy.py`; the MoE layer is in `moe.py`.
+
+Names are loaded on first use: `moedp.policy.config` (plain dataclasses) is imported by the
+CLI's argument parsers without pulling in torch and diffusers.
 """
 
-from moedp.policy.checkpoint import CheckpointError
-from moedp.policy.config import DenseMlpConfig, DiffusionConfig, EncoderConfig, MlpDenoiserConfig, MoEConfig, PolicyConfig, UnetConfig
-from moedp.policy.diffusion_policy import DiffusionPolicy, PolicyOutput
-from moedp.policy.ema import EMA
-from moedp.policy.moe import MoE, RouterOverride, RoutingInfo, entropy_loss, load_balance_loss
+import importlib
 
-__all__ = [
-    "CheckpointError", "DenseMlpConfig", "DiffusionConfig", "DiffusionPolicy", "EMA", "EncoderConfig", "MoE", "MoEConfig",
-    "MlpDenoiserConfig", "PolicyConfig", "PolicyOutput", "RouterOverride", "RoutingInfo", "UnetConfig", "entropy_loss",
-    "load_balance_loss",
-]
+_MODULE_OF = {
+    "CheckpointError": "checkpoint",
+    **dict.fromkeys(["DenseMlpConfig", "DiffusionConfig", "EncoderConfig", "MlpDenoiserConfig", "MoEConfig",
+                     "PolicyConfig", "UnetConfig"], "config"),
+    "DiffusionPolicy": "diffusion_policy", "PolicyOutput": "diffusion_policy",
+    "EMA": "ema",
+    **dict.fromkeys(["MoE", "RouterOverride", "RoutingInfo", "entropy_loss", "load_balance_loss"], "moe"),
+}
+
+__all__ = sorted(_MODULE_OF)
+
+
+def __getattr__(name: str):
+    if name not in _MODULE_OF:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    return getattr(importlib.import_module(f"{__name__}.{_MODULE_OF[name]}"), name)
+
+
+def __dir__() -> list[str]:
+    return sorted([*globals(), *__all__])
