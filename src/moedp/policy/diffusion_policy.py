@@ -27,6 +27,7 @@ from moedp.policy.config import PolicyConfig
 from moedp.policy.encoder import ObsEncoder
 from moedp.policy.moe import DenseMlp, MoE, RouterOverride, RoutingInfo, entropy_loss, load_balance_loss
 from moedp.policy.normalizer import Normalizer
+from moedp.policy.sampling import ddim_coefficients, rows, traced_trunks
 from moedp.policy.mlp_denoiser import MlpDenoiser
 from moedp.policy.unet import ConditionalUnet1D
 
@@ -125,24 +126,71 @@ class DiffusionPolicy(nn.Module):
         num_inference_steps: int | None = None,
         generator: torch.Generator | None = None,
     ) -> PolicyOutput:
-        """Sample an action sequence for each of the B observation histories in `obs`."""
+        """Sample an action sequence for each of the B observation histories in `obs`.
+
+        `self.fast_sampling` (default True) picks the sampler's fast path: the denoiser's
+        condition-only work (step embedding, every FiLM layer) for all K denoising steps in one
+        batched pass, precomputed DDIM coefficients, and on the CPU convolutions as matrix
+        products. False runs the reference loop (a denoiser call and a diffusers step per
+        denoising step); both give the same actions for the same noise, to float rounding."""
         sampler = sampler or self.config.diffusion.sampler
         if sampler not in self.samplers:
             raise ValueError(f"sampler must be one of {sorted(self.samplers)}, got {sampler!r}")
         steps = num_inference_steps or self.default_inference_steps(sampler)
         cond, routing = self.condition(obs, override)
-        scheduler = self.samplers[sampler]
-        scheduler.set_timesteps(steps)
         shape = (cond.shape[0], self.config.horizon, self.config.action_dim)
         x = torch.randn(shape, generator=generator, device="cpu" if generator is None else generator.device)
         x = x.to(cond.device)
-        for t in scheduler.timesteps:
-            t_batch = torch.full((shape[0],), int(t), device=cond.device, dtype=torch.long)
-            x = scheduler.step(self.denoiser(x, t_batch, cond), t, x, generator=generator).prev_sample
+        denoise = self._denoise_fast if self.fast_sampling else self._denoise_reference
+        x = denoise(x, cond, sampler, steps, generator)
         action_pred = self.normalizer.unnormalize("action", x)
         start = self.config.n_obs_steps - 1
         action = action_pred[:, start : start + self.config.n_action_steps]
         return PolicyOutput(action, action_pred, routing.detach() if routing is not None else None)
+
+    fast_sampling = True  # an instance may switch it off (benchmarks/bench_speed.py times both paths)
+
+    def _denoise_reference(self, x: torch.Tensor, cond: torch.Tensor, sampler: str, steps: int,
+                           generator: torch.Generator | None) -> torch.Tensor:
+        scheduler = self.samplers[sampler]
+        scheduler.set_timesteps(steps)
+        for t in scheduler.timesteps:
+            t_batch = torch.full((x.shape[0],), int(t), device=cond.device, dtype=torch.long)
+            x = scheduler.step(self.denoiser(x, t_batch, cond), t, x, generator=generator).prev_sample
+        return x
+
+    def _denoise_fast(self, x: torch.Tensor, cond: torch.Tensor, sampler: str, steps: int,
+                      generator: torch.Generator | None) -> torch.Tensor:
+        scheduler = self.samplers[sampler]
+        scheduler.set_timesteps(steps)
+        timesteps = scheduler.timesteps
+        b, k = x.shape[0], len(timesteps)
+        # one pass for all K steps; row j * B + i is denoising step j, sample i
+        film = self.denoiser.film(timesteps.to(cond.device).repeat_interleave(b), cond.repeat(k, 1))
+        film_at = [rows(film, slice(j * b, (j + 1) * b)) for j in range(k)]
+        conv_as_matmul = x.device.type == "cpu"
+        trunk = lambda x, j: traced_trunks(self.denoiser, x, film_at[j], conv_as_matmul)  # noqa: E731
+        if sampler == "ddim":
+            clip = scheduler.config.clip_sample_range if scheduler.config.clip_sample else None
+            for j, (sqrt_beta, sqrt_alpha, sqrt_alpha_prev, sqrt_direction) in enumerate(self._ddim_table(steps)):
+                eps = trunk(x, j)
+                x0 = (x - sqrt_beta * eps) / sqrt_alpha
+                if clip is not None:
+                    x0 = x0.clamp(-clip, clip)
+                x = sqrt_alpha_prev * x0 + sqrt_direction * eps
+            return x
+        for j, t in enumerate(timesteps):
+            x = scheduler.step(trunk(x, j), t, x, generator=generator).prev_sample
+        return x
+
+    def _ddim_table(self, steps: int) -> list[tuple[torch.Tensor, ...]]:
+        """ddim_coefficients for `steps`, computed once (they depend only on the fixed schedule)."""
+        tables = self.__dict__.setdefault("_ddim_tables", {})
+        if steps not in tables:
+            scheduler = self.samplers["ddim"]
+            scheduler.set_timesteps(steps)
+            tables[steps] = ddim_coefficients(scheduler)
+        return tables[steps]
 
     def default_inference_steps(self, sampler: str) -> int:
         """Denoising steps used when a caller gives none: the config's for its own sampler,

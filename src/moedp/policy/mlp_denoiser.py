@@ -25,8 +25,16 @@ class FiLMResidualMlpBlock(nn.Module):
         self.act = make_activation(activation, "mlp.activation")
 
     def forward(self, h: torch.Tensor, film: torch.Tensor) -> torch.Tensor:
+        return self.modulated(h, self.film_terms(film))
+
+    def film_terms(self, film: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(1 + scale, bias), each (B, dim), from the FiLM input."""
         scale, bias = self.film(film).chunk(2, dim=-1)
-        return h + self.fc2(self.act(self.fc1(self.norm(h)) * (1 + scale) + bias))
+        return 1 + scale, bias
+
+    def modulated(self, h: torch.Tensor, terms: tuple[torch.Tensor, torch.Tensor]) -> torch.Tensor:
+        gain, bias = terms
+        return h + self.fc2(self.act(self.fc1(self.norm(h)) * gain + bias))
 
 
 class MlpDenoiser(nn.Module):
@@ -41,10 +49,19 @@ class MlpDenoiser(nn.Module):
         self.blocks = nn.ModuleList(FiLMResidualMlpBlock(d, film_dim, act) for _ in range(config.num_blocks))
         self.head = nn.Sequential(nn.LayerNorm(d), make_activation(act, "mlp.activation"), nn.Linear(d, horizon * action_dim))
 
+    def film(self, steps: torch.Tensor, cond: torch.Tensor) -> list[torch.Tensor]:
+        """[the FiLM input, each block's FiLM (1 + scale, bias)] for diffusion steps (B,) and condition
+        (B, cond_dim): the work that does not depend on the noisy actions (once per chunk when sampling)."""
+        film = torch.cat([self.step_encoder(steps), cond], dim=-1)
+        return [film, *(block.film_terms(film) for block in self.blocks)]
+
     def forward(self, actions: torch.Tensor, steps: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
         """actions: (B, H, Da) noisy; steps: (B,) diffusion steps; cond: (B, cond_dim) -> noise (B, H, Da)."""
-        film = torch.cat([self.step_encoder(steps), cond], dim=-1)
-        h = self.inp(torch.cat([actions.flatten(1), film], dim=-1))
-        for block in self.blocks:
-            h = block(h, film)
+        return self.trunk(actions, self.film(steps, cond))
+
+    def trunk(self, actions: torch.Tensor, film: list[torch.Tensor], conv_as_matmul: bool = False) -> torch.Tensor:
+        """The denoiser given `film(steps, cond)` (conv_as_matmul: the UNet's flag; no convolutions here)."""
+        h = self.inp(torch.cat([actions.flatten(1), film[0]], dim=-1))
+        for block, terms in zip(self.blocks, film[1:]):
+            h = block.modulated(h, terms)
         return self.head(h).view_as(actions)

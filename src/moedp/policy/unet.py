@@ -1,5 +1,8 @@
 """ConditionalUnet1D: the denoiser of Diffusion Policy (Chi et al.), temporal convolutions over
 the action sequence with FiLM conditioning on (diffusion step embedding, observation features).
+
+`forward` = `trunk(actions, film(steps, cond))`: `film` is all the work that does not depend on the
+noisy actions, so the sampler computes it once per action chunk for every denoising step.
 """
 
 from __future__ import annotations
@@ -7,6 +10,7 @@ from __future__ import annotations
 import math
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from moedp.policy.config import UnetConfig
@@ -24,6 +28,31 @@ class SinusoidalStepEmbedding(nn.Module):
         return torch.cat([angles.sin(), angles.cos()], dim=-1)
 
 
+def conv_as_matmul(conv: nn.Module, x: torch.Tensor) -> torch.Tensor:
+    """conv(x) for an nn.Conv1d / nn.ConvTranspose1d (or nn.Identity) on (B, C, L), as one matrix
+    product: the same sums in another order (equal to float rounding). The sampler's CPU path: at
+    batch 1 aten's conv1d takes its slow im2col route, 2-6x slower for the UNet's widths."""
+    if isinstance(conv, nn.Identity):
+        return x
+    (k,), (stride,), (pad,) = conv.kernel_size, conv.stride, conv.padding
+    b, c, length = x.shape
+    if isinstance(conv, nn.ConvTranspose1d):  # each input step adds k outputs, `stride` apart: fold
+        columns = torch.mm(x.transpose(1, 2).reshape(b * length, c), conv.weight.view(c, -1))  # (B*L, O*k)
+        columns = columns.view(b, length, -1).transpose(1, 2)  # (B, O*k, L)
+        out_length = (length - 1) * stride - 2 * pad + k
+        out = F.fold(columns, (1, out_length), (1, k), stride=(1, stride), padding=(0, pad))
+        return out.view(b, conv.out_channels, out_length) + conv.bias.view(-1, 1)
+    windows = (F.pad(x, (pad, pad)) if pad else x).unfold(2, k, stride)  # (B, C, L', k)
+    out_length = windows.shape[2]
+    columns = windows.transpose(1, 2).reshape(b * out_length, c * k)
+    out = torch.addmm(conv.bias, columns, conv.weight.view(conv.out_channels, -1).t())  # (B * L', O)
+    return out.view(b, out_length, -1).transpose(1, 2)
+
+
+def apply_conv(conv: nn.Module, x: torch.Tensor, as_matmul: bool) -> torch.Tensor:
+    return conv_as_matmul(conv, x) if as_matmul else conv(x)
+
+
 class ConvBlock(nn.Sequential):
     """Conv1d -> GroupNorm -> Mish."""
 
@@ -33,6 +62,10 @@ class ConvBlock(nn.Sequential):
             nn.GroupNorm(n_groups, out_ch),
             nn.Mish(),
         )
+
+    def forward(self, x: torch.Tensor, conv_as_matmul: bool = False) -> torch.Tensor:
+        conv, norm, act = self
+        return act(norm(apply_conv(conv, x, conv_as_matmul)))
 
 
 class FiLMResidualBlock(nn.Module):
@@ -46,9 +79,17 @@ class FiLMResidualBlock(nn.Module):
         self.residual = nn.Conv1d(in_ch, out_ch, 1) if in_ch != out_ch else nn.Identity()
 
     def forward(self, x: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
-        scale, bias = self.film(cond).unsqueeze(-1).chunk(2, dim=1)
-        h = self.conv2(scale * self.conv1(x) + bias)
-        return h + self.residual(x)
+        return self.modulated(x, self.film_terms(cond))
+
+    def film_terms(self, cond: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(scale, bias), each (B, out_ch, 1), from the condition."""
+        return self.film(cond).unsqueeze(-1).chunk(2, dim=1)
+
+    def modulated(self, x: torch.Tensor, terms: tuple[torch.Tensor, torch.Tensor],
+                  conv_as_matmul: bool = False) -> torch.Tensor:
+        scale, bias = terms
+        h = self.conv2(scale * self.conv1(x, conv_as_matmul) + bias, conv_as_matmul)
+        return h + apply_conv(self.residual, x, conv_as_matmul)
 
 
 class ConditionalUnet1D(nn.Module):
@@ -76,18 +117,35 @@ class ConditionalUnet1D(nn.Module):
             self.up.append(nn.ModuleList([block(2 * o, i), block(i, i), upsample]))
         self.head = nn.Sequential(ConvBlock(dims[0], dims[0], k, g), nn.Conv1d(dims[0], action_dim, 1))
 
+    def film_blocks(self) -> list[FiLMResidualBlock]:
+        """Every FiLM block, in the order `trunk` applies them."""
+        return [m for level in (*self.down, self.mid, *self.up) for m in level if isinstance(m, FiLMResidualBlock)]
+
+    def film(self, steps: torch.Tensor, cond: torch.Tensor) -> list[tuple[torch.Tensor, torch.Tensor]]:
+        """Each block's FiLM (scale, bias) for diffusion steps (B,) and condition (B, cond_dim)."""
+        film = torch.cat([self.step_encoder(steps), cond], dim=-1)
+        return [block.film_terms(film) for block in self.film_blocks()]
+
     def forward(self, actions: torch.Tensor, steps: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
         """actions: (B, H, Da) noisy; steps: (B,) diffusion steps; cond: (B, cond_dim) -> noise (B, H, Da)."""
-        film = torch.cat([self.step_encoder(steps), cond], dim=-1)
+        return self.trunk(actions, self.film(steps, cond))
+
+    def trunk(self, actions: torch.Tensor, film: list[tuple[torch.Tensor, torch.Tensor]],
+              conv_as_matmul: bool = False) -> torch.Tensor:
+        """The denoiser given `film(steps, cond)`; conv_as_matmul: every convolution as a matrix
+        product (the sampler's CPU path)."""
+        terms = iter(film)
         x = actions.transpose(1, 2)
         skips = []
         for block1, block2, downsample in self.down:
-            x = block2(block1(x, film), film)
+            x = block2.modulated(block1.modulated(x, next(terms), conv_as_matmul), next(terms), conv_as_matmul)
             skips.append(x)
-            x = downsample(x)
+            x = apply_conv(downsample, x, conv_as_matmul)
         for block in self.mid:
-            x = block(x, film)
+            x = block.modulated(x, next(terms), conv_as_matmul)
         for block1, block2, upsample in self.up:
             x = torch.cat([x, skips.pop()], dim=1)
-            x = upsample(block2(block1(x, film), film))
-        return self.head(x).transpose(1, 2)
+            x = block2.modulated(block1.modulated(x, next(terms), conv_as_matmul), next(terms), conv_as_matmul)
+            x = apply_conv(upsample, x, conv_as_matmul)
+        head, out = self.head
+        return apply_conv(out, head(x, conv_as_matmul), conv_as_matmul).transpose(1, 2)

@@ -1,0 +1,81 @@
+"""The sampler's fast path (DiffusionPolicy.predict_action with `fast_sampling`): what it
+precomputes and caches so that a batch-1 action chunk costs a few kernel launches per denoising
+step rather than hundreds of Python-level calls.
+
+- `ddim_coefficients`: DDIM's per-step scalars, as diffusers computes them (the update is then
+  four tensor ops, bit for bit diffusers' DDIMScheduler.step);
+- `rows`: one denoising step's slice of the FiLM terms computed for all steps in one pass;
+- `TracedTrunks`: the denoiser's trunk recorded once per input shape with torch.jit.trace (it has
+  no data-dependent control flow), which removes the Python overhead of ~60 modules per call. The
+  recording shares the policy's parameters (in-place updates such as EMA's are seen); a new
+  parameter tensor (`.to(device)`, a replaced module) records it again. Measured in
+  benchmarks/bench_speed.py; docs/cpu_recipe.md has the figures.
+"""
+
+from __future__ import annotations
+
+import warnings
+import weakref
+
+import torch
+from torch import nn
+from torch.utils._pytree import tree_flatten, tree_unflatten
+
+
+def ddim_coefficients(scheduler) -> list[tuple[torch.Tensor, ...]]:
+    """Per timestep of a diffusers DDIMScheduler (after set_timesteps): (sqrt(1 - a_t), sqrt(a_t),
+    sqrt(a_prev), sqrt(1 - a_prev - sigma^2)), computed as DDIMScheduler.step computes them (eta 0,
+    epsilon prediction), so x_prev = c2 * clip((x - c0 * eps) / c1) + c3 * eps is its result."""
+    if scheduler.config.prediction_type != "epsilon" or scheduler.config.thresholding:
+        raise ValueError("the fast DDIM path supports epsilon prediction without thresholding")
+    stride = scheduler.config.num_train_timesteps // scheduler.num_inference_steps
+    out = []
+    for t in scheduler.timesteps:
+        prev = t - stride
+        alpha = scheduler.alphas_cumprod[t]
+        alpha_prev = scheduler.alphas_cumprod[prev] if prev >= 0 else scheduler.final_alpha_cumprod
+        sigma = 0.0 * scheduler._get_variance(t, prev) ** 0.5  # eta = 0: deterministic
+        out.append(((1 - alpha) ** 0.5, alpha ** 0.5, alpha_prev ** 0.5, (1 - alpha_prev - sigma ** 2) ** 0.5))
+    return out
+
+
+def rows(value, selection: slice):
+    """`value[selection]` for a tensor, or for every tensor in nested lists / tuples of them."""
+    if isinstance(value, torch.Tensor):
+        return value[selection]
+    return type(value)(rows(v, selection) for v in value)
+
+
+class _Trunk(nn.Module):
+    """denoiser.trunk with the FiLM terms passed flat (what torch.jit.trace accepts)."""
+
+    def __init__(self, denoiser: nn.Module, spec, conv_as_matmul: bool):
+        super().__init__()
+        self.denoiser, self.spec, self.conv_as_matmul = denoiser, spec, conv_as_matmul
+
+    def forward(self, x: torch.Tensor, flat: list[torch.Tensor]) -> torch.Tensor:
+        return self.denoiser.trunk(x, tree_unflatten(list(flat), self.spec), self.conv_as_matmul)
+
+
+class TracedTrunks:
+    """denoiser.trunk(x, film, conv_as_matmul), recorded per (shapes, dtype, device, parameters)."""
+
+    def __init__(self):
+        self._by_policy: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+    def __call__(self, denoiser: nn.Module, x: torch.Tensor, film, conv_as_matmul: bool) -> torch.Tensor:
+        flat, spec = tree_flatten(film)
+        key = (tuple(x.shape), x.dtype, x.device, conv_as_matmul, tuple(f.shape for f in flat),
+               tuple(p.data_ptr() for p in denoiser.parameters()))
+        cache = self._by_policy.setdefault(denoiser, {})
+        traced = cache.get(key)
+        if traced is None:
+            cache.clear()  # one recording per denoiser: the shapes a caller uses rarely change
+            with warnings.catch_warnings():  # deprecation notice, and GroupNorm's batch-size check
+                warnings.simplefilter("ignore")
+                traced = cache[key] = torch.jit.trace(_Trunk(denoiser, spec, conv_as_matmul).eval(),
+                                                      (x, flat), check_trace=False)
+        return traced(x, flat)
+
+
+traced_trunks = TracedTrunks()
