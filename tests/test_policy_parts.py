@@ -44,3 +44,18 @@ def test_ema_schedule_and_update():
     ema.update(model)  # decay(1) = 1 - 2**-0.75
     d = 1 - 2 ** -0.75
     torch.testing.assert_close(ema.model.weight, torch.full((2, 2), d * 1.0 + (1 - d) * 3.0))
+
+
+
+def test_ema_follows_a_model_whose_tensors_were_replaced():
+    model = torch.nn.Sequential(torch.nn.Linear(2, 2), torch.nn.BatchNorm1d(2))
+    ema = EMA(model)
+    ema.update(model)  # decay 0: a copy
+    before = model[0].weight.detach().clone()
+    with torch.no_grad():  # what Module.to() does: new storage behind the same Parameter / buffer
+        model[0].weight.data = torch.full((2, 2), 5.0)
+        model[1].running_mean.data = torch.full((2,), 7.0)
+    ema.update(model)
+    d = ema.decay(1)
+    torch.testing.assert_close(ema.model[0].weight, d * before + (1 - d) * 5.0)
+    assert torch.all(ema.model[1].running_mean == 7.0)

@@ -29,16 +29,29 @@ class EMA:
     @torch.no_grad()
     def update(self, model: nn.Module) -> None:
         decay = self.decay(self.step)
-        pairs = list(zip(self.model.parameters(), model.parameters()))
-        trained = [(e, p) for e, p in pairs if p.requires_grad]
-        if trained:  # one fused call: a per-tensor loop costs ~1.5 ms a step for MoE-DP's ~200 tensors
-            torch._foreach_lerp_([e for e, _ in trained], [p.detach() for _, p in trained], 1.0 - decay)
-        for ema_p, p in pairs:
-            if not p.requires_grad:
-                ema_p.copy_(p)
-        for ema_b, b in zip(self.model.buffers(), model.buffers()):
-            ema_b.copy_(b)  # normaliser statistics etc. are copied, not averaged
+        averaged, trained, copied, sources = self._pairs(model)
+        if averaged:  # one fused call: a per-tensor loop costs ~1.5 ms a step for MoE-DP's ~100 tensors
+            torch._foreach_lerp_(averaged, trained, 1.0 - decay)
+        if copied:  # frozen parameters and buffers (normaliser statistics etc.) are copied, not averaged
+            torch._foreach_copy_(copied, sources)
         self.step += 1
+
+    def _pairs(self, model: nn.Module) -> tuple[list[torch.Tensor], ...]:
+        """(EMA tensors to average, the model's, EMA tensors to copy, the model's), rebuilt only
+        when a tensor's storage changes."""
+        params, buffers = list(model.parameters()), list(model.buffers())
+        key = (tuple(t.data_ptr() for t in (*params, *buffers, *self.model.parameters(), *self.model.buffers())),
+               tuple(p.requires_grad for p in params))  # storage, not identity: `.to()` swaps a tensor's data
+        if getattr(self, "_pairs_key", None) != key:
+            averaged, trained, copied, sources = [], [], [], []
+            for ema_p, p in zip(self.model.parameters(), params):
+                (averaged if p.requires_grad else copied).append(ema_p)
+                (trained if p.requires_grad else sources).append(p.detach())
+            for ema_b, b in zip(self.model.buffers(), buffers):
+                copied.append(ema_b)
+                sources.append(b)
+            self._pairs_key, self._pairs_lists = key, (averaged, trained, copied, sources)
+        return self._pairs_lists
 
     def state_dict(self) -> dict:
         return {"step": self.step, "model": self.model.state_dict()}
