@@ -6,6 +6,8 @@ Same interface as ConditionalUnet1D: (noisy actions (B, H, Da), steps (B,), cond
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Iterator
+
 import torch
 from torch import nn
 
@@ -49,19 +51,27 @@ class MlpDenoiser(nn.Module):
         self.blocks = nn.ModuleList(FiLMResidualMlpBlock(d, film_dim, act) for _ in range(config.num_blocks))
         self.head = nn.Sequential(nn.LayerNorm(d), make_activation(act, "mlp.activation"), nn.Linear(d, horizon * action_dim))
 
-    def film(self, steps: torch.Tensor, cond: torch.Tensor) -> list[torch.Tensor]:
-        """[the FiLM input, each block's FiLM (1 + scale, bias)] for diffusion steps (B,) and condition
-        (B, cond_dim): the work that does not depend on the noisy actions (once per chunk when sampling)."""
+    def film(self, steps: torch.Tensor, cond: torch.Tensor) -> list:
+        """[the FiLM input, each block's FiLM (1 + scale, bias)] for diffusion steps (B,) and
+        condition (B, cond_dim): the work that does not depend on the noisy actions."""
+        return list(self.film_terms(steps, cond))
+
+    def film_terms(self, steps: torch.Tensor, cond: torch.Tensor) -> Iterator:
+        """`film`, computed as `trunk` asks for it: training keeps the order of operations (and so
+        the order in which gradients are summed) of a block computing its own FiLM."""
         film = torch.cat([self.step_encoder(steps), cond], dim=-1)
-        return [film, *(block.film_terms(film) for block in self.blocks)]
+        yield film
+        for block in self.blocks:
+            yield block.film_terms(film)
 
     def forward(self, actions: torch.Tensor, steps: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
         """actions: (B, H, Da) noisy; steps: (B,) diffusion steps; cond: (B, cond_dim) -> noise (B, H, Da)."""
-        return self.trunk(actions, self.film(steps, cond))
+        return self.trunk(actions, self.film_terms(steps, cond))
 
-    def trunk(self, actions: torch.Tensor, film: list[torch.Tensor], conv_as_matmul: bool = False) -> torch.Tensor:
+    def trunk(self, actions: torch.Tensor, film: Iterable, conv_as_matmul: bool = False) -> torch.Tensor:
         """The denoiser given `film(steps, cond)` (conv_as_matmul: the UNet's flag; no convolutions here)."""
-        h = self.inp(torch.cat([actions.flatten(1), film[0]], dim=-1))
-        for block, terms in zip(self.blocks, film[1:]):
-            h = block.modulated(h, terms)
+        terms = iter(film)
+        h = self.inp(torch.cat([actions.flatten(1), next(terms)], dim=-1))
+        for block in self.blocks:
+            h = block.modulated(h, next(terms))
         return self.head(h).view_as(actions)

@@ -8,6 +8,7 @@ noisy actions, so the sampler computes it once per action chunk for every denois
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable, Iterator
 
 import torch
 import torch.nn.functional as F
@@ -123,14 +124,19 @@ class ConditionalUnet1D(nn.Module):
 
     def film(self, steps: torch.Tensor, cond: torch.Tensor) -> list[tuple[torch.Tensor, torch.Tensor]]:
         """Each block's FiLM (scale, bias) for diffusion steps (B,) and condition (B, cond_dim)."""
+        return list(self.film_terms(steps, cond))
+
+    def film_terms(self, steps: torch.Tensor, cond: torch.Tensor) -> Iterator[tuple[torch.Tensor, torch.Tensor]]:
+        """`film`, computed as `trunk` asks for it: training keeps the order of operations (and so
+        the order in which gradients are summed) of a block computing its own FiLM."""
         film = torch.cat([self.step_encoder(steps), cond], dim=-1)
-        return [block.film_terms(film) for block in self.film_blocks()]
+        return (block.film_terms(film) for block in self.film_blocks())
 
     def forward(self, actions: torch.Tensor, steps: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
         """actions: (B, H, Da) noisy; steps: (B,) diffusion steps; cond: (B, cond_dim) -> noise (B, H, Da)."""
-        return self.trunk(actions, self.film(steps, cond))
+        return self.trunk(actions, self.film_terms(steps, cond))
 
-    def trunk(self, actions: torch.Tensor, film: list[tuple[torch.Tensor, torch.Tensor]],
+    def trunk(self, actions: torch.Tensor, film: Iterable[tuple[torch.Tensor, torch.Tensor]],
               conv_as_matmul: bool = False) -> torch.Tensor:
         """The denoiser given `film(steps, cond)`; conv_as_matmul: every convolution as a matrix
         product (the sampler's CPU path)."""
