@@ -8,7 +8,9 @@ same run. Figures only, no thresholds asserted; docs/cpu_recipe.md quotes them.
 
 Inference: `policy.fast_sampling = False` is the reference loop (a denoiser call and a diffusers
 step per denoising step, as before the fast path); both paths are timed in alternating rounds,
-DDIM-10, one thread, batch 1, and checked to give the same actions for the same noise.
+DDIM-10, one thread, batch 1, and checked to give the same actions for the same noise. Wall time
+is what a caller waits on this machine as loaded now; CPU time (the process's) is what a chunk
+costs, which the other processes' share of the cores does not inflate.
 Training: the trainer's step (forward, backward, fused AdamW, zero_grad, EMA update) on synthetic
 batches of the preset's shapes; FLOPs counted with torch's FlopCounterMode (forward + backward).
 """
@@ -116,7 +118,7 @@ def inference_section(torch, args) -> None:
     for label, config in inference_configs(args):
         policy = make_policy(torch, config, args.object_dim).eval()
         obs = observation(torch, policy.config, 1)
-        actions, times = {}, {False: [], True: []}
+        actions, wall, cpu = {}, {False: [], True: []}, {False: [], True: []}
         for fast in (False, True):
             policy.fast_sampling = fast
             actions[fast] = policy.predict_action(obs, generator=torch.Generator().manual_seed(0)).action_pred
@@ -124,14 +126,17 @@ def inference_section(torch, args) -> None:
         for _ in range(args.rounds):
             for fast in (False, True):
                 policy.fast_sampling = fast
-                start = time.perf_counter()
+                start, start_cpu = time.perf_counter(), time.process_time()
                 for _ in range(args.calls):
                     policy.predict_action(obs)
-                times[fast].append((time.perf_counter() - start) / args.calls)
-        old, new = statistics.median(times[False]), statistics.median(times[True])
+                wall[fast].append((time.perf_counter() - start) / args.calls)
+                cpu[fast].append((time.process_time() - start_cpu) / args.calls)
+        old, new = statistics.median(wall[False]), statistics.median(wall[True])
+        old_cpu, new_cpu = statistics.median(cpu[False]), statistics.median(cpu[True])
         diff = (actions[True] - actions[False]).abs().max().item()
-        print(f"  {label:32s} reference {old * 1e3:7.1f} ms  fast {new * 1e3:7.1f} ms  -> {old / new:4.1f}x  "
-              f"(same noise: max |action difference| {diff:.1e})", flush=True)
+        print(f"  {label:32s} wall: reference {old * 1e3:6.1f} ms, fast {new * 1e3:6.1f} ms -> {old / new:4.1f}x | "
+              f"CPU time: {old_cpu * 1e3:6.1f} -> {new_cpu * 1e3:6.1f} ms -> {old_cpu / new_cpu:4.1f}x | "
+              f"same noise: max |action difference| {diff:.1e}", flush=True)
 
 
 class TrainStep:

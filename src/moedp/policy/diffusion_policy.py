@@ -21,13 +21,14 @@ import torch
 import torch.nn.functional as F
 from diffusers import DDIMScheduler, DDPMScheduler
 from torch import nn
+from torch.utils._pytree import tree_flatten
 
 from moedp.policy.checkpoint import CheckpointError, check_state_dict, load_checkpoint, save_checkpoint
 from moedp.policy.config import PolicyConfig
 from moedp.policy.encoder import ObsEncoder
 from moedp.policy.moe import DenseMlp, MoE, RouterOverride, RoutingInfo, entropy_loss, load_balance_loss
 from moedp.policy.normalizer import Normalizer
-from moedp.policy.sampling import ddim_coefficients, rows, traced_trunks
+from moedp.policy.sampling import ddim_coefficients, traced_trunks
 from moedp.policy.mlp_denoiser import MlpDenoiser
 from moedp.policy.unet import ConditionalUnet1D
 
@@ -166,21 +167,20 @@ class DiffusionPolicy(nn.Module):
         timesteps = scheduler.timesteps
         b, k = x.shape[0], len(timesteps)
         # one pass for all K steps; row j * B + i is denoising step j, sample i
-        film = self.denoiser.film(timesteps.to(cond.device).repeat_interleave(b), cond.repeat(k, 1))
-        film_at = [rows(film, slice(j * b, (j + 1) * b)) for j in range(k)]
-        conv_as_matmul = x.device.type == "cpu"
-        trunk = lambda x, j: traced_trunks(self.denoiser, x, film_at[j], conv_as_matmul)  # noqa: E731
+        film, spec = tree_flatten(self.denoiser.film(timesteps.to(cond.device).repeat_interleave(b), cond.repeat(k, 1)))
+        film_at = [[f[j * b:(j + 1) * b] for f in film] for j in range(k)]
+        trunk = traced_trunks.get(self.denoiser, spec, x, film_at[0], conv_as_matmul=x.device.type == "cpu")
         if sampler == "ddim":
             clip = scheduler.config.clip_sample_range if scheduler.config.clip_sample else None
             for j, (sqrt_beta, sqrt_alpha, sqrt_alpha_prev, sqrt_direction) in enumerate(self._ddim_table(steps)):
-                eps = trunk(x, j)
+                eps = trunk(x, film_at[j])
                 x0 = (x - sqrt_beta * eps) / sqrt_alpha
                 if clip is not None:
                     x0 = x0.clamp(-clip, clip)
                 x = sqrt_alpha_prev * x0 + sqrt_direction * eps
             return x
         for j, t in enumerate(timesteps):
-            x = scheduler.step(trunk(x, j), t, x, generator=generator).prev_sample
+            x = scheduler.step(trunk(x, film_at[j]), t, x, generator=generator).prev_sample
         return x
 
     def _ddim_table(self, steps: int) -> list[tuple[torch.Tensor, ...]]:

@@ -4,7 +4,6 @@ step rather than hundreds of Python-level calls.
 
 - `ddim_coefficients`: DDIM's per-step scalars, as diffusers computes them (the update is then
   four tensor ops, bit for bit diffusers' DDIMScheduler.step);
-- `rows`: one denoising step's slice of the FiLM terms computed for all steps in one pass;
 - `TracedTrunks`: the denoiser's trunk recorded once per input shape with torch.jit.trace (it has
   no data-dependent control flow), which removes the Python overhead of ~60 modules per call. The
   recording shares the policy's parameters (in-place updates such as EMA's are seen); a new
@@ -19,7 +18,7 @@ import weakref
 
 import torch
 from torch import nn
-from torch.utils._pytree import tree_flatten, tree_unflatten
+from torch.utils._pytree import TreeSpec, tree_unflatten
 
 
 def ddim_coefficients(scheduler) -> list[tuple[torch.Tensor, ...]]:
@@ -39,13 +38,6 @@ def ddim_coefficients(scheduler) -> list[tuple[torch.Tensor, ...]]:
     return out
 
 
-def rows(value, selection: slice):
-    """`value[selection]` for a tensor, or for every tensor in nested lists / tuples of them."""
-    if isinstance(value, torch.Tensor):
-        return value[selection]
-    return type(value)(rows(v, selection) for v in value)
-
-
 class _Trunk(nn.Module):
     """denoiser.trunk with the FiLM terms passed flat (what torch.jit.trace accepts)."""
 
@@ -61,13 +53,15 @@ class TracedTrunks:
     """denoiser.trunk(x, film, conv_as_matmul), recorded per (shapes, dtype, device, parameters)."""
 
     def __init__(self):
-        self._by_policy: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+        self._by_denoiser: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
-    def __call__(self, denoiser: nn.Module, x: torch.Tensor, film, conv_as_matmul: bool) -> torch.Tensor:
-        flat, spec = tree_flatten(film)
+    def get(self, denoiser: nn.Module, spec: TreeSpec, x: torch.Tensor, flat: list[torch.Tensor],
+            conv_as_matmul: bool):
+        """A function (x, flat) -> denoiser.trunk(x, tree_unflatten(flat, spec), conv_as_matmul) for
+        inputs shaped as these."""
         key = (tuple(x.shape), x.dtype, x.device, conv_as_matmul, tuple(f.shape for f in flat),
                tuple(p.data_ptr() for p in denoiser.parameters()))
-        cache = self._by_policy.setdefault(denoiser, {})
+        cache = self._by_denoiser.setdefault(denoiser, {})
         traced = cache.get(key)
         if traced is None:
             cache.clear()  # one recording per denoiser: the shapes a caller uses rarely change
@@ -75,7 +69,7 @@ class TracedTrunks:
                 warnings.simplefilter("ignore")
                 traced = cache[key] = torch.jit.trace(_Trunk(denoiser, spec, conv_as_matmul).eval(),
                                                       (x, flat), check_trace=False)
-        return traced(x, flat)
+        return traced
 
 
 traced_trunks = TracedTrunks()
