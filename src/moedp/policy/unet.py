@@ -36,18 +36,17 @@ def conv_as_matmul(conv: nn.Module, x: torch.Tensor) -> torch.Tensor:
     if isinstance(conv, nn.Identity):
         return x
     (k,), (stride,), (pad,) = conv.kernel_size, conv.stride, conv.padding
-    b, c, length = x.shape
-    if isinstance(conv, nn.ConvTranspose1d):  # each input step adds k outputs, `stride` apart: fold
+    if isinstance(conv, nn.ConvTranspose1d):
+        b, c, length = x.shape  # each input step adds k outputs, `stride` apart: fold
         columns = torch.mm(x.transpose(1, 2).reshape(b * length, c), conv.weight.view(c, -1))  # (B*L, O*k)
         columns = columns.view(b, length, -1).transpose(1, 2)  # (B, O*k, L)
         out_length = (length - 1) * stride - 2 * pad + k
         out = F.fold(columns, (1, out_length), (1, k), stride=(1, stride), padding=(0, pad))
         return out.view(b, conv.out_channels, out_length) + conv.bias.view(-1, 1)
+    # no arithmetic on shapes here: the sampler records this with torch.jit.trace
     windows = (F.pad(x, (pad, pad)) if pad else x).unfold(2, k, stride)  # (B, C, L', k)
-    out_length = windows.shape[2]
-    columns = windows.transpose(1, 2).reshape(b * out_length, c * k)
-    out = torch.addmm(conv.bias, columns, conv.weight.view(conv.out_channels, -1).t())  # (B * L', O)
-    return out.view(b, out_length, -1).transpose(1, 2)
+    columns = windows.transpose(1, 2).flatten(2)  # (B, L', C * k)
+    return F.linear(columns, conv.weight.flatten(1), conv.bias).transpose(1, 2)
 
 
 def apply_conv(conv: nn.Module, x: torch.Tensor, as_matmul: bool) -> torch.Tensor:
