@@ -102,3 +102,12 @@ def test_convolution_as_matrix_product_equals_the_convolution(conv):
     x = torch.randn(3, 8, 8)
     with torch.no_grad():
         torch.testing.assert_close(conv_as_matmul(conv, x), conv(x), atol=1e-5, rtol=0)
+
+
+def test_fast_path_keeps_one_recording_per_batch_size():
+    from moedp.policy.sampling import traced_trunks
+
+    policy = policy_for("mlp")
+    for batch in (1, 2, 1, 2, 3):  # evaluation: the number of running envs changes
+        policy.predict_action(obs_for(policy, batch))
+    assert len(traced_trunks._by_denoiser[policy.denoiser]) == 3

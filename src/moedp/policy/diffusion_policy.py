@@ -43,6 +43,8 @@ class PolicyOutput:
 
 
 class DiffusionPolicy(nn.Module):
+    fast_sampling = True  # predict_action's fast path; an instance may switch it off (the reference loop)
+
     def __init__(self, config: PolicyConfig):
         super().__init__()
         self.config = config
@@ -148,8 +150,6 @@ class DiffusionPolicy(nn.Module):
         start = self.config.n_obs_steps - 1
         action = action_pred[:, start : start + self.config.n_action_steps]
         return PolicyOutput(action, action_pred, routing.detach() if routing is not None else None)
-
-    fast_sampling = True  # an instance may switch it off (benchmarks/bench_speed.py times both paths)
 
     def _denoise_reference(self, x: torch.Tensor, cond: torch.Tensor, sampler: str, steps: int,
                            generator: torch.Generator | None) -> torch.Tensor:

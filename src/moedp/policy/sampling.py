@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import warnings
 import weakref
+from collections import OrderedDict
 
 import torch
 from torch import nn
@@ -52,6 +53,8 @@ class _Trunk(nn.Module):
 class TracedTrunks:
     """denoiser.trunk(x, film, conv_as_matmul), recorded per (shapes, dtype, device, parameters)."""
 
+    KEEP = 8  # recordings kept per denoiser, the least recently used dropped first
+
     def __init__(self):
         self._by_denoiser: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
@@ -61,14 +64,16 @@ class TracedTrunks:
         inputs shaped as these."""
         key = (tuple(x.shape), x.dtype, x.device, conv_as_matmul, tuple(f.shape for f in flat),
                tuple(p.data_ptr() for p in denoiser.parameters()))
-        cache = self._by_denoiser.setdefault(denoiser, {})
+        cache = self._by_denoiser.setdefault(denoiser, OrderedDict())
         traced = cache.get(key)
         if traced is None:
-            cache.clear()  # one recording per denoiser: the shapes a caller uses rarely change
             with warnings.catch_warnings():  # deprecation notice, and GroupNorm's batch-size check
                 warnings.simplefilter("ignore")
                 traced = cache[key] = torch.jit.trace(_Trunk(denoiser, spec, conv_as_matmul).eval(),
                                                       (x, flat), check_trace=False)
+            if len(cache) > self.KEEP:  # e.g. evaluation's batch of running envs: 1 .. workers
+                cache.popitem(last=False)
+        cache.move_to_end(key)
         return traced
 
 
