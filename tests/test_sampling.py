@@ -105,9 +105,24 @@ def test_convolution_as_matrix_product_equals_the_convolution(conv):
 
 
 def test_fast_path_keeps_one_recording_per_batch_size():
-    from moedp.policy.sampling import traced_trunks
+    from moedp.policy.sampling import recordings
 
     policy = policy_for("mlp")
     for batch in (1, 2, 1, 2, 3):  # evaluation: the number of running envs changes
         policy.predict_action(obs_for(policy, batch))
-    assert len(traced_trunks._by_denoiser[policy.denoiser]) == 3
+    assert len(recordings._by_denoiser[policy.denoiser]) == 6  # film and trunk, 3 batch sizes
+
+
+@pytest.mark.parametrize("override", [None, "experts"], ids=["router", "override"])
+def test_moe_few_rows_route_equals_the_packed_dispatch(override):
+    from moedp.policy.moe import MoE, RouterOverride
+
+    torch.manual_seed(0)
+    layer = MoE(12, MoEConfig(num_experts=6, top_k=2, activation="silu")).eval()
+    forced = RouterOverride.experts({1: 0.7, 4: 0.3}, 6) if override else None
+    z = torch.randn(2, 2, 12)
+    with torch.no_grad():
+        packed, routing = layer(z, forced)
+        rows, routing_rows = layer(z, forced, few_rows=True)
+    torch.testing.assert_close(rows, packed, atol=1e-6, rtol=0)
+    assert torch.equal(routing.indices, routing_rows.indices)

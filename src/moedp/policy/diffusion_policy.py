@@ -28,7 +28,7 @@ from moedp.policy.config import PolicyConfig
 from moedp.policy.encoder import ObsEncoder
 from moedp.policy.moe import DenseMlp, MoE, RouterOverride, RoutingInfo, entropy_loss, load_balance_loss
 from moedp.policy.normalizer import Normalizer
-from moedp.policy.sampling import ddim_coefficients, traced_trunks
+from moedp.policy.sampling import ddim_coefficients, recordings
 from moedp.policy.mlp_denoiser import MlpDenoiser
 from moedp.policy.unet import ConditionalUnet1D
 
@@ -85,15 +85,17 @@ class DiffusionPolicy(nn.Module):
         return self.num_parameters() - (self.moe.num_experts - self.moe.top_k) * per_expert
 
     # -- the forward path shared by training and inference ---------------------------------------
-    def condition(self, obs: dict[str, torch.Tensor], override: RouterOverride | None = None):
-        """Observations of To steps -> (global condition (B, To*d), routing info or None)."""
+    def condition(self, obs: dict[str, torch.Tensor], override: RouterOverride | None = None,
+                  few_rows: bool = False):
+        """Observations of To steps -> (global condition (B, To*d), routing info or None).
+        few_rows: the MoE's route for a few rows without gradient (MoE.forward)."""
         obs = {k: v[:, : self.config.n_obs_steps] for k, v in obs.items()}
         z = self.encoder(obs, self.normalizer)  # (B, To, d)
         routing = None
         if self.dense is not None:
             z = self.dense(z)
         if self.moe is not None:
-            z, routing = self.moe(z, override)
+            z, routing = self.moe(z, override, few_rows=few_rows)
         elif override is not None:
             raise ValueError("a router override was given, but this policy has no MoE layer (config.moe is None)")
         return z.flatten(1), routing
@@ -140,7 +142,7 @@ class DiffusionPolicy(nn.Module):
         if sampler not in self.samplers:
             raise ValueError(f"sampler must be one of {sorted(self.samplers)}, got {sampler!r}")
         steps = num_inference_steps or self.default_inference_steps(sampler)
-        cond, routing = self.condition(obs, override)
+        cond, routing = self.condition(obs, override, few_rows=self.fast_sampling)
         shape = (cond.shape[0], self.config.horizon, self.config.action_dim)
         x = torch.randn(shape, generator=generator, device="cpu" if generator is None else generator.device)
         x = x.to(cond.device)
@@ -167,9 +169,11 @@ class DiffusionPolicy(nn.Module):
         timesteps = scheduler.timesteps
         b, k = x.shape[0], len(timesteps)
         # one pass for all K steps; row j * B + i is denoising step j, sample i
-        film, spec = tree_flatten(self.denoiser.film(timesteps.to(cond.device).repeat_interleave(b), cond.repeat(k, 1)))
+        steps_all, cond_all = timesteps.to(cond.device).repeat_interleave(b), cond.repeat(k, 1)
+        film = recordings.film(self.denoiser, steps_all, cond_all)(steps_all, cond_all)
         film_at = [[f[j * b:(j + 1) * b] for f in film] for j in range(k)]
-        trunk = traced_trunks.get(self.denoiser, spec, x, film_at[0], conv_as_matmul=x.device.type == "cpu")
+        spec = self._film_spec(steps_all[:b], cond)
+        trunk = recordings.trunk(self.denoiser, spec, x, film_at[0], conv_as_matmul=x.device.type == "cpu")
         if sampler == "ddim":
             clip = scheduler.config.clip_sample_range if scheduler.config.clip_sample else None
             for j, (sqrt_beta, sqrt_alpha, sqrt_alpha_prev, sqrt_direction) in enumerate(self._ddim_table(steps)):
@@ -182,6 +186,12 @@ class DiffusionPolicy(nn.Module):
         for j, t in enumerate(timesteps):
             x = scheduler.step(trunk(x, film_at[j]), t, x, generator=generator).prev_sample
         return x
+
+    def _film_spec(self, steps: torch.Tensor, cond: torch.Tensor):
+        """The nesting of denoiser.film's output (fixed by the architecture), computed once."""
+        if "_film_spec_cached" not in self.__dict__:
+            self.__dict__["_film_spec_cached"] = tree_flatten(self.denoiser.film(steps, cond))[1]
+        return self.__dict__["_film_spec_cached"]
 
     def _ddim_table(self, steps: int) -> list[tuple[torch.Tensor, ...]]:
         """ddim_coefficients for `steps`, computed once (they depend only on the fixed schedule)."""

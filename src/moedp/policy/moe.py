@@ -20,6 +20,7 @@ from moedp.policy.activations import make_activation
 from moedp.policy.config import DenseMlpConfig, MoEConfig
 
 ENTROPY_EPS = 1e-8
+FEW_ROWS = 16  # MoE.forward(few_rows=True) routes this many (row, expert) assignments one expert at a time
 
 
 @dataclass
@@ -133,7 +134,11 @@ class MoE(nn.Module):
             self.router = _mlp([dim, hidden, config.num_experts], config.activation)
         self.experts = nn.ModuleList(_mlp([dim, hidden, dim], config.activation) for _ in range(config.num_experts))
 
-    def forward(self, z: torch.Tensor, override: RouterOverride | None = None) -> tuple[torch.Tensor, RoutingInfo]:
+    def forward(self, z: torch.Tensor, override: RouterOverride | None = None,
+                few_rows: bool = False) -> tuple[torch.Tensor, RoutingInfo]:
+        """few_rows: at most FEW_ROWS (row, expert) assignments and no gradient, each selected
+        expert runs on its rows directly (the sampler's batch-1 path: ~4x fewer kernels than the
+        packed dispatch); the same sums, to float rounding."""
         logits = self.router(z)
         probs = logits.softmax(dim=-1)
         if override is None:
@@ -144,7 +149,8 @@ class MoE(nn.Module):
             forced = override.dense(z.shape[:-1], self.num_experts, z.device)
             k = int((forced > 0).sum(dim=-1).max())
             weights, indices = forced.topk(k, dim=-1)
-        out = self._dispatch(z, indices, weights)
+        use_rows = few_rows and indices.numel() <= FEW_ROWS and not torch.is_grad_enabled()
+        out = (self._dispatch_rows if use_rows else self._dispatch)(z, indices, weights)
         return out, RoutingInfo(logits, probs, indices, weights, overridden=override is not None)
 
     def _dispatch(self, z: torch.Tensor, indices: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
@@ -174,6 +180,21 @@ class MoE(nn.Module):
             else:
                 h = first(h)  # the activation (no parameters), the same for every expert
         out = flat_z.new_zeros(flat_z.shape).index_add(0, row, h[expert, slot] * weight.unsqueeze(-1))
+        return out.view(z.shape)
+
+
+    def _dispatch_rows(self, z: torch.Tensor, indices: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
+        """_dispatch for a few rows: one call per selected expert on the rows that chose it,
+        summed in expert order as _dispatch sums them."""
+        flat_z = z.reshape(-1, z.shape[-1])
+        k = indices.shape[-1]
+        expert = indices.reshape(-1)
+        weight = weights.reshape(-1).to(flat_z.dtype)
+        out = torch.zeros_like(flat_z)
+        for e in sorted(set(expert.tolist())):
+            slots = (expert == e).nonzero().flatten()
+            rows = slots // k
+            out.index_add_(0, rows, self.experts[e](flat_z[rows]) * weight[slots].unsqueeze(-1))
         return out.view(z.shape)
 
 

@@ -4,10 +4,10 @@ step rather than hundreds of Python-level calls.
 
 - `ddim_coefficients`: DDIM's per-step scalars, as diffusers computes them (the update is then
   four tensor ops, bit for bit diffusers' DDIMScheduler.step);
-- `TracedTrunks`: the denoiser's trunk recorded once per input shape with torch.jit.trace (it has
-  no data-dependent control flow), which removes the Python overhead of ~60 modules per call. The
-  recording shares the policy's parameters (in-place updates such as EMA's are seen); a new
-  parameter tensor (`.to(device)`, a replaced module) records it again. Measured in
+- `Recordings`: the denoiser's film pass and trunk recorded once per input shape with
+  torch.jit.trace (neither has data-dependent control flow), which removes the Python overhead of
+  ~60 modules per call. A recording shares the policy's parameters (in-place updates such as
+  EMA's are seen); a new parameter tensor (`.to(device)`, a replaced module) records it again. Measured in
   benchmarks/bench_speed.py; docs/cpu_recipe.md has the figures.
 """
 
@@ -19,7 +19,7 @@ from collections import OrderedDict
 
 import torch
 from torch import nn
-from torch.utils._pytree import TreeSpec, tree_unflatten
+from torch.utils._pytree import TreeSpec, tree_flatten, tree_unflatten
 
 
 def ddim_coefficients(scheduler) -> list[tuple[torch.Tensor, ...]]:
@@ -42,7 +42,7 @@ def ddim_coefficients(scheduler) -> list[tuple[torch.Tensor, ...]]:
 class _Trunk(nn.Module):
     """denoiser.trunk with the FiLM terms passed flat (what torch.jit.trace accepts)."""
 
-    def __init__(self, denoiser: nn.Module, spec, conv_as_matmul: bool):
+    def __init__(self, denoiser: nn.Module, spec: TreeSpec, conv_as_matmul: bool):
         super().__init__()
         self.denoiser, self.spec, self.conv_as_matmul = denoiser, spec, conv_as_matmul
 
@@ -50,31 +50,50 @@ class _Trunk(nn.Module):
         return self.denoiser.trunk(x, tree_unflatten(list(flat), self.spec), self.conv_as_matmul)
 
 
-class TracedTrunks:
-    """denoiser.trunk(x, film, conv_as_matmul), recorded per (shapes, dtype, device, parameters)."""
+class _Film(nn.Module):
+    """denoiser.film, its nested output flattened."""
 
-    KEEP = 8  # recordings kept per denoiser, the least recently used dropped first
+    def __init__(self, denoiser: nn.Module):
+        super().__init__()
+        self.denoiser = denoiser
+
+    def forward(self, steps: torch.Tensor, cond: torch.Tensor) -> list[torch.Tensor]:
+        return tree_flatten(self.denoiser.film(steps, cond))[0]
+
+
+class Recordings:
+    """torch.jit.trace recordings of a denoiser's film / trunk, per (shapes, dtypes, devices,
+    parameters): the least recently used of more than KEEP per denoiser is dropped."""
+
+    KEEP = 8  # e.g. evaluation's batch of running envs goes 1 .. workers: one recording each
 
     def __init__(self):
         self._by_denoiser: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
-    def get(self, denoiser: nn.Module, spec: TreeSpec, x: torch.Tensor, flat: list[torch.Tensor],
-            conv_as_matmul: bool):
-        """A function (x, flat) -> denoiser.trunk(x, tree_unflatten(flat, spec), conv_as_matmul) for
-        inputs shaped as these."""
-        key = (tuple(x.shape), x.dtype, x.device, conv_as_matmul, tuple(f.shape for f in flat),
+    def trunk(self, denoiser: nn.Module, spec: TreeSpec, x: torch.Tensor, flat: list[torch.Tensor],
+              conv_as_matmul: bool):
+        """(x, flat) -> denoiser.trunk(x, tree_unflatten(flat, spec), conv_as_matmul)."""
+        return self._get(denoiser, ("trunk", spec, conv_as_matmul), lambda: _Trunk(denoiser, spec, conv_as_matmul),
+                         (x, flat))
+
+    def film(self, denoiser: nn.Module, steps: torch.Tensor, cond: torch.Tensor):
+        """(steps, cond) -> denoiser.film(steps, cond), flattened (torch.utils._pytree order)."""
+        return self._get(denoiser, ("film",), lambda: _Film(denoiser), (steps, cond))
+
+    def _get(self, denoiser: nn.Module, kind: tuple, wrapper, inputs: tuple):
+        flat, _ = tree_flatten(inputs)
+        key = (*kind, tuple((t.shape, t.dtype, t.device) for t in flat),
                tuple(p.data_ptr() for p in denoiser.parameters()))
         cache = self._by_denoiser.setdefault(denoiser, OrderedDict())
         traced = cache.get(key)
         if traced is None:
             with warnings.catch_warnings():  # deprecation notice, and GroupNorm's batch-size check
                 warnings.simplefilter("ignore")
-                traced = cache[key] = torch.jit.trace(_Trunk(denoiser, spec, conv_as_matmul).eval(),
-                                                      (x, flat), check_trace=False)
-            if len(cache) > self.KEEP:  # e.g. evaluation's batch of running envs: 1 .. workers
+                traced = cache[key] = torch.jit.trace(wrapper().eval(), inputs, check_trace=False)
+            if len(cache) > self.KEEP:
                 cache.popitem(last=False)
         cache.move_to_end(key)
         return traced
 
 
-traced_trunks = TracedTrunks()
+recordings = Recordings()
