@@ -126,3 +126,15 @@ def test_moe_few_rows_route_equals_the_packed_dispatch(override):
         rows, routing_rows = layer(z, forced, few_rows=True)
     torch.testing.assert_close(rows, packed, atol=1e-6, rtol=0)
     assert torch.equal(routing.indices, routing_rows.indices)
+
+
+def test_recordings_do_not_keep_a_policy_alive():
+    import gc
+    import weakref
+
+    policy = policy_for("unet")
+    policy.predict_action(obs_for(policy, 1))
+    alive = weakref.ref(policy.denoiser)
+    del policy
+    gc.collect()
+    assert alive() is None

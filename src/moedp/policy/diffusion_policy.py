@@ -21,7 +21,6 @@ import torch
 import torch.nn.functional as F
 from diffusers import DDIMScheduler, DDPMScheduler
 from torch import nn
-from torch.utils._pytree import tree_flatten
 
 from moedp.policy.checkpoint import CheckpointError, check_state_dict, load_checkpoint, save_checkpoint
 from moedp.policy.config import PolicyConfig
@@ -67,6 +66,7 @@ class DiffusionPolicy(nn.Module):
         )
         self.train_scheduler = DDPMScheduler(**schedule)
         self.samplers = {"ddpm": DDPMScheduler(**schedule), "ddim": DDIMScheduler(**schedule, set_alpha_to_one=True)}
+        self._ddim_tables: dict[int, list[tuple[torch.Tensor, ...]]] = {}  # steps -> ddim_coefficients
 
     # -- set-up ---------------------------------------------------------------------------------
     def fit_normalizer(self, stats: dict[str, dict[str, np.ndarray]]) -> None:
@@ -133,9 +133,10 @@ class DiffusionPolicy(nn.Module):
     ) -> PolicyOutput:
         """Sample an action sequence for each of the B observation histories in `obs`.
 
-        `self.fast_sampling` (default True) picks the sampler's fast path: the denoiser's
-        condition-only work (step embedding, every FiLM layer) for all K denoising steps in one
-        batched pass, precomputed DDIM coefficients, and on the CPU convolutions as matrix
+        `self.fast_sampling` (default True) picks the sampler's fast path (policy/sampling.py):
+        the denoiser's condition-only work (step embedding, every FiLM layer) for all K denoising
+        steps in one batched pass, precomputed DDIM coefficients, film pass and trunk recorded
+        with torch.jit.trace, the MoE's few-rows route, and on the CPU convolutions as matrix
         products. False runs the reference loop (a denoiser call and a diffusers step per
         denoising step); both give the same actions for the same noise, to float rounding."""
         sampler = sampler or self.config.diffusion.sampler
@@ -170,9 +171,9 @@ class DiffusionPolicy(nn.Module):
         b, k = x.shape[0], len(timesteps)
         # one pass for all K steps; row j * B + i is denoising step j, sample i
         steps_all, cond_all = timesteps.to(cond.device).repeat_interleave(b), cond.repeat(k, 1)
-        film = recordings.film(self.denoiser, steps_all, cond_all)(steps_all, cond_all)
+        film, spec = recordings.film(self.denoiser, steps_all, cond_all)
+        film = film(steps_all, cond_all)
         film_at = [[f[j * b:(j + 1) * b] for f in film] for j in range(k)]
-        spec = self._film_spec(steps_all[:b], cond)
         trunk = recordings.trunk(self.denoiser, spec, x, film_at[0], conv_as_matmul=x.device.type == "cpu")
         if sampler == "ddim":
             clip = scheduler.config.clip_sample_range if scheduler.config.clip_sample else None
@@ -187,20 +188,13 @@ class DiffusionPolicy(nn.Module):
             x = scheduler.step(trunk(x, film_at[j]), t, x, generator=generator).prev_sample
         return x
 
-    def _film_spec(self, steps: torch.Tensor, cond: torch.Tensor):
-        """The nesting of denoiser.film's output (fixed by the architecture), computed once."""
-        if "_film_spec_cached" not in self.__dict__:
-            self.__dict__["_film_spec_cached"] = tree_flatten(self.denoiser.film(steps, cond))[1]
-        return self.__dict__["_film_spec_cached"]
-
     def _ddim_table(self, steps: int) -> list[tuple[torch.Tensor, ...]]:
         """ddim_coefficients for `steps`, computed once (they depend only on the fixed schedule)."""
-        tables = self.__dict__.setdefault("_ddim_tables", {})
-        if steps not in tables:
+        if steps not in self._ddim_tables:
             scheduler = self.samplers["ddim"]
             scheduler.set_timesteps(steps)
-            tables[steps] = ddim_coefficients(scheduler)
-        return tables[steps]
+            self._ddim_tables[steps] = ddim_coefficients(scheduler)
+        return self._ddim_tables[steps]
 
     def default_inference_steps(self, sampler: str) -> int:
         """Denoising steps used when a caller gives none: the config's for its own sampler,

@@ -7,8 +7,9 @@ step rather than hundreds of Python-level calls.
 - `Recordings`: the denoiser's film pass and trunk recorded once per input shape with
   torch.jit.trace (neither has data-dependent control flow), which removes the Python overhead of
   ~60 modules per call. A recording shares the policy's parameters (in-place updates such as
-  EMA's are seen); a new parameter tensor (`.to(device)`, a replaced module) records it again. Measured in
-  benchmarks/bench_speed.py; docs/cpu_recipe.md has the figures.
+  EMA's are seen); a new parameter tensor (`.to(device)`, a replaced module) records it again.
+
+Figures: benchmarks/bench_speed.py, docs/cpu_recipe.md.
 """
 
 from __future__ import annotations
@@ -51,14 +52,15 @@ class _Trunk(nn.Module):
 
 
 class _Film(nn.Module):
-    """denoiser.film, its nested output flattened."""
+    """denoiser.film, its nested output flattened (the nesting kept in `spec` while tracing)."""
 
     def __init__(self, denoiser: nn.Module):
         super().__init__()
-        self.denoiser = denoiser
+        self.denoiser, self.spec = denoiser, None
 
     def forward(self, steps: torch.Tensor, cond: torch.Tensor) -> list[torch.Tensor]:
-        return tree_flatten(self.denoiser.film(steps, cond))[0]
+        flat, self.spec = tree_flatten(self.denoiser.film(steps, cond))
+        return flat
 
 
 class Recordings:
@@ -70,30 +72,33 @@ class Recordings:
     def __init__(self):
         self._by_denoiser: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
+    def film(self, denoiser: nn.Module, steps: torch.Tensor, cond: torch.Tensor):
+        """(function (steps, cond) -> denoiser.film(steps, cond) flattened, the nesting)."""
+        return self._get(denoiser, ("film",), lambda: _Film(denoiser), (steps, cond))
+
     def trunk(self, denoiser: nn.Module, spec: TreeSpec, x: torch.Tensor, flat: list[torch.Tensor],
               conv_as_matmul: bool):
-        """(x, flat) -> denoiser.trunk(x, tree_unflatten(flat, spec), conv_as_matmul)."""
-        return self._get(denoiser, ("trunk", spec, conv_as_matmul), lambda: _Trunk(denoiser, spec, conv_as_matmul),
-                         (x, flat))
-
-    def film(self, denoiser: nn.Module, steps: torch.Tensor, cond: torch.Tensor):
-        """(steps, cond) -> denoiser.film(steps, cond), flattened (torch.utils._pytree order)."""
-        return self._get(denoiser, ("film",), lambda: _Film(denoiser), (steps, cond))
+        """Function (x, flat) -> denoiser.trunk(x, tree_unflatten(flat, spec), conv_as_matmul)."""
+        traced, _ = self._get(denoiser, ("trunk", spec, conv_as_matmul),
+                              lambda: _Trunk(denoiser, spec, conv_as_matmul), (x, flat))
+        return traced
 
     def _get(self, denoiser: nn.Module, kind: tuple, wrapper, inputs: tuple):
         flat, _ = tree_flatten(inputs)
         key = (*kind, tuple((t.shape, t.dtype, t.device) for t in flat),
                tuple(p.data_ptr() for p in denoiser.parameters()))
         cache = self._by_denoiser.setdefault(denoiser, OrderedDict())
-        traced = cache.get(key)
-        if traced is None:
+        if key not in cache:
+            module = wrapper().eval()
             with warnings.catch_warnings():  # deprecation notice, and GroupNorm's batch-size check
                 warnings.simplefilter("ignore")
-                traced = cache[key] = torch.jit.trace(wrapper().eval(), inputs, check_trace=False)
+                traced = torch.jit.trace(module, inputs, check_trace=False)
+            # the entry must not hold the denoiser (the weak key): the recording holds only its tensors
+            cache[key] = traced, getattr(module, "spec", None)
             if len(cache) > self.KEEP:
                 cache.popitem(last=False)
         cache.move_to_end(key)
-        return traced
+        return cache[key]
 
 
 recordings = Recordings()
