@@ -4,7 +4,10 @@ thread and two), each beside the machine's load and the sgemm rate of one core m
 same run. Figures only, no thresholds asserted; docs/cpu_recipe.md quotes them.
 
     python benchmarks/bench_speed.py [--sections cli inference training threads] [--seconds 3]
-        [--rounds 5] [--object-dim 30]
+        [--rounds 5] [--object-dim 30] [--src OTHER/src]
+
+`--src` times another source tree, e.g. `git archive main src | tar -x -C /tmp/old` before a
+change: its training section against this one's, run one after the other.
 
 Inference: `policy.fast_sampling = False` is the reference loop (a denoiser call and a diffusers
 step per denoising step, as before the fast path); both paths are timed in alternating rounds,
@@ -46,22 +49,23 @@ def cpu_model() -> str:
     return platform.processor() or "unknown CPU"
 
 
-def sgemm_gflops(torch, n: int = 512, seconds: float = 1.0) -> float:
-    """One core's float32 matrix-product rate now (best of short windows)."""
+def sgemm_gflops(torch, n: int = 512, seconds: float = 2.0) -> float:
+    """One core's float32 matrix-product rate now, per second of this process's CPU time (best of
+    short windows), so that other processes' share of the core does not count against it."""
     a, b = torch.randn(n, n), torch.randn(n, n)
     best, end = 0.0, time.perf_counter() + seconds
     while time.perf_counter() < end:
-        start = time.perf_counter()
-        for _ in range(4):
+        start = time.process_time()
+        for _ in range(8):
             torch.mm(a, b)
-        best = max(best, 4 * 2 * n ** 3 / (time.perf_counter() - start) / 1e9)
+        best = max(best, 8 * 2 * n ** 3 / max(time.process_time() - start, 1e-9) / 1e9)
     return best
 
 
-def cli_section() -> None:
+def cli_section(src: Path) -> None:
     from moedp.cli import COMMANDS
 
-    env = {**os.environ, "PYTHONPATH": str(SRC)}
+    env = {**os.environ, "PYTHONPATH": str(src)}
 
     def seconds(args: list[str]) -> float:
         best = float("inf")
@@ -183,33 +187,37 @@ class TrainStep:
         return counter.get_total_flops()
 
 
-def steps_per_second(step: TrainStep, seconds: float, record: bool = False) -> float:
-    n, start = 0, time.perf_counter()
+def steps_per_second(step: TrainStep, seconds: float, record: bool = False) -> tuple[float, float]:
+    """(steps per wall second, steps per second of this process's CPU time)."""
+    n, start, start_cpu = 0, time.perf_counter(), time.process_time()
     while time.perf_counter() - start < seconds:
         step(record)
         n += 1
-    return n / (time.perf_counter() - start)
+    return n / (time.perf_counter() - start), n / (time.process_time() - start_cpu)
 
 
-def training_section(torch, args, core_gflops: float) -> dict[str, float]:
+def training_section(torch, args, core_gflops: float) -> None:
     torch.set_num_threads(1)
     steps = {method: TrainStep(torch, method, args) for method in ("dp", "moe_dp")}
-    rates = {method: [] for method in steps}
+    wall, cpu = {method: [] for method in steps}, {method: [] for method in steps}
     for _ in range(args.rounds):  # alternate, so both see the same load
         for method, step in steps.items():
-            rates[method].append(steps_per_second(step, args.seconds, record=True))
+            rate, rate_cpu = steps_per_second(step, args.seconds, record=True)
+            wall[method].append(rate)
+            cpu[method].append(rate_cpu)
     print(f"training: cpu_lowdim, batch {steps['dp'].batch_size}, 1 thread, median of {args.rounds} alternating "
-          f"{args.seconds:.0f}-s windows; {load()}")
+          f"{args.seconds:.0f}-s windows; steps/s per wall second and per CPU second; {load()}")
     medians = {}
     for method, step in steps.items():
-        rate = medians[method] = statistics.median(rates[method])
+        rate, rate_cpu = statistics.median(wall[method]), statistics.median(cpu[method])
+        medians[method] = rate_cpu
         gflop = step.flops() / 1e9
         parts = ", ".join(f"{k} {statistics.median(v) * 1e3:.1f}" for k, v in step.parts.items())
-        print(f"  {method:7s} {rate:6.2f} steps/s ({1e3 / rate:5.1f} ms: {parts} ms) | {gflop:.2f} GFLOP/step -> "
-              f"{gflop * rate:5.1f} GFLOP/s = {100 * gflop * rate / core_gflops:3.0f} % of the core's sgemm "
-              f"| {args.budget:,} steps: {args.budget / rate / 60:5.1f} min", flush=True)
-    print(f"  MoE-DP / DP step time: {medians['dp'] / medians['moe_dp']:.3f}")
-    return medians
+        print(f"  {method:7s} {rate:6.2f} steps/s wall, {rate_cpu:6.2f} CPU ({1e3 / rate_cpu:5.1f} ms CPU; wall: {parts} ms) "
+              f"| {gflop:.2f} GFLOP/step -> {gflop * rate_cpu:5.1f} GFLOP/s = {100 * gflop * rate_cpu / core_gflops:3.0f} % "
+              f"of the core's sgemm | {args.budget:,} steps: {args.budget / rate_cpu / 60:5.1f} min of a core", flush=True)
+    print(f"  MoE-DP / DP step time: {medians['dp'] / medians['moe_dp']:.3f} (CPU time), "
+          f"{statistics.median(wall['dp']) / statistics.median(wall['moe_dp']):.3f} (wall)")
 
 
 def threads_section(torch, args) -> None:
@@ -219,7 +227,7 @@ def threads_section(torch, args) -> None:
         rate = {}
         for threads in (1, 2):
             torch.set_num_threads(threads)
-            rate[threads] = steps_per_second(step, args.seconds)
+            rate[threads] = steps_per_second(step, args.seconds)[0]
         print(f"  {method:7s} 1 thread {rate[1]:6.2f}, 2 threads {rate[2]:6.2f} steps/s -> {rate[2] / rate[1]:.2f}x", flush=True)
     torch.set_num_threads(1)
 
@@ -234,13 +242,15 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=5, help="alternating rounds per comparison")
     parser.add_argument("--calls", type=int, default=5, help="action chunks per inference round")
     parser.add_argument("--budget", type=int, default=28_000, help="steps of a run, for its wall time")
+    parser.add_argument("--src", type=Path, default=SRC,
+                        help="source tree to time (default this checkout's src/), e.g. the code before a change")
     args = parser.parse_args()
-    sys.path.insert(0, str(SRC))
+    sys.path.insert(0, str(args.src))
 
     now = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
-    print(f"moedp speed, {now}: {cpu_model()}, {os.cpu_count()} cores; {load()}")
+    print(f"moedp speed, {now}: {cpu_model()}, {os.cpu_count()} cores; {load()}; source {args.src}")
     if "cli" in args.sections:  # before torch is imported here
-        cli_section()
+        cli_section(args.src)
     import torch
 
     torch.set_num_threads(1)

@@ -182,7 +182,6 @@ class MoE(nn.Module):
         out = flat_z.new_zeros(flat_z.shape).index_add(0, row, h[expert, slot] * weight.unsqueeze(-1))
         return out.view(z.shape)
 
-
     def _dispatch_rows(self, z: torch.Tensor, indices: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
         """_dispatch for a few rows: one call per selected expert on the rows that chose it,
         summed in expert order as _dispatch sums them."""
