@@ -68,10 +68,10 @@ def paper_image(task: str | None, method: str) -> TrainConfig:
 # is a residual MLP (a deviation from DP's UNet) with SiLU instead of Mish (4.5x cheaper on the
 # CPU): on 2 cores it sees far more samples per second than UNet (32, 64, 128) and reached higher
 # success in the same time (docs/cpu_recipe.md). One thread: DP ~28.7, MoE-DP ~24-25.7 steps/s
-# of CPU time (2026-12-18, benchmarks/bench_speed.py), so 28k steps take ~16 / ~18-19 minutes of a
-# core (longer when the core is shared). One thread per
-# run, always: a second thread is 7-50x slower whenever the other core is busy (measured), and a
-# run alone on the machine could not be measured; two runs side by side use both cores.
+# of CPU time (2026-12-18, benchmarks/bench_speed.py), so 28k steps take ~16 / ~18-19 minutes of
+# a core (longer when the core is shared). One thread per run, always: a second thread is 7-50x
+# slower whenever the other core is busy (measured), and a run alone on the machine could not be
+# measured; two runs side by side use both cores.
 CPU_LOWDIM_STEPS = 28_000
 
 
