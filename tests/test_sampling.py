@@ -1,5 +1,7 @@
 """The sampler's fast path (predict_action with fast_sampling) against the reference loop: the
-same actions for the same noise, for UNet, MLP and image policies, DP and MoE-DP, DDIM and DDPM."""
+same actions for the same noise, for UNet, MLP and image policies, DP and MoE-DP, DDIM and DDPM;
+and its parts: DDIM coefficients, convolutions as matrix products, the MoE's few-rows route, the
+trace recordings (weight updates followed, one per batch size, no policy kept alive)."""
 
 from __future__ import annotations
 
