@@ -245,6 +245,8 @@ def main() -> None:
     parser.add_argument("--src", type=Path, default=SRC,
                         help="source tree to time (default this checkout's src/), e.g. the code before a change")
     args = parser.parse_args()
+    if not (args.src / "moedp" / "cli.py").is_file():
+        raise SystemExit(f"--src {args.src}: not a source tree (no moedp/cli.py under it)")
     sys.path.insert(0, str(args.src))
 
     now = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")

@@ -48,7 +48,10 @@ def losses(src: Path, dataset: Path, method: str, steps: int, out: Path) -> list
     cmd = [sys.executable, "-m", "moedp", "train", "--dataset", str(dataset), "--policy", method, "--preset", "cpu_lowdim",
            "--out", str(out), "--max-steps", str(steps), "--set", "log.every_steps=1", "--set", "log.tensorboard=false",
            "--set", f"log.checkpoint_every_steps={steps}"]
-    subprocess.run(cmd, env=env, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    done = subprocess.run(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    if done.returncode:
+        tail = done.stderr.strip().splitlines()[-1:] or ["no message"]
+        raise SystemExit(f"moedp train ({method}, {src}) failed: {tail[0]}")
     rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
     return [r for r in rows if "train/loss" in r]
 
