@@ -15,6 +15,7 @@ _MODULE_OF = {
                      "PolicyConfig", "UnetConfig"], "config"),
     "DiffusionPolicy": "diffusion_policy", "PolicyOutput": "diffusion_policy",
     "EMA": "ema",
+    **dict.fromkeys(["MAX_ABS_VALUE", "NonFiniteError", "check_finite"], "finite"),
     **dict.fromkeys(["MoE", "RouterOverride", "RoutingInfo", "entropy_loss", "load_balance_loss"], "moe"),
 }
 

@@ -25,6 +25,7 @@ from torch import nn
 from moedp.policy.checkpoint import CheckpointError, check_state_dict, load_checkpoint, save_checkpoint
 from moedp.policy.config import PolicyConfig
 from moedp.policy.encoder import ObsEncoder
+from moedp.policy.finite import check_finite
 from moedp.policy.moe import DenseMlp, MoE, RouterOverride, RoutingInfo, entropy_loss, load_balance_loss
 from moedp.policy.normalizer import Normalizer
 from moedp.policy.sampling import ddim_coefficients, recordings
@@ -138,7 +139,10 @@ class DiffusionPolicy(nn.Module):
         steps in one batched pass, precomputed DDIM coefficients, film pass and trunk recorded
         with torch.jit.trace, the MoE's few-rows route, and on the CPU convolutions as matrix
         products. False runs the reference loop (a denoiser call and a diffusers step per
-        denoising step); both give the same actions for the same noise, to float rounding."""
+        denoising step); both give the same actions for the same noise, to float rounding.
+
+        NonFiniteError (a ValueError) for NaN / inf / huge values in `obs` or the actions."""
+        check_finite(obs, "observation")
         sampler = sampler or self.config.diffusion.sampler
         if sampler not in self.samplers:
             raise ValueError(f"sampler must be one of {sorted(self.samplers)}, got {sampler!r}")
@@ -152,6 +156,7 @@ class DiffusionPolicy(nn.Module):
         action_pred = self.normalizer.unnormalize("action", x)
         start = self.config.n_obs_steps - 1
         action = action_pred[:, start : start + self.config.n_action_steps]
+        check_finite({"action": action_pred}, "predicted")  # e.g. from NaN weights: never to a robot
         return PolicyOutput(action, action_pred, routing.detach() if routing is not None else None)
 
     def _denoise_reference(self, x: torch.Tensor, cond: torch.Tensor, sampler: str, steps: int,

@@ -61,8 +61,8 @@ class RouterOverride:
         weights = torch.as_tensor(weights, dtype=torch.float32)
         if weights.ndim not in (1, 2):
             raise ValueError(f"override weights must be (N,) or (B, N), got shape {tuple(weights.shape)}")
-        if (weights < 0).any() or not (weights > 0).any(dim=-1).all():
-            raise ValueError("override weights must be non-negative with at least one positive entry per sample")
+        if not weights.isfinite().all() or (weights < 0).any() or not (weights > 0).any(dim=-1).all():
+            raise ValueError("override weights must be finite and non-negative with at least one positive entry per sample")
         self.weights = weights
 
     @classmethod
