@@ -32,6 +32,20 @@ COMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
+def positive(kind: type = int):
+    """argparse type for counts, sizes and durations: a number > 0. Zero or a negative value is a
+    one-line error, never a silent default."""
+
+    def parse(text: str):
+        value = kind(text)
+        if not value > 0:  # also refuses NaN
+            raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
+        return value
+
+    parse.__name__ = kind.__name__  # argparse names the type in its "invalid int value" message
+    return parse
+
+
 def chosen_command(argv: list[str]) -> str | None:
     """The subcommand named in argv (the top-level parser has no option taking a value)."""
     return next((a for a in argv if a in COMMANDS), None)

@@ -42,11 +42,16 @@ class ActResult:
 class PolicyClient:
     def __init__(self, url: str = f"ws://127.0.0.1:{DEFAULT_PORT}", token: str | None = None,
                  timeout: float = 30.0, max_message_bytes: int = DEFAULT_MAX_MESSAGE_BYTES):
+        from websockets.exceptions import InvalidStatus
         from websockets.sync.client import connect
 
         self.token, self.timeout = token, timeout
         self._next_id = 0
-        self._connection = connect(url, max_size=max_message_bytes, open_timeout=timeout)
+        try:
+            self._connection = connect(url, max_size=max_message_bytes, open_timeout=timeout)
+        except InvalidStatus as err:  # e.g. 503: the server's connection limit
+            body = err.response.body.decode(errors="replace").strip()
+            raise PolicyServerError("refused", f"HTTP {err.response.status_code} from {url}: {body}") from None
 
     def call(self, method: str, params: dict[str, Any] | None = None) -> dict[str, Any]:
         """Send one request and wait for its reply; PolicyServerError if refused."""

@@ -1,10 +1,11 @@
 """`moedp serve`: serve a run's policy to a robot over WebSocket.
 
-    moedp serve --run runs/tc_moe [--host 127.0.0.1] [--port 8765] [--token T] [--checkpoint latest|best]
+    moedp serve --run runs/tc_moe [--host 127.0.0.1] [--port 8765] [--token-file F] [--checkpoint latest|best]
 
 Loads the run's EMA policy (best, else latest, unless --checkpoint says) and, for MoE-DP, the
 run's skill map (RUN/skill_map.json, written by `moedp analyze`) so that clients can force
-experts by subtask name. Any host but a loopback address needs --token.
+experts by subtask name. Any host but a loopback address needs a token: --token, --token-file
+or the MOEDP_SERVE_TOKEN environment variable (the last two keep it out of `ps`).
 """
 
 from __future__ import annotations
@@ -14,26 +15,59 @@ from pathlib import Path
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from moedp.cli import positive
     from moedp.serve.protocol import DEFAULT_MAX_MESSAGE_BYTES, DEFAULT_PORT
+    from moedp.serve.server import DEFAULT_IDLE_TIMEOUT_S, DEFAULT_MAX_CONNECTIONS, TOKEN_ENV
 
     parser.add_argument("--run", required=True, type=Path, help="run folder written by moedp train")
     parser.add_argument("--checkpoint", choices=("latest", "best"), help="default: best if the run has one, else latest")
     parser.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1; others need --token)")
     parser.add_argument("--port", type=int, default=DEFAULT_PORT, help=f"default {DEFAULT_PORT}; 0 picks a free one")
-    parser.add_argument("--token", help="shared secret every request must carry (required off loopback)")
+    parser.add_argument("--token", help="shared secret every request must carry (required off loopback; "
+                        "visible in ps: prefer --token-file or $" + TOKEN_ENV + ")")
+    parser.add_argument("--token-file", type=Path, help="read the token from this file (one line, any UTF-8)")
     parser.add_argument("--device", default="cpu", help="torch device for the policy, e.g. cuda (default cpu)")
     parser.add_argument("--sampler", choices=("ddpm", "ddim"), help="default: the run's own sampler")
-    parser.add_argument("--num-inference-steps", type=int, help="denoising steps (default: the run's)")
-    parser.add_argument("--max-message-mb", type=float, default=DEFAULT_MAX_MESSAGE_BYTES / 2**20,
+    parser.add_argument("--num-inference-steps", type=positive(int), help="denoising steps (default: the run's)")
+    parser.add_argument("--max-message-mb", type=positive(float), default=DEFAULT_MAX_MESSAGE_BYTES / 2**20,
                         help="largest request accepted, in MiB (bigger ones close the connection, code 1009)")
+    parser.add_argument("--idle-timeout-s", type=positive(float), default=DEFAULT_IDLE_TIMEOUT_S,
+                        help=f"close a connection silent this long (default {DEFAULT_IDLE_TIMEOUT_S:g})")
+    parser.add_argument("--max-connections", type=positive(int), default=DEFAULT_MAX_CONNECTIONS,
+                        help=f"connections open at once; more get HTTP 503 (default {DEFAULT_MAX_CONNECTIONS})")
+
+
+def resolve_token(args: argparse.Namespace) -> str | None:
+    """--token, else --token-file's first line, else $MOEDP_SERVE_TOKEN, else None."""
+    import os
+
+    from moedp.serve.server import TOKEN_ENV
+
+    if args.token is not None and args.token_file is not None:
+        raise SystemExit("moedp serve: give --token or --token-file, not both")
+    token = args.token
+    if args.token_file is not None:
+        try:
+            token = args.token_file.read_bytes().decode("utf-8").rstrip("\r\n")
+        except (OSError, UnicodeDecodeError) as err:
+            raise SystemExit(f"moedp serve: --token-file {args.token_file}: cannot read a UTF-8 token ({err})") from None
+        if not token:
+            raise SystemExit(f"moedp serve: --token-file {args.token_file} is empty")
+    elif token is None:
+        token = os.environ.get(TOKEN_ENV) or None
+    if token is not None and not token:
+        raise SystemExit("moedp serve: --token is empty")
+    return token
 
 
 def run(args: argparse.Namespace) -> int:
     from moedp.serve.protocol import is_loopback
+    from moedp.serve.server import TOKEN_ENV
 
-    if not is_loopback(args.host) and not args.token:  # before loading anything
-        raise SystemExit(f"moedp serve: --host {args.host} needs --token (every request must carry it); "
-                         "bind to 127.0.0.1 for local use")
+    token = resolve_token(args)
+    if not is_loopback(args.host) and not token:  # before loading anything
+        raise SystemExit(f"moedp serve: --host {args.host} needs --token, --token-file or ${TOKEN_ENV} (every "
+                         "request must carry it); bind to 127.0.0.1 for local use")
     from moedp.analysis.runs import AnalysisError, checkpoint_dir, read_run_config
     from moedp.analysis.skills import SKILL_MAP_FILE, SkillMap, SkillMapError
     from moedp.policy import CheckpointError, DiffusionPolicy
@@ -46,8 +80,9 @@ def run(args: argparse.Namespace) -> int:
         skills_path = args.run / SKILL_MAP_FILE
         skills = SkillMap.load(skills_path) if policy.moe is not None and skills_path.is_file() else None
         server = PolicyServer(PolicyService(policy, skills, args.sampler, args.num_inference_steps),
-                              host=args.host, port=args.port, token=args.token,
-                              max_message_bytes=int(args.max_message_mb * 2**20))
+                              host=args.host, port=args.port, token=token,
+                              max_message_bytes=int(args.max_message_mb * 2**20),
+                              idle_timeout_s=args.idle_timeout_s, max_connections=args.max_connections)
     except (AnalysisError, CheckpointError, SkillMapError, ValueError) as err:
         raise SystemExit(f"moedp serve: {err}") from None
     c = policy.config
@@ -58,7 +93,7 @@ def run(args: argparse.Namespace) -> int:
         server.start()
     except OSError as err:  # e.g. address already in use
         raise SystemExit(f"moedp serve: cannot listen on {args.host}:{args.port} ({err})") from None
-    print(f"listening on {server.url}{' (token required)' if args.token else ''}; Ctrl-C stops", flush=True)
+    print(f"listening on {server.url}{' (token required)' if token else ''}; Ctrl-C stops", flush=True)
     try:
         server.wait()
     except KeyboardInterrupt:

@@ -14,6 +14,12 @@ Reply (same id)::
 A numpy array travels as the map {"dtype": "float32", "shape": [8, 7], "bytes": <raw C-order bytes>},
 with dtype a numpy name of a plain numeric type (little-endian on the wire). Methods and
 their params are documented in moedp.serve.server and docs/robot.md.
+
+A server with a token reads only the top-level "id" and "token" of a message (`peek_fields`,
+skipping the rest at C speed) and decodes the payload only when the token is right, so an
+unauthenticated client cannot make it build objects. Decoding is bounded: at most
+MAX_CONTAINERS maps and arrays in all, each of at most MAX_CONTAINER_LEN entries (msgpack
+itself refuses nesting deeper than its stack).
 """
 
 from __future__ import annotations
@@ -29,6 +35,10 @@ DEFAULT_PORT = 8765
 DEFAULT_MAX_MESSAGE_BYTES = 8 * 2**20
 METHODS = ("info", "reset", "act", "override")
 ARRAY_KEYS = frozenset({"dtype", "shape", "bytes"})
+# An observation is a few keys of arrays: tens of maps. The limits stop a message of millions of
+# tiny maps or empty lists (~60 bytes of Python objects per wire byte) after a few ms.
+MAX_CONTAINERS = 1024  # maps + arrays in one message
+MAX_CONTAINER_LEN = 65536  # entries of one map or array (a low-dim key sent as a list of floats)
 # numeric dtypes only: no object/void/str arrays can be built from a message
 ALLOWED_DTYPES = frozenset({"bool", "uint8", "int8", "uint16", "int16", "uint32", "int32", "uint64", "int64",
                             "float16", "float32", "float64"})
@@ -82,12 +92,73 @@ def pack(message: dict[str, Any]) -> bytes:
     return msgpack.packb(message, default=_encode_default, use_bin_type=True)
 
 
-def unpack(data: bytes | str) -> dict[str, Any]:
-    """Decode one message; ProtocolError for anything that is not a msgpack map."""
+def _is_map(type_byte: int) -> bool:
+    return 0x80 <= type_byte <= 0x8F or type_byte in (0xDE, 0xDF)
+
+
+def _is_container(type_byte: int) -> bool:
+    return _is_map(type_byte) or 0x90 <= type_byte <= 0x9F or type_byte in (0xDC, 0xDD)
+
+
+def _binary(data: bytes | str) -> bytes:
     if isinstance(data, str):
         raise ProtocolError("expected a binary WebSocket frame holding msgpack, got a text frame")
+    if not data or data[0] == 0xC1:  # 0xc1: the one byte msgpack never uses
+        raise ProtocolError(f"not valid msgpack (starts with {data[:1]!r})")
+    if not _is_map(data[0]):
+        raise ProtocolError(f"a message must be a msgpack map, got one starting with byte {data[0]:#04x}")
+    return data
+
+
+def peek_fields(data: bytes | str, names: tuple[str, ...] = ("id", "token")) -> dict[str, Any]:
+    """The top-level fields `names` of a message whose values are not maps or arrays, decoding
+    nothing else (other values are skipped without building objects). ProtocolError if `data`
+    is not a msgpack map."""
+    data = _binary(data)
+    unpacker = msgpack.Unpacker(raw=False, max_buffer_size=len(data))
+    unpacker.feed(data)
+    found: dict[str, Any] = {}
     try:
-        message = msgpack.unpackb(data, object_hook=_decode_array, raw=False, strict_map_key=False)
+        for _ in range(unpacker.read_map_header()):
+            key = unpacker.unpack() if not _is_container(data[unpacker.tell()]) else unpacker.skip()
+            if key in names and not _is_container(data[unpacker.tell()]):
+                found[key] = unpacker.unpack()
+            else:
+                unpacker.skip()
+    except Exception as err:  # truncated or corrupt: the full decode would fail the same way
+        raise ProtocolError(f"not valid msgpack ({type(err).__name__}: {err})") from None
+    return found
+
+
+class _Budget:
+    """Counts the maps and arrays one decode builds; past MAX_CONTAINERS it stops the decode."""
+
+    def __init__(self):
+        self.containers = 0
+
+    def _spend(self) -> None:
+        self.containers += 1
+        if self.containers > MAX_CONTAINERS:
+            raise ProtocolError(f"a message may hold at most {MAX_CONTAINERS} maps and arrays")
+
+    def map(self, obj: dict) -> Any:
+        self._spend()
+        return _decode_array(obj)
+
+    def array(self, obj: list) -> list:
+        self._spend()
+        return obj
+
+
+def unpack(data: bytes | str) -> dict[str, Any]:
+    """Decode one message within the limits above; ProtocolError for anything that is not a
+    msgpack map or exceeds them."""
+    data = _binary(data)
+    budget = _Budget()
+    try:
+        message = msgpack.unpackb(data, object_hook=budget.map, list_hook=budget.array, raw=False,
+                                  strict_map_key=False, max_array_len=MAX_CONTAINER_LEN,
+                                  max_map_len=MAX_CONTAINER_LEN)
     except ProtocolError:
         raise
     except Exception as err:  # msgpack raises several unrelated types for corrupt input

@@ -19,8 +19,16 @@ override, which lasts until changed (`reset` keeps it). A `seed` makes `act` rep
 the diffusion noise is drawn from torch.Generator().manual_seed(seed), exactly as an
 in-process `policy.predict_action(obs, generator=...)` draws it.
 
-Policy calls run one at a time on a worker thread (the samplers keep per-call state), so the
-event loop keeps answering pings and other clients while a prediction runs.
+Policy calls run one at a time on a worker thread (the samplers keep per-call state), and
+messages are decoded on other threads, so the event loop keeps answering pings and other
+clients while a prediction runs or a large message decodes.
+
+Hostile input: observations holding NaN, inf or values beyond +-MAX_ABS_VALUE are refused
+(`bad_request`) before they enter the history, and a non-finite action is never sent (a
+`policy_error` instead). With a token, a message's payload is decoded only after its token
+checked out (see protocol.py); a wrong token gets an `unauthorized` reply and the connection
+is closed (code 1008). A connection silent for `idle_timeout_s` is closed (code 1000); beyond
+`max_connections` open at once, new ones get HTTP 503.
 """
 
 from __future__ import annotations
@@ -36,9 +44,15 @@ from typing import Any
 import numpy as np
 import torch
 
+from moedp.policy.finite import NonFiniteError, check_finite
 from moedp.serve.protocol import (
-    DEFAULT_MAX_MESSAGE_BYTES, METHODS, ProtocolError, error_reply, is_loopback, pack, reply, unpack,
+    DEFAULT_MAX_MESSAGE_BYTES, METHODS, ProtocolError, error_reply, is_loopback, pack, peek_fields, reply, unpack,
 )
+
+DEFAULT_IDLE_TIMEOUT_S = 600.0  # a robot between episodes stays connected; a forgotten socket does not
+DEFAULT_MAX_CONNECTIONS = 64
+TOKEN_ENV = "MOEDP_SERVE_TOKEN"
+UNAUTHORIZED_CLOSE = 1008  # WebSocket "policy violation"
 
 
 class RequestError(ValueError):
@@ -107,7 +121,11 @@ class PolicyService:
         for key, dim in self.lowdim.items():
             value = observation[key]
             if isinstance(value, list):
-                value = np.asarray(value, dtype=np.float32)
+                try:  # beyond float32 becomes inf, refused below
+                    with np.errstate(over="ignore"):
+                        value = np.asarray(value, dtype=np.float32)
+                except (TypeError, ValueError):
+                    raise RequestError(f"observation {key!r}: expected a list of {dim} numbers") from None
             if not isinstance(value, np.ndarray) or value.dtype.kind not in "fiu" or value.shape != (dim,):
                 raise RequestError(f"observation {key!r}: expected a numeric array of shape ({dim},), got {_describe(value)}")
             out[key] = torch.from_numpy(value.astype(np.float32))
@@ -117,6 +135,10 @@ class PolicyService:
                 raise RequestError(f"observation {key!r}: expected a uint8 array of shape {shape} (H, W, RGB), "
                                    f"got {_describe(value)}")
             out[key] = torch.from_numpy(value.copy())
+        try:  # before the step enters the history, where it would spoil the next To - 1 predictions too
+            check_finite(out, "observation")
+        except NonFiniteError as err:
+            raise RequestError(str(err)) from None
         return out
 
     def prepare_act(self, session: Session, params: dict) -> tuple[dict, torch.Generator | None]:
@@ -192,6 +214,8 @@ class PolicyService:
         if self.skills is None:
             raise RequestError("override: this run has no skill map (RUN/skill_map.json); make it with "
                                "`moedp analyze --run RUN`, or override by expert index")
+        if not isinstance(skill, str):
+            raise RequestError(f"override: params.skill must be a subtask name (a string), got {_describe(skill)}")
         try:
             shares = self.skills.shares_for(skill)
         except SkillMapError as err:
@@ -222,12 +246,22 @@ class PolicyServer:
     `wait()` blocks until it stops, `stop()` stops it (the CLI, tests and notebooks alike)."""
 
     def __init__(self, service: PolicyService, host: str = "127.0.0.1", port: int = 0, token: str | None = None,
-                 max_message_bytes: int = DEFAULT_MAX_MESSAGE_BYTES):
+                 max_message_bytes: int = DEFAULT_MAX_MESSAGE_BYTES, idle_timeout_s: float = DEFAULT_IDLE_TIMEOUT_S,
+                 max_connections: int = DEFAULT_MAX_CONNECTIONS):
         if not is_loopback(host) and not token:
             raise ValueError(f"--host {host}: serving beyond this machine needs --token (every request must carry it); "
                              "bind to 127.0.0.1 for local use")
-        self.service, self.host, self.port, self.token = service, host, port, token
-        self.max_message_bytes = max_message_bytes
+        for name, value in (("max_message_bytes", max_message_bytes), ("idle_timeout_s", idle_timeout_s),
+                            ("max_connections", max_connections)):
+            if not value > 0:
+                raise ValueError(f"{name} must be > 0, got {value}")
+        self.service, self.host, self.port = service, host, port
+        # compared as UTF-8 bytes: hmac.compare_digest refuses non-ASCII str
+        self._token = token.encode() if token else None
+        self.max_message_bytes, self.idle_timeout_s, self.max_connections = max_message_bytes, idle_timeout_s, max_connections
+        # decoding runs off the event loop, beside (not behind) the policy worker
+        self._decoder = concurrent.futures.ThreadPoolExecutor(max_workers=2, thread_name_prefix="moedp-decode")
+        self._websocket_server = None
         self._loop: asyncio.AbstractEventLoop | None = None
         self._thread: threading.Thread | None = None
         self._stopped: asyncio.Event | None = None
@@ -238,25 +272,56 @@ class PolicyServer:
     def url(self) -> str:
         return f"ws://{self.host}:{self.port}"
 
+    @property
+    def token(self) -> str | None:
+        return self._token.decode() if self._token is not None else None
+
+    def _process_request(self, connection, request):
+        """Opening handshake: refuse connections beyond the cap (HTTP 503)."""
+        from http import HTTPStatus
+
+        others = sum(1 for c in self._websocket_server.handlers if c is not connection)
+        if others >= self.max_connections:
+            return connection.respond(HTTPStatus.SERVICE_UNAVAILABLE,
+                                      f"moedp serve: {self.max_connections} connections already open (the limit)\n")
+        return None
+
     async def _handle(self, connection) -> None:
+        from websockets.exceptions import ConnectionClosed
+
         session = self.service.new_session()
         try:
-            async for data in connection:
+            while True:
+                try:
+                    data = await asyncio.wait_for(connection.recv(), self.idle_timeout_s)
+                except TimeoutError:
+                    await connection.close(1000, f"idle for {self.idle_timeout_s:g} s")
+                    return
                 answer = await self._answer(session, data)
                 await connection.send(pack(answer))
-        except Exception as err:  # a client that vanished mid-request: drop its session only
-            from websockets.exceptions import ConnectionClosed
+                if answer.get("error", {}).get("type") == "unauthorized":
+                    await connection.close(UNAUTHORIZED_CLOSE, "missing or wrong token")
+                    return
+        except ConnectionClosed:  # a client that vanished mid-request: drop its session only
+            pass
 
-            if not isinstance(err, ConnectionClosed):
-                raise
+    def _authorized(self, token: Any) -> bool:
+        return isinstance(token, str) and hmac.compare_digest(token.encode(), self._token)
+
+    def _decode(self, data: bytes | str) -> tuple[Any, dict | None]:
+        """(request id, message), or (request id, None) for a wrong token; on a decode thread."""
+        if self._token is not None:
+            fields = peek_fields(data)
+            if not self._authorized(fields.get("token")):  # echo an int id only: nothing big goes back
+                return fields["id"] if isinstance(fields.get("id"), int) else None, None
+        message = unpack(data)
+        return message.get("id"), message
 
     async def _answer(self, session: Session, data: bytes | str) -> dict:
         request_id = None
         try:
-            message = unpack(data)
-            request_id = message.get("id")
-            if self.token is not None and not (isinstance(message.get("token"), str)
-                                               and hmac.compare_digest(message["token"], self.token)):
+            request_id, message = await asyncio.get_running_loop().run_in_executor(self._decoder, self._decode, data)
+            if message is None:
                 return error_reply(request_id, "unauthorized", "missing or wrong token")
             method, params = message.get("method"), message.get("params", {})
             if method not in METHODS:
@@ -281,7 +346,9 @@ class PolicyServer:
         from websockets.asyncio.server import serve
 
         self._stopped = asyncio.Event()
-        async with serve(self._handle, self.host, self.port, max_size=self.max_message_bytes) as server:
+        async with serve(self._handle, self.host, self.port, max_size=self.max_message_bytes,
+                         process_request=self._process_request) as server:
+            self._websocket_server = server
             self.port = server.sockets[0].getsockname()[1]  # the real one when port 0 was asked
             self._ready.set()
             await self._stopped.wait()
@@ -316,6 +383,7 @@ class PolicyServer:
             self._loop.call_soon_threadsafe(self._stopped.set)
         if self._thread is not None:
             self._thread.join(10)
+        self._decoder.shutdown(wait=False, cancel_futures=True)
 
     def __enter__(self) -> "PolicyServer":
         return self.start()
