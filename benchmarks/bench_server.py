@@ -3,7 +3,12 @@ prediction in-process, batch 1, for the cpu_lowdim and cpu_image presets (MoE-DP
 weights, the presets' DDIM-10 sampling). Prints p50 / p95 of both, their difference, and the
 transport time (round trip minus the server's reported compute_ms, paired per call); figures only.
 
+With --flood, instead: a good client's `act` p50 / p95 on a server with a token, idle, then while
+an unauthenticated client sends one ~7 MB message of tiny array maps after another (the attack
+of issue 28; the target is a p95 within 2x of the idle one).
+
     python benchmarks/bench_server.py [--repeats 50] [--threads 1] [--task table_cleanup] [--presets cpu_lowdim ...]
+    python benchmarks/bench_server.py --flood [--repeats 100] [--presets cpu_lowdim]
 """
 
 from __future__ import annotations
@@ -67,15 +72,90 @@ def server_ms(url: str, obs: dict, repeats: int) -> tuple[list[float], list[floa
     return times, overheads
 
 
+def flood_message(megabytes: float = 7.0) -> bytes:
+    """One request of tiny array maps (~30 bytes each): a Python hook each, were it decoded."""
+    import msgpack
+
+    tiny = {"dtype": "uint8", "shape": [1], "bytes": b"\x00"}
+    count = int(megabytes * 1e6 / len(msgpack.packb(tiny)))
+    return msgpack.packb({"id": 1, "method": "act", "params": {"observation": {"x": [tiny] * count}}})
+
+
+def attack(url: str, token: str | None, stop, sent) -> None:
+    """Connect and send flood_message(), again and again (its own process, as a remote client is)."""
+    from websockets.exceptions import InvalidStatus, WebSocketException
+    from websockets.sync.client import connect
+
+    from moedp.serve.protocol import authorization_header
+
+    payload = flood_message()
+    headers = {"Authorization": authorization_header(token)} if token else None
+    while not stop.is_set():
+        try:
+            with connect(url, max_size=None, additional_headers=headers) as ws:
+                while not stop.is_set():
+                    ws.send(payload)
+                    ws.recv(timeout=30)  # bad_request: over the decode limits
+                    with sent.get_lock():
+                        sent.value += 1
+        except InvalidStatus:  # refused at the handshake (401): the message never goes out
+            with sent.get_lock():
+                sent.value += 1
+        except (WebSocketException, OSError, TimeoutError):
+            pass
+
+
+def flood(policy: DiffusionPolicy, obs: dict, repeats: int) -> None:
+    import multiprocessing
+
+    context = multiprocessing.get_context("spawn")
+    with PolicyServer(PolicyService(policy), port=0, token="good", max_message_bytes=16 * 2**20) as server:
+        def good_client() -> list[float]:
+            times = []
+            with PolicyClient(server.url, token="good") as client:
+                client.act(obs, seed=0)
+                for i in range(repeats):
+                    start = time.perf_counter()
+                    client.act(obs, seed=i)
+                    times.append((time.perf_counter() - start) * 1e3)
+            return times
+
+        idle = np.percentile(good_client(), [50, 95])
+        print(f"good client act p50 / p95, idle: {idle[0]:.2f} / {idle[1]:.2f} ms")
+        for label, token in (("unauthenticated", None), ("authenticated (over the decode limits)", "good")):
+            stop, sent = context.Event(), context.Value("i", 0)
+            attacker = context.Process(target=attack, args=(server.url, token, stop, sent), daemon=True)
+            attacker.start()
+            while sent.value < 2:  # the attacker is up and flooding
+                time.sleep(0.05)
+            started, before = time.perf_counter(), sent.value
+            loaded = np.percentile(good_client(), [50, 95])
+            seconds, count = time.perf_counter() - started, sent.value - before
+            stop.set()
+            attacker.join(30)
+            print(f"  while an {label} client sends {len(flood_message()) / 1e6:.1f} MB messages ({count} tries, "
+                  f"{count / seconds:.1f}/s, all refused): {loaded[0]:.2f} / {loaded[1]:.2f} ms, "
+                  f"p95 {loaded[1] / idle[1]:.2f}x idle", flush=True)
+        with PolicyClient(server.url, token="good") as client:
+            client.info()
+        print("server up throughout")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=50)
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--task", default="table_cleanup")
     parser.add_argument("--presets", nargs="+", default=["cpu_lowdim", "cpu_image"])
+    parser.add_argument("--flood", action="store_true", help="latency under an unauthenticated 7 MB flood instead")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     rng = np.random.default_rng(0)
+    if args.flood:
+        policy = build(args.presets[0], args.task)
+        print(f"preset {args.presets[0]}, batch 1, {args.repeats} calls each, torch threads {args.threads}")
+        flood(policy, observation(policy, rng), args.repeats)
+        return
     print(f"batch 1, {args.repeats} calls each, torch threads {args.threads}; latency in ms")
     print(f"{'preset':<11} {'in-process p50/p95':>19} {'server p50/p95':>16} {'difference p50':>15} "
           f"{'transport p50/p95':>18}")

@@ -89,39 +89,29 @@ def test_a_policy_with_nan_weights_never_sends_an_action(policy):
         policy.predict_action(history)
 
 
-def tiny_maps_message(count: int, token: str | None = "wrong", request_id: int = 9) -> bytes:
+def tiny_maps_message(count: int) -> bytes:
     """The attack of the issue: one message of many tiny array maps (a Python hook each to decode)."""
     tiny = {"dtype": "uint8", "shape": [1], "bytes": b"\x00"}
-    message = {"id": request_id, "method": "act", "params": {"observation": {"object": [tiny] * count}}}
-    if token is not None:
-        message["token"] = token
-    return msgpack.packb(message)
+    return msgpack.packb({"id": 9, "method": "act", "params": {"observation": {"object": [tiny] * count}}})
 
 
-def test_the_token_is_checked_before_the_payload_is_decoded(policy):
-    # a payload that fails to decode (a forbidden dtype) with a wrong token: refused as unauthorized,
-    # i.e. the payload was never decoded; then the server closes the connection (1008)
-    payload = msgpack.packb({"id": 4, "token": "wrong", "method": "act", "params": {"observation": {
-        "object": {"dtype": "object", "shape": [1], "bytes": b"\x00" * 8}}}})
+def test_the_token_is_checked_before_any_message_is_read(policy):
+    from websockets.exceptions import InvalidStatus
+
     with PolicyServer(PolicyService(policy), port=0, token="s3cret", max_message_bytes=16 * 2**20) as srv:
-        for data in (payload, tiny_maps_message(240_000)):  # the second is ~7 MB
-            with connect(srv.url, max_size=None) as ws:
-                started = time.perf_counter()
-                answer = exchange(ws, data)
-                elapsed = time.perf_counter() - started
-                assert answer == {"id": answer["id"], "ok": False,
-                                  "error": {"type": "unauthorized", "message": "missing or wrong token"}}
-                with pytest.raises(ConnectionClosed) as closed:
-                    ws.recv(timeout=5)
-                assert closed.value.rcvd.code == 1008
-            print(f"{len(data) / 1e6:.1f} MB unauthenticated message refused in {elapsed * 1e3:.0f} ms")
+        for headers in (None, {"Authorization": "Bearer wrong"}, {"Authorization": "s3cret"}):
+            with pytest.raises(InvalidStatus) as refused:
+                connect(srv.url, additional_headers=headers)  # no connection: nothing can be sent
+            assert refused.value.response.status_code == 401
         with PolicyClient(srv.url, token="s3cret") as client:
             assert client.act(observation(0), seed=0).action.shape == (8, 7)
+    with pytest.raises(ValueError, match="printable"):
+        PolicyServer(PolicyService(policy), token=" padded")
 
 
 def test_decode_limits_refuse_a_message_of_too_many_maps(server):
     with connect(server.url, max_size=None) as ws:
-        answer = exchange(ws, tiny_maps_message(MAX_CONTAINERS + 1, token=None))
+        answer = exchange(ws, tiny_maps_message(MAX_CONTAINERS + 1))
         assert answer["error"]["type"] == "bad_request"
         assert f"at most {MAX_CONTAINERS} maps and arrays" in answer["error"]["message"]
         answer = exchange(ws, msgpack.packb({"id": 1, "method": "info", "params": [[]] * 70_000}))
@@ -129,14 +119,14 @@ def test_decode_limits_refuse_a_message_of_too_many_maps(server):
         assert exchange(ws, pack(request("info", request_id=2)))["ok"]  # the connection stays usable
 
 
-@pytest.mark.parametrize("token", ["pässwörd-秘密", "plain-ascii"])
+@pytest.mark.parametrize("token", ["pässwörd-秘密", "plain ascii"])
 def test_any_utf8_token(policy, token):
     with PolicyServer(PolicyService(policy), port=0, token=token) as srv:
         with PolicyClient(srv.url, token=token) as client:
             assert client.act(observation(0), seed=0).action.shape == (8, 7)
         for wrong in ("wrong", "pässwörd", token + "x"):
-            with PolicyClient(srv.url, token=wrong) as client, pytest.raises(PolicyServerError, match="unauthorized"):
-                client.info()
+            with pytest.raises(PolicyServerError, match="unauthorized: HTTP 401"):
+                PolicyClient(srv.url, token=wrong)
 
 
 def test_idle_connections_are_closed(policy):

@@ -173,8 +173,8 @@ def test_client_disconnecting_mid_request_does_not_break_the_server(server):
 def test_token_is_required_when_set(policy):
     with PolicyServer(PolicyService(policy), port=0, token="s3cret") as srv:
         for token in (None, "wrong"):
-            with PolicyClient(srv.url, token=token) as client, pytest.raises(PolicyServerError, match="unauthorized"):
-                client.info()
+            with pytest.raises(PolicyServerError, match="unauthorized: HTTP 401"):
+                PolicyClient(srv.url, token=token)
         with PolicyClient(srv.url, token="s3cret") as client:
             assert client.act(observation(0), seed=0).action.shape == (8, 7)
     with pytest.raises(ValueError, match="needs --token"):

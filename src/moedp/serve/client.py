@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from moedp.serve.protocol import DEFAULT_MAX_MESSAGE_BYTES, DEFAULT_PORT, pack, request, unpack
+from moedp.serve.protocol import DEFAULT_MAX_MESSAGE_BYTES, DEFAULT_PORT, authorization_header, pack, request, unpack
 
 
 class PolicyServerError(RuntimeError):
@@ -45,13 +45,17 @@ class PolicyClient:
         from websockets.exceptions import InvalidStatus
         from websockets.sync.client import connect
 
-        self.token, self.timeout = token, timeout
+        self.timeout = timeout
         self._next_id = 0
+        headers = {"Authorization": authorization_header(token)} if token is not None else None
         try:
-            self._connection = connect(url, max_size=max_message_bytes, open_timeout=timeout)
-        except InvalidStatus as err:  # e.g. 503: the server's connection limit
+            self._connection = connect(url, max_size=max_message_bytes, open_timeout=timeout,
+                                       additional_headers=headers)
+        except InvalidStatus as err:  # 401: missing or wrong token; 503: the server's connection limit
+            status = err.response.status_code
             body = err.response.body.decode(errors="replace").strip()
-            raise PolicyServerError("refused", f"HTTP {err.response.status_code} from {url}: {body}") from None
+            raise PolicyServerError("unauthorized" if status == 401 else "refused",
+                                    f"HTTP {status} from {url}: {body}") from None
 
     def call(self, method: str, params: dict[str, Any] | None = None) -> dict[str, Any]:
         """Send one request and wait for its reply; PolicyServerError if refused."""
@@ -59,7 +63,7 @@ class PolicyClient:
 
         self._next_id += 1
         try:
-            self._connection.send(pack(request(method, params, self._next_id, self.token)))
+            self._connection.send(pack(request(method, params, self._next_id)))
             answer = unpack(self._connection.recv(timeout=self.timeout))
         except ConnectionClosed as err:
             reason = err.rcvd.reason if err.rcvd is not None else "no close frame"

@@ -23,7 +23,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--checkpoint", choices=("latest", "best"), help="default: best if the run has one, else latest")
     parser.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1; others need --token)")
     parser.add_argument("--port", type=int, default=DEFAULT_PORT, help=f"default {DEFAULT_PORT}; 0 picks a free one")
-    parser.add_argument("--token", help="shared secret every request must carry (required off loopback; "
+    parser.add_argument("--token", help="shared secret every connection must present (required off loopback; "
                         "visible in ps: prefer --token-file or $" + TOKEN_ENV + ")")
     parser.add_argument("--token-file", type=Path, help="read the token from this file (one line, any UTF-8)")
     parser.add_argument("--device", default="cpu", help="torch device for the policy, e.g. cuda (default cpu)")
@@ -67,7 +67,7 @@ def run(args: argparse.Namespace) -> int:
     token = resolve_token(args)
     if not is_loopback(args.host) and not token:  # before loading anything
         raise SystemExit(f"moedp serve: --host {args.host} needs --token, --token-file or ${TOKEN_ENV} (every "
-                         "request must carry it); bind to 127.0.0.1 for local use")
+                         "connection must present it); bind to 127.0.0.1 for local use")
     from moedp.analysis.runs import AnalysisError, checkpoint_dir, read_run_config
     from moedp.analysis.skills import SKILL_MAP_FILE, SkillMap, SkillMapError
     from moedp.policy import CheckpointError, DiffusionPolicy

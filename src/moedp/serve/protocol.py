@@ -2,24 +2,26 @@
 
 Any language with msgpack and WebSocket can talk to the server. Every message is one map.
 
+A server with a token checks it in the WebSocket opening handshake, before any message:
+the client sends the HTTP header `Authorization: Bearer <token>` (the token's UTF-8 bytes);
+a missing or wrong one gets HTTP 401 and no connection, so an unauthenticated client never
+gets a message decoded.
+
 Request::
 
-    {"id": 7, "method": "act", "params": {...}, "token": "..."}   token only when the server has one
+    {"id": 7, "method": "act", "params": {...}}
 
 Reply (same id)::
 
     {"id": 7, "ok": true,  "result": {...}}
-    {"id": 7, "ok": false, "error": {"type": "bad_request" | "unauthorized" | "policy_error", "message": "..."}}
+    {"id": 7, "ok": false, "error": {"type": "bad_request" | "policy_error" | "internal_error", "message": "..."}}
 
 A numpy array travels as the map {"dtype": "float32", "shape": [8, 7], "bytes": <raw C-order bytes>},
 with dtype a numpy name of a plain numeric type (little-endian on the wire). Methods and
 their params are documented in moedp.serve.server and docs/robot.md.
 
-A server with a token reads only the top-level "id" and "token" of a message (`peek_fields`,
-skipping the rest at C speed) and decodes the payload only when the token is right, so an
-unauthenticated client cannot make it build objects. Decoding is bounded: at most
-MAX_CONTAINERS maps and arrays in all, each of at most MAX_CONTAINER_LEN entries (msgpack
-itself refuses nesting deeper than its stack).
+Decoding is bounded: at most MAX_CONTAINERS maps and arrays in all, each of at most
+MAX_CONTAINER_LEN entries (msgpack itself refuses nesting deeper than its stack).
 """
 
 from __future__ import annotations
@@ -96,10 +98,6 @@ def _is_map(type_byte: int) -> bool:
     return 0x80 <= type_byte <= 0x8F or type_byte in (0xDE, 0xDF)
 
 
-def _is_container(type_byte: int) -> bool:
-    return _is_map(type_byte) or 0x90 <= type_byte <= 0x9F or type_byte in (0xDC, 0xDD)
-
-
 def _binary(data: bytes | str) -> bytes:
     if isinstance(data, str):
         raise ProtocolError("expected a binary WebSocket frame holding msgpack, got a text frame")
@@ -108,26 +106,6 @@ def _binary(data: bytes | str) -> bytes:
     if not _is_map(data[0]):
         raise ProtocolError(f"a message must be a msgpack map, got one starting with byte {data[0]:#04x}")
     return data
-
-
-def peek_fields(data: bytes | str, names: tuple[str, ...] = ("id", "token")) -> dict[str, Any]:
-    """The top-level fields `names` of a message whose values are not maps or arrays, decoding
-    nothing else (other values are skipped without building objects). ProtocolError if `data`
-    is not a msgpack map."""
-    data = _binary(data)
-    unpacker = msgpack.Unpacker(raw=False, max_buffer_size=len(data))
-    unpacker.feed(data)
-    found: dict[str, Any] = {}
-    try:
-        for _ in range(unpacker.read_map_header()):
-            key = unpacker.unpack() if not _is_container(data[unpacker.tell()]) else unpacker.skip()
-            if key in names and not _is_container(data[unpacker.tell()]):
-                found[key] = unpacker.unpack()
-            else:
-                unpacker.skip()
-    except Exception as err:  # truncated or corrupt: the full decode would fail the same way
-        raise ProtocolError(f"not valid msgpack ({type(err).__name__}: {err})") from None
-    return found
 
 
 class _Budget:
@@ -168,12 +146,18 @@ def unpack(data: bytes | str) -> dict[str, Any]:
     return message
 
 
-def request(method: str, params: dict[str, Any] | None = None, request_id: int = 0,
-            token: str | None = None) -> dict[str, Any]:
-    message: dict[str, Any] = {"id": request_id, "method": method, "params": params or {}}
-    if token is not None:
-        message["token"] = token
-    return message
+def request(method: str, params: dict[str, Any] | None = None, request_id: int = 0) -> dict[str, Any]:
+    return {"id": request_id, "method": method, "params": params or {}}
+
+
+def authorization_header(token: str) -> str:
+    return f"Bearer {token}"
+
+
+def check_token(token: str) -> None:
+    """A token must travel in an HTTP header: printable (any language), no outer whitespace."""
+    if not token or not token.isprintable() or token != token.strip():
+        raise ValueError("the token must be non-empty printable text (any UTF-8) without leading or trailing spaces")
 
 
 def reply(request_id: Any, result: dict[str, Any]) -> dict[str, Any]:

@@ -25,9 +25,9 @@ clients while a prediction runs or a large message decodes.
 
 Hostile input: observations holding NaN, inf or values beyond +-MAX_ABS_VALUE are refused
 (`bad_request`) before they enter the history, and a non-finite action is never sent (a
-`policy_error` instead). With a token, a message's payload is decoded only after its token
-checked out (see protocol.py); a wrong token gets an `unauthorized` reply and the connection
-is closed (code 1008). A connection silent for `idle_timeout_s` is closed (code 1000); beyond
+`policy_error` instead). With a token, the opening handshake must carry it (see protocol.py):
+a missing or wrong one gets HTTP 401 before any message is read. Messages are decoded within
+limits; a connection silent for `idle_timeout_s` is closed (code 1000); beyond
 `max_connections` open at once, new ones get HTTP 503.
 """
 
@@ -46,13 +46,13 @@ import torch
 
 from moedp.policy.finite import NonFiniteError, check_finite
 from moedp.serve.protocol import (
-    DEFAULT_MAX_MESSAGE_BYTES, METHODS, ProtocolError, error_reply, is_loopback, pack, peek_fields, reply, unpack,
+    DEFAULT_MAX_MESSAGE_BYTES, METHODS, ProtocolError, authorization_header, check_token, error_reply, is_loopback,
+    pack, reply, unpack,
 )
 
 DEFAULT_IDLE_TIMEOUT_S = 600.0  # a robot between episodes stays connected; a forgotten socket does not
 DEFAULT_MAX_CONNECTIONS = 64
 TOKEN_ENV = "MOEDP_SERVE_TOKEN"
-UNAUTHORIZED_CLOSE = 1008  # WebSocket "policy violation"
 
 
 class RequestError(ValueError):
@@ -249,15 +249,18 @@ class PolicyServer:
                  max_message_bytes: int = DEFAULT_MAX_MESSAGE_BYTES, idle_timeout_s: float = DEFAULT_IDLE_TIMEOUT_S,
                  max_connections: int = DEFAULT_MAX_CONNECTIONS):
         if not is_loopback(host) and not token:
-            raise ValueError(f"--host {host}: serving beyond this machine needs --token (every request must carry it); "
+            raise ValueError(f"--host {host}: serving beyond this machine needs --token (every connection must present it); "
                              "bind to 127.0.0.1 for local use")
+        if token is not None:
+            check_token(token)
         for name, value in (("max_message_bytes", max_message_bytes), ("idle_timeout_s", idle_timeout_s),
                             ("max_connections", max_connections)):
             if not value > 0:
                 raise ValueError(f"{name} must be > 0, got {value}")
         self.service, self.host, self.port = service, host, port
-        # compared as UTF-8 bytes: hmac.compare_digest refuses non-ASCII str
-        self._token = token.encode() if token else None
+        # the header as the handshake parser keeps it (raw bytes as surrogates), compared as bytes
+        # (hmac.compare_digest refuses non-ASCII str)
+        self._authorization = authorization_header(token).encode() if token else None
         self.max_message_bytes, self.idle_timeout_s, self.max_connections = max_message_bytes, idle_timeout_s, max_connections
         # decoding runs off the event loop, beside (not behind) the policy worker
         self._decoder = concurrent.futures.ThreadPoolExecutor(max_workers=2, thread_name_prefix="moedp-decode")
@@ -272,16 +275,17 @@ class PolicyServer:
     def url(self) -> str:
         return f"ws://{self.host}:{self.port}"
 
-    @property
-    def token(self) -> str | None:
-        return self._token.decode() if self._token is not None else None
-
     def _process_request(self, connection, request):
-        """Opening handshake: refuse connections beyond the cap (HTTP 503)."""
+        """Opening handshake: a missing or wrong token gets HTTP 401, a connection beyond the cap
+        503, both before any message is read."""
         from http import HTTPStatus
 
-        others = sum(1 for c in self._websocket_server.handlers if c is not connection)
-        if others >= self.max_connections:
+        if self._authorization is not None:
+            given = request.headers.get("Authorization", "").encode("ascii", "surrogateescape")
+            if not hmac.compare_digest(given, self._authorization):
+                return connection.respond(HTTPStatus.UNAUTHORIZED, "moedp serve: missing or wrong token\n")
+        # open (authenticated) connections; the one asking is not open yet
+        if len(self._websocket_server.connections) >= self.max_connections:
             return connection.respond(HTTPStatus.SERVICE_UNAVAILABLE,
                                       f"moedp serve: {self.max_connections} connections already open (the limit)\n")
         return None
@@ -297,32 +301,15 @@ class PolicyServer:
                 except TimeoutError:
                     await connection.close(1000, f"idle for {self.idle_timeout_s:g} s")
                     return
-                answer = await self._answer(session, data)
-                await connection.send(pack(answer))
-                if answer.get("error", {}).get("type") == "unauthorized":
-                    await connection.close(UNAUTHORIZED_CLOSE, "missing or wrong token")
-                    return
+                await connection.send(pack(await self._answer(session, data)))
         except ConnectionClosed:  # a client that vanished mid-request: drop its session only
             pass
-
-    def _authorized(self, token: Any) -> bool:
-        return isinstance(token, str) and hmac.compare_digest(token.encode(), self._token)
-
-    def _decode(self, data: bytes | str) -> tuple[Any, dict | None]:
-        """(request id, message), or (request id, None) for a wrong token; on a decode thread."""
-        if self._token is not None:
-            fields = peek_fields(data)
-            if not self._authorized(fields.get("token")):  # echo an int id only: nothing big goes back
-                return fields["id"] if isinstance(fields.get("id"), int) else None, None
-        message = unpack(data)
-        return message.get("id"), message
 
     async def _answer(self, session: Session, data: bytes | str) -> dict:
         request_id = None
         try:
-            request_id, message = await asyncio.get_running_loop().run_in_executor(self._decoder, self._decode, data)
-            if message is None:
-                return error_reply(request_id, "unauthorized", "missing or wrong token")
+            message = await asyncio.get_running_loop().run_in_executor(self._decoder, unpack, data)
+            request_id = message.get("id")
             method, params = message.get("method"), message.get("params", {})
             if method not in METHODS:
                 raise RequestError(f"unknown method {method!r}; expected one of {list(METHODS)}")
