@@ -2,7 +2,7 @@
 robomimic-layout hdf5 file (see moedp.data.hdf5 and docs/data.md).
 
     moedp collect --task hammer_cleanup --episodes 100 --out data/hammer_cleanup.hdf5 \\
-        [--observations lowdim|image] [--workers 2] [--seed 0] [--max-attempts N]
+        [--observations lowdim|image] [--workers 2] [--seed 0] [--max-attempts N] [--overwrite]
 
 Step convention: step t records the observation, flat MuJoCo state and subtask index
 (``info["subtask_index"]``, the first unfinished subtask) as they were *before* action t,
@@ -36,21 +36,25 @@ OBSERVATION_MODES = ("lowdim", "image")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from moedp.cli import positive
+
     parser.add_argument("--task", required=True, help="task id (see moedp.sim.TASK_NAMES)")
-    parser.add_argument("--episodes", type=int, required=True, help="number of successful demos to keep")
+    parser.add_argument("--episodes", type=positive(int), required=True, help="number of successful demos to keep")
     parser.add_argument("--out", type=Path, required=True, help="output .hdf5 path (written atomically)")
+    parser.add_argument("--overwrite", action="store_true", help="replace --out if it exists (default: refuse)")
     parser.add_argument("--observations", choices=OBSERVATION_MODES, default="lowdim",
                         help="lowdim: proprio + object state; image: also agentview and wrist cameras")
-    parser.add_argument("--workers", type=int, default=2, help="parallel worker processes (default 2)")
+    parser.add_argument("--workers", type=positive(int), default=2, help="parallel worker processes (default 2)")
     parser.add_argument("--seed", type=int, default=0, help="base seed; same seed gives the same file")
-    parser.add_argument("--max-attempts", type=int, default=None,
+    parser.add_argument("--max-attempts", type=positive(int), default=None,
                         help="give up after this many episodes (default: 2 * episodes + 10)")
 
 
 def run(args: argparse.Namespace) -> int:
     try:
         stats = collect(args.task, args.episodes, args.out, observations=args.observations,
-                        workers=args.workers, seed=args.seed, max_attempts=args.max_attempts)
+                        workers=args.workers, seed=args.seed, max_attempts=args.max_attempts,
+                        overwrite=args.overwrite)
     except CollectError as err:
         print(f"moedp collect: error: {err}")
         return 1
@@ -89,8 +93,15 @@ def episode_seed(base_seed: int, attempt: int) -> int:
 
 
 def collect(task: str, episodes: int, out: str | Path, observations: str = "lowdim", workers: int = 2,
-            seed: int = 0, max_attempts: int | None = None, progress: bool = True) -> CollectStats:
-    """Collect ``episodes`` successful expert demos of ``task`` into ``out``."""
+            seed: int = 0, max_attempts: int | None = None, progress: bool = True,
+            overwrite: bool = False) -> CollectStats:
+    """Collect ``episodes`` successful expert demos of ``task`` into ``out``; an existing ``out``
+    is replaced only with ``overwrite`` (checked before anything runs)."""
+    out = Path(out)
+    if out.is_dir():
+        raise CollectError(f"--out {out} is a directory; give the .hdf5 file to write")
+    if out.exists() and not overwrite:
+        raise CollectError(f"--out {out} already exists; pass --overwrite to replace it")
     from tqdm import tqdm
 
     from moedp import sim

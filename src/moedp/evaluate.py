@@ -480,23 +480,24 @@ def _routing_arrays(calls: list[dict], config) -> dict[str, np.ndarray]:
 # --- `moedp eval` --------------------------------------------------------------------------------
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from moedp.analysis.runs import CHECKPOINTS
+    from moedp.cli import positive
 
     parser.add_argument("--run", type=Path, required=True, help="run folder written by `moedp train` (runs/NAME)")
     parser.add_argument("--checkpoint", choices=CHECKPOINTS, default=None,
                         help="which checkpoint (default: best if the run has one, else latest)")
-    parser.add_argument("--episodes", type=int, default=None, help="episodes per condition (default: the run's eval.episodes, else 50)")
+    parser.add_argument("--episodes", type=positive(int), default=None, help="episodes per condition (default: the run's eval.episodes, else 50)")
     parser.add_argument("--condition", choices=CONDITION_GROUPS, default=None,
                         help="nominal, disturbed (every disturbance object) or both (default: the run's eval.conditions, else both)")
-    parser.add_argument("--workers", type=int, default=None, help="env worker processes (default: the run's eval.workers, else 2)")
+    parser.add_argument("--workers", type=positive(int), default=None, help="env worker processes (default: the run's eval.workers, else 2)")
     parser.add_argument("--sampler", choices=("ddpm", "ddim"), default=None, help="default: the run's eval.sampler")
-    parser.add_argument("--steps", type=int, default=None, help="denoising steps (default: the run's, else the sampler's)")
+    parser.add_argument("--steps", type=positive(int), default=None, help="denoising steps (default: the run's, else the sampler's)")
     parser.add_argument("--seed", type=int, default=0, help="evaluation seed; episode k gets the same scene in every condition")
-    parser.add_argument("--max-steps", type=int, default=None, help="cut episodes after this many env steps (default: task horizon)")
+    parser.add_argument("--max-steps", type=positive(int), default=None, help="cut episodes after this many env steps (default: task horizon)")
     parser.add_argument("--video-dir", type=Path, default=None, help="write mp4s of the first --videos episodes per condition here")
     parser.add_argument("--videos", type=int, default=DEFAULT_VIDEOS_PER_CONDITION, help="videos per condition (default 2)")
     parser.add_argument("--out", type=Path, default=None, help="output folder (default: RUN/eval/<checkpoint>-<condition>)")
     parser.add_argument("--device", default=None, help="torch device for the policy (default: cuda if available, else cpu)")
-    parser.add_argument("--threads", type=int, default=1, help="torch threads for the policy (default 1: small nets, busy CPUs)")
+    parser.add_argument("--threads", type=positive(int), default=1, help="torch threads for the policy (default 1: small nets, busy CPUs)")
 
 
 def run(args: argparse.Namespace) -> int:

@@ -25,6 +25,7 @@ DEFAULT_DATA_DIR = Path("data")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from moedp.cli import positive
     from moedp.config import METHODS
     from moedp.presets import PRESETS
 
@@ -35,11 +36,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--preset", choices=sorted(PRESETS), default="cpu_lowdim")
     parser.add_argument("--out", help="run folder to create, e.g. runs/table_cleanup_moe")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--num-demos", type=int, help="train on the first N demos of the file")
+    parser.add_argument("--num-demos", type=positive(int), help="train on the first N demos of the file")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="override a config value, e.g. --set optim.lr=3e-4 --set policy.moe.top_k=1")
     parser.add_argument("--resume", metavar="RUN", help="continue the run in this folder from its last checkpoint")
-    parser.add_argument("--max-steps", type=int, help="stop (with a checkpoint) after this many steps in total")
+    parser.add_argument("--max-steps", type=positive(int), help="stop (with a checkpoint) after this many steps in total")
     parser.add_argument("--debug", action="store_true", help="show the traceback of a dataset or checkpoint error")
 
 

@@ -33,6 +33,7 @@ CONTROLLERS = ("oracle", "terminal", "vlm")
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from moedp.analysis.runs import CHECKPOINTS
+    from moedp.cli import positive
 
     parser.add_argument("--run", type=Path, required=True, help="MoE-DP run folder written by `moedp train`")
     parser.add_argument("--controller", choices=CONTROLLERS, required=True,
@@ -40,20 +41,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--order", required=True,
                         help='commanded subtask order, every subtask once: 1-based numbers ("3,4,1,2"), '
                              'subtask names, or object names ("red_cube,green_cube")')
-    parser.add_argument("--episodes", type=int, default=10, help="episodes (default 10, as in the paper's Table 3)")
-    parser.add_argument("--workers", type=int, default=2, help="env worker processes (default 2; terminal uses 1)")
+    parser.add_argument("--episodes", type=positive(int), default=10, help="episodes (default 10, as in the paper's Table 3)")
+    parser.add_argument("--workers", type=positive(int), default=2, help="env worker processes (default 2; terminal uses 1)")
     parser.add_argument("--checkpoint", choices=CHECKPOINTS, default=None,
                         help="which checkpoint (default: best if the run has one, else latest)")
     parser.add_argument("--condition", default="nominal", help="nominal (default) or disturbed:<object>")
     parser.add_argument("--seed", type=int, default=0, help="evaluation seed (episode k: the same scene as `moedp eval`)")
-    parser.add_argument("--max-steps", type=int, default=None, help="cut episodes after this many env steps")
+    parser.add_argument("--max-steps", type=positive(int), default=None, help="cut episodes after this many env steps")
     parser.add_argument("--sampler", choices=("ddpm", "ddim"), default=None, help="default: the run's eval.sampler")
-    parser.add_argument("--steps", type=int, default=None, help="denoising steps (default: the run's, else the sampler's)")
+    parser.add_argument("--steps", type=positive(int), default=None, help="denoising steps (default: the run's, else the sampler's)")
     parser.add_argument("--video-dir", type=Path, default=None, help="write mp4s of the first --videos episodes here")
     parser.add_argument("--videos", type=int, default=2, help="videos with --video-dir (default 2)")
     parser.add_argument("--out", type=Path, default=None, help="output folder (default RUN/control/<controller>-<order>[-masked])")
     parser.add_argument("--device", default=None, help="torch device (default: cuda if available, else cpu)")
-    parser.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
+    parser.add_argument("--threads", type=positive(int), default=1, help="torch threads (default 1)")
     parser.add_argument("--expert-choice", choices=EXPERT_CHOICES, default="shares",
                         help="how a subtask becomes experts: shares (the skill map's experts, weighted by share; "
                              "default) or masked (the router chooses among the skill map's experts only)")
@@ -63,10 +64,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     vlm.add_argument("--vlm-url", default=None, help="base URL, e.g. http://127.0.0.1:8000/v1 (env MOEDP_VLM_URL)")
     vlm.add_argument("--vlm-model", default=None, help="model name (env MOEDP_VLM_MODEL)")
     vlm.add_argument("--vlm-api-key", default=None, help="API key (env MOEDP_VLM_API_KEY; prefer the env var)")
-    vlm.add_argument("--vlm-every", type=int, default=5, help="policy calls between queries (default 5)")
-    vlm.add_argument("--vlm-timeout", type=float, default=30.0, help="seconds to wait for an answer (default 30)")
-    vlm.add_argument("--vlm-size", type=int, default=256, help="pixels of the frames sent (default 256)")
-    vlm.add_argument("--vlm-demo-frames", type=int, default=2, help="stage 1: demo frames per subtask (default 2)")
+    vlm.add_argument("--vlm-every", type=positive(int), default=5, help="policy calls between queries (default 5)")
+    vlm.add_argument("--vlm-timeout", type=positive(float), default=30.0, help="seconds to wait for an answer (default 30)")
+    vlm.add_argument("--vlm-size", type=positive(int), default=256, help="pixels of the frames sent (default 256)")
+    vlm.add_argument("--vlm-demo-frames", type=positive(int), default=2, help="stage 1: demo frames per subtask (default 2)")
     vlm.add_argument("--vlm-refresh", action="store_true", help="stage 1: rebuild RUN/vlm_knowledge.json")
 
 
