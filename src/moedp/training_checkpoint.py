@@ -6,9 +6,10 @@
       optimizer.safetensors    optimiser tensors (AdamW moments, step counts)
       train_state.json         step, epoch, position in the epoch, EMA step, optimiser scalars, history
 
-A checkpoint directory is written beside its final place and swapped in with renames; the
-previous one is kept as `<name>.old` until the swap is done, so a SIGKILL at any moment
-leaves at least one complete checkpoint. `find_checkpoint` picks it up.
+A checkpoint directory is written beside its final place, fsynced, and swapped in with
+renames; the previous one is kept as `<name>.old` until the swap is done, so a SIGKILL at any
+moment leaves at least one complete checkpoint. `find_checkpoint` (resume) and `policy_dir`
+(eval, serve, analyze) pick it up. The tensor files carry checksums (policy/checkpoint.py).
 """
 
 from __future__ import annotations
@@ -20,10 +21,9 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from safetensors import SafetensorError
-from safetensors.torch import load_file, save_file
 
-from moedp.policy.checkpoint import CheckpointError
+from moedp.atomic import fsync_dir, fsync_tree, tmp_path_for
+from moedp.policy.checkpoint import CheckpointError, load_tensors, save_tensors
 
 COMPLETE_MARKER = "train_state.json"  # written last: a directory without it is incomplete
 
@@ -54,20 +54,22 @@ def save_training_checkpoint(directory: Path, ema_policy, model_state: dict, opt
                              train_state: dict[str, Any]) -> None:
     directory = Path(directory)
     directory.parent.mkdir(parents=True, exist_ok=True)
-    tmp = directory.with_name(f".{directory.name}.{os.getpid()}.tmp")
+    tmp = tmp_path_for(directory)
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir()
     ema_policy.save_pretrained(tmp / "policy")
-    save_file({k: v.detach().cpu().contiguous() for k, v in model_state.items()}, str(tmp / "model.safetensors"))
+    save_tensors(tmp / "model.safetensors", model_state)
     optim_tensors: dict[str, torch.Tensor] = {}
     optim_meta = _split_tensors(optimizer_state, "optim", optim_tensors)
-    save_file(optim_tensors, str(tmp / "optimizer.safetensors"))
+    save_tensors(tmp / "optimizer.safetensors", optim_tensors)
     (tmp / COMPLETE_MARKER).write_text(json.dumps({**train_state, "optimizer": optim_meta}, indent=1))
+    fsync_tree(tmp)  # durable before the renames publish it
     old = directory.with_name(directory.name + ".old")
     shutil.rmtree(old, ignore_errors=True)
     if directory.exists():
         os.replace(directory, old)
     os.replace(tmp, directory)
+    fsync_dir(directory.parent)
     shutil.rmtree(old, ignore_errors=True)
 
 
@@ -79,15 +81,24 @@ def find_checkpoint(checkpoints: Path, name: str = "latest") -> Path | None:
     return None
 
 
+def policy_dir(run_dir: str | os.PathLike, name: str) -> Path | None:
+    """RUN/checkpoints/<name>/policy, or <name>.old's when a kill came between the two renames."""
+    for candidate in (name, f"{name}.old"):
+        path = Path(run_dir) / "checkpoints" / candidate / "policy"
+        if path.is_dir():
+            return path
+    return None
+
+
 def load_training_checkpoint(directory: Path) -> tuple[dict, dict, dict]:
     """-> (model state dict, optimiser state dict, train state)."""
     directory = Path(directory)
     try:
         state = json.loads((directory / COMPLETE_MARKER).read_text())
-        model_state = load_file(str(directory / "model.safetensors"))
-        optim_tensors = load_file(str(directory / "optimizer.safetensors"))
-    except (OSError, ValueError, SafetensorError) as e:
+    except (OSError, ValueError) as e:
         raise CheckpointError(f"{directory}: incomplete or corrupted training checkpoint ({e})") from None
+    model_state, _ = load_tensors(directory / "model.safetensors", finite=True)
+    optim_tensors, _ = load_tensors(directory / "optimizer.safetensors")
     optimizer_state = _join_tensors(state.pop("optimizer"), optim_tensors)
     optimizer_state["state"] = {int(k): v for k, v in optimizer_state["state"].items()}
     return model_state, optimizer_state, state

@@ -30,9 +30,11 @@ def checkpoint_dir(run_dir: str | os.PathLike, checkpoint: str | None = None) ->
     run_dir = Path(run_dir)
     if checkpoint is not None and checkpoint not in CHECKPOINTS:
         raise AnalysisError(f"--checkpoint {checkpoint!r}: expected one of {', '.join(CHECKPOINTS)}")
+    from moedp.training_checkpoint import policy_dir
+
     for name in ([checkpoint] if checkpoint else CHECKPOINTS):
-        path = run_dir / "checkpoints" / name / "policy"
-        if path.is_dir():
+        path = policy_dir(run_dir, name)  # <name>.old's after a kill mid-swap
+        if path is not None:
             if checkpoint is None and name != CHECKPOINTS[0]:
                 print(f"{run_dir}: no {CHECKPOINTS[0]} checkpoint (no evaluation during training); using {name}")
             return name, path

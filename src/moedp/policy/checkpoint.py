@@ -1,10 +1,13 @@
 """Policy checkpoints: `model.safetensors` (weights, normaliser statistics included) beside
 `config.json`. Loading never unpickles; every way a checkpoint can be wrong gets a message
-that names the file and what differs.
+that names the file and what differs. Every safetensors file moedp writes carries a SHA-256
+of its tensors (metadata "sha256"), verified on load, so a flipped byte in the tensor data
+is caught; a policy whose weights hold NaN or inf is refused.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 from pathlib import Path
 
@@ -23,15 +26,49 @@ class CheckpointError(ValueError):
     """A checkpoint that is missing, corrupted or from another configuration."""
 
 
+def tensor_checksum(tensors: dict[str, torch.Tensor]) -> str:
+    """SHA-256 over every tensor's name, dtype, shape and bytes, in name order."""
+    digest = hashlib.sha256()
+    for name in sorted(tensors):
+        t = tensors[name].detach().cpu().contiguous()
+        digest.update(f"{name}|{t.dtype}|{tuple(t.shape)}|".encode())
+        digest.update(t.reshape(-1).view(torch.uint8).numpy())
+    return digest.hexdigest()
+
+
+def save_tensors(path: str | Path, tensors: dict[str, torch.Tensor], metadata: dict[str, str] | None = None) -> None:
+    """safetensors file with the tensors' checksum in its metadata (write it to a temporary path)."""
+    tensors = {k: v.detach().cpu().contiguous() for k, v in tensors.items()}
+    save_file(tensors, str(path), metadata={**(metadata or {}), "sha256": tensor_checksum(tensors)})
+
+
+def load_tensors(path: str | Path, finite: bool = False) -> tuple[dict[str, torch.Tensor], dict[str, str]]:
+    """(tensors, metadata) after verifying the checksum (files without one, written before it
+    existed, load as they are) and, with `finite`, that no float tensor holds NaN or inf."""
+    try:
+        with safe_open(str(path), framework="pt") as f:
+            metadata = f.metadata() or {}
+            tensors = {k: f.get_tensor(k) for k in f.keys()}
+    except (SafetensorError, OSError, RuntimeError) as e:
+        raise CheckpointError(f"{path}: not a readable safetensors file, truncated or corrupted? ({e})") from None
+    if "sha256" in metadata and tensor_checksum(tensors) != metadata["sha256"]:
+        raise CheckpointError(f"{path}: the tensor data does not match its checksum (corrupted on disk or in transit)")
+    if finite:
+        bad = [k for k, v in tensors.items() if v.is_floating_point() and not bool(v.isfinite().all())]
+        if bad:
+            raise CheckpointError(f"{path}: non-finite values (NaN or inf) in {len(bad)} tensor(s): {', '.join(bad[:5])}"
+                                  f"{' ...' if len(bad) > 5 else ''}; a diverged run? use an earlier checkpoint")
+    return tensors, metadata
+
+
 def save_checkpoint(directory: str | Path, config: dict, state_dict: dict[str, torch.Tensor]) -> None:
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
     # no sort_keys: the order of encoder.lowdim is the order features are concatenated in
     config_json = json.dumps(config, indent=2)
-    tensors = {k: v.detach().cpu().contiguous() for k, v in state_dict.items()}
     # The weights carry a copy of their config, so a config.json swapped in from another run is caught.
     with atomic_path(directory / WEIGHTS_FILE) as tmp:
-        save_file(tensors, str(tmp), metadata={"format": FORMAT, "config": config_json})
+        save_tensors(tmp, state_dict, {"format": FORMAT, "config": config_json})
     with atomic_path(directory / CONFIG_FILE) as tmp:
         tmp.write_text(config_json + "\n")
 
@@ -47,12 +84,7 @@ def load_checkpoint(directory: str | Path) -> tuple[dict, dict[str, torch.Tensor
         config = json.loads(config_path.read_text())
     except json.JSONDecodeError as e:
         raise CheckpointError(f"{config_path}: not valid JSON ({e})") from None
-    try:
-        with safe_open(str(weights_path), framework="pt") as f:
-            metadata = f.metadata() or {}
-            state = {k: f.get_tensor(k) for k in f.keys()}
-    except (SafetensorError, OSError, RuntimeError) as e:
-        raise CheckpointError(f"{weights_path}: not a readable safetensors file, truncated or corrupted? ({e})") from None
+    state, metadata = load_tensors(weights_path, finite=True)
     if metadata.get("format") != FORMAT:
         raise CheckpointError(f"{weights_path}: format {metadata.get('format')!r}, expected {FORMAT!r}")
     saved_config = json.loads(metadata["config"])

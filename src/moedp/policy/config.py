@@ -106,6 +106,8 @@ class PolicyConfig:
     diffusion: DiffusionConfig = field(default_factory=DiffusionConfig)
 
     def __post_init__(self) -> None:
+        if self.n_action_steps < 1 or self.action_dim < 1:
+            raise ValueError(f"n_action_steps and action_dim must be >= 1, got {self.n_action_steps} and {self.action_dim}")
         if self.n_obs_steps < 1 or self.horizon < self.n_obs_steps - 1 + self.n_action_steps:
             raise ValueError(
                 f"horizon ({self.horizon}) must cover n_obs_steps-1 + n_action_steps "
