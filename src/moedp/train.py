@@ -35,7 +35,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "dp_mlp_wide: of its total parameters")
     parser.add_argument("--preset", choices=sorted(PRESETS), default="cpu_lowdim")
     parser.add_argument("--out", help="run folder to create, e.g. runs/table_cleanup_moe")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=int, default=None, help="default 0 (a resumed run keeps its own)")
     parser.add_argument("--num-demos", type=positive(int), help="train on the first N demos of the file")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="override a config value, e.g. --set optim.lr=3e-4 --set policy.moe.top_k=1")
@@ -51,7 +51,7 @@ def build_config(args: argparse.Namespace):
     if args.task is None and args.dataset is None:
         raise SystemExit("moedp train: give --task, --dataset, or --resume RUN")
     config = make_preset(args.preset, args.task, args.policy)
-    config.seed = args.seed
+    config.seed = args.seed if args.seed is not None else 0
     config.data.dataset = str(Path(args.dataset).expanduser().absolute()) if args.dataset else None
     if args.num_demos is not None:
         config.data.num_demos = args.num_demos
@@ -80,6 +80,7 @@ def run(args: argparse.Namespace) -> int:
             config = TrainConfig.from_dict(json.loads(config_path.read_text()))
         except (TypeError, ValueError) as e:  # json.JSONDecodeError is a ValueError
             raise SystemExit(f"moedp train --resume: {config_path}: {e}") from None
+        _refuse_changes_on_resume(config, args)
         resume = True
     else:
         if not args.out:
@@ -105,6 +106,32 @@ def run(args: argparse.Namespace) -> int:
     if trainer.is_main:
         print(json.dumps(summary, indent=1))
     return 0
+
+
+def _refuse_changes_on_resume(config, args: argparse.Namespace) -> None:
+    """A resumed run continues exactly as configured: a --seed or --set that would change it is
+    an error (one that repeats the run's own value is fine)."""
+    from moedp.config import apply_overrides
+
+    if args.seed is not None and args.seed != config.seed:
+        raise SystemExit(f"moedp train --resume: the run's seed is {config.seed}; --seed {args.seed} would change it "
+                         "(start a new run with --out to train with another seed)")
+    if args.set:
+        before = json.loads(config.to_json())  # as config.json holds it (lists, not tuples)
+        try:
+            after = apply_overrides(json.loads(config.to_json()), args.set)
+        except (TypeError, ValueError) as e:
+            raise SystemExit(f"moedp train --resume: {e}") from None
+        changed = [f"{k}: {b!r} -> {a!r}" for k, b, a in _differences(before, after)]
+        if changed:
+            raise SystemExit(f"moedp train --resume: --set would change the run's config ({'; '.join(changed)}); "
+                             "a resumed run continues as configured (start a new run with --out instead)")
+
+
+def _differences(a: Any, b: Any, path: str = "") -> list[tuple[str, Any, Any]]:
+    if isinstance(a, dict) and isinstance(b, dict):
+        return [d for k in sorted(set(a) | set(b)) for d in _differences(a.get(k), b.get(k), f"{path}.{k}" if path else k)]
+    return [] if a == b else [(path, a, b)]
 
 
 def lr_at(step: int, base_lr: float, warmup: int, total: int) -> float:
@@ -162,6 +189,11 @@ class Trainer:
                                        kwargs_handlers=[DistributedDataParallelKwargs(find_unused_parameters=True)])
         self.is_main = self.accelerator.is_main_process
         self.device = self.accelerator.device
+        if self.is_main and resume:  # what a kill mid-write left behind
+            from moedp.atomic import remove_stale_tmp
+
+            for stale in remove_stale_tmp(self.run_dir) + remove_stale_tmp(self.run_dir / "checkpoints"):
+                print(f"moedp train: removed {stale} (left by a process killed mid-write)")
 
         dataset_path = Path(config.data.dataset or DEFAULT_DATA_DIR / f"{config.task}.hdf5").expanduser().absolute()
         if is_lerobot_folder(dataset_path):  # converted once into the run folder, then trained from there
@@ -204,6 +236,9 @@ class Trainer:
                                          p.horizon, p.n_obs_steps, p.n_action_steps)
         self.valid_set = (SequenceDataset(load_episodes(dataset_path, demos=valid_demos, **load),
                                           p.horizon, p.n_obs_steps, p.n_action_steps) if valid_demos else None)
+        for data in (self.train_set, self.valid_set):
+            if data is not None:
+                _check_finite_episodes(data.episodes, dataset_path)
 
         world = self.accelerator.num_processes
         self.steps_per_epoch = len(self.train_set) // config.optim.batch_size // world
@@ -222,6 +257,7 @@ class Trainer:
                                       fused=True)  # one kernel for all tensors: ~15% of a small CPU step
         self.step = self.epoch = self.batch_in_epoch = 0
         self.history: list[dict[str, Any]] = []
+        self.log_window: list[dict[str, float]] = []  # steps since the last log line (kept across a resume)
         self.best_score = -1.0
         self._last_saved: tuple | None = None  # (name, step, epoch, batch) of the last checkpoint written
         self.wall_time = self.wall_seconds = 0.0
@@ -236,6 +272,7 @@ class Trainer:
             optimizer.load_state_dict(optim_state)
             self.step, self.epoch, self.batch_in_epoch = state["step"], state["epoch"], state["batch_in_epoch"]
             self.history, self.best_score, self.wall_time = state["history"], state["best_score"], state["wall_time"]
+            self.log_window = state.get("log_window", [])
             self.wall_seconds = self.wall_time
             ema_state = (state["ema_step"], DiffusionPolicy.from_pretrained(checkpoint / "policy").state_dict())
         policy.to(self.device)
@@ -246,9 +283,12 @@ class Trainer:
 
         if self.is_main:
             self.run_dir.mkdir(parents=True, exist_ok=True)
-        self.logger = _Logger(self.run_dir, config, enabled=self.is_main)
+        # on resume TensorBoard hides the events the killed process logged after the checkpoint
+        self.logger = _Logger(self.run_dir, config, enabled=self.is_main, purge_step=self.step if resume else None)
         if self.is_main:  # last: a start that failed (e.g. W&B) leaves no config.json to block --out
-            (self.run_dir / "config.json").write_text(config.to_json() + "\n")
+            from moedp.atomic import write_text_atomic
+
+            write_text_atomic(self.run_dir / "config.json", config.to_json() + "\n")
             self._trim_metrics()
 
     # -- the loop ----------------------------------------------------------------------------------
@@ -262,7 +302,7 @@ class Trainer:
                    dynamic_ncols=True)
         rank = self.accelerator.process_index
         started = last_log = time.perf_counter()
-        window: list[dict[str, float]] = []
+        window = self.log_window
         while self.step < stop:
             loader = self._loader(self.epoch, self.batch_in_epoch)
             self.model.train()
@@ -273,6 +313,11 @@ class Trainer:
                 for group in self.optimizer.param_groups:
                     group["lr"] = lr
                 loss, logs = self.model(batch)
+                if not math.isfinite(logs["loss"]):  # stop before it reaches the weights or a checkpoint
+                    raise SystemExit(f"moedp train: non-finite loss ({logs}) at step {self.step + 1} (epoch "
+                                     f"{self.epoch}, batch {self.batch_in_epoch}); the batch's windows come from "
+                                     f"demos {self._batch_demos(self.epoch, self.batch_in_epoch)} of "
+                                     f"{cfg.data.dataset}; nothing was saved for this step")
                 self.accelerator.backward(loss)
                 if cfg.optim.grad_clip_norm:
                     self.accelerator.clip_grad_norm_(self.model.parameters(), cfg.optim.grad_clip_norm)
@@ -292,7 +337,8 @@ class Trainer:
                     if self.device.type == "cuda":
                         extra["train/peak_gpu_memory_gb"] = torch.cuda.max_memory_allocated(self.device) / 2**30
                     self.logger.scalars(self.step, {**means, **extra})
-                    last_log, window = now, []
+                    last_log = now
+                    window.clear()
                 if self.step % cfg.log.checkpoint_every_steps == 0:
                     self._save("latest", started)
                 if self.step >= stop:
@@ -308,18 +354,27 @@ class Trainer:
         self._check_replicas()
         return self._summary()
 
-    def _loader(self, epoch: int, skip: int):
+    def _batches(self, epoch: int) -> list[list[int]]:
+        """This process's batches of window indices in epoch `epoch`."""
         import numpy as np
-        import torch
 
         cfg, world, rank = self.config, self.accelerator.num_processes, self.accelerator.process_index
         order = np.random.default_rng([cfg.seed, epoch]).permutation(len(self.train_set))
         bs = cfg.optim.batch_size
         batches = [order[i * bs:(i + 1) * bs].tolist() for i in range(self.steps_per_epoch * world)]
-        mine = batches[rank::world][skip:]
+        return batches[rank::world]
+
+    def _batch_demos(self, epoch: int, batch: int) -> list[str]:
+        names, windows = self.train_set.episodes.names, self.train_set.windows
+        return sorted({names[int(windows[i][0])] for i in self._batches(epoch)[batch]})
+
+    def _loader(self, epoch: int, skip: int):
+        import torch
+
+        mine = self._batches(epoch)[skip:]
         # the dataset's __getitems__ returns the batch already stacked: collate passes it through
         return torch.utils.data.DataLoader(
-            self.train_set, batch_sampler=mine, num_workers=cfg.data.num_workers, collate_fn=_batched,
+            self.train_set, batch_sampler=mine, num_workers=self.config.data.num_workers, collate_fn=_batched,
             pin_memory=self.device.type == "cuda", persistent_workers=False)
 
     def _end_of_epoch(self, started: float) -> None:
@@ -378,11 +433,13 @@ class Trainer:
             self.wall_seconds = self.wall_time + time.perf_counter() - started
             state = {"step": self.step, "epoch": self.epoch, "batch_in_epoch": self.batch_in_epoch,
                      "ema_step": self.ema.step, "history": self.history, "best_score": self.best_score,
-                     "wall_time": self.wall_seconds}
+                     "wall_time": self.wall_seconds, "log_window": self.log_window}
             unwrapped = self.accelerator.unwrap_model(self.model)
             save_training_checkpoint(self.run_dir / "checkpoints" / name, self.ema.model, unwrapped.state_dict(),
                                      self.optimizer.state_dict(), state)
-            (self.run_dir / "summary.json").write_text(json.dumps(self._summary(), indent=1) + "\n")
+            from moedp.atomic import write_text_atomic
+
+            write_text_atomic(self.run_dir / "summary.json", json.dumps(self._summary(), indent=1) + "\n")
         self.accelerator.wait_for_everyone()
 
     def _summary(self) -> dict[str, Any]:
@@ -414,14 +471,22 @@ class Trainer:
         path = self.run_dir / "metrics.jsonl"
         if not path.exists():
             return
-        kept = [line for line in path.read_text().splitlines() if line and json.loads(line).get("step", 0) <= self.step]
-        path.write_text("".join(line + "\n" for line in kept))
+        from moedp.atomic import write_text_atomic
+
+        kept = []
+        for line in path.read_text().splitlines():
+            try:
+                if json.loads(line).get("step", 0) <= self.step:
+                    kept.append(line)
+            except ValueError:  # a line cut short by the kill
+                pass
+        write_text_atomic(path, "".join(line + "\n" for line in kept))
 
 
 class _Logger:
     """metrics.jsonl always, TensorBoard unless disabled, W&B when asked; main process only."""
 
-    def __init__(self, run_dir: Path, config, enabled: bool):
+    def __init__(self, run_dir: Path, config, enabled: bool, purge_step: int | None = None):
         self.enabled = enabled
         self.path = run_dir / "metrics.jsonl"
         self.tb = self.wandb = None
@@ -430,7 +495,7 @@ class _Logger:
         if config.log.tensorboard:
             from torch.utils.tensorboard import SummaryWriter
 
-            self.tb = SummaryWriter(str(run_dir / "tb"))
+            self.tb = SummaryWriter(str(run_dir / "tb"), purge_step=purge_step)
         if config.log.wandb:
             try:
                 import wandb
@@ -455,6 +520,23 @@ class _Logger:
             self.tb.flush()
         if self.wandb is not None:
             self.wandb.log(values, step=step)
+
+
+def _check_finite_episodes(episodes, path: Path) -> None:
+    """SystemExit naming every key (and its first demos) holding NaN or inf, before training."""
+    import numpy as np
+
+    problems = []
+    for key, values in [*episodes.obs.items(), ("actions", episodes.actions)]:
+        if values.dtype.kind != "f":
+            continue
+        bad_rows = np.flatnonzero(~np.isfinite(values.reshape(len(values), -1)).all(axis=1))
+        if len(bad_rows):
+            demos = sorted({episodes.names[int(np.searchsorted(episodes.bounds[:, 1], r, side="right"))] for r in bad_rows})
+            problems.append(f"{key}: {len(bad_rows)} step(s) in demo(s) {', '.join(demos[:5])}{' ...' if len(demos) > 5 else ''}")
+    if problems:
+        raise SystemExit(f"moedp train: {path} holds NaN or inf values ({'; '.join(problems)}); "
+                         "fix or drop those demos (--num-demos, data filter keys)")
 
 
 def _batched(batch):

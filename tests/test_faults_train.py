@@ -1,0 +1,153 @@
+"""Training and checkpoints against faults: bad data stops training with the step and demos named,
+a resume changes nothing silently and leaves no leftovers, checkpoints cannot be silently corrupted."""
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+import torch
+
+from helpers import synthetic_demo, write_synthetic
+from moedp.analysis.runs import checkpoint_dir
+from moedp.cli import main as moedp
+from moedp.config import TrainConfig
+from moedp.data.hdf5 import write_dataset
+from moedp.policy import CheckpointError, DiffusionPolicy
+from moedp.policy.checkpoint import save_checkpoint
+from moedp.train import Trainer
+from test_train import TINY, losses, tiny_config
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    return write_synthetic(tmp_path_factory.mktemp("data") / "demos.hdf5", lengths=(60, 50, 70))
+
+
+def spoiled_dataset(path, where: str, value: float) -> str:
+    demos = [synthetic_demo(n, i) for i, n in enumerate((60, 50, 70))]
+    if where == "actions":
+        demos[1]["actions"][7, 2] = value
+    else:
+        demos[1]["obs"][where][7, 0] = value
+    write_dataset(path, demos, env_args={"env_name": "synthetic", "type": 1, "env_kwargs": {}}, subtask_names=["a", "b"])
+    return str(path)
+
+
+@pytest.mark.parametrize("where, value", [("actions", np.nan), ("object", np.inf)])
+def test_non_finite_data_is_refused_before_training_naming_key_and_demo(tmp_path, where, value):
+    path = spoiled_dataset(tmp_path / "bad.hdf5", where, value)
+    with pytest.raises(SystemExit, match=rf"holds NaN or inf values \({where}: 1 step\(s\) in demo\(s\) demo_1\)"):
+        Trainer(tiny_config(path), tmp_path / "run")
+    assert not (tmp_path / "run" / "checkpoints").exists()
+
+
+def test_first_non_finite_loss_stops_training_naming_step_and_demos(tmp_path, dataset):
+    trainer = Trainer(tiny_config(dataset, ["optim.lr=1e30", "optim.warmup_steps=0", "optim.grad_clip_norm=0"]),
+                      tmp_path / "run")  # diverges at once
+    with pytest.raises(SystemExit, match=r"non-finite loss .* at step (\d+) \(epoch 0, batch \d+\); the batch's "
+                                         r"windows come from demos \['demo_\d'.*\] of .*demos.hdf5"):
+        trainer.fit()
+    assert trainer.step < 10
+    assert not (tmp_path / "run" / "checkpoints").exists()  # nothing NaN was saved
+
+
+def test_resume_refuses_a_conflicting_seed_or_set(tmp_path, dataset):
+    run = tmp_path / "run"
+    Trainer(tiny_config(dataset), run).fit(until_step=2)
+    before = (run / "config.json").read_text()
+    with pytest.raises(SystemExit, match="the run's seed is 0; --seed 3 would change it"):
+        moedp(["train", "--resume", str(run), "--seed", "3"])
+    with pytest.raises(SystemExit, match=r"--set would change the run's config \(optim.lr: 0.001 -> 0.5\)"):
+        moedp(["train", "--resume", str(run), "--set", "optim.lr=0.5", "--set", "optim.batch_size=16"])
+    assert (run / "config.json").read_text() == before
+    # repeating the run's own values is fine
+    assert moedp(["train", "--resume", str(run), "--seed", "0", "--set", "optim.batch_size=16",
+                  "--max-steps", "3"]) == 0
+
+
+def test_resume_removes_stale_tmp_left_by_a_kill(tmp_path, dataset):
+    run = tmp_path / "run"
+    Trainer(tiny_config(dataset), run).fit(until_step=2)
+    dead_pid = 2**22 + 12345  # above Linux's pid_max: no such process
+    stale = [run / "checkpoints" / f".latest.{dead_pid}.tmp", run / f".config.json.{dead_pid}.tmp"]
+    stale[0].mkdir()
+    (stale[0] / "model.safetensors").write_bytes(b"half")
+    stale[1].write_text("{")
+    Trainer(TrainConfig.from_dict(json.loads((run / "config.json").read_text())), run, resume=True)
+    assert not any(p.exists() for p in stale)
+    assert not list(run.rglob("*.tmp"))
+
+
+def test_latest_old_is_found_by_eval_and_serve(tmp_path, dataset):
+    run = tmp_path / "run"
+    Trainer(tiny_config(dataset), run).fit(until_step=2)
+    (run / "checkpoints" / "latest").rename(run / "checkpoints" / "latest.old")  # killed between the renames
+    assert checkpoint_dir(run) == ("latest", run / "checkpoints" / "latest.old" / "policy")
+    assert checkpoint_dir(run, "latest")[1].parent.name == "latest.old"
+
+
+def test_metrics_and_tensorboard_after_a_resume_equal_the_uninterrupted_run(tmp_path, dataset):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    extra = ["log.every_steps=4", "log.tensorboard=true"]
+    full = tmp_path / "full"
+    Trainer(tiny_config(dataset, extra), full).fit(until_step=16)
+
+    run = tmp_path / "run"
+    Trainer(tiny_config(dataset, extra), run).fit(until_step=6)  # checkpoint mid log window
+    saved = tmp_path / "checkpoint_at_6"
+    shutil.copytree(run / "checkpoints" / "latest", saved)
+    config = TrainConfig.from_dict(json.loads((run / "config.json").read_text()))
+    Trainer(config, run, resume=True).fit(until_step=10)  # logs steps 7..10, then "killed":
+    shutil.rmtree(run / "checkpoints" / "latest")
+    shutil.copytree(saved, run / "checkpoints" / "latest")  # its step-10 checkpoint never made it
+    Trainer(config, run, resume=True).fit(until_step=16)
+
+    got, reference = losses(run), losses(full)
+    assert sorted(got) == sorted(reference) == [4, 8, 12, 16]
+    for step in reference:  # the window over steps 5-8 straddles the resume
+        assert got[step] == pytest.approx(reference[step], rel=1e-5, abs=1e-7), step
+
+    def tb_losses(run_dir):
+        events = EventAccumulator(str(run_dir / "tb"))
+        events.Reload()
+        return [(e.step, e.value) for e in events.Scalars("train/loss")]
+
+    assert [s for s, _ in tb_losses(run)] == [4, 8, 12, 16]  # no duplicate points
+    np.testing.assert_allclose([v for _, v in tb_losses(run)], [v for _, v in tb_losses(full)], rtol=1e-5)
+
+
+@pytest.fixture
+def saved_policy(tmp_path):
+    from test_serve import tiny_policy
+
+    path = tmp_path / "policy"
+    tiny_policy().save_pretrained(path)
+    return path
+
+
+def test_a_flipped_byte_in_the_tensor_data_is_caught(saved_policy):
+    weights = saved_policy / "model.safetensors"
+    data = bytearray(weights.read_bytes())
+    data[-100] ^= 0x01  # inside the last tensor's data, past the header
+    weights.write_bytes(bytes(data))
+    with pytest.raises(CheckpointError, match="does not match its checksum"):
+        DiffusionPolicy.from_pretrained(saved_policy)
+
+
+def test_non_finite_weights_are_refused_on_load(saved_policy, tmp_path):
+    policy = DiffusionPolicy.from_pretrained(saved_policy)
+    with torch.no_grad():
+        next(policy.denoiser.parameters())[0] = float("nan")
+    policy.save_pretrained(tmp_path / "nan")
+    with pytest.raises(CheckpointError, match=r"non-finite values \(NaN or inf\) in 1 tensor\(s\): denoiser\."):
+        DiffusionPolicy.from_pretrained(tmp_path / "nan")
+
+
+def test_zero_action_steps_are_refused_on_load(saved_policy, tmp_path):
+    policy = DiffusionPolicy.from_pretrained(saved_policy)
+    config = {**policy.config.to_dict(), "n_action_steps": 0}
+    save_checkpoint(tmp_path / "zero", config, policy.state_dict())
+    with pytest.raises(CheckpointError, match="n_action_steps and action_dim must be >= 1"):
+        DiffusionPolicy.from_pretrained(tmp_path / "zero")
