@@ -49,3 +49,19 @@ def test_zero_or_negative_options_are_refused_up_front(argv, tmp_path, monkeypat
     assert exited.value.code == 2
     assert f"argument {option}: must be > 0" in capsys.readouterr().err.splitlines()[-1]
     assert list(tmp_path.iterdir()) == []
+
+
+def test_eval_never_overwrites_an_earlier_evaluation_unasked(tmp_path, capsys):
+    import json
+
+    from test_serve import tiny_policy
+
+    run = tmp_path / "run"
+    tiny_policy().save_pretrained(run / "checkpoints" / "best" / "policy")
+    (run / "config.json").write_text(json.dumps({"task": TASK, "eval": {"conditions": "nominal"}}))
+    earlier = run / "eval" / "best-nominal" / "eval.json"
+    earlier.parent.mkdir(parents=True)
+    earlier.write_text('{"earlier": true}')
+    assert moedp(["eval", "--run", str(run), "--episodes", "1"]) == 1
+    assert f"{earlier} already exists; pass --overwrite" in capsys.readouterr().out
+    assert earlier.read_text() == '{"earlier": true}'

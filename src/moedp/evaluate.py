@@ -496,6 +496,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--video-dir", type=Path, default=None, help="write mp4s of the first --videos episodes per condition here")
     parser.add_argument("--videos", type=int, default=DEFAULT_VIDEOS_PER_CONDITION, help="videos per condition (default 2)")
     parser.add_argument("--out", type=Path, default=None, help="output folder (default: RUN/eval/<checkpoint>-<condition>)")
+    parser.add_argument("--overwrite", action="store_true", help="replace an earlier evaluation in that folder")
     parser.add_argument("--device", default=None, help="torch device for the policy (default: cuda if available, else cpu)")
     parser.add_argument("--threads", type=positive(int), default=1, help="torch threads for the policy (default 1: small nets, busy CPUs)")
 
@@ -512,6 +513,9 @@ def run(args: argparse.Namespace) -> int:
         eval_config = run_config.get("eval") or {}
         checkpoint, policy_dir = checkpoint_dir(args.run, args.checkpoint)
         condition = args.condition or eval_config.get("conditions", "both")
+        out = args.out or args.run / "eval" / f"{checkpoint}-{condition}"
+        if (out / "eval.json").exists() and not args.overwrite:
+            raise EvalError(f"{out / 'eval.json'} already exists; pass --overwrite to replace it, or --out DIR")
         torch.set_num_threads(args.threads)
         device = args.device or ("cuda" if torch.cuda.is_available() else "cpu")
         policy = DiffusionPolicy.from_pretrained(policy_dir, map_location=device)
@@ -525,7 +529,6 @@ def run(args: argparse.Namespace) -> int:
     except (EvalError, CheckpointError, AnalysisError) as err:
         print(f"moedp eval: error: {err}")
         return 1
-    out = args.out or args.run / "eval" / f"{checkpoint}-{condition}"
     path = result.save(out)
     print(format_summary(result))
     print(f"wrote {path} and {out / 'routing.npz'}")

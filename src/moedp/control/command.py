@@ -29,6 +29,7 @@ from pathlib import Path
 from moedp.control.order import EXPERT_CHOICES, ControlError, completion_order, followed_order, parse_order
 
 CONTROLLERS = ("oracle", "terminal", "vlm")
+CONTROL_FILE = "control.json"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -53,6 +54,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--video-dir", type=Path, default=None, help="write mp4s of the first --videos episodes here")
     parser.add_argument("--videos", type=int, default=2, help="videos with --video-dir (default 2)")
     parser.add_argument("--out", type=Path, default=None, help="output folder (default RUN/control/<controller>-<order>[-masked])")
+    parser.add_argument("--overwrite", action="store_true", help="replace an earlier result in that folder")
     parser.add_argument("--device", default=None, help="torch device (default: cuda if available, else cpu)")
     parser.add_argument("--threads", type=positive(int), default=1, help="torch threads (default 1)")
     parser.add_argument("--expert-choice", choices=EXPERT_CHOICES, default="shares",
@@ -109,6 +111,8 @@ def _run(args: argparse.Namespace) -> int:
     order = parse_order(args.order, skills.subtask_names)
     name = f"{args.controller}-{'-'.join(str(i + 1) for i in order)}"
     out = args.out or args.run / "control" / (name if args.expert_choice == "shares" else f"{name}-{args.expert_choice}")
+    if (out / CONTROL_FILE).exists() and not args.overwrite:
+        raise ControlError(f"{out / CONTROL_FILE} already exists; pass --overwrite to replace it, or --out DIR")
     report: dict = {"controller": args.controller, "order": [skills.subtask_names[i] for i in order],
                     "expert_choice": args.expert_choice, "run": str(args.run), "checkpoint": checkpoint,
                     "skill_map": {"source": skills.source, "checkpoint": skills.checkpoint}}
@@ -123,13 +127,13 @@ def _run(args: argparse.Namespace) -> int:
     result.save(out)
     skills.save(out / SKILL_MAP_FILE)  # the map these rollouts were steered with
     report |= control_report(result.episodes, report["order"], controller)
-    _write_json(out / "control.json", report)
+    _write_json(out / CONTROL_FILE, report)
     print(format_summary(result))
     s = report["summary"]
     fallbacks = ", ".join(f"{k} {v}" for k, v in s["fallbacks"].items()) or "none"
     print(f"{args.controller} control, order {' -> '.join(report['order'])}: {s['successes']}/{s['episodes']} "
           f"in the commanded order (task goal reached: {s['task_successes']}); fallbacks to the router: {fallbacks}")
-    print(f"wrote {out / 'control.json'}, {out / 'eval.json'} and {out / 'routing.npz'}")
+    print(f"wrote {out / CONTROL_FILE}, {out / 'eval.json'} and {out / 'routing.npz'}")
     return 0
 
 
