@@ -106,7 +106,7 @@ class PolicyConfig:
     diffusion: DiffusionConfig = field(default_factory=DiffusionConfig)
 
     def __post_init__(self) -> None:
-        if self.n_action_steps < 1 or self.action_dim < 1:
+        if self.n_action_steps < 1 or self.action_dim == 0 or self.action_dim < -1:  # -1: read from the data
             raise ValueError(f"n_action_steps and action_dim must be >= 1, got {self.n_action_steps} and {self.action_dim}")
         if self.n_obs_steps < 1 or self.horizon < self.n_obs_steps - 1 + self.n_action_steps:
             raise ValueError(
