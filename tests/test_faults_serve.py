@@ -163,7 +163,7 @@ def test_token_from_a_file_or_the_environment(tmp_path, monkeypatch):
     monkeypatch.delenv(TOKEN_ENV, raising=False)
     assert resolve_token(args()) is None
     path = tmp_path / "token"
-    path.write_text("gëheim token\n", encoding="utf-8")
+    path.write_text("gëheim token\nsecond line\n", encoding="utf-8")
     assert resolve_token(args(token_file=path)) == "gëheim token"
     monkeypatch.setenv(TOKEN_ENV, "from-env")
     assert resolve_token(args()) == "from-env"

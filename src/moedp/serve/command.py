@@ -21,11 +21,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
     parser.add_argument("--run", required=True, type=Path, help="run folder written by moedp train")
     parser.add_argument("--checkpoint", choices=("latest", "best"), help="default: best if the run has one, else latest")
-    parser.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1; others need --token)")
+    parser.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1; others need a token)")
     parser.add_argument("--port", type=int, default=DEFAULT_PORT, help=f"default {DEFAULT_PORT}; 0 picks a free one")
     parser.add_argument("--token", help="shared secret every connection must present (required off loopback; "
                         "visible in ps: prefer --token-file or $" + TOKEN_ENV + ")")
-    parser.add_argument("--token-file", type=Path, help="read the token from this file (one line, any UTF-8)")
+    parser.add_argument("--token-file", type=Path, help="read the token from this file's first line (any UTF-8)")
     parser.add_argument("--device", default="cpu", help="torch device for the policy, e.g. cuda (default cpu)")
     parser.add_argument("--sampler", choices=("ddpm", "ddim"), help="default: the run's own sampler")
     parser.add_argument("--num-inference-steps", type=positive(int), help="denoising steps (default: the run's)")
@@ -48,7 +48,8 @@ def resolve_token(args: argparse.Namespace) -> str | None:
     token = args.token
     if args.token_file is not None:
         try:
-            token = args.token_file.read_bytes().decode("utf-8").rstrip("\r\n")
+            lines = args.token_file.read_bytes().decode("utf-8").splitlines()
+            token = lines[0] if lines else ""
         except (OSError, UnicodeDecodeError) as err:
             raise SystemExit(f"moedp serve: --token-file {args.token_file}: cannot read a UTF-8 token ({err})") from None
         if not token:
