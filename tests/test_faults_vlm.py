@@ -130,7 +130,7 @@ def test_a_huge_body_is_refused_without_reading_it_all(endpoints, declared):
     assert failure.kind == "malformed" and f"{MAX_BODY_BYTES}-byte limit" in failure.detail
 
 
-@pytest.mark.parametrize("url", ["file:///etc/passwd", "ftp://127.0.0.1/v1", "127.0.0.1:8000/v1", "http:///v1"])
+@pytest.mark.parametrize("url", ["file:///etc/passwd", "ftp://127.0.0.1/v1", "127.0.0.1:8000/v1", "http:///v1", "http://h:port/v1"])
 def test_only_http_urls_are_accepted(url):
     with pytest.raises(ControlError, match="expected an http:// or https:// URL"):
         VLMSettings.resolve(url, "m")

@@ -80,8 +80,7 @@ class VLMSettings:
             raise ControlError(f"--vlm-model (or {ENV_MODEL}) is required for the vlm controller: the model name "
                                "the server serves, e.g. Qwen/Qwen2.5-VL-7B-Instruct")
         settings = cls(url.rstrip("/"), model, api_key or os.environ.get(ENV_KEY) or None, **options)
-        parsed = urllib.parse.urlsplit(settings.url)
-        if parsed.scheme not in ("http", "https") or not parsed.hostname:
+        if not _is_http_url(settings.url):
             raise ControlError(f"--vlm-url {settings.url!r}: expected an http:// or https:// URL with a host, "
                                "e.g. http://127.0.0.1:8000/v1")
         if settings.timeout_s <= 0:
@@ -89,6 +88,15 @@ class VLMSettings:
         if settings.every < 1:
             raise ControlError(f"--vlm-every must be >= 1 policy call, got {settings.every}")
         return settings
+
+
+def _is_http_url(url: str) -> bool:
+    parsed = urllib.parse.urlsplit(url)
+    try:
+        parsed.port  # noqa: B018  (raises ValueError for a port that is not a number)
+    except ValueError:
+        return False
+    return parsed.scheme in ("http", "https") and bool(parsed.hostname)
 
 
 class VLMFailure(Exception):
