@@ -388,7 +388,8 @@ def test_vlm_two_stages_through_the_cli(tmp_path, capsys):
         assert main([*command, "--vlm-url", server.url]) == 0
         stage1, *stage2 = server.requests
         server.script.extend([("reply", '{"subtask": "pick_red_cube"}')] * 2)
-        assert main([*command, "--vlm-url", server.url]) == 0  # the knowledge base now comes from the cache
+        # the same folder again (--overwrite): the knowledge base now comes from the cache
+        assert main([*command, "--vlm-url", server.url, "--overwrite"]) == 0
         assert len(server.requests) == 3 + 2
     parts = stage1["body"]["messages"][0]["content"]
     images = [p for p in parts if p["type"] == "image_url"]
