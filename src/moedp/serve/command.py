@@ -16,8 +16,8 @@ from pathlib import Path
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from moedp.cli import positive
-    from moedp.serve.protocol import DEFAULT_MAX_MESSAGE_BYTES, DEFAULT_PORT
-    from moedp.serve.server import DEFAULT_IDLE_TIMEOUT_S, DEFAULT_MAX_CONNECTIONS, TOKEN_ENV
+    from moedp.serve.protocol import (DEFAULT_IDLE_TIMEOUT_S, DEFAULT_MAX_CONNECTIONS, DEFAULT_MAX_MESSAGE_BYTES,
+                                      DEFAULT_PORT, TOKEN_ENV)
 
     parser.add_argument("--run", required=True, type=Path, help="run folder written by moedp train")
     parser.add_argument("--checkpoint", choices=("latest", "best"), help="default: best if the run has one, else latest")
@@ -41,7 +41,7 @@ def resolve_token(args: argparse.Namespace) -> str | None:
     """--token, else --token-file's first line, else $MOEDP_SERVE_TOKEN, else None."""
     import os
 
-    from moedp.serve.server import TOKEN_ENV
+    from moedp.serve.protocol import TOKEN_ENV
 
     if args.token is not None and args.token_file is not None:
         raise SystemExit("moedp serve: give --token or --token-file, not both")
@@ -63,7 +63,7 @@ def resolve_token(args: argparse.Namespace) -> str | None:
 
 def run(args: argparse.Namespace) -> int:
     from moedp.serve.protocol import is_loopback
-    from moedp.serve.server import TOKEN_ENV
+    from moedp.serve.protocol import TOKEN_ENV
 
     token = resolve_token(args)
     if not is_loopback(args.host) and not token:  # before loading anything

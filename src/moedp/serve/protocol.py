@@ -35,6 +35,9 @@ DEFAULT_PORT = 8765
 # Large enough for a few 256x256 camera frames; small enough that a bad client cannot make the
 # server buffer gigabytes. Bigger frames are refused by the WebSocket layer (close code 1009).
 DEFAULT_MAX_MESSAGE_BYTES = 8 * 2**20
+DEFAULT_IDLE_TIMEOUT_S = 600.0  # a robot between episodes stays connected; a forgotten socket does not
+DEFAULT_MAX_CONNECTIONS = 64
+TOKEN_ENV = "MOEDP_SERVE_TOKEN"  # where `moedp serve` and the client read a token not given on the command line
 METHODS = ("info", "reset", "act", "override")
 ARRAY_KEYS = frozenset({"dtype", "shape", "bytes"})
 # An observation is a few keys of arrays: tens of maps. The limits stop a message of millions of

@@ -46,13 +46,9 @@ import torch
 
 from moedp.policy.finite import NonFiniteError, check_finite
 from moedp.serve.protocol import (
-    DEFAULT_MAX_MESSAGE_BYTES, METHODS, ProtocolError, authorization_header, check_token, error_reply, is_loopback,
-    pack, reply, unpack,
+    DEFAULT_IDLE_TIMEOUT_S, DEFAULT_MAX_CONNECTIONS, DEFAULT_MAX_MESSAGE_BYTES, METHODS, TOKEN_ENV, ProtocolError,
+    authorization_header, check_token, error_reply, is_loopback, pack, reply, unpack,
 )
-
-DEFAULT_IDLE_TIMEOUT_S = 600.0  # a robot between episodes stays connected; a forgotten socket does not
-DEFAULT_MAX_CONNECTIONS = 64
-TOKEN_ENV = "MOEDP_SERVE_TOKEN"
 
 
 class RequestError(ValueError):
