@@ -17,7 +17,7 @@ def test_collect_never_overwrites_unasked(tmp_path, capsys):
     collect(TASK, 1, out, workers=1, seed=0, progress=False)
     before = out.read_bytes()
     assert moedp(["collect", "--task", TASK, "--episodes", "2", "--workers", "1", "--out", str(out)]) == 1
-    assert f"--out {out} already exists; pass --overwrite" in capsys.readouterr().out
+    assert f"{out} already exists; pass --overwrite to replace it" in capsys.readouterr().out
     assert out.read_bytes() == before
     collect(TASK, 2, out, workers=1, seed=1, progress=False, overwrite=True)
     with DemoFile(out) as f:

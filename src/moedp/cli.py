@@ -12,6 +12,7 @@ import argparse
 import importlib
 import sys
 from collections.abc import Iterable
+from pathlib import Path
 
 from moedp import __version__
 
@@ -44,6 +45,13 @@ def positive(kind: type = int):
 
     parse.__name__ = kind.__name__  # argparse names the type in its "invalid int value" message
     return parse
+
+
+def refuse_existing(path: Path, overwrite: bool, error: type[Exception], alternative: str = "") -> None:
+    """Earlier output is replaced only when asked: unless `overwrite`, an existing `path` raises
+    `error` with the one wording every command uses (call it before any long work starts)."""
+    if not overwrite and path.exists():
+        raise error(f"{path} already exists; pass --overwrite to replace it" + (f", or {alternative}" if alternative else ""))
 
 
 def chosen_command(argv: list[str]) -> str | None:

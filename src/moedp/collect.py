@@ -97,11 +97,12 @@ def collect(task: str, episodes: int, out: str | Path, observations: str = "lowd
             overwrite: bool = False) -> CollectStats:
     """Collect ``episodes`` successful expert demos of ``task`` into ``out``; an existing ``out``
     is replaced only with ``overwrite`` (checked before anything runs)."""
+    from moedp.cli import refuse_existing
+
     out = Path(out)
     if out.is_dir():
         raise CollectError(f"--out {out} is a directory; give the .hdf5 file to write")
-    if out.exists() and not overwrite:
-        raise CollectError(f"--out {out} already exists; pass --overwrite to replace it")
+    refuse_existing(out, overwrite, CollectError)
     from tqdm import tqdm
 
     from moedp import sim

@@ -505,6 +505,7 @@ def run(args: argparse.Namespace) -> int:
     import torch
 
     from moedp.analysis.runs import AnalysisError, checkpoint_dir
+    from moedp.cli import refuse_existing
     from moedp.policy import DiffusionPolicy
     from moedp.policy.checkpoint import CheckpointError
 
@@ -514,8 +515,7 @@ def run(args: argparse.Namespace) -> int:
         checkpoint, policy_dir = checkpoint_dir(args.run, args.checkpoint)
         condition = args.condition or eval_config.get("conditions", "both")
         out = args.out or args.run / "eval" / f"{checkpoint}-{condition}"
-        if (out / "eval.json").exists() and not args.overwrite:
-            raise EvalError(f"{out / 'eval.json'} already exists; pass --overwrite to replace it, or --out DIR")
+        refuse_existing(out / "eval.json", args.overwrite, EvalError, "--out DIR")
         torch.set_num_threads(args.threads)
         device = args.device or ("cuda" if torch.cuda.is_available() else "cpu")
         policy = DiffusionPolicy.from_pretrained(policy_dir, map_location=device)

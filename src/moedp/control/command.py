@@ -91,6 +91,7 @@ def _run(args: argparse.Namespace) -> int:
 
     from moedp.analysis.runs import load_run_policy, read_run_config
     from moedp.analysis.skills import SKILL_MAP_FILE, load_or_build_skill_map
+    from moedp.cli import refuse_existing
     from moedp.evaluate import evaluate, format_summary
 
     if args.episodes < 1:
@@ -111,8 +112,7 @@ def _run(args: argparse.Namespace) -> int:
     order = parse_order(args.order, skills.subtask_names)
     name = f"{args.controller}-{'-'.join(str(i + 1) for i in order)}"
     out = args.out or args.run / "control" / (name if args.expert_choice == "shares" else f"{name}-{args.expert_choice}")
-    if (out / CONTROL_FILE).exists() and not args.overwrite:
-        raise ControlError(f"{out / CONTROL_FILE} already exists; pass --overwrite to replace it, or --out DIR")
+    refuse_existing(out / CONTROL_FILE, args.overwrite, ControlError, "--out DIR")
     report: dict = {"controller": args.controller, "order": [skills.subtask_names[i] for i in order],
                     "expert_choice": args.expert_choice, "run": str(args.run), "checkpoint": checkpoint,
                     "skill_map": {"source": skills.source, "checkpoint": skills.checkpoint}}
