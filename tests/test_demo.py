@@ -20,7 +20,11 @@ def test_bundled_weights_are_a_dp_and_an_moe_dp_of_the_same_task():
 @pytest.mark.slow
 def test_demo_writes_videos_timeline_and_table(tmp_path):
     out = tmp_path / "moedp-demo"
-    assert moedp(["demo", "--episodes", "1", "--workers", "1", "--max-steps", "24", "--out", str(out)]) == 0
+    out.mkdir()
+    (out / "results.md").write_text("an earlier demo\n")  # replaced, as `make demo` does on a second run
+    assert moedp(["demo", "--episodes", "1", "--workers", "1", "--max-steps", "24", "--out", str(out),
+                  "--overwrite"]) == 0
+    assert (out / "results.md").read_text().startswith("# moedp demo: hammer_cleanup")
     for name in ("results.md", "results.json", "dp_vs_moe_dp_disturbed.mp4", "moe_dp_nominal_vs_disturbed.mp4",
                  "timeline_moe_dp_disturbed.png"):
         assert (out / name).stat().st_size > 0, name

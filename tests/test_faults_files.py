@@ -65,3 +65,89 @@ def test_eval_never_overwrites_an_earlier_evaluation_unasked(tmp_path, capsys):
     assert moedp(["eval", "--run", str(run), "--episodes", "1"]) == 1
     assert f"{earlier} already exists; pass --overwrite" in capsys.readouterr().out
     assert earlier.read_text() == '{"earlier": true}'
+
+
+# --- every command that writes a file or a folder: earlier output is replaced only with --overwrite ---------
+
+def refusal(path, alternative=False) -> str:
+    return f"{path} already exists; pass --overwrite to replace it" + (", or --out DIR" if alternative else "")
+
+
+def test_analyze_never_overwrites_an_earlier_analysis_unasked(tmp_path, capsys):
+    import json
+
+    from helpers import write_synthetic
+    from moedp.train import Trainer
+    from test_train import tiny_config
+
+    run = tmp_path / "run"
+    dataset = write_synthetic(tmp_path / "demos.hdf5", lengths=(30, 25))
+    Trainer(tiny_config(dataset, ["optim.max_steps=2", "policy.moe.num_experts=2"]), run).fit()
+    earlier = run / "analysis" / "analysis.json"
+    earlier.parent.mkdir()
+    earlier.write_text('{"earlier": true}')
+    capsys.readouterr()
+    assert moedp(["analyze", "--run", str(run), "--timelines", "0"]) == 1
+    assert capsys.readouterr().out.splitlines() == [f"moedp analyze: error: {refusal(earlier, True)}"]
+    assert earlier.read_text() == '{"earlier": true}'
+    assert sorted(p.name for p in earlier.parent.iterdir()) == ["analysis.json"]
+    assert not (run / "skill_map.json").exists()  # refused before any work
+    assert moedp(["analyze", "--run", str(run), "--timelines", "0", "--overwrite"]) == 0
+    assert json.loads(earlier.read_text())["format"] == "moedp-analysis/1"
+
+
+def test_replay_never_overwrites_a_video_unasked(tmp_path, capsys):
+    from moedp.data.hdf5 import write_dataset
+
+    full = tmp_path / "full.hdf5"
+    collect(TASK, 1, full, workers=1, seed=0, progress=False)
+    with DemoFile(full) as f:  # an 8-step excerpt keeps the video quick
+        env_args, names, demo = f.env_args, f.subtask_names, f.read_demo(0)
+    short = {key: demo[key][:8] for key in ("actions", "rewards", "dones", "states", "subtask")}
+    short["obs"] = {key: value[:8] for key, value in demo["obs"].items()}
+    dataset = tmp_path / "excerpt.hdf5"
+    write_dataset(dataset, [short], env_args, names)
+    video = tmp_path / "replay.mp4"
+    video.write_bytes(b"earlier")
+    command = ["replay", str(dataset), "--video", str(video), "--size", "32", "--tolerance", "1"]
+    assert moedp(command) == 1
+    assert capsys.readouterr().out.splitlines() == [f"moedp replay: error: {refusal(video)}"]
+    assert video.read_bytes() == b"earlier"
+    assert moedp([*command, "--overwrite"]) == 0
+    assert video.read_bytes()[4:8] == b"ftyp"  # an mp4 now
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["excerpt.hdf5", "full.hdf5", "replay.mp4"]
+
+
+def test_demo_never_overwrites_an_earlier_demo_unasked(tmp_path, capsys):
+    out = tmp_path / "moedp-demo"
+    out.mkdir()
+    (out / "results.md").write_text("earlier\n")
+    started = time.perf_counter()
+    assert moedp(["demo", "--out", str(out)]) == 2
+    assert capsys.readouterr().err.splitlines() == [f"moedp demo: {refusal(out / 'results.md', True)}"]
+    assert time.perf_counter() - started < 5  # before any rollout
+    assert (out / "results.md").read_text() == "earlier\n" and sorted(p.name for p in out.iterdir()) == ["results.md"]
+    # --overwrite goes on to the work (here up to the check of the condition's name); the full
+    # rollout over an earlier demo is tests/test_demo.py's slow test
+    assert moedp(["demo", "--out", str(out), "--overwrite", "--condition", "disturbed:blue_cube"]) == 2
+    assert "disturbed:blue_cube" in capsys.readouterr().err
+
+
+def test_report_never_overwrites_an_earlier_page_unasked(tmp_path, capsys):
+    from test_report import write_run
+
+    write_run(tmp_path / "runs", "moe_dp", 0, {"final": {"nominal": 0.75}})
+    out = tmp_path / "docs" / "results.md"
+    out.parent.mkdir()
+    out.write_text("earlier\n")
+    command = ["report", str(tmp_path / "runs"), "--out", str(out)]
+    assert moedp(command) == 2
+    assert capsys.readouterr().err.splitlines() == [f"moedp report: {refusal(out)}"]
+    assert out.read_text() == "earlier\n" and not (tmp_path / "docs" / "results_figures").exists()
+    assert moedp([*command, "--overwrite"]) == 0
+    assert "75.0 (1×50)" in out.read_text()
+    out.unlink()  # the figures folder alone is earlier output too
+    assert moedp(command) == 2
+    assert capsys.readouterr().err.splitlines() == [f"moedp report: {refusal(tmp_path / 'docs' / 'results_figures')}"]
+    assert not out.exists()
+    assert moedp([*command, "--overwrite"]) == 0 and out.is_file()

@@ -177,7 +177,7 @@ def test_cli_writes_markdown_and_figures_and_rejects_a_path_without_runs(tmp_pat
     assert not (tmp_path / "docs" / "results_figures" / "ablation.png").exists()  # LE alone: no ablation
     write_run(tmp_path / "runs" / "n", "moe_dp", 0, {"final": {"nominal": 0.25}},
               moe={**MOE, "load_balance_weight": 0, "entropy_weight": 0})
-    assert moedp(["report", str(tmp_path / "runs"), "--out", str(out)]) == 0
+    assert moedp(["report", str(tmp_path / "runs"), "--out", str(out), "--overwrite"]) == 0
     assert "![ablation bars](results_figures/ablation.png)" in out.read_text()
     assert (tmp_path / "docs" / "results_figures" / "ablation.png").stat().st_size > 1000
 

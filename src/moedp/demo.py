@@ -1,6 +1,6 @@
 """`moedp demo`: see MoE-DP against DP in a few minutes, without training anything.
 
-    moedp demo [--episodes 3] [--out moedp-demo] [--workers 2]
+    moedp demo [--episodes 3] [--out moedp-demo] [--overwrite] [--workers 2]
     moedp demo --checkpoint RUN_OR_POLICY [--checkpoint ...] [--task TASK]   # your own runs
 
 By default it loads the small low-dim DP and MoE-DP checkpoints shipped in the package
@@ -13,6 +13,8 @@ disturbed episodes (the same scenes for both policies), and writes into --out:
     moe_dp_nominal_vs_disturbed.mp4  MoE-DP's episode 0, nominal | disturbed (expert overlay)
     dp_nominal_vs_disturbed.mp4      the same for DP
     timeline_moe_dp_disturbed.png    MoE-DP's router over disturbed episode 0
+
+An earlier demo in --out (its results.md) is replaced only with --overwrite.
 """
 
 from __future__ import annotations
@@ -42,6 +44,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--workers", type=int, default=2, help="env worker processes (default 2)")
     parser.add_argument("--max-steps", type=int, default=None, help="cut episodes after this many env steps (quick checks)")
     parser.add_argument("--out", type=Path, default=Path("moedp-demo"), help="output folder (default ./moedp-demo)")
+    parser.add_argument("--overwrite", action="store_true", help="replace an earlier demo in that folder (default: refuse)")
 
 
 def _policy_dir(path: Path) -> tuple[Path, str | None]:
@@ -158,10 +161,12 @@ def write_outputs(out: Path, task: str, disturbed: str, results: dict, subtask_n
 def demo(args: argparse.Namespace) -> int:
     import torch
 
+    from moedp.cli import refuse_existing
     from moedp.evaluate import conditions_for, disturbance_of, evaluate
 
     if args.episodes < 1:
         raise DemoError(f"--episodes must be >= 1, got {args.episodes}")
+    refuse_existing(args.out / "results.md", args.overwrite, DemoError, "--out DIR")
     torch.set_num_threads(1)  # the env workers take the other cores
     started = time.monotonic()
     policies, task = load_policies(args.checkpoint, args.task)

@@ -1,12 +1,13 @@
 """`moedp replay`: check a dataset by replaying its stored states, like robomimic's
 playback_dataset.py with states.
 
-    moedp replay data/hammer_cleanup.hdf5 --demo 0 --video demo0.mp4 [--camera agentview] [--size 256]
+    moedp replay data/hammer_cleanup.hdf5 --demo 0 --video demo0.mp4 [--overwrite] [--camera agentview] [--size 256]
 
 The env is rebuilt from the file's env_args; every stored state is set in turn and the
 observation recomputed from it. The largest difference from the stored observation, per
 key, says whether obs, states and env agree (they should, to float round-off). With
---video, each state is also rendered into an mp4 (written atomically).
+--video, each state is also rendered into an mp4 (written atomically; an existing one is
+replaced only with --overwrite).
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("file", type=Path, help="dataset .hdf5 written by `moedp collect`")
     parser.add_argument("--demo", default="0", help="demo index (0) or name (demo_0); default 0")
     parser.add_argument("--video", type=Path, default=None, help="write the replay to this .mp4")
+    parser.add_argument("--overwrite", action="store_true", help="replace --video if it exists (default: refuse)")
     parser.add_argument("--camera", default="agentview", help="camera to render (default agentview)")
     parser.add_argument("--size", type=int, default=256, help="video frame size in pixels (default 256)")
     parser.add_argument("--tolerance", type=float, default=1e-6,
@@ -31,7 +33,8 @@ def run(args: argparse.Namespace) -> int:
 
     demo = int(args.demo) if args.demo.isdigit() else args.demo
     try:
-        deviation = replay(args.file, demo, video=args.video, camera=args.camera, size=args.size)
+        deviation = replay(args.file, demo, video=args.video, camera=args.camera, size=args.size,
+                           overwrite=args.overwrite)
     except (DatasetError, FileNotFoundError, ValueError) as err:
         print(f"moedp replay: error: {err}")
         return 1
@@ -52,16 +55,19 @@ def _is_image_key(key: str) -> bool:
 
 
 def replay(path: str | Path, demo: str | int = 0, video: str | Path | None = None, camera: str = "agentview",
-           size: int = 256) -> dict[str, float]:
+           size: int = 256, overwrite: bool = False) -> dict[str, float]:
     """Set each stored state of ``demo``; returns the max abs deviation per obs key (for
     images, the mean abs pixel difference of the worst frame). Renders ``camera`` into
-    ``video`` when given."""
+    ``video`` when given; an existing ``video`` is replaced only with ``overwrite``."""
     from moedp import sim
+    from moedp.cli import refuse_existing
     from moedp.data.hdf5 import DatasetError, DemoFile
     from moedp.video import VideoWriter
 
     if size < 16:
         raise ValueError(f"--size {size}: expected at least 16 pixels")
+    if video is not None:
+        refuse_existing(Path(video), overwrite, ValueError)
     with DemoFile(path) as f:
         env_kwargs = f.env_args.get("env_kwargs")
         data = f.read_demo(demo)

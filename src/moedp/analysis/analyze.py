@@ -1,6 +1,6 @@
 """`moedp analyze`: skill-decomposition analysis of an MoE-DP run (paper Sec. IV-E).
 
-    moedp analyze --run runs/NAME [--eval EVAL_DIR] [--out DIR] [--checkpoint best|latest]
+    moedp analyze --run runs/NAME [--eval EVAL_DIR] [--out DIR] [--overwrite] [--checkpoint best|latest]
                   [--timelines K] [--share-threshold 0.1] [--video [--video-episodes K] [--video-condition C]]
 
 1. routes every demo step of the run's dataset through the policy's encoder + router (offline);
@@ -12,6 +12,7 @@
      timeline_*.png             router probabilities over time for the first K demos / episodes per condition
      co_occurrence_*.png        expert x subtask matrix per record; utilisation.png: experts' shares
      overlay_ep*.mp4            with --video: nominal | disturbed rollouts with the dominant expert drawn
+   an earlier analysis there (analysis.json) is replaced only with --overwrite, checked before any work.
 
 analysis.json:
     format "moedp-analysis/1", run, task, checkpoint, num_experts, top_k, subtask_names, warnings [text],
@@ -41,6 +42,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--eval", type=Path, default=None,
                         help="evaluation folder (eval.json + routing.npz); default: the newest under RUN/eval")
     parser.add_argument("--out", type=Path, default=None, help="output folder (default RUN/analysis)")
+    parser.add_argument("--overwrite", action="store_true", help="replace an earlier analysis in that folder (default: refuse)")
     parser.add_argument("--checkpoint", choices=("best", "latest"), default=None,
                         help="policy used on the demos and for videos (default: best if the run has one, else latest)")
     parser.add_argument("--timelines", type=int, default=DEFAULT_TIMELINES,
@@ -87,6 +89,7 @@ def analyze(args: argparse.Namespace) -> dict:
     from moedp.analysis.metrics import co_occurrence, summarize
     from moedp.analysis.runs import AnalysisError, load_run_policy, read_run_config
     from moedp.analysis.skills import SKILL_MAP_FILE, skill_map_from_counts
+    from moedp.cli import refuse_existing
 
     for option, value in (("--timelines", args.timelines), ("--video-episodes", args.video_episodes)):
         if value < 0:
@@ -96,9 +99,10 @@ def analyze(args: argparse.Namespace) -> dict:
     if args.video_condition is not None and not args.video_condition.startswith("disturbed:"):
         raise AnalysisError(f"--video-condition {args.video_condition!r}: expected a disturbed condition, "
                             f"e.g. disturbed:red_cube (nominal is always the left panel)")
+    out = args.out or args.run / "analysis"
+    refuse_existing(out / "analysis.json", args.overwrite, AnalysisError, "--out DIR")
     run_config = read_run_config(args.run)
     policy, checkpoint = load_run_policy(args.run, args.checkpoint)  # refuses DP runs
-    out = args.out or args.run / "analysis"
     out.mkdir(parents=True, exist_ok=True)
     task = run_config.get("task")
     figures: list[str] = []

@@ -1,6 +1,6 @@
 """`moedp report`: the paper's tables and figures, regenerated from run folders.
 
-    moedp report RUNS... [--out docs/results.md] [--notes results/NOTES.md] [--title TEXT]
+    moedp report RUNS... [--out docs/results.md] [--overwrite] [--notes results/NOTES.md] [--title TEXT]
 
 RUNS are run folders or folders holding them (searched recursively). The markdown opens with one
 table of every method's averages on the same rows beside the paper's on those rows, then
@@ -10,7 +10,8 @@ paper's (best evaluation during training) and the last evaluation —, the auxil
 ablation (Table V) where LE/L/E/N runs exist, with each variant's skill scores, the control
 results (Table IV) from RUN/control/*/control.json, a list of the runs behind them, and figures
 (Table I bars, ablation bars, learning curves) written to <out stem>_figures/ beside it.
---notes puts a hand-written file (the discussion) at the top.
+--notes puts a hand-written file (the discussion) at the top. An existing --out (or its figures
+folder) is replaced only with --overwrite.
 """
 
 from __future__ import annotations
@@ -28,15 +29,21 @@ from moedp.report.tables import (ablation_markdown, ablation_skills_markdown, co
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("runs", nargs="+", type=Path, help="run folders, or folders holding them")
     parser.add_argument("--out", type=Path, default=Path("docs/results.md"), help="markdown file to write")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="replace --out and its <out stem>_figures/ folder if they exist (default: refuse)")
     parser.add_argument("--notes", type=Path, help="markdown put verbatim under the title (the discussion)")
     parser.add_argument("--title", default="Results", help="the page's title")
+
+
+def figures_dir(out: Path) -> Path:
+    return out.parent / f"{out.stem}_figures"
 
 
 def build(runs_paths: list[Path], out: Path, notes: Path | None = None, title: str = "Results") -> str:
     from moedp.report.figures import ablation_bars, learning_curves, table1_bars
 
     runs, controls = find(runs_paths)
-    figures = out.parent / f"{out.stem}_figures"
+    figures = figures_dir(out)
     bars = table1_bars(runs, figures / "table1.png")
     ablation_figure = ablation_bars(runs, figures / "ablation.png")
     curves = learning_curves(runs, figures / "learning_curves.png")
@@ -88,8 +95,11 @@ def _rel(path: Path, out: Path) -> str:
 
 def run(args: argparse.Namespace) -> int:
     from moedp.atomic import atomic_path
+    from moedp.cli import refuse_existing
 
     try:
+        for path in (args.out, figures_dir(args.out)):
+            refuse_existing(path, args.overwrite, ReportError)
         text = build(args.runs, args.out, args.notes, args.title)
     except ReportError as err:
         print(f"moedp report: {err}", file=sys.stderr)
