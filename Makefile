@@ -14,7 +14,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 demo: $(STAMP)
-	MUJOCO_GL=egl $(VENV)/bin/moedp demo
+	MUJOCO_GL=egl $(VENV)/bin/moedp demo --overwrite
 
 test: $(STAMP)
 	MUJOCO_GL=egl $(PY) -m pytest -q

@@ -8,7 +8,7 @@
     python scripts/experiments.py control --tasks pick_two_cubes --order red_cube,green_cube
         [--seeds 0] [--episodes 10] [--controller oracle] [--expert-choice shares|masked]
     python scripts/experiments.py export --root runs/cpu_lowdim --to results/cpu_lowdim
-    moedp report results/cpu_lowdim --out docs/results.md --notes results/NOTES.md
+    moedp report results/cpu_lowdim --out docs/results.md --notes results/NOTES.md --overwrite
 
 Every stage is skipped when its output exists and resumed when it was interrupted, so a
 command can be run again and again, a few runs at a time, on a machine that may stop at any
@@ -76,7 +76,7 @@ def ensure_analyzed(run: Path, workers: int) -> None:
     """Skill scores on the demos + skill map (no videos): the ablation's specialisation columns and
     what `control` steers with."""
     if not (run / "analysis" / "analysis.json").exists() or not (run / "analysis" / "skill_map.json").exists():
-        assert moedp(["analyze", "--run", str(run), "--workers", str(workers)]) == 0
+        assert moedp(["analyze", "--run", str(run), "--workers", str(workers), "--overwrite"]) == 0
 
 
 # auxiliary-loss variants of the ablation (paper Table V): which of lambda, beta are zeroed

@@ -118,7 +118,7 @@ def serve_once(command: str, root: Path, env: dict) -> str:
 def test_readme_commands_run_as_written(workspace):
     root, _ = workspace
     outputs = run_doc(ROOT / "README.md", workspace)
-    assert any(c.startswith("moedp report") for c in outputs) and (root / "docs" / "results.md").is_file()
+    assert any(c.startswith("moedp report") for c in outputs) and (root / "results.md").is_file()
     assert json.loads((root / "runs" / "tc_moe" / "summary.json").read_text())["step"] == 6  # resumed to the end
     stack = json.loads((root / "runs" / "stack" / "analysis" / "analysis.json").read_text())
     assert stack["subtask_names"] == [*MIMICGEN_SIGNALS, "final"] and stack["warnings"] == []
