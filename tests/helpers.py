@@ -60,3 +60,14 @@ def run_expert_episode(task, seed, disturbance=None, probe=None):
     finally:
         env.close()
     return (infos, initial, at_fire, probed) if probe else (infos, initial, at_fire)
+
+
+def write_excerpt(source, out, demo: int = 0, steps: int = 12) -> None:
+    """The first `steps` steps of one demo of `source` as a one-demo file: a replay of it renders quickly."""
+    from moedp.data.hdf5 import DemoFile
+
+    with DemoFile(source) as f:
+        env_args, names, data = f.env_args, f.subtask_names, f.read_demo(demo)
+    short = {key: data[key][:steps] for key in ("actions", "rewards", "dones", "states", "subtask")}
+    short["obs"] = {key: value[:steps] for key, value in data["obs"].items()}
+    write_dataset(out, [short], env_args, names)

@@ -4,9 +4,10 @@ import h5py
 import numpy as np
 import pytest
 
+from helpers import write_excerpt
 from moedp.cli import main
 from moedp.collect import CollectError, collect, episode_seed
-from moedp.data.hdf5 import DemoFile, write_dataset
+from moedp.data.hdf5 import DemoFile
 from moedp.replay import replay
 
 TASK = "table_cleanup"
@@ -74,12 +75,8 @@ def test_replay_matches_stored_obs(dataset):
 @pytest.mark.slow
 def test_replay_video(dataset, tmp_path):
     # a 12-step excerpt keeps the (software-rendered) video quick
-    with DemoFile(dataset) as f:
-        env_args, names, demo = f.env_args, f.subtask_names, f.read_demo(1)
-    short = {key: demo[key][:12] for key in ("actions", "rewards", "dones", "states", "subtask")}
-    short["obs"] = {key: value[:12] for key, value in demo["obs"].items()}
     excerpt = tmp_path / "excerpt.hdf5"
-    write_dataset(excerpt, [short], env_args, names)
+    write_excerpt(dataset, excerpt, demo=1, steps=12)
     video = tmp_path / "replay.mp4"
     assert main(["replay", str(excerpt), "--demo", "0", "--video", str(video), "--size", "64",
                  "--tolerance", "1"]) == 0

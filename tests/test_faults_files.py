@@ -97,16 +97,12 @@ def test_analyze_never_overwrites_an_earlier_analysis_unasked(tmp_path, capsys):
 
 
 def test_replay_never_overwrites_a_video_unasked(tmp_path, capsys):
-    from moedp.data.hdf5 import write_dataset
+    from helpers import write_excerpt
 
     full = tmp_path / "full.hdf5"
     collect(TASK, 1, full, workers=1, seed=0, progress=False)
-    with DemoFile(full) as f:  # an 8-step excerpt keeps the video quick
-        env_args, names, demo = f.env_args, f.subtask_names, f.read_demo(0)
-    short = {key: demo[key][:8] for key in ("actions", "rewards", "dones", "states", "subtask")}
-    short["obs"] = {key: value[:8] for key, value in demo["obs"].items()}
     dataset = tmp_path / "excerpt.hdf5"
-    write_dataset(dataset, [short], env_args, names)
+    write_excerpt(full, dataset, steps=8)
     video = tmp_path / "replay.mp4"
     video.write_bytes(b"earlier")
     command = ["replay", str(dataset), "--video", str(video), "--size", "32", "--tolerance", "1"]
