@@ -155,6 +155,21 @@ def _same_rows_mean(rows: list[dict[str, float | None]], key: str) -> float | No
     return statistics.fmean(values) if values and all(v is not None for v in values) else None
 
 
+def _average_row(cells: dict[str, Cell], task: str, condition: str) -> dict[str, float | None] | None:
+    """One row of an average: every method's mean and the paper's DP / MoE-DP, or None unless
+    both DP and MoE-DP have the row (the rows an average pools)."""
+    if not (cells.get("dp") and cells["dp"].rates and cells.get("LE") and cells["LE"].rates):
+        return None
+    paper = _paper_row(task, condition)
+    return {**{v: c.mean for v, c in cells.items()},
+            "paper dp": paper[0] if paper else None, "paper LE": paper[1] if paper else None}
+
+
+def _average_cells(rows: list[dict[str, float | None]], variants: list[str]) -> str:
+    """The cells of an average line: each method's, then the paper's DP and MoE-DP, over the same rows."""
+    return " | ".join(_fmt(_same_rows_mean(rows, key)) for key in (*variants, "paper dp", "paper LE"))
+
+
 def table1_markdown(runs: list[Run], metric: str) -> list[str]:
     """DP (and the dense baselines, where run) vs MoE-DP with the paper's auxiliary losses, one
     table per preset. Average rows pool the rows that DP and MoE-DP both have; a dense column's
@@ -174,10 +189,8 @@ def table1_markdown(runs: list[Run], metric: str) -> list[str]:
             for condition in conditions_of([r for m in members.values() for r in m]):
                 cells = {v: cell(members[v], condition, metric) for v in variants}
                 paper = _paper_row(task, condition)
-                if cells.get("dp") and cells["dp"].rates and cells.get("LE") and cells["LE"].rates:
-                    averages[group, _kind(condition)].append(
-                        {**{v: c.mean for v, c in cells.items()},
-                         "paper dp": paper[0] if paper else None, "paper LE": paper[1] if paper else None})
+                if (row := _average_row(cells, task, condition)) is not None:
+                    averages[group, _kind(condition)].append(row)
                 lines.append(f"| {task} | {condition} | " + " | ".join(cells[v].text() for v in variants) + " | "
                              f"{_fmt(paper[0]) if paper else '–'} | {_fmt(paper[1]) if paper else '–'} |")
         for group in ("sim", "real"):
@@ -185,9 +198,7 @@ def table1_markdown(runs: list[Run], metric: str) -> list[str]:
                 rows = averages.get((group, kind), [])
                 if not rows:
                     continue
-                lines.append(f"| **{AVERAGE_LABEL[group]}** | {_rows_label(kind, rows)} | "
-                             + " | ".join(_fmt(_same_rows_mean(rows, v)) for v in variants) + " | "
-                             f"{_fmt(_same_rows_mean(rows, 'paper dp'))} | {_fmt(_same_rows_mean(rows, 'paper LE'))} |")
+                lines.append(f"| **{AVERAGE_LABEL[group]}** | {_rows_label(kind, rows)} | {_average_cells(rows, variants)} |")
         if averages:
             quoted = "; ".join(f"{AVERAGE_LABEL[g].split(', ')[1]} {k} {PAPER_AVERAGE[g][k][0]} / {PAPER_AVERAGE[g][k][1]}"
                                for g in ("sim", "real") for k in (NOMINAL, "disturbed"))
@@ -224,16 +235,12 @@ def headline_markdown(runs: list[Run], metric: str = "last") -> list[str]:
                         if _kind(condition) != kind:
                             continue
                         cells = {v: cell(members[v], condition, metric) for v in variants}
-                        if not (cells["dp"].rates and cells["LE"].rates):
-                            continue
-                        paper = _paper_row(task, condition)
-                        rows.append({**{v: c.mean for v, c in cells.items()},
-                                     "paper dp": paper[0] if paper else None, "paper LE": paper[1] if paper else None})
+                        if (row := _average_row(cells, task, condition)) is not None:
+                            rows.append(row)
                 if rows:
                     label = f"{name}, {_rows_label(kind, rows)}"
                     label = f"{preset}: {label}" if len(presets) > 1 else label
-                    lines.append(f"| {label} | " + " | ".join(_fmt(_same_rows_mean(rows, v)) for v in variants)
-                                 + f" | {_fmt(_same_rows_mean(rows, 'paper dp'))} | {_fmt(_same_rows_mean(rows, 'paper LE'))} |")
+                    lines.append(f"| {label} | {_average_cells(rows, variants)} |")
     return lines + [""]
 
 
