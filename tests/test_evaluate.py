@@ -123,7 +123,7 @@ def test_eval_json_and_routing_npz_schema(policy, pool, tmp_path):
     for condition in conditions:
         summary = report["summary"][condition]
         assert set(summary) == {"success_rate", "episodes", "mean_steps", "mean_subtasks_completed",
-                                "disturbance_fired_rate", "failures"}
+                                "disturbance_fired_rate", "recovered_rate", "failures"}
         assert summary["episodes"] == 2 and summary["success_rate"] == 0.0
         assert summary["mean_steps"] == 2 * TA + 3 and summary["failures"] == {"timeout": 2}
     episodes = report["episodes"]
@@ -132,7 +132,7 @@ def test_eval_json_and_routing_npz_schema(policy, pool, tmp_path):
     assert episodes[0]["seed"] == episodes[2]["seed"] != episodes[1]["seed"]  # paired by episode number
     assert set(episodes[0]) >= {"index", "condition", "episode", "seed", "success", "steps", "subtasks_completed",
                                 "subtasks_done", "final_subtask_index", "disturbance_fired", "disturbance_step",
-                                "failure", "policy_calls", "video", "seconds"}
+                                "recovered", "failure", "policy_calls", "video", "seconds"}
     assert all(e["policy_calls"] == 3 and e["disturbance_fired"] is False for e in episodes)
 
     # videos: the first episode of each condition, complete files only

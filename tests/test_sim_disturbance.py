@@ -3,6 +3,7 @@
 import numpy as np
 
 from moedp import sim
+from moedp.evaluate import recovered
 
 
 def test_disturbance_resets_object_once_and_expert_recovers():
@@ -13,9 +14,15 @@ def test_disturbance_resets_object_once_and_expert_recovers():
         initial_quat = env.world.quat("green_cube")
         expert = env.make_expert(2)
         fired_steps, picked_before = [], None
+        done_steps = dict.fromkeys(env.task.subtask_names)
         for step in range(1, env.task.horizon + 1):
             prev = info
             obs, _, terminated, truncated, info = env.step(expert.act(obs, info))
+            for name, done in zip(env.task.subtask_names, info["subtasks_done"]):
+                done_steps[name] = done_steps[name] or (step if done else None)
+            if info["disturbance"]["fired"] and not prev["disturbance"]["fired"]:
+                # the moment it fired the cube is not placed: nothing recovered yet
+                assert recovered(env.task, info["disturbance"], done_steps) is False
             if info["disturbance"]["fired"] and not prev["disturbance"]["fired"]:
                 fired_steps.append(step)
                 np.testing.assert_allclose(env.world.pos("green_cube"), initial_pos, atol=1e-9)
@@ -37,6 +44,8 @@ def test_disturbance_resets_object_once_and_expert_recovers():
     assert len(fired_steps) == 1
     assert info["disturbance"]["step"] == fired_steps[0]
     assert info["success"], "the expert must re-pick the cube after the disturbance"
+    assert env.task.placing_subtask("green_cube") == "place_green_cube"
+    assert recovered(env.task, info["disturbance"], done_steps) is True
 
 
 def test_disturbance_that_never_fires_is_reported():
@@ -48,3 +57,12 @@ def test_disturbance_that_never_fires_is_reported():
     finally:
         env.close()
     assert info["disturbance"] == {"object": "red_cube", "fired": False, "step": None}
+    assert recovered(env.task, info["disturbance"], dict.fromkeys(env.task.subtask_names)) is None
+
+
+def test_every_disturbance_object_has_the_subtask_that_places_it():
+    for name in sim.TASK_NAMES:
+        task = sim.get_task(name)
+        for obj in task.disturbance_objects:
+            placing = task.placing_subtask(obj)
+            assert placing in task.subtask_names and not placing.startswith("pick_"), (name, obj, placing)

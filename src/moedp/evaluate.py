@@ -38,6 +38,9 @@ Per-episode record (`EvalResult.episodes[i]`, also in eval.json under "episodes"
     subtasks_completed number of subtasks done at the end; subtasks_done: their names
     final_subtask_index info["subtask_index"] at the end (== number of subtasks when all done)
     disturbance_fired, disturbance_step   from info["disturbance"] (False / None for nominal)
+    recovered          the disturbance fired and the policy then completed the subtask it interrupted
+                       (`Task.placing_subtask`: the hammer back in the drawer, the cube placed again);
+                       None when nothing fired
     subtask_done_steps {subtask name: env step at which it was first done, or None}: the order in
                        which subtasks were done (`moedp control` judges a commanded order by it)
     failure            None on success, else "timeout" (horizon or max_steps reached), "task failed"
@@ -167,7 +170,7 @@ class EvalResult:
     @property
     def summary(self) -> dict[str, dict[str, Any]]:
         """{condition: success_rate, episodes, mean_steps, mean_subtasks_completed,
-        disturbance_fired_rate, failures {reason category: count}}."""
+        disturbance_fired_rate, recovered_rate, failures {reason category: count}}."""
         out = {}
         for condition in self.conditions:
             eps = [e for e in self.episodes if e["condition"] == condition]
@@ -178,6 +181,8 @@ class EvalResult:
                 "mean_steps": sum(e["steps"] for e in eps) / n,
                 "mean_subtasks_completed": sum(e["subtasks_completed"] for e in eps) / n,
                 "disturbance_fired_rate": sum(e["disturbance_fired"] for e in eps) / n,
+                # of the episodes where it fired (None: it never fired)
+                "recovered_rate": _rate([e["recovered"] for e in eps if e.get("recovered") is not None]),
                 # grouped by the part before ":" (the details stay in the episode records)
                 "failures": dict(Counter(e["failure"].split(":")[0] for e in eps if e["failure"])),
             }
@@ -208,6 +213,10 @@ class EvalResult:
         with atomic_path(out_dir / "eval.json") as tmp:
             tmp.write_text(json.dumps(self.to_json(), indent=2) + "\n")
         return out_dir / "eval.json"
+
+
+def _rate(flags: list[bool]) -> float | None:
+    return sum(flags) / len(flags) if flags else None
 
 
 # --- the evaluation loop --------------------------------------------------------------------------
@@ -288,7 +297,7 @@ def evaluate(policy, task: str, episodes: int = 50, conditions=(NOMINAL,), worke
         bar = tqdm(total=len(plan), unit="episode", desc=f"eval {task}", disable=not progress)
 
         def finish(slot: int, run: _Running, reply: Reply) -> None:
-            records[run.plan.index] = _episode_record(run, reply, config, task_spec.subtask_names)
+            records[run.plan.index] = _episode_record(run, reply, config, task_spec)
             timing["env_steps"] += records[run.plan.index]["steps"]
             running.pop(slot, None)
             done = [r for r in records if r is not None]
@@ -430,7 +439,8 @@ def _policy_step(policy, running: dict[int, _Running], controller, sampler, step
     return actions
 
 
-def _episode_record(run: _Running, reply: Reply, config, subtask_names) -> dict[str, Any]:
+def _episode_record(run: _Running, reply: Reply, config, task_spec) -> dict[str, Any]:
+    subtask_names = task_spec.subtask_names
     if reply.info is None and run.plan.video_path is not None:
         video_tmp_path(run.plan.video_path).unlink(missing_ok=True)  # the worker died mid-video
     info = reply.info or run.info  # a crashed worker sends no info: keep the last one it sent
@@ -450,6 +460,7 @@ def _episode_record(run: _Running, reply: Reply, config, subtask_names) -> dict[
         "final_subtask_index": int(info.get("subtask_index", 0)),
         "disturbance_fired": bool(disturbance.get("fired", False)),
         "disturbance_step": disturbance.get("step"),
+        "recovered": recovered(task_spec, disturbance, dict(zip(subtask_names, done_steps))),
         "subtask_done_steps": dict(zip(subtask_names, done_steps)),
         "failure": reply.failure,
         "policy_calls": len(run.calls),
@@ -457,6 +468,15 @@ def _episode_record(run: _Running, reply: Reply, config, subtask_names) -> dict[
         "seconds": round(time.monotonic() - run.started, 3),
         "routing": _routing_arrays(run.calls, config),
     }
+
+
+def recovered(task, disturbance: dict, done_steps: dict[str, int | None]) -> bool | None:
+    """Did the policy complete the subtask the disturbance interrupted, after it fired? None when
+    it did not fire (nominal, or the object was never lifted)."""
+    if not disturbance.get("fired"):
+        return None
+    done_at = done_steps.get(task.placing_subtask(disturbance["object"]))
+    return done_at is not None and done_at > disturbance["step"]
 
 
 def _routing_arrays(calls: list[dict], config) -> dict[str, np.ndarray]:

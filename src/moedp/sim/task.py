@@ -79,6 +79,7 @@ class Task:
     description: ClassVar[str] = ""
     horizon: ClassVar[int]  # control steps (20 Hz) before truncation
     disturbance_objects: ClassVar[tuple[str, ...]] = ()
+    placing_subtasks: ClassVar[dict[str, str]] = {}  # object -> subtask, where `placing_subtask`'s naming rule fails
 
     def __init__(self) -> None:
         self.subtasks: tuple[Subtask, ...] = tuple(self.build_subtasks())
@@ -114,6 +115,20 @@ class Task:
         """The scripted, closed-loop demonstrator (a `primitives.Expert`); ``output_max``
         is the OSC controller's action scaling (m, rad per unit action)."""
         raise NotImplementedError
+
+    def placing_subtask(self, object_name: str) -> str:
+        """The subtask that puts `object_name` where it belongs: the one a disturbance of that
+        object interrupts (it fires while the object is held, before it can be placed), so the
+        policy *recovered* when it completes this subtask after the disturbance. By name: the
+        first subtask naming the object that is not its pick (`mug_on_tray`, `place_red_cube`,
+        `hammer_in_drawer`); a task whose names do not say it sets `placing_subtasks`."""
+        if object_name in self.placing_subtasks:
+            return self.placing_subtasks[object_name]
+        for name in self.subtask_names:
+            if object_name in name and not name.startswith("pick_"):
+                return name
+        raise ValueError(f"task {self.name!r}: no subtask places {object_name!r}; set {type(self).__name__}"
+                         f".placing_subtasks (subtasks: {', '.join(self.subtask_names)})")
 
     def __repr__(self) -> str:
         return f"<Task {self.name}: {', '.join(self.subtask_names)}>"
