@@ -10,7 +10,7 @@ import pytest
 from moedp.cli import main as moedp
 from moedp.report.runs import ReportError, aux_variant, find
 from moedp.report.tables import (ablation_markdown, ablation_skills_markdown, cell, control_markdown, headline_markdown,
-                                 parameters_markdown, table1_markdown)
+                                 parameters_markdown, recovery_markdown, table1_markdown)
 
 TASK = "table_cleanup"
 MOE = {"num_experts": 16, "top_k": 2, "load_balance_weight": 0.1, "entropy_weight": 0.01}
@@ -248,3 +248,24 @@ def test_dense_baseline_is_a_column_of_table1_ablation_and_headline_with_paramet
     assert total["dp"] < total["dense"] < total["moe"]
     assert moe.split(" / ")[0] != moe.split(" / ")[1]  # MoE-DP runs 2 of its 16 experts per step
     assert dense.split(" / ")[0] == dense.split(" / ")[1]
+
+
+def test_recovery_counts_the_interrupted_subtask_done_after_the_disturbance(tmp_path):
+    """New records carry "recovered"; older ones are judged from their subtask steps by the same rule."""
+    def episode(fired_at, placed_at, **extra):
+        return {"condition": "disturbed:red_cube", "disturbance_fired": fired_at is not None,
+                "disturbance_step": fired_at, "subtask_done_steps": {"pick_red_cube": 40, "place_red_cube": placed_at},
+                **extra}
+
+    old = write_run(tmp_path, "dp", 0, {"final": {"disturbed:red_cube": 0.0}})
+    new = write_run(tmp_path, "moe_dp", 0, {"final": {"disturbed:red_cube": 0.0}})
+    for run, episodes in ((old, [episode(50, 120), episode(50, None), episode(None, 90)]),
+                          (new, [episode(50, None, recovered=True), episode(60, 30, recovered=False)])):
+        path = run / "eval" / "final" / "eval.json"
+        path.write_text(json.dumps({**json.loads(path.read_text()), "episodes": episodes}))
+    runs, _ = find([tmp_path])
+    by_method = {r.method: r for r in runs}
+    assert by_method["dp"].recovered("disturbed:red_cube") == (1, 2)  # placed after it fired; never placed
+    assert by_method["moe_dp"].recovered("disturbed:red_cube") == (1, 2)  # the records' own flags
+    table = "\n".join(recovery_markdown(runs))
+    assert "| cpu_lowdim | table_cleanup | disturbed:red_cube | 1/2 (50%) | 1/2 (50%) |" in table

@@ -23,7 +23,7 @@ from pathlib import Path
 
 from moedp.report.runs import ReportError, find
 from moedp.report.tables import (ablation_markdown, ablation_skills_markdown, control_markdown, headline_markdown,
-                                 parameters_markdown, runs_markdown, table1_markdown)
+                                 parameters_markdown, recovery_markdown, runs_markdown, table1_markdown)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -66,6 +66,10 @@ def build(runs_paths: list[Path], out: Path, notes: Path | None = None, title: s
             lines += table1_markdown(runs, metric)
         if bars:
             lines += [f"![Table I bars]({_rel(bars, out)})", ""]
+        if recovery := recovery_markdown(runs):
+            lines += ["Recovery: episodes where the policy completed the subtask the disturbance interrupted "
+                      "(the hammer back in the drawer, the cube placed again), of those where it fired; "
+                      "last evaluation, summed over seeds:", "", *recovery]
         if parameters := parameters_markdown(runs):
             lines += ["Parameters per method, total / active (what one observation step runs through):", "",
                       *parameters]

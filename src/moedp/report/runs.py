@@ -26,6 +26,8 @@ class Evaluation:
     order: tuple  # sort key: training evaluations by epoch, then the others by name
     success: dict[str, float]  # condition -> success rate
     episodes: dict[str, int]  # condition -> episodes
+    # disturbed condition -> (episodes that recovered, episodes where the disturbance fired)
+    recovered: dict[str, tuple[int, int]] = field(default_factory=dict)
 
 
 @dataclass
@@ -64,6 +66,11 @@ class Run:
     def last_success(self, condition: str) -> float | None:
         rates = [e.success[condition] for e in self.evaluations if condition in e.success]
         return rates[-1] if rates else None
+
+    def recovered(self, condition: str) -> tuple[int, int] | None:
+        """(recovered, fired) in the run's last evaluation of the condition."""
+        counts = [e.recovered.get(condition, (0, 0)) for e in self.evaluations if condition in e.success]
+        return counts[-1] if counts else None
 
     def episodes(self, condition: str) -> int | None:
         counts = [e.episodes[condition] for e in self.evaluations if condition in e.episodes]
@@ -115,7 +122,28 @@ def _evaluation(path: Path) -> Evaluation:
     order = (0, int(match.group(1)), "") if match else (1, 0, name)
     return Evaluation(name, order,
                       success={c: float(s["success_rate"]) for c, s in data["summary"].items()},
-                      episodes={c: int(s["episodes"]) for c, s in data["summary"].items()})
+                      episodes={c: int(s["episodes"]) for c, s in data["summary"].items()},
+                      recovered=_recovered(data))
+
+
+def _recovered(data: dict) -> dict[str, tuple[int, int]]:
+    """Per disturbed condition, (recovered, fired) over its episodes. Evaluations from before the
+    episode records carried "recovered" are judged by the same rule from their subtask steps."""
+    flags: dict[str, list[bool]] = {}
+    task = None
+    for e in data.get("episodes", []):
+        if not e.get("disturbance_fired"):
+            continue
+        if "recovered" not in e:
+            from moedp import sim
+            from moedp.evaluate import recovered
+
+            task = task or sim.get_task(data["task"])
+            obj = e["condition"].split(":", 1)[1]
+            e = {**e, "recovered": recovered(task, {"fired": True, "object": obj, "step": e["disturbance_step"]},
+                                             e.get("subtask_done_steps") or {})}
+        flags.setdefault(e["condition"], []).append(bool(e["recovered"]))
+    return {c: (sum(f), len(f)) for c, f in flags.items()}
 
 
 def _skill_scores(path: Path) -> SkillScores | None:

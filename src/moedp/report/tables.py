@@ -270,6 +270,28 @@ def parameters_markdown(runs: list[Run]) -> list[str]:
     return lines + [""]
 
 
+def recovery_markdown(runs: list[Run]) -> list[str]:
+    """Per disturbed row and method: in how many episodes of the last evaluations (summed over
+    seeds) the policy completed the subtask the disturbance interrupted, of those where it fired."""
+    groups = group_runs(runs)
+    variants = [v for v in ("dp", "dp_mlp", "dp_mlp_wide", "N", "L", "E", "LE") if any(g == v for _, _, g in groups)]
+    rows = []
+    for preset, task in sorted({(p, t) for p, t, _ in groups}):
+        members = [r for (p, t, _), rs in groups.items() if (p, t) == (preset, task) for r in rs]
+        for condition in [c for c in conditions_of(members) if c != NOMINAL]:
+            texts = []
+            for v in variants:
+                counts = [c for r in groups.get((preset, task, v), []) if (c := r.recovered(condition))]
+                done, fired = sum(c[0] for c in counts), sum(c[1] for c in counts)
+                texts.append(f"{done}/{fired} ({100 * done / fired:.0f}%)" if fired else "–")
+            if any(t != "–" for t in texts):
+                rows.append(f"| {preset} | {task} | {condition} | " + " | ".join(texts) + " |")
+    if not rows:
+        return []
+    return ["| preset | task | condition | " + " | ".join(VARIANT_LABELS[v] for v in variants) + " |",
+            "| --- | --- | --- | " + " | ".join("---" for _ in variants) + " |", *rows, ""]
+
+
 def ablation_markdown(runs: list[Run], metric: str) -> list[str]:
     """LE / L / E / N per (task, condition), and the dense baseline where it was run: the
     ablation's "no routing at all" end. Averages over the rows all four variants have; a dense
