@@ -131,6 +131,7 @@ class DiffusionPolicy(nn.Module):
         sampler: str | None = None,
         num_inference_steps: int | None = None,
         generator: torch.Generator | None = None,
+        noise: torch.Tensor | None = None,
     ) -> PolicyOutput:
         """Sample an action sequence for each of the B observation histories in `obs`.
 
@@ -141,6 +142,10 @@ class DiffusionPolicy(nn.Module):
         products. False runs the reference loop (a denoiser call and a diffusers step per
         denoising step); both give the same actions for the same noise, to float rounding.
 
+        noise: the initial noise (B, H, Da), e.g. row i from episode i's own generator
+        (`moedp.policy.runner`); None draws it from `generator`. DDIM (eta 0) is deterministic
+        given it; DDPM also draws noise at every denoising step, from `generator`.
+
         NonFiniteError (a ValueError) for NaN / inf / huge values in `obs` or the actions."""
         check_finite(obs, "observation")
         sampler = sampler or self.config.diffusion.sampler
@@ -149,8 +154,11 @@ class DiffusionPolicy(nn.Module):
         steps = num_inference_steps or self.default_inference_steps(sampler)
         cond, routing = self.condition(obs, override, few_rows=self.fast_sampling)
         shape = (cond.shape[0], self.config.horizon, self.config.action_dim)
-        x = torch.randn(shape, generator=generator, device="cpu" if generator is None else generator.device)
-        x = x.to(cond.device)
+        if noise is None:
+            noise = torch.randn(shape, generator=generator, device="cpu" if generator is None else generator.device)
+        elif tuple(noise.shape) != shape:
+            raise ValueError(f"noise must have shape {shape} (batch, horizon, action_dim), got {tuple(noise.shape)}")
+        x = noise.to(cond.device, torch.float32)
         denoise = self._denoise_fast if self.fast_sampling else self._denoise_reference
         x = denoise(x, cond, sampler, steps, generator)
         action_pred = self.normalizer.unnormalize("action", x)
