@@ -18,11 +18,15 @@ the disturbed runs of episode k start from the same scene (paired). Evaluation s
 are 32-bit, so no evaluation scene can be a training scene.
 
 Loop: the envs live in spawned worker processes (`moedp.eval_workers`), one env per worker; the
-policy stays here. Every n_action_steps env steps, the To-step observation histories of all
-running envs (padded at the episode start by repeating the first observation, as Diffusion
-Policy does) go through one batched `predict_action` call, and each env executes the Ta actions
-it got (receding horizon). Only the keys the policy reads are transferred. Runs are repeatable
-for the same seed and worker count (the batch composition feeds the diffusion noise).
+policy stays here, one `moedp.policy.runner.PolicyRunner` per env. Every n_action_steps env
+steps, the To-step observation windows of all running envs (padded at the episode start by
+repeating the first observation, as Diffusion Policy does) go through one batched
+`predict_action` call (`predict_chunks`), and each env executes the Ta actions it got (receding
+horizon). Only the keys the policy reads are transferred. Each episode draws its diffusion noise
+from its own generator, seeded with its reset seed, so with DDIM (the default) an episode's
+actions do not depend on the worker count or on the episodes beside it: `moedp demo`'s episode k
+is `moedp eval --seed 0`'s episode k. (DDPM's per-step noise comes from one generator per
+evaluation, seeded with `seed`: repeatable for the same seed and worker count.)
 Starting workers costs seconds (robosuite import, env build); a trainer that evaluates
 periodically can keep one pool open and pass it in:
 
@@ -83,11 +87,14 @@ import time
 from collections import Counter, deque
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from moedp.eval_workers import EnvSpec, EpisodeStart, Reply, WorkerPool, video_tmp_path
+
+if TYPE_CHECKING:
+    from moedp.policy.runner import PolicyRunner
 
 NOMINAL = "nominal"
 DISTURBED_PREFIX = "disturbed:"
@@ -233,7 +240,7 @@ class _Planned:
 @dataclass
 class _Running:
     plan: _Planned
-    history: deque  # the last To observations, oldest first
+    runner: PolicyRunner  # the episode's observation window, action queue and noise generator
     info: dict
     steps: int = 0
     calls: list[dict] = field(default_factory=list)
@@ -259,6 +266,8 @@ def evaluate(policy, task: str, episodes: int = 50, conditions=(NOMINAL,), worke
     """
     import torch
     from tqdm import tqdm
+
+    from moedp.policy.runner import PolicyRunner
 
     task_spec = _task(task)
     conditions = expand_conditions(task, conditions)
@@ -287,7 +296,8 @@ def evaluate(policy, task: str, episodes: int = 50, conditions=(NOMINAL,), worke
         raise EvalError(f"pool: built for {pool.spec}, but this policy and task need {spec}")
     was_training = policy.training
     policy.eval()
-    generator = torch.Generator().manual_seed(seed)
+    generator = torch.Generator().manual_seed(seed)  # DDPM's per-step noise only (see predict_chunks)
+    runners = {slot: PolicyRunner(policy, sampler, num_inference_steps) for slot in range(pool.size)}
     timing = {"policy_seconds": 0.0, "policy_rounds": 0, "env_steps": 0}
     records: list[dict | None] = [None] * len(plan)
     started, restarts = time.monotonic(), pool.restarts
@@ -310,8 +320,12 @@ def evaluate(policy, task: str, episodes: int = 50, conditions=(NOMINAL,), worke
             resets = pool.request({slot: ("reset", EpisodeStart(p.disturbance, p.seed, max_steps, p.video_path))
                                    for slot, p in starts.items()}) if starts else {}
             for slot, reply in resets.items():
-                run = _Running(starts[slot], deque(reply.obs * config.n_obs_steps, maxlen=config.n_obs_steps),
-                               reply.info or {}, frame=reply.frame, done_steps=reply.subtask_done_steps)
+                runner = runners[slot]
+                runner.reset(seed=starts[slot].seed)  # the episode's own noise: independent of its neighbours
+                for obs in reply.obs:
+                    runner.observe(obs)
+                run = _Running(starts[slot], runner, reply.info or {}, frame=reply.frame,
+                               done_steps=reply.subtask_done_steps)
                 if reply.done:
                     finish(slot, run, reply)
                     continue
@@ -321,12 +335,13 @@ def evaluate(policy, task: str, episodes: int = 50, conditions=(NOMINAL,), worke
             if not running:
                 continue
             tic = time.monotonic()
-            actions = _policy_step(policy, running, controller, sampler, num_inference_steps, generator)
+            actions = _policy_step(running, controller, generator)
             timing["policy_seconds"] += time.monotonic() - tic
             timing["policy_rounds"] += 1  # batched calls, over all running envs
             for slot, reply in pool.request({slot: ("step", a) for slot, a in actions.items()}).items():
                 run = running[slot]
-                run.history.extend(reply.obs)
+                for obs in reply.obs:
+                    run.runner.observe(obs)
                 if reply.info is not None:  # None: the worker crashed; keep what it last reported
                     run.info, run.steps = reply.info, reply.steps
                     run.frame, run.done_steps = reply.frame, reply.subtask_done_steps
@@ -395,47 +410,26 @@ def _controller_info(run: _Running) -> dict:
     return info
 
 
-def _policy_step(policy, running: dict[int, _Running], controller, sampler, steps, generator) -> dict[int, np.ndarray]:
-    """One policy call for every running env (two when a controller overrides some): slot -> (Ta, 7)."""
-    import torch
+def _policy_step(running: dict[int, _Running], controller, generator) -> dict[int, np.ndarray]:
+    """One batched prediction for every running env (two when a controller overrides some):
+    slot -> the (Ta, 7) actions to execute."""
+    from moedp.policy.runner import predict_chunks
 
-    from moedp.policy.moe import RouterOverride
-
-    overrides = {}
     if controller is not None:
         for slot, run in running.items():
-            override = controller.override(slot, run.history[-1], _controller_info(run))
-            if override is not None:
-                weights = torch.as_tensor(override.weights).float()
-                if weights.ndim == 2 and weights.shape[0] == 1:
-                    weights = weights[0]
-                if weights.ndim != 1:
-                    raise EvalError(f"controller.override must return a RouterOverride for one env (weights of "
-                                    f"shape (N,)); got weights of shape {tuple(weights.shape)}")
-                overrides[slot] = weights
-    groups = [([s for s in sorted(running) if s not in overrides], None)]
-    if overrides:
-        groups.append((sorted(overrides), RouterOverride(torch.stack([overrides[s] for s in sorted(overrides)]))))
-    device = next(policy.parameters()).device
+            try:
+                run.runner.override = controller.override(slot, run.runner.history[-1], _controller_info(run))
+            except ValueError as err:
+                raise EvalError(f"controller.override: {err}") from None
+    predict_chunks([running[slot].runner for slot in sorted(running)], generator)
     actions = {}
-    for slots, override in groups:
-        if not slots:
-            continue
-        obs = {key: torch.from_numpy(np.stack([np.stack([o[key] for o in running[s].history]) for s in slots]))
-               for key in running[slots[0]].history[0]}
-        obs = {key: (value.float() if value.is_floating_point() else value).to(device) for key, value in obs.items()}
-        out = policy.predict_action(obs, override=override, sampler=sampler, num_inference_steps=steps,
-                                    generator=generator)
-        chunk = out.action.detach().cpu().double().numpy()
-        for row, slot in enumerate(slots):
-            actions[slot] = chunk[row]
-            run = running[slot]
-            call = {"step": run.steps, "subtask": int(run.info.get("subtask_index", -1))}
-            if out.routing is not None:
-                r = out.routing
-                call |= {"probs": r.probs[row, -1].cpu().numpy(), "indices": r.indices[row, -1].cpu().numpy(),
-                         "weights": r.weights[row, -1].cpu().numpy(), "overridden": bool(r.overridden)}
-            run.calls.append(call)
+    for slot, run in running.items():
+        actions[slot] = run.runner.take_actions()
+        call = {"step": run.steps, "subtask": int(run.info.get("subtask_index", -1))}
+        if (r := run.runner.routing) is not None:
+            call |= {"probs": r.probs[-1].cpu().numpy(), "indices": r.indices[-1].cpu().numpy(),
+                     "weights": r.weights[-1].cpu().numpy(), "overridden": bool(r.overridden)}
+        run.calls.append(call)
     return actions
 
 
