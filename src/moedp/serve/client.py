@@ -3,12 +3,16 @@
     from moedp.serve.client import PolicyClient
 
     with PolicyClient("ws://127.0.0.1:8765", token=None) as policy:
-        policy.reset()
+        policy.reset()                            # new episode (seed=S: reproducible noise)
+        obs = robot.observe()
         while running:
-            result = policy.act({"robot0_eef_pos": eef_pos, ..., "agentview_image": rgb_uint8})
-            for action in result.action:          # (n_action_steps, action_dim)
-                robot.apply(action)
+            result = policy.step({"robot0_eef_pos": eef_pos, ..., "agentview_image": rgb_uint8})
+            obs = robot.apply(result.action)      # (action_dim,): one action per observation
         policy.override(skill="pick_red_cube")    # or experts=[3, 5], or None to clear
+
+`step` sends every step's observation, so the policy sees the windows `moedp eval` gives it; a
+new chunk is predicted on the server only when the queue of the last one is used up. `act`
+returns a whole chunk per call instead (see moedp.serve.server for the window it sees).
 
 Needs only numpy, msgpack and websockets (no torch), so it runs on the robot's computer.
 """
@@ -37,6 +41,16 @@ class ActResult:
     routing: dict[str, Any] | None  # indices / weights (To, k), probs (To, N), overridden; None for DP
     step: int  # observations received since the last reset
     compute_ms: float = 0.0  # time the server spent in the policy (round trip minus this: transport)
+
+
+@dataclass
+class StepResult:
+    action: np.ndarray  # (action_dim,) float32, execute now
+    routing: dict[str, Any] | None  # of the last prediction (as ActResult.routing); None for DP
+    step: int  # observations received since the last reset
+    predicted: bool  # this step predicted a new chunk
+    queued: int  # actions of that chunk left after this one
+    compute_ms: float = 0.0  # time in the policy this step (0 when no chunk was predicted)
 
 
 class PolicyClient:
@@ -80,15 +94,20 @@ class PolicyClient:
         """Observation keys and shapes, action size, n_obs_steps / n_action_steps, experts, skills."""
         return self.call("info")
 
-    def reset(self) -> None:
-        """Start a new episode: the server forgets this connection's observation history."""
-        self.call("reset")
+    def reset(self, seed: int | None = None) -> None:
+        """Start a new episode: the server forgets this connection's observations and queued
+        actions. seed: the episode's noise generator (as `moedp eval` seeds each episode's)."""
+        self.call("reset", {"seed": seed})
+
+    def step(self, observation: dict[str, Any]) -> StepResult:
+        """This step's observation (low-dim (D,), cameras (H, W, 3) uint8) -> the action to execute now."""
+        result = self.call("step", {"observation": _arrays(observation)})
+        return StepResult(result["action"], result["routing"], result["step"], result["predicted"],
+                          result["queued"], result.get("compute_ms", 0.0))
 
     def act(self, observation: dict[str, Any], seed: int | None = None) -> ActResult:
-        """One observation step (low-dim (D,), cameras (H, W, 3) uint8) -> the next action chunk."""
-        observation = {k: np.asarray(v, dtype=np.float32) if not isinstance(v, np.ndarray) else v
-                       for k, v in observation.items()}
-        result = self.call("act", {"observation": observation, "seed": seed})
+        """One observation step (low-dim (D,), cameras (H, W, 3) uint8) -> a new action chunk."""
+        result = self.call("act", {"observation": _arrays(observation), "seed": seed})
         return ActResult(result["action"], result["routing"], result["step"], result.get("compute_ms", 0.0))
 
     def override(self, experts: list[int] | dict[int, float] | None = None, skill: str | None = None) -> dict | None:
@@ -106,3 +125,7 @@ class PolicyClient:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def _arrays(observation: dict[str, Any]) -> dict[str, np.ndarray]:
+    return {k: np.asarray(v, dtype=np.float32) if not isinstance(v, np.ndarray) else v for k, v in observation.items()}

@@ -38,7 +38,7 @@ DEFAULT_MAX_MESSAGE_BYTES = 8 * 2**20
 DEFAULT_IDLE_TIMEOUT_S = 600.0  # a robot between episodes stays connected; a forgotten socket does not
 DEFAULT_MAX_CONNECTIONS = 64
 TOKEN_ENV = "MOEDP_SERVE_TOKEN"  # where `moedp serve` and the client read a token not given on the command line
-METHODS = ("info", "reset", "act", "override")
+METHODS = ("info", "reset", "step", "act", "override")
 ARRAY_KEYS = frozenset({"dtype", "shape", "bytes"})
 # An observation is a few keys of arrays: tens of maps. The limits stop a message of millions of
 # tiny maps or empty lists (~60 bytes of Python objects per wire byte) after a few ms.

@@ -4,7 +4,10 @@ Methods (params -> result):
 
     info      {}                                     -> observation keys/shapes, action_dim, n_obs_steps,
                                                         n_action_steps, num_experts, skills
-    reset     {}                                     -> {}            forget the observation history
+    reset     {"seed": int | None}                   -> {}            new episode: forget the observations
+                                                                      and queued actions
+    step      {"observation": {key: array}}          -> {"action": (Da,) float32, "step": n, "predicted": bool,
+                                                         "queued": q, "compute_ms": t, "routing": ... | None}
     act       {"observation": {key: array}, "seed": int | None}
                                                      -> {"action": (Ta, Da) float32, "step": n, "compute_ms": t,
                                                          "routing": {"indices", "weights", "probs": (To, .),
@@ -12,19 +15,31 @@ Methods (params -> result):
     override  exactly one of {"experts": [i, ...] | {i: w}}, {"skill": name}, {"none": true}
                                                      -> {"override": {"experts": [...], "weights": [...]} | None}
 
-One observation step per `act`, without batch or time dims: low-dim keys (D,), cameras
-(H, W, 3) uint8. Each connection keeps its own history of the last n_obs_steps observations
-(the first one repeated until there are enough, as Diffusion Policy's runners do) and its own
-override, which lasts until changed (`reset` keeps it). A `seed` makes `act` reproducible:
-the diffusion noise is drawn from torch.Generator().manual_seed(seed), exactly as an
-in-process `policy.predict_action(obs, generator=...)` draws it.
+One observation step per `step` or `act`, without batch or time dims: low-dim keys (D,),
+cameras (H, W, 3) uint8. Each connection runs its own `moedp.policy.runner.PolicyRunner`: the
+window of the last n_obs_steps observations (the first one repeated until there are enough, as
+training and `moedp eval` pad an episode's start), the queue of actions still to execute, and
+the override, which lasts until changed (`reset` keeps it).
+
+- `step` (per step, what `moedp eval` does): every observation enters the window; a new chunk is
+  predicted only when the queue is empty ("predicted": true, "queued": actions left after this
+  one), so a robot that sends every step's observation gives the policy the windows t-1, t of
+  `moedp eval`. routing: of the last prediction.
+- `act` (per chunk): predicts a new chunk now (the queue is replaced) and returns all of it. The
+  window holds the observations of the last n_obs_steps requests, so a client that calls `act`
+  once per chunk gives the policy steps t-Ta, t, unlike training; use `step` for that.
+
+Noise: `reset` with a seed, or `act` with one, re-seeds the connection's generator: the next
+predictions draw their initial noise from torch.Generator().manual_seed(seed), as `moedp eval`
+seeds each episode's with its reset seed (and as an in-process
+`policy.predict_action(obs, generator=...)` draws it); without any seed, torch's global RNG.
 
 Policy calls run one at a time on a worker thread (the samplers keep per-call state), and
 messages are decoded on other threads, so the event loop keeps answering pings and other
 clients while a prediction runs or a large message decodes.
 
 Hostile input: observations holding NaN, inf or values beyond +-MAX_ABS_VALUE are refused
-(`bad_request`) before they enter the history, and a non-finite action is never sent (a
+(`bad_request`) before they enter the window, and a non-finite action is never sent (a
 `policy_error` instead). With a token, the opening handshake must carry it (see protocol.py):
 a missing or wrong one gets HTTP 401 before any message is read. Messages are decoded within
 limits; a connection silent for `idle_timeout_s` is closed (code 1000); beyond
@@ -45,6 +60,7 @@ import numpy as np
 import torch
 
 from moedp.policy.finite import NonFiniteError, check_finite
+from moedp.policy.runner import PolicyRunner, predict_chunks
 from moedp.serve.protocol import (
     DEFAULT_IDLE_TIMEOUT_S, DEFAULT_MAX_CONNECTIONS, DEFAULT_MAX_MESSAGE_BYTES, METHODS, TOKEN_ENV, ProtocolError,
     authorization_header, check_token, error_reply, is_loopback, pack, reply, unpack,
@@ -60,17 +76,12 @@ class RequestError(ValueError):
 
 
 class Session:
-    """What one connection remembers between requests."""
+    """What one connection remembers between requests: a PolicyRunner (the window of the last
+    n_obs_steps observations, the action queue, the override, the noise generator)."""
 
-    def __init__(self, n_obs_steps: int):
-        self.history: deque[dict[str, torch.Tensor]] = deque(maxlen=n_obs_steps)
-        self.override = None  # RouterOverride | None
+    def __init__(self, runner: PolicyRunner):
+        self.runner = runner
         self.override_summary: dict[str, list] | None = None
-        self.steps = 0
-
-    def reset(self) -> None:
-        self.history.clear()
-        self.steps = 0
 
 
 class PolicyService:
@@ -89,7 +100,7 @@ class PolicyService:
         self.executor = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="moedp-policy")
 
     def new_session(self) -> Session:
-        return Session(self.policy.config.n_obs_steps)
+        return Session(PolicyRunner(self.policy, self.sampler, self.num_inference_steps))
 
     # -- methods ------------------------------------------------------------------------------------
     def info(self, session: Session, params: dict) -> dict:
@@ -103,7 +114,10 @@ class PolicyService:
         }
 
     def reset(self, session: Session, params: dict) -> dict:
-        session.reset()
+        seed = _seed(params)
+        session.runner.reset(seed=seed)
+        if seed is None:
+            session.runner.generator = None  # fresh noise, as before any seed
         return {}
 
     def check_observation(self, observation: Any) -> dict[str, torch.Tensor]:
@@ -137,38 +151,48 @@ class PolicyService:
             raise RequestError(str(err)) from None
         return out
 
-    def prepare_act(self, session: Session, params: dict) -> tuple[dict, torch.Generator | None]:
-        """Validate and record the observation (event-loop side; cheap)."""
-        seed = params.get("seed")
-        if seed is not None and (not isinstance(seed, int) or isinstance(seed, bool) or not 0 <= seed < 2**63):
-            raise RequestError(f"params.seed must be a non-negative integer or null, got {seed!r}")
-        step = self.check_observation(params.get("observation"))
-        session.history.append(step)
-        history = list(session.history)
-        history = [history[0]] * (session.history.maxlen - len(history)) + history
-        obs = {key: torch.stack([h[key] for h in history])[None].to(self.device) for key in step}
-        generator = torch.Generator(device="cpu").manual_seed(seed) if seed is not None else None
-        session.steps += 1
-        return obs, generator
+    def prepare_act(self, session: Session, params: dict) -> None:
+        """Validate and record the observation of `act` (event-loop side; cheap)."""
+        seed = _seed(params)
+        session.runner.observe(self.check_observation(params.get("observation")))
+        session.runner.actions.clear()  # `act` always predicts a new chunk
+        if seed is not None:
+            session.runner.seed(seed)
 
-    def predict(self, session: Session, obs: dict, generator) -> dict:
-        """The policy call (worker thread)."""
+    def prepare_step(self, session: Session, params: dict) -> None:
+        """Validate and record the observation of `step` (event-loop side; cheap)."""
+        session.runner.observe(self.check_observation(params.get("observation")))
+
+    def predict(self, session: Session) -> float | None:
+        """A new chunk if the queue is empty (worker thread); the milliseconds it took, or None."""
+        if not session.runner.needs_prediction:
+            return None
         started = time.perf_counter()
         try:
-            out = self.policy.predict_action(obs, override=session.override, sampler=self.sampler,
-                                             num_inference_steps=self.num_inference_steps, generator=generator)
+            predict_chunks([session.runner])
         except (ValueError, KeyError, RuntimeError) as err:
             raise RequestError(f"the policy failed on this observation: {err}", "policy_error") from None
-        result: dict[str, Any] = {"action": out.action[0].float().cpu().numpy(), "step": session.steps,
-                                  "routing": None,
-                                  # time inside the policy: the client's round trip minus this is transport
-                                  "compute_ms": (time.perf_counter() - started) * 1e3}
-        if out.routing is not None:
-            r = out.routing
-            result["routing"] = {"indices": r.indices[0].cpu().numpy().astype(np.int64),
-                                 "weights": r.weights[0].float().cpu().numpy(),
-                                 "probs": r.probs[0].float().cpu().numpy(), "overridden": bool(r.overridden)}
-        return result
+        return (time.perf_counter() - started) * 1e3  # time inside the policy: round trip minus this is transport
+
+    def act_result(self, session: Session, compute_ms: float) -> dict:
+        """The chunk `act` predicted: all of it, taken out of the queue."""
+        actions = session.runner.take_actions().astype(np.float32)
+        return {"action": actions, "step": session.runner.steps, "compute_ms": compute_ms,
+                "routing": self._routing(session)}
+
+    def step_result(self, session: Session, compute_ms: float | None) -> dict:
+        """The next action of the queue (`step`)."""
+        action = session.runner.actions.popleft().astype(np.float32)
+        return {"action": action, "step": session.runner.steps, "predicted": compute_ms is not None,
+                "queued": len(session.runner.actions), "compute_ms": compute_ms or 0.0,
+                "routing": self._routing(session)}
+
+    def _routing(self, session: Session) -> dict | None:
+        r = session.runner.routing
+        if r is None:
+            return None
+        return {"indices": r.indices.cpu().numpy().astype(np.int64), "weights": r.weights.float().cpu().numpy(),
+                "probs": r.probs.float().cpu().numpy(), "overridden": bool(r.overridden)}
 
     def override(self, session: Session, params: dict) -> dict:
         from moedp.policy.moe import RouterOverride
@@ -178,7 +202,7 @@ class PolicyService:
             raise RequestError("override: give exactly one of params.experts ([i, ...] or {i: weight}), "
                                f"params.skill (a subtask name) or params.none (true); got {sorted(params)}")
         if given == ["none"]:
-            session.override = session.override_summary = None
+            session.runner.override = session.override_summary = None
             return {"override": None}
         if self.num_experts == 0:
             raise RequestError("override: this policy has no MoE layer (a DP run); only {'none': true} applies")
@@ -197,7 +221,7 @@ class PolicyService:
         else:
             weights = self._skill_weights(params["skill"])
         try:
-            session.override = RouterOverride.experts({int(e): float(w) for e, w in weights.items()}, self.num_experts)
+            session.runner.override = RouterOverride.experts({int(e): float(w) for e, w in weights.items()}, self.num_experts)
         except ValueError as err:
             raise RequestError(f"override: {err}") from None
         session.override_summary = {"experts": [int(e) for e in weights], "weights": [float(w) for w in weights.values()]}
@@ -229,6 +253,13 @@ class PolicyService:
 
     def close(self) -> None:
         self.executor.shutdown(wait=True)
+
+
+def _seed(params: dict) -> int | None:
+    seed = params.get("seed")
+    if seed is not None and (not isinstance(seed, int) or isinstance(seed, bool) or not 0 <= seed < 2**63):
+        raise RequestError(f"params.seed must be a non-negative integer or null, got {seed!r}")
+    return seed
 
 
 def _describe(value: Any) -> str:
@@ -311,10 +342,11 @@ class PolicyServer:
                 raise RequestError(f"unknown method {method!r}; expected one of {list(METHODS)}")
             if not isinstance(params, dict):
                 raise RequestError(f"params must be a map, got {type(params).__name__}")
-            if method == "act":
-                obs, generator = self.service.prepare_act(session, params)
+            if method in ("act", "step"):
+                getattr(self.service, f"prepare_{method}")(session, params)
                 loop = asyncio.get_running_loop()
-                result = await loop.run_in_executor(self.service.executor, self.service.predict, session, obs, generator)
+                compute_ms = await loop.run_in_executor(self.service.executor, self.service.predict, session)
+                result = getattr(self.service, f"{method}_result")(session, compute_ms)
             else:
                 result = getattr(self.service, method)(session, params)
             return reply(request_id, result)
