@@ -192,6 +192,34 @@ def test_killed_worker_fails_its_episode_and_the_rest_completes(policy, pool):
     assert pool.restarts == restarts + 1 and result.timing["worker_restarts"] == 1
 
 
+class RecordObservations:
+    """Controller that overrides nothing and records the observation of every policy call."""
+
+    def __init__(self):
+        self.seen = {}
+
+    def reset(self, env_index, info):
+        pass
+
+    def override(self, env_index, obs, info):
+        self.seen[(info["episode_index"], info["step"])] = obs
+        return None
+
+
+def test_an_episode_runs_the_same_alone_or_beside_others(policy, pool):
+    """Each episode draws its noise from its own generator (seeded with its reset seed), so its
+    trajectory does not depend on the worker count. With one generator shared by the batch,
+    episode 1's first chunk would differ between one worker (after episode 0) and two."""
+    together, alone = RecordObservations(), RecordObservations()
+    evaluate(policy, TASK, episodes=2, pool=pool, max_steps=2 * TA, controller=together, progress=False)
+    evaluate(policy, TASK, episodes=2, workers=1, max_steps=2 * TA, controller=alone, progress=False)
+    assert sorted(together.seen) == sorted(alone.seen) == [(e, s) for e in range(2) for s in (0, TA)]
+    for key, obs in alone.seen.items():
+        for name, value in obs.items():
+            np.testing.assert_allclose(together.seen[key][name], value, atol=1e-6, err_msg=f"{key} {name}")
+    assert not np.allclose(alone.seen[(1, TA)]["robot0_eef_pos"], alone.seen[(1, 0)]["robot0_eef_pos"], atol=1e-3)
+
+
 class ForceExpert:
     """Controller that forces expert 3 in odd episodes and records what it was told."""
 

@@ -1,0 +1,117 @@
+"""moedp.policy.runner: the step-wise runner's windows and queue, and per-episode noise."""
+
+import numpy as np
+import pytest
+import torch
+
+from moedp.policy import DiffusionConfig, DiffusionPolicy, EncoderConfig, MoEConfig, PolicyConfig, UnetConfig
+from moedp.policy.moe import RouterOverride
+from moedp.policy.runner import PolicyRunner, predict_chunks
+
+LOWDIM = {"robot0_eef_pos": 3, "object": 4}
+TO, TA = 2, 8
+
+
+@pytest.fixture(scope="module")
+def policy():
+    config = PolicyConfig(
+        encoder=EncoderConfig(cameras=(), lowdim=dict(LOWDIM)), moe=MoEConfig(num_experts=4, top_k=2),
+        unet=UnetConfig(down_dims=(8, 16), step_embed_dim=8),
+        diffusion=DiffusionConfig(num_train_timesteps=20, sampler="ddim", num_inference_steps=3))
+    torch.manual_seed(0)
+    policy = DiffusionPolicy(config)
+    stats = {k: {"min": -np.ones(d) * 30, "max": np.ones(d) * 30} for k, d in LOWDIM.items()}
+    stats["action"] = {"min": -np.ones(7) * 0.5, "max": np.ones(7) * 0.5}
+    policy.fit_normalizer(stats)
+    return policy.eval()
+
+
+def observation(t: int) -> dict[str, np.ndarray]:
+    """Step t is recognisable: eef_pos[0] == t."""
+    rng = np.random.default_rng(t)
+    return {"robot0_eef_pos": np.array([t, *rng.normal(size=2)]), "object": rng.normal(size=4)}
+
+
+class Recording:
+    """Records the observation windows that reach policy.predict_action (the real method runs)."""
+
+    def __init__(self, policy):
+        self.policy, self.windows = policy, []
+
+    def __enter__(self):
+        real = self.policy.predict_action
+
+        def predict_action(obs, **kwargs):
+            self.windows.append({k: v.clone() for k, v in obs.items()})
+            return real(obs, **kwargs)
+
+        self.policy.predict_action = predict_action
+        return self
+
+    def __exit__(self, *exc):
+        del self.policy.predict_action
+
+
+def test_select_action_predicts_every_ta_steps_on_the_last_to_observations(policy):
+    runner = PolicyRunner(policy)
+    runner.reset(seed=5)
+    with Recording(policy) as rec:
+        actions = [runner.select_action(observation(t)) for t in range(2 * TA + 1)]
+    # predictions at steps 0, Ta, 2 Ta; the window at step t is (t-1, t), step 0 repeated at the start
+    assert [w["robot0_eef_pos"][0, :, 0].tolist() for w in rec.windows] == [[0, 0], [TA - 1, TA], [2 * TA - 1, 2 * TA]]
+    assert runner.predictions == 3 and runner.steps == 2 * TA + 1 and len(runner.actions) == TA - 1
+    # the first chunk is executed in order: the same as one in-process prediction with that noise
+    obs = {k: torch.from_numpy(np.stack([observation(0)[k]] * TO)[None]).float() for k in LOWDIM}
+    expected = policy.predict_action(obs, generator=torch.Generator().manual_seed(5)).action[0].double().numpy()
+    np.testing.assert_allclose(np.stack(actions[:TA]), expected, atol=1e-6)
+    assert runner.routing.probs.shape == (TO, 4)
+    runner.reset()  # a new episode starts with a fresh window and an empty queue
+    assert runner.needs_prediction and runner.steps == 0 and runner.routing is None
+
+
+def test_an_episodes_chunk_does_not_depend_on_the_episodes_beside_it(policy):
+    """Per-episode noise: the same episode seed gives the same chunk alone or in a batch (in
+    any row). With one generator shared by the batch, episode 7's row would get other noise."""
+    def runner(seed, t):
+        r = PolicyRunner(policy)
+        r.reset(seed=seed)
+        r.observe(observation(t))
+        return r
+
+    alone = runner(7, 3)
+    predict_chunks([alone])
+    first, beside = runner(11, 4), runner(7, 3)
+    assert predict_chunks([first, beside]) == [first, beside]
+    np.testing.assert_allclose(np.stack(beside.actions), np.stack(alone.actions), atol=1e-5)
+    assert not np.allclose(np.stack(first.actions), np.stack(alone.actions), atol=1e-3)
+    # the same for a batch of three with the episode in the last row, and with an override group beside it
+    forced = runner(13, 5)
+    forced.override = RouterOverride.expert(1, 4)
+    rows = [runner(11, 4), runner(12, 4), forced, runner(7, 3)]
+    predict_chunks(rows)
+    np.testing.assert_allclose(np.stack(rows[-1].actions), np.stack(alone.actions), atol=1e-5)
+    assert rows[2].routing.overridden and rows[2].routing.indices[-1].tolist() == [1]
+    assert not rows[-1].routing.overridden
+
+
+def test_predict_chunks_skips_runners_with_queued_actions_and_take_actions_empties_the_queue(policy):
+    a, b = PolicyRunner(policy), PolicyRunner(policy)
+    for r in (a, b):
+        r.reset(seed=1)
+        r.observe(observation(0))
+    predict_chunks([a])
+    queued = np.stack(a.actions)
+    assert predict_chunks([a, b]) == [b]  # a still has its chunk
+    np.testing.assert_array_equal(a.take_actions(), queued)
+    assert a.needs_prediction and a.take_actions().shape == (0, 7)
+
+
+def test_bad_use_is_named(policy):
+    runner = PolicyRunner(policy)
+    with pytest.raises(ValueError, match="no observation yet"):
+        predict_chunks([runner])
+    with pytest.raises(ValueError, match=r"for one episode .*\(2, 4\)"):
+        runner.override = RouterOverride(torch.ones(2, 4))
+    runner.observe(observation(0))
+    with pytest.raises(ValueError, match="noise must have shape"):
+        policy.predict_action({k: v[None].float() for k, v in runner.window().items()}, noise=torch.zeros(1, 3, 7))
