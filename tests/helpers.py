@@ -71,3 +71,26 @@ def write_excerpt(source, out, demo: int = 0, steps: int = 12) -> None:
     short = {key: data[key][:steps] for key in ("actions", "rewards", "dones", "states", "subtask")}
     short["obs"] = {key: value[:steps] for key, value in data["obs"].items()}
     write_dataset(out, [short], env_args, names)
+
+
+class RecordPredictions:
+    """Records the observation windows that reach policy.predict_action and the actions it
+    returns (the real method runs): `with RecordPredictions(policy) as rec: ...; rec.windows`."""
+
+    def __init__(self, policy):
+        self.policy, self.windows, self.actions = policy, [], []
+
+    def __enter__(self):
+        real = self.policy.predict_action
+
+        def predict_action(obs, **kwargs):
+            self.windows.append({k: v.detach().cpu().clone() for k, v in obs.items()})
+            out = real(obs, **kwargs)
+            self.actions.append(out.action.detach().cpu().clone())
+            return out
+
+        self.policy.predict_action = predict_action
+        return self
+
+    def __exit__(self, *exc):
+        del self.policy.predict_action

@@ -8,6 +8,8 @@ from moedp.policy import DiffusionConfig, DiffusionPolicy, EncoderConfig, MoECon
 from moedp.policy.moe import RouterOverride
 from moedp.policy.runner import PolicyRunner, predict_chunks
 
+from helpers import RecordPredictions
+
 LOWDIM = {"robot0_eef_pos": 3, "object": 4}
 TO, TA = 2, 8
 
@@ -32,30 +34,10 @@ def observation(t: int) -> dict[str, np.ndarray]:
     return {"robot0_eef_pos": np.array([t, *rng.normal(size=2)]), "object": rng.normal(size=4)}
 
 
-class Recording:
-    """Records the observation windows that reach policy.predict_action (the real method runs)."""
-
-    def __init__(self, policy):
-        self.policy, self.windows = policy, []
-
-    def __enter__(self):
-        real = self.policy.predict_action
-
-        def predict_action(obs, **kwargs):
-            self.windows.append({k: v.clone() for k, v in obs.items()})
-            return real(obs, **kwargs)
-
-        self.policy.predict_action = predict_action
-        return self
-
-    def __exit__(self, *exc):
-        del self.policy.predict_action
-
-
 def test_select_action_predicts_every_ta_steps_on_the_last_to_observations(policy):
     runner = PolicyRunner(policy)
     runner.reset(seed=5)
-    with Recording(policy) as rec:
+    with RecordPredictions(policy) as rec:
         actions = [runner.select_action(observation(t)) for t in range(2 * TA + 1)]
     # predictions at steps 0, Ta, 2 Ta; the window at step t is (t-1, t), step 0 repeated at the start
     assert [w["robot0_eef_pos"][0, :, 0].tolist() for w in rec.windows] == [[0, 0], [TA - 1, TA], [2 * TA - 1, 2 * TA]]
