@@ -4,10 +4,9 @@
 
     with PolicyClient("ws://127.0.0.1:8765", token=None) as policy:
         policy.reset()                            # new episode (seed=S: reproducible noise)
-        obs = robot.observe()
-        while running:
+        while running:                            # every step: this step's observation in, one action out
             result = policy.step({"robot0_eef_pos": eef_pos, ..., "agentview_image": rgb_uint8})
-            obs = robot.apply(result.action)      # (action_dim,): one action per observation
+            robot.apply(result.action)            # (action_dim,)
         policy.override(skill="pick_red_cube")    # or experts=[3, 5], or None to clear
 
 `step` sends every step's observation, so the policy sees the windows `moedp eval` gives it; a
