@@ -6,6 +6,7 @@ import pytest
 
 from moedp.cli import main as moedp
 from moedp.demo import BUNDLED
+from moedp.evaluate import eval_seed
 
 
 def test_bundled_weights_are_a_dp_and_an_moe_dp_of_the_same_task():
@@ -31,6 +32,9 @@ def test_demo_writes_videos_timeline_and_table(tmp_path):
     results = json.loads((out / "results.json").read_text())
     assert set(results["results"]) == {"DP", "MoE-DP"}
     assert results["conditions"] == ["nominal", "disturbed:hammer"]
+    # the scene seeds are those of `moedp eval --seed 0`'s first episodes, paired across conditions
+    seeds = [(e["condition"], e["seed"]) for e in results["episodes"]["MoE-DP"]]
+    assert seeds == [("nominal", eval_seed(0, 0)), ("disturbed:hammer", eval_seed(0, 0))]
     assert not (out / ".raw").exists()  # raw frames are removed
 
 

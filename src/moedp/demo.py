@@ -8,7 +8,9 @@ By default it loads the small low-dim DP and MoE-DP checkpoints shipped in the p
 src/moedp/demo_weights/README.md), rolls each out for --episodes nominal and --episodes
 disturbed episodes (the same scenes for both policies), and writes into --out:
 
-    results.md / results.json        success per policy and condition
+    results.md / results.json        success per policy and condition; results.json also each
+                                     episode's scene seed (those of `moedp eval --seed 0`'s first
+                                     episodes, which it reproduces: same scenes, same noise)
     dp_vs_moe_dp_disturbed.mp4       disturbed episode 0, DP | MoE-DP (expert overlay)
     moe_dp_nominal_vs_disturbed.mp4  MoE-DP's episode 0, nominal | disturbed (expert overlay)
     dp_nominal_vs_disturbed.mp4      the same for DP
@@ -28,6 +30,7 @@ from pathlib import Path
 
 BUNDLED_TASK = "hammer_cleanup"
 BUNDLED = Path(__file__).parent / "demo_weights" / BUNDLED_TASK  # dp/ and moe_dp/ policy folders
+DEMO_SEED = 0  # evaluate's seed: episode k is `moedp eval --seed 0`'s episode k (the same scene and noise)
 
 
 class DemoError(ValueError):
@@ -146,8 +149,13 @@ def write_outputs(out: Path, task: str, disturbed: str, results: dict, subtask_n
     table = {label: {c: {k: s[k] for k in ("success_rate", "episodes", "mean_subtasks_completed",
                                            "disturbance_fired_rate")}
                      for c, s in r.summary.items()} for label, r in results.items()}
+    # the scene (reset) seed of every episode: evaluate's eval_seed(DEMO_SEED, k), the first episodes of
+    # `moedp eval --seed 0`, which with per-episode noise (DDIM) run the same actions
+    episodes = {label: [{k: e[k] for k in ("condition", "episode", "seed", "success", "steps")} for e in r.episodes]
+                for label, r in results.items()}
     (out / "results.json").write_text(json.dumps({"task": task, "conditions": ["nominal", disturbed],
-                                                  "results": table}, indent=2) + "\n")
+                                                  "eval_seed": DEMO_SEED, "results": table, "episodes": episodes},
+                                                 indent=2) + "\n")
     lines = [f"# moedp demo: {task}", "", "| policy | condition | success | subtasks done / episode |",
              "| --- | --- | --- | --- |"]
     for label, conditions in table.items():
@@ -179,7 +187,7 @@ def demo(args: argparse.Namespace) -> int:
         for label, policy in policies:
             print(f"{label}: {args.episodes} nominal + {args.episodes} {disturbed} episodes of {task}", flush=True)
             results[label] = evaluate(policy, task, episodes=args.episodes, conditions=["nominal", disturbed],
-                                      workers=args.workers, seed=0, video_dir=raw / _slug(label),
+                                      workers=args.workers, seed=DEMO_SEED, video_dir=raw / _slug(label),
                                       videos_per_condition=1, max_steps=args.max_steps, progress=True)
         names = next(iter(results.values())).subtask_names
         written = write_outputs(args.out, task, disturbed, results, names)
