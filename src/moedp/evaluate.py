@@ -505,7 +505,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--workers", type=positive(int), default=None, help="env worker processes (default: the run's eval.workers, else 2)")
     parser.add_argument("--sampler", choices=("ddpm", "ddim"), default=None, help="default: the run's eval.sampler")
     parser.add_argument("--steps", type=positive(int), default=None, help="denoising steps (default: the run's, else the sampler's)")
-    parser.add_argument("--seed", type=int, default=0, help="evaluation seed; episode k gets the same scene in every condition")
+    parser.add_argument("--seed", type=int, default=0, help="evaluation seed; episode k gets the same scene in every condition, and "
+                        "(DDIM) the same diffusion noise whatever --workers")
     parser.add_argument("--max-steps", type=positive(int), default=None, help="cut episodes after this many env steps (default: task horizon)")
     parser.add_argument("--video-dir", type=Path, default=None, help="write mp4s of the first --videos episodes per condition here")
     parser.add_argument("--videos", type=int, default=DEFAULT_VIDEOS_PER_CONDITION, help="videos per condition (default 2)")
