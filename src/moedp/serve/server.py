@@ -53,7 +53,6 @@ import concurrent.futures
 import hmac
 import threading
 import time
-from collections import deque
 from typing import Any
 
 import numpy as np
@@ -92,7 +91,6 @@ class PolicyService:
         self.skills = skills
         self.sampler, self.num_inference_steps = sampler, num_inference_steps
         config = policy.config
-        self.device = next(policy.parameters()).device
         self.lowdim = dict(config.encoder.lowdim)
         self.cameras = {name: (*config.encoder.image_size, 3) for name in config.encoder.cameras}
         self.num_experts = config.moe.num_experts if config.moe is not None else 0
