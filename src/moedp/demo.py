@@ -151,8 +151,8 @@ def write_outputs(out: Path, task: str, disturbed: str, results: dict, subtask_n
                      for c, s in r.summary.items()} for label, r in results.items()}
     # the scene (reset) seed of every episode: evaluate's eval_seed(DEMO_SEED, k), the first episodes of
     # `moedp eval --seed 0`, which with per-episode noise (DDIM) run the same actions
-    episodes = {label: [{k: e[k] for k in ("condition", "episode", "seed", "success", "steps")} for e in r.episodes]
-                for label, r in results.items()}
+    fields = ("condition", "episode", "seed", "success", "recovered", "steps")
+    episodes = {label: [{k: e.get(k) for k in fields} for e in r.episodes] for label, r in results.items()}
     (out / "results.json").write_text(json.dumps({"task": task, "conditions": ["nominal", disturbed],
                                                   "eval_seed": DEMO_SEED, "results": table, "episodes": episodes},
                                                  indent=2) + "\n")
