@@ -5,8 +5,8 @@ import json
 import pytest
 
 from moedp.cli import main as moedp
-from moedp.demo import BUNDLED
-from moedp.evaluate import eval_seed
+from moedp.demo import BUNDLED, BUNDLED_TASK
+from moedp.evaluate import conditions_for, eval_seed
 
 
 def test_bundled_weights_are_a_dp_and_an_moe_dp_of_the_same_task():
@@ -25,16 +25,20 @@ def test_demo_writes_videos_timeline_and_table(tmp_path):
     (out / "results.md").write_text("an earlier demo\n")  # replaced, as `make demo` does on a second run
     assert moedp(["demo", "--episodes", "1", "--workers", "1", "--max-steps", "24", "--out", str(out),
                   "--overwrite"]) == 0
-    assert (out / "results.md").read_text().startswith("# moedp demo: hammer_cleanup")
+    table = (out / "results.md").read_text()
+    assert table.startswith(f"# moedp demo: {BUNDLED_TASK}")
+    assert "| policy | condition | success | recovered |" in table
+    assert "| condition | episode | scene seed | DP | MoE-DP |" in table  # one row per episode, the same scene
+    disturbed = conditions_for(BUNDLED_TASK, "disturbed")[0]
     for name in ("results.md", "results.json", "dp_vs_moe_dp_disturbed.mp4", "moe_dp_nominal_vs_disturbed.mp4",
                  "timeline_moe_dp_disturbed.png"):
         assert (out / name).stat().st_size > 0, name
     results = json.loads((out / "results.json").read_text())
     assert set(results["results"]) == {"DP", "MoE-DP"}
-    assert results["conditions"] == ["nominal", "disturbed:hammer"]
+    assert results["conditions"] == ["nominal", disturbed]
     # the scene seeds are those of `moedp eval --seed 0`'s first episodes, paired across conditions
     seeds = [(e["condition"], e["seed"]) for e in results["episodes"]["MoE-DP"]]
-    assert seeds == [("nominal", eval_seed(0, 0)), ("disturbed:hammer", eval_seed(0, 0))]
+    assert seeds == [("nominal", eval_seed(0, 0)), (disturbed, eval_seed(0, 0))]
     assert not (out / ".raw").exists()  # raw frames are removed
 
 

@@ -156,12 +156,31 @@ def write_outputs(out: Path, task: str, disturbed: str, results: dict, subtask_n
     (out / "results.json").write_text(json.dumps({"task": task, "conditions": ["nominal", disturbed],
                                                   "eval_seed": DEMO_SEED, "results": table, "episodes": episodes},
                                                  indent=2) + "\n")
-    lines = [f"# moedp demo: {task}", "", "| policy | condition | success | subtasks done / episode |",
-             "| --- | --- | --- | --- |"]
-    for label, conditions in table.items():
-        for c, s in conditions.items():
+    lines = [f"# moedp demo: {task}", "",
+             "| policy | condition | success | recovered | subtasks done / episode |", "| --- | --- | --- | --- | --- |"]
+    for label, r in results.items():
+        for c, s in table[label].items():
             n = s["episodes"]
-            lines.append(f"| {label} | {c} | {round(s['success_rate'] * n)}/{n} | {s['mean_subtasks_completed']:.2f} |")
+            flags = [e["recovered"] for e in r.episodes if e["condition"] == c and e.get("recovered") is not None]
+            recovered = f"{sum(flags)}/{len(flags)}" if flags else "–"
+            lines.append(f"| {label} | {c} | {round(s['success_rate'] * n)}/{n} | {recovered} | "
+                         f"{s['mean_subtasks_completed']:.2f} |")
+    # per episode, the same scene for every policy: did it succeed, and after the disturbance did it
+    # complete the subtask it interrupted (recovered)?
+    lines += ["", "| condition | episode | scene seed | " + " | ".join(results) + " |",
+              "| --- | --- | --- | " + " | ".join("---" for _ in results) + " |"]
+    for e in next(iter(episodes.values())):
+        cells = []
+        for label in results:
+            mine = next(x for x in episodes[label] if (x["condition"], x["episode"]) == (e["condition"], e["episode"]))
+            text = "success" if mine["success"] else "fail"
+            if mine["recovered"] is not None:
+                text += ", recovered" if mine["recovered"] else ", not recovered"
+            elif mine["condition"] != "nominal":
+                text += ", did not fire"  # the object was never lifted
+            cells.append(text)
+        lines.append(f"| {e['condition']} | {e['episode']} | {e['seed']} | " + " | ".join(cells) + " |")
+    lines += ["", "recovered: the disturbance fired and the policy then completed the subtask it interrupted."]
     (out / "results.md").write_text("\n".join(lines) + "\n")
     return [out / "results.md", out / "results.json", *written]
 
