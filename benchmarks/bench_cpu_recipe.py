@@ -20,7 +20,7 @@ import numpy as np
 import torch
 
 from moedp.policy import DiffusionPolicy, PolicyConfig, UnetConfig
-from moedp.presets import make_preset
+from moedp.training.presets import make_preset
 
 
 def policy_for(config: PolicyConfig, object_dim: int) -> DiffusionPolicy:

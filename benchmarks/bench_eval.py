@@ -12,14 +12,16 @@ import argparse
 import json
 import sys
 import time
+from pathlib import Path
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))  # the tests' untrained policy
 
 def main(argv: list[str] | None = None) -> int:
     import torch
 
     from moedp import sim
     from moedp.evaluate import evaluate, format_summary
-    from moedp.presets import untrained_policy
+    from helpers import untrained_policy
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--task", default="table_cleanup", choices=sim.TASK_NAMES)

@@ -20,7 +20,7 @@ import numpy as np
 import torch
 
 from moedp.policy import DiffusionPolicy
-from moedp.presets import make_preset
+from moedp.training.presets import make_preset
 from moedp.serve.client import PolicyClient
 from moedp.serve.server import PolicyServer, PolicyService
 

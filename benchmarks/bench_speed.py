@@ -107,7 +107,7 @@ def observation(torch, config, batch: int) -> dict:
 
 def inference_configs(args):
     from moedp.policy import UnetConfig
-    from moedp.presets import make_preset
+    from moedp.training.presets import make_preset
 
     for method in ("dp", "moe_dp"):
         lowdim = make_preset("cpu_lowdim", args.task, method).policy
@@ -148,7 +148,7 @@ class TrainStep:
 
     def __init__(self, torch, method: str, args):
         from moedp.policy import EMA
-        from moedp.presets import make_preset
+        from moedp.training.presets import make_preset
 
         preset = make_preset("cpu_lowdim", args.task, method)
         self.torch, self.batch_size = torch, preset.optim.batch_size

@@ -29,7 +29,7 @@ import sys
 from pathlib import Path
 
 from moedp.cli import main as moedp
-from moedp.config import METHODS
+from moedp.training.config import METHODS
 from moedp.report.runs import read_run
 
 

@@ -4,10 +4,13 @@ real env, and a scripted expert episode."""
 from __future__ import annotations
 
 import numpy as np
+import torch
 
 from moedp import sim
 from moedp.data.hdf5 import write_dataset
-from moedp.presets import untrained_policy  # noqa: F401  (tests take it from here)
+from moedp.policy import DiffusionPolicy
+from moedp.policy.config import DiffusionConfig, EncoderConfig, MoEConfig, PolicyConfig, UnetConfig
+from moedp.training.presets import PROPRIO
 
 OBJECT_DIM = 5
 
@@ -94,3 +97,21 @@ class RecordPredictions:
 
     def __exit__(self, *exc):
         del self.policy.predict_action
+
+
+def untrained_policy(task: str, num_experts: int | None = 8, inference_steps: int = 10) -> DiffusionPolicy:
+    """A tiny low-dim policy (down_dims (16, 32), top-2 of `num_experts`; None: plain DP) that has
+    seen no data, normalised from the env's workspace ranges: benchmarks and tests run it in the
+    real env. Fixed seed, so every caller gets the same network."""
+    env = sim.make_env(task)
+    ranges = env.workspace_ranges()
+    env.close()
+    config = PolicyConfig(
+        encoder=EncoderConfig(cameras=(), lowdim={**PROPRIO, "object": len(ranges["object"]["min"])}),
+        moe=MoEConfig(num_experts=num_experts, top_k=2) if num_experts else None,
+        unet=UnetConfig(down_dims=(16, 32), step_embed_dim=16),
+        diffusion=DiffusionConfig(sampler="ddim", num_inference_steps=inference_steps))
+    torch.manual_seed(0)
+    policy = DiffusionPolicy(config)
+    policy.fit_normalizer(ranges)
+    return policy.eval()

@@ -13,10 +13,11 @@ from moedp.analysis.demos import route_run_demos
 from moedp.analysis.evaluations import episode_record
 from moedp.analysis.metrics import (RoutingRecord, co_occurrence, mean_entropy, mutual_information, nmi, purity,
                                     summarize, utilisation)
-from moedp.analysis.skills import SkillMap, SkillMapError, load_or_build_skill_map, skill_map_from_counts
+from moedp.analysis.skills import load_or_build_skill_map
+from moedp.run_folder.skill_map import SkillMap, SkillMapError, skill_map_from_counts
 from moedp.cli import main
 from moedp.evaluate import EvalResult
-from moedp.train import Trainer
+from moedp.training.trainer import Trainer
 from test_train import TINY, tiny_config
 
 NUM_EXPERTS = 4

@@ -6,8 +6,8 @@ import sys
 
 import pytest
 
-from moedp.config import TrainConfig, apply_overrides
-from moedp.presets import make_preset
+from moedp.training.config import TrainConfig, apply_overrides
+from moedp.training.presets import make_preset
 
 
 def overridden(*assignments, method="moe_dp") -> TrainConfig:

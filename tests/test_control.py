@@ -17,7 +17,7 @@ from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 import numpy as np
 import pytest
 
-from moedp.analysis.skills import skill_map_from_counts
+from moedp.run_folder.skill_map import skill_map_from_counts
 from moedp.cli import main
 from moedp.control import ControlError, OracleController, completion_order, followed_order, parse_order
 from moedp.control.command import control_report

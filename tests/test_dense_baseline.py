@@ -3,9 +3,9 @@
 import pytest
 import torch
 
-from moedp.config import TrainConfig
+from moedp.training.config import TrainConfig
 from moedp.policy import DenseMlpConfig, DiffusionPolicy, MoEConfig, PolicyConfig
-from moedp.presets import make_preset
+from moedp.training.presets import make_preset
 
 
 def lowdim_policy(method: str, task: str = "table_cleanup", object_dim: int = 20) -> DiffusionPolicy:

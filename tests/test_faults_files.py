@@ -77,7 +77,7 @@ def test_analyze_never_overwrites_an_earlier_analysis_unasked(tmp_path, capsys):
     import json
 
     from helpers import write_synthetic
-    from moedp.train import Trainer
+    from moedp.training.trainer import Trainer
     from test_train import tiny_config
 
     run = tmp_path / "run"

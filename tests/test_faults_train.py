@@ -9,13 +9,13 @@ import pytest
 import torch
 
 from helpers import synthetic_demo, write_synthetic
-from moedp.analysis.runs import checkpoint_dir
+from moedp.run_folder import resolve_checkpoint
 from moedp.cli import main as moedp
-from moedp.config import TrainConfig
+from moedp.training.config import TrainConfig
 from moedp.data.hdf5 import write_dataset
 from moedp.policy import CheckpointError, DiffusionPolicy
 from moedp.policy.checkpoint import save_checkpoint
-from moedp.train import Trainer
+from moedp.training.trainer import Trainer
 from test_train import TINY, losses, tiny_config
 
 
@@ -83,8 +83,8 @@ def test_latest_old_is_found_by_eval_and_serve(tmp_path, dataset):
     run = tmp_path / "run"
     Trainer(tiny_config(dataset), run).fit(until_step=2)
     (run / "checkpoints" / "latest").rename(run / "checkpoints" / "latest.old")  # killed between the renames
-    assert checkpoint_dir(run) == ("latest", run / "checkpoints" / "latest.old" / "policy")
-    assert checkpoint_dir(run, "latest")[1].parent.name == "latest.old"
+    assert resolve_checkpoint(run) == ("latest", run / "checkpoints" / "latest.old" / "policy")
+    assert resolve_checkpoint(run, "latest")[1].parent.name == "latest.old"
 
 
 def test_metrics_and_tensorboard_after_a_resume_equal_the_uninterrupted_run(tmp_path, dataset):

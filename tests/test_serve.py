@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import torch
 
-from moedp.analysis.skills import SKILL_MAP_FILE, skill_map_from_counts
+from moedp.run_folder.skill_map import SKILL_MAP_FILE, skill_map_from_counts
 from moedp.cli import main as moedp
 from moedp.policy import DiffusionConfig, DiffusionPolicy, EncoderConfig, MoEConfig, PolicyConfig, UnetConfig
 from moedp.serve.client import PolicyClient, PolicyServerError
@@ -56,7 +56,7 @@ def policy(run_dir):
 
 @pytest.fixture
 def server(policy, run_dir):
-    from moedp.analysis.skills import SkillMap
+    from moedp.run_folder.skill_map import SkillMap
 
     with PolicyServer(PolicyService(policy, SkillMap.load(run_dir / SKILL_MAP_FILE)), port=0,
                       max_message_bytes=MAX_BYTES) as srv:

@@ -96,3 +96,10 @@ def remove_stale_tmp(directory: str | os.PathLike) -> list[Path]:
                 entry.unlink(missing_ok=True)
             removed.append(entry)
     return removed
+
+
+def refuse_existing(path: str | os.PathLike, overwrite: bool, error: type[Exception], alternative: str = "") -> None:
+    """Earlier output is replaced only when asked: unless `overwrite`, an existing `path` raises
+    `error` with the one wording every command uses (call it before any long work starts)."""
+    if not overwrite and Path(path).exists():
+        raise error(f"{path} already exists; pass --overwrite to replace it" + (f", or {alternative}" if alternative else ""))

@@ -1,6 +1,6 @@
 """The `moedp` command. Thin by design: it parses arguments and delegates.
 
-Each subcommand lives in its own module, which exposes `add_arguments(parser)` and
+Each subcommand is a module of moedp.commands, which exposes `add_arguments(parser)` and
 `run(args) -> int`. Only the module of the command given is imported, and those modules keep
 heavy imports (torch, diffusers, robosuite, mujoco, h5py, matplotlib) inside `run`, so
 `moedp --help` and `moedp COMMAND --help` answer at once (tests/test_cli.py checks the imports).
@@ -12,46 +12,24 @@ import argparse
 import importlib
 import sys
 from collections.abc import Iterable
-from pathlib import Path
 
 from moedp import __version__
 
 # subcommand -> (module implementing it, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("moedp.demo", "roll out the bundled DP and MoE-DP (or your runs): videos, timeline, success table"),
-    "selfcheck": ("moedp.selfcheck", "build DP and MoE-DP, train a few steps, sample actions"),
-    "collect": ("moedp.collect", "run a task's scripted expert and save successful demos as robomimic hdf5"),
-    "replay": ("moedp.replay", "replay a demo's stored states: check obs, render an mp4"),
-    "train": ("moedp.train", "train DP or MoE-DP on demonstrations (resumable; accelerate launch for multi-GPU)"),
+    "selfcheck": ("moedp.commands.selfcheck", "build DP and MoE-DP, train a few steps, sample actions"),
+    "collect": ("moedp.commands.collect", "run a task's scripted expert and save successful demos as robomimic hdf5"),
+    "replay": ("moedp.commands.replay", "replay a demo's stored states: check obs, render an mp4"),
+    "train": ("moedp.commands.train", "train DP or MoE-DP on demonstrations (resumable; accelerate launch for multi-GPU)"),
     "eval": ("moedp.evaluate", "evaluate a trained run in simulation, nominal and disturbed (eval.json + routing.npz)"),
     "control": ("moedp.control.command", "roll out a run with its experts commanded by an oracle, a person or a VLM"),
-    "analyze": ("moedp.analysis.analyze", "skill decomposition of an MoE-DP run: metrics, timelines, skill map, overlay videos"),
-    "report": ("moedp.report.command", "the paper's tables (DP vs MoE-DP, ablation, control) and figures from run folders"),
-    "tasks": ("moedp.tasks", "list simulation tasks, their subtasks and disturbance objects"),
-    "inspect": ("moedp.data.inspect", "summarise a demo file (ours, robomimic, MimicGen) or a LeRobot v3 folder: keys, shapes, actions"),
+    "analyze": ("moedp.commands.analyze", "skill decomposition of an MoE-DP run: metrics, timelines, skill map, overlay videos"),
+    "report": ("moedp.commands.report", "the paper's tables (DP vs MoE-DP, ablation, control) and figures from run folders"),
+    "tasks": ("moedp.commands.tasks", "list simulation tasks, their subtasks and disturbance objects"),
+    "inspect": ("moedp.commands.inspect", "summarise a demo file (ours, robomimic, MimicGen) or a LeRobot v3 folder: keys, shapes, actions"),
     "serve": ("moedp.serve.command", "serve a run's policy to a robot over WebSocket (act, reset, expert override)"),
 }
-
-
-def positive(kind: type = int):
-    """argparse type for counts, sizes and durations: a number > 0. Zero or a negative value is a
-    one-line error, never a silent default."""
-
-    def parse(text: str):
-        value = kind(text)
-        if not value > 0:  # also refuses NaN
-            raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
-        return value
-
-    parse.__name__ = kind.__name__  # argparse names the type in its "invalid int value" message
-    return parse
-
-
-def refuse_existing(path: Path, overwrite: bool, error: type[Exception], alternative: str = "") -> None:
-    """Earlier output is replaced only when asked: unless `overwrite`, an existing `path` raises
-    `error` with the one wording every command uses (call it before any long work starts)."""
-    if not overwrite and path.exists():
-        raise error(f"{path} already exists; pass --overwrite to replace it" + (f", or {alternative}" if alternative else ""))
 
 
 def chosen_command(argv: list[str]) -> str | None:

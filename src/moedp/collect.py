@@ -19,7 +19,6 @@ Demonstrations are nominal: the disturbance is always off while collecting.
 
 from __future__ import annotations
 
-import argparse
 import multiprocessing
 import signal
 import time
@@ -29,48 +28,19 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from tqdm import tqdm
+
+from moedp import sim
+from moedp.atomic import refuse_existing
+from moedp.data.hdf5 import DatasetWriter
 
 # Robomimic's EnvType.ROBOSUITE_TYPE: the sim is robosuite, though env_name is a moedp task.
 ROBOMIMIC_ROBOSUITE_TYPE = 1
 OBSERVATION_MODES = ("lowdim", "image")
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from moedp.cli import positive
-
-    parser.add_argument("--task", required=True, help="task id (see moedp.sim.TASK_NAMES)")
-    parser.add_argument("--episodes", type=positive(int), required=True, help="number of successful demos to keep")
-    parser.add_argument("--out", type=Path, required=True, help="output .hdf5 path (written atomically)")
-    parser.add_argument("--overwrite", action="store_true", help="replace --out if it exists (default: refuse)")
-    parser.add_argument("--observations", choices=OBSERVATION_MODES, default="lowdim",
-                        help="lowdim: proprio + object state; image: also agentview and wrist cameras")
-    parser.add_argument("--workers", type=positive(int), default=2, help="parallel worker processes (default 2)")
-    parser.add_argument("--seed", type=int, default=0, help="base seed; same seed gives the same file")
-    parser.add_argument("--max-attempts", type=positive(int), default=None,
-                        help="give up after this many episodes (default: 2 * episodes + 10)")
-
-
-def run(args: argparse.Namespace) -> int:
-    try:
-        stats = collect(args.task, args.episodes, args.out, observations=args.observations,
-                        workers=args.workers, seed=args.seed, max_attempts=args.max_attempts,
-                        overwrite=args.overwrite)
-    except CollectError as err:
-        print(f"moedp collect: error: {err}")
-        return 1
-    except KeyboardInterrupt:
-        print(f"moedp collect: interrupted; nothing written to {args.out}")
-        return 130
-    print(f"{args.task}: {stats.successes}/{stats.attempts} attempts succeeded "
-          f"({stats.success_rate:.0%}); wrote {stats.steps} steps in {args.episodes} demos to {args.out} "
-          f"in {stats.seconds:.0f} s ({stats.episodes_per_minute:.1f} demos/min)")
-    return 0
-
-
 class CollectError(RuntimeError):
     """Bad option, or too few successful episodes; nothing was written."""
-
-
 @dataclass
 class CollectStats:
     attempts: int
@@ -97,16 +67,11 @@ def collect(task: str, episodes: int, out: str | Path, observations: str = "lowd
             overwrite: bool = False) -> CollectStats:
     """Collect ``episodes`` successful expert demos of ``task`` into ``out``; an existing ``out``
     is replaced only with ``overwrite`` (checked before anything runs)."""
-    from moedp.cli import refuse_existing
-
     out = Path(out)
     if out.is_dir():
         raise CollectError(f"--out {out} is a directory; give the .hdf5 file to write")
     refuse_existing(out, overwrite, CollectError)
-    from tqdm import tqdm
 
-    from moedp import sim
-    from moedp.data.hdf5 import DatasetWriter
 
     if episodes < 1:
         raise CollectError(f"--episodes must be >= 1, got {episodes}")
@@ -155,7 +120,6 @@ def _dataset_env_args(env_kwargs: dict[str, Any]) -> dict[str, Any]:
 
 class _EpisodeRunner:
     """Runs expert episodes in this process (1 worker) or in a pool of spawned processes."""
-
     def __init__(self, task: str, observations: str, workers: int):
         self.env_spec = (task, observations)
         self.workers = workers
@@ -203,8 +167,6 @@ def _ignore_sigint() -> None:
 def _env_for(env_spec: tuple[str, str]):
     global _worker_env, _worker_env_spec
     if _worker_env_spec != env_spec:
-        from moedp import sim
-
         _close_worker_env()
         task, observations = env_spec
         _worker_env = sim.make_env(task, observations=observations, disturbance=None, seed=0)
@@ -224,8 +186,6 @@ def _worker_env_args(env_spec: tuple[str, str]) -> dict[str, Any]:
 
 
 def _run_attempt(job: tuple[tuple[str, str], int]) -> dict[str, Any] | None:
-    from moedp import sim
-
     env_spec, seed = job
     return run_episode(_env_for(env_spec), seed, sim.get_task(env_spec[0]).horizon)
 

@@ -53,12 +53,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def _policy_dir(path: Path) -> tuple[Path, str | None]:
     """(policy folder, task from the run's config or None)."""
     if (path / "config.json").is_file() and (path / "checkpoints").is_dir():  # a run folder
-        from moedp.analysis.runs import AnalysisError, checkpoint_dir
+        from moedp.run_folder import RunFolderError, resolve_checkpoint
 
         task = json.loads((path / "config.json").read_text()).get("task")
         try:  # the same choice as `moedp analyze` and `moedp serve`: best if evaluated, else latest
-            return checkpoint_dir(path)[1], task
-        except AnalysisError as e:
+            return resolve_checkpoint(path)[1], task
+        except RunFolderError as e:
             raise DemoError(f"--checkpoint {path}: {e}") from None
     if (path / "model.safetensors").is_file():
         return path, None
@@ -188,7 +188,7 @@ def write_outputs(out: Path, task: str, disturbed: str, results: dict, subtask_n
 def demo(args: argparse.Namespace) -> int:
     import torch
 
-    from moedp.cli import refuse_existing
+    from moedp.atomic import refuse_existing
     from moedp.evaluate import conditions_for, disturbance_of, evaluate
 
     if args.episodes < 1:

@@ -493,8 +493,8 @@ def _routing_arrays(calls: list[dict], config) -> dict[str, np.ndarray]:
 
 # --- `moedp eval` --------------------------------------------------------------------------------
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from moedp.analysis.runs import CHECKPOINTS
-    from moedp.cli import positive
+    from moedp.run_folder import CHECKPOINT_NAMES as CHECKPOINTS
+    from moedp.commands import positive
 
     parser.add_argument("--run", type=Path, required=True, help="run folder written by `moedp train` (runs/NAME)")
     parser.add_argument("--checkpoint", choices=CHECKPOINTS, default=None,
@@ -519,15 +519,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import torch
 
-    from moedp.analysis.runs import AnalysisError, checkpoint_dir
-    from moedp.cli import refuse_existing
+    from moedp.run_folder import RunFolderError, resolve_checkpoint
+    from moedp.atomic import refuse_existing
     from moedp.policy import DiffusionPolicy
     from moedp.policy.checkpoint import CheckpointError
 
     try:
         run_config = _read_run_config(args.run)
         eval_config = run_config.get("eval") or {}
-        checkpoint, policy_dir = checkpoint_dir(args.run, args.checkpoint)
+        checkpoint, policy_dir = resolve_checkpoint(args.run, args.checkpoint)
         condition = args.condition or eval_config.get("conditions", "both")
         out = args.out or args.run / "eval" / f"{checkpoint}-{condition}"
         refuse_existing(out / "eval.json", args.overwrite, EvalError, "--out DIR")
@@ -541,7 +541,7 @@ def run(args: argparse.Namespace) -> int:
                           num_inference_steps=args.steps or (None if args.sampler else eval_config.get("num_inference_steps")),
                           seed=args.seed, video_dir=args.video_dir, videos_per_condition=args.videos,
                           max_steps=args.max_steps)
-    except (EvalError, CheckpointError, AnalysisError) as err:
+    except (EvalError, CheckpointError, RunFolderError) as err:
         print(f"moedp eval: error: {err}")
         return 1
     path = result.save(out)

@@ -12,45 +12,17 @@ replaced only with --overwrite).
 
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
+
 import numpy as np
 
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("file", type=Path, help="dataset .hdf5 written by `moedp collect`")
-    parser.add_argument("--demo", default="0", help="demo index (0) or name (demo_0); default 0")
-    parser.add_argument("--video", type=Path, default=None, help="write the replay to this .mp4")
-    parser.add_argument("--overwrite", action="store_true", help="replace --video if it exists (default: refuse)")
-    parser.add_argument("--camera", default="agentview", help="camera to render (default agentview)")
-    parser.add_argument("--size", type=int, default=256, help="video frame size in pixels (default 256)")
-    parser.add_argument("--tolerance", type=float, default=1e-6,
-                        help="fail when a low-dim obs deviates more than this (default 1e-6)")
+from moedp import sim
+from moedp.atomic import refuse_existing
+from moedp.data.hdf5 import DatasetError, DemoFile
+from moedp.video import VideoWriter
 
 
-def run(args: argparse.Namespace) -> int:
-    from moedp.data.hdf5 import DatasetError
-
-    demo = int(args.demo) if args.demo.isdigit() else args.demo
-    try:
-        deviation = replay(args.file, demo, video=args.video, camera=args.camera, size=args.size,
-                           overwrite=args.overwrite)
-    except (DatasetError, FileNotFoundError, ValueError) as err:
-        print(f"moedp replay: error: {err}")
-        return 1
-    print(f"{args.file} {demo}: max |stored obs - obs recomputed from states|")
-    for key, value in deviation.items():
-        print(f"  {key:28s} {value:.3g}{'  (mean |pixel diff| of the worst frame)' if _is_image_key(key) else ''}")
-    if args.video is not None:
-        print(f"wrote {args.video}")
-    worst = max((v for k, v in deviation.items() if not _is_image_key(k)), default=0.0)
-    if worst > args.tolerance:
-        print(f"low-dim obs deviate by {worst:.3g} > --tolerance {args.tolerance:g}: states and obs disagree")
-        return 1
-    return 0
-
-
-def _is_image_key(key: str) -> bool:
+def is_image_key(key: str) -> bool:
     return key.endswith("_image")
 
 
@@ -59,11 +31,6 @@ def replay(path: str | Path, demo: str | int = 0, video: str | Path | None = Non
     """Set each stored state of ``demo``; returns the max abs deviation per obs key (for
     images, the mean abs pixel difference of the worst frame). Renders ``camera`` into
     ``video`` when given; an existing ``video`` is replaced only with ``overwrite``."""
-    from moedp import sim
-    from moedp.cli import refuse_existing
-    from moedp.data.hdf5 import DatasetError, DemoFile
-    from moedp.video import VideoWriter
-
     if size < 16:
         raise ValueError(f"--size {size}: expected at least 16 pixels")
     if video is not None:
@@ -91,7 +58,7 @@ def replay(path: str | Path, demo: str | int = 0, video: str | Path | None = Non
                                            f"(it produces {sorted(obs)})")
                     diff = np.abs(np.asarray(obs[key], dtype=np.float64) - stored[t])
                     # images: a one-pixel shift of an edge is a 255 max, so judge by the frame's mean
-                    frame_deviation = diff.mean() if _is_image_key(key) else diff.max(initial=0.0)
+                    frame_deviation = diff.mean() if is_image_key(key) else diff.max(initial=0.0)
                     deviation[key] = max(deviation[key], float(frame_deviation))
                 if writer is not None:
                     writer.add(_render(env, camera, size))
@@ -113,7 +80,6 @@ def _demo_name(demo: str | int) -> str:
 
 class _maybe_video:
     """VideoWriter when a path is given, else a no-op context yielding None."""
-
     def __init__(self, writer_cls, path, fps):
         self.writer = writer_cls(path, fps=fps) if path is not None else None
 

@@ -1,4 +1,4 @@
-"""`moedp selfcheck`: a one-minute check that the policy core works on this machine.
+"""The self-check (`moedp selfcheck`): a one-minute check that the policy core works on this machine.
 
 It trains a small low-dim MoE-DP and DP on a synthetic two-skill problem (the observation says
 which skill is active, the skill decides the action sequence), then reports the loss, the
@@ -7,19 +7,17 @@ parameter counts, the sampling latency and which expert the router picks for eac
 
 from __future__ import annotations
 
-import argparse
 import time
 
+import numpy as np
+import torch
+from tqdm import tqdm
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--steps", type=int, default=300, help="training steps per policy (default 300)")
-    parser.add_argument("--seed", type=int, default=0)
+from moedp.policy import DiffusionConfig, DiffusionPolicy, EncoderConfig, MoEConfig, PolicyConfig, UnetConfig
 
 
 def synthetic_batch(batch: int, generator):
     """Skill 0 moves +x, skill 1 moves -y; the 'object' observation carries a one-hot skill id."""
-    import torch
-
     skill = torch.randint(0, 2, (batch,), generator=generator)
     pos = torch.rand(batch, 2, 3, generator=generator) * 2 - 1
     obs = {"robot0_eef_pos": pos, "object": torch.nn.functional.one_hot(skill, 2).float()[:, None].expand(-1, 2, -1)}
@@ -30,16 +28,11 @@ def synthetic_batch(batch: int, generator):
     return {"obs": obs, "action": action}, skill
 
 
-def run(args: argparse.Namespace) -> int:
-    import numpy as np
-    import torch
-    from tqdm import tqdm
-
-    from moedp.policy import DiffusionConfig, DiffusionPolicy, EncoderConfig, MoEConfig, PolicyConfig, UnetConfig
-
+def selfcheck(steps: int = 300, seed: int = 0) -> int:
+    """Train, sample and print the figures; 0 when everything ran."""
     torch.set_num_threads(1)  # tiny networks: threads only add synchronisation cost
-    torch.manual_seed(args.seed)
-    g = torch.Generator().manual_seed(args.seed)
+    torch.manual_seed(seed)
+    g = torch.Generator().manual_seed(seed)
     paper_moe = DiffusionPolicy(PolicyConfig()).num_parameters()
     paper_dp = DiffusionPolicy(PolicyConfig(moe=None)).num_parameters()
     print(f"paper image config: MoE-DP {paper_moe / 1e6:.1f}M parameters, DP {paper_dp / 1e6:.1f}M")
@@ -58,7 +51,7 @@ def run(args: argparse.Namespace) -> int:
         policy.fit_normalizer(stats)
         optim = torch.optim.AdamW(policy.parameters(), lr=1e-3, weight_decay=1e-6)
         start = time.perf_counter()
-        bar = tqdm(range(args.steps), desc=f"train {name}", leave=False)
+        bar = tqdm(range(steps), desc=f"train {name}", leave=False)
         for _ in bar:
             batch, _ = synthetic_batch(64, g)
             loss, logs = policy.compute_loss(batch)
@@ -72,7 +65,7 @@ def run(args: argparse.Namespace) -> int:
         start = time.perf_counter()
         out = policy.predict_action(batch["obs"], generator=g)
         error = (out.action_pred - batch["action"]).abs().mean().item()
-        print(f"{name}: {policy.num_parameters() / 1e3:.0f}k parameters, {args.steps} steps in {train_s:.1f}s, "
+        print(f"{name}: {policy.num_parameters() / 1e3:.0f}k parameters, {steps} steps in {train_s:.1f}s, "
               f"last diffusion loss {logs['diffusion_loss']:.3f}, mean |action error| {error:.3f} "
               f"(DDIM-10 on 256 samples in {time.perf_counter() - start:.2f}s)")
         if out.routing is not None:

@@ -2,7 +2,7 @@
 
 metrics.py  utilisation, router entropy, expert x subtask co-occurrence, purity, NMI (numpy only)
 demos.py    the trained encoder + router over every demonstration step, offline
-skills.py   SkillMap: subtask -> experts that carry it, expert -> phase (read by the controllers)
+skills.py   builds the run's SkillMap from its demos (the map: moedp.run_folder.skill_map)
 plots.py    activation timelines, co-occurrence matrix, utilisation bars (PNG)
 overlay.py  rollout videos with the dominant expert and the subtask drawn on every frame
 analyze.py  the `moedp analyze` command

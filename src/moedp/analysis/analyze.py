@@ -1,4 +1,4 @@
-"""`moedp analyze`: skill-decomposition analysis of an MoE-DP run (paper Sec. IV-E).
+"""Skill-decomposition analysis (`moedp analyze`) of an MoE-DP run (paper Sec. IV-E).
 
     moedp analyze --run runs/NAME [--eval EVAL_DIR] [--out DIR] [--overwrite] [--checkpoint best|latest]
                   [--timelines K] [--share-threshold 0.1] [--video [--video-episodes K] [--video-condition C]]
@@ -27,91 +27,61 @@ A DP run has no router: the command says so and exits with status 1.
 
 from __future__ import annotations
 
-import argparse
 import json
+import os
 from pathlib import Path
 
+import numpy as np
+
+from moedp import sim
+from moedp.analysis import plots
+from moedp.analysis.demos import route_demos, run_dataset
+from moedp.analysis.evaluations import episode_record, latest_evaluation, load_evaluation
+from moedp.analysis.metrics import co_occurrence, summarize
+from moedp.analysis.overlay import overlay_videos
+from moedp.analysis.runs import AnalysisError, load_run_policy
+from moedp.atomic import atomic_path, refuse_existing
+from moedp.evaluation.conditions import NOMINAL, check_conditions, expand_conditions
+from moedp.run_folder import RunFolder
+from moedp.run_folder.skill_map import DEFAULT_SHARE_THRESHOLD, skill_map_from_counts
+
 FORMAT = "moedp-analysis/1"
-DEFAULT_TIMELINES = 3
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from moedp.analysis.skills import DEFAULT_SHARE_THRESHOLD
-
-    parser.add_argument("--run", type=Path, required=True, help="MoE-DP run folder written by `moedp train`")
-    parser.add_argument("--eval", type=Path, default=None,
-                        help="evaluation folder (eval.json + routing.npz); default: the newest under RUN/eval")
-    parser.add_argument("--out", type=Path, default=None, help="output folder (default RUN/analysis)")
-    parser.add_argument("--overwrite", action="store_true", help="replace an earlier analysis in that folder (default: refuse)")
-    parser.add_argument("--checkpoint", choices=("best", "latest"), default=None,
-                        help="policy used on the demos and for videos (default: best if the run has one, else latest)")
-    parser.add_argument("--timelines", type=int, default=DEFAULT_TIMELINES,
-                        help=f"timeline PNGs per record: the first K demos and K episodes per condition (default {DEFAULT_TIMELINES})")
-    parser.add_argument("--share-threshold", type=float, default=DEFAULT_SHARE_THRESHOLD,
-                        help=f"skill map: keep experts with at least this share of a subtask (default {DEFAULT_SHARE_THRESHOLD})")
-    parser.add_argument("--video", action="store_true", help="also re-run episodes and write overlay videos")
-    parser.add_argument("--video-episodes", type=int, default=1, help="overlay videos to write (episodes 0..K-1)")
-    parser.add_argument("--video-condition", default=None,
-                        help="disturbed condition shown beside nominal, e.g. disturbed:red_cube (default: the first)")
-    parser.add_argument("--max-steps", type=int, default=None, help="cut the video episodes after this many env steps")
-    parser.add_argument("--workers", type=int, default=2, help="env workers for the video episodes (default 2)")
-    parser.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
-
-
-def run(args: argparse.Namespace) -> int:
-    import torch
-
-    from moedp.analysis.runs import AnalysisError
-    from moedp.data.hdf5 import DatasetError
-    from moedp.evaluate import EvalError
-    from moedp.policy.checkpoint import CheckpointError
-
-    torch.set_num_threads(args.threads)
-    try:
-        analysis = analyze(args)
-    except (AnalysisError, CheckpointError, DatasetError, EvalError, FileNotFoundError) as err:
-        print(f"moedp analyze: error: {err}")
-        return 1
-    for warning in analysis["warnings"]:
-        print(f"moedp analyze: warning: {warning}")
-    print(format_summary(analysis))
-    print(f"wrote {analysis['out']}/analysis.json, {len(analysis['figures'])} figures"
-          + (f", {len(analysis['videos'])} videos" if analysis["videos"] else ""))
-    return 0
-
-
-def analyze(args: argparse.Namespace) -> dict:
-    import numpy as np
-
-    from moedp.analysis import plots
-    from moedp.analysis.demos import route_demos, run_dataset
-    from moedp.analysis.evaluations import episode_record, latest_evaluation, load_evaluation
-    from moedp.analysis.metrics import co_occurrence, summarize
-    from moedp.analysis.runs import AnalysisError, load_run_policy, read_run_config
-    from moedp.analysis.skills import SKILL_MAP_FILE, skill_map_from_counts
-    from moedp.cli import refuse_existing
-
-    for option, value in (("--timelines", args.timelines), ("--video-episodes", args.video_episodes)):
+def analyze(run_dir: str | os.PathLike, eval_dir: str | os.PathLike | None = None, out: str | os.PathLike | None = None,
+            overwrite: bool = False, checkpoint: str | None = None, timelines: int = 3,
+            share_threshold: float = DEFAULT_SHARE_THRESHOLD, video: bool = False, video_episodes: int = 1,
+            video_condition: str | None = None, max_episode_steps: int | None = None, workers: int = 2) -> dict:
+    """Analyse the run (see the module docstring); returns what analysis.json holds, plus "out"."""
+    run = RunFolder(run_dir)
+    for option, value in (("--timelines", timelines), ("--video-episodes", video_episodes)):
         if value < 0:
             raise AnalysisError(f"{option} must be >= 0, got {value}")
-    if not 0 <= args.share_threshold <= 1:
-        raise AnalysisError(f"--share-threshold must be in [0, 1], got {args.share_threshold}")
-    if args.video_condition is not None and not args.video_condition.startswith("disturbed:"):
-        raise AnalysisError(f"--video-condition {args.video_condition!r}: expected a disturbed condition, "
-                            f"e.g. disturbed:red_cube (nominal is always the left panel)")
-    out = args.out or args.run / "analysis"
-    refuse_existing(out / "analysis.json", args.overwrite, AnalysisError, "--out DIR")
-    run_config = read_run_config(args.run)
-    policy, checkpoint = load_run_policy(args.run, args.checkpoint)  # refuses DP runs
-    out.mkdir(parents=True, exist_ok=True)
+    if not 0 <= share_threshold <= 1:
+        raise AnalysisError(f"--share-threshold must be in [0, 1], got {share_threshold}")
+    out = Path(out) if out is not None else run.analysis_dir
+    refuse_existing(out / "analysis.json", overwrite, AnalysisError, "--out DIR")
+    run_config = run.read_config()
     task = run_config.get("task")
+    disturbed = None
+    if video_condition is not None and check_conditions(video_condition) == NOMINAL:
+        raise AnalysisError(f"--video-condition {video_condition!r}: expected a disturbed condition, "
+                            f"e.g. disturbed:red_cube (nominal is always the left panel)")
+    if video and video_episodes:
+        if not task:
+            raise AnalysisError(f"{run.config_path}: no task; --video needs a simulation task")
+        spec = sim.get_task(task)
+        disturbed = next(c for c in expand_conditions(video_condition or "disturbed", spec.disturbance_objects, task)
+                         if c != NOMINAL)
+    policy, checkpoint = load_run_policy(run.path, checkpoint)  # refuses DP runs
+    out.mkdir(parents=True, exist_ok=True)
     figures: list[str] = []
 
     def figure(path: Path) -> None:
         figures.append(path.name)
 
     # -- demonstrations ----------------------------------------------------------------------------
-    dataset, key_map, demo_names = run_dataset(args.run)
+    dataset, key_map, demo_names = run_dataset(run.path)
     demos = route_demos(policy, dataset, key_map, demo_names)
     names, s = demos.subtask_names, len(demos.subtask_names)
     demo_record = demos.record()
@@ -123,24 +93,24 @@ def analyze(args: argparse.Namespace) -> dict:
                         f"({names[int(used[0])] if len(used) else 'none'!r}), so purity and NMI are 1 by construction "
                         "and the skill map is trivial; label subtasks (moedp collect, MimicGen term signals, "
                         "LeRobot data.subtask_column)")
-    analysis = {"format": FORMAT, "run": str(args.run), "task": task, "checkpoint": checkpoint,
+    analysis = {"format": FORMAT, "run": str(run.path), "task": task, "checkpoint": checkpoint,
                 "num_experts": policy.moe.num_experts, "top_k": policy.moe.top_k, "subtask_names": names,
                 "warnings": warnings,
                 "demos": {"dataset": str(dataset), "demos": len(demos.demo_names), **summarize(demo_record, s)}}
-    for i in range(min(args.timelines, len(demos.demo_names))):
+    for i in range(min(timelines, len(demos.demo_names))):
         ep = demos.episode(i)
         figure(plots.plot_timeline(out / f"timeline_demo_{i}.png", ep["probs"], ep["subtask"], names,
                                    title=f"{demos.demo_names[i]} (demonstration, {checkpoint} policy)"))
 
     counts = co_occurrence(demo_record.dominant, demo_record.subtask, demo_record.num_experts, s)
-    skills = skill_map_from_counts(counts, names, args.share_threshold, task=task, source="demos",
+    skills = skill_map_from_counts(counts, names, share_threshold, task=task, source="demos",
                                    checkpoint=checkpoint)
-    skills.save(args.run / SKILL_MAP_FILE)
-    skills.save(out / SKILL_MAP_FILE)
-    analysis["skill_map"] = str(args.run / SKILL_MAP_FILE)
+    skills.save(run.skill_map_path)
+    skills.save(out / run.skill_map_path.name)
+    analysis["skill_map"] = str(run.skill_map_path)
 
     # -- an evaluation ----------------------------------------------------------------------------
-    eval_dir = args.eval or latest_evaluation(args.run)
+    eval_dir = eval_dir or latest_evaluation(run.path)
     analysis["eval"] = None
     if eval_dir is not None:
         evaluation = load_evaluation(eval_dir)
@@ -157,7 +127,7 @@ def analyze(args: argparse.Namespace) -> dict:
             conditions[condition] = {"episodes": len(evaluation.condition_episodes(condition)),
                                      "success_rate": summary.get(condition, {}).get("success_rate"),
                                      **summarize(record, s)}
-            for episode in evaluation.condition_episodes(condition)[: args.timelines]:
+            for episode in evaluation.condition_episodes(condition)[:timelines]:
                 routing = episode["routing"]
                 if not len(routing["steps"]):
                     continue
@@ -178,23 +148,16 @@ def analyze(args: argparse.Namespace) -> dict:
                                         title=f"{name}: purity {purity_nmi(analysis, name)}"))
     figure(plots.plot_utilisation(out / "utilisation.png",
                                   {name: _metrics(analysis, name)["utilisation"] for name in records},
-                                  title=f"{task or args.run.name}: expert utilisation"))
+                                  title=f"{task or run.path.name}: expert utilisation"))
 
     # -- overlay videos ----------------------------------------------------------------------------
     analysis["videos"] = []
-    if args.video and args.video_episodes:
-        from moedp.analysis.overlay import overlay_videos
-
-        if not task:
-            raise AnalysisError(f"{args.run / 'config.json'}: no task; --video needs a simulation task")
+    if disturbed is not None:
         seed = analysis["eval"]["seed"] if analysis["eval"] else 0
-        analysis["videos"] = overlay_videos(policy, task, out, episodes=args.video_episodes,
-                                            disturbed=args.video_condition, seed=seed,
-                                            max_steps=args.max_steps, workers=args.workers)
+        analysis["videos"] = overlay_videos(policy, task, out, episodes=video_episodes, disturbed=disturbed, seed=seed,
+                                            max_steps=max_episode_steps, workers=workers)
     analysis["figures"] = figures
     analysis["out"] = str(out)
-    from moedp.atomic import atomic_path
-
     with atomic_path(out / "analysis.json") as tmp:
         tmp.write_text(json.dumps(analysis, indent=2) + "\n")
     return analysis

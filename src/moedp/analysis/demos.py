@@ -17,7 +17,8 @@ from pathlib import Path
 import numpy as np
 
 from moedp.analysis.metrics import RoutingRecord
-from moedp.analysis.runs import AnalysisError, load_run_policy, read_run_config
+from moedp.analysis.runs import AnalysisError, load_run_policy
+from moedp.run_folder import read_run_config
 from moedp.data.hdf5 import demo_sort_key
 
 DEFAULT_BATCH_SIZE = 512

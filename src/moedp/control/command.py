@@ -33,8 +33,8 @@ CONTROL_FILE = "control.json"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from moedp.analysis.runs import CHECKPOINTS
-    from moedp.cli import positive
+    from moedp.run_folder import CHECKPOINT_NAMES as CHECKPOINTS
+    from moedp.commands import positive
 
     parser.add_argument("--run", type=Path, required=True, help="MoE-DP run folder written by `moedp train`")
     parser.add_argument("--controller", choices=CONTROLLERS, required=True,
@@ -75,13 +75,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from moedp.analysis.runs import AnalysisError
-    from moedp.analysis.skills import SkillMapError
+    from moedp.run_folder import RunFolderError
+    from moedp.run_folder.skill_map import SkillMapError
     from moedp.evaluate import EvalError
     from moedp.policy.checkpoint import CheckpointError
 
     try:
         return _run(args)
-    except (ControlError, AnalysisError, SkillMapError, EvalError, CheckpointError) as err:
+    except (ControlError, AnalysisError, RunFolderError, SkillMapError, EvalError, CheckpointError) as err:
         print(f"moedp control: error: {err}")
         return 1
 
@@ -89,9 +90,11 @@ def run(args: argparse.Namespace) -> int:
 def _run(args: argparse.Namespace) -> int:
     import torch
 
-    from moedp.analysis.runs import load_run_policy, read_run_config
-    from moedp.analysis.skills import SKILL_MAP_FILE, load_or_build_skill_map
-    from moedp.cli import refuse_existing
+    from moedp.analysis.runs import load_run_policy
+    from moedp.analysis.skills import load_or_build_skill_map
+    from moedp.run_folder import read_run_config
+    from moedp.run_folder.skill_map import SKILL_MAP_FILE
+    from moedp.atomic import refuse_existing
     from moedp.evaluate import evaluate, format_summary
 
     if args.episodes < 1:

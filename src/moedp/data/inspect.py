@@ -10,34 +10,19 @@ datagen_info when present. Reads only shapes and actions, so image files inspect
 
 from __future__ import annotations
 
-import argparse
 import json
 from pathlib import Path
 from typing import Any
 
+import h5py
+import numpy as np
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("path", type=Path, help="hdf5 file, or a LeRobot v3 dataset folder (with meta/info.json)")
-
-
-def run(args: argparse.Namespace) -> int:
-    from moedp.data.hdf5 import DatasetError
-    from moedp.data.lerobot import is_lerobot_folder
-
-    try:
-        lines = inspect_lerobot(args.path) if is_lerobot_folder(args.path) else inspect_hdf5(args.path)
-    except (DatasetError, FileNotFoundError) as err:
-        raise SystemExit(f"moedp inspect: {err}") from None
-    print("\n".join(lines))
-    return 0
+from moedp.data.hdf5 import DatasetError, DemoFile
+from moedp.data.lerobot import ACTION_FEATURE, INDEX_FEATURES, LeRobotFolder, default_key
 
 
 def hdf5_summary(path: str | Path) -> dict[str, Any]:
     """The facts `inspect` prints, as a dict (tests and scripts use it)."""
-    import numpy as np
-
-    from moedp.data.hdf5 import DatasetError, DemoFile
-
     with DemoFile(path) as f:
         demos = f.demos
         data = f._file["data"]
@@ -97,11 +82,8 @@ def inspect_hdf5(path: Path) -> list[str]:
 
 def lerobot_summary(folder: str | Path) -> dict[str, Any]:
     """`hdf5_summary`'s facts for a LeRobot v3 folder, plus each feature's moedp key after import."""
-    import numpy as np
     import pyarrow.parquet as pq
 
-    from moedp.data.hdf5 import DatasetError
-    from moedp.data.lerobot import ACTION_FEATURE, INDEX_FEATURES, LeRobotFolder, default_key
 
     meta = LeRobotFolder(folder)
     lengths = [int(e["length"]) for e in meta.episodes]
@@ -161,8 +143,6 @@ def _json_attr(group, name: str) -> Any:
 
 
 def _dataset_names(group, prefix: str = "") -> list[str]:
-    import h5py
-
     names = []
     for key, item in group.items():
         if isinstance(item, h5py.Group):

@@ -15,6 +15,8 @@ import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from moedp.run_folder import RunFolder
+
 
 class ReportError(ValueError):
     """A path or file the report cannot use; the message names it and what was expected."""
@@ -163,30 +165,31 @@ def _skill_scores(path: Path) -> SkillScores | None:
 
 def read_run(path: str | os.PathLike) -> Run:
     path = Path(path)
-    config = _json(path / "config.json")
+    folder = RunFolder(path)
+    config = _json(folder.config_path)
     for key in ("task", "method", "seed", "policy"):
         if key not in config:
-            raise ReportError(f"{path / 'config.json'}: no {key!r} key; expected a config written by `moedp train`")
+            raise ReportError(f"{folder.config_path}: no {key!r} key; expected a config written by `moedp train`")
     if config["task"] is None:
         raise ReportError(f"{path}: trained without a task, so it has no simulated evaluation to report")
-    summary = _json(path / "summary.json") if (path / "summary.json").is_file() else {}
-    evaluations = sorted((_evaluation(p) for p in path.glob("eval/*/eval.json")), key=lambda e: e.order)
+    summary = _json(folder.summary_path) if folder.summary_path.is_file() else {}
+    evaluations = sorted((_evaluation(p) for p in folder.eval_root.glob("*/eval.json")), key=lambda e: e.order)
     losses = []
-    if (path / "metrics.jsonl").is_file():
-        for line in (path / "metrics.jsonl").read_text().splitlines():
+    if folder.metrics_path.is_file():
+        for line in folder.metrics_path.read_text().splitlines():
             record = json.loads(line)
             if "train/diffusion_loss" in record:
                 losses.append((int(record["step"]), float(record["train/diffusion_loss"])))
     wall = summary.get("wall_seconds")
     if wall is None:  # runs from before summary.json carried it: the checkpoint state has it
-        state = path / "checkpoints" / "latest" / "train_state.json"
+        state = folder.checkpoint("latest") / "train_state.json"
         wall = _json(state).get("wall_time") if state.is_file() else None
     method = config["method"]
     variant = aux_variant(config["policy"]["moe"]) if method == "moe_dp" else method
     return Run(path=path, task=config["task"], method=method, variant=variant, policy=config["policy"],
                seed=int(config["seed"]), preset=config.get("preset") or "custom", steps=int(summary.get("step", 0)),
                wall_seconds=wall, evaluations=evaluations, losses=losses,
-               skills=_skill_scores(path / "analysis" / "analysis.json"))
+               skills=_skill_scores(folder.analysis_dir / "analysis.json"))
 
 
 def read_control(path: Path) -> ControlResult:

@@ -15,7 +15,7 @@ from pathlib import Path
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from moedp.cli import positive
+    from moedp.commands import positive
     from moedp.serve.protocol import (DEFAULT_IDLE_TIMEOUT_S, DEFAULT_MAX_CONNECTIONS, DEFAULT_MAX_MESSAGE_BYTES,
                                       DEFAULT_PORT, TOKEN_ENV)
 
@@ -69,14 +69,14 @@ def run(args: argparse.Namespace) -> int:
     if not is_loopback(args.host) and not token:  # before loading anything
         raise SystemExit(f"moedp serve: --host {args.host} needs --token, --token-file or ${TOKEN_ENV} (every "
                          "connection must present it); bind to 127.0.0.1 for local use")
-    from moedp.analysis.runs import AnalysisError, checkpoint_dir, read_run_config
-    from moedp.analysis.skills import SKILL_MAP_FILE, SkillMap, SkillMapError
+    from moedp.run_folder import RunFolderError, resolve_checkpoint, read_run_config
+    from moedp.run_folder.skill_map import SKILL_MAP_FILE, SkillMap, SkillMapError
     from moedp.policy import CheckpointError, DiffusionPolicy
     from moedp.serve.server import PolicyServer, PolicyService
 
     try:
         read_run_config(args.run)
-        name, path = checkpoint_dir(args.run, args.checkpoint)
+        name, path = resolve_checkpoint(args.run, args.checkpoint)
         policy = DiffusionPolicy.from_pretrained(path, map_location=args.device)
         skills_path = args.run / SKILL_MAP_FILE
         skills = SkillMap.load(skills_path) if policy.moe is not None and skills_path.is_file() else None
@@ -84,7 +84,7 @@ def run(args: argparse.Namespace) -> int:
                               host=args.host, port=args.port, token=token,
                               max_message_bytes=int(args.max_message_mb * 2**20),
                               idle_timeout_s=args.idle_timeout_s, max_connections=args.max_connections)
-    except (AnalysisError, CheckpointError, SkillMapError, ValueError) as err:
+    except (RunFolderError, CheckpointError, SkillMapError, ValueError) as err:
         raise SystemExit(f"moedp serve: {err}") from None
     c = policy.config
     print(f"moedp serve: {args.run} ({name}, {'MoE-DP' if policy.moe is not None else 'DP'}), "

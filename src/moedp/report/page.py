@@ -1,4 +1,4 @@
-"""`moedp report`: the paper's tables and figures, regenerated from run folders.
+"""The results page (`moedp report`): the paper's tables and figures, regenerated from run folders.
 
     moedp report RUNS... [--out docs/results.md] [--overwrite] [--notes results/NOTES.md] [--title TEXT]
 
@@ -16,23 +16,13 @@ folder) is replaced only with --overwrite.
 
 from __future__ import annotations
 
-import argparse
 import os
-import sys
 from pathlib import Path
 
+from moedp.report.figures import ablation_bars, learning_curves, table1_bars
 from moedp.report.runs import ReportError, find
 from moedp.report.tables import (ablation_markdown, ablation_skills_markdown, control_markdown, headline_markdown,
                                  parameters_markdown, recovery_markdown, runs_markdown, table1_markdown)
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("runs", nargs="+", type=Path, help="run folders, or folders holding them")
-    parser.add_argument("--out", type=Path, default=Path("docs/results.md"), help="markdown file to write")
-    parser.add_argument("--overwrite", action="store_true",
-                        help="replace --out and its <out stem>_figures/ folder if they exist (default: refuse)")
-    parser.add_argument("--notes", type=Path, help="markdown put verbatim under the title (the discussion)")
-    parser.add_argument("--title", default="Results", help="the page's title")
 
 
 def figures_dir(out: Path) -> Path:
@@ -40,8 +30,6 @@ def figures_dir(out: Path) -> Path:
 
 
 def build(runs_paths: list[Path], out: Path, notes: Path | None = None, title: str = "Results") -> str:
-    from moedp.report.figures import ablation_bars, learning_curves, table1_bars
-
     runs, controls = find(runs_paths)
     figures = figures_dir(out)
     bars = table1_bars(runs, figures / "table1.png")
@@ -98,18 +86,3 @@ def _rel(path: Path, out: Path) -> str:
         return str(path)
 
 
-def run(args: argparse.Namespace) -> int:
-    from moedp.atomic import atomic_path
-    from moedp.cli import refuse_existing
-
-    try:
-        for path in (args.out, figures_dir(args.out)):
-            refuse_existing(path, args.overwrite, ReportError)
-        text = build(args.runs, args.out, args.notes, args.title)
-    except ReportError as err:
-        print(f"moedp report: {err}", file=sys.stderr)
-        return 2
-    with atomic_path(args.out) as tmp:
-        tmp.write_text(text)
-    print(f"wrote {args.out}")
-    return 0

@@ -6,15 +6,10 @@ The MoE settings per task are the paper's Table 2.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
-from moedp.config import INFER_FROM_DATA, DataConfig, EvalConfig, OptimConfig, TrainConfig
+from moedp.training.config import INFER_FROM_DATA, DataConfig, EvalConfig, OptimConfig, TrainConfig
 from moedp.policy.config import (
     DenseMlpConfig, DiffusionConfig, EncoderConfig, MlpDenoiserConfig, MoEConfig, PolicyConfig, UnetConfig,
 )
-
-if TYPE_CHECKING:  # torch only when a policy is built
-    from moedp.policy import DiffusionPolicy
 
 # task -> (experts, top-k, lambda (load balance), beta (entropy)); paper Table 2
 PAPER_MOE: dict[str, tuple[int, int, float, float]] = {
@@ -116,26 +111,3 @@ def make_preset(name: str, task: str | None, method: str) -> TrainConfig:
     if name not in PRESETS:
         raise ValueError(f"unknown preset {name!r}; expected one of {sorted(PRESETS)}")
     return PRESETS[name](task, method)
-
-
-def untrained_policy(task: str, num_experts: int | None = 8, inference_steps: int = 10) -> DiffusionPolicy:
-    """A tiny low-dim policy (down_dims (16, 32), top-2 of `num_experts`; None: plain DP) that has
-    seen no data, normalised from the env's workspace ranges: benchmarks and tests run it in the
-    real env. Fixed seed, so every caller gets the same network."""
-    import torch
-
-    from moedp import sim
-    from moedp.policy import DiffusionPolicy
-
-    env = sim.make_env(task)
-    ranges = env.workspace_ranges()
-    env.close()
-    config = PolicyConfig(
-        encoder=EncoderConfig(cameras=(), lowdim={**PROPRIO, "object": len(ranges["object"]["min"])}),
-        moe=MoEConfig(num_experts=num_experts, top_k=2) if num_experts else None,
-        unet=UnetConfig(down_dims=(16, 32), step_embed_dim=16),
-        diffusion=DiffusionConfig(sampler="ddim", num_inference_steps=inference_steps))
-    torch.manual_seed(0)
-    policy = DiffusionPolicy(config)
-    policy.fit_normalizer(ranges)
-    return policy.eval()

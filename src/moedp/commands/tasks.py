@@ -10,7 +10,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from moedp import sim  # imports robosuite; kept here so `moedp --help` stays instant
+    from moedp import sim
 
     for name in args.names or sim.TASK_NAMES:
         task = sim.get_task(name)

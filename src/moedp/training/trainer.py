@@ -1,11 +1,11 @@
-"""`moedp train`: fit DP or MoE-DP on demonstrations, with periodic nominal/disturbed evaluation.
+"""Training (`moedp train`): fit DP or MoE-DP on demonstrations, with periodic nominal/disturbed evaluation.
 
     moedp train --task table_cleanup --policy moe_dp --preset cpu_lowdim --out runs/tc_moe [--seed S] [--set k=v]
     moedp train --resume runs/tc_moe
     accelerate launch -m moedp train ...      (one process per device; rank 0 writes files)
 
 Run folder: config.json (resolved), metrics.jsonl, summary.json, tb/ (TensorBoard),
-checkpoints/{latest,best}/ (see training_checkpoint.py), eval/.
+checkpoints/{latest,best}/ (see training/checkpoint.py), eval/ (the layout: moedp.run_folder).
 
 Every step reseeds torch from (seed, rank, step), so a resumed run draws exactly the noise,
 diffusion steps and crops the uninterrupted run would have drawn; the batch order is a
@@ -14,124 +14,27 @@ permutation seeded by (seed, epoch), resumed at the batch where the checkpoint s
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+import torch
+from accelerate import Accelerator, DistributedDataParallelKwargs
+from tqdm import tqdm
+
+from moedp.atomic import remove_stale_tmp, write_text_atomic
+from moedp.data.dataset import SequenceDataset, action_dim_of, load_episodes, resolve_lowdim, split_demos
+from moedp.data.lerobot import convert, is_lerobot_folder, policy_features
+from moedp.evaluate import EvalError, evaluate, expand_conditions
+from moedp.policy import EMA, DiffusionPolicy
+from moedp.run_folder import RunFolder
+from moedp.training.checkpoint import find_checkpoint, load_training_checkpoint, save_training_checkpoint
+from moedp.training.config import INFER_FROM_DATA
+
 DEFAULT_DATA_DIR = Path("data")
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from moedp.cli import positive
-    from moedp.config import METHODS
-    from moedp.presets import PRESETS
-
-    parser.add_argument("--task", help="simulation task (moedp tasks); its demos default to data/<task>.hdf5")
-    parser.add_argument("--dataset", help="hdf5 demonstrations (ours, robomimic or MimicGen layout)")
-    parser.add_argument("--policy", choices=METHODS, default="moe_dp", help="moe_dp (default); dp; dp_mlp: DP with a dense MLP of MoE-DP's active compute; "
-                             "dp_mlp_wide: of its total parameters")
-    parser.add_argument("--preset", choices=sorted(PRESETS), default="cpu_lowdim")
-    parser.add_argument("--out", help="run folder to create, e.g. runs/table_cleanup_moe")
-    parser.add_argument("--seed", type=int, default=None, help="default 0 (a resumed run keeps its own)")
-    parser.add_argument("--num-demos", type=positive(int), help="train on the first N demos of the file")
-    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                        help="override a config value, e.g. --set optim.lr=3e-4 --set policy.moe.top_k=1")
-    parser.add_argument("--resume", metavar="RUN", help="continue the run in this folder from its last checkpoint")
-    parser.add_argument("--max-steps", type=positive(int), help="stop (with a checkpoint) after this many steps in total")
-    parser.add_argument("--debug", action="store_true", help="show the traceback of a dataset or checkpoint error")
-
-
-def build_config(args: argparse.Namespace):
-    from moedp.config import INFER_FROM_DATA, TrainConfig, apply_overrides
-    from moedp.presets import make_preset
-
-    if args.task is None and args.dataset is None:
-        raise SystemExit("moedp train: give --task, --dataset, or --resume RUN")
-    config = make_preset(args.preset, args.task, args.policy)
-    config.seed = args.seed if args.seed is not None else 0
-    config.data.dataset = str(Path(args.dataset).expanduser().absolute()) if args.dataset else None
-    if args.num_demos is not None:
-        config.data.num_demos = args.num_demos
-    try:
-        values = apply_overrides(config.to_dict(), args.set)
-        if not any(a.partition("=")[0] == "policy.action_dim" for a in args.set):
-            values["policy"]["action_dim"] = INFER_FROM_DATA  # read from the data by the Trainer
-        return TrainConfig.from_dict(values)
-    except (TypeError, ValueError) as e:
-        raise SystemExit(f"moedp train: {e}") from None
-
-
-def run(args: argparse.Namespace) -> int:
-    import shutil
-
-    from moedp.config import TrainConfig
-    from moedp.data.hdf5 import DatasetError
-    from moedp.policy.checkpoint import CheckpointError
-
-    if args.resume:
-        run_dir = Path(args.resume)
-        config_path = run_dir / "config.json"
-        if not config_path.is_file():
-            raise SystemExit(f"moedp train --resume: {config_path} not found; is {run_dir} a run folder?")
-        try:
-            config = TrainConfig.from_dict(json.loads(config_path.read_text()))
-        except (TypeError, ValueError) as e:  # json.JSONDecodeError is a ValueError
-            raise SystemExit(f"moedp train --resume: {config_path}: {e}") from None
-        _refuse_changes_on_resume(config, args)
-        resume = True
-    else:
-        if not args.out:
-            raise SystemExit("moedp train: --out RUN_DIR is required (or --resume RUN_DIR)")
-        run_dir = Path(args.out)
-        if (run_dir / "config.json").exists():
-            raise SystemExit(f"moedp train: {run_dir} already holds a run; continue it with --resume {run_dir}")
-        config = build_config(args)
-        resume = False
-    fresh_dir = not resume and not run_dir.exists()
-    try:
-        try:
-            trainer = Trainer(config, run_dir, resume=resume)
-        except BaseException:  # a failed start leaves no run folder behind (it would block --out)
-            if fresh_dir:
-                shutil.rmtree(run_dir, ignore_errors=True)
-            raise
-        summary = trainer.fit(until_step=args.max_steps)
-    except (DatasetError, CheckpointError) as e:
-        if args.debug:
-            raise
-        raise SystemExit(f"moedp train: {e}") from None
-    if trainer.is_main:
-        print(json.dumps(summary, indent=1))
-    return 0
-
-
-def _refuse_changes_on_resume(config, args: argparse.Namespace) -> None:
-    """A resumed run continues exactly as configured: a --seed or --set that would change it is
-    an error (one that repeats the run's own value is fine)."""
-    from moedp.config import apply_overrides
-
-    if args.seed is not None and args.seed != config.seed:
-        raise SystemExit(f"moedp train --resume: the run's seed is {config.seed}; --seed {args.seed} would change it "
-                         "(start a new run with --out to train with another seed)")
-    if args.set:
-        before = json.loads(config.to_json())  # as config.json holds it (lists, not tuples)
-        try:
-            after = apply_overrides(json.loads(config.to_json()), args.set)
-        except (TypeError, ValueError) as e:
-            raise SystemExit(f"moedp train --resume: {e}") from None
-        changed = [f"{k}: {b!r} -> {a!r}" for k, b, a in _differences(before, after)]
-        if changed:
-            raise SystemExit(f"moedp train --resume: --set would change the run's config ({'; '.join(changed)}); "
-                             "a resumed run continues as configured (start a new run with --out instead)")
-
-
-def _differences(a: Any, b: Any, path: str = "") -> list[tuple[str, Any, Any]]:
-    if isinstance(a, dict) and isinstance(b, dict):
-        return [d for k in sorted(set(a) | set(b)) for d in _differences(a.get(k), b.get(k), f"{path}.{k}" if path else k)]
-    return [] if a == b else [(path, a, b)]
 
 
 def lr_at(step: int, base_lr: float, warmup: int, total: int) -> float:
@@ -149,8 +52,6 @@ def _import_lerobot(folder: Path, out: Path, config, accelerator, reuse: bool) -
     """--dataset DIR holding meta/info.json: a LeRobot v3 dataset, written as our hdf5 to `out`
     (the features the policy uses; cameras resized to its image size) by the main process; a resumed
     run reuses it. Keys, sizes and the subtask column are checked before converting."""
-    from moedp.data.lerobot import convert, policy_features
-
     encoder = config.policy.encoder
     cameras, lowdim = policy_features(folder, encoder.lowdim, encoder.cameras, config.data.key_map,
                                       config.policy.action_dim, config.data.subtask_column)
@@ -163,23 +64,15 @@ def _import_lerobot(folder: Path, out: Path, config, accelerator, reuse: bool) -
 
 
 def step_seed(seed: int, rank: int, step: int) -> int:
-    import numpy as np
-
     return int(np.random.SeedSequence([seed, rank, step]).generate_state(1)[0])
 
 
 class Trainer:
     def __init__(self, config, run_dir: str | Path, resume: bool = False):
-        import torch
-        from accelerate import Accelerator, DistributedDataParallelKwargs
 
-        from moedp.config import INFER_FROM_DATA
-        from moedp.data.dataset import SequenceDataset, action_dim_of, load_episodes, resolve_lowdim, split_demos
-        from moedp.data.lerobot import is_lerobot_folder
-        from moedp.policy import EMA, DiffusionPolicy
-        from moedp.training_checkpoint import find_checkpoint, load_training_checkpoint
 
         self.config, self.run_dir = config, Path(run_dir)
+        self.run = RunFolder(self.run_dir)
         if config.threads:
             torch.set_num_threads(config.threads)
         # find_unused_parameters: DDP must not wait for a parameter a config leaves out of the loss
@@ -190,9 +83,8 @@ class Trainer:
         self.is_main = self.accelerator.is_main_process
         self.device = self.accelerator.device
         if self.is_main and resume:  # what a kill mid-write left behind
-            from moedp.atomic import remove_stale_tmp
 
-            for stale in remove_stale_tmp(self.run_dir) + remove_stale_tmp(self.run_dir / "checkpoints"):
+            for stale in remove_stale_tmp(self.run_dir) + remove_stale_tmp(self.run.checkpoints):
                 print(f"moedp train: removed {stale} (left by a process killed mid-write)")
 
         dataset_path = Path(config.data.dataset or DEFAULT_DATA_DIR / f"{config.task}.hdf5").expanduser().absolute()
@@ -217,8 +109,6 @@ class Trainer:
         if config.method != "moe_dp":
             config.policy.moe = None
         if config.task is not None and config.eval.every_epochs:
-            from moedp.evaluate import EvalError, expand_conditions
-
             try:  # fail now, not after the first epochs of training
                 expand_conditions(config.task, config.eval.conditions.split(","))
             except EvalError as e:
@@ -262,10 +152,10 @@ class Trainer:
         self._last_saved: tuple | None = None  # (name, step, epoch, batch) of the last checkpoint written
         self.wall_time = self.wall_seconds = 0.0
         ema_state = None
-        checkpoint = find_checkpoint(self.run_dir / "checkpoints") if resume else None
+        checkpoint = find_checkpoint(self.run.checkpoints) if resume else None
         if resume and checkpoint is None:
             if self.is_main:
-                print(f"moedp train: no checkpoint in {self.run_dir / 'checkpoints'} yet; starting from step 0")
+                print(f"moedp train: no checkpoint in {self.run.checkpoints} yet; starting from step 0")
         if checkpoint is not None:
             model_state, optim_state, state = load_training_checkpoint(checkpoint)
             policy.load_state_dict(model_state)
@@ -286,16 +176,12 @@ class Trainer:
         # on resume TensorBoard hides the events the killed process logged after the checkpoint
         self.logger = _Logger(self.run_dir, config, enabled=self.is_main, purge_step=self.step if resume else None)
         if self.is_main:  # last: a start that failed (e.g. W&B) leaves no config.json to block --out
-            from moedp.atomic import write_text_atomic
 
-            write_text_atomic(self.run_dir / "config.json", config.to_json() + "\n")
+            write_text_atomic(self.run.config_path, config.to_json() + "\n")
             self._trim_metrics()
 
     # -- the loop ----------------------------------------------------------------------------------
     def fit(self, until_step: int | None = None) -> dict[str, Any]:
-        import torch
-        from tqdm import tqdm
-
         cfg = self.config
         stop = self.total_steps if until_step is None else min(until_step, self.total_steps)
         bar = tqdm(total=self.total_steps, initial=self.step, desc="train", disable=not self.is_main,
@@ -356,8 +242,6 @@ class Trainer:
 
     def _batches(self, epoch: int) -> list[list[int]]:
         """This process's batches of window indices in epoch `epoch`."""
-        import numpy as np
-
         cfg, world, rank = self.config, self.accelerator.num_processes, self.accelerator.process_index
         order = np.random.default_rng([cfg.seed, epoch]).permutation(len(self.train_set))
         bs = cfg.optim.batch_size
@@ -369,8 +253,6 @@ class Trainer:
         return sorted({names[int(windows[i][0])] for i in self._batches(epoch)[batch]})
 
     def _loader(self, epoch: int, skip: int):
-        import torch
-
         mine = self._batches(epoch)[skip:]
         # the dataset's __getitems__ returns the batch already stacked: collate passes it through
         return torch.utils.data.DataLoader(
@@ -391,8 +273,6 @@ class Trainer:
         self._save("latest", started)
 
     def _validation_loss(self) -> float:
-        import torch
-
         policy = self.ema.model
         loader = torch.utils.data.DataLoader(self.valid_set, batch_size=self.config.optim.batch_size, collate_fn=_batched)
         total, count = 0.0, 0
@@ -405,15 +285,13 @@ class Trainer:
         return total / max(1, count)
 
     def _evaluate(self) -> None:
-        from moedp.evaluate import evaluate
-
         cfg = self.config
         if self.is_main:
             result = evaluate(self.ema.model, task=cfg.task, episodes=cfg.eval.episodes,
                               conditions=cfg.eval.conditions.split(","), workers=cfg.eval.workers,
                               sampler=cfg.eval.sampler, num_inference_steps=cfg.eval.num_inference_steps,
                               seed=cfg.seed, max_steps=cfg.eval.max_steps, progress=True)
-            result.save(self.run_dir / "eval" / f"epoch_{self.epoch:04d}")
+            result.save(self.run.epoch_eval_dir(self.epoch))
             rates = {c: s["success_rate"] for c, s in result.summary.items()}
             entry = {"step": self.step, "epoch": self.epoch, "success": rates,
                      "score": sum(rates.values()) / len(rates)}
@@ -422,8 +300,6 @@ class Trainer:
         self.accelerator.wait_for_everyone()
 
     def _save(self, name: str, started: float) -> None:
-        from moedp.training_checkpoint import save_training_checkpoint
-
         position = (name, self.step, self.epoch, self.batch_in_epoch)
         if position == self._last_saved:  # e.g. the final epoch's end, then the end of fit()
             return
@@ -435,11 +311,9 @@ class Trainer:
                      "ema_step": self.ema.step, "history": self.history, "best_score": self.best_score,
                      "wall_time": self.wall_seconds, "log_window": self.log_window}
             unwrapped = self.accelerator.unwrap_model(self.model)
-            save_training_checkpoint(self.run_dir / "checkpoints" / name, self.ema.model, unwrapped.state_dict(),
+            save_training_checkpoint(self.run.checkpoint(name), self.ema.model, unwrapped.state_dict(),
                                      self.optimizer.state_dict(), state)
-            from moedp.atomic import write_text_atomic
-
-            write_text_atomic(self.run_dir / "summary.json", json.dumps(self._summary(), indent=1) + "\n")
+            write_text_atomic(self.run.summary_path, json.dumps(self._summary(), indent=1) + "\n")
         self.accelerator.wait_for_everyone()
 
     def _summary(self) -> dict[str, Any]:
@@ -457,8 +331,6 @@ class Trainer:
 
     def _check_replicas(self) -> None:
         """Multi-process runs: record a checksum of every replica's weights (they must agree)."""
-        import torch
-
         if self.accelerator.num_processes == 1:
             return
         model = self.accelerator.unwrap_model(self.model)
@@ -468,11 +340,9 @@ class Trainer:
 
     def _trim_metrics(self) -> None:
         """On resume, drop metric lines logged after the checkpoint (they will be logged again)."""
-        path = self.run_dir / "metrics.jsonl"
+        path = self.run.metrics_path
         if not path.exists():
             return
-        from moedp.atomic import write_text_atomic
-
         kept = []
         for line in path.read_text().splitlines():
             try:
@@ -488,12 +358,12 @@ class _Logger:
 
     def __init__(self, run_dir: Path, config, enabled: bool, purge_step: int | None = None):
         self.enabled = enabled
-        self.path = run_dir / "metrics.jsonl"
+        self.path = RunFolder(run_dir).metrics_path
         self.tb = self.wandb = None
         if not enabled:
             return
         if config.log.tensorboard:
-            from torch.utils.tensorboard import SummaryWriter
+            from torch.utils.tensorboard import SummaryWriter  # loads TensorBoard: only when logging to it
 
             self.tb = SummaryWriter(str(run_dir / "tb"), purge_step=purge_step)
         if config.log.wandb:
@@ -524,8 +394,6 @@ class _Logger:
 
 def _check_finite_episodes(episodes, path: Path) -> None:
     """SystemExit naming every key (and its first demos) holding NaN or inf, before training."""
-    import numpy as np
-
     problems = []
     for key, values in [*episodes.obs.items(), ("actions", episodes.actions)]:
         if values.dtype.kind != "f":
@@ -557,12 +425,8 @@ class _seeded:
         self.seed = seed
 
     def __enter__(self):
-        import torch
-
         self.state = torch.get_rng_state()
         torch.manual_seed(self.seed)
 
     def __exit__(self, *exc):
-        import torch
-
         torch.set_rng_state(self.state)

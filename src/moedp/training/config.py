@@ -9,6 +9,7 @@ import json
 from dataclasses import dataclass, field
 from typing import Any
 
+from moedp.evaluation.conditions import ConditionError, check_conditions
 from moedp.policy.config import PolicyConfig
 
 METHODS = ("moe_dp", "dp", "dp_mlp", "dp_mlp_wide")  # presets.bottleneck_for says what each is
@@ -44,7 +45,7 @@ class OptimConfig:
 class EvalConfig:
     every_epochs: int = 10  # 0 disables periodic evaluation
     episodes: int = 50  # per condition
-    conditions: str = "both"  # nominal | disturbed | both, or a list like "nominal,disturbed:red_cube"
+    conditions: str = "both"  # moedp.evaluation.conditions' grammar, e.g. "nominal,disturbed:red_cube"
     workers: int = 2
     sampler: str = "ddpm"
     num_inference_steps: int | None = None  # None: the sampler's default (DDPM 100, DDIM 10)
@@ -78,10 +79,10 @@ class TrainConfig:
     def __post_init__(self) -> None:
         if self.method not in METHODS:
             raise ValueError(f"method must be one of {METHODS}, got {self.method!r}")
-        for condition in self.eval.conditions.split(","):
-            if condition not in ("nominal", "disturbed", "both") and not condition.startswith("disturbed:"):
-                raise ValueError(f"eval.conditions: {condition!r} is not nominal, disturbed, both or "
-                                 "disturbed:<object> (comma-separated lists allowed)")
+        try:
+            check_conditions(self.eval.conditions)
+        except ConditionError as err:
+            raise ValueError(f"eval.conditions: {err}") from None
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)

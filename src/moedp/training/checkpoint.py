@@ -8,8 +8,8 @@
 
 A checkpoint directory is written beside its final place, fsynced, and swapped in with
 renames; the previous one is kept as `<name>.old` until the swap is done, so a SIGKILL at any
-moment leaves at least one complete checkpoint. `find_checkpoint` (resume) and `policy_dir`
-(eval, serve, analyze) pick it up. The tensor files carry checksums (policy/checkpoint.py).
+moment leaves at least one complete checkpoint. `find_checkpoint` (resume) and
+`moedp.run_folder` (eval, serve, analyze) pick it up. The tensor files carry checksums (policy/checkpoint.py).
 """
 
 from __future__ import annotations
@@ -78,15 +78,6 @@ def find_checkpoint(checkpoints: Path, name: str = "latest") -> Path | None:
     for candidate in (checkpoints / name, checkpoints / f"{name}.old"):
         if (candidate / COMPLETE_MARKER).is_file():
             return candidate
-    return None
-
-
-def policy_dir(run_dir: str | os.PathLike, name: str) -> Path | None:
-    """RUN/checkpoints/<name>/policy, or <name>.old's when a kill came between the two renames."""
-    for candidate in (name, f"{name}.old"):
-        path = Path(run_dir) / "checkpoints" / candidate / "policy"
-        if path.is_dir():
-            return path
     return None
 
 

@@ -1,0 +1,40 @@
+"""`moedp collect`: scripted expert demos into a robomimic hdf5 file (moedp.collect)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from moedp.commands import positive
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--task", required=True, help="task id (see moedp.sim.TASK_NAMES)")
+    parser.add_argument("--episodes", type=positive(int), required=True, help="number of successful demos to keep")
+    parser.add_argument("--out", type=Path, required=True, help="output .hdf5 path (written atomically)")
+    parser.add_argument("--overwrite", action="store_true", help="replace --out if it exists (default: refuse)")
+    parser.add_argument("--observations", default="lowdim",  # checked by collect() before any work
+                        help="lowdim: proprio + object state; image: also agentview and wrist cameras")
+    parser.add_argument("--workers", type=positive(int), default=2, help="parallel worker processes (default 2)")
+    parser.add_argument("--seed", type=int, default=0, help="base seed; same seed gives the same file")
+    parser.add_argument("--max-attempts", type=positive(int), default=None,
+                        help="give up after this many episodes (default: 2 * episodes + 10)")
+
+
+def run(args: argparse.Namespace) -> int:
+    from moedp.collect import CollectError, collect
+
+    try:
+        stats = collect(args.task, args.episodes, args.out, observations=args.observations,
+                        workers=args.workers, seed=args.seed, max_attempts=args.max_attempts,
+                        overwrite=args.overwrite)
+    except CollectError as err:
+        print(f"moedp collect: error: {err}")
+        return 1
+    except KeyboardInterrupt:
+        print(f"moedp collect: interrupted; nothing written to {args.out}")
+        return 130
+    print(f"{args.task}: {stats.successes}/{stats.attempts} attempts succeeded "
+          f"({stats.success_rate:.0%}); wrote {stats.steps} steps in {args.episodes} demos to {args.out} "
+          f"in {stats.seconds:.0f} s ({stats.episodes_per_minute:.1f} demos/min)")
+    return 0

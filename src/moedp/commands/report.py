@@ -1,0 +1,34 @@
+"""`moedp report RUNS...`: the paper's tables and figures from run folders (moedp.report)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("runs", nargs="+", type=Path, help="run folders, or folders holding them")
+    parser.add_argument("--out", type=Path, default=Path("docs/results.md"), help="markdown file to write")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="replace --out and its <out stem>_figures/ folder if they exist (default: refuse)")
+    parser.add_argument("--notes", type=Path, help="markdown put verbatim under the title (the discussion)")
+    parser.add_argument("--title", default="Results", help="the page's title")
+
+
+def run(args: argparse.Namespace) -> int:
+    from moedp.atomic import atomic_path, refuse_existing
+    from moedp.report.page import build, figures_dir
+    from moedp.report.runs import ReportError
+
+    try:
+        for path in (args.out, figures_dir(args.out)):
+            refuse_existing(path, args.overwrite, ReportError)
+        text = build(args.runs, args.out, args.notes, args.title)
+    except ReportError as err:
+        print(f"moedp report: {err}", file=sys.stderr)
+        return 2
+    with atomic_path(args.out) as tmp:
+        tmp.write_text(text)
+    print(f"wrote {args.out}")
+    return 0

@@ -1,0 +1,1 @@
+"""Closed-loop evaluation in simulation: conditions, the episode loop, env workers."""

@@ -1,0 +1,161 @@
+"""A run folder: what `moedp train` writes, where every other command reads and writes in it,
+and the one rule for choosing its checkpoint.
+
+    RUN/
+      config.json                       the TrainConfig (moedp train)
+      summary.json, metrics.jsonl, tb/  training progress
+      checkpoints/<name>/               training checkpoints: `latest` (always), `best` (only when
+        policy/                         the run evaluates while training); policy/ holds the EMA
+                                        weights every command loads
+      eval/epoch_NNNN/                  evaluations during training
+      eval/<checkpoint>-<conditions>/   moedp eval: eval.json, routing.npz, videos/
+      analysis/                         moedp analyze: analysis.json, figures, overlay videos
+      skill_map.json                    moedp analyze; read by moedp control and moedp serve
+      control/<controller>-<order>/     moedp control: control.json and its eval files
+
+Checkpoint rule (`resolve_checkpoint`): no choice means `best` when the run has one, else
+`latest`, said once on stdout; a name (`best`, `latest`) means that one; anything else is a path
+to a policy folder (config.json + model.safetensors) or to another run folder.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+from moedp.run_folder.skill_map import SKILL_MAP_FILE
+
+CONFIG_FILE = "config.json"
+CHECKPOINT_NAMES = ("best", "latest")  # the default order: the first that exists is used
+POLICY_FILES = ("config.json", "model.safetensors")  # a policy folder (moedp.policy.checkpoint)
+CHECKPOINT_HELP = ("best, latest, or a policy folder's path (default: best if the run has one, "
+                   "else latest)")
+
+
+class RunFolderError(ValueError):
+    """A run folder, checkpoint or file that cannot be used; the message names it and what was expected."""
+
+
+@dataclass(frozen=True)
+class RunFolder:
+    """Paths under a run folder; nothing is read or created until asked."""
+
+    path: Path
+
+    def __init__(self, path: str | os.PathLike):
+        object.__setattr__(self, "path", Path(path))
+
+    # --- written by moedp train -----------------------------------------------------------------
+    @property
+    def config_path(self) -> Path:
+        return self.path / CONFIG_FILE
+
+    @property
+    def summary_path(self) -> Path:
+        return self.path / "summary.json"
+
+    @property
+    def metrics_path(self) -> Path:
+        return self.path / "metrics.jsonl"
+
+    @property
+    def checkpoints(self) -> Path:
+        return self.path / "checkpoints"
+
+    def checkpoint(self, name: str) -> Path:
+        """RUN/checkpoints/<name>: the training checkpoint (policy, optimiser, train state)."""
+        return self.checkpoints / name
+
+    def policy_dir(self, name: str) -> Path | None:
+        """RUN/checkpoints/<name>/policy, or <name>.old's when a kill came between the two renames
+        that publish a checkpoint; None when neither exists."""
+        for candidate in (name, f"{name}.old"):
+            path = self.checkpoints / candidate / "policy"
+            if path.is_dir():
+                return path
+        return None
+
+    def epoch_eval_dir(self, epoch: int) -> Path:
+        return self.path / "eval" / f"epoch_{epoch:04d}"
+
+    # --- written by the other commands ----------------------------------------------------------
+    @property
+    def eval_root(self) -> Path:
+        return self.path / "eval"
+
+    def eval_dir(self, checkpoint: str, conditions: str) -> Path:
+        """moedp eval's default output: RUN/eval/<checkpoint>-<conditions>."""
+        return self.eval_root / f"{Path(checkpoint).name}-{conditions.replace(':', '_').replace(',', '+')}"
+
+    @property
+    def analysis_dir(self) -> Path:
+        return self.path / "analysis"
+
+    @property
+    def skill_map_path(self) -> Path:
+        return self.path / SKILL_MAP_FILE
+
+    def control_dir(self, name: str) -> Path:
+        return self.path / "control" / name
+
+    # --- reading --------------------------------------------------------------------------------
+    def is_run(self) -> bool:
+        return self.config_path.is_file() and self.checkpoints.is_dir()
+
+    def read_config(self) -> dict:
+        """config.json as a dict; a missing or malformed file is a one-line RunFolderError."""
+        if not self.config_path.is_file():
+            raise RunFolderError(f"--run {self.path}: no {CONFIG_FILE}; expected a run folder written by `moedp train`")
+        try:
+            return json.loads(self.config_path.read_text())
+        except json.JSONDecodeError as err:
+            raise RunFolderError(f"{self.config_path}: not valid JSON ({err})") from None
+
+    def resolve_checkpoint(self, checkpoint: str | os.PathLike | None = None) -> tuple[str, Path]:
+        """(name, policy folder) by the module's checkpoint rule."""
+        if checkpoint is not None and str(checkpoint) not in CHECKPOINT_NAMES:
+            return resolve_policy_path(checkpoint)
+        for name in ([str(checkpoint)] if checkpoint else CHECKPOINT_NAMES):
+            path = self.policy_dir(name)
+            if path is not None:
+                if checkpoint is None and name != CHECKPOINT_NAMES[0]:
+                    print(f"{self.path}: no {CHECKPOINT_NAMES[0]} checkpoint (no evaluation during training); "
+                          f"using {name}")
+                return name, path
+        found = sorted(p.name for p in self.checkpoints.glob("*") if (p / "policy").is_dir())
+        wanted = checkpoint or " or ".join(CHECKPOINT_NAMES)
+        raise RunFolderError(f"--run {self.path}: no checkpoints/{wanted}/policy; checkpoints in this run: "
+                             f"{', '.join(found) or 'none'}")
+
+
+def is_policy_folder(path: str | os.PathLike) -> bool:
+    return all((Path(path) / name).is_file() for name in POLICY_FILES)
+
+
+def resolve_policy_path(path: str | os.PathLike) -> tuple[str, Path]:
+    """(name, policy folder) for a path given as --checkpoint: a policy folder, a training
+    checkpoint (its policy/), or a run folder (the checkpoint rule inside it)."""
+    path = Path(path)
+    if is_policy_folder(path):
+        return str(path), path
+    if is_policy_folder(path / "policy"):
+        return str(path), path / "policy"
+    if RunFolder(path).is_run():
+        return RunFolder(path).resolve_checkpoint()
+    raise RunFolderError(f"--checkpoint {path}: expected {', '.join(CHECKPOINT_NAMES)}, a policy folder "
+                         f"({' + '.join(POLICY_FILES)}) or a run folder written by `moedp train`")
+
+
+def resolve_checkpoint(run: str | os.PathLike, checkpoint: str | os.PathLike | None = None) -> tuple[str, Path]:
+    """(name, policy folder) of `run` by the checkpoint rule (see the module docstring)."""
+    return RunFolder(run).resolve_checkpoint(checkpoint)
+
+
+def read_run_config(run: str | os.PathLike) -> dict:
+    return RunFolder(run).read_config()
+
+
+def is_moe_run(run_config: dict) -> bool:
+    return run_config.get("method", "moe_dp") != "dp" and (run_config.get("policy") or {}).get("moe") is not None
