@@ -233,5 +233,5 @@ def test_config_without_a_denoiser_key_is_a_unet_policy():
     data = tiny_config().to_dict()
     del data["denoiser"], data["mlp"]  # a config.json written before the MLP denoiser existed
     assert PolicyConfig.from_dict(data).denoiser == "unet"
-    with pytest.raises(ValueError, match="denoiser must be 'unet' or 'mlp'"):
+    with pytest.raises(ValueError, match="denoiser must be one of unet, mlp"):
         tiny_config(denoiser="transformer")

@@ -11,6 +11,8 @@ import json
 from dataclasses import dataclass, field
 from typing import Any
 
+from moedp.policy.denoisers import DENOISERS
+
 # robosuite's proprioceptive keys (name -> dimension), the default low-dim input.
 DEFAULT_LOWDIM: dict[str, int] = {"robot0_eef_pos": 3, "robot0_eef_quat": 4, "robot0_gripper_qpos": 2}
 DEFAULT_CAMERAS: tuple[str, ...] = ("agentview_image", "robot0_eye_in_hand_image")
@@ -100,7 +102,7 @@ class PolicyConfig:
     encoder: EncoderConfig = field(default_factory=EncoderConfig)
     moe: MoEConfig | None = field(default_factory=MoEConfig)  # None -> plain Diffusion Policy
     dense: DenseMlpConfig | None = None  # the dp_mlp baseline's dense layer (only without moe)
-    denoiser: str = "unet"  # "unet": DP's ConditionalUnet1D; "mlp": MlpDenoiser (config in `mlp`)
+    denoiser: str = "unet"  # a name in moedp.policy.denoisers.DENOISERS: "unet" (DP's), "mlp" (config in `mlp`)
     unet: UnetConfig = field(default_factory=UnetConfig)
     mlp: MlpDenoiserConfig = field(default_factory=MlpDenoiserConfig)
     diffusion: DiffusionConfig = field(default_factory=DiffusionConfig)
@@ -119,8 +121,8 @@ class PolicyConfig:
             raise ValueError("moe and dense are alternatives: set at most one of them")
         if self.dense is not None and self.dense.hidden_factor < 1:
             raise ValueError(f"dense.hidden_factor must be >= 1, got {self.dense.hidden_factor}")
-        if self.denoiser not in ("unet", "mlp"):
-            raise ValueError(f"denoiser must be 'unet' or 'mlp', got {self.denoiser!r}")
+        if self.denoiser not in DENOISERS:
+            raise ValueError(f"denoiser must be one of {', '.join(DENOISERS)}, got {self.denoiser!r}")
         if self.diffusion.sampler not in ("ddpm", "ddim"):
             raise ValueError(f"diffusion.sampler must be 'ddpm' or 'ddim', got {self.diffusion.sampler!r}")
         if self.moe is not None and self.moe.router not in ("linear", "mlp"):

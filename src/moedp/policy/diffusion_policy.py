@@ -24,13 +24,12 @@ from torch import nn
 
 from moedp.policy.checkpoint import CheckpointError, check_state_dict, load_checkpoint, save_checkpoint
 from moedp.policy.config import PolicyConfig
+from moedp.policy.denoisers import build_denoiser
 from moedp.policy.encoder import ObsEncoder
 from moedp.policy.finite import check_finite
 from moedp.policy.moe import DenseMlp, MoE, RouterOverride, RoutingInfo, entropy_loss, load_balance_loss
 from moedp.policy.normalizer import Normalizer
 from moedp.policy.sampling import ddim_coefficients, recordings
-from moedp.policy.mlp_denoiser import MlpDenoiser
-from moedp.policy.unet import ConditionalUnet1D
 
 DEFAULT_DDIM_STEPS = 10
 
@@ -48,17 +47,13 @@ class DiffusionPolicy(nn.Module):
     def __init__(self, config: PolicyConfig):
         super().__init__()
         self.config = config
-        levels = len(config.unet.down_dims) - 1
-        if config.denoiser == "unet" and config.horizon % (2 ** levels):
-            raise ValueError(f"horizon {config.horizon} must be divisible by 2**{levels} for down_dims {config.unet.down_dims}")
         self.normalizer = Normalizer({**config.encoder.lowdim, "action": config.action_dim})
         self.encoder = ObsEncoder(config.encoder)
         d = self.encoder.feature_dim
         self.moe = MoE(d, config.moe) if config.moe is not None else None
         self.dense = DenseMlp(d, config.dense) if config.dense is not None else None
         cond_dim = config.n_obs_steps * d
-        self.denoiser = (ConditionalUnet1D(config.action_dim, cond_dim, config.unet) if config.denoiser == "unet"
-                         else MlpDenoiser(config.action_dim, config.horizon, cond_dim, config.mlp))
+        self.denoiser = build_denoiser(config, cond_dim)
         schedule = dict(
             num_train_timesteps=config.diffusion.num_train_timesteps,
             beta_schedule=config.diffusion.beta_schedule,

@@ -75,3 +75,8 @@ class MlpDenoiser(nn.Module):
         for block in self.blocks:
             h = block.modulated(h, next(terms))
         return self.head(h).view_as(actions)
+
+
+def build(config, cond_dim: int) -> MlpDenoiser:
+    """The registered builder (moedp.policy.denoisers)."""
+    return MlpDenoiser(config.action_dim, config.horizon, cond_dim, config.mlp)

@@ -154,3 +154,11 @@ class ConditionalUnet1D(nn.Module):
             x = apply_conv(upsample, x, conv_as_matmul)
         head, out = self.head
         return apply_conv(out, head(x, conv_as_matmul), conv_as_matmul).transpose(1, 2)
+
+
+def build(config, cond_dim: int) -> ConditionalUnet1D:
+    """The registered builder (moedp.policy.denoisers): the UNet halves the horizon at each level."""
+    levels = len(config.unet.down_dims) - 1
+    if config.horizon % (2 ** levels):
+        raise ValueError(f"horizon {config.horizon} must be divisible by 2**{levels} for down_dims {config.unet.down_dims}")
+    return ConditionalUnet1D(config.action_dim, cond_dim, config.unet)
