@@ -63,7 +63,13 @@ def main(argv: list[str] | None = None) -> int:
     if args.command is None:
         parser.print_help()
         return 0
-    return int(args._run(args) or 0)
+    try:
+        return int(args._run(args) or 0)
+    except ModuleNotFoundError as err:  # a plain `pip install moedp` is the robot client only
+        if (err.name or "moedp").partition(".")[0] == "moedp":
+            raise
+        raise SystemExit(f"moedp {args.command}: needs {err.name}, which this install lacks; "
+                         "pip install 'moedp[all]' (pyproject.toml lists the extras)") from None
 
 
 if __name__ == "__main__":
