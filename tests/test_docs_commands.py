@@ -49,13 +49,13 @@ def toy(command: str) -> str:
     command = re.sub(r"--episodes \d+", "--episodes 1", command)
     command = re.sub(r"--workers \d+", "--workers 1", command)
     if command.startswith("moedp train") and "--resume" not in command:
-        command += " --max-steps 3" + "".join(f" --set '{s}'" for s in TOY_TRAIN)  # the resume goes on to 6
+        command += " --max-train-steps 3" + "".join(f" --set '{s}'" for s in TOY_TRAIN)  # the resume goes on to 6
     elif command.startswith("moedp replay"):
         command += " --size 32"
     elif command.startswith(("moedp eval", "moedp control")):
-        command += f" --max-steps {TOY_STEPS}"
+        command += f" --max-episode-steps {TOY_STEPS}"
     elif command.startswith("moedp analyze") and "--video" in command:
-        command += f" --max-steps {TOY_STEPS} --workers 1"
+        command += f" --max-episode-steps {TOY_STEPS} --workers 1"
     return command
 
 

@@ -38,7 +38,7 @@ def test_collect_out_directory_fails_at_once(tmp_path):
     ["eval", "--run", "r", "--episodes", "0"], ["eval", "--run", "r", "--workers", "0"],
     ["eval", "--run", "r", "--steps", "0"], ["eval", "--run", "r", "--max-steps", "-3"],
     ["control", "--run", "r", "--episodes", "0"], ["control", "--run", "r", "--vlm-timeout", "0"],
-    ["train", "--task", TASK, "--out", "r", "--max-steps", "0"], ["train", "--task", TASK, "--num-demos", "0"],
+    ["train", "--task", TASK, "--out", "r", "--max-train-steps", "0"], ["train", "--task", TASK, "--num-demos", "0"],
     ["serve", "--run", "r", "--idle-timeout-s", "0"], ["serve", "--run", "r", "--max-message-mb", "-1"],
 ])
 def test_zero_or_negative_options_are_refused_up_front(argv, tmp_path, monkeypatch, capsys):

@@ -63,7 +63,7 @@ def test_resume_refuses_a_conflicting_seed_or_set(tmp_path, dataset):
     assert (run / "config.json").read_text() == before
     # repeating the run's own values is fine
     assert moedp(["train", "--resume", str(run), "--seed", "0", "--set", "optim.batch_size=16",
-                  "--max-steps", "3"]) == 0
+                  "--max-train-steps", "3"]) == 0
 
 
 def test_resume_removes_stale_tmp_left_by_a_kill(tmp_path, dataset):

@@ -175,7 +175,7 @@ def test_train_from_a_lerobot_folder_and_resume(lerobot_dir, tmp_path):
             "optim.max_steps=3", "optim.warmup_steps=1", "log.every_steps=1", "log.tensorboard=false",
             "policy.unet.down_dims=[8,16]", "policy.unet.step_embed_dim=8", "eval.every_epochs=0"]
     args = ["train", "--dataset", str(lerobot_dir), "--policy", "dp", "--preset", "cpu_lowdim", "--out", str(run),
-            "--max-steps", "2"] + [a for s in sets for a in ("--set", s)]
+            "--max-train-steps", "2"] + [a for s in sets for a in ("--set", s)]
     assert moedp(args) == 0
     converted = run / "dataset.hdf5"
     config = json.loads((run / "config.json").read_text())
@@ -207,7 +207,7 @@ TRAIN_SETS = ['policy.encoder.lowdim={"state": -1}', "optim.batch_size=4", "opti
 
 def _train(lerobot_dir, run, *sets):
     return ["train", "--dataset", str(lerobot_dir), "--policy", "moe_dp", "--preset", "cpu_lowdim", "--out", str(run),
-            "--max-steps", "2"] + [a for s in (*TRAIN_SETS, *sets) for a in ("--set", s)]
+            "--max-train-steps", "2"] + [a for s in (*TRAIN_SETS, *sets) for a in ("--set", s)]
 
 
 @pytest.mark.parametrize("sets, message", [

@@ -36,7 +36,7 @@ def _terms(text: str) -> list[str]:
 
 
 def check_conditions(text: str) -> str:
-    """`text` normalised (no spaces), or a ConditionError naming the bad term; also an argparse type."""
+    """`text` normalised (no spaces), or a ConditionError naming the bad term."""
     return ",".join(_terms(text))
 
 
