@@ -15,15 +15,17 @@ import json
 from pathlib import Path
 
 from moedp.policy import DiffusionPolicy
+from moedp.run_folder import RunFolder
 
 PACKAGE = Path(__file__).resolve().parents[1] / "src" / "moedp" / "demo_weights"
 
 
 def bundle(run: Path, out: Path) -> dict:
-    DiffusionPolicy.from_pretrained(run / "checkpoints" / "latest" / "policy").save_pretrained(out, half=True)
-    run_config = json.loads((run / "config.json").read_text())
-    summary = json.loads((run / "summary.json").read_text())
-    final = run / "eval" / "final" / "eval.json"
+    folder = RunFolder(run)
+    DiffusionPolicy.from_pretrained(folder.resolve_checkpoint("latest")[1]).save_pretrained(out, half=True)
+    run_config = folder.read_config()
+    summary = json.loads(folder.summary_path.read_text())
+    final = folder.eval_root / "final" / "eval.json"
     evaluation = json.loads(final.read_text()) if final.is_file() else None
     return {"run": str(run), "task": run_config["task"], "preset": run_config["preset"], "seed": run_config["seed"],
             "steps": summary["step"],

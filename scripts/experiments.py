@@ -29,6 +29,8 @@ import sys
 from pathlib import Path
 
 from moedp.cli import main as moedp
+from moedp.commands import conditions as condition_grammar
+from moedp.run_folder import RunFolder
 from moedp.training.config import METHODS
 from moedp.report.runs import read_run
 
@@ -42,10 +44,10 @@ def ensure_demos(task: str, data: Path, demos: int, workers: int) -> Path:
 
 
 def ensure_trained(run: Path, task: str, method: str, seed: int, dataset: Path, sets: list[str]) -> None:
-    summary = run / "summary.json"
+    summary = RunFolder(run).summary_path
     if summary.exists() and (s := json.loads(summary.read_text()))["step"] >= s["total_steps"]:
         return
-    if (run / "config.json").exists():
+    if RunFolder(run).config_path.exists():
         assert moedp(["train", "--resume", str(run)]) == 0
     else:
         args = ["train", "--task", task, "--dataset", str(dataset), "--policy", method, "--preset", "cpu_lowdim",
@@ -55,19 +57,22 @@ def ensure_trained(run: Path, task: str, method: str, seed: int, dataset: Path, 
 
 def final_eval_file(run: Path) -> Path:
     """The run's final evaluation: the cell the tables read."""
-    return run / "eval" / "final" / "eval.json"
+    return RunFolder(run).eval_root / "final" / "eval.json"
 
 
-def ensure_evaluated(run: Path, task: str, episodes: int, conditions: list[str], workers: int) -> dict:
+def ensure_evaluated(run: Path, task: str, episodes: int, conditions: str, workers: int) -> dict:
     path = final_eval_file(run)
     if not path.exists():
         import torch
 
+        from moedp import sim
         from moedp.evaluate import evaluate
+        from moedp.evaluation.conditions import expand_conditions
         from moedp.policy import DiffusionPolicy
 
         torch.set_num_threads(1)
-        policy = DiffusionPolicy.from_pretrained(run / "checkpoints" / "latest" / "policy")
+        policy = DiffusionPolicy.from_pretrained(RunFolder(run).resolve_checkpoint("latest")[1])  # the final weights
+        conditions = expand_conditions(conditions, sim.get_task(task).disturbance_objects, task)
         evaluate(policy, task, episodes=episodes, conditions=conditions, workers=workers).save(path.parent)
     return json.loads(path.read_text())
 
@@ -75,7 +80,8 @@ def ensure_evaluated(run: Path, task: str, episodes: int, conditions: list[str],
 def ensure_analyzed(run: Path, workers: int) -> None:
     """Skill scores on the demos + skill map (no videos): the ablation's specialisation columns and
     what `control` steers with."""
-    if not (run / "analysis" / "analysis.json").exists() or not (run / "analysis" / "skill_map.json").exists():
+    analysis = RunFolder(run).analysis_dir
+    if not (analysis / "analysis.json").exists() or not (analysis / "skill_map.json").exists():
         assert moedp(["analyze", "--run", str(run), "--workers", str(workers), "--overwrite"]) == 0
 
 
@@ -96,7 +102,7 @@ def train_and_evaluate(args: argparse.Namespace, task: str, method: str, seed: i
     dataset = ensure_demos(task, args.data, args.demos, args.workers)
     run = run_folder(args.root, task, folder, seed)
     ensure_trained(run, task, method, seed, dataset, sets)
-    result = ensure_evaluated(run, task, args.episodes, args.conditions.split(","), args.workers)
+    result = ensure_evaluated(run, task, args.episodes, args.conditions, args.workers)
     if method == "moe_dp":
         ensure_analyzed(run, args.workers)
     rates = {c: round(s["success_rate"], 3) for c, s in result["summary"].items()}
@@ -123,11 +129,11 @@ def control(args: argparse.Namespace) -> None:
     for task in args.tasks:
         for seed in args.seeds:
             run = run_folder(args.root, task, "moe_dp", seed)
-            if not (run / "summary.json").exists():
+            if not RunFolder(run).summary_path.exists():
                 raise SystemExit(f"{run}: no trained MoE-DP run; run `table1 --tasks {task} --seeds {seed}` first")
             ensure_analyzed(run, args.workers)
             suffix = "" if args.expert_choice == "shares" else f"-{args.expert_choice}"
-            out = run / "control" / f"{args.controller}-{args.order}{suffix}"
+            out = RunFolder(run).control_dir(f"{args.controller}-{args.order}{suffix}")
             if not (out / "control.json").exists():
                 assert moedp(["control", "--run", str(run), "--controller", args.controller, "--order", args.order,
                               "--episodes", str(args.episodes), "--workers", str(args.workers),
@@ -207,7 +213,7 @@ def main() -> None:
     for p in (t1, ab):
         p.add_argument("--data", type=Path, default=Path("data"))
         p.add_argument("--demos", type=int, default=100)
-        p.add_argument("--conditions", default="both",
+        p.add_argument("--conditions", type=condition_grammar, default="both",
                        help="nominal | disturbed | both, or a list such as nominal,disturbed:red_cube")
         p.add_argument("--eval-every", type=int, default=0, help="periodic evaluation every N epochs (0: final only)")
         p.add_argument("--set", action="append", default=[], help="extra training overrides")

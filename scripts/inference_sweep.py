@@ -17,8 +17,11 @@ from pathlib import Path
 
 import torch
 
+from moedp import sim
 from moedp.evaluate import evaluate
+from moedp.evaluation.conditions import expand_conditions
 from moedp.policy import DiffusionPolicy
+from moedp.run_folder import RunFolder
 
 
 def parse_variant(text: str) -> tuple[str, int, int]:
@@ -37,16 +40,16 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=1)
     args = parser.parse_args()
     torch.set_num_threads(1)
-    task = json.loads((args.run / "config.json").read_text())["task"]
+    task = RunFolder(args.run).read_config()["task"]
     for text in args.variants:
         sampler, steps, ta = parse_variant(text)
         out = args.run / "inference" / text
         if not (out / "eval.json").exists():
-            policy = DiffusionPolicy.from_pretrained(args.run / "checkpoints" / "latest" / "policy")
+            policy = DiffusionPolicy.from_pretrained(RunFolder(args.run).resolve_checkpoint("latest")[1])
             if not 1 <= ta <= policy.config.horizon - policy.config.n_obs_steps + 1:
                 raise SystemExit(f"{text}: n_action_steps must be in [1, horizon - n_obs_steps + 1]")
             policy.config.n_action_steps = ta  # inference only: training never saw Ta
-            evaluate(policy, task, episodes=args.episodes, conditions=args.conditions.split(","),
+            evaluate(policy, task, episodes=args.episodes, conditions=expand_conditions(args.conditions, sim.get_task(task).disturbance_objects, task),
                      workers=args.workers, sampler=sampler, num_inference_steps=steps).save(out)
         summary = json.loads((out / "eval.json").read_text())["summary"]
         print(text, {c: round(s["success_rate"], 3) for c, s in summary.items()}, flush=True)
