@@ -1,4 +1,4 @@
-"""Reading an evaluation folder (eval.json + routing.npz, schema in moedp/evaluate.py) as
+"""Reading an evaluation folder (eval.json + routing.npz, schema in moedp.evaluation.records) as
 routing records, one per condition."""
 
 from __future__ import annotations
@@ -12,8 +12,8 @@ import numpy as np
 
 from moedp.analysis.metrics import RoutingRecord
 from moedp.analysis.runs import AnalysisError
-
-ROUTED_KEYS = ("steps", "subtask", "probs", "indices", "weights", "overridden")
+from moedp.evaluation.records import EVAL_FILE, ROUTING_FILE, episode_routing
+from moedp.run_folder import RunFolder
 
 
 @dataclass
@@ -50,7 +50,7 @@ def episode_record(routing: dict[str, np.ndarray]) -> RoutingRecord:
 
 def load_evaluation(path: str | os.PathLike) -> Evaluation:
     path = Path(path)
-    meta_path, routing_path = path / "eval.json", path / "routing.npz"
+    meta_path, routing_path = path / EVAL_FILE, path / ROUTING_FILE
     for p in (meta_path, routing_path):
         if not p.is_file():
             raise AnalysisError(f"--eval {path}: no {p.name}; expected a folder written by `moedp eval` "
@@ -63,13 +63,12 @@ def load_evaluation(path: str | os.PathLike) -> Evaluation:
         arrays = {k: npz[k] for k in npz.files}
     episodes = []
     for episode in meta.get("episodes", []):
-        prefix = f"ep{episode['index']}_"
-        missing = [k for k in ROUTED_KEYS if prefix + k not in arrays]
+        routing, missing = episode_routing(arrays, episode["index"])
         if missing:
-            why = " (a DP evaluation has no router records)" if prefix + "steps" in arrays else ""
-            raise AnalysisError(f"{routing_path}: missing {', '.join(prefix + k for k in missing)}{why}; "
+            why = " (a DP evaluation has no router records)" if "steps" in routing else ""
+            raise AnalysisError(f"{routing_path}: missing {', '.join(missing)}{why}; "
                                 f"the analysis needs an MoE-DP evaluation")
-        episodes.append({**episode, "routing": {k: arrays[prefix + k] for k in ROUTED_KEYS}})
+        episodes.append({**episode, "routing": routing})
     if not episodes:
         raise AnalysisError(f"{meta_path}: no episodes")
     return Evaluation(path, meta, episodes)
@@ -77,5 +76,5 @@ def load_evaluation(path: str | os.PathLike) -> Evaluation:
 
 def latest_evaluation(run_dir: str | os.PathLike) -> Path | None:
     """The most recently written RUN/eval/* folder holding eval.json and routing.npz, if any."""
-    found = [p for p in (Path(run_dir) / "eval").glob("*") if (p / "eval.json").is_file() and (p / "routing.npz").is_file()]
-    return max(found, key=lambda p: (p / "eval.json").stat().st_mtime) if found else None
+    found = [p for p in RunFolder(run_dir).eval_root.glob("*") if (p / EVAL_FILE).is_file() and (p / ROUTING_FILE).is_file()]
+    return max(found, key=lambda p: (p / EVAL_FILE).stat().st_mtime) if found else None
