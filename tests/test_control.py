@@ -20,7 +20,7 @@ import pytest
 from moedp.run_folder.skill_map import skill_map_from_counts
 from moedp.cli import main
 from moedp.control import ControlError, OracleController, completion_order, followed_order, parse_order
-from moedp.control.command import control_report
+from moedp.control.rollout import control_report
 from moedp.control.vlm import ChatClient, VLMController, VLMFailure, VLMSettings, parse_choice
 from moedp.eval_workers import WorkerPool
 from moedp.evaluate import eval_env_spec, evaluate

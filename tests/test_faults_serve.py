@@ -14,7 +14,7 @@ from websockets.sync.client import connect
 
 from moedp.policy import NonFiniteError, RouterOverride
 from moedp.serve.client import PolicyClient, PolicyServerError
-from moedp.serve.command import resolve_token
+from moedp.commands.serve import resolve_token
 from moedp.serve.protocol import MAX_CONTAINERS, pack, request, unpack
 from moedp.serve.server import TOKEN_ENV, PolicyServer, PolicyService
 from test_serve import LOWDIM, in_process, observation, tiny_policy

@@ -23,12 +23,12 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "replay": ("moedp.commands.replay", "replay a demo's stored states: check obs, render an mp4"),
     "train": ("moedp.commands.train", "train DP or MoE-DP on demonstrations (resumable; accelerate launch for multi-GPU)"),
     "eval": ("moedp.evaluate", "evaluate a trained run in simulation, nominal and disturbed (eval.json + routing.npz)"),
-    "control": ("moedp.control.command", "roll out a run with its experts commanded by an oracle, a person or a VLM"),
+    "control": ("moedp.commands.control", "roll out a run with its experts commanded by an oracle, a person or a VLM"),
     "analyze": ("moedp.commands.analyze", "skill decomposition of an MoE-DP run: metrics, timelines, skill map, overlay videos"),
     "report": ("moedp.commands.report", "the paper's tables (DP vs MoE-DP, ablation, control) and figures from run folders"),
     "tasks": ("moedp.commands.tasks", "list simulation tasks, their subtasks and disturbance objects"),
     "inspect": ("moedp.commands.inspect", "summarise a demo file (ours, robomimic, MimicGen) or a LeRobot v3 folder: keys, shapes, actions"),
-    "serve": ("moedp.serve.command", "serve a run's policy to a robot over WebSocket (act, reset, expert override)"),
+    "serve": ("moedp.commands.serve", "serve a run's policy to a robot over WebSocket (act, reset, expert override)"),
 }
 
 

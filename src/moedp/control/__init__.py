@@ -8,8 +8,9 @@ command a subtask order the demonstrations never showed.
     result = evaluate(policy, "pick_two_cubes", episodes=10, controller=controller, task_failure=False)
 
 Controllers: `oracle.OracleController` (reads the simulator's subtask state), `terminal.TerminalController`
-(a person types), `vlm.VLMController` (an OpenAI-compatible VLM, two stages). CLI: `moedp control`
-(`command.py`), which also judges every episode against the commanded order.
+(a person types), `vlm.VLMController` (an OpenAI-compatible VLM, two stages), chosen by name from
+`registry.CONTROLLERS`. `rollout.run_control` (`moedp control`) runs one and judges every episode
+against the commanded order.
 """
 
 from moedp.control.order import ControlError, completion_order, followed_order, next_unfinished, parse_order

@@ -17,3 +17,8 @@ class OracleController(SkillController):
     def choose(self, env_index: int, obs: dict, info: dict) -> Command | None:
         subtask = next_unfinished(self.order, info["subtasks_done"])
         return Command(subtask=subtask) if subtask is not None else None
+
+
+def build(setup) -> OracleController:
+    """The registered builder (moedp.control.registry)."""
+    return OracleController(setup.skills, setup.order, setup.max_experts, **setup.choice)

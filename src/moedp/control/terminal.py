@@ -62,6 +62,7 @@ class LineReader:
 
 class TerminalController(SkillController):
     name = "terminal"
+    interactive = True  # one env at a time (--workers 1), no progress bar over the person's view
 
     def __init__(self, skills, order: Sequence[int], max_experts: int, frame_path: str | Path,
                  stdin=None, stdout: TextIO | None = None, camera: str = "agentview", size: int = 256,
@@ -144,3 +145,9 @@ class TerminalController(SkillController):
         if not self._told_closed:
             self.say("(no more input: stdin is closed or not readable; the rollout goes on)")
             self._told_closed = True
+
+
+def build(setup) -> TerminalController:
+    """The registered builder (moedp.control.registry): the camera view goes to --frame, else OUT/frame.png."""
+    return TerminalController(setup.skills, setup.order, setup.max_experts,
+                              frame_path=setup.options.get("frame") or setup.out / "frame.png", **setup.choice)

@@ -433,3 +433,25 @@ class VLMController(SkillController):
 def settings_json(settings: VLMSettings) -> dict:
     """The settings for control.json, without the API key."""
     return {k: v for k, v in asdict(settings).items() if k != "api_key"} | {"api_key_set": bool(settings.api_key)}
+
+
+def build(setup) -> VLMController:
+    """The registered builder (moedp.control.registry): stage 1 (the knowledge base, cached in the
+    run folder) runs here, before any rollout; settings and provenance go into setup.report."""
+    from moedp.analysis.demos import run_dataset
+
+    o = setup.options
+    if o.get("vlm_demo_frames", 2) < 1:
+        raise ControlError(f"--vlm-demo-frames must be >= 1, got {o['vlm_demo_frames']}")
+    logging.getLogger(__name__).addHandler(logging.StreamHandler())  # failures show on stderr
+    settings = VLMSettings.resolve(o.get("vlm_url"), o.get("vlm_model"), o.get("vlm_api_key"),
+                                   timeout_s=o.get("vlm_timeout", 30.0), every=o.get("vlm_every", 5),
+                                   size=o.get("vlm_size", 256))
+    client = ChatClient(settings)
+    dataset, key_map, _ = run_dataset(setup.run)
+    knowledge, provenance = load_or_summarise(setup.run, client, setup.policy, setup.task, setup.skills, dataset,
+                                              key_map, o.get("vlm_demo_frames", 2), refresh=o.get("vlm_refresh", False))
+    setup.report |= {"vlm": settings_json(settings), "knowledge": provenance}
+    controller = VLMController(setup.skills, setup.order, setup.max_experts, client, knowledge, **setup.choice)
+    setup.report["vlm_errors"] = controller.errors  # filled during the rollouts
+    return controller

@@ -11,16 +11,18 @@ or the MOEDP_SERVE_TOKEN environment variable (the last two keep it out of `ps`)
 from __future__ import annotations
 
 import argparse
+import os
 from pathlib import Path
+
+from moedp.commands import positive
+from moedp.run_folder import CHECKPOINT_HELP
+from moedp.serve.protocol import (DEFAULT_IDLE_TIMEOUT_S, DEFAULT_MAX_CONNECTIONS, DEFAULT_MAX_MESSAGE_BYTES,
+                                  DEFAULT_PORT, TOKEN_ENV, is_loopback)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from moedp.commands import positive
-    from moedp.serve.protocol import (DEFAULT_IDLE_TIMEOUT_S, DEFAULT_MAX_CONNECTIONS, DEFAULT_MAX_MESSAGE_BYTES,
-                                      DEFAULT_PORT, TOKEN_ENV)
-
     parser.add_argument("--run", required=True, type=Path, help="run folder written by moedp train")
-    parser.add_argument("--checkpoint", choices=("latest", "best"), help="default: best if the run has one, else latest")
+    parser.add_argument("--checkpoint", help=CHECKPOINT_HELP)
     parser.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1; others need a token)")
     parser.add_argument("--port", type=int, default=DEFAULT_PORT, help=f"default {DEFAULT_PORT}; 0 picks a free one")
     parser.add_argument("--token", help="shared secret every connection must present (required off loopback; "
@@ -39,10 +41,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def resolve_token(args: argparse.Namespace) -> str | None:
     """--token, else --token-file's first line, else $MOEDP_SERVE_TOKEN, else None."""
-    import os
-
-    from moedp.serve.protocol import TOKEN_ENV
-
     if args.token is not None and args.token_file is not None:
         raise SystemExit("moedp serve: give --token or --token-file, not both")
     token = args.token
@@ -62,23 +60,21 @@ def resolve_token(args: argparse.Namespace) -> str | None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from moedp.serve.protocol import is_loopback
-    from moedp.serve.protocol import TOKEN_ENV
-
     token = resolve_token(args)
     if not is_loopback(args.host) and not token:  # before loading anything
         raise SystemExit(f"moedp serve: --host {args.host} needs --token, --token-file or ${TOKEN_ENV} (every "
                          "connection must present it); bind to 127.0.0.1 for local use")
-    from moedp.run_folder import RunFolderError, resolve_checkpoint, read_run_config
-    from moedp.run_folder.skill_map import SKILL_MAP_FILE, SkillMap, SkillMapError
+    from moedp.run_folder import RunFolder, RunFolderError
+    from moedp.run_folder.skill_map import SkillMap, SkillMapError
     from moedp.policy import CheckpointError, DiffusionPolicy
     from moedp.serve.server import PolicyServer, PolicyService
 
     try:
-        read_run_config(args.run)
-        name, path = resolve_checkpoint(args.run, args.checkpoint)
+        run = RunFolder(args.run)
+        run.read_config()
+        name, path = run.resolve_checkpoint(args.checkpoint)
         policy = DiffusionPolicy.from_pretrained(path, map_location=args.device)
-        skills_path = args.run / SKILL_MAP_FILE
+        skills_path = run.skill_map_path
         skills = SkillMap.load(skills_path) if policy.moe is not None and skills_path.is_file() else None
         server = PolicyServer(PolicyService(policy, skills, args.sampler, args.num_inference_steps),
                               host=args.host, port=args.port, token=token,

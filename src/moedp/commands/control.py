@@ -1,0 +1,94 @@
+"""`moedp control`: roll a run out with its experts commanded by an oracle, a person or a VLM
+(moedp.control.rollout; controllers: moedp.control.registry)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from moedp.commands import conditions, deprecated_alias, positive
+from moedp.control.order import EXPERT_CHOICES
+from moedp.control.registry import CONTROLLERS
+from moedp.evaluation.conditions import CONDITIONS_HELP
+from moedp.run_folder import CHECKPOINT_HELP
+
+# the controller-specific options, handed to the controller's build() as ControllerSetup.options
+CONTROLLER_OPTIONS = ("frame", "vlm_url", "vlm_model", "vlm_api_key", "vlm_every", "vlm_timeout", "vlm_size",
+                      "vlm_demo_frames", "vlm_refresh")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--run", type=Path, required=True, help="MoE-DP run folder written by `moedp train`")
+    parser.add_argument("--controller", choices=CONTROLLERS, required=True,
+                        help="oracle (reads the simulator's subtask state), terminal (you type), vlm")
+    parser.add_argument("--order", required=True,
+                        help='commanded subtask order, every subtask once: 1-based numbers ("3,4,1,2"), '
+                             'subtask names, or object names ("red_cube,green_cube")')
+    parser.add_argument("--episodes", type=positive(int), default=10, help="episodes (default 10, as in the paper's Table 3)")
+    parser.add_argument("--workers", type=positive(int), default=2, help="env worker processes (default 2; terminal uses 1)")
+    parser.add_argument("--checkpoint", default=None, help=CHECKPOINT_HELP)
+    parser.add_argument("--condition", type=conditions, default="nominal", help=CONDITIONS_HELP + " (default nominal)")
+    parser.add_argument("--seed", type=int, default=0, help="evaluation seed (episode k: the same scene as `moedp eval`)")
+    max_episode_steps = parser.add_argument("--max-episode-steps", type=positive(int), default=None,
+                                            help="cut episodes after this many env steps")
+    deprecated_alias(parser, "--max-steps", max_episode_steps)
+    parser.add_argument("--sampler", choices=("ddpm", "ddim"), default=None, help="default: the run's eval.sampler")
+    inference_steps = parser.add_argument("--num-inference-steps", type=positive(int), default=None,
+                                          help="denoising steps (default: the run's, else the sampler's)")
+    deprecated_alias(parser, "--steps", inference_steps)
+    parser.add_argument("--video-dir", type=Path, default=None, help="write mp4s of the first --videos episodes here")
+    parser.add_argument("--videos", type=int, default=2, help="videos with --video-dir (default 2)")
+    parser.add_argument("--out", type=Path, default=None, help="output folder (default RUN/control/<controller>-<order>[-masked])")
+    parser.add_argument("--overwrite", action="store_true", help="replace an earlier result in that folder")
+    parser.add_argument("--device", default=None, help="torch device (default: cuda if available, else cpu)")
+    parser.add_argument("--threads", type=positive(int), default=1, help="torch threads (default 1)")
+    parser.add_argument("--expert-choice", choices=EXPERT_CHOICES, default="shares",
+                        help="how a subtask becomes experts: shares (the skill map's experts, weighted by share; "
+                             "default) or masked (the router chooses among the skill map's experts only)")
+    terminal = parser.add_argument_group("terminal controller")
+    terminal.add_argument("--frame", type=Path, default=None, help="PNG of the camera view (default OUT/frame.png)")
+    vlm = parser.add_argument_group("vlm controller (an OpenAI-compatible chat-completions server)")
+    vlm.add_argument("--vlm-url", default=None, help="base URL, e.g. http://127.0.0.1:8000/v1 (env MOEDP_VLM_URL)")
+    vlm.add_argument("--vlm-model", default=None, help="model name (env MOEDP_VLM_MODEL)")
+    vlm.add_argument("--vlm-api-key", default=None, help="API key (env MOEDP_VLM_API_KEY; prefer the env var)")
+    vlm.add_argument("--vlm-every", type=positive(int), default=5, help="policy calls between queries (default 5)")
+    vlm.add_argument("--vlm-timeout", type=positive(float), default=30.0, help="seconds to wait for an answer (default 30)")
+    vlm.add_argument("--vlm-size", type=positive(int), default=256, help="pixels of the frames sent (default 256)")
+    vlm.add_argument("--vlm-demo-frames", type=positive(int), default=2, help="stage 1: demo frames per subtask (default 2)")
+    vlm.add_argument("--vlm-refresh", action="store_true", help="stage 1: rebuild RUN/vlm_knowledge.json")
+
+
+def run(args: argparse.Namespace) -> int:
+    import torch
+
+    from moedp.analysis.runs import AnalysisError
+    from moedp.control.order import ControlError
+    from moedp.control.rollout import CONTROL_FILE, run_control
+    from moedp.evaluate import EvalError, format_summary
+    from moedp.evaluation.conditions import ConditionError
+    from moedp.evaluation.records import EVAL_FILE, ROUTING_FILE
+    from moedp.policy.checkpoint import CheckpointError
+    from moedp.run_folder import RunFolderError
+    from moedp.run_folder.skill_map import SkillMapError
+
+    torch.set_num_threads(args.threads)
+    try:
+        done = run_control(args.run, args.controller, args.order, episodes=args.episodes, workers=args.workers,
+                           checkpoint=args.checkpoint, conditions=args.condition, seed=args.seed,
+                           max_episode_steps=args.max_episode_steps, sampler=args.sampler,
+                           num_inference_steps=args.num_inference_steps, video_dir=args.video_dir, videos=args.videos,
+                           out=args.out, overwrite=args.overwrite,
+                           device=args.device or ("cuda" if torch.cuda.is_available() else "cpu"),
+                           expert_choice=args.expert_choice, options={k: getattr(args, k) for k in CONTROLLER_OPTIONS})
+    except (ControlError, AnalysisError, RunFolderError, ConditionError, SkillMapError, EvalError,
+            CheckpointError) as err:
+        print(f"moedp control: error: {err}")
+        return 1
+    report = done.report
+    print(format_summary(done.result))
+    s = report["summary"]
+    fallbacks = ", ".join(f"{k} {v}" for k, v in s["fallbacks"].items()) or "none"
+    print(f"{args.controller} control, order {' -> '.join(report['order'])}: {s['successes']}/{s['episodes']} "
+          f"in the commanded order (task goal reached: {s['task_successes']}); fallbacks to the router: {fallbacks}")
+    print(f"wrote {done.out / CONTROL_FILE}, {done.out / EVAL_FILE} and {done.out / ROUTING_FILE}")
+    return 0
