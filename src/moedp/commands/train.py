@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from moedp.commands import deprecated_alias, positive
+from moedp.run_folder import RunFolder
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -41,7 +42,7 @@ def run(args: argparse.Namespace) -> int:
 
     if args.resume:
         run_dir = Path(args.resume)
-        config_path = run_dir / "config.json"
+        config_path = RunFolder(run_dir).config_path
         if not config_path.is_file():
             raise SystemExit(f"moedp train --resume: {config_path} not found; is {run_dir} a run folder?")
         try:
@@ -54,7 +55,7 @@ def run(args: argparse.Namespace) -> int:
         if not args.out:
             raise SystemExit("moedp train: --out RUN_DIR is required (or --resume RUN_DIR)")
         run_dir = Path(args.out)
-        if (run_dir / "config.json").exists():
+        if RunFolder(run_dir).config_path.exists():
             raise SystemExit(f"moedp train: {run_dir} already holds a run; continue it with --resume {run_dir}")
         config = build_config(args)
         resume = False

@@ -44,10 +44,10 @@ import numpy as np
 from moedp.control.base import Command, SkillController
 from moedp.control.frames import png_data_url
 from moedp.control.order import ControlError, describe_subtasks
+from moedp.run_folder import RunFolder
 
 log = logging.getLogger(__name__)
 
-KNOWLEDGE_FILE = "vlm_knowledge.json"
 PROMPT_VERSION = 1  # bump when the prompts change, so cached knowledge bases are rebuilt
 ENV_URL, ENV_MODEL, ENV_KEY = "MOEDP_VLM_URL", "MOEDP_VLM_MODEL", "MOEDP_VLM_API_KEY"
 FAILURE_KINDS = ("timeout", "http_error", "unreachable", "malformed")
@@ -349,7 +349,7 @@ def load_or_summarise(run_dir: str | Path, client: ChatClient, policy, task: str
     key = {"model": s.model, "task": task, "dataset": str(Path(dataset).resolve()),
            "frames_per_subtask": frames_per_subtask, "camera": s.camera, "size": s.size,
            "skill_map": hashlib.sha256(skills.to_json().encode()).hexdigest()[:16], "prompt_version": PROMPT_VERSION}
-    path = Path(run_dir) / KNOWLEDGE_FILE
+    path = RunFolder(run_dir).vlm_knowledge_path
     if path.is_file() and not refresh:
         try:
             cached = json.loads(path.read_text())

@@ -195,7 +195,8 @@ def read_run(path: str | os.PathLike) -> Run:
 def read_control(path: Path) -> ControlResult:
     data = _json(path)
     run = path.parent.parent.parent  # RUN/control/<name>/control.json
-    task = _json(run / "config.json")["task"] if (run / "config.json").is_file() else "?"
+    config = RunFolder(run).config_path
+    task = _json(config)["task"] if config.is_file() else "?"
     summary = data["summary"]
     evaluation = path.parent / "eval.json"  # written beside control.json; it names the task's own order
     names = _json(evaluation).get("subtask_names") if evaluation.is_file() else None
@@ -214,11 +215,12 @@ def find(paths: list[str | os.PathLike]) -> tuple[list[Run], list[ControlResult]
         root = Path(given)
         if not root.exists():
             raise ReportError(f"{root}: no such file or folder; expected run folders or a folder holding them")
-        configs = [root / "config.json"] if (root / "config.json").is_file() else sorted(root.rglob("config.json"))
+        name = RunFolder(root).config_path.name
+        configs = [root / name] if (root / name).is_file() else sorted(root.rglob(name))
         for config in configs:
-            folder = config.parent
-            if (folder / "summary.json").is_file() or (folder / "eval").is_dir():
-                runs.setdefault(folder.resolve(), read_run(folder))
+            folder = RunFolder(config.parent)
+            if folder.summary_path.is_file() or folder.eval_root.is_dir():
+                runs.setdefault(folder.path.resolve(), read_run(folder.path))
         for control in sorted(root.rglob("control/*/control.json")):
             controls.setdefault(control.resolve(), read_control(control))
     if not runs and not controls:

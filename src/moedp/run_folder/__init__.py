@@ -12,6 +12,7 @@ and the one rule for choosing its checkpoint.
       analysis/                         moedp analyze: analysis.json, figures, overlay videos
       skill_map.json                    moedp analyze; read by moedp control and moedp serve
       control/<controller>-<order>/     moedp control: control.json and its eval files
+      vlm_knowledge.json                the vlm controller's stage-1 knowledge base (cached)
 
 Checkpoint rule (`resolve_checkpoint`): no choice means `best` when the run has one, else
 `latest`, said once on stdout; a name (`best`, `latest`) means that one; anything else is a path
@@ -99,6 +100,10 @@ class RunFolder:
 
     def control_dir(self, name: str) -> Path:
         return self.path / "control" / name
+
+    @property
+    def vlm_knowledge_path(self) -> Path:
+        return self.path / "vlm_knowledge.json"
 
     # --- reading --------------------------------------------------------------------------------
     def is_run(self) -> bool:
