@@ -357,7 +357,7 @@ def test_cli_runs_the_oracle_and_writes_control_json(tmp_path, capsys):
     assert main(["control", "--run", str(run), "--controller", "oracle", "--order", "red_cube,blue_cube"]) == 1
     assert "'blue_cube' is not a subtask number" in capsys.readouterr().out
     assert main(["control", "--run", str(run), "--controller", "oracle", "--order", "red_cube,green_cube",
-                 "--episodes", "1", "--workers", "1", "--max-steps", str(TA)]) == 0
+                 "--episodes", "1", "--workers", "1", "--max-episode-steps", str(TA)]) == 0
     out = run / "control" / "oracle-3-4-1-2"
     report = json.loads((out / "control.json").read_text())
     assert report["order"] == [NAMES[i] for i in RED_FIRST] and report["summary"]["episodes"] == 1
@@ -381,7 +381,7 @@ def test_vlm_two_stages_through_the_cli(tmp_path, capsys):
     skill_map().save(run / "skill_map.json")
     command = ["control", "--run", str(run), "--controller", "vlm", "--order", "3,4,1,2", "--vlm-model", "canned",
                "--vlm-every", "1", "--vlm-demo-frames", "1", "--vlm-size", "64", "--episodes", "1", "--workers", "1",
-               "--max-steps", str(2 * TA)]
+               "--max-episode-steps", str(2 * TA)]
     with CannedVLM() as server:
         server.script.extend([("reply", "KNOWLEDGE: the green cube goes in first in the demos."),
                               ("reply", '{"subtask": "pick_red_cube"}'), ("status", 500)])
