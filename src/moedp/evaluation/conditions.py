@@ -31,7 +31,8 @@ def _terms(text: str) -> list[str]:
     terms = [t.strip() for t in str(text).split(",")]
     for term in terms:
         if term not in CONDITION_GROUPS and not (term.startswith(DISTURBED_PREFIX) and term[len(DISTURBED_PREFIX):]):
-            raise ConditionError(f"condition {term!r} in {text!r}: expected {CONDITIONS_HELP}")
+            where = f" in {text!r}" if term != str(text).strip() else ""
+            raise ConditionError(f"unknown condition {term!r}{where}: expected {CONDITIONS_HELP}")
     return terms
 
 
