@@ -65,14 +65,11 @@ def ensure_evaluated(run: Path, task: str, episodes: int, conditions: str, worke
     if not path.exists():
         import torch
 
-        from moedp import sim
-        from moedp.evaluate import evaluate
-        from moedp.evaluation.conditions import expand_conditions
+        from moedp.evaluation.loop import evaluate
         from moedp.policy import DiffusionPolicy
 
         torch.set_num_threads(1)
         policy = DiffusionPolicy.from_pretrained(RunFolder(run).resolve_checkpoint("latest")[1])  # the final weights
-        conditions = expand_conditions(conditions, sim.get_task(task).disturbance_objects, task)
         evaluate(policy, task, episodes=episodes, conditions=conditions, workers=workers).save(path.parent)
     return json.loads(path.read_text())
 

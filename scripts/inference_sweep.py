@@ -17,9 +17,7 @@ from pathlib import Path
 
 import torch
 
-from moedp import sim
-from moedp.evaluate import evaluate
-from moedp.evaluation.conditions import expand_conditions
+from moedp.evaluation.loop import evaluate
 from moedp.policy import DiffusionPolicy
 from moedp.run_folder import RunFolder
 
@@ -49,7 +47,7 @@ def main() -> None:
             if not 1 <= ta <= policy.config.horizon - policy.config.n_obs_steps + 1:
                 raise SystemExit(f"{text}: n_action_steps must be in [1, horizon - n_obs_steps + 1]")
             policy.config.n_action_steps = ta  # inference only: training never saw Ta
-            evaluate(policy, task, episodes=args.episodes, conditions=expand_conditions(args.conditions, sim.get_task(task).disturbance_objects, task),
+            evaluate(policy, task, episodes=args.episodes, conditions=args.conditions,
                      workers=args.workers, sampler=sampler, num_inference_steps=steps).save(out)
         summary = json.loads((out / "eval.json").read_text())["summary"]
         print(text, {c: round(s["success_rate"], 3) for c, s in summary.items()}, flush=True)

@@ -16,7 +16,7 @@ from moedp.analysis.metrics import (RoutingRecord, co_occurrence, mean_entropy, 
 from moedp.analysis.skills import load_or_build_skill_map
 from moedp.run_folder.skill_map import SkillMap, SkillMapError, skill_map_from_counts
 from moedp.cli import main
-from moedp.evaluate import EvalResult
+from moedp.evaluation.loop import EvalResult
 from moedp.training.trainer import Trainer
 from test_train import TINY, tiny_config
 
@@ -128,7 +128,7 @@ def tiny_run(tmp_path_factory):
 
 
 def fake_evaluation(out_dir, rng):
-    """An eval folder in evaluate.py's schema, without a simulator: 2 conditions x 2 episodes."""
+    """An eval folder in moedp.evaluation.records' schema, without a simulator: 2 conditions x 2 episodes."""
     episodes = []
     for condition in ("nominal", "disturbed:a_obj"):
         for k in range(2):

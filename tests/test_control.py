@@ -22,8 +22,8 @@ from moedp.cli import main
 from moedp.control import ControlError, OracleController, completion_order, followed_order, parse_order
 from moedp.control.rollout import control_report
 from moedp.control.vlm import ChatClient, VLMController, VLMFailure, VLMSettings, parse_choice
-from moedp.eval_workers import WorkerPool
-from moedp.evaluate import eval_env_spec, evaluate
+from moedp.evaluation.workers import WorkerPool
+from moedp.evaluation.loop import eval_env_spec, evaluate
 from moedp.policy import DiffusionPolicy
 
 import helpers

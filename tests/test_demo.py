@@ -6,7 +6,7 @@ import pytest
 
 from moedp.cli import main as moedp
 from moedp.demo import BUNDLED, BUNDLED_TASK
-from moedp.evaluate import conditions_for, eval_seed
+from moedp.evaluation.loop import conditions_for, eval_seed
 
 
 def test_bundled_weights_are_a_dp_and_an_moe_dp_of_the_same_task():
@@ -23,7 +23,7 @@ def test_demo_writes_videos_timeline_and_table(tmp_path):
     out = tmp_path / "moedp-demo"
     out.mkdir()
     (out / "results.md").write_text("an earlier demo\n")  # replaced, as `make demo` does on a second run
-    assert moedp(["demo", "--episodes", "1", "--workers", "1", "--max-steps", "24", "--out", str(out),
+    assert moedp(["demo", "--episodes", "1", "--workers", "1", "--max-episode-steps", "24", "--out", str(out),
                   "--overwrite"]) == 0
     table = (out / "results.md").read_text()
     assert table.startswith(f"# moedp demo: {BUNDLED_TASK}")

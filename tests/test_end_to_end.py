@@ -45,7 +45,7 @@ def test_collect_train_evaluate(tmp_path, demos, method):
 
     out = tmp_path / f"{method}-eval"
     assert moedp(["eval", "--run", str(run), "--checkpoint", "latest", "--episodes", "1", "--condition", "both",
-                  "--workers", "1", "--max-steps", "16", "--out", str(out)]) == 0
+                  "--workers", "1", "--max-episode-steps", "16", "--out", str(out)]) == 0
     report = json.loads((out / "eval.json").read_text())
     episodes = report["episodes"]
     assert {e["condition"] for e in episodes} == conditions

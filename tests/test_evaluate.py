@@ -1,4 +1,4 @@
-"""`moedp.evaluate` with real table_cleanup envs and a real, untrained, tiny DiffusionPolicy.
+"""`moedp.evaluation.loop` with real table_cleanup envs and a real, untrained, tiny DiffusionPolicy.
 
 Episodes are cut to a few policy calls (max_steps); one worker pool serves most tests, since
 spawning a worker (robosuite import + env build) is the expensive part.
@@ -13,8 +13,8 @@ import pytest
 
 from moedp.cli import main
 from moedp.collect import episode_seed
-from moedp.eval_workers import EpisodeRunner, EpisodeStart, WorkerPool
-from moedp.evaluate import (EVAL_SEED_OFFSET, EvalError, conditions_for, disturbance_of, eval_env_spec, eval_seed,
+from moedp.evaluation.workers import EpisodeRunner, EpisodeStart, WorkerPool
+from moedp.evaluation.loop import (EVAL_SEED_OFFSET, EvalError, conditions_for, disturbance_of, eval_env_spec, eval_seed,
                             evaluate)
 from moedp.policy import DiffusionPolicy
 from moedp.policy.moe import RouterOverride
@@ -50,7 +50,7 @@ def test_conditions_expand_and_bad_names_list_the_valid_ones():
     with pytest.raises(EvalError) as err:
         disturbance_of(TASK, "disturbed:hammer")
     assert all(name in str(err.value) for name in ["nominal", *cubes])
-    with pytest.raises(EvalError, match="nominal, disturbed, both"):
+    with pytest.raises(EvalError, match="unknown condition 'all': expected nominal, disturbed"):
         conditions_for(TASK, "all")
     with pytest.raises(EvalError, match="unknown condition 'nominal:red_cube'"):
         evaluate(None, TASK, conditions=["nominal:red_cube"])
@@ -266,7 +266,7 @@ def test_cli_evaluates_a_run_folder(policy, tmp_path, capsys):
                                                                         "workers": 1, "sampler": "ddim"}}))
     assert main(["eval", "--run", str(run), "--checkpoint", "latest"]) == 1
     assert "checkpoints in this run: best" in capsys.readouterr().out
-    assert main(["eval", "--run", str(run), "--max-steps", str(TA)]) == 0
+    assert main(["eval", "--run", str(run), "--max-episode-steps", str(TA)]) == 0
     report = json.loads((run / "eval" / "best-nominal" / "eval.json").read_text())
     assert report["summary"]["nominal"]["episodes"] == 1 and report["settings"]["workers"] == 1
     assert report["settings"]["sampler"] == "ddim" and report["episodes"][0]["steps"] == TA

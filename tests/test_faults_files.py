@@ -36,7 +36,7 @@ def test_collect_out_directory_fails_at_once(tmp_path):
     ["collect", "--task", TASK, "--out", "x.hdf5", "--episodes", "2", "--workers", "0"],
     ["collect", "--task", TASK, "--out", "x.hdf5", "--episodes", "2", "--max-attempts", "-1"],
     ["eval", "--run", "r", "--episodes", "0"], ["eval", "--run", "r", "--workers", "0"],
-    ["eval", "--run", "r", "--steps", "0"], ["eval", "--run", "r", "--max-steps", "-3"],
+    ["eval", "--run", "r", "--num-inference-steps", "0"], ["eval", "--run", "r", "--max-episode-steps", "-3"],
     ["control", "--run", "r", "--episodes", "0"], ["control", "--run", "r", "--vlm-timeout", "0"],
     ["train", "--task", TASK, "--out", "r", "--max-train-steps", "0"], ["train", "--task", TASK, "--num-demos", "0"],
     ["serve", "--run", "r", "--idle-timeout-s", "0"], ["serve", "--run", "r", "--max-message-mb", "-1"],

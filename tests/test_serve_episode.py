@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from moedp import sim
-from moedp.evaluate import eval_seed, evaluate
+from moedp.evaluation.loop import eval_seed, evaluate
 from moedp.serve.client import PolicyClient
 from moedp.serve.server import PolicyServer, PolicyService
 

@@ -3,7 +3,7 @@
 import numpy as np
 
 from moedp import sim
-from moedp.evaluate import recovered
+from moedp.evaluation.loop import recovered
 
 
 def test_disturbance_resets_object_once_and_expert_recovers():

@@ -17,12 +17,12 @@ from moedp import __version__
 
 # subcommand -> (module implementing it, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
-    "demo": ("moedp.demo", "roll out the bundled DP and MoE-DP (or your runs): videos, timeline, success table"),
+    "demo": ("moedp.commands.demo", "roll out the bundled DP and MoE-DP (or your runs): videos, timeline, success table"),
     "selfcheck": ("moedp.commands.selfcheck", "build DP and MoE-DP, train a few steps, sample actions"),
     "collect": ("moedp.commands.collect", "run a task's scripted expert and save successful demos as robomimic hdf5"),
     "replay": ("moedp.commands.replay", "replay a demo's stored states: check obs, render an mp4"),
     "train": ("moedp.commands.train", "train DP or MoE-DP on demonstrations (resumable; accelerate launch for multi-GPU)"),
-    "eval": ("moedp.evaluate", "evaluate a trained run in simulation, nominal and disturbed (eval.json + routing.npz)"),
+    "eval": ("moedp.commands.eval", "evaluate a trained run in simulation, nominal and disturbed (eval.json + routing.npz)"),
     "control": ("moedp.commands.control", "roll out a run with its experts commanded by an oracle, a person or a VLM"),
     "analyze": ("moedp.commands.analyze", "skill decomposition of an MoE-DP run: metrics, timelines, skill map, overlay videos"),
     "report": ("moedp.commands.report", "the paper's tables (DP vs MoE-DP, ablation, control) and figures from run folders"),

@@ -41,6 +41,8 @@ OBSERVATION_MODES = ("lowdim", "image")
 
 class CollectError(RuntimeError):
     """Bad option, or too few successful episodes; nothing was written."""
+
+
 @dataclass
 class CollectStats:
     attempts: int
@@ -71,7 +73,6 @@ def collect(task: str, episodes: int, out: str | Path, observations: str = "lowd
     if out.is_dir():
         raise CollectError(f"--out {out} is a directory; give the .hdf5 file to write")
     refuse_existing(out, overwrite, CollectError)
-
 
     if episodes < 1:
         raise CollectError(f"--episodes must be >= 1, got {episodes}")
@@ -120,6 +121,7 @@ def _dataset_env_args(env_kwargs: dict[str, Any]) -> dict[str, Any]:
 
 class _EpisodeRunner:
     """Runs expert episodes in this process (1 worker) or in a pool of spawned processes."""
+
     def __init__(self, task: str, observations: str, workers: int):
         self.env_spec = (task, observations)
         self.workers = workers

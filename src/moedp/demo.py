@@ -1,4 +1,4 @@
-"""`moedp demo`: see MoE-DP against DP in a few minutes, without training anything.
+"""The demo (`moedp demo`): see MoE-DP against DP in a few minutes, without training anything.
 
     moedp demo [--episodes 3] [--out moedp-demo] [--overwrite] [--workers 2]
     moedp demo --checkpoint RUN_OR_POLICY [--checkpoint ...] [--task TASK]   # your own runs
@@ -7,7 +7,6 @@ By default it loads the small low-dim DP and MoE-DP checkpoints shipped in the p
 (hammer_cleanup, trained by the project with the `cpu_lowdim` preset, see
 src/moedp/demo_weights/README.md), rolls each out for --episodes nominal and --episodes
 disturbed episodes (the same scenes for both policies), and writes into --out:
-
     results.md / results.json        success per policy and condition; results.json also each
                                      episode's scene seed (those of `moedp eval --seed 0`'s first
                                      episodes, which it reproduces: same scenes, same noise)
@@ -21,12 +20,22 @@ An earlier demo in --out (its results.md) is replaced only with --overwrite.
 
 from __future__ import annotations
 
-import argparse
 import json
 import shutil
-import sys
 import time
 from pathlib import Path
+
+import torch
+
+from moedp.analysis.evaluations import episode_record
+from moedp.analysis.overlay import annotate_episode, annotate_plain, read_frames, side_by_side
+from moedp.analysis.plots import plot_timeline
+from moedp.atomic import refuse_existing
+from moedp.evaluation.conditions import NOMINAL
+from moedp.evaluation.loop import conditions_for, evaluate
+from moedp.policy import DiffusionPolicy
+from moedp.run_folder import RunFolder, RunFolderError, is_policy_folder
+from moedp.video import VideoWriter
 
 BUNDLED_TASK = "hammer_cleanup"
 BUNDLED = Path(__file__).parent / "demo_weights" / BUNDLED_TASK  # dp/ and moe_dp/ policy folders
@@ -37,30 +46,15 @@ class DemoError(ValueError):
     """A checkpoint or option the demo cannot use; the message names it."""
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--checkpoint", type=Path, action="append", default=None,
-                        help="a run folder (its latest checkpoint) or a policy folder; repeat for two "
-                             "(default: the bundled DP and MoE-DP)")
-    parser.add_argument("--task", help=f"task to run (default: the run's task, or {BUNDLED_TASK} for the bundled ones)")
-    parser.add_argument("--condition", help="disturbed condition (default: the task's first disturbance object)")
-    parser.add_argument("--episodes", type=int, default=3, help="episodes per condition and policy (default 3)")
-    parser.add_argument("--workers", type=int, default=2, help="env worker processes (default 2)")
-    parser.add_argument("--max-steps", type=int, default=None, help="cut episodes after this many env steps (quick checks)")
-    parser.add_argument("--out", type=Path, default=Path("moedp-demo"), help="output folder (default ./moedp-demo)")
-    parser.add_argument("--overwrite", action="store_true", help="replace an earlier demo in that folder (default: refuse)")
-
-
 def _policy_dir(path: Path) -> tuple[Path, str | None]:
     """(policy folder, task from the run's config or None)."""
-    if (path / "config.json").is_file() and (path / "checkpoints").is_dir():  # a run folder
-        from moedp.run_folder import RunFolderError, resolve_checkpoint
-
-        task = json.loads((path / "config.json").read_text()).get("task")
-        try:  # the same choice as `moedp analyze` and `moedp serve`: best if evaluated, else latest
-            return resolve_checkpoint(path)[1], task
+    run = RunFolder(path)
+    if run.is_run():
+        try:  # the rule every command follows: best if the run has one, else latest
+            return run.resolve_checkpoint()[1], run.read_config().get("task")
         except RunFolderError as e:
             raise DemoError(f"--checkpoint {path}: {e}") from None
-    if (path / "model.safetensors").is_file():
+    if is_policy_folder(path):
         return path, None
     raise DemoError(f"--checkpoint {path}: expected a run folder written by `moedp train` or a policy folder "
                     "(model.safetensors + config.json)")
@@ -68,7 +62,6 @@ def _policy_dir(path: Path) -> tuple[Path, str | None]:
 
 def load_policies(checkpoints: list[Path] | None, task: str | None):
     """[(label, policy)], DP first, and the task they run."""
-    from moedp.policy import DiffusionPolicy
 
     if not checkpoints:
         if not BUNDLED.is_dir():
@@ -101,10 +94,6 @@ def _slug(label: str) -> str:
 
 def write_outputs(out: Path, task: str, disturbed: str, results: dict, subtask_names: list[str]) -> list[Path]:
     """Videos, timeline and tables from {label: EvalResult}; returns the files written."""
-    from moedp.analysis.evaluations import episode_record
-    from moedp.analysis.overlay import annotate_episode, annotate_plain, read_frames, side_by_side
-    from moedp.analysis.plots import plot_timeline
-    from moedp.video import VideoWriter
 
     def first(label, condition):
         return next(e for e in results[label].episodes if e["condition"] == condition and e["episode"] == 0)
@@ -185,45 +174,38 @@ def write_outputs(out: Path, task: str, disturbed: str, results: dict, subtask_n
     return [out / "results.md", out / "results.json", *written]
 
 
-def demo(args: argparse.Namespace) -> int:
-    import torch
-
-    from moedp.atomic import refuse_existing
-    from moedp.evaluate import conditions_for, disturbance_of, evaluate
-
-    if args.episodes < 1:
-        raise DemoError(f"--episodes must be >= 1, got {args.episodes}")
-    refuse_existing(args.out / "results.md", args.overwrite, DemoError, "--out DIR")
+def demo(checkpoints: list[Path] | None = None, task: str | None = None, condition: str | None = None,
+         episodes: int = 3, workers: int = 2, max_episode_steps: int | None = None, out: Path = Path("moedp-demo"),
+         overwrite: bool = False) -> int:
+    """Roll the policies out (the bundled ones without `checkpoints`) and write the demo into `out`.
+    `condition` (the condition grammar) picks the disturbed condition: its first disturbed one."""
+    if episodes < 1:
+        raise DemoError(f"--episodes must be >= 1, got {episodes}")
+    out = Path(out)
+    refuse_existing(out / "results.md", overwrite, DemoError, "--out DIR")
     torch.set_num_threads(1)  # the env workers take the other cores
     started = time.monotonic()
-    policies, task = load_policies(args.checkpoint, args.task)
-    disturbed = args.condition or conditions_for(task, "disturbed")[0]
-    disturbance_of(task, disturbed)  # a bad name fails here, listing the valid ones
-    args.out.mkdir(parents=True, exist_ok=True)
-    raw = args.out / ".raw"
+    policies, task = load_policies(checkpoints, task)
+    # a bad name fails here, listing the valid ones
+    disturbed = next((c for c in conditions_for(task, condition or "disturbed") if c != NOMINAL), None)
+    if disturbed is None:
+        raise DemoError(f"--condition {condition!r}: expected a disturbed condition (nominal is always run)")
+    out.mkdir(parents=True, exist_ok=True)
+    raw = out / ".raw"
     results = {}
     try:
         for label, policy in policies:
-            print(f"{label}: {args.episodes} nominal + {args.episodes} {disturbed} episodes of {task}", flush=True)
-            results[label] = evaluate(policy, task, episodes=args.episodes, conditions=["nominal", disturbed],
-                                      workers=args.workers, seed=DEMO_SEED, video_dir=raw / _slug(label),
-                                      videos_per_condition=1, max_steps=args.max_steps, progress=True)
+            print(f"{label}: {episodes} nominal + {episodes} {disturbed} episodes of {task}", flush=True)
+            results[label] = evaluate(policy, task, episodes=episodes, conditions=[NOMINAL, disturbed],
+                                      workers=workers, seed=DEMO_SEED, video_dir=raw / _slug(label),
+                                      videos_per_condition=1, max_steps=max_episode_steps, progress=True)
         names = next(iter(results.values())).subtask_names
-        written = write_outputs(args.out, task, disturbed, results, names)
+        written = write_outputs(out, task, disturbed, results, names)
     finally:
         shutil.rmtree(raw, ignore_errors=True)
-    print((args.out / "results.md").read_text())
+    print((out / "results.md").read_text())
     print("wrote:\n" + "\n".join(f"  {p}" for p in written))
     print(f"done in {time.monotonic() - started:.0f} s")
     return 0
 
 
-def run(args: argparse.Namespace) -> int:
-    from moedp.evaluate import EvalError
-    from moedp.policy import CheckpointError
-
-    try:
-        return demo(args)
-    except (DemoError, EvalError, CheckpointError) as err:
-        print(f"moedp demo: {err}", file=sys.stderr)
-        return 2

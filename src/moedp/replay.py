@@ -80,6 +80,7 @@ def _demo_name(demo: str | int) -> str:
 
 class _maybe_video:
     """VideoWriter when a path is given, else a no-op context yielding None."""
+
     def __init__(self, writer_cls, path, fps):
         self.writer = writer_cls(path, fps=fps) if path is not None else None
 

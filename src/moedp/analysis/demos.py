@@ -2,7 +2,7 @@
 
 For demo step t the policy sees the To-step window obs[t-To+1 .. t] (steps before the demo's
 start repeat its first step, as in training and closed-loop evaluation), and we keep the router
-probabilities at the window's last step, as evaluate.py records them at a policy call. The
+probabilities at the window's last step, as evaluation.loop records them at a policy call. The
 router is applied per observation step, so these depend on obs[t] alone today; the window is
 built anyway so a history-dependent encoder would still be analysed the way it is run.
 Only the encoder and MoE layer run (no denoising), batched under torch.no_grad.

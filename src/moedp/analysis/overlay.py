@@ -145,7 +145,7 @@ def overlay_videos(policy, task: str, out_dir: str | os.PathLike, episodes: int 
     disturbed: the condition to pair with nominal, e.g. "disturbed:red_cube" (default: the task's
     first disturbance object). seed: the evaluation seed of the evaluation being illustrated.
     """
-    from moedp.evaluate import conditions_for, evaluate
+    from moedp.evaluation.loop import conditions_for, evaluate
     from moedp.video import VideoWriter
 
     disturbed = disturbed or conditions_for(task, "disturbed")[0]

@@ -40,7 +40,7 @@ def run(args: argparse.Namespace) -> int:
     from moedp.analysis.analyze import analyze, format_summary
     from moedp.analysis.runs import AnalysisError
     from moedp.data.hdf5 import DatasetError
-    from moedp.evaluate import EvalError
+    from moedp.evaluation.loop import EvalError
     from moedp.evaluation.conditions import ConditionError
     from moedp.policy.checkpoint import CheckpointError
     from moedp.run_folder import RunFolderError

@@ -64,7 +64,7 @@ def run(args: argparse.Namespace) -> int:
     from moedp.analysis.runs import AnalysisError
     from moedp.control.order import ControlError
     from moedp.control.rollout import CONTROL_FILE, run_control
-    from moedp.evaluate import EvalError, format_summary
+    from moedp.evaluation.loop import EvalError, format_summary
     from moedp.evaluation.conditions import ConditionError
     from moedp.evaluation.records import EVAL_FILE, ROUTING_FILE
     from moedp.policy.checkpoint import CheckpointError

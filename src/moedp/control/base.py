@@ -1,7 +1,7 @@
 """What every controller shares: turning "run this subtask" or "run this expert" into a
 `RouterOverride`, and a per-episode log of what was commanded and of every fallback to the router.
 
-A controller is the `controller` hook of `moedp.evaluate`: `reset(env_index, info)` at every
+A controller is the `controller` hook of `moedp.evaluation.loop`: `reset(env_index, info)` at every
 episode start, `override(env_index, obs, info) -> RouterOverride | None` at every policy call.
 Subclasses implement `choose(env_index, obs, info) -> Command | None` (None: the router decides).
 

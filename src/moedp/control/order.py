@@ -65,7 +65,7 @@ def completion_order(done_steps: dict[str, int | None], commanded: Sequence[str]
 
 
 def followed_order(episode: dict, commanded: Sequence[str]) -> bool:
-    """An episode record of `moedp.evaluate` succeeded in the commanded order: the task reached
+    """An episode record of `moedp.evaluation.loop` succeeded in the commanded order: the task reached
     its goal, every subtask is done at the end, and they were first done in that order."""
     return (bool(episode["success"]) and set(episode["subtasks_done"]) == set(commanded)
             and completion_order(episode["subtask_done_steps"], commanded) == list(commanded))

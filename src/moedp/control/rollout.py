@@ -27,14 +27,12 @@ from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 
-from moedp import sim
 from moedp.analysis.runs import load_run_policy
 from moedp.analysis.skills import load_or_build_skill_map
 from moedp.atomic import atomic_path, refuse_existing
 from moedp.control.order import ControlError, completion_order, followed_order, parse_order
 from moedp.control.registry import ControllerSetup, build_controller
-from moedp.evaluate import EvalResult, evaluate
-from moedp.evaluation.conditions import expand_conditions
+from moedp.evaluation.loop import EvalResult, conditions_for, evaluate
 from moedp.run_folder import RunFolder
 
 CONTROL_FILE = "control.json"
@@ -62,7 +60,7 @@ def run_control(run_dir: str | os.PathLike, controller: str, order: str, episode
     task = run_config.get("task")
     if not task:
         raise ControlError(f"{run.config_path}: no 'task' key; cannot tell which task to run")
-    condition_names = expand_conditions(conditions, sim.get_task(task).disturbance_objects, task)
+    condition_names = conditions_for(task, conditions)  # a bad one fails before the policy loads
     policy, checkpoint = load_run_policy(run.path, checkpoint, device)
     skills = load_or_build_skill_map(run.path, checkpoint)
     if skills.task not in (None, task) or skills.num_experts != policy.config.moe.num_experts:

@@ -84,7 +84,6 @@ def lerobot_summary(folder: str | Path) -> dict[str, Any]:
     """`hdf5_summary`'s facts for a LeRobot v3 folder, plus each feature's moedp key after import."""
     import pyarrow.parquet as pq
 
-
     meta = LeRobotFolder(folder)
     lengths = [int(e["length"]) for e in meta.episodes]
     action = meta.feature(ACTION_FEATURE)

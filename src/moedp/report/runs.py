@@ -138,7 +138,7 @@ def _recovered(data: dict) -> dict[str, tuple[int, int]]:
             continue
         if "recovered" not in e:
             from moedp import sim
-            from moedp.evaluate import recovered
+            from moedp.evaluation.loop import recovered
 
             task = task or sim.get_task(data["task"])
             obj = e["condition"].split(":", 1)[1]

@@ -28,7 +28,7 @@ from tqdm import tqdm
 from moedp.atomic import remove_stale_tmp, write_text_atomic
 from moedp.data.dataset import SequenceDataset, action_dim_of, load_episodes, resolve_lowdim, split_demos
 from moedp.data.lerobot import convert, is_lerobot_folder, policy_features
-from moedp.evaluate import EvalError, evaluate, expand_conditions
+from moedp.evaluation.loop import EvalError, conditions_for, evaluate
 from moedp.policy import EMA, DiffusionPolicy
 from moedp.run_folder import RunFolder
 from moedp.training.checkpoint import find_checkpoint, load_training_checkpoint, save_training_checkpoint
@@ -70,7 +70,6 @@ def step_seed(seed: int, rank: int, step: int) -> int:
 class Trainer:
     def __init__(self, config, run_dir: str | Path, resume: bool = False):
 
-
         self.config, self.run_dir = config, Path(run_dir)
         self.run = RunFolder(self.run_dir)
         if config.threads:
@@ -110,7 +109,7 @@ class Trainer:
             config.policy.moe = None
         if config.task is not None and config.eval.every_epochs:
             try:  # fail now, not after the first epochs of training
-                expand_conditions(config.task, config.eval.conditions.split(","))
+                conditions_for(config.task, config.eval.conditions)
             except EvalError as e:
                 raise SystemExit(f"moedp train: eval.conditions: {e}") from None
         train_demos, valid_demos = split_demos(dataset_path, config.data.num_demos, config.data.valid_fraction,
@@ -288,7 +287,7 @@ class Trainer:
         cfg = self.config
         if self.is_main:
             result = evaluate(self.ema.model, task=cfg.task, episodes=cfg.eval.episodes,
-                              conditions=cfg.eval.conditions.split(","), workers=cfg.eval.workers,
+                              conditions=cfg.eval.conditions, workers=cfg.eval.workers,
                               sampler=cfg.eval.sampler, num_inference_steps=cfg.eval.num_inference_steps,
                               seed=cfg.seed, max_steps=cfg.eval.max_steps, progress=True)
             result.save(self.run.epoch_eval_dir(self.epoch))

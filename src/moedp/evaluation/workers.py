@@ -1,4 +1,4 @@
-"""Simulation workers for `moedp.evaluate`: each spawned process owns envs, driven over a pipe.
+"""Simulation workers for `moedp.evaluation.loop`: each spawned process owns envs, driven over a pipe.
 
 The policy stays in the evaluating process. For every policy call it sends each worker a chunk
 of actions; the worker steps its env, checks the physics after every step, adds video frames

@@ -1,23 +1,22 @@
 """Closed-loop evaluation of a policy in simulation, nominal and disturbed (paper Sec. IV-A).
 
-    from moedp.evaluate import evaluate, conditions_for
-    result = evaluate(policy, "table_cleanup", episodes=50, conditions=conditions_for("table_cleanup", "both"))
+    from moedp.evaluation.loop import evaluate
+    result = evaluate(policy, "table_cleanup", episodes=50, conditions="both")
     result.summary["disturbed:red_cube"]["success_rate"]
     result.save("runs/NAME/eval/best-both")          # eval.json + routing.npz, each written atomically
 
-    moedp eval --run runs/NAME [--checkpoint best|latest] [--episodes 50] [--condition nominal|disturbed|both]
-               [--workers 2] [--sampler ddpm|ddim] [--steps K] [--video-dir D] [--out DIR]
+    evaluate_run("runs/NAME")                          # what `moedp eval --run runs/NAME` does
 
 Conditions: "nominal", or "disturbed:<object>" for each of the task's disturbance objects (the
-paper's Table 1 has one row per disturbed object). `conditions_for(task, "disturbed")` expands to
-all of them, "both" to nominal plus all of them.
+paper's Table 1 has one row per disturbed object); `conditions` takes the grammar of
+moedp.evaluation.conditions ("disturbed": all of them, "both": nominal plus all of them, comma lists).
 
 Seeds: episode k of every condition resets its env with `eval_seed(seed, k)`, so the nominal and
 the disturbed runs of episode k start from the same scene (paired). Evaluation seeds are
 2**32 + a 32-bit hash of (EVAL_SEED_TAG, seed, k); demonstration seeds (`moedp.collect.episode_seed`)
 are 32-bit, so no evaluation scene can be a training scene.
 
-Loop: the envs live in spawned worker processes (`moedp.eval_workers`), one env per worker; the
+Loop: the envs live in spawned worker processes (`moedp.evaluation.workers`), one env per worker; the
 policy stays here, one `moedp.policy.runner.PolicyRunner` per env. Every n_action_steps env
 steps, the To-step observation windows of all running envs (padded at the episode start by
 repeating the first observation, as Diffusion Policy does) go through one batched
@@ -33,39 +32,8 @@ periodically can keep one pool open and pass it in:
     with WorkerPool(eval_env_spec(policy, task), size=2) as pool:
         ...  evaluate(ema_policy, task, ..., pool=pool)  # every N epochs
 
-Per-episode record (`EvalResult.episodes[i]`, also in eval.json under "episodes"):
-    index              position in the list, the `ep{index}_` prefix in routing.npz
-    condition, episode condition name and episode number within it (0-based)
-    seed               the env reset seed
-    success            bool
-    steps              env steps executed
-    subtasks_completed number of subtasks done at the end; subtasks_done: their names
-    final_subtask_index info["subtask_index"] at the end (== number of subtasks when all done)
-    disturbance_fired, disturbance_step   from info["disturbance"] (False / None for nominal)
-    recovered          the disturbance fired and the policy then completed the subtask it interrupted
-                       (`Task.placing_subtask`: the hammer back in the drawer, the cube placed again);
-                       None when nothing fired
-    subtask_done_steps {subtask name: env step at which it was first done, or None}: the order in
-                       which subtasks were done (`moedp control` judges a commanded order by it)
-    failure            None on success, else "timeout" (horizon or max_steps reached), "task failed"
-                       (the task's own failure, e.g. wrong order), "non-finite action",
-                       "simulation unstable: ...", "reset failed: ...", "worker crashed: ..."
-    policy_calls       number of policy calls in the episode
-    video              path of the episode's mp4, or None
-    seconds            wall time of the episode
-    routing            (in memory only; saved to routing.npz) the arrays below, without the prefix
-
-routing.npz, for each episode i (C = policy calls of the episode, N = experts, k = experts used):
-    ep{i}_steps        (C,) int64    env step at which the call was made (0, Ta, 2 Ta, ...)
-    ep{i}_subtask      (C,) int64    info["subtask_index"] the simulator reported at that call
-    and for MoE policies only (a DP policy has no router, so these are absent):
-    ep{i}_probs        (C, N) float32  router probabilities at the last observation step (the
-                                       router's opinion, also when overridden)
-    ep{i}_indices      (C, k) int64    experts actually run at the last observation step; k is the
-                                       largest count in the episode, shorter rows padded with -1
-    ep{i}_weights      (C, k) float32  their combine weights (0 where padded)
-    ep{i}_overridden   (C,) bool       a controller override replaced the router's choice
-eval.json "subtask_names" names the subtask indices.
+Records: one per episode (`EvalResult.episodes`), saved as eval.json + routing.npz; their schema
+is in moedp.evaluation.records, which analysis, control and report read them by.
 
 Controller hook (for steering): an object with `reset(env_index, info)`, called when an env
 starts an episode, and `override(env_index, obs, info) -> RouterOverride | None`, called at every
@@ -81,24 +49,28 @@ does not end an episode, for a controller that commands another subtask order.
 
 from __future__ import annotations
 
-import argparse
 import json
+import os
 import time
 from collections import Counter, deque
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
+import torch
+from tqdm import tqdm
 
-from moedp.eval_workers import EnvSpec, EpisodeStart, Reply, WorkerPool, video_tmp_path
+from moedp import sim
+from moedp.atomic import atomic_path, refuse_existing
+from moedp.evaluation.conditions import NOMINAL, ConditionError, disturbed_object, expand_conditions
+from moedp.evaluation.records import EVAL_FILE, ROUTING_FILE, routing_arrays
+from moedp.evaluation.workers import EnvSpec, EpisodeStart, Reply, WorkerPool, video_tmp_path
+from moedp.policy import DiffusionPolicy
+from moedp.policy.runner import PolicyRunner, predict_chunks
+from moedp.run_folder import RunFolder
 
-if TYPE_CHECKING:
-    from moedp.policy.runner import PolicyRunner
-
-NOMINAL = "nominal"
-DISTURBED_PREFIX = "disturbed:"
-CONDITION_GROUPS = ("nominal", "disturbed", "both")
 # Mixed into every evaluation seed, so evaluation and collection draw unrelated streams.
 EVAL_SEED_TAG = 0x6D6F6564  # "moed"
 EVAL_SEED_OFFSET = 2**32  # demo seeds are < 2**32 (uint32), evaluation seeds are >= 2**32
@@ -111,26 +83,24 @@ class EvalError(ValueError):
 
 
 # --- conditions and seeds ---------------------------------------------------------------------
-def conditions_for(task: str, which: str) -> list[str]:
-    """"nominal" -> ["nominal"]; "disturbed" -> one "disturbed:<object>" per disturbance object of
-    the task; "both" -> nominal followed by those."""
+def conditions_for(task: str, conditions: str | Sequence[str]) -> list[str]:
+    """The concrete conditions that `conditions` (moedp.evaluation.conditions' grammar: "both",
+    "nominal,disturbed:red_cube", ..., or a list of such terms) means for `task`."""
     spec = _task(task)
-    if which not in CONDITION_GROUPS:
-        raise EvalError(f"condition group {which!r}: expected one of {', '.join(CONDITION_GROUPS)}")
-    disturbed = [DISTURBED_PREFIX + obj for obj in spec.disturbance_objects]
-    if which != NOMINAL and not disturbed:
-        raise EvalError(f"task {spec.name!r} has no disturbance objects; only 'nominal' is available")
-    return {"nominal": [NOMINAL], "disturbed": disturbed, "both": [NOMINAL, *disturbed]}[which]
+    text = conditions if isinstance(conditions, str) else ",".join(conditions)
+    if not text:
+        raise EvalError("conditions: empty; expected e.g. 'nominal' or 'both'")
+    try:
+        return expand_conditions(text, spec.disturbance_objects, f"task {spec.name!r}")
+    except ConditionError as err:
+        raise EvalError(str(err)) from None
 
 
 def disturbance_of(task: str, condition: str) -> str | None:
-    """The object a condition disturbs (None for nominal); a bad name lists the valid ones."""
-    spec = _task(task)
-    valid = [NOMINAL, *(DISTURBED_PREFIX + obj for obj in spec.disturbance_objects)]
-    if condition not in valid:
-        raise EvalError(f"unknown condition {condition!r} for task {spec.name!r}; expected one of "
-                        f"{', '.join(valid)} (or the groups {', '.join(CONDITION_GROUPS)})")
-    return None if condition == NOMINAL else condition[len(DISTURBED_PREFIX):]
+    """The object a concrete condition disturbs (None for nominal); a bad name lists the valid ones."""
+    if conditions_for(task, condition) != [condition]:
+        raise EvalError(f"condition {condition!r}: expected one condition, nominal or disturbed:<object>")
+    return disturbed_object(condition)
 
 
 def eval_seed(seed: int, episode: int) -> int:
@@ -140,28 +110,10 @@ def eval_seed(seed: int, episode: int) -> int:
 
 
 def _task(task: str):
-    from moedp import sim
-
     try:
         return sim.get_task(task)
     except ValueError as err:
         raise EvalError(f"task: {err}") from None
-
-
-def expand_conditions(task: str, conditions) -> list[str]:
-    """Condition names and groups -> the distinct condition names, validated against the task."""
-    if isinstance(conditions, str):
-        conditions = [conditions]
-    expanded: list[str] = []
-    for condition in conditions:
-        names = conditions_for(task, condition) if condition in CONDITION_GROUPS else [condition]
-        for name in names:
-            disturbance_of(task, name)  # validates
-            if name not in expanded:
-                expanded.append(name)
-    if not expanded:
-        raise EvalError("conditions: empty; expected e.g. ['nominal'] or conditions_for(task, 'both')")
-    return expanded
 
 
 # --- results ------------------------------------------------------------------------------------
@@ -203,23 +155,21 @@ class EvalResult:
             "settings": self.settings,
             "summary": self.summary,
             "timing": self.timing,
-            "routing_file": "routing.npz",
+            "routing_file": ROUTING_FILE,
             "episodes": [{k: v for k, v in e.items() if k != "routing"} for e in self.episodes],
         }
 
     def routing_arrays(self) -> dict[str, np.ndarray]:
-        return {f"ep{e['index']}_{name}": array for e in self.episodes for name, array in e["routing"].items()}
+        return routing_arrays(self.episodes)
 
     def save(self, out_dir: str | Path) -> Path:
         """Write out_dir/routing.npz, then out_dir/eval.json (each atomically); returns eval.json's path."""
-        from moedp.atomic import atomic_path
-
         out_dir = Path(out_dir)
-        with atomic_path(out_dir / "routing.npz") as tmp, open(tmp, "wb") as f:
+        with atomic_path(out_dir / ROUTING_FILE) as tmp, open(tmp, "wb") as f:
             np.savez_compressed(f, **self.routing_arrays())  # a file object: savez would append ".npz" to a path
-        with atomic_path(out_dir / "eval.json") as tmp:
+        with atomic_path(out_dir / EVAL_FILE) as tmp:
             tmp.write_text(json.dumps(self.to_json(), indent=2) + "\n")
-        return out_dir / "eval.json"
+        return out_dir / EVAL_FILE
 
 
 def _rate(flags: list[bool]) -> float | None:
@@ -264,13 +214,9 @@ def evaluate(policy, task: str, episodes: int = 50, conditions=(NOMINAL,), worke
     The sim dominates the time; workers above the CPU core count still help a little, since
     cores idle while the (lockstep) policy call runs.
     """
-    import torch
-    from tqdm import tqdm
-
-    from moedp.policy.runner import PolicyRunner
 
     task_spec = _task(task)
-    conditions = expand_conditions(task, conditions)
+    conditions = conditions_for(task, conditions)
     if episodes < 1:
         raise EvalError(f"episodes must be >= 1, got {episodes}")
     if sampler is not None and sampler not in policy.samplers:
@@ -413,7 +359,6 @@ def _controller_info(run: _Running) -> dict:
 def _policy_step(running: dict[int, _Running], controller, generator) -> dict[int, np.ndarray]:
     """One batched prediction for every running env (two when a controller overrides some):
     slot -> the (Ta, 7) actions to execute."""
-    from moedp.policy.runner import predict_chunks
 
     if controller is not None:
         for slot, run in running.items():
@@ -491,73 +436,36 @@ def _routing_arrays(calls: list[dict], config) -> dict[str, np.ndarray]:
     return arrays
 
 
-# --- `moedp eval` --------------------------------------------------------------------------------
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from moedp.run_folder import CHECKPOINT_NAMES as CHECKPOINTS
-    from moedp.commands import positive
-
-    parser.add_argument("--run", type=Path, required=True, help="run folder written by `moedp train` (runs/NAME)")
-    parser.add_argument("--checkpoint", choices=CHECKPOINTS, default=None,
-                        help="which checkpoint (default: best if the run has one, else latest)")
-    parser.add_argument("--episodes", type=positive(int), default=None, help="episodes per condition (default: the run's eval.episodes, else 50)")
-    parser.add_argument("--condition", choices=CONDITION_GROUPS, default=None,
-                        help="nominal, disturbed (every disturbance object) or both (default: the run's eval.conditions, else both)")
-    parser.add_argument("--workers", type=positive(int), default=None, help="env worker processes (default: the run's eval.workers, else 2)")
-    parser.add_argument("--sampler", choices=("ddpm", "ddim"), default=None, help="default: the run's eval.sampler")
-    parser.add_argument("--steps", type=positive(int), default=None, help="denoising steps (default: the run's, else the sampler's)")
-    parser.add_argument("--seed", type=int, default=0, help="evaluation seed; episode k gets the same scene in every condition, and "
-                        "(DDIM) the same diffusion noise whatever --workers")
-    parser.add_argument("--max-steps", type=positive(int), default=None, help="cut episodes after this many env steps (default: task horizon)")
-    parser.add_argument("--video-dir", type=Path, default=None, help="write mp4s of the first --videos episodes per condition here")
-    parser.add_argument("--videos", type=int, default=DEFAULT_VIDEOS_PER_CONDITION, help="videos per condition (default 2)")
-    parser.add_argument("--out", type=Path, default=None, help="output folder (default: RUN/eval/<checkpoint>-<condition>)")
-    parser.add_argument("--overwrite", action="store_true", help="replace an earlier evaluation in that folder")
-    parser.add_argument("--device", default=None, help="torch device for the policy (default: cuda if available, else cpu)")
-    parser.add_argument("--threads", type=positive(int), default=1, help="torch threads for the policy (default 1: small nets, busy CPUs)")
-
-
-def run(args: argparse.Namespace) -> int:
-    import torch
-
-    from moedp.run_folder import RunFolderError, resolve_checkpoint
-    from moedp.atomic import refuse_existing
-    from moedp.policy import DiffusionPolicy
-    from moedp.policy.checkpoint import CheckpointError
-
-    try:
-        run_config = _read_run_config(args.run)
-        eval_config = run_config.get("eval") or {}
-        checkpoint, policy_dir = resolve_checkpoint(args.run, args.checkpoint)
-        condition = args.condition or eval_config.get("conditions", "both")
-        out = args.out or args.run / "eval" / f"{checkpoint}-{condition}"
-        refuse_existing(out / "eval.json", args.overwrite, EvalError, "--out DIR")
-        torch.set_num_threads(args.threads)
-        device = args.device or ("cuda" if torch.cuda.is_available() else "cpu")
-        policy = DiffusionPolicy.from_pretrained(policy_dir, map_location=device)
-        result = evaluate(policy, run_config["task"], episodes=args.episodes or eval_config.get("episodes", 50),
-                          conditions=conditions_for(run_config["task"], condition),
-                          workers=args.workers or eval_config.get("workers", 2),
-                          sampler=args.sampler or eval_config.get("sampler"),
-                          num_inference_steps=args.steps or (None if args.sampler else eval_config.get("num_inference_steps")),
-                          seed=args.seed, video_dir=args.video_dir, videos_per_condition=args.videos,
-                          max_steps=args.max_steps)
-    except (EvalError, CheckpointError, RunFolderError) as err:
-        print(f"moedp eval: error: {err}")
-        return 1
-    path = result.save(out)
-    print(format_summary(result))
-    print(f"wrote {path} and {out / 'routing.npz'}")
-    return 0
-
-
-def _read_run_config(run_dir: Path) -> dict:
-    path = run_dir / "config.json"
-    if not path.is_file():
-        raise EvalError(f"--run {run_dir}: no config.json; expected a run folder written by `moedp train`")
-    config = json.loads(path.read_text())
-    if not config.get("task"):
-        raise EvalError(f"{path}: no 'task' key; cannot tell which task to evaluate")
-    return config
+# --- a run folder (`moedp eval`) -------------------------------------------------------------
+def evaluate_run(run_dir: str | os.PathLike, checkpoint: str | None = None, episodes: int | None = None,
+                 conditions: str | None = None, workers: int | None = None, sampler: str | None = None,
+                 num_inference_steps: int | None = None, seed: int = 0, max_episode_steps: int | None = None,
+                 video_dir: str | os.PathLike | None = None, videos: int | None = None,
+                 out: str | os.PathLike | None = None, overwrite: bool = False,
+                 device: str = "cpu") -> tuple[EvalResult, Path]:
+    """`moedp eval`: evaluate a run folder's policy (the checkpoint rule of moedp.run_folder), with
+    the run's own eval settings where an option is left out; saved to `out` (default
+    RUN/eval/<checkpoint>-<conditions>). Returns (result, out)."""
+    run = RunFolder(run_dir)
+    run_config = run.read_config()
+    if not run_config.get("task"):
+        raise EvalError(f"{run.config_path}: no 'task' key; cannot tell which task to evaluate")
+    eval_config = run_config.get("eval") or {}
+    name, policy_dir = run.resolve_checkpoint(checkpoint)
+    conditions = conditions or eval_config.get("conditions", "both")
+    out = Path(out) if out is not None else run.eval_dir(name, conditions)
+    refuse_existing(out / EVAL_FILE, overwrite, EvalError, "--out DIR")
+    task = run_config["task"]
+    names = conditions_for(task, conditions)  # a bad condition fails before the policy loads
+    policy = DiffusionPolicy.from_pretrained(policy_dir, map_location=device)
+    result = evaluate(policy, task, episodes=episodes or eval_config.get("episodes", 50), conditions=names,
+                      workers=workers or eval_config.get("workers", 2), sampler=sampler or eval_config.get("sampler"),
+                      num_inference_steps=num_inference_steps or (None if sampler else eval_config.get("num_inference_steps")),
+                      seed=seed, video_dir=video_dir,
+                      videos_per_condition=DEFAULT_VIDEOS_PER_CONDITION if videos is None else videos,
+                      max_steps=max_episode_steps)
+    result.save(out)
+    return result, out
 
 
 def format_summary(result: EvalResult) -> str:
