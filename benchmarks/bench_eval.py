@@ -20,7 +20,7 @@ def main(argv: list[str] | None = None) -> int:
     import torch
 
     from moedp import sim
-    from moedp.evaluate import evaluate, format_summary
+    from moedp.evaluation.loop import evaluate, format_summary
     from helpers import untrained_policy
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
