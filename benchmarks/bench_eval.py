@@ -1,6 +1,6 @@
 """Wall time of an evaluation: N nominal + N disturbed episodes with a tiny untrained policy.
 
-    python benchmarks/bench_eval.py [--task table_cleanup] [--episodes 50] [--workers 2] [--max-steps K]
+    python benchmarks/bench_eval.py [--task table_cleanup] [--episodes 50] [--workers 2] [--max-episode-steps K]
 
 An untrained policy never succeeds, so every episode runs to the horizon: the worst case.
 Prints figures; asserts nothing.
@@ -27,7 +27,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--task", default="table_cleanup", choices=sim.TASK_NAMES)
     parser.add_argument("--episodes", type=int, default=50, help="per condition")
     parser.add_argument("--workers", type=int, default=2)
-    parser.add_argument("--max-steps", type=int, default=None)
+    parser.add_argument("--max-episode-steps", type=int, default=None)
     parser.add_argument("--out", default=None, help="also save eval.json + routing.npz here")
     args = parser.parse_args(argv)
 
@@ -36,7 +36,7 @@ def main(argv: list[str] | None = None) -> int:
     disturbed = "disturbed:" + sim.get_task(args.task).disturbance_objects[0]
     start = time.monotonic()
     result = evaluate(policy, args.task, episodes=args.episodes, conditions=["nominal", disturbed],
-                      workers=args.workers, sampler="ddim", num_inference_steps=10, max_steps=args.max_steps)
+                      workers=args.workers, sampler="ddim", num_inference_steps=10, max_steps=args.max_episode_steps)
     wall = time.monotonic() - start
     print(format_summary(result))
     t = result.timing

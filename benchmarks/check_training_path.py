@@ -46,6 +46,7 @@ def write_demos(path: Path, demos: int = 30, steps: int = 120, object_dim: int =
 def losses(src: Path, dataset: Path, method: str, steps: int, out: Path) -> list[dict]:
     env = {**os.environ, "PYTHONPATH": str(src)}
     cmd = [sys.executable, "-m", "moedp", "train", "--dataset", str(dataset), "--policy", method, "--preset", "cpu_lowdim",
+           # --max-steps: the old spelling of --max-train-steps, which trees from before the rename also accept
            "--out", str(out), "--max-steps", str(steps), "--set", "log.every_steps=1", "--set", "log.tensorboard=false",
            "--set", f"log.checkpoint_every_steps={steps}"]
     done = subprocess.run(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)

@@ -28,7 +28,7 @@ start=$(date +%s)
 echo "collected $DEMOS image demos in $(( $(date +%s) - start )) s"
 start=$(date +%s)
 .venv/bin/moedp train --task "$TASK" --dataset "$OUT/demos.hdf5" --preset paper_image --out "$OUT/run" \
-    --max-steps "$STEPS" --set optim.batch_size="$BATCH" --set eval.every_epochs=0 --set log.every_steps=25 \
+    --max-train-steps "$STEPS" --set optim.batch_size="$BATCH" --set eval.every_epochs=0 --set log.every_steps=25 \
     --set data.num_workers=4 --set log.checkpoint_every_steps=100000
 echo "trained $STEPS steps in $(( $(date +%s) - start )) s (includes start-up and data loading)"
 $PY - "$OUT/run/metrics.jsonl" "$BATCH" <<'PYEOF'
