@@ -7,6 +7,7 @@ By default it loads the small low-dim DP and MoE-DP checkpoints shipped in the p
 (hammer_cleanup, trained by the project with the `cpu_lowdim` preset, see
 src/moedp/demo_weights/README.md), rolls each out for --episodes nominal and --episodes
 disturbed episodes (the same scenes for both policies), and writes into --out:
+
     results.md / results.json        success per policy and condition; results.json also each
                                      episode's scene seed (those of `moedp eval --seed 0`'s first
                                      episodes, which it reproduces: same scenes, same noise)

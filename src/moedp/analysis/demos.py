@@ -15,11 +15,13 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import torch
 
 from moedp.analysis.metrics import RoutingRecord
 from moedp.analysis.runs import AnalysisError, load_run_policy
+from moedp.data.dataset import load_episodes, split_demos
 from moedp.run_folder import read_run_config
-from moedp.data.hdf5 import demo_sort_key
+from moedp.data.hdf5 import DemoFile, demo_sort_key
 
 DEFAULT_BATCH_SIZE = 512
 
@@ -48,8 +50,6 @@ class DemoRouting:
 def read_subtask_labels(path: str | os.PathLike, demos: list[str]) -> tuple[list[str], list[np.ndarray]]:
     """(subtask_names, per-demo label arrays), read without loading the observations: moedp's
     `subtask` arrays, or labels derived from MimicGen's datagen_info/subtask_term_signals."""
-    from moedp.data.hdf5 import DemoFile
-
     with DemoFile(path) as f:
         return f.subtask_names, [f.subtask_labels(demo) for demo in demos]
 
@@ -57,9 +57,7 @@ def read_subtask_labels(path: str | os.PathLike, demos: list[str]) -> tuple[list
 def route_demos(policy, dataset: str | os.PathLike, key_map: dict | None = None, demos: list[str] | None = None,
                 batch_size: int = DEFAULT_BATCH_SIZE) -> DemoRouting:
     """Router probabilities for every step of the listed demos (all when None) of `dataset`."""
-    import torch
 
-    from moedp.data.dataset import load_episodes
 
     if policy.moe is None:
         raise AnalysisError("the policy has no MoE layer (config moe is null); there is no router to analyse")
@@ -100,8 +98,6 @@ def route_demos(policy, dataset: str | os.PathLike, key_map: dict | None = None,
 def run_dataset(run_dir: str | os.PathLike) -> tuple[Path, dict, list[str] | None]:
     """(dataset path, key_map, demo names or None for all) the run was trained on: its training
     and validation demos (data.filter_key, data.num_demos)."""
-    from moedp.data.dataset import split_demos
-
     run_config = read_run_config(run_dir)
     data = run_config.get("data") or {}
     if not data.get("dataset"):

@@ -25,6 +25,8 @@ import numpy as np
 
 from moedp.analysis.evaluations import episode_record
 from moedp.analysis.plots import expert_colour, subtask_colour
+from moedp.evaluation.loop import conditions_for, evaluate
+from moedp.video import VideoWriter
 
 HEADER, FOOTER, BORDER, STRIP = 22, 38, 5, 8
 DISTURBANCE_FLAG_STEPS = 40  # how long the red flag stays up after the disturbance
@@ -145,9 +147,6 @@ def overlay_videos(policy, task: str, out_dir: str | os.PathLike, episodes: int 
     disturbed: the condition to pair with nominal, e.g. "disturbed:red_cube" (default: the task's
     first disturbance object). seed: the evaluation seed of the evaluation being illustrated.
     """
-    from moedp.evaluation.loop import conditions_for, evaluate
-    from moedp.video import VideoWriter
-
     disturbed = disturbed or conditions_for(task, "disturbed")[0]
     out_dir = Path(out_dir)
     raw_dir = out_dir / ".overlay_raw"

@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 from typing import Sequence
 
 import numpy as np
+import torch
 
 from moedp.control.order import EXPERT_CHOICES, ControlError
 from moedp.policy.moe import RouterOverride
@@ -28,7 +29,6 @@ from moedp.policy.moe import RouterOverride
 @dataclass(frozen=True)
 class Command:
     """Run subtask `subtask` (0-based) with the experts the skill map gives it, or expert `expert`."""
-
     subtask: int | None = None
     expert: int | None = None
 
@@ -53,7 +53,6 @@ class SkillController:
     indices; `max_experts` caps how many of a subtask's experts are forced at once (the policy's
     top_k, so the forced mixture looks like one the router produced in training); `policy` (the
     DiffusionPolicy) is needed for expert_choice="masked" only."""
-
     name = "controller"
     frame_request: tuple[str, int] | None = None  # ask evaluate for info["frame"]
 
@@ -127,8 +126,6 @@ class SkillController:
     def masked_router(self, subtask: int, obs: dict) -> RouterOverride:
         """expert_choice "masked": the router's top-k on the latest observation, among the subtask's
         experts only (as evaluate records routing: at the last observation step)."""
-        import torch
-
         policy = self.policy
         allowed = list(self.subtask_experts(subtask))
         device = next(policy.parameters()).device

@@ -5,12 +5,13 @@ from __future__ import annotations
 import base64
 from pathlib import Path
 
+import imageio.v3 as iio
 import numpy as np
+
+from moedp.atomic import atomic_path
 
 
 def png_bytes(frame: np.ndarray) -> bytes:
-    import imageio.v3 as iio
-
     return iio.imwrite("<bytes>", np.asarray(frame, dtype=np.uint8), extension=".png")
 
 
@@ -20,8 +21,6 @@ def png_data_url(frame: np.ndarray) -> str:
 
 def save_png(frame: np.ndarray, path: str | Path) -> Path:
     """Write atomically, so an image viewer that reloads the file never reads half of it."""
-    from moedp.atomic import atomic_path
-
     path = Path(path)
     with atomic_path(path) as tmp:
         tmp.write_bytes(png_bytes(frame))

@@ -41,9 +41,13 @@ from typing import Sequence
 
 import numpy as np
 
+from moedp import sim
+from moedp.analysis.demos import route_demos, run_dataset
+from moedp.atomic import atomic_path
 from moedp.control.base import Command, SkillController
 from moedp.control.frames import png_data_url
 from moedp.control.order import ControlError, describe_subtasks
+from moedp.data.hdf5 import DemoFile
 from moedp.run_folder import RunFolder
 
 log = logging.getLogger(__name__)
@@ -281,10 +285,6 @@ def demo_frames(policy, dataset: str | Path, key_map: dict | None, frames_per_su
                 camera: str = "agentview", size: int = 256, demo: str | None = None) -> tuple[str, list[AnnotatedFrame]]:
     """Frames of one demo (the file's first unless named), `frames_per_subtask` spread over each
     subtask's steps, rendered from the stored states, with the router's expert at that step."""
-    from moedp import sim
-    from moedp.analysis.demos import route_demos
-    from moedp.data.hdf5 import DemoFile
-
     with DemoFile(dataset) as f:
         demo = demo or f.demos[0]
         env_kwargs = (f.env_args or {}).get("env_kwargs")
@@ -341,10 +341,7 @@ def load_or_summarise(run_dir: str | Path, client: ChatClient, policy, task: str
     """(knowledge base text, provenance). Reads RUN/vlm_knowledge.json when it was made for the same
     model, task, demo file and prompt; else asks the VLM and caches the answer. A failed VLM gives
     a plain description of the skills (not cached) and provenance["source"] = "fallback"."""
-    from moedp.atomic import atomic_path
-    from moedp.sim import get_task
-
-    spec = get_task(task)
+    spec = sim.get_task(task)
     s = client.settings
     key = {"model": s.model, "task": task, "dataset": str(Path(dataset).resolve()),
            "frames_per_subtask": frames_per_subtask, "camera": s.camera, "size": s.size,
@@ -438,8 +435,6 @@ def settings_json(settings: VLMSettings) -> dict:
 def build(setup) -> VLMController:
     """The registered builder (moedp.control.registry): stage 1 (the knowledge base, cached in the
     run folder) runs here, before any rollout; settings and provenance go into setup.report."""
-    from moedp.analysis.demos import run_dataset
-
     o = setup.options
     if o.get("vlm_demo_frames", 2) < 1:
         raise ControlError(f"--vlm-demo-frames must be >= 1, got {o['vlm_demo_frames']}")
