@@ -5,5 +5,5 @@ demos.py    the trained encoder + router over every demonstration step, offline
 skills.py   builds the run's SkillMap from its demos (the map: moedp.run_folder.skill_map)
 plots.py    activation timelines, co-occurrence matrix, utilisation bars (PNG)
 overlay.py  rollout videos with the dominant expert and the subtask drawn on every frame
-analyze.py  the `moedp analyze` command
+analyze.py  the whole analysis of a run, as `moedp analyze` runs it
 """

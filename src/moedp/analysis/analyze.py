@@ -64,7 +64,7 @@ def analyze(run_dir: str | os.PathLike, eval_dir: str | os.PathLike | None = Non
     run_config = run.read_config()
     task = run_config.get("task")
     disturbed = None
-    if video_condition is not None and check_conditions(video_condition) == NOMINAL:
+    if video_condition is not None and set(check_conditions(video_condition).split(",")) == {NOMINAL}:
         raise AnalysisError(f"--video-condition {video_condition!r}: expected a disturbed condition, "
                             f"e.g. disturbed:red_cube (nominal is always the left panel)")
     if video and video_episodes:
