@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 import torch
 
-from moedp.run_folder.skill_map import SKILL_MAP_FILE, skill_map_from_counts
+from moedp.run_folder import SKILL_MAP_FILE
+from moedp.run_folder.skill_map import skill_map_from_counts
 from moedp.cli import main as moedp
 from moedp.policy import DiffusionConfig, DiffusionPolicy, EncoderConfig, MoEConfig, PolicyConfig, UnetConfig
 from moedp.serve.client import PolicyClient, PolicyServerError

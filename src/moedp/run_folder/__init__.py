@@ -26,9 +26,8 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
-from moedp.run_folder.skill_map import SKILL_MAP_FILE
-
 CONFIG_FILE = "config.json"
+SKILL_MAP_FILE = "skill_map.json"  # the format: moedp.run_folder.skill_map
 CHECKPOINT_NAMES = ("best", "latest")  # the default order: the first that exists is used
 POLICY_FILES = ("config.json", "model.safetensors")  # a policy folder (moedp.policy.checkpoint)
 CHECKPOINT_HELP = ("best, latest, or a policy folder's path (default: best if the run has one, "

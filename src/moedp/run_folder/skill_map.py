@@ -47,7 +47,6 @@ import numpy as np
 from moedp.atomic import atomic_path
 
 FORMAT = "moedp-skill-map/1"
-SKILL_MAP_FILE = "skill_map.json"
 DEFAULT_SHARE_THRESHOLD = 0.1
 
 
