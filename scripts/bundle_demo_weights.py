@@ -15,14 +15,14 @@ import json
 from pathlib import Path
 
 from moedp.policy import DiffusionPolicy
-from moedp.run_folder import RunFolder
+from moedp.run_folder import LATEST, RunFolder
 
 PACKAGE = Path(__file__).resolve().parents[1] / "src" / "moedp" / "demo_weights"
 
 
 def bundle(run: Path, out: Path) -> dict:
     folder = RunFolder(run)
-    DiffusionPolicy.from_pretrained(folder.resolve_checkpoint("latest")[1]).save_pretrained(out, half=True)
+    DiffusionPolicy.from_pretrained(folder.resolve_checkpoint(LATEST)[1]).save_pretrained(out, half=True)
     run_config = folder.read_config()
     summary = json.loads(folder.summary_path.read_text())
     final = folder.eval_root / "final" / "eval.json"

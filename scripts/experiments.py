@@ -30,7 +30,7 @@ from pathlib import Path
 
 from moedp.cli import main as moedp
 from moedp.commands import conditions as condition_grammar
-from moedp.run_folder import RunFolder
+from moedp.run_folder import LATEST, RunFolder
 from moedp.training.config import METHODS
 from moedp.report.runs import read_run
 
@@ -69,7 +69,7 @@ def ensure_evaluated(run: Path, task: str, episodes: int, conditions: str, worke
         from moedp.policy import DiffusionPolicy
 
         torch.set_num_threads(1)
-        policy = DiffusionPolicy.from_pretrained(RunFolder(run).resolve_checkpoint("latest")[1])  # the final weights
+        policy = DiffusionPolicy.from_pretrained(RunFolder(run).resolve_checkpoint(LATEST)[1])  # the final weights
         evaluate(policy, task, episodes=episodes, conditions=conditions, workers=workers).save(path.parent)
     return json.loads(path.read_text())
 
@@ -134,19 +134,16 @@ def control(args: argparse.Namespace) -> None:
             if not (out / "control.json").exists():
                 assert moedp(["control", "--run", str(run), "--controller", args.controller, "--order", args.order,
                               "--episodes", str(args.episodes), "--workers", str(args.workers),
-                              "--checkpoint", "latest", "--expert-choice", args.expert_choice,
+                              "--checkpoint", LATEST, "--expert-choice", args.expert_choice,
                               "--out", str(out)]) == 0
             summary = json.loads((out / "control.json").read_text())["summary"]
             print(f"{task} seed{seed} {args.controller} {args.order}: {summary['successes']}/{summary['episodes']}")
 
 
-KEPT_WEIGHTS = Path("checkpoints") / "latest" / "policy"  # the final EMA policy, what `moedp eval --run` loads
-
-
 def keep_weights(run: Path, dst: Path) -> bool:
     """The run's final EMA weights as float16 (~1-2 MB), so that evaluation, control and analysis
     run on them later without retraining; False where the run has none (runs before 2026-12-18)."""
-    src, out = run / KEPT_WEIGHTS, dst / KEPT_WEIGHTS
+    src, out = (RunFolder(folder).checkpoint(LATEST) / "policy" for folder in (run, dst))
     if out.is_dir() or not src.is_dir():
         return out.is_dir()
     from moedp.policy import DiffusionPolicy

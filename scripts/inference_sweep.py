@@ -19,7 +19,7 @@ import torch
 
 from moedp.evaluation.loop import evaluate
 from moedp.policy import DiffusionPolicy
-from moedp.run_folder import RunFolder
+from moedp.run_folder import LATEST, RunFolder
 
 
 def parse_variant(text: str) -> tuple[str, int, int]:
@@ -43,7 +43,7 @@ def main() -> None:
         sampler, steps, ta = parse_variant(text)
         out = args.run / "inference" / text
         if not (out / "eval.json").exists():
-            policy = DiffusionPolicy.from_pretrained(RunFolder(args.run).resolve_checkpoint("latest")[1])
+            policy = DiffusionPolicy.from_pretrained(RunFolder(args.run).resolve_checkpoint(LATEST)[1])
             if not 1 <= ta <= policy.config.horizon - policy.config.n_obs_steps + 1:
                 raise SystemExit(f"{text}: n_action_steps must be in [1, horizon - n_obs_steps + 1]")
             policy.config.n_action_steps = ta  # inference only: training never saw Ta

@@ -4,6 +4,7 @@ spellings warn once), one condition grammar, and one checkpoint rule for a run f
 from __future__ import annotations
 
 import re
+import tokenize
 from pathlib import Path
 
 import pytest
@@ -80,3 +81,16 @@ def test_the_checkpoint_rule(tmp_path, capsys):
     with pytest.raises(RunFolderError, match="expected best, latest, a policy folder"):
         resolve_checkpoint(run, tmp_path / "nowhere")
     assert RunFolder(run).eval_dir("best", "nominal,disturbed:red_cube") == run / "eval" / "best-nominal+disturbed_red_cube"
+
+
+def test_the_checkpoint_names_and_the_run_layout_are_spelled_once():
+    """Every string constant naming a checkpoint or a file of the run folder is in moedp.run_folder."""
+    names = {'"best"', '"latest"', '"checkpoints"', '"skill_map.json"', '"summary.json"', '"metrics.jsonl"',
+             '"vlm_knowledge.json"'}
+    spelled = {}
+    for path in SRC.rglob("*.py"):
+        with path.open("rb") as f:
+            for token in tokenize.tokenize(f.readline):
+                if token.type == tokenize.STRING and token.string in names:
+                    spelled.setdefault(token.string, set()).add(str(path.relative_to(SRC)))
+    assert set(spelled) == names and all(places == {"run_folder/__init__.py"} for places in spelled.values()), spelled

@@ -15,7 +15,7 @@ import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from moedp.run_folder import RunFolder
+from moedp.run_folder import LATEST, RunFolder
 
 
 class ReportError(ValueError):
@@ -182,7 +182,7 @@ def read_run(path: str | os.PathLike) -> Run:
                 losses.append((int(record["step"]), float(record["train/diffusion_loss"])))
     wall = summary.get("wall_seconds")
     if wall is None:  # runs from before summary.json carried it: the checkpoint state has it
-        state = folder.checkpoint("latest") / "train_state.json"
+        state = folder.checkpoint(LATEST) / "train_state.json"
         wall = _json(state).get("wall_time") if state.is_file() else None
     method = config["method"]
     variant = aux_variant(config["policy"]["moe"]) if method == "moe_dp" else method

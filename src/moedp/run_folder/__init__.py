@@ -28,7 +28,8 @@ from pathlib import Path
 
 CONFIG_FILE = "config.json"
 SKILL_MAP_FILE = "skill_map.json"  # the format: moedp.run_folder.skill_map
-CHECKPOINT_NAMES = ("best", "latest")  # the default order: the first that exists is used
+BEST, LATEST = "best", "latest"  # RUN/checkpoints/<name>: the best evaluated one (if the run evaluates), the last
+CHECKPOINT_NAMES = (BEST, LATEST)  # the default order: the first that exists is used
 POLICY_FILES = ("config.json", "model.safetensors")  # a policy folder (moedp.policy.checkpoint)
 CHECKPOINT_HELP = ("best, latest, or a policy folder's path (default: best if the run has one, "
                    "else latest)")

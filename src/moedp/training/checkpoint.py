@@ -24,6 +24,7 @@ import torch
 
 from moedp.atomic import fsync_dir, fsync_tree, tmp_path_for
 from moedp.policy.checkpoint import CheckpointError, load_tensors, save_tensors
+from moedp.run_folder import LATEST
 
 COMPLETE_MARKER = "train_state.json"  # written last: a directory without it is incomplete
 
@@ -73,7 +74,7 @@ def save_training_checkpoint(directory: Path, ema_policy, model_state: dict, opt
     shutil.rmtree(old, ignore_errors=True)
 
 
-def find_checkpoint(checkpoints: Path, name: str = "latest") -> Path | None:
+def find_checkpoint(checkpoints: Path, name: str = LATEST) -> Path | None:
     """The complete checkpoint `name`, or its `.old` twin when a swap was interrupted."""
     for candidate in (checkpoints / name, checkpoints / f"{name}.old"):
         if (candidate / COMPLETE_MARKER).is_file():

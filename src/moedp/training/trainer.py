@@ -30,7 +30,7 @@ from moedp.data.dataset import SequenceDataset, action_dim_of, load_episodes, re
 from moedp.data.lerobot import convert, is_lerobot_folder, policy_features
 from moedp.evaluation.loop import EvalError, conditions_for, evaluate
 from moedp.policy import EMA, DiffusionPolicy
-from moedp.run_folder import RunFolder
+from moedp.run_folder import BEST, LATEST, RunFolder
 from moedp.training.checkpoint import find_checkpoint, load_training_checkpoint, save_training_checkpoint
 from moedp.training.config import INFER_FROM_DATA
 
@@ -225,7 +225,7 @@ class Trainer:
                     last_log = now
                     window.clear()
                 if self.step % cfg.log.checkpoint_every_steps == 0:
-                    self._save("latest", started)
+                    self._save(LATEST, started)
                 if self.step >= stop:
                     break
             # an epoch ends when its batches are done, or when a step budget (optim.max_steps)
@@ -235,7 +235,7 @@ class Trainer:
                 self.batch_in_epoch = 0
                 self._end_of_epoch(started)
         bar.close()
-        self._save("latest", started)
+        self._save(LATEST, started)
         self._check_replicas()
         return self._summary()
 
@@ -268,8 +268,8 @@ class Trainer:
             self._evaluate()
             if self.history and self.history[-1]["score"] > self.best_score:
                 self.best_score = self.history[-1]["score"]
-                self._save("best", started)
-        self._save("latest", started)
+                self._save(BEST, started)
+        self._save(LATEST, started)
 
     def _validation_loss(self) -> float:
         policy = self.ema.model
