@@ -35,3 +35,20 @@ def test_image_obs_are_84x84_uint8_and_upright():
         assert big.shape == (128, 128, 3) and big.dtype == np.uint8
     finally:
         env.close()
+
+
+def test_render_without_reflections_changes_only_the_mirror_pass():
+    """Evaluation videos skip the table's reflection (EnvSpec.video_reflections): the frame keeps its
+    size and scene, and a later full render still has the reflection (the flag does not stick)."""
+    env = sim.make_env("kitchen_cleanup", seed=0)
+    try:
+        env.reset(seed=0)
+        full = env.render(camera="agentview", size=96).astype(int)
+        plain = env.render(camera="agentview", size=96, reflections=False).astype(int)
+        again = env.render(camera="agentview", size=96).astype(int)
+    finally:
+        env.close()
+    assert plain.shape == full.shape == (96, 96, 3)
+    changed = np.abs(full - plain).max(axis=-1) > 8
+    assert 0 < changed.mean() < 0.5, "the reflection is a part of the frame, not all of it"
+    np.testing.assert_array_equal(again, full)

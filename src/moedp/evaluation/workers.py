@@ -39,6 +39,7 @@ class EnvSpec:
     history: int = 2  # observations returned per reply (the policy's n_obs_steps)
     video_camera: str = "agentview"
     video_size: int = 256
+    video_reflections: bool = False  # the table's mirror pass: cosmetic, and ~45 % of a frame's time
     frame_camera: str | None = None  # render this camera after each reply, for a controller to look at
     frame_size: int = 256
     task_failure: bool = True  # False: the task's own failure (e.g. a wrong order) does not end episodes
@@ -105,7 +106,7 @@ class EpisodeRunner:
             from moedp.video import VideoWriter
 
             self.video = VideoWriter(start.video_path, fps=20)
-            self.video.add(self.env.render(camera=self.spec.video_camera, size=self.spec.video_size))
+            self.video.add(self._video_frame())
         return Reply([self._keep(obs)], info, 0, frame=self._frame(), subtask_done_steps=list(self._done_steps))
 
     def step(self, actions: np.ndarray) -> Reply:
@@ -132,7 +133,7 @@ class EpisodeRunner:
                     self._done_steps[i] = env.step_count
             self._info = info
             if self.video is not None:
-                self.video.add(env.render(camera=self.spec.video_camera, size=self.spec.video_size))
+                self.video.add(self._video_frame())
             success = bool(info["success"])
             if success or terminated or truncated or env.step_count >= start.max_steps:
                 done = True
@@ -183,6 +184,10 @@ class EpisodeRunner:
             return "MuJoCo warning " + ", ".join(fired)
         bad = [k for k, v in obs.items() if np.issubdtype(np.asarray(v).dtype, np.floating) and not np.isfinite(v).all()]
         return f"non-finite observation {', '.join(bad)}" if bad else None
+
+    def _video_frame(self) -> np.ndarray:
+        return self.env.render(camera=self.spec.video_camera, size=self.spec.video_size,
+                               reflections=self.spec.video_reflections)
 
     def _close_video(self, keep: bool) -> str | None:
         if self.video is None:

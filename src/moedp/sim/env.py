@@ -322,8 +322,10 @@ class TaskEnv(gym.Env):
     def step_count(self) -> int:
         return self._step
 
-    def render(self, camera: str = "agentview", size: int = 256) -> np.ndarray:
-        """An upright RGB frame (uint8, size x size x 3), at full quality."""
+    def render(self, camera: str = "agentview", size: int = 256, reflections: bool = True) -> np.ndarray:
+        """An upright RGB frame (uint8, size x size x 3), multisampled. reflections=False skips the
+        table's mirror pass: ~1.8x faster on a CPU renderer (evaluation videos use it)."""
+        self._renderer(size, cheap=False).scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = reflections
         return self._render(camera, size, cheap=False)
 
     # --- internals ---------------------------------------------------------------
