@@ -30,6 +30,11 @@ def bundle(run: Path, out: Path) -> dict:
     return {"run": str(run), "task": run_config["task"], "preset": run_config["preset"], "seed": run_config["seed"],
             "steps": summary["step"],
             "final_eval": {c: s["success_rate"] for c, s in evaluation["summary"].items()} if evaluation else {},
+            "recovered": {c: (sum(bool(e["recovered"]) for e in fired), len(fired))
+                          for c in (evaluation["conditions"] if evaluation else [])
+                          if (fired := [e for e in evaluation["episodes"]
+                                        if e["condition"] == c and e.get("recovered") is not None])},
+            "weights": evaluation["settings"].get("weights", "float32 EMA weights") if evaluation else None,
             "episodes": evaluation["settings"]["episodes_per_condition"] if evaluation else None}
 
 
@@ -45,11 +50,15 @@ def main() -> None:
     lines = ["# Bundled demo weights", "",
              "Small low-dim policies for `moedp demo`, trained by the project (EMA weights of the final",
              "checkpoint, stored as float16). Regenerate with `scripts/bundle_demo_weights.py`.", "",
-             "| policy | task | preset | seed | steps | final evaluation (success) |", "| --- | --- | --- | --- | --- | --- |"]
+             "| policy | task | preset | seed | steps | final evaluation (success) | recovered (of fired) | evaluated on |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- |"]
     for name, i in info.items():
         rates = ", ".join(f"{c} {100 * r:.0f}%" for c, r in i["final_eval"].items())
+        recovered = ", ".join(f"{done}/{fired}" for done, fired in i["recovered"].values()) or "–"
         lines.append(f"| {name} | {i['task']} | {i['preset']} | {i['seed']} | {i['steps']} | "
-                     f"{rates} ({i['episodes']} episodes each) |")
+                     f"{rates} ({i['episodes']} episodes each) | {recovered} | {i['weights']} |")
+    lines += ["", "Evaluation seed 0 with per-episode noise: `moedp demo`'s episodes are that evaluation's first "
+              "ones, the same scenes and noise (their scene seeds are in the demo's results.json)."]
     (PACKAGE / "README.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 

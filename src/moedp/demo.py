@@ -4,11 +4,13 @@
     moedp demo --checkpoint RUN_OR_POLICY [--checkpoint ...] [--task TASK]   # your own runs
 
 By default it loads the small low-dim DP and MoE-DP checkpoints shipped in the package
-(hammer_cleanup, trained by the project with the `cpu_lowdim` preset, see
+(kitchen_cleanup, trained by the project with the `cpu_lowdim` preset, see
 src/moedp/demo_weights/README.md), rolls each out for --episodes nominal and --episodes
 disturbed episodes (the same scenes for both policies), and writes into --out:
 
-    results.md / results.json        success per policy and condition; results.json also each
+    results.md / results.json        success and recovery per policy and condition, and per
+                                     episode (recovered: after the disturbance the policy
+                                     completed the subtask it interrupted); results.json also each
                                      episode's scene seed (those of `moedp eval --seed 0`'s first
                                      episodes, which it reproduces: same scenes, same noise)
     dp_vs_moe_dp_disturbed.mp4       disturbed episode 0, DP | MoE-DP (expert overlay)
@@ -38,7 +40,7 @@ from moedp.policy import DiffusionPolicy
 from moedp.run_folder import RunFolder, RunFolderError, is_policy_folder
 from moedp.video import VideoWriter
 
-BUNDLED_TASK = "hammer_cleanup"
+BUNDLED_TASK = "kitchen_cleanup"  # where the disturbed gap holds over seeds (docs/results.md)
 BUNDLED = Path(__file__).parent / "demo_weights" / BUNDLED_TASK  # dp/ and moe_dp/ policy folders
 DEMO_SEED = 0  # evaluate's seed: episode k is `moedp eval --seed 0`'s episode k (the same scene and noise)
 

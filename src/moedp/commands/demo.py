@@ -13,7 +13,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--checkpoint", type=Path, action="append", default=None,
                         help="a run folder (the checkpoint rule: best, else latest) or a policy folder; repeat for "
                              "two (default: the bundled DP and MoE-DP)")
-    parser.add_argument("--task", help="task to run (default: the run's task, or the bundled policies' hammer_cleanup)")
+    parser.add_argument("--task", help="task to run (default: the run's task, or the bundled policies' kitchen_cleanup)")
     parser.add_argument("--condition", type=conditions,
                         help="disturbed condition (default: the task's first disturbance object)")
     parser.add_argument("--episodes", type=positive(int), default=3, help="episodes per condition and policy (default 3)")
