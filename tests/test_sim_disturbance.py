@@ -3,7 +3,7 @@
 import numpy as np
 
 from moedp import sim
-from moedp.evaluation.loop import recovered
+from moedp.evaluation.records import recovered
 
 
 def test_disturbance_resets_object_once_and_expert_recovers():

@@ -65,7 +65,7 @@ from tqdm import tqdm
 from moedp import sim
 from moedp.atomic import atomic_path, refuse_existing
 from moedp.evaluation.conditions import NOMINAL, ConditionError, disturbed_object, expand_conditions
-from moedp.evaluation.records import EVAL_FILE, ROUTING_FILE, routing_arrays
+from moedp.evaluation.records import EVAL_FILE, ROUTING_FILE, recovered, routing_arrays
 from moedp.evaluation.workers import EnvSpec, EpisodeStart, Reply, WorkerPool, video_tmp_path
 from moedp.policy import DiffusionPolicy
 from moedp.policy.runner import PolicyRunner, predict_chunks
@@ -407,15 +407,6 @@ def _episode_record(run: _Running, reply: Reply, config, task_spec) -> dict[str,
         "seconds": round(time.monotonic() - run.started, 3),
         "routing": _routing_arrays(run.calls, config),
     }
-
-
-def recovered(task, disturbance: dict, done_steps: dict[str, int | None]) -> bool | None:
-    """Did the policy complete the subtask the disturbance interrupted, after it fired? None when
-    it did not fire (nominal, or the object was never lifted)."""
-    if not disturbance.get("fired"):
-        return None
-    done_at = done_steps.get(task.placing_subtask(disturbance["object"]))
-    return done_at is not None and done_at > disturbance["step"]
 
 
 def _routing_arrays(calls: list[dict], config) -> dict[str, np.ndarray]:

@@ -48,6 +48,15 @@ CALL_KEYS = ("steps", "subtask")  # every policy
 ROUTED_KEYS = (*CALL_KEYS, "probs", "indices", "weights", "overridden")  # MoE policies
 
 
+def recovered(task, disturbance: dict, done_steps: dict[str, int | None]) -> bool | None:
+    """Did the policy complete the subtask the disturbance interrupted, after it fired? None when
+    it did not fire (nominal, or the object was never lifted)."""
+    if not disturbance.get("fired"):
+        return None
+    done_at = done_steps.get(task.placing_subtask(disturbance["object"]))
+    return done_at is not None and done_at > disturbance["step"]
+
+
 def routing_arrays(episodes: list[dict]) -> dict[str, np.ndarray]:
     """routing.npz's arrays from episode records carrying "routing"."""
     return {f"ep{e['index']}_{name}": array for e in episodes for name, array in e["routing"].items()}

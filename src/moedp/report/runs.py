@@ -138,10 +138,11 @@ def _recovered(data: dict) -> dict[str, tuple[int, int]]:
             continue
         if "recovered" not in e:
             from moedp import sim
-            from moedp.evaluation.loop import recovered
+            from moedp.evaluation.conditions import disturbed_object
+            from moedp.evaluation.records import recovered
 
             task = task or sim.get_task(data["task"])
-            obj = e["condition"].split(":", 1)[1]
+            obj = disturbed_object(e["condition"])
             e = {**e, "recovered": recovered(task, {"fired": True, "object": obj, "step": e["disturbance_step"]},
                                              e.get("subtask_done_steps") or {})}
         flags.setdefault(e["condition"], []).append(bool(e["recovered"]))
