@@ -24,7 +24,7 @@ def test_dp_mlp_has_the_moe_layers_active_compute(task):
     moe, dense = lowdim_policy("moe_dp", task).moe, lowdim_policy("dp_mlp", task).dense
     d = 9 + 20
     # per row, a top-k MoE runs k experts d -> 2d -> d (plus its router); the dense MLP one d -> 2kd -> d
-    active = moe.top_k * linear_macs(moe.experts[0])
+    active = moe.top_k * sum(w[0].numel() for w in (moe.experts.weight_0, moe.experts.weight_1))  # one expert's
     assert linear_macs(dense) == active == moe.top_k * 4 * d * d
     assert isinstance(dense.net[1], torch.nn.SiLU)  # the preset's expert activation
 

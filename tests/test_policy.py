@@ -86,8 +86,8 @@ def test_override_reaches_the_policy_and_changes_actions():
     config = tiny_config()
     policy = fitted(config).eval()
     with torch.no_grad():  # make the experts' outputs differ a lot so the actions must differ
-        for i, expert in enumerate(policy.moe.experts):
-            expert[-1].bias.fill_(3.0 * i)
+        for i in range(policy.moe.num_experts):
+            policy.moe.experts.bias_1[i].fill_(3.0 * i)
     obs = fake_obs(config, 2)
     routed = policy.predict_action(obs, generator=torch.Generator().manual_seed(1))
     forced = policy.predict_action(obs, RouterOverride.expert(3, 4), generator=torch.Generator().manual_seed(1))

@@ -27,7 +27,8 @@ from moedp.policy.config import PolicyConfig
 from moedp.policy.denoisers import build_denoiser
 from moedp.policy.encoder import ObsEncoder
 from moedp.policy.finite import check_finite
-from moedp.policy.moe import DenseMlp, MoE, RouterOverride, RoutingInfo, entropy_loss, load_balance_loss
+from moedp.policy.moe import (DenseMlp, MoE, RouterOverride, RoutingInfo, entropy_loss, load_balance_loss,
+                             stack_per_expert_keys)
 from moedp.policy.normalizer import Normalizer
 from moedp.policy.sampling import ddim_coefficients, recordings
 
@@ -77,7 +78,7 @@ class DiffusionPolicy(nn.Module):
         leaves out (MoE-DP); all of them for DP and the dense baselines."""
         if self.moe is None:
             return self.num_parameters()
-        per_expert = sum(p.numel() for p in self.moe.experts[0].parameters())
+        per_expert = self.moe.experts.parameters_per_expert()
         return self.num_parameters() - (self.moe.num_experts - self.moe.top_k) * per_expert
 
     # -- the forward path shared by training and inference ---------------------------------------
@@ -229,6 +230,7 @@ class DiffusionPolicy(nn.Module):
         except (TypeError, ValueError) as e:
             raise CheckpointError(f"{Path(directory) / 'config.json'}: {e}") from None
         policy = cls(config)
+        state = stack_per_expert_keys(state)  # weights written before the experts were stacked
         check_state_dict(policy.state_dict(), state, str(Path(directory) / "model.safetensors"))
         policy.load_state_dict(state)
         return policy.to(map_location).eval()

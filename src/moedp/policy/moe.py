@@ -10,6 +10,7 @@ that is the handle for steering the policy (oracle, person, VLM).
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 
 import torch
@@ -132,7 +133,7 @@ class MoE(nn.Module):
             self.router = nn.Linear(dim, config.num_experts, bias=False)  # W_g, as in the paper
         else:
             self.router = _mlp([dim, hidden, config.num_experts], config.activation)
-        self.experts = nn.ModuleList(_mlp([dim, hidden, dim], config.activation) for _ in range(config.num_experts))
+        self.experts = ExpertStack(config.num_experts, [dim, hidden, dim], config.activation)
 
     def forward(self, z: torch.Tensor, override: RouterOverride | None = None,
                 few_rows: bool = False) -> tuple[torch.Tensor, RoutingInfo]:
@@ -169,17 +170,12 @@ class MoE(nn.Module):
         row, weight = row[order], weight[order]
         counts = torch.bincount(expert, minlength=self.num_experts)
         slot = torch.arange(expert.numel(), device=z.device) - (counts.cumsum(0) - counts)[expert]
-        h = flat_z.new_zeros(self.num_experts, int(counts.max()), flat_z.shape[-1])
-        h = h.index_put((expert, slot), flat_z[row])
-        for layer in range(len(self.experts[0])):
-            first = self.experts[0][layer]
-            if isinstance(first, nn.Linear):
-                weight_stack = torch.stack([e[layer].weight for e in self.experts])  # (N, out, in)
-                bias = torch.stack([e[layer].bias for e in self.experts])  # (N, out)
-                h = torch.baddbmm(bias.unsqueeze(1), h, weight_stack.transpose(1, 2))
-            else:
-                h = first(h)  # the activation (no parameters), the same for every expert
-        out = flat_z.new_zeros(flat_z.shape).index_add(0, row, h[expert, slot] * weight.unsqueeze(-1))
+        capacity, d = int(counts.max()), flat_z.shape[-1]
+        packed_row = expert * capacity + slot  # each assignment's row in the (N * capacity, d) packing
+        h = flat_z.new_zeros(self.num_experts * capacity, d).index_copy(0, packed_row, flat_z.index_select(0, row))
+        h = self.experts.packed(h.view(self.num_experts, capacity, d))
+        h = h.reshape(-1, h.shape[-1]).index_select(0, packed_row)  # index_select: ~2x faster than h[expert, slot]
+        out = flat_z.new_zeros(flat_z.shape).index_add(0, row, h * weight.unsqueeze(-1))
         return out.view(z.shape)
 
     def _dispatch_rows(self, z: torch.Tensor, indices: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
@@ -193,8 +189,112 @@ class MoE(nn.Module):
         for e in sorted(set(expert.tolist())):
             slots = (expert == e).nonzero().flatten()
             rows = slots // k
-            out.index_add_(0, rows, self.experts[e](flat_z[rows]) * weight[slots].unsqueeze(-1))
+            out.index_add_(0, rows, self.experts.one(e, flat_z[rows]) * weight[slots].unsqueeze(-1))
         return out.view(z.shape)
+
+
+class ExpertStack(nn.Module):
+    """N expert MLPs of the same shape, stored stacked: layer l's weights of all experts are one
+    (N, out, in) parameter `weight_l` and one (N, out) `bias_l`.
+
+    Stored stacked rather than as N modules so that the packed dispatch needs no per-step
+    `torch.stack` (and its backward split), and the optimiser and EMA visit 2 tensors per layer
+    instead of 2N. Initialised expert by expert exactly as N `nn.Linear` stacks would be (the
+    same random draws in the same order), and checkpoints written with the per-expert layout
+    (`experts.<i>.<j>.weight`) load into it.
+    """
+
+    def __init__(self, num_experts: int, dims: list[int], activation: str):
+        super().__init__()
+        self.num_experts, self.num_layers = num_experts, len(dims) - 1
+        experts = [_mlp(dims, activation) for _ in range(num_experts)]  # the per-expert init, draw for draw
+        for layer in range(self.num_layers):
+            linear = [e[2 * layer] for e in experts]
+            self.register_parameter(f"weight_{layer}", nn.Parameter(torch.stack([m.weight.detach() for m in linear])))
+            self.register_parameter(f"bias_{layer}", nn.Parameter(torch.stack([m.bias.detach() for m in linear])))
+        self.activation = make_activation(activation, "moe.activation")
+        self.register_load_state_dict_pre_hook(_stack_per_expert_keys)
+
+    def layer(self, index: int) -> tuple[torch.Tensor, torch.Tensor]:
+        return getattr(self, f"weight_{index}"), getattr(self, f"bias_{index}")
+
+    def packed(self, h: torch.Tensor) -> torch.Tensor:
+        """(N, rows, in) -> (N, rows, out): expert i's MLP on h[i], one batched matmul per layer."""
+        for index in range(self.num_layers):
+            weight, bias = self.layer(index)
+            h = torch.baddbmm(bias.unsqueeze(1), h, weight.transpose(1, 2))
+            if index < self.num_layers - 1:
+                h = self.activation(h)
+        return h
+
+    def one(self, expert: int, x: torch.Tensor) -> torch.Tensor:
+        """Expert `expert`'s MLP on x (..., in)."""
+        for index in range(self.num_layers):
+            weight, bias = self.layer(index)
+            x = F.linear(x, weight[expert], bias[expert])
+            if index < self.num_layers - 1:
+                x = self.activation(x)
+        return x
+
+    def parameters_per_expert(self) -> int:
+        return sum(p[0].numel() for p in self.parameters())
+
+
+def _stack_per_expert_keys(module: ExpertStack, state_dict: dict, prefix: str, *args) -> None:
+    stack_per_expert_keys(state_dict, prefix)
+
+
+_PER_EXPERT_KEY = re.compile(r"^(.*experts\.)(\d+)\.(\d+)\.(weight|bias)$")
+
+
+def stack_per_expert_keys(state_dict: dict, prefix: str = "") -> dict:
+    """Checkpoint keys of the per-expert layout (`...experts.<i>.<j>.weight`: an nn.ModuleList of
+    nn.Sequential, as MoE-DP weights were written before ExpertStack) -> the stacked keys
+    (`...experts.weight_<j // 2>`), in place; keys outside `prefix` and stacked keys are left alone."""
+    groups: dict[tuple[str, int, str], dict[int, str]] = {}
+    for key in list(state_dict):
+        match = _PER_EXPERT_KEY.match(key)
+        if match and key.startswith(prefix):
+            stem, expert, position, kind = match.groups()
+            groups.setdefault((stem, int(position) // 2, kind), {})[int(expert)] = key
+    for (stem, layer, kind), keys in groups.items():
+        state_dict[f"{stem}{kind}_{layer}"] = torch.stack([state_dict.pop(keys[i]) for i in sorted(keys)])
+    return state_dict
+
+
+def stack_per_expert_optimizer_state(optimizer_state: dict, model: nn.Module) -> dict:
+    """An optimiser state saved for the per-expert layout (one entry per expert tensor, in
+    nn.ModuleList order: expert 0's weight and bias of each layer, then expert 1's ...) -> one
+    entry per stacked tensor of `model`, so that a run started before ExpertStack resumes exactly.
+    Returned unchanged when it already has one entry per parameter of `model`."""
+    params = list(model.parameters())
+    groups = optimizer_state["param_groups"]
+    if len(groups) != 1 or len(groups[0]["params"]) == len(params):
+        return optimizer_state
+    stacked = {id(p): (stack, position) for stack in model.modules() if isinstance(stack, ExpertStack)
+               for position, p in enumerate(stack.parameters())}  # position 2l: weight_l, 2l + 1: bias_l
+    new_to_old: list[list[int]] = []
+    old = 0
+    for p in params:
+        if id(p) not in stacked:
+            new_to_old.append([old])
+            old += 1
+            continue
+        stack, position = stacked[id(p)]
+        per_expert = 2 * stack.num_layers
+        if position == 0:
+            block, old = old, old + stack.num_experts * per_expert
+        new_to_old.append([block + i * per_expert + position for i in range(stack.num_experts)])
+    if old != len(groups[0]["params"]):
+        raise ValueError(f"the optimiser state has {len(groups[0]['params'])} tensors; this model has "
+                         f"{len(params)}, or {old} in the per-expert layout")
+    state = {}
+    for new, olds in enumerate(new_to_old):
+        entries = [optimizer_state["state"][i] for i in olds if i in optimizer_state["state"]]
+        if len(entries) == len(olds):  # tensors without optimiser state yet stay without
+            state[new] = {key: torch.stack([e[key] for e in entries]) if len(olds) > 1 and value.ndim else value
+                          for key, value in entries[0].items()}
+    return {"state": state, "param_groups": [{**groups[0], "params": list(range(len(params)))}]}
 
 
 def load_balance_loss(routing: RoutingInfo, fraction: str = "argmax") -> torch.Tensor:

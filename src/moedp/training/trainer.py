@@ -30,6 +30,7 @@ from moedp.data.dataset import SequenceDataset, action_dim_of, load_episodes, re
 from moedp.data.lerobot import convert, is_lerobot_folder, policy_features
 from moedp.evaluation.loop import EvalError, conditions_for, evaluate
 from moedp.policy import EMA, DiffusionPolicy
+from moedp.policy.moe import stack_per_expert_optimizer_state
 from moedp.run_folder import BEST, LATEST, RunFolder
 from moedp.training.checkpoint import find_checkpoint, load_training_checkpoint, save_training_checkpoint
 from moedp.training.config import INFER_FROM_DATA
@@ -158,7 +159,7 @@ class Trainer:
         if checkpoint is not None:
             model_state, optim_state, state = load_training_checkpoint(checkpoint)
             policy.load_state_dict(model_state)
-            optimizer.load_state_dict(optim_state)
+            optimizer.load_state_dict(stack_per_expert_optimizer_state(optim_state, policy))  # runs begun before stacking
             self.step, self.epoch, self.batch_in_epoch = state["step"], state["epoch"], state["batch_in_epoch"]
             self.history, self.best_score, self.wall_time = state["history"], state["best_score"], state["wall_time"]
             self.log_window = state.get("log_window", [])
