@@ -70,6 +70,56 @@ def test_resume_continues_the_step_count_and_reproduces_the_losses(tmp_path, dat
     assert summary["step"] == total and summary["epoch"] == 3
 
 
+def per_expert_keys(state: dict) -> dict:
+    """Stacked expert tensors -> the per-expert keys checkpoints had before ExpertStack."""
+    out = {}
+    for key, value in state.items():
+        stem, _, leaf = key.rpartition(".")
+        if stem.endswith("moe.experts"):
+            kind, layer = leaf.split("_")
+            out.update({f"{stem}.{i}.{2 * int(layer)}.{kind}": value[i].clone() for i in range(value.shape[0])})
+        else:
+            out[key] = value
+    return out
+
+
+def test_a_run_checkpointed_with_per_expert_weights_resumes_exactly(tmp_path, dataset):
+    """Runs begun before the experts were stacked: weights, EMA and AdamW state are restacked."""
+    from moedp.policy import DiffusionPolicy
+    from moedp.training.checkpoint import load_training_checkpoint, save_training_checkpoint
+
+    full, old = tmp_path / "full", tmp_path / "old"
+    Trainer(tiny_config(dataset), full).fit()
+    reference = losses(full)
+    stop = max(reference) // 2
+    Trainer(tiny_config(dataset), old).fit(until_step=stop)
+    checkpoint = find_checkpoint(old / "checkpoints")
+    model_state, optimizer_state, train_state = load_training_checkpoint(checkpoint)
+    ema = DiffusionPolicy.from_pretrained(checkpoint / "policy")
+    moe_params = [i for i, (name, _) in enumerate(ema.named_parameters()) if ".experts." in name]
+    first, experts = moe_params[0], ema.moe.num_experts
+    entries = [optimizer_state["state"][i] for i in range(len(optimizer_state["state"]))]
+    stacked = entries[first:first + len(moe_params)]
+    unstacked = [{k: v[e] if v.ndim else v.clone() for k, v in stacked[position].items()}
+                 for e in range(experts) for position in range(len(moe_params))]
+    entries = entries[:first] + unstacked + entries[first + len(moe_params):]
+    group = {**optimizer_state["param_groups"][0], "params": list(range(len(entries)))}
+
+    class PerExpertPolicy:  # writes the EMA weights under the old keys
+        def save_pretrained(self, directory):
+            from moedp.policy.checkpoint import save_checkpoint
+            save_checkpoint(directory, ema.config.to_dict(), per_expert_keys(ema.state_dict()))
+
+    save_training_checkpoint(checkpoint, PerExpertPolicy(), per_expert_keys(model_state),
+                             {"state": dict(enumerate(entries)), "param_groups": [group]}, train_state)
+    assert "moe.experts.0.0.weight" in load_training_checkpoint(checkpoint)[0]
+    config = TrainConfig.from_dict(json.loads((old / "config.json").read_text()))
+    Trainer(config, old, resume=True).fit()
+    got = losses(old)
+    for step in range(stop + 1, max(reference) + 1):
+        assert got[step] == pytest.approx(reference[step], rel=1e-5, abs=1e-7), f"step {step}"
+
+
 def test_interrupted_checkpoint_swap_falls_back_to_the_previous_one(tmp_path, dataset):
     run = tmp_path / "run"
     Trainer(tiny_config(dataset), run).fit(until_step=3)
