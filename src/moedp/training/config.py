@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import typing
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -67,7 +68,7 @@ class TrainConfig:
     method: str = "moe_dp"
     preset: str = "cpu_lowdim"
     seed: int = 0
-    threads: int | None = None  # torch intra-op threads; None: torch's default
+    threads: int | str | None = None  # torch intra-op threads: a number, "auto" (training/threads.py) or None (torch's default)
     ema_power: float = 0.75
     ema_max_decay: float = 0.9999
     policy: PolicyConfig = field(default_factory=PolicyConfig)
@@ -79,6 +80,8 @@ class TrainConfig:
     def __post_init__(self) -> None:
         if self.method not in METHODS:
             raise ValueError(f"method must be one of {METHODS}, got {self.method!r}")
+        if not (self.threads in (None, "auto") or (type(self.threads) is int and self.threads > 0)):
+            raise ValueError(f"threads must be a positive number, \"auto\" or null, got {self.threads!r}")
         try:
             check_conditions(self.eval.conditions)
         except ConditionError as err:
@@ -209,8 +212,8 @@ def parse_value(key: str, raw: str, field_type: Any) -> Any:
         try:
             value = json.loads(raw)
         except json.JSONDecodeError:
-            if _strip_optional(field_type) is Any:
-                return raw
+            if _strip_optional(field_type) is Any or str in typing.get_args(_strip_optional(field_type)):
+                return raw  # e.g. threads=auto for an `int | str` field
             raise _Mismatch from None
         return _convert(value, field_type)
     except _Mismatch:

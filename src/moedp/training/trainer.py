@@ -34,6 +34,7 @@ from moedp.policy.moe import stack_per_expert_optimizer_state
 from moedp.run_folder import BEST, LATEST, RunFolder
 from moedp.training.checkpoint import find_checkpoint, load_training_checkpoint, save_training_checkpoint
 from moedp.training.config import INFER_FROM_DATA
+from moedp.training.threads import AUTO, ThreadChoice, available_cores
 
 DEFAULT_DATA_DIR = Path("data")
 
@@ -64,6 +65,9 @@ def _import_lerobot(folder: Path, out: Path, config, accelerator, reuse: bool) -
     return out
 
 
+THREAD_CHECK_STEPS = 200  # threads=auto looks at the other processes' CPU use this often (~5-10 s)
+
+
 def step_seed(seed: int, rank: int, step: int) -> int:
     return int(np.random.SeedSequence([seed, rank, step]).generate_state(1)[0])
 
@@ -73,8 +77,10 @@ class Trainer:
 
         self.config, self.run_dir = config, Path(run_dir)
         self.run = RunFolder(self.run_dir)
-        if config.threads:
-            torch.set_num_threads(config.threads)
+        self.thread_choice = ThreadChoice(config.threads)
+        if self.thread_choice.start() and config.threads == AUTO:
+            print(f"moedp train: threads=auto: {self.thread_choice.threads} thread(s) "
+                  f"({available_cores()} cores, {'otherwise idle' if self.thread_choice.threads > 1 else 'in use by other processes'})")
         # find_unused_parameters: DDP must not wait for a parameter a config leaves out of the loss
         # (MoE experts are always in the graph: an unselected one gets a zero gradient)
         # cpu=True on a machine without CUDA lets torchrun-launched processes use gloo (MULTI_CPU)
@@ -215,11 +221,15 @@ class Trainer:
                 window.append(logs)
                 bar.update(1)
                 bar.set_postfix(loss=f"{logs['loss']:.4f}", epoch=self.epoch, refresh=False)
+                if self.step % THREAD_CHECK_STEPS == 0 and self.thread_choice.check():
+                    tqdm.write(f"moedp train: threads=auto: other processes use a core; 1 thread from step {self.step} on")
                 if self.step % cfg.log.every_steps == 0:
                     now = time.perf_counter()
                     samples = len(window) * cfg.optim.batch_size * self.accelerator.num_processes
                     means = {f"train/{k}": sum(w[k] for w in window) / len(window) for k in window[0]}
                     extra = {"train/lr": lr, "train/samples_per_s": samples / max(1e-9, now - last_log)}
+                    if self.thread_choice.threads:
+                        extra["train/threads"] = self.thread_choice.threads
                     if self.device.type == "cuda":
                         extra["train/peak_gpu_memory_gb"] = torch.cuda.max_memory_allocated(self.device) / 2**30
                     self.logger.scalars(self.step, {**means, **extra})
