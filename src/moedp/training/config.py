@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import types
 import typing
 from dataclasses import dataclass, field
 from typing import Any
@@ -212,12 +213,17 @@ def parse_value(key: str, raw: str, field_type: Any) -> Any:
         try:
             value = json.loads(raw)
         except json.JSONDecodeError:
-            if _strip_optional(field_type) is Any or str in typing.get_args(_strip_optional(field_type)):
+            if _strip_optional(field_type) is Any or _union_with_str(_strip_optional(field_type)):
                 return raw  # e.g. threads=auto for an `int | str` field
             raise _Mismatch from None
         return _convert(value, field_type)
     except _Mismatch:
         raise ValueError(f"--set {key}: expected {_type_name(field_type)}, got {raw!r}") from None
+
+
+def _union_with_str(tp: Any) -> bool:
+    """A union that takes text, e.g. `int | str` (threads: a number or "auto")."""
+    return typing.get_origin(tp) in (typing.Union, types.UnionType) and str in typing.get_args(tp)
 
 
 def _convert(value: Any, tp: Any) -> Any:
