@@ -37,7 +37,8 @@ def machine_busy_seconds() -> float | None:
 
 class ThreadChoice:
     """The thread count of one run. `setting`: a positive int (fixed), None (torch's default,
-    untouched) or "auto". Call `start()` once before training and `check()` every so often."""
+    untouched) or "auto". `start()` once before training, `check()` every so often; the caller
+    applies the count (`torch.set_num_threads`), so that deciding touches no torch state."""
 
     def __init__(self, setting: int | str | None, cores: int | None = None):
         self.setting, self.cores = setting, cores or available_cores()
@@ -45,28 +46,22 @@ class ThreadChoice:
         self._mark: tuple[float, float, float] | None = None  # (wall, machine busy, own CPU) seconds
 
     def start(self, sample_seconds: float = 0.5) -> int | None:
+        """The count to train with (None: leave torch's default)."""
         if self.setting == AUTO:
             others = self._others_busy_cores(sample=sample_seconds)
             idle = others is not None and others < OTHERS_BUSY_CORES
             self.threads = min(self.cores, AUTO_MAX_THREADS) if idle else 1
-        if self.threads is not None:
-            import torch
-
-            torch.set_num_threads(self.threads)
         return self.threads
 
     def check(self) -> int | None:
-        """For "auto" at more than one thread: 1 if other processes now use a core (the thread
-        count is then set to 1 for the rest of the run), else None."""
+        """For "auto" at more than one thread: 1 if other processes now use a core (and 1 it
+        stays for the rest of the run), else None."""
         if self.setting != AUTO or not self.threads or self.threads == 1:
             return None
         others = self._others_busy_cores()
         if others is None or others < OTHERS_BUSY_CORES:
             return None
-        import torch
-
         self.threads = 1
-        torch.set_num_threads(1)
         return 1
 
     def _others_busy_cores(self, sample: float = 0.0) -> float | None:

@@ -78,7 +78,9 @@ class Trainer:
         self.config, self.run_dir = config, Path(run_dir)
         self.run = RunFolder(self.run_dir)
         self.thread_choice = ThreadChoice(config.threads)
-        if self.thread_choice.start() and config.threads == AUTO:
+        if self.thread_choice.start():
+            torch.set_num_threads(self.thread_choice.threads)
+        if config.threads == AUTO:
             print(f"moedp train: threads=auto: {self.thread_choice.threads} thread(s) "
                   f"({available_cores()} cores, {'otherwise idle' if self.thread_choice.threads > 1 else 'in use by other processes'})")
         # find_unused_parameters: DDP must not wait for a parameter a config leaves out of the loss
@@ -222,6 +224,7 @@ class Trainer:
                 bar.update(1)
                 bar.set_postfix(loss=f"{logs['loss']:.4f}", epoch=self.epoch, refresh=False)
                 if self.step % THREAD_CHECK_STEPS == 0 and self.thread_choice.check():
+                    torch.set_num_threads(1)
                     tqdm.write(f"moedp train: threads=auto: other processes use a core; 1 thread from step {self.step} on")
                 if self.step % cfg.log.every_steps == 0:
                     now = time.perf_counter()
