@@ -1,62 +1,81 @@
 """threads=auto: one thread while other processes use the cores, back to one when they start.
 
-The busy processes are real; the tests only decide (no torch calls while they run: a torch
-thread pool on cores that busy processes hold is what "auto" exists to avoid)."""
+The busy processes are real. Each scenario runs in a small fresh interpreter (moedp.training.threads
+imports nothing heavy) that starts and kills its own busy loops, so the test process itself never
+shares the cores with them."""
 
+import json
 import subprocess
 import sys
-import time
+import textwrap
+from pathlib import Path
 
 import pytest
 
 from moedp.training.config import TrainConfig, apply_overrides
-from moedp.training.threads import ThreadChoice, available_cores, machine_busy_seconds
+from moedp.training.threads import machine_busy_seconds
 
 pytestmark = pytest.mark.skipif(machine_busy_seconds() is None, reason="needs Linux /proc/stat")
+SRC = Path(__file__).resolve().parents[1] / "src"
 
+SCENARIO = """
+import json, subprocess, sys, time
+from moedp.training.threads import ThreadChoice, available_cores
 
-def start_busy_processes() -> list[subprocess.Popen]:
-    """One busy-looping process per core."""
-    procs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(available_cores())]
+def busy():
+    procs = [subprocess.Popen([sys.executable, "-c", "import time\\nend = time.time() + 20\\nwhile time.time() < end: pass"])
+             for _ in range(available_cores())]
     time.sleep(0.3)
     return procs
 
-
-def stop(procs: list[subprocess.Popen]) -> None:
+def stop(procs):
     for proc in procs:
         proc.kill()
         proc.wait()
 
+out = {}
+procs = busy()
+try:
+    out["auto_while_busy"] = ThreadChoice("auto").start(sample_seconds=0.5)
+    fixed = ThreadChoice(1)
+    out["fixed"] = [fixed.start(), fixed.check()]
+    out["default"] = ThreadChoice(None).start()
+finally:
+    stop(procs)
+choice = ThreadChoice("auto", cores=2)
+choice.threads = 2  # as start() chose on an idle machine
+choice._measure()
+procs = busy()
+try:
+    time.sleep(0.3)
+    out["fallback"] = [choice.check(), choice.threads]
+finally:
+    stop(procs)
+out["after_fallback"] = choice.check()
+print(json.dumps(out))
+"""
 
-def test_auto_takes_one_thread_when_other_processes_use_the_cores():
-    procs = start_busy_processes()
-    try:
-        assert ThreadChoice("auto").start(sample_seconds=0.5) == 1
-    finally:
-        stop(procs)
+
+@pytest.fixture(scope="module")
+def decisions() -> dict:
+    result = subprocess.run([sys.executable, "-c", textwrap.dedent(SCENARIO)], capture_output=True, text=True,
+                            timeout=60, env={"PYTHONPATH": str(SRC), "PATH": "/usr/bin:/bin"})
+    assert result.returncode == 0, result.stderr
+    return json.loads(result.stdout)
 
 
-def test_auto_falls_back_to_one_thread_once_others_need_a_core():
-    choice = ThreadChoice("auto", cores=2)
-    choice.threads = 2  # as start() chose on an idle machine
-    choice._measure()
-    procs = start_busy_processes()
-    try:
-        time.sleep(0.3)
-        assert choice.check() == 1 and choice.threads == 1
-    finally:
-        stop(procs)
-    assert choice.check() is None  # one way: it stays at 1
+def test_auto_takes_one_thread_when_other_processes_use_the_cores(decisions):
+    assert decisions["auto_while_busy"] == 1
 
 
-def test_a_fixed_number_is_used_as_given_and_never_changed():
-    procs = start_busy_processes()
-    try:
-        choice = ThreadChoice(1)
-        assert choice.start() == 1 and choice.check() is None
-        assert ThreadChoice(None).start() is None  # torch's default, untouched
-    finally:
-        stop(procs)
+def test_auto_falls_back_to_one_thread_once_others_need_a_core(decisions):
+    assert decisions["fallback"] == [1, 1]
+    assert decisions["after_fallback"] is None  # one way: it stays at 1
+
+
+def test_a_fixed_number_is_used_as_given_and_never_changed(decisions):
+    assert decisions["fixed"] == [1, None]
+    assert decisions["default"] is None  # torch's default, untouched
 
 
 def test_threads_setting_is_checked():

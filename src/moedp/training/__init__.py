@@ -4,4 +4,5 @@ config.py      TrainConfig (what RUN/config.json holds) and `--set KEY=VALUE` ov
 presets.py     the named presets (cpu_lowdim, paper_image, ...)
 trainer.py     Trainer: data, Accelerate, EMA, periodic evaluation, checkpoints
 checkpoint.py  RUN/checkpoints/<name>/ written atomically, read back for --resume
+threads.py     how many torch threads a run takes (a number, or "auto": by what the machine has free)
 """
