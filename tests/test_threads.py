@@ -23,14 +23,15 @@ import json, subprocess, sys, time
 from moedp.training.threads import ThreadChoice, available_cores
 
 def busy():
-    procs = [subprocess.Popen([sys.executable, "-c", "import time\\nend = time.time() + 20\\nwhile time.time() < end: pass"])
+    # each loop ends by itself after 3 s: on a loaded machine a process spawned beside running
+    # loops can wait in the kernel until they end (seen here), so nothing may depend on killing them
+    procs = [subprocess.Popen([sys.executable, "-c", "import time\\nend = time.time() + 3\\nwhile time.time() < end: pass"])
              for _ in range(available_cores())]
     time.sleep(0.3)
     return procs
 
-def stop(procs):
+def wait_for(procs):
     for proc in procs:
-        proc.kill()
         proc.wait()
 
 out = {}
@@ -41,7 +42,7 @@ try:
     out["fixed"] = [fixed.start(), fixed.check()]
     out["default"] = ThreadChoice(None).start()
 finally:
-    stop(procs)
+    wait_for(procs)
 choice = ThreadChoice("auto", cores=2)
 choice.threads = 2  # as start() chose on an idle machine
 choice._measure()
@@ -50,7 +51,7 @@ try:
     time.sleep(0.3)
     out["fallback"] = [choice.check(), choice.threads]
 finally:
-    stop(procs)
+    wait_for(procs)
 out["after_fallback"] = choice.check()
 print(json.dumps(out))
 """
