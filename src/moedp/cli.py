@@ -25,6 +25,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "eval": ("moedp.commands.eval", "evaluate a trained run in simulation, nominal and disturbed (eval.json + routing.npz)"),
     "control": ("moedp.commands.control", "roll out a run with its experts commanded by an oracle, a person or a VLM"),
     "analyze": ("moedp.commands.analyze", "skill decomposition of an MoE-DP run: metrics, timelines, skill map, overlay videos"),
+    "sweep": ("moedp.commands.sweep", "a task x method x seed grid of training + evaluation runs on Ray Tune (local, or RAY_ADDRESS)"),
     "report": ("moedp.commands.report", "the paper's tables (DP vs MoE-DP, ablation, control) and figures from run folders"),
     "tasks": ("moedp.commands.tasks", "list simulation tasks, their subtasks and disturbance objects"),
     "inspect": ("moedp.commands.inspect", "summarise a demo file (ours, robomimic, MimicGen) or a LeRobot v3 folder: keys, shapes, actions"),

@@ -1,0 +1,77 @@
+"""`moedp sweep`: a task x method x seed grid of real training + evaluation runs on Ray Tune
+(moedp.sweep): on this machine, or on a Ray cluster when RAY_ADDRESS is set."""
+
+from __future__ import annotations
+
+import argparse
+import os
+from pathlib import Path
+
+from moedp.commands import conditions, positive
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.description = (
+        "Train and evaluate every (task, method, seed) cell as a Ray Tune trial, into ordinary run folders "
+        "ROOT/<task>/<method>/seed<k> (moedp report ROOT reads them; eval/final holds each cell's evaluation "
+        "of its last weights). Local: one trial per --cpus-per-trial cores of this machine. Cluster: start Ray "
+        "with `ray start`, set RAY_ADDRESS, run the same command (ROOT and --data on storage every node sees). "
+        "Run the same command again after a kill: finished cells are kept, the others resume where they "
+        "stopped; a failed cell is retried --retries times, then recorded in ROOT/sweeps/<name>/results.json.")
+    parser.add_argument("--tasks", nargs="+", required=True, help="simulation tasks (moedp tasks)")
+    parser.add_argument("--methods", nargs="+", default=["moe_dp", "dp"], metavar="METHOD",
+                        help="moe_dp, dp, dp_mlp, dp_mlp_wide (moedp train --policy), or MoE-DP with auxiliary "
+                             "losses off: moe_dp_L (no entropy), moe_dp_E (no load balance), moe_dp_N (neither); "
+                             "default: moe_dp dp")
+    parser.add_argument("--seeds", nargs="+", type=int, default=[0], help="training seeds (default 0)")
+    parser.add_argument("--root", type=Path, default=Path("runs/sweep"), help="folder of the run folders (default runs/sweep)")
+    parser.add_argument("--data", type=Path, default=Path("data"),
+                        help="demos as DATA/<task>.hdf5; a missing file is collected first (default data)")
+    parser.add_argument("--demos", type=positive(int), default=100, help="demos to collect for a missing file (default 100)")
+    parser.add_argument("--preset", default="cpu_lowdim", help="training preset (moedp train --help; default cpu_lowdim)")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="override a training config value in every cell, as moedp train --set")
+    parser.add_argument("--max-train-steps", type=positive(int), help="stop each cell's training after this many optimiser steps")
+    parser.add_argument("--episodes", type=positive(int), default=50, help="evaluation episodes per condition (default 50)")
+    parser.add_argument("--condition", type=conditions, default="both",
+                        help="evaluation conditions, moedp eval's grammar (default both)")
+    parser.add_argument("--max-episode-steps", type=positive(int), help="cut evaluation episodes after this many env steps")
+    parser.add_argument("--analyze", action="store_true",
+                        help="also run moedp analyze on each MoE-DP run (the report's skill columns, control's skill map)")
+    parser.add_argument("--cpus-per-trial", type=positive(int), default=1,
+                        help="cores per trial: its torch threads and evaluation env workers (default 1)")
+    parser.add_argument("--num-cpus", type=positive(int),
+                        help="cores Ray may use on this machine (default: all); not with RAY_ADDRESS")
+    parser.add_argument("--retries", type=int, default=1, help="times a failed trial is started again (default 1)")
+    parser.add_argument("--workers", type=positive(int), default=2, help="collection worker processes (default 2)")
+
+
+def run(args: argparse.Namespace) -> int:
+    from moedp.sweep.grid import SweepError, SweepSpec
+
+    if args.retries < 0:
+        raise SystemExit(f"moedp sweep: --retries must be >= 0, got {args.retries}")
+    if args.num_cpus is not None and os.environ.get("RAY_ADDRESS"):
+        raise SystemExit(f"moedp sweep: --num-cpus {args.num_cpus}: the cluster at RAY_ADDRESS has its own cores; "
+                         "leave --num-cpus out")
+    spec = SweepSpec(tasks=args.tasks, methods=args.methods, seeds=args.seeds, root=str(args.root.expanduser().absolute()),
+                     data=str(args.data.expanduser().absolute()), demos=args.demos, preset=args.preset, sets=args.set,
+                     max_train_steps=args.max_train_steps, episodes=args.episodes, conditions=args.condition,
+                     max_episode_steps=args.max_episode_steps, cpus_per_trial=args.cpus_per_trial, analyze=args.analyze)
+    try:
+        spec.check()
+        from moedp.sweep.tune import run_sweep  # Ray only once the grid is known to be sound
+
+        rows = run_sweep(spec, retries=args.retries, num_cpus=args.num_cpus, collect_workers=args.workers)
+    except SweepError as err:
+        raise SystemExit(f"moedp sweep: {err}") from None
+    failed = [r for r in rows if r["status"] == "failed"]
+    for r in rows:
+        outcome = (", ".join(f"{c} {v:.0%}" for c, v in r["success"].items()) if r["status"] == "done"
+                   else f"FAILED: {r['error']}")
+        print(f"  {r['task']:24s} {r['method']:12s} seed{r['seed']}  {outcome}")
+    print(f"{len(rows) - len(failed)} of {len(rows)} cells done; results in {spec.experiment_dir / 'results.json'}")
+    if failed:
+        print("moedp sweep: run the same command again to retry the failed cells")
+        return 1
+    return 0

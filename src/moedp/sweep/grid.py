@@ -1,0 +1,131 @@
+"""What a sweep is: a grid of (task, method, seed) cells and the settings every cell shares,
+checked before any work starts, and where each cell's run folder lives.
+
+    ROOT/<task>/<method>/seed<k>/        one ordinary run folder per cell (moedp.run_folder)
+      eval/final/eval.json               the cell's final evaluation, what the report's tables read
+    ROOT/sweeps/<name>/                  Ray Tune's experiment state; sweep.json (this spec) and
+                                         results.json (every cell: done or failed, and why)
+
+`name` is a hash of the spec, so the same command finds its own experiment again (resume), and
+two sweeps over one root (e.g. the paper's Table 1, then its ablation) share the run folders of
+the cells they have in common.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from moedp.training.config import METHODS
+
+# MoE-DP with auxiliary losses switched off (the paper's Table V); plain moe_dp is "LE", both on
+ABLATION_VARIANTS: dict[str, list[str]] = {
+    "moe_dp_L": ["policy.moe.entropy_weight=0"],
+    "moe_dp_E": ["policy.moe.load_balance_weight=0"],
+    "moe_dp_N": ["policy.moe.load_balance_weight=0", "policy.moe.entropy_weight=0"],
+}
+SWEEP_METHODS = (*METHODS, *ABLATION_VARIANTS)
+FINAL_EVAL = "final"  # RUN/eval/final: the evaluation a sweep makes of each cell's last weights
+SPEC_FILE, RESULTS_FILE = "sweep.json", "results.json"
+
+
+class SweepError(ValueError):
+    """A sweep that cannot start or resume; the message names the option and what was expected."""
+
+
+def base_method(method: str) -> str:
+    """The `moedp train --policy` of a sweep method (an ablation variant trains moe_dp)."""
+    return "moe_dp" if method in ABLATION_VARIANTS else method
+
+
+def method_overrides(method: str) -> list[str]:
+    return list(ABLATION_VARIANTS.get(method, []))
+
+
+def cell_dir(root: str | Path, task: str, method: str, seed: int) -> Path:
+    """The run folder of one cell."""
+    return Path(root) / task / method / f"seed{seed}"
+
+
+def final_eval_dir(run: str | Path) -> Path:
+    from moedp.run_folder import RunFolder
+
+    return RunFolder(run).eval_root / FINAL_EVAL
+
+
+def dataset_path(data: str | Path, task: str) -> Path:
+    return Path(data) / f"{task}.hdf5"
+
+
+@dataclass
+class SweepSpec:
+    tasks: list[str]
+    methods: list[str]
+    seeds: list[int]
+    root: str  # absolute: trials run in Tune's own working folders, on any node of a cluster
+    data: str  # absolute; <data>/<task>.hdf5, collected before the trials start when missing
+    demos: int = 100
+    preset: str = "cpu_lowdim"
+    sets: list[str] = field(default_factory=list)  # --set for every cell's `moedp train`
+    max_train_steps: int | None = None
+    episodes: int = 50
+    conditions: str = "both"
+    max_episode_steps: int | None = None
+    cpus_per_trial: int = 1  # also the cell's torch threads and evaluation env workers
+    analyze: bool = False  # `moedp analyze` each MoE run (the report's skill columns, control's skill map)
+
+    @property
+    def name(self) -> str:
+        """The experiment's folder name: the same for the same spec, whatever the root's path."""
+        identity = {k: v for k, v in dataclasses.asdict(self).items() if k not in ("root", "data")}
+        digest = hashlib.sha1(json.dumps(identity, sort_keys=True).encode()).hexdigest()[:10]
+        return f"sweep-{digest}"
+
+    @property
+    def experiment_dir(self) -> Path:
+        return Path(self.root) / "sweeps" / self.name
+
+    def cells(self) -> list[tuple[str, str, int]]:
+        return [(t, m, s) for t in self.tasks for m in self.methods for s in self.seeds]
+
+    def to_json(self) -> str:
+        return json.dumps(dataclasses.asdict(self), indent=1) + "\n"
+
+    @classmethod
+    def read(cls, path: str | Path) -> SweepSpec:
+        return cls(**json.loads(Path(path).read_text()))
+
+    def train_overrides(self, method: str) -> list[str]:
+        return [*method_overrides(method), *self.sets]
+
+    def check(self) -> None:
+        """Every option's value, before Ray starts: tasks, methods, seeds, and the --set values
+        against each method's config (the same check `moedp train` makes)."""
+        from moedp import sim
+        from moedp.training.config import TrainConfig, apply_overrides
+        from moedp.training.presets import PRESETS, make_preset
+
+        for option, values in (("--tasks", self.tasks), ("--methods", self.methods), ("--seeds", self.seeds)):
+            if not values:
+                raise SweepError(f"{option}: expected at least one value")
+            if len(set(values)) != len(values):
+                raise SweepError(f"{option}: {' '.join(map(str, values))} names a value twice")
+        known = sim.task_names()
+        for task in self.tasks:
+            if task not in known:
+                raise SweepError(f"--tasks {task}: unknown task; expected one of {', '.join(known)}")
+        for method in self.methods:
+            if method not in SWEEP_METHODS:
+                raise SweepError(f"--methods {method}: expected one of {', '.join(SWEEP_METHODS)}")
+        if self.preset not in PRESETS:
+            raise SweepError(f"--preset {self.preset}: expected one of {', '.join(sorted(PRESETS))}")
+        for task in self.tasks:
+            for method in self.methods:
+                config = make_preset(self.preset, task, base_method(method))
+                try:
+                    TrainConfig.from_dict(apply_overrides(config.to_dict(), self.train_overrides(method)))
+                except (TypeError, ValueError) as err:
+                    raise SweepError(f"{err} (task {task}, method {method})") from None

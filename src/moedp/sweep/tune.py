@@ -1,0 +1,120 @@
+"""Running a sweep's cells as Ray Tune trials: on this machine (`ray.init` with one trial per
+`cpus_per_trial` cores) or, when RAY_ADDRESS is set, on the Ray cluster it names.
+
+Tune keeps the experiment's state in ROOT/sweeps/<name>/; the same command run again restores
+it (`Tuner.restore`): finished trials stay finished, interrupted and failed ones start again,
+and each cell continues its run folder where it stopped (moedp.sweep.cell). A trial that fails
+is retried `retries` times, then recorded as failed in results.json, with its error.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import ray
+from ray import train, tune
+
+from moedp.atomic import atomic_path
+from moedp.sweep.cell import run_cell
+from moedp.sweep.grid import RESULTS_FILE, SPEC_FILE, SweepError, SweepSpec, cell_dir
+
+# nothing large passes through Ray's object store: a small one spares a busy machine's memory
+LOCAL_OBJECT_STORE_BYTES = 256 * 1024**2
+
+
+def trial(config: dict) -> None:
+    """One Tune trial: one cell of the grid."""
+    import torch
+
+    spec = SweepSpec(**json.loads(config["spec"]))
+    torch.set_num_threads(spec.cpus_per_trial)
+    success = run_cell(spec, config["task"], config["method"], config["seed"])
+    train.report({f"success/{condition}": rate for condition, rate in success.items()})
+
+
+def trial_name(t) -> str:
+    c = t.config
+    return f"{c['task']}-{c['method']}-seed{c['seed']}"
+
+
+def connect(num_cpus: int | None) -> str:
+    """Start Ray here, or join the cluster RAY_ADDRESS names; returns where the trials run."""
+    address = os.environ.get("RAY_ADDRESS")
+    if address:
+        ray.init(address=address, log_to_driver=True)
+        return f"the Ray cluster at {address} ({int(ray.cluster_resources().get('CPU', 0))} CPUs)"
+    cpus = num_cpus or os.cpu_count() or 1
+    ray.init(num_cpus=cpus, include_dashboard=False, object_store_memory=LOCAL_OBJECT_STORE_BYTES)
+    return f"this machine ({cpus} CPUs)"
+
+
+def write_spec(spec: SweepSpec) -> None:
+    path = spec.experiment_dir / SPEC_FILE
+    if path.is_file():
+        before = SweepSpec.read(path)
+        if before.data != spec.data:
+            raise SweepError(f"--data {spec.data}: this sweep's runs were trained on {before.data}; give that --data")
+        return
+    with atomic_path(path) as tmp:
+        tmp.write_text(spec.to_json())
+
+
+def build_tuner(spec: SweepSpec, retries: int) -> tuple[tune.Tuner, bool]:
+    """(tuner, resumed): a new experiment, or the one this spec started before."""
+    trainable = tune.with_resources(trial, {"cpu": spec.cpus_per_trial})
+    path = str(spec.experiment_dir)
+    if tune.Tuner.can_restore(path):
+        return tune.Tuner.restore(path, trainable, resume_unfinished=True, restart_errored=True), True
+    param_space = {"spec": spec.to_json(), "task": tune.grid_search(spec.tasks),
+                   "method": tune.grid_search(spec.methods), "seed": tune.grid_search(spec.seeds)}
+    run_config = train.RunConfig(name=spec.name, storage_path=str(Path(spec.root) / "sweeps"), verbose=1,
+                                 failure_config=train.FailureConfig(max_failures=retries))
+    tune_config = tune.TuneConfig(trial_name_creator=trial_name, trial_dirname_creator=trial_name)
+    return tune.Tuner(trainable, param_space=param_space, tune_config=tune_config, run_config=run_config), False
+
+
+def collect_missing_demos(spec: SweepSpec, workers: int) -> None:
+    """Demos before trials: two trials of one task must not both collect its file."""
+    from moedp.sweep.cell import CellError, moedp
+    from moedp.sweep.grid import dataset_path
+
+    for task in spec.tasks:
+        path = dataset_path(spec.data, task)
+        if not path.exists():
+            try:
+                moedp(["collect", "--task", task, "--episodes", str(spec.demos), "--out", str(path),
+                       "--workers", str(workers), "--seed", "0"])
+            except CellError as err:
+                raise SweepError(str(err)) from None
+
+
+def run_sweep(spec: SweepSpec, retries: int = 1, num_cpus: int | None = None, collect_workers: int = 2) -> list[dict]:
+    """Every cell of `spec` to done or failed; returns results.json's rows (also written)."""
+    collect_missing_demos(spec, collect_workers)
+    write_spec(spec)
+    where = connect(num_cpus)
+    try:
+        tuner, resumed = build_tuner(spec, retries)
+        print(f"moedp sweep: {'resuming' if resumed else 'starting'} {spec.experiment_dir} "
+              f"({len(spec.cells())} cells) on {where}", flush=True)
+        grid = tuner.fit()
+        rows = [_row(spec, result) for result in grid]
+    finally:
+        ray.shutdown()
+    rows.sort(key=lambda r: spec.cells().index((r["task"], r["method"], r["seed"])))
+    with atomic_path(spec.experiment_dir / RESULTS_FILE) as tmp:
+        tmp.write_text(json.dumps(rows, indent=1) + "\n")
+    return rows
+
+
+def _row(spec: SweepSpec, result) -> dict:
+    c = result.config
+    row = {"task": c["task"], "method": c["method"], "seed": c["seed"],
+           "run": str(cell_dir(spec.root, c["task"], c["method"], c["seed"]))}
+    if result.error is not None:
+        lines = str(result.error).strip().splitlines()
+        return {**row, "status": "failed", "error": next((x for x in reversed(lines) if "Error" in x), lines[-1])}
+    success = {k.partition("/")[2]: v for k, v in (result.metrics or {}).items() if k.startswith("success/")}
+    return {**row, "status": "done", "success": success}
