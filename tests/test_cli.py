@@ -1,4 +1,4 @@
-"""The CLI answers `--help` without importing the heavy libraries (torch, diffusers, robosuite,
+"""The CLI answers `--help` without importing the heavy libraries (torch, diffusers, robosuite, ray,
 mujoco, h5py, matplotlib): checked in a fresh interpreter, since this test process has them loaded."""
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ import pytest
 
 from moedp.cli import COMMANDS
 
-HEAVY = ("torch", "diffusers", "robosuite", "mujoco", "h5py", "matplotlib")
+HEAVY = ("torch", "diffusers", "robosuite", "mujoco", "h5py", "matplotlib", "ray")
 SRC = str(Path(__file__).resolve().parents[1] / "src")
 
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 import contextlib
 import io
 import json
+import sys
 from pathlib import Path
 
 from moedp.run_folder import LATEST, RunFolder, is_moe_run
@@ -19,22 +20,38 @@ class CellError(RuntimeError):
     """A stage of a cell that failed; the message names the command and its last words."""
 
 
+class _Tee(io.StringIO):
+    """Keeps what a command prints (its error line) and passes it on to the trial's log."""
+
+    def __init__(self, stream):
+        super().__init__()
+        self.stream = stream
+
+    def write(self, text: str) -> int:
+        self.stream.write(text)
+        return super().write(text)
+
+    def flush(self) -> None:
+        self.stream.flush()
+
+
 def moedp(argv: list[str]) -> None:
     """Run one `moedp` command in this process; a non-zero exit becomes a CellError that says
     which command failed and why (the command's own one-line error where it gave one)."""
     from moedp.cli import main
 
-    err = io.StringIO()
+    out, err = _Tee(sys.stdout), _Tee(sys.stderr)
     try:
-        with contextlib.redirect_stderr(err):
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
             code = main(argv)
     except SystemExit as exit_:
         code = exit_.code if isinstance(exit_.code, int) else 1
         if not isinstance(exit_.code, int) and exit_.code is not None:
-            err.write(str(exit_.code))
+            err.write(f"{exit_.code}\n")
     if code:
-        last = (err.getvalue().strip().splitlines() or [f"exit status {code}"])[-1]
-        raise CellError(f"`moedp {' '.join(argv)}` failed: {last}")
+        said = [line for line in (out.getvalue() + err.getvalue()).splitlines() if "error" in line.lower() or
+                line.startswith("moedp ")]
+        raise CellError(f"`moedp {argv[0]}` failed: {said[-1] if said else f'exit status {code}'}")
 
 
 def training_done(run: Path, max_train_steps: int | None) -> bool:

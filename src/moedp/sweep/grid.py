@@ -101,6 +101,34 @@ class SweepSpec:
     def train_overrides(self, method: str) -> list[str]:
         return [*method_overrides(method), *self.sets]
 
+    def train_config(self, task: str, method: str, seed: int) -> dict:
+        """The config.json `moedp train` would write for a cell, sizes read from the data left at -1."""
+        from moedp.training.config import INFER_FROM_DATA, TrainConfig, apply_overrides
+        from moedp.training.presets import make_preset
+
+        config = make_preset(self.preset, task, base_method(method))
+        config.seed = seed
+        values = apply_overrides(config.to_dict(), self.train_overrides(method))
+        if not any(s.partition("=")[0] == "policy.action_dim" for s in self.train_overrides(method)):
+            values["policy"]["action_dim"] = INFER_FROM_DATA
+        return json.loads(TrainConfig.from_dict(values).to_json())
+
+    def check_existing_runs(self) -> None:
+        """A cell whose run folder exists must have been trained as this sweep would train it:
+        otherwise the sweep would report another experiment's run as its own."""
+        from moedp.run_folder import RunFolder
+
+        for task, method, seed in self.cells():
+            folder = RunFolder(cell_dir(self.root, task, method, seed))
+            if not folder.config_path.is_file():
+                continue
+            found = json.loads(folder.config_path.read_text())
+            changed = [f"{k}: {a!r} here, {b!r} in the sweep" for k, a, b in differences(found, self.train_config(task, method, seed))
+                       if k != "data.dataset" and b != INFER]
+            if changed:
+                raise SweepError(f"--root {self.root}: {folder.path} was trained otherwise ({'; '.join(changed[:3])}); "
+                                 "give another --root, or the options that run was trained with")
+
     def check(self) -> None:
         """Every option's value, before Ray starts: tasks, methods, seeds, and the --set values
         against each method's config (the same check `moedp train` makes)."""
@@ -129,3 +157,14 @@ class SweepSpec:
                     TrainConfig.from_dict(apply_overrides(config.to_dict(), self.train_overrides(method)))
                 except (TypeError, ValueError) as err:
                     raise SweepError(f"{err} (task {task}, method {method})") from None
+        self.check_existing_runs()
+
+
+INFER = -1  # moedp.training.config.INFER_FROM_DATA: a size `moedp train` reads from the data
+
+
+def differences(a, b, path: str = "") -> list[tuple[str, object, object]]:
+    """(dotted key, a's value, b's value) wherever two JSON trees differ."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        return [d for k in sorted(set(a) | set(b)) for d in differences(a.get(k), b.get(k), f"{path}.{k}" if path else k)]
+    return [] if a == b else [(path, a, b)]

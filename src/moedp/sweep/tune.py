@@ -71,7 +71,8 @@ def build_tuner(spec: SweepSpec, retries: int) -> tuple[tune.Tuner, bool]:
                    "method": tune.grid_search(spec.methods), "seed": tune.grid_search(spec.seeds)}
     run_config = train.RunConfig(name=spec.name, storage_path=str(Path(spec.root) / "sweeps"), verbose=1,
                                  failure_config=train.FailureConfig(max_failures=retries))
-    tune_config = tune.TuneConfig(trial_name_creator=trial_name, trial_dirname_creator=trial_name)
+    # reusing a trial process for the next cell spares it starting Python and importing torch again
+    tune_config = tune.TuneConfig(trial_name_creator=trial_name, trial_dirname_creator=trial_name, reuse_actors=True)
     return tune.Tuner(trainable, param_space=param_space, tune_config=tune_config, run_config=run_config), False
 
 
@@ -114,7 +115,9 @@ def _row(spec: SweepSpec, result) -> dict:
     row = {"task": c["task"], "method": c["method"], "seed": c["seed"],
            "run": str(cell_dir(spec.root, c["task"], c["method"], c["seed"]))}
     if result.error is not None:
-        lines = str(result.error).strip().splitlines()
-        return {**row, "status": "failed", "error": next((x for x in reversed(lines) if "Error" in x), lines[-1])}
+        lines = str(result.error).strip().splitlines() or [type(result.error).__name__]
+        # the cell's own one-line error, not Ray's traceback around it
+        said = [x.partition("CellError: ")[2] for x in lines if "CellError: " in x]
+        return {**row, "status": "failed", "error": said[-1] if said else lines[-1]}
     success = {k.partition("/")[2]: v for k, v in (result.metrics or {}).items() if k.startswith("success/")}
     return {**row, "status": "done", "success": success}

@@ -1,0 +1,187 @@
+"""`moedp sweep` on Ray Tune, locally, at toy size: real trainings and evaluations into ordinary
+run folders (one task x two methods, ~30 s; the 2-task x 2-method x 2-seed grid and the report
+reading it, slow), running the same command again, after a SIGKILL too, a failing cell recorded,
+and bad options refused before Ray starts."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import time
+import sys
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("ray")
+
+SRC = str(Path(__file__).resolve().parents[1] / "src")
+TASKS, METHODS, SEEDS = ["pick_two_cubes", "table_cleanup"], ["moe_dp", "dp"], ["0", "1"]
+TOY_NET = ["--set", "optim.batch_size=8", "--set", "optim.warmup_steps=1", "--set", "policy.unet.down_dims=[8,16]",
+           "--set", "policy.unet.step_embed_dim=8"]
+TOY_EVAL = ["--demos", "1", "--episodes", "1", "--condition", "nominal", "--max-episode-steps", "8", "--num-cpus", "2",
+            "--retries", "0"]
+TOY = [*TOY_EVAL, *TOY_NET, "--max-train-steps", "3", "--set", "optim.max_steps=6", "--set", "log.every_steps=1"]
+
+
+def sweep(root: Path, *args: str, env: dict | None = None) -> subprocess.CompletedProcess:
+    base = {k: v for k, v in os.environ.items() if k != "RAY_ADDRESS"}  # a local sweep unless a test names a cluster
+    env = {**base, "PYTHONPATH": SRC, "OMP_NUM_THREADS": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"), **(env or {})}
+    return subprocess.run([sys.executable, "-m", "moedp", "sweep", "--root", str(root / "runs"), "--data", str(root / "data"),
+                           *args], capture_output=True, text=True, env=env, cwd=root, timeout=600)
+
+
+def grid_args(*extra: str) -> list[str]:
+    return ["--tasks", *TASKS, "--methods", *METHODS, "--seeds", *SEEDS, *TOY, *extra]
+
+
+def results(root: Path) -> list[dict]:
+    [path] = (root / "runs" / "sweeps").glob("*/results.json")
+    return json.loads(path.read_text())
+
+
+def test_a_small_sweep_trains_and_evaluates_each_cell_in_its_run_folder(tmp_path):
+    proc = sweep(tmp_path, "--tasks", "table_cleanup", "--methods", "moe_dp", "dp", *TOY)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    assert "starting" in proc.stdout and "2 of 2 cells done" in proc.stdout
+    for row in results(tmp_path):
+        run = tmp_path / "runs" / "table_cleanup" / row["method"] / "seed0"
+        assert row["status"] == "done" and row["run"] == str(run)
+        assert json.loads((run / "config.json").read_text())["method"] == row["method"]
+        assert json.loads((run / "summary.json").read_text())["step"] == 3
+        evaluation = json.loads((run / "eval" / "final" / "eval.json").read_text())
+        assert evaluation["summary"]["nominal"]["success_rate"] == row["success"]["nominal"]
+
+
+@pytest.fixture(scope="module")
+def grid(tmp_path_factory):
+    root = tmp_path_factory.mktemp("sweep")
+    proc = sweep(root, *grid_args())
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    return root, proc
+
+
+@pytest.mark.slow
+def test_a_grid_runs_every_cell_as_a_real_run_folder_that_the_report_reads(grid):
+    root, proc = grid
+    assert "on this machine (2 CPUs)" in proc.stdout and "8 of 8 cells done" in proc.stdout
+    rows = results(root)
+    assert [(r["task"], r["method"], str(r["seed"])) for r in rows] == [(t, m, s) for t in TASKS for m in METHODS for s in SEEDS]
+    for row in rows:
+        run = root / "runs" / row["task"] / row["method"] / f"seed{row['seed']}"
+        assert row["status"] == "done" and row["run"] == str(run) and set(row["success"]) == {"nominal"}
+        config = json.loads((run / "config.json").read_text())
+        assert (config["method"], config["seed"], config["task"]) == (row["method"], row["seed"], row["task"])
+        assert (config["policy"]["moe"] is None) == (row["method"] == "dp")
+        assert json.loads((run / "summary.json").read_text())["step"] == 3
+        evaluation = json.loads((run / "eval" / "final" / "eval.json").read_text())
+        assert evaluation["summary"]["nominal"]["episodes"] == 1
+        assert evaluation["summary"]["nominal"]["success_rate"] == row["success"]["nominal"]
+    assert (root / "data" / "table_cleanup.hdf5").is_file()  # collected before the trials
+    env = {**os.environ, "PYTHONPATH": SRC}
+    report = subprocess.run([sys.executable, "-m", "moedp", "report", str(root / "runs"), "--out", str(root / "results.md")],
+                            capture_output=True, text=True, env=env, timeout=300)
+    assert report.returncode == 0, report.stderr
+    page = (root / "results.md").read_text()
+    assert "pick_two_cubes" in page and "table_cleanup" in page
+
+
+@pytest.mark.slow
+def test_the_same_command_again_resumes_and_a_failing_cell_is_recorded(grid):
+    root, _ = grid
+    runs = root / "runs"
+    metrics = {p: p.read_text() for p in runs.glob("*/*/seed*/metrics.jsonl")}
+    again = sweep(root, *grid_args())
+    assert again.returncode == 0, again.stdout[-3000:] + again.stderr[-3000:]
+    assert "resuming" in again.stdout and "8 of 8 cells done" in again.stdout
+    assert {p: p.read_text() for p in metrics} == metrics  # nothing trained again
+
+    # another sweep over the same root shares its cells; one whose weights are damaged fails,
+    # is recorded with its error, and the others are still done
+    broken = runs / "table_cleanup" / "dp" / "seed0"
+    (broken / "checkpoints" / "latest" / "policy" / "model.safetensors").write_bytes(b"not weights")
+    for name in ("eval.json", "routing.npz"):
+        (broken / "eval" / "final" / name).unlink()
+    proc = sweep(root, *grid_args("--seeds", "0"))
+    assert proc.returncode == 1
+    assert "3 of 4 cells done" in proc.stdout and "run the same command again" in proc.stdout
+    [failed] = [r for r in results_of(proc) if r["status"] == "failed"]
+    assert (failed["task"], failed["method"], failed["seed"]) == ("table_cleanup", "dp", 0)
+    assert "moedp eval" in failed["error"] and "model.safetensors" in failed["error"]
+
+
+def results_of(proc: subprocess.CompletedProcess) -> list[dict]:
+    path = proc.stdout.strip().splitlines()[-2].rpartition("results in ")[2]
+    return json.loads(Path(path).read_text())
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--tasks", "no_such_task"], "--tasks no_such_task: unknown task"),
+    (["--tasks", "table_cleanup", "--methods", "moe_dp", "moe_dp"], "--methods: moe_dp moe_dp names a value twice"),
+    (["--tasks", "table_cleanup", "--methods", "lstm"], "--methods lstm: expected one of moe_dp, dp"),
+    (["--tasks", "table_cleanup", "--set", "optim.lr=fast"], "--set optim.lr"),
+    (["--tasks", "table_cleanup", "--methods", "dp", "--set", "policy.moe.top_k=1"], "this policy has no MoE layer"),
+    (["--tasks", "table_cleanup", "--condition", "sideways"], "--condition"),
+    (["--tasks", "table_cleanup", "--episodes", "0"], "--episodes: must be > 0"),
+])
+def test_bad_options_are_one_line_errors_before_anything_starts(tmp_path, args, message):
+    proc = sweep(tmp_path, *args)
+    assert proc.returncode == 2 if "--condition" in args or "--episodes" in args else proc.returncode == 1
+    assert message in proc.stderr and "Traceback" not in proc.stderr
+    assert not (tmp_path / "runs").exists() and not (tmp_path / "data").exists()
+
+
+def test_num_cpus_is_refused_on_a_cluster(tmp_path):
+    proc = sweep(tmp_path, "--tasks", "table_cleanup", "--num-cpus", "2", env={"RAY_ADDRESS": "127.0.0.1:1"})
+    assert proc.returncode == 1 and "--num-cpus 2: the cluster at RAY_ADDRESS has its own cores" in proc.stderr
+
+
+def test_a_root_whose_run_was_trained_otherwise_is_refused(tmp_path):
+    run = tmp_path / "runs" / "table_cleanup" / "dp" / "seed0"
+    env = {**os.environ, "PYTHONPATH": SRC}
+    code = ("import json, sys; from moedp.sweep.grid import SweepSpec; "
+            "s = SweepSpec(tasks=['table_cleanup'], methods=['dp'], seeds=[0], root=sys.argv[1], data=sys.argv[1]); "
+            "print(json.dumps(s.train_config('table_cleanup', 'dp', 0)))")
+    made = subprocess.run([sys.executable, "-c", code, str(tmp_path / "runs")], capture_output=True, text=True, env=env)
+    config = json.loads(made.stdout)
+    preset_lr, config["optim"]["lr"] = config["optim"]["lr"], 1.0
+    run.mkdir(parents=True)
+    (run / "config.json").write_text(json.dumps(config))
+    proc = sweep(tmp_path, "--tasks", "table_cleanup", "--methods", "dp")
+    assert proc.returncode == 1 and f"was trained otherwise (optim.lr: 1.0 here, {preset_lr} in the sweep)" in proc.stderr
+    assert not (tmp_path / "data").exists()
+
+
+@pytest.mark.slow
+def test_a_sweep_killed_mid_training_resumes_where_it_stopped(tmp_path):
+    args = ["--tasks", "table_cleanup", "--methods", "dp", *TOY_EVAL, *TOY_NET, "--max-train-steps", "300",
+            "--set", "log.every_steps=10"]
+    env = {k: v for k, v in os.environ.items() if k != "RAY_ADDRESS"}
+    env.update(PYTHONPATH=SRC, OMP_NUM_THREADS="1", MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
+    command = [sys.executable, "-m", "moedp", "sweep", "--root", str(tmp_path / "runs"), "--data", str(tmp_path / "data"), *args]
+    run = tmp_path / "runs" / "table_cleanup" / "dp" / "seed0"
+    # its own session: the SIGKILL takes the driver and the Ray processes it started, as a lost machine would
+    process = subprocess.Popen(command, env=env, cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                               start_new_session=True)
+    try:
+        deadline = time.monotonic() + 240
+        while not (run / "summary.json").is_file() and time.monotonic() < deadline and process.poll() is None:
+            time.sleep(0.5)
+        assert (run / "summary.json").is_file(), "no checkpoint within 240 s"
+    finally:
+        os.killpg(process.pid, signal.SIGKILL)
+        process.wait()
+    at_kill = json.loads((run / "summary.json").read_text())["step"]
+    assert at_kill < 300
+    kept = [line for line in (run / "metrics.jsonl").read_text().splitlines() if json.loads(line).get("step", 0) <= at_kill]
+
+    again = sweep(tmp_path, *args)
+    assert again.returncode == 0, again.stdout[-3000:] + again.stderr[-3000:]
+    assert "resuming" in again.stdout and "1 of 1 cells done" in again.stdout
+    lines = (run / "metrics.jsonl").read_text().splitlines()
+    steps = [json.loads(line)["step"] for line in lines if "step" in json.loads(line)]
+    assert lines[:len(kept)] == kept  # continued from its checkpoint, not trained again
+    assert steps[-1] == 300 and len(steps) == len(set(steps))
+    assert json.loads((run / "summary.json").read_text())["step"] == 300
