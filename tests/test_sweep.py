@@ -21,9 +21,10 @@ SRC = str(Path(__file__).resolve().parents[1] / "src")
 TASKS, METHODS, SEEDS = ["pick_two_cubes", "table_cleanup"], ["moe_dp", "dp"], ["0", "1"]
 TOY_NET = ["--set", "optim.batch_size=8", "--set", "optim.warmup_steps=1", "--set", "policy.unet.down_dims=[8,16]",
            "--set", "policy.unet.step_embed_dim=8"]
-TOY_EVAL = ["--demos", "1", "--episodes", "1", "--condition", "nominal", "--max-episode-steps", "8", "--num-cpus", "2",
-            "--retries", "0"]
-TOY = [*TOY_EVAL, *TOY_NET, "--max-train-steps", "3", "--set", "optim.max_steps=6", "--set", "log.every_steps=1"]
+TOY_EVAL = ["--demos", "1", "--episodes", "1", "--condition", "nominal", "--max-episode-steps", "8", "--retries", "0"]
+TOY_TRAIN = [*TOY_NET, "--max-train-steps", "3", "--set", "optim.max_steps=6", "--set", "log.every_steps=1"]
+LOCAL = ["--num-cpus", "2"]
+TOY = [*TOY_EVAL, *TOY_TRAIN, *LOCAL]
 
 
 def sweep(root: Path, *args: str, env: dict | None = None) -> subprocess.CompletedProcess:
@@ -156,7 +157,7 @@ def test_a_root_whose_run_was_trained_otherwise_is_refused(tmp_path):
 
 @pytest.mark.slow
 def test_a_sweep_killed_mid_training_resumes_where_it_stopped(tmp_path):
-    args = ["--tasks", "table_cleanup", "--methods", "dp", *TOY_EVAL, *TOY_NET, "--max-train-steps", "300",
+    args = ["--tasks", "table_cleanup", "--methods", "dp", *TOY_EVAL, *LOCAL, *TOY_NET, "--max-train-steps", "300",
             "--set", "log.every_steps=10"]
     env = {k: v for k, v in os.environ.items() if k != "RAY_ADDRESS"}
     env.update(PYTHONPATH=SRC, OMP_NUM_THREADS="1", MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
@@ -185,3 +186,32 @@ def test_a_sweep_killed_mid_training_resumes_where_it_stopped(tmp_path):
     assert lines[:len(kept)] == kept  # continued from its checkpoint, not trained again
     assert steps[-1] == 300 and len(steps) == len(set(steps))
     assert json.loads((run / "summary.json").read_text())["step"] == 300
+
+
+@pytest.mark.slow
+def test_the_cluster_form_runs_the_same_command_on_a_ray_cluster(tmp_path):
+    """`ray start --head`, then RAY_ADDRESS: the trials run on that cluster's cores."""
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    ray_cli = Path(sys.executable).with_name("ray")
+    head = subprocess.Popen([str(ray_cli), "start", "--head", "--block", "--node-ip-address", "127.0.0.1", "--port", str(port),
+                             "--num-cpus", "2", "--include-dashboard", "false", "--disable-usage-stats"],
+                            env={**os.environ, "PYTHONPATH": SRC, "OMP_NUM_THREADS": "1"}, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL, start_new_session=True)
+    try:
+        proc = None
+        for _ in range(3):  # the head takes a few seconds to accept drivers
+            time.sleep(5)
+            proc = sweep(tmp_path, "--tasks", "table_cleanup", "--methods", "dp", *TOY_EVAL, *TOY_TRAIN,
+                         env={"RAY_ADDRESS": f"127.0.0.1:{port}"})
+            if "on the Ray cluster at" in proc.stdout:
+                break
+    finally:
+        os.killpg(head.pid, signal.SIGKILL)  # the head and the processes it started: ours alone
+        head.wait()
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    assert f"on the Ray cluster at 127.0.0.1:{port} (2 CPUs)" in proc.stdout and "1 of 1 cells done" in proc.stdout
+    assert (tmp_path / "runs" / "table_cleanup" / "dp" / "seed0" / "eval" / "final" / "eval.json").is_file()

@@ -46,7 +46,8 @@ def connect(num_cpus: int | None) -> str:
         ray.init(address=address, log_to_driver=True)
         return f"the Ray cluster at {address} ({int(ray.cluster_resources().get('CPU', 0))} CPUs)"
     cpus = num_cpus or os.cpu_count() or 1
-    ray.init(num_cpus=cpus, include_dashboard=False, object_store_memory=LOCAL_OBJECT_STORE_BYTES)
+    # "local": a Ray of our own, even where `ray start` has left one running (RAY_ADDRESS says to use that)
+    ray.init(address="local", num_cpus=cpus, include_dashboard=False, object_store_memory=LOCAL_OBJECT_STORE_BYTES)
     return f"this machine ({cpus} CPUs)"
 
 
