@@ -1,4 +1,5 @@
 """Resumable CPU-scale experiments, one command per table of the paper, then `export` + report.
+`table1` and `ablation` are grids run by `moedp sweep` (Ray Tune; `RAY_ADDRESS` for a cluster).
 
     python scripts/experiments.py table1 --tasks table_cleanup pick_two_cubes --seeds 0 1 2
         [--methods moe_dp dp dp_mlp dp_mlp_wide] [--root runs/cpu_lowdim] [--data data] [--demos 100] [--episodes 50]
@@ -11,10 +12,10 @@
     moedp report results/cpu_lowdim --out docs/results.md --notes results/NOTES.md --overwrite
 
 Every stage is skipped when its output exists and resumed when it was interrupted, so a
-command can be run again and again, a few runs at a time, on a machine that may stop at any
-moment. Per (task, method, seed) the run folder is ROOT/<task>/<method>/seed<k>/ (ablation
-variants: ROOT/<task>/moe_dp_<variant>/seed<k>/, LE being the plain moe_dp run) and its final
-evaluation RUN/eval/final/eval.json. `control` steers the table1 MoE-DP run (RUN/control/...).
+command can be run again and again on a machine that may stop at any moment. Per (task,
+method, seed) the run folder is ROOT/<task>/<method>/seed<k>/ (ablation variants:
+ROOT/<task>/moe_dp_<variant>/seed<k>/, LE being the plain moe_dp run; moedp.sweep.grid) and its
+final evaluation RUN/eval/final/eval.json. `control` steers the table1 MoE-DP run (RUN/control/...).
 `export` copies the small JSON files (config, summary, metrics, evaluations, control) and the
 final EMA weights in float16 (RUN/checkpoints/latest/policy, ~1-2 MB; no optimiser state), for
 committing; it skips runs still training or not yet evaluated.
@@ -31,47 +32,16 @@ from pathlib import Path
 from moedp.cli import main as moedp
 from moedp.commands import conditions as condition_grammar
 from moedp.run_folder import LATEST, RunFolder
+from moedp.sweep.grid import ABLATION_VARIANTS, cell_dir, final_eval_dir
 from moedp.training.config import METHODS
 from moedp.report.runs import read_run
 
-
-def ensure_demos(task: str, data: Path, demos: int, workers: int) -> Path:
-    path = data / f"{task}.hdf5"
-    if not path.exists():
-        assert moedp(["collect", "--task", task, "--episodes", str(demos), "--out", str(path),
-                      "--workers", str(workers), "--seed", "0"]) == 0
-    return path
-
-
-def ensure_trained(run: Path, task: str, method: str, seed: int, dataset: Path, sets: list[str]) -> None:
-    summary = RunFolder(run).summary_path
-    if summary.exists() and (s := json.loads(summary.read_text()))["step"] >= s["total_steps"]:
-        return
-    if RunFolder(run).config_path.exists():
-        assert moedp(["train", "--resume", str(run)]) == 0
-    else:
-        args = ["train", "--task", task, "--dataset", str(dataset), "--policy", method, "--preset", "cpu_lowdim",
-                "--seed", str(seed), "--out", str(run)]
-        assert moedp(args + [a for s in sets for a in ("--set", s)]) == 0
+VARIANTS = ["LE", *(name.removeprefix("moe_dp_") for name in ABLATION_VARIANTS)]  # paper Table V
 
 
 def final_eval_file(run: Path) -> Path:
     """The run's final evaluation: the cell the tables read."""
-    return RunFolder(run).eval_root / "final" / "eval.json"
-
-
-def ensure_evaluated(run: Path, task: str, episodes: int, conditions: str, workers: int) -> dict:
-    path = final_eval_file(run)
-    if not path.exists():
-        import torch
-
-        from moedp.evaluation.loop import evaluate
-        from moedp.policy import DiffusionPolicy
-
-        torch.set_num_threads(1)
-        policy = DiffusionPolicy.from_pretrained(RunFolder(run).resolve_checkpoint(LATEST)[1])  # the final weights
-        evaluate(policy, task, episodes=episodes, conditions=conditions, workers=workers).save(path.parent)
-    return json.loads(path.read_text())
+    return final_eval_dir(run) / "eval.json"
 
 
 def ensure_analyzed(run: Path, workers: int) -> None:
@@ -82,50 +52,34 @@ def ensure_analyzed(run: Path, workers: int) -> None:
         assert moedp(["analyze", "--run", str(run), "--workers", str(workers), "--overwrite"]) == 0
 
 
-# auxiliary-loss variants of the ablation (paper Table V): which of lambda, beta are zeroed
-VARIANTS = {"LE": [], "L": ["policy.moe.entropy_weight=0"], "E": ["policy.moe.load_balance_weight=0"],
-            "N": ["policy.moe.load_balance_weight=0", "policy.moe.entropy_weight=0"]}
-
-
-def run_folder(root: Path, task: str, method: str, seed: int) -> Path:
-    return root / task / method / f"seed{seed}"
-
-
-def train_and_evaluate(args: argparse.Namespace, task: str, method: str, seed: int, folder: str,
-                       extra: list[str]) -> None:
-    # periodic evaluation is costly on 2 cores: by default only the final evaluation is run; every
-    # demo trains (no robomimic mask), as in every run in results/, so the tables stay comparable
-    sets = [f"eval.every_epochs={args.eval_every}", "data.filter_key=null", *extra, *args.set]
-    dataset = ensure_demos(task, args.data, args.demos, args.workers)
-    run = run_folder(args.root, task, folder, seed)
-    ensure_trained(run, task, method, seed, dataset, sets)
-    result = ensure_evaluated(run, task, args.episodes, args.conditions, args.workers)
-    if method == "moe_dp":
-        ensure_analyzed(run, args.workers)
-    rates = {c: round(s["success_rate"], 3) for c, s in result["summary"].items()}
-    print(f"{task} {folder} seed{seed}: {rates}", flush=True)
+def sweep(args: argparse.Namespace, methods: list[str]) -> None:
+    """The grid as one `moedp sweep` (Ray Tune, one trial per core). Periodic evaluation is costly
+    on 2 cores: by default only the final one is run; every demo trains (no robomimic mask), as
+    in every run in results/, so the tables stay comparable. MoE runs are analysed (the
+    ablation's specialisation columns, and what `control` steers with)."""
+    sets = [f"eval.every_epochs={args.eval_every}", "data.filter_key=null", *args.set]
+    code = moedp(["sweep", "--tasks", *args.tasks, "--methods", *methods, "--seeds", *map(str, args.seeds),
+                  "--root", str(args.root), "--data", str(args.data), "--demos", str(args.demos),
+                  "--episodes", str(args.episodes), "--condition", args.conditions, "--workers", str(args.workers),
+                  "--analyze", *[a for s in sets for a in ("--set", s)]])
+    if code:
+        raise SystemExit(code)
 
 
 def table1(args: argparse.Namespace) -> None:
-    for task in args.tasks:
-        for seed in args.seeds:
-            for method in args.methods:
-                train_and_evaluate(args, task, method, seed, method, [])
+    sweep(args, args.methods)
 
 
 def ablation(args: argparse.Namespace) -> None:
-    for task in args.tasks:
-        for seed in args.seeds:
-            for variant in args.variants:
-                folder = "moe_dp" if variant == "LE" else f"moe_dp_{variant}"
-                train_and_evaluate(args, task, "moe_dp", seed, folder, VARIANTS[variant])
+    # LE (both losses) is the plain moe_dp run; the others are moedp sweep's moe_dp_<variant>
+    sweep(args, ["moe_dp" if v == "LE" else f"moe_dp_{v}" for v in args.variants])
 
 
 def control(args: argparse.Namespace) -> None:
     """Steer each seed's table1 MoE-DP run through a commanded order (the run must exist)."""
     for task in args.tasks:
         for seed in args.seeds:
-            run = run_folder(args.root, task, "moe_dp", seed)
+            run = cell_dir(args.root, task, "moe_dp", seed)
             if not RunFolder(run).summary_path.exists():
                 raise SystemExit(f"{run}: no trained MoE-DP run; run `table1 --tasks {task} --seeds {seed}` first")
             ensure_analyzed(run, args.workers)
