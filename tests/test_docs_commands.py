@@ -6,9 +6,10 @@ The files the docs name are made the way other tools make them: `moedp collect` 
 data/table_cleanup.hdf5, MimicGen's layout for stack_three_d0.hdf5 and stack_d0.hdf5, a LeRobot
 v3 folder with AV1 video for ~/data/so100_pick (HOME points into the workspace).
 
-Not run: `make demo` / `make test` (the bundled demo and this suite; their own tests cover them)
-and `moedp serve --host 0.0.0.0` (tests bind to loopback only); `moedp serve` runs in the
-background and answers one request.
+Not run: `make demo` / `make test` (the bundled demo and this suite; their own tests cover them),
+`moedp serve --host 0.0.0.0` (tests bind to loopback only) and the cluster form of `moedp sweep`
+(`ray start`, `RAY_ADDRESS=...`: tests/test_sweep.py runs it against a `ray start --head` of its
+own); `moedp serve` runs in the background and answers one request.
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ import pytest
 from external_formats import MIMICGEN_SIGNALS, write_mimicgen_hdf5
 
 ROOT = Path(__file__).resolve().parents[1]
-SKIPPED = (r"^make ", r"--host 0\.0\.0\.0")
+SKIPPED = (r"^make ", r"--host 0\.0\.0\.0", r"^ray start ", r"^RAY_ADDRESS=")
 # appended to every `moedp train` that starts a run: a few optimiser steps of small networks
 TOY_TRAIN = ["optim.max_steps=6", "optim.batch_size=8", "optim.warmup_steps=1", "log.every_steps=1",
              "policy.mlp.hidden_dim=32", "policy.mlp.num_blocks=1", "policy.unet.down_dims=[8,16]",
@@ -50,6 +51,9 @@ def toy(command: str) -> str:
     command = re.sub(r"--workers \d+", "--workers 1", command)
     if command.startswith("moedp train") and "--resume" not in command:
         command += " --max-train-steps 3" + "".join(f" --set '{s}'" for s in TOY_TRAIN)  # the resume goes on to 6
+    elif command.startswith("moedp sweep"):  # 1 demo per task, two trials at a time
+        command += (" --demos 1 --max-train-steps 3 --condition nominal --num-cpus 2 --max-episode-steps "
+                    + TOY_STEPS + "".join(f" --set '{s}'" for s in TOY_TRAIN))
     elif command.startswith("moedp replay"):
         command += " --size 32"
     elif command.startswith(("moedp eval", "moedp control")):
@@ -120,6 +124,10 @@ def test_readme_commands_run_as_written(workspace):
     outputs = run_doc(ROOT / "README.md", workspace)
     assert any(c.startswith("moedp report") for c in outputs) and (root / "results.md").is_file()
     assert json.loads((root / "runs" / "tc_moe" / "summary.json").read_text())["step"] == 6  # resumed to the end
+    swept = sorted(p.relative_to(root / "runs" / "sweep") for p in (root / "runs" / "sweep").glob("*/*/seed*/eval/final/eval.json"))
+    assert [str(p.parents[2]) for p in swept] == [f"{t}/{m}/seed{s}" for t in ("pick_two_cubes", "table_cleanup")
+                                                  for m in ("dp", "moe_dp") for s in (0, 1)]
+    assert (root / "sweep.md").is_file()
     stack = json.loads((root / "runs" / "stack" / "analysis" / "analysis.json").read_text())
     assert stack["subtask_names"] == [*MIMICGEN_SIGNALS, "final"] and stack["warnings"] == []
 
