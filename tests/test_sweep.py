@@ -1,5 +1,5 @@
 """`moedp sweep` on Ray Tune, locally, at toy size: real trainings and evaluations into ordinary
-run folders (one task x two methods, ~30 s; the 2-task x 2-method x 2-seed grid and the report
+run folders (one task x two methods, analysed, ~50 s; the 2-task x 2-method x 2-seed grid and the report
 reading it, slow), running the same command again, after a SIGKILL too, a failing cell recorded,
 and bad options refused before Ray starts."""
 
@@ -44,12 +44,15 @@ def results(root: Path) -> list[dict]:
 
 
 def test_a_small_sweep_trains_and_evaluates_each_cell_in_its_run_folder(tmp_path):
-    proc = sweep(tmp_path, "--tasks", "table_cleanup", "--methods", "moe_dp", "dp", *TOY)
+    proc = sweep(tmp_path, "--tasks", "table_cleanup", "--methods", "moe_dp", "dp", "--analyze", *TOY)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     assert "starting" in proc.stdout and "2 of 2 cells done" in proc.stdout
     for row in results(tmp_path):
         run = tmp_path / "runs" / "table_cleanup" / row["method"] / "seed0"
         assert row["status"] == "done" and row["run"] == str(run)
+        # --analyze: the MoE run's skill decomposition and skill map; DP has no router to analyse
+        analysed = (run / "analysis" / "analysis.json").is_file() and (run / "skill_map.json").is_file()
+        assert analysed == (row["method"] == "moe_dp")
         assert json.loads((run / "config.json").read_text())["method"] == row["method"]
         assert json.loads((run / "summary.json").read_text())["step"] == 3
         evaluation = json.loads((run / "eval" / "final" / "eval.json").read_text())

@@ -81,8 +81,8 @@ def evaluate(spec: SweepSpec, run: Path) -> None:
 
 
 def analyze(spec: SweepSpec, run: Path) -> None:
-    analysis = RunFolder(run).analysis_dir
-    if not (analysis / "analysis.json").is_file() or not (analysis / "skill_map.json").is_file():
+    folder = RunFolder(run)
+    if not (folder.analysis_dir / "analysis.json").is_file() or not folder.skill_map_path.is_file():
         moedp(["analyze", "--run", str(run), "--workers", str(spec.cpus_per_trial), "--overwrite"])
 
 
