@@ -47,7 +47,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from moedp.sweep.grid import SweepError, SweepSpec
+    from moedp.sweep.grid import RESULTS_FILE, SweepError, SweepSpec
 
     if args.retries < 0:
         raise SystemExit(f"moedp sweep: --retries must be >= 0, got {args.retries}")
@@ -65,13 +65,15 @@ def run(args: argparse.Namespace) -> int:
         rows = run_sweep(spec, retries=args.retries, num_cpus=args.num_cpus, collect_workers=args.workers)
     except SweepError as err:
         raise SystemExit(f"moedp sweep: {err}") from None
-    failed = [r for r in rows if r["status"] == "failed"]
     for r in rows:
-        outcome = (", ".join(f"{c} {v:.0%}" for c, v in r["success"].items()) if r["status"] == "done"
-                   else f"FAILED: {r['error']}")
+        if r["status"] == "done":
+            outcome = ", ".join(f"{c} {v:.0%}" for c, v in r["success"].items())
+        else:
+            outcome = f"FAILED: {r['error']}" if r["status"] == "failed" else "unfinished"
         print(f"  {r['task']:24s} {r['method']:12s} seed{r['seed']}  {outcome}")
-    print(f"{len(rows) - len(failed)} of {len(rows)} cells done; results in {spec.experiment_dir / 'results.json'}")
-    if failed:
-        print("moedp sweep: run the same command again to retry the failed cells")
+    done = sum(r["status"] == "done" for r in rows)
+    print(f"{done} of {len(rows)} cells done; results in {spec.experiment_dir / RESULTS_FILE}")
+    if done < len(rows):
+        print("moedp sweep: run the same command again to retry the failed cells and continue the unfinished ones")
         return 1
     return 0

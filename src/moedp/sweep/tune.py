@@ -43,7 +43,7 @@ def connect(num_cpus: int | None) -> str:
     """Start Ray here, or join the cluster RAY_ADDRESS names; returns where the trials run."""
     address = os.environ.get("RAY_ADDRESS")
     if address:
-        ray.init(address=address, log_to_driver=True)
+        ray.init(address=address)
         return f"the Ray cluster at {address} ({int(ray.cluster_resources().get('CPU', 0))} CPUs)"
     cpus = num_cpus or os.cpu_count() or 1
     # "local": a Ray of our own, even where `ray start` has left one running (RAY_ADDRESS says to use that)
@@ -121,4 +121,6 @@ def _row(spec: SweepSpec, result) -> dict:
         said = [x.partition("CellError: ")[2] for x in lines if "CellError: " in x]
         return {**row, "status": "failed", "error": said[-1] if said else lines[-1]}
     success = {k.partition("/")[2]: v for k, v in (result.metrics or {}).items() if k.startswith("success/")}
+    if not success:  # stopped before it reported (Ctrl-C): the next run of the command continues it
+        return {**row, "status": "unfinished"}
     return {**row, "status": "done", "success": success}
