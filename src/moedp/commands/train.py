@@ -25,6 +25,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--num-demos", type=positive(int), help="train on the first N demos of the file")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="override a config value, e.g. --set optim.lr=3e-4 --set policy.moe.top_k=1")
+    parser.add_argument("--set-file", type=Path, metavar="FILE",
+                        help="KEY=VALUE lines applied before --set ('#' starts a comment), e.g. the best.set of "
+                             "moedp sweep --auto-moe")
     parser.add_argument("--resume", metavar="RUN", help="continue the run in this folder from its last checkpoint")
     max_train_steps = parser.add_argument("--max-train-steps", type=positive(int),
                                           help="stop (with a checkpoint) after this many optimiser steps in total")
@@ -35,6 +38,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import shutil
 
+    if args.set_file is not None:
+        args.set = [*read_set_file(args.set_file), *args.set]
     from moedp.training.config import TrainConfig
     from moedp.data.hdf5 import DatasetError
     from moedp.policy.checkpoint import CheckpointError
@@ -75,6 +80,19 @@ def run(args: argparse.Namespace) -> int:
     if trainer.is_main:
         print(json.dumps(summary, indent=1))
     return 0
+
+
+def read_set_file(path: Path) -> list[str]:
+    """The KEY=VALUE lines of a --set-file; blank lines and '#' comments skipped."""
+    try:
+        lines = path.read_text().splitlines()
+    except OSError as err:
+        raise SystemExit(f"moedp train: --set-file {path}: {err.strerror}") from None
+    sets = [line.strip() for line in lines if line.strip() and not line.lstrip().startswith("#")]
+    for line in sets:
+        if "=" not in line:
+            raise SystemExit(f"moedp train: --set-file {path}: expected KEY=VALUE lines, got {line!r}")
+    return sets
 
 
 def build_config(args: argparse.Namespace):
