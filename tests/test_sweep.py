@@ -218,3 +218,58 @@ def test_the_cluster_form_runs_the_same_command_on_a_ray_cluster(tmp_path):
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     assert f"on the Ray cluster at 127.0.0.1:{port} (2 CPUs)" in proc.stdout and "1 of 1 cells done" in proc.stdout
     assert (tmp_path / "runs" / "table_cleanup" / "dp" / "seed0" / "eval" / "final" / "eval.json").is_file()
+
+
+@pytest.mark.slow
+def test_auto_moe_chooses_moe_settings_by_asha_and_train_takes_the_file(tmp_path):
+    proc = sweep(tmp_path, "--auto-moe", "--tasks", "table_cleanup", "--demos", "3", "--samples", "4", "--rung-steps", "20",
+                 "--rungs", "3", *LOCAL, "--retries", "0", *TOY_NET, "--set", "optim.batch_size=64",
+                 "--set", "data.valid_fraction=0.34", "--set", "log.every_steps=5")
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    [path] = (tmp_path / "runs" / "sweeps").glob("auto-moe-*/results.json")
+    rows = json.loads(path.read_text())
+    assert len(rows) == 4 and {r["status"] for r in rows} <= {"done", "stopped by ASHA"}
+    for row in rows:  # each configuration is a real MoE-DP run folder, trained with its settings
+        config = json.loads((Path(row["run"]) / "config.json").read_text())
+        assert {k: config["policy"]["moe"][k] for k in row["config"]} == row["config"]
+        assert config["policy"]["moe"]["top_k"] <= config["policy"]["moe"]["num_experts"]
+        valid = [json.loads(x) for x in (Path(row["run"]) / "metrics.jsonl").read_text().splitlines() if "valid/loss" in x]
+        assert (valid[-1]["step"], valid[-1]["valid/loss"]) == (row["step"], row["valid_loss"])
+        assert row["rungs"] == 3 or row["status"] == "stopped by ASHA"
+    longest = [r for r in rows if r["rungs"] == max(r["rungs"] for r in rows)]
+    best = min(longest, key=lambda r: r["valid_loss"])
+    chosen = tmp_path / "runs" / "auto_moe" / "table_cleanup" / "best.set"
+    assert [x for x in chosen.read_text().splitlines() if not x.startswith("#")] == [
+        f"policy.moe.{k}={v}" for k, v in best["config"].items()]
+
+    env = {**os.environ, "PYTHONPATH": SRC, "OMP_NUM_THREADS": "1"}
+    train = subprocess.run([sys.executable, "-m", "moedp", "train", "--task", "table_cleanup", "--dataset",
+                            str(tmp_path / "data" / "table_cleanup.hdf5"), "--set-file", str(chosen), *TOY_NET,
+                            "--max-train-steps", "1", "--out", str(tmp_path / "chosen")],
+                           capture_output=True, text=True, env=env, timeout=300)
+    assert train.returncode == 0, train.stderr[-2000:]
+    moe = json.loads((tmp_path / "chosen" / "config.json").read_text())["policy"]["moe"]
+    assert {k: moe[k] for k in best["config"]} == best["config"]
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--auto-moe", "--tasks", "table_cleanup", "pick_two_cubes"], "--auto-moe searches one task with one seed"),
+    (["--auto-moe", "--tasks", "table_cleanup", "--methods", "dp"], "--methods does not go with --auto-moe"),
+    (["--auto-moe", "--tasks", "table_cleanup", "--set", "policy.moe.top_k=2"],
+     "--set policy.moe.top_k=2: --auto-moe searches policy.moe.num_experts"),
+])
+def test_bad_auto_moe_options_are_one_line_errors(tmp_path, args, message):
+    proc = sweep(tmp_path, *args)
+    assert proc.returncode == 1 and message in proc.stderr and "Traceback" not in proc.stderr
+    assert not (tmp_path / "runs").exists()
+
+
+def test_train_set_file_errors_name_the_file(tmp_path):
+    env = {**os.environ, "PYTHONPATH": SRC}
+    bad = tmp_path / "bad.set"
+    bad.write_text("# a comment\npolicy.moe.top_k 2\n")
+    for path, message in ((tmp_path / "none.set", "none.set: No such file or directory"),
+                          (bad, "expected KEY=VALUE lines, got 'policy.moe.top_k 2'")):
+        proc = subprocess.run([sys.executable, "-m", "moedp", "train", "--task", "table_cleanup", "--set-file", str(path),
+                               "--out", str(tmp_path / "run")], capture_output=True, text=True, env=env, timeout=120)
+        assert proc.returncode == 1 and message in proc.stderr and not (tmp_path / "run").exists()

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 import os
 from pathlib import Path
 
@@ -19,7 +20,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "Run the same command again after a kill: finished cells are kept, the others resume where they "
         "stopped; a failed cell is retried --retries times, then recorded in ROOT/sweeps/<name>/results.json.")
     parser.add_argument("--tasks", nargs="+", required=True, help="simulation tasks (moedp tasks)")
-    parser.add_argument("--methods", nargs="+", default=["moe_dp", "dp"], metavar="METHOD",
+    parser.add_argument("--methods", nargs="+", default=None, metavar="METHOD",
                         help="moe_dp, dp, dp_mlp, dp_mlp_wide (moedp train --policy), or MoE-DP with auxiliary "
                              "losses off: moe_dp_L (no entropy), moe_dp_E (no load balance), moe_dp_N (neither); "
                              "default: moe_dp dp")
@@ -44,6 +45,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="cores Ray may use on this machine (default: all); not with RAY_ADDRESS")
     parser.add_argument("--retries", type=int, default=1, help="times a failed trial is started again (default 1)")
     parser.add_argument("--workers", type=positive(int), default=2, help="collection worker processes (default 2)")
+    auto = parser.add_argument_group(
+        "--auto-moe", "instead of a grid, choose one task's MoE settings (num_experts, top_k, load_balance_weight, "
+        "entropy_weight) by ASHA on valid/loss: MoE-DP runs in ROOT/auto_moe/<task>/<trial>, the winner's settings "
+        "in ROOT/auto_moe/<task>/best.set for `moedp train --set-file` (no simulated evaluation)")
+    auto.add_argument("--auto-moe", action="store_true", help="search the MoE settings of the one --tasks value")
+    auto.add_argument("--samples", type=positive(int), default=16, help="configurations tried (default 16)")
+    auto.add_argument("--rung-steps", type=positive(int), default=1000,
+                      help="optimiser steps between two ASHA decisions, at least one epoch (default 1000)")
+    auto.add_argument("--rungs", type=positive(int), default=4, help="the most rungs a configuration trains (default 4)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -54,7 +64,9 @@ def run(args: argparse.Namespace) -> int:
     if args.num_cpus is not None and os.environ.get("RAY_ADDRESS"):
         raise SystemExit(f"moedp sweep: --num-cpus {args.num_cpus}: the cluster at RAY_ADDRESS has its own cores; "
                          "leave --num-cpus out")
-    spec = SweepSpec(tasks=args.tasks, methods=args.methods, seeds=args.seeds, root=str(args.root.expanduser().absolute()),
+    if args.auto_moe:
+        return run_auto_moe(args)
+    spec = SweepSpec(tasks=args.tasks, methods=args.methods or ["moe_dp", "dp"], seeds=args.seeds, root=str(args.root.expanduser().absolute()),
                      data=str(args.data.expanduser().absolute()), demos=args.demos, preset=args.preset, sets=args.set,
                      max_train_steps=args.max_train_steps, episodes=args.episodes, conditions=args.condition,
                      max_episode_steps=args.max_episode_steps, cpus_per_trial=args.cpus_per_trial, analyze=args.analyze)
@@ -76,4 +88,37 @@ def run(args: argparse.Namespace) -> int:
     if done < len(rows):
         print("moedp sweep: run the same command again to retry the failed cells and continue the unfinished ones")
         return 1
+    return 0
+
+
+def run_auto_moe(args: argparse.Namespace) -> int:
+    from moedp.sweep.auto_moe import AutoMoeSpec
+    from moedp.sweep.grid import SweepError
+
+    for option, given in (("--methods", args.methods), ("--max-train-steps", args.max_train_steps),
+                          ("--analyze", args.analyze)):
+        if given:
+            raise SystemExit(f"moedp sweep: {option} does not go with --auto-moe (it trains MoE-DP for --rungs x "
+                             "--rung-steps steps and evaluates nothing)")
+    if len(args.tasks) != 1 or len(args.seeds) != 1:
+        raise SystemExit("moedp sweep: --auto-moe searches one task with one seed; give one --tasks and one --seeds value")
+    spec = AutoMoeSpec(task=args.tasks[0], seed=args.seeds[0], root=str(args.root.expanduser().absolute()),
+                       data=str(args.data.expanduser().absolute()), samples=args.samples, rung_steps=args.rung_steps,
+                       rungs=args.rungs, demos=args.demos, preset=args.preset, sets=args.set,
+                       cpus_per_trial=args.cpus_per_trial)
+    try:
+        spec.check()
+        from moedp.sweep.tune import run_auto_moe as search
+
+        rows, best = search(spec, retries=args.retries, num_cpus=args.num_cpus, collect_workers=args.workers)
+    except SweepError as err:
+        raise SystemExit(f"moedp sweep: {err}") from None
+    for r in rows:
+        said = f"valid/loss {r['valid_loss']:.4g} after {r['step']} steps" if r.get("valid_loss") is not None else r.get("error", "")
+        print(f"  {r['status']:16s} {json.dumps(r['config'])}  {said}")
+    print(f"results in {spec.experiment_dir / 'results.json'}")
+    if best is None:
+        print("moedp sweep --auto-moe: no configuration reported a validation loss; run the same command again to retry")
+        return 1
+    print(f"wrote {best}: moedp train --task {spec.task} --set-file {best} --out RUN")
     return 0

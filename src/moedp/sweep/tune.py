@@ -17,6 +17,8 @@ import ray
 from ray import train, tune
 
 from moedp.atomic import atomic_path
+from moedp.sweep import auto_moe
+from moedp.sweep.auto_moe import AutoMoeSpec
 from moedp.sweep.cell import run_cell
 from moedp.sweep.grid import RESULTS_FILE, SPEC_FILE, SweepError, SweepSpec, cell_dir
 
@@ -51,12 +53,12 @@ def connect(num_cpus: int | None) -> str:
     return f"this machine ({cpus} CPUs)"
 
 
-def write_spec(spec: SweepSpec) -> None:
+def write_spec(spec: SweepSpec | AutoMoeSpec) -> None:
     path = spec.experiment_dir / SPEC_FILE
     if path.is_file():
-        before = SweepSpec.read(path)
-        if before.data != spec.data:
-            raise SweepError(f"--data {spec.data}: this sweep's runs were trained on {before.data}; give that --data")
+        before = json.loads(path.read_text())["data"]
+        if before != spec.data:
+            raise SweepError(f"--data {spec.data}: this sweep's runs were trained on {before}; give that --data")
         return
     with atomic_path(path) as tmp:
         tmp.write_text(spec.to_json())
@@ -77,12 +79,12 @@ def build_tuner(spec: SweepSpec, retries: int) -> tuple[tune.Tuner, bool]:
     return tune.Tuner(trainable, param_space=param_space, tune_config=tune_config, run_config=run_config), False
 
 
-def collect_missing_demos(spec: SweepSpec, workers: int) -> None:
+def collect_missing_demos(spec: SweepSpec | AutoMoeSpec, workers: int) -> None:
     """Demos before trials: two trials of one task must not both collect its file."""
     from moedp.sweep.cell import CellError, moedp
     from moedp.sweep.grid import dataset_path
 
-    for task in spec.tasks:
+    for task in spec.tasks if isinstance(spec, SweepSpec) else [spec.task]:
         path = dataset_path(spec.data, task)
         if not path.exists():
             try:
@@ -124,3 +126,65 @@ def _row(spec: SweepSpec, result) -> dict:
     if not success:  # stopped before it reported (Ctrl-C): the next run of the command continues it
         return {**row, "status": "unfinished"}
     return {**row, "status": "done", "success": success}
+
+
+def auto_moe_trial(config: dict) -> None:
+    """One Tune trial of --auto-moe: one MoE configuration, reported after every rung."""
+    import torch
+
+    spec = AutoMoeSpec(**json.loads(config["spec"]))
+    torch.set_num_threads(spec.cpus_per_trial)
+    choice = {name: config[name] for name in auto_moe.KEYS}
+    run = spec.folder / train.get_context().get_trial_id()  # kept by Tune across a restore
+    auto_moe.run_trial(spec, choice, run, lambda step, loss: train.report({"valid_loss": loss, "step": step}))
+
+
+def run_auto_moe(spec: AutoMoeSpec, retries: int = 1, num_cpus: int | None = None,
+                 collect_workers: int = 2) -> tuple[list[dict], Path | None]:
+    """ASHA over spec's search space; returns results.json's rows and the best.set written (None
+    when every trial failed)."""
+    from ray.tune.schedulers import ASHAScheduler
+
+    collect_missing_demos(spec, collect_workers)
+    write_spec(spec)
+    where = connect(num_cpus)
+    try:
+        trainable = tune.with_resources(auto_moe_trial, {"cpu": spec.cpus_per_trial})
+        path = str(spec.experiment_dir)
+        resumed = tune.Tuner.can_restore(path)
+        if resumed:
+            tuner = tune.Tuner.restore(path, trainable, resume_unfinished=True, restart_errored=True)
+        else:
+            scheduler = ASHAScheduler(metric="valid_loss", mode="min", max_t=spec.rungs, grace_period=1, reduction_factor=2)
+            tuner = tune.Tuner(trainable, param_space={"spec": spec.to_json(), **auto_moe.search_space()},
+                               tune_config=tune.TuneConfig(num_samples=spec.samples, scheduler=scheduler),
+                               run_config=train.RunConfig(name=spec.name, storage_path=str(Path(spec.root) / "sweeps"),
+                                                          verbose=1, failure_config=train.FailureConfig(max_failures=retries)))
+        print(f"moedp sweep --auto-moe: {'resuming' if resumed else 'starting'} {spec.experiment_dir} "
+              f"({spec.samples} configurations of {spec.task}, ASHA on valid/loss) on {where}", flush=True)
+        grid = tuner.fit()
+        rows = [_auto_moe_row(spec, result) for result in grid]
+    finally:
+        ray.shutdown()
+    with atomic_path(spec.experiment_dir / RESULTS_FILE) as tmp:
+        tmp.write_text(json.dumps(rows, indent=1) + "\n")
+    # the best of the trials ASHA let train longest: a loss after fewer steps is no fair rival
+    reported = [r for r in rows if r["status"] != "failed" and r.get("valid_loss") is not None]
+    if not reported:
+        return rows, None
+    longest = max(r["rungs"] for r in reported)
+    best = min((r for r in reported if r["rungs"] == longest), key=lambda r: r["valid_loss"])
+    return rows, auto_moe.write_best(spec, best["config"], best["run"], best["step"], best["valid_loss"])
+
+
+def _auto_moe_row(spec: AutoMoeSpec, result) -> dict:
+    config = {name: result.config[name] for name in auto_moe.KEYS}
+    metrics = result.metrics or {}
+    row = {"config": config, "run": str(spec.folder / metrics["trial_id"]) if "trial_id" in metrics else None}
+    if result.error is not None:
+        lines = str(result.error).strip().splitlines() or [type(result.error).__name__]
+        said = [x.partition("CellError: ")[2] for x in lines if "CellError: " in x]
+        return {**row, "status": "failed", "error": said[-1] if said else lines[-1]}
+    rungs = int(metrics.get("training_iteration", 0))
+    status = "done" if rungs >= spec.rungs else "stopped by ASHA" if rungs else "unfinished"
+    return {**row, "status": status, "rungs": rungs, "step": metrics.get("step"), "valid_loss": metrics.get("valid_loss")}
