@@ -61,7 +61,8 @@ def sweep(args: argparse.Namespace, methods: list[str]) -> None:
     code = moedp(["sweep", "--tasks", *args.tasks, "--methods", *methods, "--seeds", *map(str, args.seeds),
                   "--root", str(args.root), "--data", str(args.data), "--demos", str(args.demos),
                   "--episodes", str(args.episodes), "--condition", args.conditions, "--workers", str(args.workers),
-                  "--analyze", *[a for s in sets for a in ("--set", s)]])
+                  "--analyze", *[a for s in sets for a in ("--set", s)],
+                  *(["--num-cpus", str(args.num_cpus)] if args.num_cpus else [])])
     if code:
         raise SystemExit(code)
 
@@ -166,6 +167,9 @@ def main() -> None:
         p.add_argument("--eval-every", type=int, default=0, help="periodic evaluation every N epochs (0: final only)")
         p.add_argument("--set", action="append", default=[], help="extra training overrides")
     ex = sub.add_parser("export", help="copy the runs' JSON files and float16 EMA weights for committing")
+    for p in (t1, ab):
+        p.add_argument("--num-cpus", type=int, help="cores this grid's Ray may use (default: all; give 1 to run "
+                                                   "two grids side by side, one per core)")
     ex.add_argument("--root", type=Path, default=Path("runs/cpu_lowdim"))
     ex.add_argument("--to", type=Path, default=Path("results/cpu_lowdim"))
     args = parser.parse_args()
