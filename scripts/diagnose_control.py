@@ -1,0 +1,350 @@
+"""Why a commanded subtask order fails: per episode of oracle-controlled rollouts, where the end
+effector goes, which experts act, and how far the scene lies from the forced subtask's demos.
+
+    python scripts/diagnose_control.py --run RUN --order red_cube,green_cube --order green_cube,red_cube
+        [--expert-choice shares masked] [--episodes 10] [--workers 1] [--checkpoint latest]
+        [--data DEMOS.hdf5] [--max-episode-steps N] [--out RUN/diagnosis]
+
+The routing records of `moedp control` hold no observations, so the episodes are rolled out
+again, through the same code (`evaluate` with the oracle, task failure off, the run's sampler and
+the same evaluation seeds, so with DDIM they are the same episodes: a `RUN/control/...` result
+of the same settings is compared episode by episode). The oracle is subclassed only to record
+the observation and the commanded subtask at each policy call. Per call it computes:
+
+- eef_distance: |object - gripper| of the commanded subtask's object (the obs slot
+  `<object>_to_robot0_eef_pos`; NaN for a subtask that names no movable object);
+- routing: the experts used (the override) and the free router's top-k on the same observation
+  (`probs`, which the router still computes under the override), and the skill-map phase of the
+  free router's top-1 expert;
+- nearest-neighbour distances, in the policy's normalised units ([-1, 1] per dimension over the
+  demos), from the observation to every demo step labelled with the commanded subtask: over all
+  object slots, the commanded object's slots only, the other objects' slots only, and over the
+  whole low-dim input; also over all object slots to demo steps of any subtask.
+  (The latest observation step, the one routing is recorded at; the policy sees it with the
+  step before.)
+
+Writes OUT/diagnosis.json (every call of every episode, summaries), OUT/table.md and one plot
+per expert choice, OUT/distance-<choice>.png (rows: eef distance, object-slot NN distance; one
+column per order; one line per episode).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from moedp import sim
+from moedp.analysis.runs import load_run_policy
+from moedp.analysis.skills import load_or_build_skill_map
+from moedp.control.oracle import OracleController
+from moedp.control.order import parse_order
+from moedp.control.rollout import CONTROL_FILE, control_report
+from moedp.data.hdf5 import DemoFile
+from moedp.evaluation.loop import evaluate
+from moedp.run_folder import LATEST, RunFolder
+
+OBJECT_KEY = "object"
+
+
+class RecordingOracle(OracleController):
+    """The oracle, unchanged, that also keeps what it saw and chose at every policy call."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.calls: dict[int, list[dict]] = {}  # episode index -> calls in order
+
+    def choose(self, env_index, obs, info):
+        command = super().choose(env_index, obs, info)
+        self.calls.setdefault(info["episode_index"], []).append({
+            "step": int(info["step"]), "obs": {k: np.array(v, dtype=np.float64) for k, v in obs.items()},
+            "subtask_index": int(info["subtask_index"]),
+            "commanded": None if command is None else command.subtask})
+        return command
+
+
+# --- geometry of the observation -------------------------------------------------------------
+def object_slots(task: str) -> tuple[dict[str, slice], list[str]]:
+    """{movable: its slice of obs["object"] (pos, quat, to-eef)} and the movables in layout order."""
+    env = sim.make_env(task)
+    try:
+        layout, movables = list(env.object_layout), list(env.world.movable_names)
+    finally:
+        env.close()
+    offsets, start = {}, 0
+    for label, size in layout:
+        offsets[label] = slice(start, start + size)
+        start += size
+    slots = {m: slice(offsets[f"{m}_pos"].start, offsets[f"{m}_to_robot0_eef_pos"].stop) for m in movables}
+    return slots, movables
+
+
+def subtask_object(name: str, movables: list[str]) -> str | None:
+    """The movable a subtask is about: the one named earliest in its name (None: no movable)."""
+    named = [(name.find(m), m) for m in movables if m in name]
+    return min(named)[1] if named else None
+
+
+def to_eef(obs_object: np.ndarray, obj: str | None, slots: dict[str, slice]) -> float:
+    if obj is None:
+        return float("nan")
+    s = slots[obj]
+    return float(np.linalg.norm(obs_object[s.stop - 3: s.stop]))
+
+
+# --- nearest neighbours in the policy's normalised space -------------------------------------
+def normalise(policy, key: str, x: np.ndarray) -> np.ndarray:
+    with torch.no_grad():
+        return policy.normalizer.normalize(key, torch.as_tensor(x, dtype=torch.float32)).numpy()
+
+
+def flat_input(policy, obs: dict[str, np.ndarray]) -> np.ndarray:
+    """The low-dim input as the encoder concatenates it, normalised (rows: steps)."""
+    return np.concatenate([normalise(policy, k, np.atleast_2d(obs[k])) for k in policy.config.encoder.lowdim], axis=1)
+
+
+def demo_steps(policy, path: str | Path, num_subtasks: int) -> tuple[np.ndarray, np.ndarray, list[np.ndarray]]:
+    """Every demo step: its normalised low-dim input, the columns of obs["object"] in it, and the
+    row indices labelled with each subtask."""
+    keys = list(policy.config.encoder.lowdim)
+    rows, labels = [], []
+    with DemoFile(path) as f:
+        for demo in f.demos:
+            data = f.read_demo(demo, keys)
+            rows.append(flat_input(policy, data["obs"]))
+            labels.append(f.subtask_labels(demo))
+    features, label = np.concatenate(rows), np.concatenate(labels)
+    return features, label, [np.flatnonzero(label == s) for s in range(num_subtasks)]
+
+
+def object_columns(policy) -> slice:
+    start = 0
+    for key, dim in policy.config.encoder.lowdim.items():
+        if key == OBJECT_KEY:
+            return slice(start, start + dim)
+        start += dim
+    raise SystemExit(f"the policy reads no {OBJECT_KEY!r} key; nothing to compare the scene by")
+
+
+def nearest(queries: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    """Euclidean distance of each query row to its nearest reference row (chunked)."""
+    if len(reference) == 0:
+        return np.full(len(queries), np.nan)
+    ref_sq = (reference ** 2).sum(1)
+    out = np.empty(len(queries))
+    for i in range(0, len(queries), 256):
+        q = queries[i: i + 256]
+        d2 = (q ** 2).sum(1)[:, None] + ref_sq[None, :] - 2.0 * q @ reference.T
+        out[i: i + 256] = np.sqrt(np.clip(d2.min(1), 0.0, None))
+    return out
+
+
+# --- one (order, expert choice) ------------------------------------------------------------------
+def diagnose(policy, skills, task: str, order_text: str, choice: str, args, demos, slots, movables) -> dict:
+    names = list(skills.subtask_names)
+    order = parse_order(order_text, names)
+    oracle = RecordingOracle(skills, order, policy.config.moe.top_k, expert_choice=choice, policy=policy)
+    result = evaluate(policy, task, episodes=args.episodes, workers=args.workers, sampler=args.sampler,
+                      num_inference_steps=args.num_inference_steps, max_steps=args.max_episode_steps,
+                      controller=oracle, task_failure=False, progress=False)
+    order_names = [names[i] for i in order]
+    report = control_report(result.episodes, order_names, oracle)
+    features, label, by_subtask = demos
+    columns = object_columns(policy)
+    k = policy.config.moe.top_k
+    episodes = []
+    for record, judged in zip(result.episodes, report["episodes"]):
+        calls, routing = oracle.calls.get(record["index"], []), record["routing"]
+        inputs = flat_input(policy, {key: np.stack([c["obs"][key] for c in calls]) for key in policy.config.encoder.lowdim})
+        rows = []
+        for i, call in enumerate(calls):
+            s = call["commanded"]
+            obj = subtask_object(names[s], movables) if s is not None else None
+            free = np.argsort(-routing["probs"][i])[:k]
+            used = routing["indices"][i][routing["weights"][i] > 0]
+            row = {"step": call["step"], "commanded": None if s is None else names[s], "object": obj,
+                   "eef_distance": to_eef(call["obs"][OBJECT_KEY], obj, slots),
+                   "experts_used": used.tolist(), "free_router_topk": free.tolist(),
+                   "free_router_phase": skills.phase_of(int(free[0])),
+                   "nn_object_any_subtask": float(nearest(inputs[i: i + 1, columns], features[:, columns])[0])}
+            if s is not None:
+                ref = features[by_subtask[s]]
+                own = [columns.start + j for j in range(slots[obj].start, slots[obj].stop)] if obj else []
+                other = [c for c in range(columns.start, columns.stop) if c not in own]
+                row |= {"nn_object": float(nearest(inputs[i: i + 1, columns], ref[:, columns])[0]),
+                        "nn_commanded_object": float(nearest(inputs[i: i + 1, own], ref[:, own])[0]) if own else None,
+                        "nn_other_objects": float(nearest(inputs[i: i + 1, other], ref[:, other])[0]),
+                        "nn_input": float(nearest(inputs[i: i + 1], ref)[0])}
+            rows.append(row)
+        episodes.append({"index": record["index"], "seed": record["seed"], "success": judged["success"],
+                         "completion_order": judged["completion_order"], "steps": record["steps"],
+                         "subtask_done_steps": record["subtask_done_steps"], "calls": rows})
+    same = compare_with_control_run(args.run, order, choice, report)
+    return {"order": order_names, "expert_choice": choice, "successes": report["summary"]["successes"],
+            "episodes_run": len(episodes), "matches_control_run": same, "phases": phase_summary(episodes, order_names),
+            "episodes": episodes}
+
+
+def compare_with_control_run(run: Path, order: list[int], choice: str, report: dict) -> bool | None:
+    """Whether `moedp control`'s result of this order and choice (if any) had the same per-episode
+    outcome and subtask times; None when there is none to compare with."""
+    name = "oracle-" + "-".join(str(i + 1) for i in order) + ("" if choice == "shares" else f"-{choice}")
+    path = RunFolder(run).control_dir(name) / CONTROL_FILE
+    if not path.is_file():
+        return None
+    earlier = json.loads(path.read_text())["episodes"]
+    return [(e["success"], e["subtask_done_steps"]) for e in earlier] == \
+        [(e["success"], e["subtask_done_steps"]) for e in report["episodes"]]
+
+
+def phase_summary(episodes: list[dict], order: list[str]) -> list[dict]:
+    """Per commanded subtask, over all episodes' calls while it was commanded: how many episodes
+    got it done, the closest the gripper came to its object (median over episodes), median NN
+    distances, and how often the free router agreed with the override."""
+    out = []
+    for name in order:
+        per_episode = [[c for c in e["calls"] if c["commanded"] == name] for e in episodes]
+        calls = [c for cs in per_episode for c in cs]
+        if not calls:
+            out.append({"subtask": name, "episodes_commanded": 0})
+            continue
+        closest = [min(c["eef_distance"] for c in cs) for cs in per_episode if cs]
+        done = sum(e["subtask_done_steps"].get(name) is not None for e, cs in zip(episodes, per_episode) if cs)
+        out.append({
+            "subtask": name, "episodes_commanded": sum(bool(cs) for cs in per_episode), "episodes_done": done,
+            "calls": len(calls), "closest_eef_distance_median": float(np.nanmedian(closest)),
+            "nn_object_median": median(calls, "nn_object"),
+            "nn_commanded_object_median": median(calls, "nn_commanded_object"),
+            "nn_other_objects_median": median(calls, "nn_other_objects"),
+            "nn_input_median": median(calls, "nn_input"),
+            "nn_object_any_subtask_median": median(calls, "nn_object_any_subtask"),
+            "free_router_phase_agrees": float(np.mean([c["free_router_phase"] == name for c in calls])),
+            "free_router_overlaps_override": float(np.mean([bool(set(c["free_router_topk"]) & set(c["experts_used"]))
+                                                            for c in calls])),
+            "free_router_phases": dict(sorted(_count(c["free_router_phase"] for c in calls).items(),
+                                              key=lambda kv: -kv[1]))})
+    return out
+
+
+def median(calls: list[dict], key: str) -> float | None:
+    values = [c[key] for c in calls if c.get(key) is not None]
+    return float(np.nanmedian(values)) if values else None
+
+
+def _count(values) -> dict:
+    counts: dict = {}
+    for v in values:
+        counts[str(v)] = counts.get(str(v), 0) + 1
+    return counts
+
+
+# --- outputs -----------------------------------------------------------------------------------
+def markdown_table(diagnoses: list[dict]) -> str:
+    header = ("| order | expert choice | success | commanded subtask | done | closest eef-object (cm) | "
+              "NN object slots | NN commanded object | NN other objects | NN object slots, any subtask | "
+              "free router's top-1 in this phase | free top-k meets forced |")
+    lines = [header, "|" + " --- |" * 12]
+
+    def cell(value, scale=1.0, fmt="{:.2f}") -> str:
+        return "-" if value is None or value != value else fmt.format(scale * value)  # None / NaN: no value
+
+    for d in diagnoses:
+        for p in d["phases"]:
+            if not p.get("episodes_commanded"):
+                continue
+            lines.append(f"| {' > '.join(d['order'])} | {d['expert_choice']} | {d['successes']}/{d['episodes_run']} | "
+                         f"{p['subtask']} | {p['episodes_done']}/{p['episodes_commanded']} | "
+                         f"{cell(p['closest_eef_distance_median'], 100, '{:.1f}')} | "
+                         f"{cell(p['nn_object_median'])} | {cell(p['nn_commanded_object_median'])} | "
+                         f"{cell(p['nn_other_objects_median'])} | {cell(p['nn_object_any_subtask_median'])} | "
+                         f"{cell(p['free_router_phase_agrees'], 100, '{:.0f} %')} | "
+                         f"{cell(p['free_router_overlaps_override'], 100, '{:.0f} %')} |")
+    return "\n".join(lines) + "\n"
+
+
+def plot(diagnoses: list[dict], choice: str, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    chosen = [d for d in diagnoses if d["expert_choice"] == choice]
+    names = sorted({n for d in chosen for n in d["order"]}, key=lambda n: chosen[0]["order"].index(n))
+    colours = dict(zip(names, plt.get_cmap("tab10").colors))
+    fig, axes = plt.subplots(2, len(chosen), figsize=(5.5 * len(chosen), 6.5), squeeze=False, sharex=True)
+    for col, d in enumerate(chosen):
+        for e in d["episodes"]:
+            steps = np.array([c["step"] for c in e["calls"]])
+            for row, key in enumerate(("eef_distance", "nn_object")):
+                values = np.array([np.nan if c.get(key) is None else c[key] for c in e["calls"]], dtype=float)
+                if key == "eef_distance":
+                    values = 100 * values
+                ax = axes[row, col]
+                ax.plot(steps, values, color="0.6", lw=0.8, zorder=1)
+                for name in names:
+                    mask = np.array([c["commanded"] == name for c in e["calls"]])
+                    ax.scatter(steps[mask], values[mask], s=6, color=colours[name], zorder=2,
+                               label=name if e is d["episodes"][0] else None)
+        title = " > ".join(d["order"])
+        axes[0, col].set_title(f"{title}\n{choice}: {d['successes']}/{d['episodes_run']} in order", fontsize=9)
+        axes[0, col].set_ylabel("gripper to commanded object (cm)")
+        axes[1, col].set_ylabel("NN distance, object slots\n(normalised, to the subtask's demo steps)")
+        axes[1, col].set_xlabel("env step")
+    axes[0, 0].legend(fontsize=7, markerscale=2, title="commanded", title_fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--run", type=Path, required=True, help="a trained MoE-DP run folder")
+    parser.add_argument("--order", action="append", required=True, help="a commanded order (repeatable)")
+    parser.add_argument("--expert-choice", nargs="+", default=["shares", "masked"], choices=["shares", "masked"])
+    parser.add_argument("--episodes", type=int, default=10)
+    parser.add_argument("--workers", type=int, default=1)
+    parser.add_argument("--checkpoint", default=LATEST, help="as scripts/experiments.py control: the final weights")
+    parser.add_argument("--data", type=Path, help="the demos (default: the run's training dataset)")
+    parser.add_argument("--sampler")
+    parser.add_argument("--num-inference-steps", type=int)
+    parser.add_argument("--max-episode-steps", type=int)
+    parser.add_argument("--out", type=Path, help="default RUN/diagnosis")
+    args = parser.parse_args(argv)
+    torch.set_num_threads(1)
+    run = RunFolder(args.run)
+    config = run.read_config()
+    task = config["task"]
+    eval_settings = config.get("eval") or {}
+    args.sampler = args.sampler or eval_settings.get("sampler")
+    args.num_inference_steps = args.num_inference_steps or eval_settings.get("num_inference_steps")
+    policy, checkpoint = load_run_policy(run.path, args.checkpoint)
+    skills = load_or_build_skill_map(run.path, checkpoint)
+    data = args.data or (config.get("data") or {}).get("dataset")
+    if data is None:
+        raise SystemExit("--data: the run's config names no dataset; give the demos' hdf5")
+    demos = demo_steps(policy, data, len(skills.subtask_names))
+    slots, movables = object_slots(task)
+    out = args.out or run.path / "diagnosis"
+    out.mkdir(parents=True, exist_ok=True)
+    diagnoses = []
+    for choice in args.expert_choice:
+        for order in args.order:
+            d = diagnose(policy, skills, task, order, choice, args, demos, slots, movables)
+            print(f"{task} {' > '.join(d['order'])} {choice}: {d['successes']}/{d['episodes_run']} "
+                  f"(same as the control run: {d['matches_control_run']})", flush=True)
+            diagnoses.append(d)
+    (out / "diagnosis.json").write_text(json.dumps({"run": str(run.path), "checkpoint": checkpoint, "task": task,
+                                                    "data": str(data), "diagnoses": diagnoses}, indent=1) + "\n")
+    (out / "table.md").write_text(markdown_table(diagnoses))
+    for choice in args.expert_choice:
+        plot(diagnoses, choice, out / f"distance-{choice}.png")
+    print((out / "table.md").read_text())
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
