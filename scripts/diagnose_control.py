@@ -62,7 +62,7 @@ class RecordingOracle(OracleController):
         command = super().choose(env_index, obs, info)
         self.calls.setdefault(info["episode_index"], []).append({
             "step": int(info["step"]), "obs": {k: np.array(v, dtype=np.float64) for k, v in obs.items()},
-            "subtask_index": int(info["subtask_index"]),
+            "subtask_index": int(info["subtask_index"]), "grasped": info.get("grasped_object"),
             "commanded": None if command is None else command.subtask})
         return command
 
@@ -168,6 +168,8 @@ def diagnose(policy, skills, task: str, order_text: str, choice: str, args, demo
             used = routing["indices"][i][routing["weights"][i] > 0]
             row = {"step": call["step"], "commanded": None if s is None else names[s], "object": obj,
                    "eef_distance": to_eef(call["obs"][OBJECT_KEY], obj, slots),
+                   "eef_distance_to": {m: to_eef(call["obs"][OBJECT_KEY], m, slots) for m in movables},
+                   "grasped": call["grasped"],
                    "experts_used": used.tolist(), "free_router_topk": free.tolist(),
                    "free_router_phase": skills.phase_of(int(free[0])),
                    "nn_object_any_subtask": float(nearest(inputs[i: i + 1, columns], features[:, columns])[0])}
@@ -213,10 +215,15 @@ def phase_summary(episodes: list[dict], order: list[str]) -> list[dict]:
             out.append({"subtask": name, "episodes_commanded": 0})
             continue
         closest = [min(c["eef_distance"] for c in cs) for cs in per_episode if cs]
+        others = [min((d for c in cs for m, d in c["eef_distance_to"].items() if m != c["object"]), default=np.nan)
+                  for cs in per_episode if cs]
+        grasped = _count(next((c["grasped"] for c in cs if c["grasped"]), None) for cs in per_episode if cs)
         done = sum(e["subtask_done_steps"].get(name) is not None for e, cs in zip(episodes, per_episode) if cs)
         out.append({
             "subtask": name, "episodes_commanded": sum(bool(cs) for cs in per_episode), "episodes_done": done,
             "calls": len(calls), "closest_eef_distance_median": float(np.nanmedian(closest)),
+            "closest_eef_distance_other_objects_median": float(np.nanmedian(others)) if others else None,
+            "first_grasped": grasped,  # episodes by the first object held while this subtask was commanded
             "nn_object_median": median(calls, "nn_object"),
             "nn_commanded_object_median": median(calls, "nn_commanded_object"),
             "nn_other_objects_median": median(calls, "nn_other_objects"),
@@ -244,10 +251,12 @@ def _count(values) -> dict:
 
 # --- outputs -----------------------------------------------------------------------------------
 def markdown_table(diagnoses: list[dict]) -> str:
-    header = ("| order | expert choice | success | commanded subtask | done | closest eef-object (cm) | "
-              "NN object slots | NN commanded object | NN other objects | NN object slots, any subtask | "
-              "free router's top-1 in this phase | free top-k meets forced |")
-    lines = [header, "|" + " --- |" * 12]
+    """One row per (order, expert choice, commanded subtask): the figures of `phase_summary`."""
+    header = ("| order | expert choice | success | commanded subtask | done | closest gripper-commanded object (cm) | "
+              "closest gripper-other object (cm) | first object held | NN object slots | NN commanded object | "
+              "NN other objects | NN object slots, any subtask | free router's top-1 in this phase | "
+              "free top-k meets forced |")
+    lines = [header, "|" + " --- |" * 14]
 
     def cell(value, scale=1.0, fmt="{:.2f}") -> str:
         return "-" if value is None or value != value else fmt.format(scale * value)  # None / NaN: no value
@@ -256,9 +265,11 @@ def markdown_table(diagnoses: list[dict]) -> str:
         for p in d["phases"]:
             if not p.get("episodes_commanded"):
                 continue
+            held = ", ".join(f"{'nothing' if k == 'None' else k} {v}" for k, v in p["first_grasped"].items())
             lines.append(f"| {' > '.join(d['order'])} | {d['expert_choice']} | {d['successes']}/{d['episodes_run']} | "
                          f"{p['subtask']} | {p['episodes_done']}/{p['episodes_commanded']} | "
                          f"{cell(p['closest_eef_distance_median'], 100, '{:.1f}')} | "
+                         f"{cell(p['closest_eef_distance_other_objects_median'], 100, '{:.1f}')} | {held} | "
                          f"{cell(p['nn_object_median'])} | {cell(p['nn_commanded_object_median'])} | "
                          f"{cell(p['nn_other_objects_median'])} | {cell(p['nn_object_any_subtask_median'])} | "
                          f"{cell(p['free_router_phase_agrees'], 100, '{:.0f} %')} | "
@@ -275,7 +286,8 @@ def plot(diagnoses: list[dict], choice: str, path: Path) -> None:
     chosen = [d for d in diagnoses if d["expert_choice"] == choice]
     names = sorted({n for d in chosen for n in d["order"]}, key=lambda n: chosen[0]["order"].index(n))
     colours = dict(zip(names, plt.get_cmap("tab10").colors))
-    fig, axes = plt.subplots(2, len(chosen), figsize=(5.5 * len(chosen), 6.5), squeeze=False, sharex=True)
+    fig, axes = plt.subplots(2, len(chosen), figsize=(6 * len(chosen), 6.5), squeeze=False, sharex=True,
+                             sharey="row")
     for col, d in enumerate(chosen):
         for e in d["episodes"]:
             steps = np.array([c["step"] for c in e["calls"]])
@@ -289,8 +301,9 @@ def plot(diagnoses: list[dict], choice: str, path: Path) -> None:
                     mask = np.array([c["commanded"] == name for c in e["calls"]])
                     ax.scatter(steps[mask], values[mask], s=6, color=colours[name], zorder=2,
                                label=name if e is d["episodes"][0] else None)
-        title = " > ".join(d["order"])
-        axes[0, col].set_title(f"{title}\n{choice}: {d['successes']}/{d['episodes_run']} in order", fontsize=9)
+        half = len(d["order"]) // 2
+        title = " > ".join(d["order"][:half]) + " >\n" + " > ".join(d["order"][half:])
+        axes[0, col].set_title(f"{title}\n{choice}: {d['successes']}/{d['episodes_run']} in order", fontsize=8)
         axes[0, col].set_ylabel("gripper to commanded object (cm)")
         axes[1, col].set_ylabel("NN distance, object slots\n(normalised, to the subtask's demo steps)")
         axes[1, col].set_xlabel("env step")
