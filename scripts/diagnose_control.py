@@ -307,6 +307,7 @@ def plot(diagnoses: list[dict], choice: str, path: Path) -> None:
         axes[0, col].set_ylabel("gripper to commanded object (cm)")
         axes[1, col].set_ylabel("NN distance, object slots\n(normalised, to the subtask's demo steps)")
         axes[1, col].set_xlabel("env step")
+        axes[1, col].set_yscale("log")  # a tipped cube's quaternion slots put single calls 10-50x further out
     axes[0, 0].legend(fontsize=7, markerscale=2, title="commanded", title_fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
