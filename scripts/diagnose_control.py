@@ -42,7 +42,7 @@ from moedp import sim
 from moedp.analysis.runs import load_run_policy
 from moedp.analysis.skills import load_or_build_skill_map
 from moedp.control.oracle import OracleController
-from moedp.control.order import parse_order
+from moedp.control.order import EXPERT_CHOICES, parse_order
 from moedp.control.rollout import CONTROL_FILE, control_report
 from moedp.data.hdf5 import DemoFile
 from moedp.evaluation.loop import evaluate
@@ -318,7 +318,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--run", type=Path, required=True, help="a trained MoE-DP run folder")
     parser.add_argument("--order", action="append", required=True, help="a commanded order (repeatable)")
-    parser.add_argument("--expert-choice", nargs="+", default=["shares", "masked"], choices=["shares", "masked"])
+    parser.add_argument("--expert-choice", nargs="+", default=["shares", "masked"], choices=EXPERT_CHOICES)
     parser.add_argument("--episodes", type=int, default=10)
     parser.add_argument("--workers", type=int, default=1)
     parser.add_argument("--checkpoint", default=LATEST, help="as scripts/experiments.py control: the final weights")

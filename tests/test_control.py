@@ -177,6 +177,22 @@ def test_oracle_override_reaches_the_policy_and_changes_the_expert():
     assert report["episodes"][0]["forced_calls"] == 2 and report["episodes"][0]["completion_order"] == []
 
 
+def test_masked_top1_forces_the_routers_best_allowed_expert_alone():
+    policy = untrained_policy()
+    with WorkerPool(eval_env_spec(policy, TASK, task_failure=False), size=1) as pool:
+        free = evaluate(policy, TASK, episodes=1, pool=pool, max_steps=TA, progress=False,
+                        task_failure=False).episodes[0]["routing"]
+        runs = {}
+        for name, allowed in (("all", tuple(range(NUM_EXPERTS))), ("others", (2, 3))):
+            oracle = OracleController(skill_map(((0,), (1,), allowed, (3,))), RED_FIRST, max_experts=2,
+                                      expert_choice="masked_top1", policy=policy)
+            runs[name] = evaluate(policy, TASK, episodes=1, pool=pool, max_steps=TA, progress=False,
+                                  controller=oracle, task_failure=False).episodes[0]["routing"]
+    best = int(np.argmax(free["probs"][0]))
+    assert runs["all"]["indices"].tolist() == [[best]] and runs["all"]["weights"].tolist() == [[1.0]]
+    assert runs["others"]["indices"].tolist() == [[2 + int(np.argmax(free["probs"][0][2:]))]]
+
+
 # --- VLM against a real HTTP server --------------------------------------------------------------
 class CannedVLM:
     """An OpenAI-style /chat/completions endpoint on 127.0.0.1 answering from a script of

@@ -44,7 +44,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--threads", type=positive(int), default=1, help="torch threads (default 1)")
     parser.add_argument("--expert-choice", choices=EXPERT_CHOICES, default="shares",
                         help="how a subtask becomes experts: shares (the skill map's experts, weighted by share; "
-                             "default) or masked (the router chooses among the skill map's experts only)")
+                             "default), masked (the router chooses among the skill map's experts only) or "
+                             "masked_top1 (only the router's best of them, weight 1)")
     terminal = parser.add_argument_group("terminal controller")
     terminal.add_argument("--frame", type=Path, default=None, help="PNG of the camera view (default OUT/frame.png)")
     vlm = parser.add_argument_group("vlm controller (an OpenAI-compatible chat-completions server)")

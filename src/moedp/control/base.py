@@ -11,6 +11,9 @@ How a subtask becomes experts (`expert_choice`):
 - "masked": the router itself chooses, but only among the skill map's experts for the subtask
   (the other experts' logits are masked out before the softmax and top-k). A subtask carried
   by several phase experts (approach, grasp, lift) then still switches between them.
+- "masked_top1": as "masked", but only the router's best expert among them, with weight 1:
+  the trained router is nearly one-hot (top-1 probability ~1.0 on pick_two_cubes), so a forced
+  mixture of two experts is a condition the denoiser never saw (docs/control.md).
 """
 
 from __future__ import annotations
@@ -62,8 +65,8 @@ class SkillController:
             raise ControlError(f"max_experts must be >= 1, got {max_experts}")
         if expert_choice not in EXPERT_CHOICES:
             raise ControlError(f"--expert-choice {expert_choice!r}: expected one of {', '.join(EXPERT_CHOICES)}")
-        if expert_choice == "masked" and getattr(policy, "moe", None) is None:
-            raise ControlError("--expert-choice masked needs the MoE-DP policy (its router); none was given")
+        if expert_choice.startswith("masked") and getattr(policy, "moe", None) is None:
+            raise ControlError(f"--expert-choice {expert_choice} needs the MoE-DP policy (its router); none was given")
         self.skills, self.order, self.max_experts = skills, list(order), max_experts
         self.expert_choice, self.policy = expert_choice, policy
         self.subtask_names = list(skills.subtask_names)
@@ -94,7 +97,7 @@ class SkillController:
         log.forced_calls += 1
         if command.expert is not None:
             return RouterOverride.expert(command.expert, self.num_experts)
-        if self.expert_choice == "masked":
+        if self.expert_choice.startswith("masked"):
             return self.masked_router(command.subtask, obs)
         return self.subtask_override(command.subtask)
 
@@ -125,7 +128,8 @@ class SkillController:
 
     def masked_router(self, subtask: int, obs: dict) -> RouterOverride:
         """expert_choice "masked": the router's top-k on the latest observation, among the subtask's
-        experts only (as evaluate records routing: at the last observation step)."""
+        experts only (as evaluate records routing: at the last observation step); "masked_top1":
+        the best of them alone."""
         policy = self.policy
         allowed = list(self.subtask_experts(subtask))
         device = next(policy.parameters()).device
@@ -135,6 +139,8 @@ class SkillController:
             logits = policy.moe.router(policy.encoder(batch, policy.normalizer))[0, -1].float().cpu()
         masked = torch.full_like(logits, float("-inf"))
         masked[allowed] = logits[allowed]
+        if self.expert_choice == "masked_top1":
+            return RouterOverride.expert(int(masked.argmax()), self.num_experts)
         weights, indices = masked.softmax(-1).topk(min(policy.moe.top_k, len(allowed)))
         if policy.moe.config.renormalize:
             weights = weights / weights.sum()

@@ -12,7 +12,7 @@ from typing import Sequence
 
 # how a commanded subtask becomes experts (`--expert-choice`); here, not in base.py, so that
 # `moedp control --help` needs no torch
-EXPERT_CHOICES = ("shares", "masked")
+EXPERT_CHOICES = ("shares", "masked", "masked_top1")
 
 
 class ControlError(ValueError):
