@@ -22,8 +22,10 @@ from __future__ import annotations
 import multiprocessing
 import signal
 import time
+from collections import deque
 from collections.abc import Iterator
 from dataclasses import dataclass
+from itertools import islice
 from pathlib import Path
 from typing import Any
 
@@ -144,15 +146,30 @@ class _EpisodeRunner:
         jobs = [(self.env_spec, seed) for seed in seeds]
         if self.pool is None:
             return map(_run_attempt, jobs)
-        # imap yields in submission order, whatever order the workers finish in.
-        return self.pool.imap(_run_attempt, jobs)
+        return self._in_flight(iter(jobs))
 
-    def __exit__(self, *exc) -> None:
-        if self.pool is not None:
-            self.pool.terminate()  # drop attempts still running beyond the ones we needed
+    def _in_flight(self, jobs: Iterator[tuple]) -> Iterator[dict[str, Any] | None]:
+        """Results in submission order with at most `workers` attempts submitted and unread, so
+        that a caller who stops early leaves only those few running (waited for in __exit__)."""
+        pending = deque(self.pool.apply_async(_run_attempt, (job,)) for job in islice(jobs, self.workers))
+        while pending:
+            result = pending.popleft().get()
+            job = next(jobs, None)
+            if job is not None:
+                pending.append(self.pool.apply_async(_run_attempt, (job,)))
+            yield result
+
+    def __exit__(self, exc_type, *exc) -> None:
+        if self.pool is None:
+            _close_worker_env()
+        elif exc_type is None:
+            # wait for the few attempts still running: Pool.terminate() with tasks still queued
+            # can leave its task thread blocked forever on the queue's lock (seen under load)
+            self.pool.close()
             self.pool.join()
         else:
-            _close_worker_env()
+            self.pool.terminate()
+            self.pool.join()
 
 
 # One env per process, built on first use and reused across its episodes. Built lazily,
