@@ -23,16 +23,20 @@ import json, subprocess, sys, time
 from moedp.training.threads import ThreadChoice, available_cores
 
 def busy():
-    # each loop ends by itself after 3 s: on a loaded machine a process spawned beside running
-    # loops can wait in the kernel until they end (seen here), so nothing may depend on killing them
-    procs = [subprocess.Popen([sys.executable, "-c", "import time\\nend = time.time() + 3\\nwhile time.time() < end: pass"])
+    # each loop says when it is spinning (an interpreter can take a second to start under load)
+    # and ends by itself after 5 s: a process spawned beside running loops can wait in the kernel
+    # until they end (seen here), so nothing may depend on killing them
+    code = "import time\\nprint('spinning', flush=True)\\nend = time.time() + 5\\nwhile time.time() < end: pass"
+    procs = [subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
              for _ in range(available_cores())]
-    time.sleep(0.3)
+    for proc in procs:
+        proc.stdout.readline()
     return procs
 
 def wait_for(procs):
     for proc in procs:
         proc.wait()
+        proc.stdout.close()
 
 out = {}
 procs = busy()
