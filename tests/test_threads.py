@@ -20,18 +20,25 @@ SRC = Path(__file__).resolve().parents[1] / "src"
 
 SCENARIO = """
 import json, subprocess, sys, time
+SPIN = float(sys.argv[1])
 from moedp.training.threads import ThreadChoice, available_cores
 
 def busy():
-    # each loop says when it is spinning (an interpreter can take a second to start under load)
-    # and ends by itself after 5 s: a process spawned beside running loops can wait in the kernel
-    # until they end (seen here), so nothing may depend on killing them
-    code = "import time\\nprint('spinning', flush=True)\\nend = time.time() + 5\\nwhile time.time() < end: pass"
+    # Each loop says when it is spinning (an interpreter can take a second to start under load)
+    # and ends by itself after SPIN s: a process spawned beside running loops can wait in the
+    # kernel until they end (seen here), so nothing may depend on killing them. The loops run at
+    # nice 19 so that this process is scheduled at once to measure them (niced CPU time is still
+    # other processes' use); CI once measured only after they had ended.
+    code = ("import os, time\\nos.nice(19)\\nprint('spinning', flush=True)\\n"
+            f"end = time.time() + {SPIN}\\nwhile time.time() < end: pass")
     procs = [subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
              for _ in range(available_cores())]
     for proc in procs:
         proc.stdout.readline()
     return procs
+
+def spinning(procs):
+    return all(proc.poll() is None for proc in procs)
 
 def wait_for(procs):
     for proc in procs:
@@ -42,6 +49,7 @@ out = {}
 procs = busy()
 try:
     out["auto_while_busy"] = ThreadChoice("auto").start(sample_seconds=0.5)
+    out["spinning"] = [spinning(procs)]
     fixed = ThreadChoice(1)
     out["fixed"] = [fixed.start(), fixed.check()]
     out["default"] = ThreadChoice(None).start()
@@ -54,6 +62,7 @@ procs = busy()
 try:
     time.sleep(0.3)
     out["fallback"] = [choice.check(), choice.threads]
+    out["spinning"].append(spinning(procs))
 finally:
     wait_for(procs)
 out["after_fallback"] = choice.check()
@@ -63,10 +72,16 @@ print(json.dumps(out))
 
 @pytest.fixture(scope="module")
 def decisions() -> dict:
-    result = subprocess.run([sys.executable, "-c", textwrap.dedent(SCENARIO)], capture_output=True, text=True,
-                            timeout=60, env={"PYTHONPATH": str(SRC), "PATH": "/usr/bin:/bin"})
-    assert result.returncode == 0, result.stderr
-    return json.loads(result.stdout)
+    # The decisions only say something if the loops were still spinning when they were measured;
+    # on a slow machine a scenario can miss them, so it runs again with longer loops.
+    for spin in (5, 15, 30):
+        result = subprocess.run([sys.executable, "-c", textwrap.dedent(SCENARIO), str(spin)], capture_output=True,
+                                text=True, timeout=60 + 2 * spin, env={"PYTHONPATH": str(SRC), "PATH": "/usr/bin:/bin"})
+        assert result.returncode == 0, result.stderr
+        out = json.loads(result.stdout)
+        if all(out["spinning"]):
+            return out
+    pytest.fail(f"the busy loops had ended before they were measured, even when spinning {spin} s")
 
 
 def test_auto_takes_one_thread_when_other_processes_use_the_cores(decisions):
