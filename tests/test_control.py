@@ -422,3 +422,89 @@ def test_vlm_two_stages_through_the_cli(tmp_path, capsys):
     assert episode["queries"] == 2 and episode["forced_calls"] == 2 and episode["fallbacks"] == {}
     out = capsys.readouterr().out
     assert "fallbacks to the router: http_error 1" in out  # the first run
+
+
+# --- --context demo: what the forced experts are shown -------------------------------------------
+@pytest.fixture(scope="module")
+def two_demos(tmp_path_factory) -> str:
+    from moedp.collect import collect
+
+    path = tmp_path_factory.mktemp("demos") / "pick_two_cubes.hdf5"
+    collect(TASK, 2, path, workers=1, progress=False)
+    return str(path)
+
+
+def test_object_columns_group_the_layout_by_object():
+    from moedp import sim
+    from moedp.control.context import object_columns
+
+    env = sim.make_env("duck_place_drawer_close")
+    try:
+        objects = object_columns(env.object_layout, env.world.movable_names, [f.name for f in env.task.fixtures()])
+    finally:
+        env.close()
+    by_name = {o.name: o for o in objects}
+    assert list(by_name) == ["bowl", "duck", "drawer"]
+    assert by_name["duck"].columns.tolist() == list(range(10, 20))
+    assert (by_name["duck"].pos, by_name["duck"].to_eef) == (slice(10, 13), slice(17, 20))
+    assert by_name["drawer"].columns.tolist() == [20] and by_name["drawer"].pos is None
+
+
+def test_demo_context_shows_the_green_cube_placed_while_red_goes_first(tmp_path, two_demos):
+    from moedp.control.context import DemoContext
+    from moedp.data.hdf5 import DemoFile
+
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "config.json").write_text(json.dumps({"task": TASK, "data": {"dataset": two_demos}}))
+    policy = untrained_policy()
+    context = DemoContext.from_run(policy, TASK, run)
+    with DemoFile(two_demos) as f:
+        demo = f.read_demo(f.demos[0], ["robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos", "object"])
+        labels = f.subtask_labels(f.demos[0])
+    first = {k: v[0] for k, v in demo["obs"].items()}  # both cubes on the table, the robot at home
+
+    # red first: pick_red_cube is commanded with nothing done; in its demos green is already in
+    shown = context.view(first, 2, [False] * 4)
+    green, red = slice(0, 10), slice(10, 20)
+    np.testing.assert_array_equal(shown["object"][red], first["object"][red])  # the real red cube
+    assert not np.allclose(shown["object"][0:3], first["object"][0:3])
+    pick_red_steps = context.demo_obs["object"][context.rows[2]]
+    assert any(np.array_equal(shown["object"][0:7], step[0:7]) for step in pick_red_steps)
+    np.testing.assert_allclose(shown["object"][7:10], shown["object"][0:3] - first["robot0_eef_pos"])
+    assert np.linalg.norm(shown["object"][0:2] - np.array([0.02, 0.18])) < 0.03  # in the container
+    for key in ("robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos"):
+        np.testing.assert_array_equal(shown[key], first[key])
+    assert [o.name for o in context.replaced(2, [False] * 4)] == ["green_cube"]
+    # then green, with red already in: red is shown on the table as in pick_green_cube's demos
+    assert [o.name for o in context.replaced(0, [False, False, True, True])] == ["red_cube"]
+    # the demonstrated order: every object is as the demos had it, the observation is not touched
+    late = {k: v[int(np.flatnonzero(labels == 2)[0])] for k, v in demo["obs"].items()}
+    assert context.view(late, 2, [True, True, False, False]) is late
+    assert context.view(first, 0, [False] * 4) is first
+
+
+def test_oracle_with_demo_context_changes_what_the_policy_sees(tmp_path, two_demos):
+    from moedp.control.context import DemoContext
+
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "config.json").write_text(json.dumps({"task": TASK, "data": {"dataset": two_demos}}))
+    policy = untrained_policy()
+    context = DemoContext.from_run(policy, TASK, run)
+    episodes = {}
+    with WorkerPool(eval_env_spec(policy, TASK, task_failure=False), size=1) as pool:
+        for name, ctx, order in (("real", None, RED_FIRST), ("demo", context, RED_FIRST),
+                                 ("demo, demonstrated order", context, [0, 1, 2, 3])):
+            oracle = OracleController(skill_map(), order, max_experts=2, expert_choice="masked", policy=policy,
+                                      context=ctx)
+            episodes[name] = evaluate(policy, TASK, episodes=1, pool=pool, max_steps=TA, progress=False,
+                                      controller=oracle, task_failure=False).episodes[0]["routing"]
+    # the masked router reads the shown observation: red first with the demo context routes differently
+    assert not np.allclose(episodes["real"]["probs"], episodes["demo"]["probs"])
+    # nothing to replace in the demonstrated order: exactly the real observation's routing
+    free = OracleController(skill_map(), [0, 1, 2, 3], max_experts=2, expert_choice="masked", policy=policy)
+    with WorkerPool(eval_env_spec(policy, TASK, task_failure=False), size=1) as pool:
+        plain = evaluate(policy, TASK, episodes=1, pool=pool, max_steps=TA, progress=False, controller=free,
+                         task_failure=False).episodes[0]["routing"]
+    np.testing.assert_array_equal(plain["probs"], episodes["demo, demonstrated order"]["probs"])

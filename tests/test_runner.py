@@ -51,6 +51,19 @@ def test_select_action_predicts_every_ta_steps_on_the_last_to_observations(polic
     assert runner.needs_prediction and runner.steps == 0 and runner.routing is None
 
 
+def test_a_view_changes_what_the_policy_is_shown_not_what_was_observed(policy):
+    runner = PolicyRunner(policy)
+    runner.reset(seed=5)
+    runner.view = lambda obs: {**obs, "object": obs["object"] * 0 + 7.0}
+    with RecordPredictions(policy) as rec:
+        runner.select_action(observation(0))
+        runner.actions.clear()
+        runner.view = None  # lasts until changed
+        runner.select_action(observation(1))
+    assert (rec.windows[0]["object"] == 7.0).all() and (rec.windows[1]["object"] != 7.0).all()
+    np.testing.assert_array_equal(runner.history[-1]["object"], observation(1)["object"])
+
+
 def test_an_episodes_chunk_does_not_depend_on_the_episodes_beside_it(policy):
     """Per-episode noise: the same episode seed gives the same chunk alone or in a batch (in
     any row). With one generator shared by the batch, episode 7's row would get other noise."""

@@ -7,7 +7,7 @@ import argparse
 from pathlib import Path
 
 from moedp.commands import conditions, deprecated_alias, positive
-from moedp.control.order import EXPERT_CHOICES
+from moedp.control.order import CONTEXTS, EXPERT_CHOICES
 from moedp.control.registry import CONTROLLERS
 from moedp.evaluation.conditions import CONDITIONS_HELP
 from moedp.run_folder import CHECKPOINT_HELP
@@ -38,7 +38,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     deprecated_alias(parser, "--steps", inference_steps)
     parser.add_argument("--video-dir", type=Path, default=None, help="write mp4s of the first --videos episodes here")
     parser.add_argument("--videos", type=int, default=2, help="videos with --video-dir (default 2)")
-    parser.add_argument("--out", type=Path, default=None, help="output folder (default RUN/control/<controller>-<order>[-masked])")
+    parser.add_argument("--out", type=Path, default=None, help="output folder (default RUN/control/<controller>-<order>[-<expert choice>][-demo-context])")
     parser.add_argument("--overwrite", action="store_true", help="replace an earlier result in that folder")
     parser.add_argument("--device", default=None, help="torch device (default: cuda if available, else cpu)")
     parser.add_argument("--threads", type=positive(int), default=1, help="torch threads (default 1)")
@@ -46,6 +46,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="how a subtask becomes experts: shares (the skill map's experts, weighted by share; "
                              "default), masked (the router chooses among the skill map's experts only) or "
                              "masked_top1 (only the router's best of them, weight 1)")
+    parser.add_argument("--context", choices=CONTEXTS, default="real",
+                        help="what the policy sees during a commanded subtask: real (the observation; default) or "
+                             "demo (objects whose subtasks are in a state the subtask's demos never had are shown "
+                             "as in its nearest demo step; docs/control.md)")
     terminal = parser.add_argument_group("terminal controller")
     terminal.add_argument("--frame", type=Path, default=None, help="PNG of the camera view (default OUT/frame.png)")
     vlm = parser.add_argument_group("vlm controller (an OpenAI-compatible chat-completions server)")
@@ -80,7 +84,7 @@ def run(args: argparse.Namespace) -> int:
                            num_inference_steps=args.num_inference_steps, video_dir=args.video_dir, videos=args.videos,
                            out=args.out, overwrite=args.overwrite,
                            device=args.device or ("cuda" if torch.cuda.is_available() else "cpu"),
-                           expert_choice=args.expert_choice, options={k: getattr(args, k) for k in CONTROLLER_OPTIONS})
+                           expert_choice=args.expert_choice, context=args.context, options={k: getattr(args, k) for k in CONTROLLER_OPTIONS})
     except (ControlError, AnalysisError, RunFolderError, ConditionError, SkillMapError, EvalError,
             CheckpointError) as err:
         print(f"moedp control: error: {err}")

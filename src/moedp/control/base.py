@@ -14,17 +14,23 @@ How a subtask becomes experts (`expert_choice`):
 - "masked_top1": as "masked", but only the router's best expert among them, with weight 1:
   the trained router is nearly one-hot (top-1 probability ~1.0 on pick_two_cubes), so a forced
   mixture of two experts is a condition the denoiser never saw (docs/control.md).
+
+`context` (a `moedp.control.context.DemoContext`, or None for the real observation): while a
+subtask is commanded, objects whose subtasks are in a state its demos never had are shown to
+the policy as in the subtask's nearest demo step (`observation_view`; the masked router reads
+the same view).
 """
 
 from __future__ import annotations
 
 from collections import Counter
 from dataclasses import dataclass, field
-from typing import Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 import torch
 
+from moedp.control.context import ContextChoice
 from moedp.control.order import EXPERT_CHOICES, ControlError
 from moedp.policy.moe import RouterOverride
 
@@ -60,7 +66,7 @@ class SkillController:
     frame_request: tuple[str, int] | None = None  # ask evaluate for info["frame"]
 
     def __init__(self, skills, order: Sequence[int], max_experts: int, expert_choice: str = "shares",
-                 policy=None):
+                 policy=None, context=None):
         if max_experts < 1:
             raise ControlError(f"max_experts must be >= 1, got {max_experts}")
         if expert_choice not in EXPERT_CHOICES:
@@ -68,7 +74,9 @@ class SkillController:
         if expert_choice.startswith("masked") and getattr(policy, "moe", None) is None:
             raise ControlError(f"--expert-choice {expert_choice} needs the MoE-DP policy (its router); none was given")
         self.skills, self.order, self.max_experts = skills, list(order), max_experts
-        self.expert_choice, self.policy = expert_choice, policy
+        self.expert_choice, self.policy, self.context = expert_choice, policy, context
+        self._views: dict[int, Callable[[dict], dict] | None] = {}  # env slot -> this call's view
+        self._context_choice: dict[int, ContextChoice] = {}  # env slot -> the command's demo context
         self.subtask_names = list(skills.subtask_names)
         self.num_experts = skills.num_experts
         self.logs: dict[int, EpisodeLog] = {}
@@ -82,6 +90,8 @@ class SkillController:
         self._episode[env_index] = info["episode_index"]
         self.logs[info["episode_index"]] = EpisodeLog()
         self._last[env_index] = None
+        self._views[env_index] = None
+        self._context_choice.pop(env_index, None)
         self.start_episode(env_index, info)
 
     def override(self, env_index: int, obs: dict, info: dict) -> RouterOverride | None:
@@ -92,14 +102,34 @@ class SkillController:
             log.commands.append({"step": info.get("step"), "subtask_index": int(info["subtask_index"]),
                                  "command": label})
             self._last[env_index] = command
+        self._views[env_index] = None
         if command is None:
             return None
         log.forced_calls += 1
         if command.expert is not None:
             return RouterOverride.expert(command.expert, self.num_experts)
+        if self.context is not None:
+            obs = self._show_demo_context(env_index, command.subtask, obs, info)
         if self.expert_choice.startswith("masked"):
             return self.masked_router(command.subtask, obs)
         return self.subtask_override(command.subtask)
+
+    def _show_demo_context(self, env_index: int, subtask: int, obs: dict, info: dict) -> dict:
+        """Choose the demo context once per command (again if the replaced objects change), so
+        the objects shown stay where they are while the gripper moves; returns the shown obs."""
+        previous = self._context_choice.get(env_index)
+        done = info["subtasks_done"]
+        names = tuple(o.name for o in self.context.replaced(subtask, done))
+        if previous is None or (previous.subtask, previous.objects) != (subtask, names):
+            previous = self._context_choice[env_index] = self.context.choose(obs, subtask, done) or \
+                ContextChoice(subtask, (), -1)
+        choice = previous if previous.objects else None
+        self._views[env_index] = lambda o: self.context.apply(o, choice)
+        return self.context.apply(obs, choice)
+
+    def observation_view(self, env_index: int) -> Callable[[dict], dict] | None:
+        """What the policy is shown at this call (the evaluate hook; None: the real observations)."""
+        return self._views.get(env_index)
 
     # --- for subclasses ----------------------------------------------------------------------
     def start_episode(self, env_index: int, info: dict) -> None:

@@ -13,6 +13,8 @@ from typing import Sequence
 # how a commanded subtask becomes experts (`--expert-choice`); here, not in base.py, so that
 # `moedp control --help` needs no torch
 EXPERT_CHOICES = ("shares", "masked", "masked_top1")
+# what the policy is shown during a commanded subtask (`--context`; moedp.control.context)
+CONTEXTS = ("real", "demo")
 
 
 class ControlError(ValueError):

@@ -34,13 +34,14 @@ class ControllerSetup:
     task: str
     out: Path
     expert_choice: str = "shares"
+    context: Any = None  # a moedp.control.context.DemoContext (`--context demo`) or None
     options: dict[str, Any] = field(default_factory=dict)
     report: dict[str, Any] = field(default_factory=dict)
 
     @property
     def choice(self) -> dict[str, Any]:
         """The SkillController keyword arguments every controller passes on."""
-        return {"expert_choice": self.expert_choice, "policy": self.policy}
+        return {"expert_choice": self.expert_choice, "policy": self.policy, "context": self.context}
 
 
 def build_controller(name: str, setup: ControllerSetup):

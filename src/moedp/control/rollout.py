@@ -7,10 +7,10 @@
 The task's own failure (e.g. pick_two_cubes' "red before green") is switched off for these
 rollouts (make_env task_failure=False); an episode succeeds when the task reaches its goal and
 its subtasks were first done in the commanded order. Output in DIR (default
-RUN/control/<controller>-<order>[-masked]): eval.json + routing.npz as `moedp eval` writes them, and
+RUN/control/<controller>-<order>[-<expert choice>][-demo-context]): eval.json + routing.npz as `moedp eval` writes them, and
 control.json:
 
-    {"controller", "order": [names], "expert_choice", "run", "checkpoint", "skill_map": {source, checkpoint},
+    {"controller", "order": [names], "expert_choice", "context", "run", "checkpoint", "skill_map": {source, checkpoint},
      "summary": {"episodes", "successes", "success_rate", "task_successes", "fallbacks": {kind: n}},
      "episodes": [{"index", "condition", "seed", "commanded_order", "completion_order", "success",
                    "task_success", "failure", "steps", "subtask_done_steps", "fallbacks", "forced_calls",
@@ -30,7 +30,8 @@ from pathlib import Path
 from moedp.analysis.runs import load_run_policy
 from moedp.analysis.skills import load_or_build_skill_map
 from moedp.atomic import atomic_path, refuse_existing
-from moedp.control.order import ControlError, completion_order, followed_order, parse_order
+from moedp.control.context import DemoContext
+from moedp.control.order import CONTEXTS, ControlError, completion_order, followed_order, parse_order
 from moedp.control.registry import ControllerSetup, build_controller
 from moedp.evaluation.loop import EvalResult, conditions_for, evaluate
 from moedp.run_folder import RunFolder
@@ -50,11 +51,14 @@ def run_control(run_dir: str | os.PathLike, controller: str, order: str, episode
                 max_episode_steps: int | None = None, sampler: str | None = None,
                 num_inference_steps: int | None = None, video_dir: str | os.PathLike | None = None,
                 videos: int = 2, out: str | os.PathLike | None = None, overwrite: bool = False,
-                device: str = "cpu", expert_choice: str = "shares", options: dict | None = None) -> ControlRun:
+                device: str = "cpu", expert_choice: str = "shares", context: str = "real",
+                options: dict | None = None) -> ControlRun:
     """Roll the run out under `controller` (a name in moedp.control.registry.CONTROLLERS) commanding
     `order`; writes OUT/control.json beside `moedp eval`'s files and returns them."""
     if episodes < 1:
         raise ControlError(f"--episodes must be >= 1, got {episodes}")
+    if context not in CONTEXTS:
+        raise ControlError(f"--context {context!r}: expected one of {', '.join(CONTEXTS)}")
     run = RunFolder(run_dir)
     run_config = run.read_config()
     task = run_config.get("task")
@@ -68,13 +72,16 @@ def run_control(run_dir: str | os.PathLike, controller: str, order: str, episode
                            f"experts, but the run is {task!r} with {policy.config.moe.num_experts}; rebuild it")
     order = parse_order(order, skills.subtask_names)
     name = f"{controller}-{'-'.join(str(i + 1) for i in order)}"
-    out = Path(out) if out is not None else run.control_dir(name if expert_choice == "shares" else f"{name}-{expert_choice}")
+    name += "" if expert_choice == "shares" else f"-{expert_choice}"
+    name += "" if context == "real" else f"-{context}-context"
+    out = Path(out) if out is not None else run.control_dir(name)
     refuse_existing(out / CONTROL_FILE, overwrite, ControlError, "--out DIR")
     report: dict = {"controller": controller, "order": [skills.subtask_names[i] for i in order],
-                    "expert_choice": expert_choice, "run": str(run.path), "checkpoint": checkpoint,
+                    "expert_choice": expert_choice, "context": context, "run": str(run.path), "checkpoint": checkpoint,
                     "skill_map": {"source": skills.source, "checkpoint": skills.checkpoint}}
+    demo_context = DemoContext.from_run(policy, task, run.path) if context == "demo" else None
     setup = ControllerSetup(skills, order, policy.config.moe.top_k, policy, run.path, task, out, expert_choice,
-                            options or {}, report)
+                            demo_context, options or {}, report)
     steering = build_controller(controller, setup)
     interactive = getattr(steering, "interactive", False)  # a person watches one rollout, without a progress bar
     eval_settings = run_config.get("eval") or {}

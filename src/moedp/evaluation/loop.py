@@ -41,6 +41,9 @@ policy call with the env's latest observation (the keys the policy reads) and in
 carries "episode_index", "condition", "seed" and "step" (env steps so far). env_index is the
 worker slot (0..workers-1).
 Envs with an override are predicted in a separate call with per-sample override weights.
+A controller with `observation_view(env_index) -> callable | None` (asked right after override)
+chooses what the policy is shown at that call: each observation of the window passes through the
+callable (None: the real observations; `moedp control --context demo`).
 A controller that sets `frame_request = (camera, size)` also gets info["frame"], that camera's
 uint8 (size, size, 3) view of the env after the latest chunk (rendered in the worker).
 `evaluate(..., task_failure=False)` builds envs whose task failure (e.g. pick_two_cubes' order)
@@ -361,9 +364,12 @@ def _policy_step(running: dict[int, _Running], controller, generator) -> dict[in
     slot -> the (Ta, 7) actions to execute."""
 
     if controller is not None:
+        view = getattr(controller, "observation_view", None)
         for slot, run in running.items():
             try:
                 run.runner.override = controller.override(slot, run.runner.history[-1], _controller_info(run))
+                if view is not None:
+                    run.runner.view = view(slot)
             except ValueError as err:
                 raise EvalError(f"controller.override: {err}") from None
     predict_chunks([running[slot].runner for slot in sorted(running)], generator)

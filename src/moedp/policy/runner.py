@@ -8,7 +8,8 @@
 A runner keeps the window of the last `n_obs_steps` observations (the episode's first
 observation repeated until there are enough: the padding training's windows and `moedp eval`
 use) and the queue of actions still to execute (`n_action_steps` of each predicted chunk). It
-carries the router override of its episode and the routing of its last prediction.
+carries the router override of its episode, an optional view of the observations (what a
+controller shows the policy) and the routing of its last prediction.
 
 Many runners, one policy call: `predict_chunks(runners)` predicts a chunk for every runner whose
 queue is empty in one batched `predict_action` call (two when some carry an override: those go
@@ -21,6 +22,7 @@ through `evaluate`) and `moedp serve` run the policy through this module.
 from __future__ import annotations
 
 from collections import deque
+from typing import Callable
 
 import numpy as np
 import torch
@@ -39,6 +41,9 @@ class PolicyRunner:
         self.history: deque[dict] = deque(maxlen=self.n_obs_steps)  # oldest first, once an episode has begun
         self.actions: deque[np.ndarray] = deque()  # (Da,) float64 actions still to execute, in order
         self._override: RouterOverride | None = None
+        # what the policy is shown: each observation of the window passes through it (None: as
+        # observed); like the override it lasts until changed (a controller's demo context)
+        self.view: Callable[[dict], dict] | None = None
         self.routing: RoutingInfo | None = None  # of the last prediction, this runner's row: (To, ...)
         self.generator: torch.Generator | None = None  # initial noise; None: torch's global RNG
         self.steps = 0  # observations since reset()
@@ -104,7 +109,8 @@ class PolicyRunner:
         """The policy input of the next prediction: {key: (To, ...)}."""
         if not self.history:
             raise ValueError("no observation yet: call observe(obs) (or select_action(obs)) after reset()")
-        return {key: torch.stack([torch.as_tensor(step[key]) for step in self.history]) for key in self.history[-1]}
+        steps = list(self.history) if self.view is None else [self.view(step) for step in self.history]
+        return {key: torch.stack([torch.as_tensor(step[key]) for step in steps]) for key in steps[-1]}
 
     def draw_noise(self) -> torch.Tensor:
         """The initial noise (H, Da) of this runner's next prediction."""
