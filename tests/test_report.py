@@ -147,9 +147,12 @@ def test_control_results_are_read_from_the_run_they_steered(tmp_path):
     run = write_run(tmp_path, "moe_dp", 0, {"final": {"nominal": 1.0}}, task="pick_two_cubes")
     folder = run / "control" / "oracle-red_cube,green_cube"
     folder.mkdir(parents=True)
+    episodes = [{"commanded_order": ["pick_red", "pick_green"], "completion_order": done}
+                for done in (["pick_red", "pick_green"], ["pick_red"], ["pick_green", "pick_red"], [])]
     (folder / "control.json").write_text(json.dumps({"controller": "oracle", "order": ["pick_red", "pick_green"],
-                                                     "expert_choice": "masked",
-                                                     "summary": {"successes": 7, "episodes": 10}}))
+                                                     "expert_choice": "masked", "context": "demo",
+                                                     "summary": {"successes": 7, "episodes": 10},
+                                                     "episodes": episodes}))
     (folder / "eval.json").write_text(json.dumps({"subtask_names": ["pick_green", "pick_red"], "summary": {}}))
     seen = run / "control" / "oracle-green-red"
     seen.mkdir(parents=True)
@@ -158,8 +161,9 @@ def test_control_results_are_read_from_the_run_they_steered(tmp_path):
     (seen / "eval.json").write_text(json.dumps({"subtask_names": ["pick_green", "pick_red"], "summary": {}}))
     _, controls = find([tmp_path])
     rows = [x for x in control_markdown(controls) if "oracle" in x]
-    assert "| pick_two_cubes | oracle | shares | pick_green → pick_red | yes | 9/10 | – | `moe_dp/seed0` |" == rows[0]
-    assert "| pick_two_cubes | oracle | masked | pick_red → pick_green | no | 7/10 | 7/10 / 6/10 |" in rows[1]
+    assert "| pick_two_cubes | oracle | shares | real | pick_green → pick_red | yes | 9/10 | – | – | `moe_dp/seed0` |" == rows[0]
+    # how far the episodes got in the commanded order: 2, 1, 0 (wrong first subtask) and 0 of 2
+    assert "| pick_two_cubes | oracle | masked | demo | pick_red → pick_green | no | 7/10 | 0.8 of 2 | 7/10 / 6/10 |" in rows[1]
 
 
 def test_cli_writes_markdown_and_figures_and_rejects_a_path_without_runs(tmp_path, capsys):

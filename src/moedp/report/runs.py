@@ -97,6 +97,8 @@ class ControlResult:
     run: Path
     expert_choice: str = "shares"
     demonstrated: bool | None = None  # the order is the task's own (the demos'); None: unknown
+    context: str = "real"  # what the policy was shown during a commanded subtask (`--context`)
+    prefix_done: float | None = None  # mean over episodes: leading commanded subtasks done in that order
 
 
 def aux_variant(moe: dict | None) -> str:
@@ -204,7 +206,25 @@ def read_control(path: Path) -> ControlResult:
     return ControlResult(path=path, task=task, controller=data["controller"], order=list(data["order"]),
                          successes=int(summary["successes"]), episodes=int(summary["episodes"]), run=run,
                          expert_choice=data.get("expert_choice", "shares"),
-                         demonstrated=None if names is None else list(data["order"]) == list(names))
+                         demonstrated=None if names is None else list(data["order"]) == list(names),
+                         context=data.get("context", "real"), prefix_done=_prefix_done(data))
+
+
+def _prefix_done(control: dict) -> float | None:
+    """How far episodes got through the commanded order: the mean number of its leading subtasks
+    whose first completions came in that order."""
+    episodes = control.get("episodes") or []
+    if not episodes:
+        return None
+    lengths = []
+    for e in episodes:
+        k = 0
+        for wanted, done in zip(e["commanded_order"], e["completion_order"]):
+            if wanted != done:
+                break
+            k += 1
+        lengths.append(k)
+    return sum(lengths) / len(lengths)
 
 
 def find(paths: list[str | os.PathLike]) -> tuple[list[Run], list[ControlResult]]:

@@ -355,13 +355,16 @@ def control_markdown(controls: list[ControlResult]) -> list[str]:
     """The paper's numbers apply to new orders only; a demonstrated order is the control's baseline."""
     if not controls:
         return []
-    lines = ["| task | controller | experts | commanded order | order seen in demos | successes | "
-             "paper, new order (human / VLM) | run |", "| --- | --- | --- | --- | --- | --- | --- | --- |"]
-    for c in sorted(controls, key=lambda c: (c.task, c.controller, c.demonstrated is False, c.order, c.expert_choice)):
+    lines = ["| task | controller | experts | context | commanded order | order seen in demos | successes | "
+             "subtasks done in order (mean) | paper, new order (human / VLM) | run |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for c in sorted(controls, key=lambda c: (c.task, c.controller, c.demonstrated is False, c.order, c.context,
+                                             c.expert_choice)):
         paper = PAPER_CONTROL.get(c.task) if c.demonstrated is not True else None
         seen = {True: "yes", False: "no", None: "?"}[c.demonstrated]
-        lines.append(f"| {c.task} | {c.controller} | {c.expert_choice} | {' → '.join(c.order)} | {seen} | "
-                     f"{c.successes}/{c.episodes} | {f'{paper[0]}/10 / {paper[1]}/10' if paper else '–'} | "
+        prefix = f"{c.prefix_done:.1f} of {len(c.order)}" if c.prefix_done is not None else "–"
+        lines.append(f"| {c.task} | {c.controller} | {c.expert_choice} | {c.context} | {' → '.join(c.order)} | {seen} | "
+                     f"{c.successes}/{c.episodes} | {prefix} | {f'{paper[0]}/10 / {paper[1]}/10' if paper else '–'} | "
                      f"`{'/'.join(c.run.parts[-2:])}` |")
     return lines + [""]
 
