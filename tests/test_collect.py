@@ -85,12 +85,31 @@ def test_replay_video(dataset, tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["excerpt.hdf5", "replay.mp4"]
 
 
+@pytest.mark.slow
+def test_start_spread_records_from_a_random_gripper_start(dataset, tmp_path):
+    out = tmp_path / "spread.hdf5"
+    collect(TASK, EPISODES, out, workers=1, seed=0, progress=False, start_spread=0.2)
+    with DemoFile(dataset) as f:
+        home = f.read_demo(0, ["robot0_eef_pos"])["obs"]["robot0_eef_pos"][0]
+    with DemoFile(out) as f:
+        assert f.env_args["start_spread"] == 0.2
+        starts = [f.read_demo(d, ["robot0_eef_pos"])["obs"]["robot0_eef_pos"][0] for d in f.demos]
+        labels = [f.subtask_labels(d) for d in f.demos]
+    # each demo starts somewhere else, within the spread, and is still a whole demo from its first subtask on
+    assert all(0.01 < np.linalg.norm(start - home) < 0.2 * np.sqrt(3) for start in starts)
+    assert np.linalg.norm(starts[0] - starts[1]) > 0.01
+    assert all(label[0] == 0 and label[-1] == label.max() for label in labels)
+    assert max(replay(out, 1).values()) < 1e-9  # the recorded states replay exactly
+
+
 def test_bad_options_write_nothing(tmp_path, capsys):
     out = tmp_path / "x.hdf5"
     with pytest.raises(CollectError, match="--task: .*no_such_task"):
         collect("no_such_task", 1, out, workers=1, progress=False)
     with pytest.raises(CollectError, match=r"--max-attempts \(1\) must be >= --episodes \(2\)"):
         collect(TASK, 2, out, max_attempts=1, progress=False)
+    with pytest.raises(CollectError, match="--start-spread must be between 0 and 0.5 m, got 2.0"):
+        collect(TASK, 1, out, progress=False, start_spread=2.0)
     with pytest.raises(CollectError, match="--observations 'rgb'"):
         collect(TASK, 1, out, observations="rgb", progress=False)
     assert main(["collect", "--task", "no_such_task", "--episodes", "1", "--out", str(out)]) == 1

@@ -35,6 +35,7 @@ from tqdm import tqdm
 from moedp import sim
 from moedp.atomic import refuse_existing
 from moedp.data.hdf5 import DatasetWriter
+from moedp.sim.primitives import OPEN
 
 # Robomimic's EnvType.ROBOSUITE_TYPE: the sim is robosuite, though env_name is a moedp task.
 ROBOMIMIC_ROBOSUITE_TYPE = 1
@@ -68,9 +69,10 @@ def episode_seed(base_seed: int, attempt: int) -> int:
 
 def collect(task: str, episodes: int, out: str | Path, observations: str = "lowdim", workers: int = 2,
             seed: int = 0, max_attempts: int | None = None, progress: bool = True,
-            overwrite: bool = False) -> CollectStats:
+            overwrite: bool = False, start_spread: float = 0.0) -> CollectStats:
     """Collect ``episodes`` successful expert demos of ``task`` into ``out``; an existing ``out``
-    is replaced only with ``overwrite`` (checked before anything runs)."""
+    is replaced only with ``overwrite`` (checked before anything runs). ``start_spread`` (m):
+    each demo starts from a random gripper position (`_random_start`; 0: from home)."""
     out = Path(out)
     if out.is_dir():
         raise CollectError(f"--out {out} is a directory; give the .hdf5 file to write")
@@ -82,6 +84,8 @@ def collect(task: str, episodes: int, out: str | Path, observations: str = "lowd
         raise CollectError(f"--observations {observations!r}: expected one of {OBSERVATION_MODES}")
     if workers < 1:
         raise CollectError(f"--workers must be >= 1, got {workers}")
+    if not 0.0 <= start_spread <= 0.5:
+        raise CollectError(f"--start-spread must be between 0 and 0.5 m, got {start_spread}")
     max_attempts = 2 * episodes + 10 if max_attempts is None else max_attempts
     if max_attempts < episodes:
         raise CollectError(f"--max-attempts ({max_attempts}) must be >= --episodes ({episodes})")
@@ -94,10 +98,12 @@ def collect(task: str, episodes: int, out: str | Path, observations: str = "lowd
     attempts = successes = steps = 0
     with _EpisodeRunner(task, observations, workers) as runner:
         env_args = _dataset_env_args(runner.env_args())
+        if start_spread:
+            env_args["start_spread"] = start_spread
         seeds = [episode_seed(seed, i) for i in range(max_attempts)]
         with DatasetWriter(out, env_args, task_spec.subtask_names) as writer, \
                 tqdm(total=episodes, unit="demo", desc=f"collect {task}", disable=not progress) as bar:
-            for episode in runner.episodes(seeds):  # in attempt order
+            for episode in runner.episodes(seeds, start_spread):  # in attempt order
                 attempts += 1
                 if episode is not None:
                     writer.add_demo(episode)
@@ -141,9 +147,9 @@ class _EpisodeRunner:
             return _worker_env_args(self.env_spec)
         return self.pool.apply(_worker_env_args, (self.env_spec,))
 
-    def episodes(self, seeds: list[int]) -> Iterator[dict[str, Any] | None]:
+    def episodes(self, seeds: list[int], start_spread: float = 0.0) -> Iterator[dict[str, Any] | None]:
         """Each seed's episode (None when it failed), in the order of ``seeds``."""
-        jobs = [(self.env_spec, seed) for seed in seeds]
+        jobs = [(self.env_spec, seed, start_spread) for seed in seeds]
         if self.pool is None:
             return map(_run_attempt, jobs)
         return self._in_flight(iter(jobs))
@@ -204,15 +210,40 @@ def _worker_env_args(env_spec: tuple[str, str]) -> dict[str, Any]:
     return _env_for(env_spec).env_args
 
 
-def _run_attempt(job: tuple[tuple[str, str], int]) -> dict[str, Any] | None:
-    env_spec, seed = job
-    return run_episode(_env_for(env_spec), seed, sim.get_task(env_spec[0]).horizon)
+def _run_attempt(job: tuple[tuple[str, str], int, float]) -> dict[str, Any] | None:
+    env_spec, seed, start_spread = job
+    return run_episode(_env_for(env_spec), seed, sim.get_task(env_spec[0]).horizon, start_spread)
 
 
-def run_episode(env, seed: int, horizon: int) -> dict[str, Any] | None:
-    """One expert episode of at most ``horizon`` steps; its arrays if it succeeded, else None."""
+START_MAX_STEPS = 100  # steps to reach the random start; a start not reached by then is taken as it is
+START_MIN_HEIGHT = 0.12  # m above the table top: the gripper never starts among the objects
+
+
+def _random_start(env, expert, seed: int, spread: float, obs: dict, info: dict):
+    """Move the open gripper straight to a point drawn uniformly within +-spread (x, y) and
+    -spread .. +spread/4 (z) of where it starts, before anything is recorded. In the demos every
+    subtask's first phase then starts from many gripper positions, not only from home or from
+    where the previous subtask ended, which a commanded order needs (docs/control.md). Its own
+    random stream: the expert's (its style, its noise) is the same as without it."""
+    rng = np.random.default_rng([seed, 1])
+    home = env.world.eef_pos.copy()
+    target = home + rng.uniform([-spread, -spread, -spread], [spread, spread, spread / 4])
+    target[2] = max(target[2], env.world.table_top + START_MIN_HEIGHT)
+    for _ in range(START_MAX_STEPS):
+        if np.linalg.norm(env.world.eef_pos - target) < 0.01:
+            break
+        obs, _, _, _, info = env.step(np.clip(expert.servo_to(target, None, OPEN), -1.0, 1.0))
+    return obs, info
+
+
+def run_episode(env, seed: int, horizon: int, start_spread: float = 0.0) -> dict[str, Any] | None:
+    """One expert episode of at most ``horizon`` steps; its arrays if it succeeded, else None.
+    ``start_spread`` > 0: the recording starts once the gripper has been moved to a random start
+    (`_random_start`)."""
     obs, info = env.reset(seed=seed)
     expert = env.make_expert(seed)
+    if start_spread > 0:
+        obs, info = _random_start(env, expert, seed, start_spread, obs, info)
     record: dict[str, list] = {"obs": [], "actions": [], "rewards": [], "states": [], "subtask": []}
     for _ in range(horizon):
         # Copy: the env may hand out views of buffers it overwrites on the next step.

@@ -17,6 +17,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="lowdim: proprio + object state; image: also agentview and wrist cameras")
     parser.add_argument("--workers", type=positive(int), default=2, help="parallel worker processes (default 2)")
     parser.add_argument("--seed", type=int, default=0, help="base seed; same seed gives the same file")
+    parser.add_argument("--start-spread", type=float, default=0.0, metavar="M",
+                        help="start each demo from a random gripper position up to M metres from home "
+                             "(recorded from there; default 0: from home)")
     parser.add_argument("--max-attempts", type=positive(int), default=None,
                         help="give up after this many episodes (default: 2 * episodes + 10)")
 
@@ -27,7 +30,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         stats = collect(args.task, args.episodes, args.out, observations=args.observations,
                         workers=args.workers, seed=args.seed, max_attempts=args.max_attempts,
-                        overwrite=args.overwrite)
+                        overwrite=args.overwrite, start_spread=args.start_spread)
     except CollectError as err:
         print(f"moedp collect: error: {err}")
         return 1
