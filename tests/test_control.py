@@ -6,6 +6,7 @@ HTTP server on 127.0.0.1 for the VLM, a real pipe for the terminal.
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 import textwrap
@@ -360,6 +361,59 @@ def test_terminal_controller_driven_through_a_pipe(tmp_path):
     assert "place_green_cube is done; the router decides" in chatter
     assert "no more input" in chatter and str(frame.resolve()) in chatter
     assert iio.imread(frame)[0, 0, 0] == len(typed) - 1  # refreshed at every call
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(shutil.which("tmux") is None, reason="needs tmux")
+def test_a_person_steers_the_rollout_from_a_real_terminal(tmp_path):
+    """`moedp control --controller terminal` in tmux: read the screen, type while the episode plays."""
+    run = tmp_path / "runs" / "tiny"
+    helpers.untrained_policy(TASK, NUM_EXPERTS, inference_steps=10).save_pretrained(run / "checkpoints" / "best" / "policy")
+    (run / "config.json").write_text(json.dumps({"task": TASK, "method": "moe_dp", "policy": {"moe": {}},
+                                                 "eval": {"sampler": "ddim"}}))
+    skill_map().save(run / "skill_map.json")
+    exit_file = tmp_path / "exit"
+    command = (f"MUJOCO_GL=egl {sys.executable} -m moedp control --run {run} --controller terminal "
+               f"--order 3,4,1,2 --episodes 2; echo $? > {exit_file}; sleep 600")
+    tmux = ["tmux", "-L", f"moedp-test-{os.getpid()}"]  # a private server: a user's sessions are not touched
+
+    def screen() -> str:
+        return subprocess.run([*tmux, "capture-pane", "-p", "-S", "-200", "-t", "steer"], capture_output=True,
+                              text=True).stdout
+
+    def wait_for(text: str, timeout: float = 120) -> str:
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            if text in (shown := screen()):
+                return shown
+            time.sleep(0.1)
+        raise AssertionError(f"{text!r} never appeared; the screen:\n{screen()}")
+
+    subprocess.run([*tmux, "new-session", "-d", "-s", "steer", "-x", "200", "-y", "60", command], check=True)
+    try:
+        wait_for("episode 0: commanded order pick_red_cube")
+        subprocess.run([*tmux, "send-keys", "-t", "steer", "3", "Enter"], check=True)
+        wait_for("running pick_red_cube (experts e2, e3)")
+        subprocess.run([*tmux, "send-keys", "-t", "steer", "e1", "Enter"], check=True)
+        wait_for("forcing expert 1")
+        subprocess.run([*tmux, "send-keys", "-t", "steer", "r", "Enter"], check=True)
+        wait_for("the router decides\n")
+        shown = wait_for("in the commanded order", timeout=300)
+        end = time.monotonic() + 30
+        while not exit_file.is_file() and time.monotonic() < end:
+            time.sleep(0.1)
+    finally:
+        subprocess.run([*tmux, "kill-server"], capture_output=True)
+    assert exit_file.read_text().strip() == "0", shown
+    report = json.loads((run / "control" / "terminal-3-4-1-2" / "control.json").read_text())
+    logged = [c for e in report["episodes"] for c in e["commands"]]
+    # what was typed reached the policy, in the order typed, while the episode played
+    assert [c["command"] for c in logged] == ["pick_red_cube", "e1", "router"], logged
+    for episode in report["episodes"]:  # each at a later policy call than the one before
+        steps = [c["step"] for c in episode["commands"]]
+        assert steps == sorted(set(steps)), episode["commands"]
+    assert sum(e["forced_calls"] for e in report["episodes"]) >= 2
+    assert "0/2 in the commanded order" in shown
 
 
 # --- the command ---------------------------------------------------------------------------------
