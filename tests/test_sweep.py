@@ -273,3 +273,22 @@ def test_train_set_file_errors_name_the_file(tmp_path):
         proc = subprocess.run([sys.executable, "-m", "moedp", "train", "--task", "table_cleanup", "--set-file", str(path),
                                "--out", str(tmp_path / "run")], capture_output=True, text=True, env=env, timeout=120)
         assert proc.returncode == 1 and message in proc.stderr and not (tmp_path / "run").exists()
+
+
+NICENESS_CHILD = """
+import os, ray
+from moedp.sweep.tune import connect
+os.nice(3)  # as `nice -n 3 moedp sweep ...`
+connect(1)
+print(os.nice(0), ray.get(ray.remote(lambda: os.nice(0)).remote()))
+ray.shutdown()
+"""
+
+
+def test_local_trials_run_at_the_commands_niceness_not_rays():
+    env = {k: v for k, v in os.environ.items() if k not in ("RAY_ADDRESS", "RAY_worker_niceness")}
+    out = subprocess.run([sys.executable, "-c", NICENESS_CHILD], capture_output=True, text=True, timeout=120,
+                         env={**env, "PYTHONPATH": SRC})
+    assert out.returncode == 0, out.stderr
+    driver, worker = out.stdout.split()[-2:]
+    assert int(worker) == int(driver) >= 3  # Ray's own default would put the worker 15 above the driver

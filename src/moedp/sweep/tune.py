@@ -48,6 +48,10 @@ def connect(num_cpus: int | None) -> str:
         ray.init(address=address)
         return f"the Ray cluster at {address} ({int(ray.cluster_resources().get('CPU', 0))} CPUs)"
     cpus = num_cpus or os.cpu_count() or 1
+    # Ray starts its workers at niceness +15: a trial then gets ~5 % of a core beside any other
+    # process (measured: 23 -> 2.8 steps/s beside a training run and a test). Trials run at the
+    # command's own niceness instead (`nice -n 5 moedp sweep ...` to yield); a cluster keeps its own.
+    os.environ.setdefault("RAY_worker_niceness", "0")
     # "local": a Ray of our own, even where `ray start` has left one running (RAY_ADDRESS says to use that)
     ray.init(address="local", num_cpus=cpus, include_dashboard=False, object_store_memory=LOCAL_OBJECT_STORE_BYTES)
     return f"this machine ({cpus} CPUs)"
