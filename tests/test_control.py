@@ -488,6 +488,17 @@ def two_demos(tmp_path_factory) -> str:
     return str(path)
 
 
+@pytest.fixture(scope="module")
+def demo_context(two_demos, tmp_path_factory):
+    """The untrained policy's demo context, built from a run folder that trained on two_demos."""
+    from moedp.control.context import DemoContext
+
+    run = tmp_path_factory.mktemp("run")
+    (run / "config.json").write_text(json.dumps({"task": TASK, "data": {"dataset": two_demos}}))
+    policy = untrained_policy()
+    return policy, DemoContext.from_run(policy, TASK, run)
+
+
 def test_object_columns_group_the_layout_by_object():
     from moedp import sim
     from moedp.control.context import object_columns
@@ -504,15 +515,10 @@ def test_object_columns_group_the_layout_by_object():
     assert by_name["drawer"].columns.tolist() == [20] and by_name["drawer"].pos is None
 
 
-def test_demo_context_shows_the_green_cube_placed_while_red_goes_first(tmp_path, two_demos):
-    from moedp.control.context import DemoContext
+def test_demo_context_shows_the_green_cube_placed_while_red_goes_first(two_demos, demo_context):
     from moedp.data.hdf5 import DemoFile
 
-    run = tmp_path / "run"
-    run.mkdir()
-    (run / "config.json").write_text(json.dumps({"task": TASK, "data": {"dataset": two_demos}}))
-    policy = untrained_policy()
-    context = DemoContext.from_run(policy, TASK, run)
+    _, context = demo_context
     with DemoFile(two_demos) as f:
         demo = f.read_demo(f.demos[0], ["robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos", "object"])
         labels = f.subtask_labels(f.demos[0])
@@ -538,14 +544,8 @@ def test_demo_context_shows_the_green_cube_placed_while_red_goes_first(tmp_path,
     assert context.view(first, 0, [False] * 4) is first
 
 
-def test_oracle_with_demo_context_changes_what_the_policy_sees(tmp_path, two_demos):
-    from moedp.control.context import DemoContext
-
-    run = tmp_path / "run"
-    run.mkdir()
-    (run / "config.json").write_text(json.dumps({"task": TASK, "data": {"dataset": two_demos}}))
-    policy = untrained_policy()
-    context = DemoContext.from_run(policy, TASK, run)
+def test_oracle_with_demo_context_changes_what_the_policy_sees(demo_context):
+    policy, context = demo_context
     episodes = {}
     with WorkerPool(eval_env_spec(policy, TASK, task_failure=False), size=1) as pool:
         for name, ctx, order in (("real", None, RED_FIRST), ("demo", context, RED_FIRST),
