@@ -30,7 +30,6 @@ from typing import Callable, Sequence
 import numpy as np
 import torch
 
-from moedp.control.context import ContextChoice
 from moedp.control.order import EXPERT_CHOICES, ControlError
 from moedp.policy.moe import RouterOverride
 
@@ -76,7 +75,7 @@ class SkillController:
         self.skills, self.order, self.max_experts = skills, list(order), max_experts
         self.expert_choice, self.policy, self.context = expert_choice, policy, context
         self._views: dict[int, Callable[[dict], dict] | None] = {}  # env slot -> this call's view
-        self._context_choice: dict[int, ContextChoice] = {}  # env slot -> the command's demo context
+        self._context_choice: dict[int, tuple] = {}  # env slot -> ((subtask, replaced), ContextChoice | None)
         self.subtask_names = list(skills.subtask_names)
         self.num_experts = skills.num_experts
         self.logs: dict[int, EpisodeLog] = {}
@@ -117,13 +116,12 @@ class SkillController:
     def _show_demo_context(self, env_index: int, subtask: int, obs: dict, info: dict) -> dict:
         """Choose the demo context once per command (again if the replaced objects change), so
         the objects shown stay where they are while the gripper moves; returns the shown obs."""
-        previous = self._context_choice.get(env_index)
         done = info["subtasks_done"]
-        names = tuple(o.name for o in self.context.replaced(subtask, done))
-        if previous is None or (previous.subtask, previous.objects) != (subtask, names):
-            previous = self._context_choice[env_index] = self.context.choose(obs, subtask, done) or \
-                ContextChoice(subtask, (), -1)
-        choice = previous if previous.objects else None
+        key = (subtask, tuple(o.name for o in self.context.replaced(subtask, done)))
+        cached = self._context_choice.get(env_index)
+        if cached is None or cached[0] != key:
+            cached = self._context_choice[env_index] = (key, self.context.choose(obs, subtask, done))
+        choice = cached[1]
         self._views[env_index] = lambda o: self.context.apply(o, choice)
         return self.context.apply(obs, choice)
 

@@ -7,10 +7,11 @@
 The task's own failure (e.g. pick_two_cubes' "red before green") is switched off for these
 rollouts (make_env task_failure=False); an episode succeeds when the task reaches its goal and
 its subtasks were first done in the commanded order. Output in DIR (default
-RUN/control/<controller>-<order>[-<expert choice>][-demo-context]): eval.json + routing.npz as `moedp eval` writes them, and
-control.json:
+RUN/control/<controller>-<order>[-<expert choice>][-demo-context]): eval.json + routing.npz as
+`moedp eval` writes them, and control.json:
 
-    {"controller", "order": [names], "expert_choice", "context", "run", "checkpoint", "skill_map": {source, checkpoint},
+    {"controller", "order": [names], "expert_choice", "context", "run", "checkpoint",
+     "skill_map": {source, checkpoint},
      "summary": {"episodes", "successes", "success_rate", "task_successes", "fallbacks": {kind: n}},
      "episodes": [{"index", "condition", "seed", "commanded_order", "completion_order", "success",
                    "task_success", "failure", "steps", "subtask_done_steps", "fallbacks", "forced_calls",
