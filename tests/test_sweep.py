@@ -224,7 +224,8 @@ def test_the_cluster_form_runs_the_same_command_on_a_ray_cluster(tmp_path):
 def test_auto_moe_chooses_moe_settings_by_asha_and_train_takes_the_file(tmp_path):
     proc = sweep(tmp_path, "--auto-moe", "--tasks", "table_cleanup", "--demos", "3", "--samples", "4", "--rung-steps", "20",
                  "--rungs", "3", *LOCAL, "--retries", "0", *TOY_NET, "--set", "optim.batch_size=64",
-                 "--set", "data.valid_fraction=0.34", "--set", "log.every_steps=5")
+                 "--set", "data.valid_fraction=0.34", "--set", "log.every_steps=5",
+                 "--score-top", "2", "--episodes", "1", "--condition", "nominal", "--max-episode-steps", "8")
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     [path] = (tmp_path / "runs" / "sweeps").glob("auto-moe-*/results.json")
     rows = json.loads(path.read_text())
@@ -236,11 +237,20 @@ def test_auto_moe_chooses_moe_settings_by_asha_and_train_takes_the_file(tmp_path
         valid = [json.loads(x) for x in (Path(row["run"]) / "metrics.jsonl").read_text().splitlines() if "valid/loss" in x]
         assert (valid[-1]["step"], valid[-1]["valid/loss"]) == (row["step"], row["valid_loss"])
         assert row["rungs"] == 3 or row["status"] == "stopped by ASHA"
-    longest = [r for r in rows if r["rungs"] == max(r["rungs"] for r in rows)]
-    best = min(longest, key=lambda r: r["valid_loss"])
+    longest = sorted((r for r in rows if r["rungs"] == max(r["rungs"] for r in rows)), key=lambda r: r["valid_loss"])
+    # the two lowest losses were scored in closed loop: a real evaluation and analysis of their weights
+    scored = [r for r in rows if "success" in r]
+    assert {r["run"] for r in scored} == {r["run"] for r in longest[:2]}
+    for row in scored:
+        evaluation = json.loads((Path(row["run"]) / "eval" / "auto_moe" / "eval.json").read_text())
+        assert row["success"] == {"nominal": evaluation["summary"]["nominal"]["success_rate"]}
+        analysis = json.loads((Path(row["run"]) / "analysis" / "analysis.json").read_text())
+        assert row["purity"] == analysis["demos"]["purity"] and 0 < row["purity"] <= 1
+    best = max(longest[:2], key=lambda r: (next(s for s in scored if s["run"] == r["run"])["mean_success"], -r["valid_loss"]))
     chosen = tmp_path / "runs" / "auto_moe" / "table_cleanup" / "best.set"
     assert [x for x in chosen.read_text().splitlines() if not x.startswith("#")] == [
         f"policy.moe.{k}={v}" for k, v in best["config"].items()]
+    assert "# closed loop: nominal" in chosen.read_text()
 
     env = {**os.environ, "PYTHONPATH": SRC, "OMP_NUM_THREADS": "1"}
     train = subprocess.run([sys.executable, "-m", "moedp", "train", "--task", "table_cleanup", "--dataset",

@@ -48,12 +48,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     auto = parser.add_argument_group(
         "--auto-moe", "instead of a grid, choose one task's MoE settings (num_experts, top_k, load_balance_weight, "
         "entropy_weight) by ASHA on valid/loss: MoE-DP runs in ROOT/auto_moe/<task>/<trial>, the winner's settings "
-        "in ROOT/auto_moe/<task>/best.set for `moedp train --set-file` (no simulated evaluation)")
+        "in ROOT/auto_moe/<task>/best.set for `moedp train --set-file`; with --score-top K the K lowest losses are "
+        "evaluated in closed loop (--episodes, --condition, --max-episode-steps) and the best success wins")
     auto.add_argument("--auto-moe", action="store_true", help="search the MoE settings of the one --tasks value")
     auto.add_argument("--samples", type=positive(int), default=16, help="configurations tried (default 16)")
     auto.add_argument("--rung-steps", type=positive(int), default=1000,
                       help="optimiser steps between two ASHA decisions, at least one epoch (default 1000)")
     auto.add_argument("--rungs", type=positive(int), default=4, help="the most rungs a configuration trains (default 4)")
+    auto.add_argument("--score-top", type=int, default=0, metavar="K",
+                      help="evaluate the K configurations with the lowest valid/loss among those trained longest and "
+                           "choose by closed-loop success (default 0: by valid/loss alone)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -92,14 +96,16 @@ def run(args: argparse.Namespace) -> int:
 
 
 def run_auto_moe(args: argparse.Namespace) -> int:
-    from moedp.sweep.auto_moe import AutoMoeSpec
+    from moedp.sweep.auto_moe import AutoMoeSpec, Scoring
     from moedp.sweep.grid import SweepError
 
     for option, given in (("--methods", args.methods), ("--max-train-steps", args.max_train_steps),
                           ("--analyze", args.analyze)):
         if given:
             raise SystemExit(f"moedp sweep: {option} does not go with --auto-moe (it trains MoE-DP for --rungs x "
-                             "--rung-steps steps and evaluates nothing)")
+                             "--rung-steps steps and evaluates only with --score-top)")
+    if args.score_top < 0:
+        raise SystemExit(f"moedp sweep: --score-top must be >= 0, got {args.score_top}")
     if len(args.tasks) != 1 or len(args.seeds) != 1:
         raise SystemExit("moedp sweep: --auto-moe searches one task with one seed; give one --tasks and one --seeds value")
     spec = AutoMoeSpec(task=args.tasks[0], seed=args.seeds[0], root=str(args.root.expanduser().absolute()),
@@ -110,11 +116,17 @@ def run_auto_moe(args: argparse.Namespace) -> int:
         spec.check()
         from moedp.sweep.tune import run_auto_moe as search
 
-        rows, best = search(spec, retries=args.retries, num_cpus=args.num_cpus, collect_workers=args.workers)
+        scoring = Scoring(top=args.score_top, episodes=args.episodes, conditions=args.condition,
+                          max_episode_steps=args.max_episode_steps, workers=args.cpus_per_trial)
+        rows, best = search(spec, retries=args.retries, num_cpus=args.num_cpus, collect_workers=args.workers,
+                            scoring=scoring)
     except SweepError as err:
         raise SystemExit(f"moedp sweep: {err}") from None
     for r in rows:
         said = f"valid/loss {r['valid_loss']:.4g} after {r['step']} steps" if r.get("valid_loss") is not None else r.get("error", "")
+        if "success" in r:
+            said += "; closed loop " + ", ".join(f"{c} {v:.0%}" for c, v in r["success"].items())
+            said += f", purity {r['purity']:.2f}"
         print(f"  {r['status']:16s} {json.dumps(r['config'])}  {said}")
     print(f"results in {spec.experiment_dir / 'results.json'}")
     if best is None:

@@ -10,6 +10,12 @@ to ROOT/auto_moe/<task>/best.set:
     # valid/loss 0.1234 after 4000 steps: ROOT/auto_moe/table_cleanup/<trial id>
     policy.moe.num_experts=8
     ...
+
+With `Scoring.top` K > 0 (`--score-top`) the validation loss only shortlists: the K configurations with the lowest
+loss among those trained longest are scored in closed loop (`moedp eval` of their latest weights
+into RUN/eval/auto_moe, and `moedp analyze` for the skill purity on the demos), and the one with
+the highest mean success over the evaluated conditions wins (lower loss breaks a tie). A low
+denoising loss does not make a policy that finishes its subtasks.
 """
 
 from __future__ import annotations
@@ -28,6 +34,7 @@ LAMBDA, BETA = (0.01, 0.3), (0.001, 0.1)  # log-uniform ranges: load balancing, 
 KEYS = {"num_experts": "policy.moe.num_experts", "top_k": "policy.moe.top_k",
         "load_balance_weight": "policy.moe.load_balance_weight", "entropy_weight": "policy.moe.entropy_weight"}
 BEST_FILE = "best.set"
+SCORE_EVAL = "auto_moe"  # RUN/eval/<this>: a scored configuration's closed-loop evaluation
 
 
 @dataclass
@@ -126,11 +133,70 @@ def run_trial(spec: AutoMoeSpec, choice: dict, run: Path, report) -> None:
             return
 
 
-def write_best(spec: AutoMoeSpec, choice: dict, run: str, step: int, loss: float) -> Path:
+@dataclass(frozen=True)
+class Scoring:
+    """How the shortlist is scored in closed loop (not part of the search's identity: the same
+    search can be scored again with other settings)."""
+    top: int = 0  # configurations scored (0: choose by valid/loss alone)
+    episodes: int = 20
+    conditions: str = "both"
+    max_episode_steps: int | None = None
+    workers: int = 1
+
+
+def shortlist(rows: list[dict], top: int | None = None) -> list[dict]:
+    """The rows ASHA let train longest, lowest valid/loss first (a loss after fewer steps is no
+    fair rival); the first `top` of them."""
+    reported = [r for r in rows if r["status"] != "failed" and r.get("valid_loss") is not None]
+    if not reported:
+        return []
+    longest = max(r["rungs"] for r in reported)
+    ranked = sorted((r for r in reported if r["rungs"] == longest), key=lambda r: r["valid_loss"])
+    return ranked[:top] if top else ranked
+
+
+def score(row: dict, scoring: Scoring) -> dict:
+    """Closed-loop success per condition and skill purity of one searched run; each stage is
+    skipped when its output exists (a rerun scores nothing twice)."""
+    from moedp.run_folder import LATEST, RunFolder
+    from moedp.sweep.cell import moedp
+
+    run = RunFolder(row["run"])
+    out = run.path / "eval" / SCORE_EVAL
+    if not (out / "eval.json").is_file():
+        steps = ["--max-episode-steps", str(scoring.max_episode_steps)] if scoring.max_episode_steps else []
+        moedp(["eval", "--run", str(run.path), "--checkpoint", LATEST, "--out", str(out), "--episodes",
+               str(scoring.episodes), "--condition", scoring.conditions, "--workers", str(scoring.workers), *steps])
+    analysis = run.analysis_dir / "analysis.json"
+    if not analysis.is_file():
+        moedp(["analyze", "--run", str(run.path), "--checkpoint", LATEST, "--eval", str(out), "--timelines", "1"])
+    summary = json.loads((out / "eval.json").read_text())["summary"]
+    success = {condition: float(s["success_rate"]) for condition, s in summary.items()}
+    return {"success": success, "mean_success": sum(success.values()) / len(success),
+            "purity": float(json.loads(analysis.read_text())["demos"]["purity"])}
+
+
+def choose(rows: list[dict], scoring: Scoring) -> dict | None:
+    """The winning row: by closed-loop success among the scored shortlist, else by valid/loss."""
+    candidates = shortlist(rows, scoring.top)
+    if not candidates:
+        return None
+    if not scoring.top:
+        return candidates[0]
+    for row in candidates:
+        row.update(score(row, scoring))
+    return max(candidates, key=lambda r: (r["mean_success"], -r["valid_loss"]))
+
+
+def write_best(spec: AutoMoeSpec, row: dict) -> Path:
     from moedp.atomic import atomic_path
 
     path = spec.folder / BEST_FILE
-    lines = [f"# valid/loss {loss:.6g} after {step} steps: {run}", *overrides(choice)]
+    said = [f"# valid/loss {row['valid_loss']:.6g} after {row['step']} steps: {row['run']}"]
+    if "success" in row:
+        rates = ", ".join(f"{c} {v:.0%}" for c, v in row["success"].items())
+        said.append(f"# closed loop: {rates}; skill purity {row['purity']:.2f}")
+    lines = [*said, *overrides(row["config"])]
     with atomic_path(path) as tmp:
         tmp.write_text("\n".join(lines) + "\n")
     return path

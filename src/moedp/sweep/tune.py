@@ -19,7 +19,7 @@ from ray import train, tune
 from moedp.atomic import atomic_path
 from moedp.sweep import auto_moe
 from moedp.sweep.auto_moe import AutoMoeSpec
-from moedp.sweep.cell import run_cell
+from moedp.sweep.cell import CellError, run_cell
 from moedp.sweep.grid import RESULTS_FILE, SPEC_FILE, SweepError, SweepSpec, cell_dir
 
 # nothing large passes through Ray's object store: a small one spares a busy machine's memory
@@ -112,20 +112,30 @@ def run_sweep(spec: SweepSpec, retries: int = 1, num_cpus: int | None = None, co
     finally:
         ray.shutdown()
     rows.sort(key=lambda r: spec.cells().index((r["task"], r["method"], r["seed"])))
+    write_results(spec, rows)
+    return rows
+
+
+def write_results(spec: SweepSpec | AutoMoeSpec, rows: list[dict]) -> None:
     with atomic_path(spec.experiment_dir / RESULTS_FILE) as tmp:
         tmp.write_text(json.dumps(rows, indent=1) + "\n")
-    return rows
+
+
+def trial_error(result) -> str | None:
+    """A failed trial's error: the cell's own one-line message, not Ray's traceback around it."""
+    if result.error is None:
+        return None
+    lines = str(result.error).strip().splitlines() or [type(result.error).__name__]
+    said = [x.partition("CellError: ")[2] for x in lines if "CellError: " in x]
+    return said[-1] if said else lines[-1]
 
 
 def _row(spec: SweepSpec, result) -> dict:
     c = result.config
     row = {"task": c["task"], "method": c["method"], "seed": c["seed"],
            "run": str(cell_dir(spec.root, c["task"], c["method"], c["seed"]))}
-    if result.error is not None:
-        lines = str(result.error).strip().splitlines() or [type(result.error).__name__]
-        # the cell's own one-line error, not Ray's traceback around it
-        said = [x.partition("CellError: ")[2] for x in lines if "CellError: " in x]
-        return {**row, "status": "failed", "error": said[-1] if said else lines[-1]}
+    if (error := trial_error(result)) is not None:
+        return {**row, "status": "failed", "error": error}
     success = {k.partition("/")[2]: v for k, v in (result.metrics or {}).items() if k.startswith("success/")}
     if not success:  # stopped before it reported (Ctrl-C): the next run of the command continues it
         return {**row, "status": "unfinished"}
@@ -144,9 +154,9 @@ def auto_moe_trial(config: dict) -> None:
 
 
 def run_auto_moe(spec: AutoMoeSpec, retries: int = 1, num_cpus: int | None = None,
-                 collect_workers: int = 2) -> tuple[list[dict], Path | None]:
-    """ASHA over spec's search space; returns results.json's rows and the best.set written (None
-    when every trial failed)."""
+                 collect_workers: int = 2, scoring: auto_moe.Scoring = auto_moe.Scoring()) -> tuple[list[dict], Path | None]:
+    """ASHA over spec's search space, then `scoring` of the shortlist; returns results.json's rows
+    and the best.set written (None when every trial failed)."""
     from ray.tune.schedulers import ASHAScheduler
 
     collect_missing_demos(spec, collect_workers)
@@ -170,25 +180,21 @@ def run_auto_moe(spec: AutoMoeSpec, retries: int = 1, num_cpus: int | None = Non
         rows = [_auto_moe_row(spec, result) for result in grid]
     finally:
         ray.shutdown()
-    with atomic_path(spec.experiment_dir / RESULTS_FILE) as tmp:
-        tmp.write_text(json.dumps(rows, indent=1) + "\n")
-    # the best of the trials ASHA let train longest: a loss after fewer steps is no fair rival
-    reported = [r for r in rows if r["status"] != "failed" and r.get("valid_loss") is not None]
-    if not reported:
-        return rows, None
-    longest = max(r["rungs"] for r in reported)
-    best = min((r for r in reported if r["rungs"] == longest), key=lambda r: r["valid_loss"])
-    return rows, auto_moe.write_best(spec, best["config"], best["run"], best["step"], best["valid_loss"])
+    write_results(spec, rows)
+    try:
+        best = auto_moe.choose(rows, scoring)
+    except CellError as err:
+        raise SweepError(f"scoring the shortlist: {err}") from None
+    write_results(spec, rows)  # the scored rows now carry their success and purity
+    return rows, None if best is None else auto_moe.write_best(spec, best)
 
 
 def _auto_moe_row(spec: AutoMoeSpec, result) -> dict:
     config = {name: result.config[name] for name in auto_moe.KEYS}
     metrics = result.metrics or {}
     row = {"config": config, "run": str(spec.folder / metrics["trial_id"]) if "trial_id" in metrics else None}
-    if result.error is not None:
-        lines = str(result.error).strip().splitlines() or [type(result.error).__name__]
-        said = [x.partition("CellError: ")[2] for x in lines if "CellError: " in x]
-        return {**row, "status": "failed", "error": said[-1] if said else lines[-1]}
+    if (error := trial_error(result)) is not None:
+        return {**row, "status": "failed", "error": error}
     rungs = int(metrics.get("training_iteration", 0))
     status = "done" if rungs >= spec.rungs else "stopped by ASHA" if rungs else "unfinished"
     return {**row, "status": status, "rungs": rungs, "step": metrics.get("step"), "valid_loss": metrics.get("valid_loss")}
