@@ -7,7 +7,8 @@
     python scripts/experiments.py ablation --tasks hammer_cleanup table_cleanup --seeds 0 1 2
         [--variants LE L E N] [same options]
     python scripts/experiments.py control --tasks pick_two_cubes --order red_cube,green_cube
-        [--seeds 0] [--episodes 10] [--controller oracle] [--expert-choice shares|masked]
+        [--seeds 0] [--episodes 10] [--controller oracle] [--expert-choice shares|masked|masked_top1]
+        [--context real|demo]
     python scripts/experiments.py export --root runs/cpu_lowdim --to results/cpu_lowdim
     moedp report results/cpu_lowdim --out docs/results.md --notes results/NOTES.md --overwrite
 
@@ -31,6 +32,7 @@ from pathlib import Path
 
 from moedp.cli import main as moedp
 from moedp.commands import conditions as condition_grammar
+from moedp.control.order import CONTEXTS, EXPERT_CHOICES
 from moedp.run_folder import LATEST, RunFolder
 from moedp.sweep.grid import ABLATION_VARIANTS, cell_dir, final_eval_dir
 from moedp.training.config import METHODS
@@ -85,12 +87,13 @@ def control(args: argparse.Namespace) -> None:
                 raise SystemExit(f"{run}: no trained MoE-DP run; run `table1 --tasks {task} --seeds {seed}` first")
             ensure_analyzed(run, args.workers)
             suffix = "" if args.expert_choice == "shares" else f"-{args.expert_choice}"
+            suffix += "" if args.context == "real" else f"-{args.context}-context"
             out = RunFolder(run).control_dir(f"{args.controller}-{args.order}{suffix}")
             if not (out / "control.json").exists():
                 assert moedp(["control", "--run", str(run), "--controller", args.controller, "--order", args.order,
                               "--episodes", str(args.episodes), "--workers", str(args.workers),
                               "--checkpoint", LATEST, "--expert-choice", args.expert_choice,
-                              "--out", str(out)]) == 0
+                              "--context", args.context, "--out", str(out)]) == 0
             summary = json.loads((out / "control.json").read_text())["summary"]
             print(f"{task} seed{seed} {args.controller} {args.order}: {summary['successes']}/{summary['episodes']}")
 
@@ -152,7 +155,8 @@ def main() -> None:
     ct = sub.add_parser("control", help="commanded subtask order on the table1 MoE-DP runs (the paper's Table IV)")
     ct.add_argument("--order", required=True, help="e.g. red_cube,green_cube (see `moedp control --help`)")
     ct.add_argument("--controller", default="oracle", choices=["oracle", "vlm"])
-    ct.add_argument("--expert-choice", default="shares", choices=["shares", "masked"])
+    ct.add_argument("--expert-choice", default="shares", choices=list(EXPERT_CHOICES))
+    ct.add_argument("--context", default="real", choices=list(CONTEXTS))
     for p in (t1, ab, ct):
         p.add_argument("--tasks", nargs="+", required=True)
         p.add_argument("--seeds", nargs="+", type=int, default=[0])
