@@ -26,10 +26,11 @@ from moedp.training.threads import ThreadChoice, available_cores
 def busy():
     # Each loop says when it is spinning (an interpreter can take a second to start under load)
     # and ends by itself after SPIN s: a process spawned beside running loops can wait in the
-    # kernel until they end (seen here), so nothing may depend on killing them. The loops run at
+    # kernel until they end (seen here), so nothing may depend on killing them. The loops spin at
     # nice 19 so that this process is scheduled at once to measure them (niced CPU time is still
-    # other processes' use); CI once measured only after they had ended.
-    code = ("import os, time\\nos.nice(19)\\nprint('spinning', flush=True)\\n"
+    # other processes' use; CI once measured only after they had ended), but start at the normal
+    # priority: at nice 19 on a loaded machine an interpreter took over 30 s to start.
+    code = ("import os, time\\nprint('spinning', flush=True)\\nos.nice(19)\\n"
             f"end = time.time() + {SPIN}\\nwhile time.time() < end: pass")
     procs = [subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
              for _ in range(available_cores())]
