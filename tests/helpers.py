@@ -3,6 +3,9 @@ real env, and a scripted expert episode."""
 
 from __future__ import annotations
 
+import contextlib
+import os
+
 import numpy as np
 import torch
 
@@ -115,3 +118,19 @@ def untrained_policy(task: str, num_experts: int | None = 8, inference_steps: in
     policy = DiffusionPolicy(config)
     policy.fit_normalizer(ranges)
     return policy.eval()
+
+
+@contextlib.contextmanager
+def scheduling_kept():
+    """Put every thread of this process back on the scheduling policy it had. SVT-AV1's encoder
+    (PyAV's libsvtav1) switches the process to SCHED_FIFO priority 99 where it may, e.g. as root:
+    the rest of the suite and every process it starts would then run real-time, and a spinning
+    child never lets its parent run again on that core (the busy loops of test_threads)."""
+    policy, param = os.sched_getscheduler(0), os.sched_getparam(0)
+    try:
+        yield
+    finally:
+        for tid in map(int, os.listdir("/proc/self/task")):
+            with contextlib.suppress(OSError):  # a thread that has just ended
+                if os.sched_getscheduler(tid) != policy:
+                    os.sched_setscheduler(tid, policy, param)

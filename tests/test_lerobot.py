@@ -8,6 +8,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
+import helpers
 from moedp.cli import main as moedp
 from moedp.data.hdf5 import DatasetError, DemoFile
 from moedp.data.lerobot import convert
@@ -38,7 +39,7 @@ def subtask_of(t: int, length: int) -> int:
 def write_video(path, camera: str, total: int) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     height, width = CAMERAS[camera]
-    with av.open(str(path), "w") as container:
+    with helpers.scheduling_kept(), av.open(str(path), "w") as container:
         stream = container.add_stream(CODEC, rate=FPS)
         stream.width, stream.height, stream.pix_fmt = width, height, "yuv420p"
         for i in range(total):

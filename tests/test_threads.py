@@ -25,11 +25,11 @@ from moedp.training.threads import ThreadChoice, available_cores
 
 def busy():
     # Each loop says when it is spinning (an interpreter can take a second to start under load)
-    # and ends by itself after SPIN s: a process spawned beside running loops can wait in the
-    # kernel until they end (seen here), so nothing may depend on killing them. The loops spin at
-    # nice 19 so that this process is scheduled at once to measure them (niced CPU time is still
-    # other processes' use; CI once measured only after they had ended), but start at the normal
-    # priority: at nice 19 on a loaded machine an interpreter took over 30 s to start.
+    # and ends by itself after SPIN s, so nothing depends on killing them. They spin at nice 19,
+    # so that this process is scheduled at once to measure them (niced CPU time is still other
+    # processes' use), and start at the normal priority. CI once measured only after they had
+    # ended: the suite ran at SCHED_FIFO 99 then (SVT-AV1 had set it, see helpers.scheduling_kept),
+    # and a real-time loop never yields its core.
     code = ("import os, time\\nprint('spinning', flush=True)\\nos.nice(19)\\n"
             f"end = time.time() + {SPIN}\\nwhile time.time() < end: pass")
     procs = [subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
