@@ -21,6 +21,7 @@ import pytest
 from moedp.run_folder.skill_map import skill_map_from_counts
 from moedp.cli import main
 from moedp.control import ControlError, OracleController, completion_order, followed_order, parse_order
+from moedp.control.order import done_steps
 from moedp.control.rollout import control_report
 from moedp.control.vlm import ChatClient, VLMController, VLMFailure, VLMSettings, parse_choice
 from moedp.evaluation.workers import WorkerPool
@@ -83,6 +84,10 @@ def test_success_needs_the_commanded_completion_order():
     assert not followed_order({**episode, "success": False}, commanded)
     unfinished = {**red_first, "place_green_cube": None}
     assert completion_order(unfinished, commanded) == commanded[:3]
+    # the goal reached before the last place latched (the episode ends at the goal): done, in order
+    at_goal = {**episode, "subtask_done_steps": unfinished, "steps": 270}
+    assert done_steps(at_goal)["place_green_cube"] == 270 and followed_order(at_goal, commanded)
+    assert not followed_order({**at_goal, "success": False}, commanded)
 
 
 # --- oracle --------------------------------------------------------------------------------------

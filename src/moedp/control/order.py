@@ -66,8 +66,20 @@ def completion_order(done_steps: dict[str, int | None], commanded: Sequence[str]
     return sorted(finished, key=lambda name: (done_steps[name], position.get(name, len(position))))
 
 
+def done_steps(episode: dict) -> dict[str, int | None]:
+    """An episode record's first-done step per subtask. When the task reached its goal, a subtask
+    that had not latched yet counts as done at the last step: the episode ends at the goal, and a
+    place subtask waits for the object to settle (duck_place_drawer_close: the duck is in the bowl
+    and released, the goal holds, place_duck latches a few steps later)."""
+    steps = dict(episode["subtask_done_steps"])
+    if episode["success"]:
+        steps = {name: episode["steps"] if step is None else step for name, step in steps.items()}
+    return steps
+
+
 def followed_order(episode: dict, commanded: Sequence[str]) -> bool:
     """An episode record of `moedp.evaluation.loop` succeeded in the commanded order: the task reached
-    its goal, every subtask is done at the end, and they were first done in that order."""
-    return (bool(episode["success"]) and set(episode["subtasks_done"]) == set(commanded)
-            and completion_order(episode["subtask_done_steps"], commanded) == list(commanded))
+    its goal and its subtasks were first done in that order (`done_steps`)."""
+    steps = done_steps(episode)
+    return (bool(episode["success"]) and all(steps[name] is not None for name in commanded)
+            and completion_order(steps, commanded) == list(commanded))

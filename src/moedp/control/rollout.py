@@ -32,7 +32,7 @@ from moedp.analysis.runs import load_run_policy
 from moedp.analysis.skills import load_or_build_skill_map
 from moedp.atomic import atomic_path, refuse_existing
 from moedp.control.context import DemoContext
-from moedp.control.order import CONTEXTS, ControlError, completion_order, followed_order, parse_order
+from moedp.control.order import CONTEXTS, ControlError, completion_order, done_steps, followed_order, parse_order
 from moedp.control.registry import ControllerSetup, build_controller
 from moedp.evaluation.loop import EvalResult, conditions_for, evaluate
 from moedp.run_folder import RunFolder
@@ -106,7 +106,7 @@ def control_report(episodes: list[dict], order: list[str], controller) -> dict:
         log = controller.logs.get(e["index"])
         records.append({
             "index": e["index"], "condition": e["condition"], "seed": e["seed"],
-            "commanded_order": order, "completion_order": completion_order(e["subtask_done_steps"], order),
+            "commanded_order": order, "completion_order": completion_order(done_steps(e), order),
             "success": followed_order(e, order), "task_success": e["success"], "failure": e["failure"],
             "steps": e["steps"], "subtask_done_steps": e["subtask_done_steps"],
             **(log.to_json() if log else {"fallbacks": {}, "forced_calls": 0, "queries": 0, "commands": []}),
