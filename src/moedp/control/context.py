@@ -23,7 +23,7 @@ from typing import Sequence
 import numpy as np
 import torch
 
-from moedp.control.order import ControlError
+from moedp.control.order import ControlError, object_subtasks
 
 OBJECT_KEY = "object"
 EEF_KEY = "robot0_eef_pos"
@@ -47,9 +47,10 @@ def object_columns(layout: Sequence[tuple[str, int]], movables: Sequence[str],
     for label, size in layout:
         spans[label] = slice(start, start + size)
         start += size
-    objects = [ObjectColumns(m, np.r_[spans[f"{m}_pos"], spans[f"{m}_quat"], spans[f"{m}_to_robot0_eef_pos"]],
-                             spans[f"{m}_pos"], spans[f"{m}_to_robot0_eef_pos"]) for m in movables]
-    claimed = {label for m in movables for label in (f"{m}_pos", f"{m}_quat", f"{m}_to_robot0_eef_pos")}
+    labels = {m: (f"{m}_pos", f"{m}_quat", f"{m}_to_robot0_eef_pos") for m in movables}
+    objects = [ObjectColumns(m, np.r_[tuple(spans[label] for label in labels[m])], spans[labels[m][0]], spans[labels[m][2]])
+               for m in movables]
+    claimed = {label for triple in labels.values() for label in triple}
     for fixture in fixtures:
         joints = [label for label in spans if label not in claimed and label.startswith(fixture + "_")]
         if joints:
@@ -80,8 +81,7 @@ class DemoContext:
                                f"(policy.encoder.lowdim has {', '.join(lowdim)})")
         self.policy, self.keys = policy, list(lowdim)
         self.objects, self.subtask_names = objects, list(subtask_names)
-        self.owned = {o.name: [i for i, s in enumerate(self.subtask_names) if s.endswith("_" + o.name)]
-                      for o in objects}
+        self.owned = {o.name: object_subtasks(o.name, self.subtask_names) for o in objects}
         self.demo_obs = {k: np.asarray(demo_obs[k], dtype=np.float64) for k in self.keys}
         self.features = self._normalised(self.demo_obs)  # (M, D) flat, as the encoder concatenates
         self.rows = [np.flatnonzero(labels == s) for s in range(len(self.subtask_names))]

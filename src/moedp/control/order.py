@@ -25,6 +25,11 @@ def describe_subtasks(subtask_names: Sequence[str]) -> str:
     return ", ".join(f"{i + 1} {name}" for i, name in enumerate(subtask_names))
 
 
+def object_subtasks(obj: str, subtask_names: Sequence[str]) -> list[int]:
+    """The subtasks (0-based, task order) an object stands for: those named "..._<obj>"."""
+    return [i for i, name in enumerate(subtask_names) if name.endswith("_" + obj)]
+
+
 def parse_order(text: str, subtask_names: Sequence[str], option: str = "--order") -> list[int]:
     """Subtask indices (0-based) in commanded order; every subtask exactly once."""
     names = list(subtask_names)
@@ -39,7 +44,7 @@ def parse_order(text: str, subtask_names: Sequence[str], option: str = "--order"
             order.append(int(token) - 1)
         elif token in names:
             order.append(names.index(token))
-        elif of_object := [i for i, name in enumerate(names) if name.endswith("_" + token)]:
+        elif of_object := object_subtasks(token, names):
             order.extend(of_object)
         else:
             raise ControlError(f"{option}: {token!r} is not a subtask number, subtask name or object; "
