@@ -102,6 +102,30 @@ def test_start_spread_records_from_a_random_gripper_start(dataset, tmp_path):
     assert max(replay(out, 1).values()) < 1e-9  # the recorded states replay exactly
 
 
+@pytest.mark.slow
+def test_skill_starts_begin_a_demo_at_each_skill_from_a_random_start(tmp_path):
+    from moedp import sim
+
+    out = tmp_path / "skills.hdf5"
+    stats = collect(TASK, EPISODES, out, workers=1, seed=0, progress=False, start_spread=0.2, skill_starts=1.0)
+    skills = len(sim.make_env(TASK).make_expert(0).skills)
+    with DemoFile(out) as f:
+        assert f.env_args["skill_starts"] == 1.0 and f.env_args["start_spread"] == 0.2
+        demos = [f.read_demo(d, ["robot0_eef_pos"]) for d in f.demos]
+        labels = [f.subtask_labels(d) for d in f.demos]
+    # every skill of every episode is a demo of its own (probability 1), in task order
+    assert stats.successes == EPISODES and stats.demos == len(demos) == EPISODES * skills > EPISODES
+    assert stats.steps == sum(len(d["actions"]) for d in demos)
+    first = [label[0] for label in labels]
+    assert first[0] == 0 and all(a < b for a, b in zip(first[:skills - 1], first[1:skills]))
+    assert all(label[0] == label.min() and np.all(np.diff(label) >= 0) for label in labels)
+    # ... and starts away from where the one before ended: the move there was not recorded
+    for before, after in zip(demos[:skills - 1], demos[1:skills]):
+        gap = np.linalg.norm(after["obs"]["robot0_eef_pos"][0] - before["obs"]["robot0_eef_pos"][-1])
+        assert gap > 0.02
+    assert max(replay(out, 1).values()) < 1e-9  # each demo replays from its own first state
+
+
 def test_bad_options_write_nothing(tmp_path, capsys):
     out = tmp_path / "x.hdf5"
     with pytest.raises(CollectError, match="--task: .*no_such_task"):
@@ -110,6 +134,10 @@ def test_bad_options_write_nothing(tmp_path, capsys):
         collect(TASK, 2, out, max_attempts=1, progress=False)
     with pytest.raises(CollectError, match="--start-spread must be between 0 and 0.5 m, got 2.0"):
         collect(TASK, 1, out, progress=False, start_spread=2.0)
+    with pytest.raises(CollectError, match="--skill-starts must be a probability between 0 and 1, got 1.5"):
+        collect(TASK, 1, out, progress=False, start_spread=0.2, skill_starts=1.5)
+    with pytest.raises(CollectError, match="--skill-starts needs --start-spread M"):
+        collect(TASK, 1, out, progress=False, skill_starts=0.5)
     with pytest.raises(CollectError, match="--observations 'rgb'"):
         collect(TASK, 1, out, observations="rgb", progress=False)
     assert main(["collect", "--task", "no_such_task", "--episodes", "1", "--out", str(out)]) == 1

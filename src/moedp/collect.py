@@ -52,6 +52,7 @@ class CollectStats:
     successes: int
     steps: int
     seconds: float
+    demos: int  # = successes unless --skill-starts splits episodes
 
     @property
     def success_rate(self) -> float:
@@ -69,10 +70,12 @@ def episode_seed(base_seed: int, attempt: int) -> int:
 
 def collect(task: str, episodes: int, out: str | Path, observations: str = "lowdim", workers: int = 2,
             seed: int = 0, max_attempts: int | None = None, progress: bool = True,
-            overwrite: bool = False, start_spread: float = 0.0) -> CollectStats:
-    """Collect ``episodes`` successful expert demos of ``task`` into ``out``; an existing ``out``
+            overwrite: bool = False, start_spread: float = 0.0, skill_starts: float = 0.0) -> CollectStats:
+    """Collect ``episodes`` successful expert episodes of ``task`` into ``out``; an existing ``out``
     is replaced only with ``overwrite`` (checked before anything runs). ``start_spread`` (m):
-    each demo starts from a random gripper position (`_random_start`; 0: from home)."""
+    each demo starts from a random gripper position (0: from home); with ``skill_starts`` = P,
+    each skill does with probability P, and an episode is stored as one demo per stretch
+    (`run_episode`)."""
     out = Path(out)
     if out.is_dir():
         raise CollectError(f"--out {out} is a directory; give the .hdf5 file to write")
@@ -86,6 +89,10 @@ def collect(task: str, episodes: int, out: str | Path, observations: str = "lowd
         raise CollectError(f"--workers must be >= 1, got {workers}")
     if not 0.0 <= start_spread <= 0.5:
         raise CollectError(f"--start-spread must be between 0 and 0.5 m, got {start_spread}")
+    if not 0.0 <= skill_starts <= 1.0:
+        raise CollectError(f"--skill-starts must be a probability between 0 and 1, got {skill_starts}")
+    if skill_starts and not start_spread:
+        raise CollectError("--skill-starts needs --start-spread M (how far from home a random start may be)")
     max_attempts = 2 * episodes + 10 if max_attempts is None else max_attempts
     if max_attempts < episodes:
         raise CollectError(f"--max-attempts ({max_attempts}) must be >= --episodes ({episodes})")
@@ -95,28 +102,32 @@ def collect(task: str, episodes: int, out: str | Path, observations: str = "lowd
         raise CollectError(f"--task: {err}") from None
 
     start = time.monotonic()
-    attempts = successes = steps = 0
+    attempts = successes = steps = demos = 0
     with _EpisodeRunner(task, observations, workers) as runner:
         env_args = _dataset_env_args(runner.env_args())
         if start_spread:
             env_args["start_spread"] = start_spread
+        if skill_starts:
+            env_args["skill_starts"] = skill_starts
         seeds = [episode_seed(seed, i) for i in range(max_attempts)]
         with DatasetWriter(out, env_args, task_spec.subtask_names) as writer, \
-                tqdm(total=episodes, unit="demo", desc=f"collect {task}", disable=not progress) as bar:
-            for episode in runner.episodes(seeds, start_spread):  # in attempt order
+                tqdm(total=episodes, unit="episode", desc=f"collect {task}", disable=not progress) as bar:
+            for stretches in runner.episodes(seeds, start_spread, skill_starts):  # in attempt order
                 attempts += 1
-                if episode is not None:
-                    writer.add_demo(episode)
+                if stretches is not None:
+                    for stretch in stretches:
+                        writer.add_demo(stretch)
+                        demos += 1
+                        steps += len(stretch["actions"])
                     successes += 1
-                    steps += len(episode["actions"])
                 bar.set_postfix(attempts=attempts, success=f"{successes / attempts:.0%}", refresh=False)
-                bar.update(episode is not None)
+                bar.update(stretches is not None)
                 if successes == episodes:
                     break
             if successes < episodes:
                 raise CollectError(f"only {successes} of {attempts} attempts of {task} succeeded, "
                                    f"{episodes} needed; raise --max-attempts (nothing written to {out})")
-    return CollectStats(attempts, successes, steps, time.monotonic() - start)
+    return CollectStats(attempts, successes, steps, time.monotonic() - start, demos)
 
 
 def _dataset_env_args(env_kwargs: dict[str, Any]) -> dict[str, Any]:
@@ -147,9 +158,10 @@ class _EpisodeRunner:
             return _worker_env_args(self.env_spec)
         return self.pool.apply(_worker_env_args, (self.env_spec,))
 
-    def episodes(self, seeds: list[int], start_spread: float = 0.0) -> Iterator[dict[str, Any] | None]:
-        """Each seed's episode (None when it failed), in the order of ``seeds``."""
-        jobs = [(self.env_spec, seed, start_spread) for seed in seeds]
+    def episodes(self, seeds: list[int], start_spread: float = 0.0,
+                 skill_starts: float = 0.0) -> Iterator[list[dict[str, Any]] | None]:
+        """Each seed's episode as its recorded stretches (None when it failed), in the order of ``seeds``."""
+        jobs = [(self.env_spec, seed, start_spread, skill_starts) for seed in seeds]
         if self.pool is None:
             return map(_run_attempt, jobs)
         return self._in_flight(iter(jobs))
@@ -210,54 +222,89 @@ def _worker_env_args(env_spec: tuple[str, str]) -> dict[str, Any]:
     return _env_for(env_spec).env_args
 
 
-def _run_attempt(job: tuple[tuple[str, str], int, float]) -> dict[str, Any] | None:
-    env_spec, seed, start_spread = job
-    return run_episode(_env_for(env_spec), seed, sim.get_task(env_spec[0]).horizon, start_spread)
+def _run_attempt(job: tuple[tuple[str, str], int, float, float]) -> list[dict[str, Any]] | None:
+    env_spec, seed, start_spread, skill_starts = job
+    return run_episode(_env_for(env_spec), seed, sim.get_task(env_spec[0]).horizon, start_spread, skill_starts)
 
 
 START_MAX_STEPS = 100  # steps to reach the random start; a start not reached by then is taken as it is
 START_MIN_HEIGHT = 0.12  # m above the table top: the gripper never starts among the objects
+RELEASE_STEPS = 8  # steps to open the gripper before leaving a finished skill (a drawer handle may be held)
 
 
-def _random_start(env, expert, seed: int, spread: float, obs: dict, info: dict):
-    """Move the open gripper straight to a point drawn uniformly within +-spread (x, y) and
-    -spread .. +spread/4 (z) of where it starts, before anything is recorded. In the demos every
-    subtask's first phase then starts from many gripper positions, not only from home or from
-    where the previous subtask ended, which a commanded order needs (docs/control.md). Its own
-    random stream: the expert's (its style, its noise) is the same as without it."""
-    rng = np.random.default_rng([seed, 1])
-    home = env.world.eef_pos.copy()
+def _random_target(env, rng: np.random.Generator, home: np.ndarray, spread: float) -> np.ndarray:
+    """A point drawn uniformly within +-spread (x, y) and -spread .. +spread/4 (z) of ``home``,
+    at least START_MIN_HEIGHT above the table."""
     target = home + rng.uniform([-spread, -spread, -spread], [spread, spread, spread / 4])
     target[2] = max(target[2], env.world.table_top + START_MIN_HEIGHT)
+    return target
+
+
+def _random_start(env, expert, target: np.ndarray, lift: bool, obs: dict, info: dict):
+    """Move the open gripper to ``target`` without recording it: straight from home, or (``lift``:
+    from where a skill ended, among the objects) after opening and rising to the target's height.
+    The expert's own random stream (its style, its noise) is untouched."""
+    if lift:
+        hold = env.world.eef_pos.copy()
+        for _ in range(RELEASE_STEPS):
+            obs, _, _, _, info = env.step(np.clip(expert.servo_to(hold, None, OPEN), -1.0, 1.0))
     for _ in range(START_MAX_STEPS):
-        if np.linalg.norm(env.world.eef_pos - target) < 0.01:
+        eef = env.world.eef_pos
+        if np.linalg.norm(eef - target) < 0.01:
             break
-        obs, _, _, _, info = env.step(np.clip(expert.servo_to(target, None, OPEN), -1.0, 1.0))
+        rising = lift and eef[2] < target[2] - 0.02
+        waypoint = np.array([eef[0], eef[1], target[2]]) if rising else target
+        obs, _, _, _, info = env.step(np.clip(expert.servo_to(waypoint, None, OPEN), -1.0, 1.0))
     return obs, info
 
 
-def run_episode(env, seed: int, horizon: int, start_spread: float = 0.0) -> dict[str, Any] | None:
-    """One expert episode of at most ``horizon`` steps; its arrays if it succeeded, else None.
-    ``start_spread`` > 0: the recording starts once the gripper has been moved to a random start
-    (`_random_start`)."""
+def run_episode(env, seed: int, horizon: int, start_spread: float = 0.0,
+                skill_starts: float = 0.0) -> list[dict[str, Any]] | None:
+    """One expert episode of at most ``horizon`` recorded steps: its recorded stretches if it
+    succeeded, else None. Each stretch becomes one demo; without ``skill_starts`` there is one,
+    the whole episode.
+
+    ``start_spread`` > 0 (m): the recording starts once the open gripper has been moved to a
+    random point near home (`_random_target`). ``skill_starts`` = P > 0: instead, before each of
+    the expert's skills (the first included) with probability P, the gripper is moved, unrecorded,
+    to such a point, and a new stretch begins there: every subtask is then seen starting from
+    many gripper positions, not only from where the previous one ended (docs/control.md). The
+    draws come from a stream of their own, seeded by ``seed``."""
     obs, info = env.reset(seed=seed)
     expert = env.make_expert(seed)
-    if start_spread > 0:
-        obs, info = _random_start(env, expert, seed, start_spread, obs, info)
-    record: dict[str, list] = {"obs": [], "actions": [], "rewards": [], "states": [], "subtask": []}
+    rng = np.random.default_rng([seed, 1])
+    home = env.world.eef_pos.copy()
+    if start_spread > 0 and not skill_starts:
+        obs, info = _random_start(env, expert, _random_target(env, rng, home, start_spread), False, obs, info)
+    stretches: list[dict[str, Any]] = []
+    record: dict[str, list] = {key: [] for key in ("obs", "actions", "rewards", "states", "subtask")}
+    skill = None
     for _ in range(horizon):
+        if skill_starts and expert.pending_skill() is not skill:
+            skill = expert.pending_skill()
+            if skill is not None and rng.random() < skill_starts:
+                if record["actions"]:
+                    stretches.append(_stretch(record))
+                    record = {key: [] for key in record}
+                target = _random_target(env, rng, home, start_spread)
+                obs, info = _random_start(env, expert, target, bool(stretches), obs, info)
         # Copy: the env may hand out views of buffers it overwrites on the next step.
         record["obs"].append({key: np.array(value) for key, value in obs.items()})
         record["states"].append(np.array(env.get_state()))
         record["subtask"].append(int(info["subtask_index"]))
         action = np.asarray(expert.act(obs, info), dtype=np.float64)
-        obs, reward, terminated, truncated, info = env.step(action)
+        obs, reward, terminated, _, info = env.step(action)
         record["actions"].append(action)
         record["rewards"].append(float(reward))
-        if info["success"] or terminated or truncated:
+        if info["success"] or terminated:
             break
     if not info["success"]:
         return None
+    return [*stretches, _stretch(record)]
+
+
+def _stretch(record: dict[str, list]) -> dict[str, Any]:
+    """A recorded stretch as the arrays of one demo (``dones`` 1 on its last step)."""
     steps = len(record["actions"])
     return {
         "obs": {key: np.stack([o[key] for o in record["obs"]]) for key in record["obs"][0]},

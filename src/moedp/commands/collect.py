@@ -20,6 +20,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--start-spread", type=float, default=0.0, metavar="M",
                         help="start each demo from a random gripper position up to M metres from home "
                              "(recorded from there; default 0: from home)")
+    parser.add_argument("--skill-starts", type=float, default=0.0, metavar="P",
+                        help="with --start-spread: before each skill (the first included) with probability P, "
+                             "move the gripper to such a random start and begin a new demo there (default 0)")
     parser.add_argument("--max-attempts", type=positive(int), default=None,
                         help="give up after this many episodes (default: 2 * episodes + 10)")
 
@@ -30,7 +33,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         stats = collect(args.task, args.episodes, args.out, observations=args.observations,
                         workers=args.workers, seed=args.seed, max_attempts=args.max_attempts,
-                        overwrite=args.overwrite, start_spread=args.start_spread)
+                        overwrite=args.overwrite, start_spread=args.start_spread,
+                        skill_starts=args.skill_starts)
     except CollectError as err:
         print(f"moedp collect: error: {err}")
         return 1
@@ -38,6 +42,6 @@ def run(args: argparse.Namespace) -> int:
         print(f"moedp collect: interrupted; nothing written to {args.out}")
         return 130
     print(f"{args.task}: {stats.successes}/{stats.attempts} attempts succeeded "
-          f"({stats.success_rate:.0%}); wrote {stats.steps} steps in {args.episodes} demos to {args.out} "
-          f"in {stats.seconds:.0f} s ({stats.episodes_per_minute:.1f} demos/min)")
+          f"({stats.success_rate:.0%}); wrote {stats.steps} steps in {stats.demos} demos to {args.out} "
+          f"in {stats.seconds:.0f} s ({stats.episodes_per_minute:.1f} episodes/min)")
     return 0

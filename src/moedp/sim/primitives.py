@@ -125,8 +125,12 @@ class Expert:
         self._active: Skill | None = None
         self._rest: np.ndarray | None = None
 
+    def pending_skill(self) -> Skill | None:
+        """The skill `act` works on now: the first whose goal does not hold (None: all done)."""
+        return next((s for s in self.skills if not s.done(self.world)), None)
+
     def act(self, obs=None, info=None) -> np.ndarray:
-        skill = next((s for s in self.skills if not s.done(self.world)), None)
+        skill = self.pending_skill()
         if skill is not self._active:
             if self._active is not None:
                 self._active.reset()
