@@ -41,6 +41,7 @@ import torch
 from moedp import sim
 from moedp.analysis.runs import load_run_policy
 from moedp.analysis.skills import load_or_build_skill_map
+from moedp.control.context import ObjectColumns, object_columns
 from moedp.control.oracle import OracleController
 from moedp.control.order import EXPERT_CHOICES, parse_order
 from moedp.control.rollout import CONTROL_FILE, control_report
@@ -68,19 +69,16 @@ class RecordingOracle(OracleController):
 
 
 # --- geometry of the observation -------------------------------------------------------------
-def object_slots(task: str) -> tuple[dict[str, slice], list[str]]:
-    """{movable: its slice of obs["object"] (pos, quat, to-eef)} and the movables in layout order."""
+def object_slots(task: str) -> tuple[dict[str, ObjectColumns], list[str]]:
+    """{movable: its columns of obs["object"] (`moedp.control.context.object_columns`)} and the
+    movables in layout order."""
     env = sim.make_env(task)
     try:
-        layout, movables = list(env.object_layout), list(env.world.movable_names)
+        movables = list(env.world.movable_names)
+        objects = object_columns(env.object_layout, movables, [])
     finally:
         env.close()
-    offsets, start = {}, 0
-    for label, size in layout:
-        offsets[label] = slice(start, start + size)
-        start += size
-    slots = {m: slice(offsets[f"{m}_pos"].start, offsets[f"{m}_to_robot0_eef_pos"].stop) for m in movables}
-    return slots, movables
+    return {o.name: o for o in objects}, movables
 
 
 def subtask_object(name: str, movables: list[str]) -> str | None:
@@ -89,11 +87,10 @@ def subtask_object(name: str, movables: list[str]) -> str | None:
     return min(named)[1] if named else None
 
 
-def to_eef(obs_object: np.ndarray, obj: str | None, slots: dict[str, slice]) -> float:
+def to_eef(obs_object: np.ndarray, obj: str | None, slots: dict[str, ObjectColumns]) -> float:
     if obj is None:
         return float("nan")
-    s = slots[obj]
-    return float(np.linalg.norm(obs_object[s.stop - 3: s.stop]))
+    return float(np.linalg.norm(obs_object[slots[obj].to_eef]))
 
 
 # --- nearest neighbours in the policy's normalised space -------------------------------------
@@ -121,7 +118,8 @@ def demo_steps(policy, path: str | Path, num_subtasks: int) -> tuple[np.ndarray,
     return features, label, [np.flatnonzero(label == s) for s in range(num_subtasks)]
 
 
-def object_columns(policy) -> slice:
+def object_feature_columns(policy) -> slice:
+    """Where obs["object"] lies in the policy's flat low-dim input."""
     start = 0
     for key, dim in policy.config.encoder.lowdim.items():
         if key == OBJECT_KEY:
@@ -154,7 +152,7 @@ def diagnose(policy, skills, task: str, order_text: str, choice: str, args, demo
     order_names = [names[i] for i in order]
     report = control_report(result.episodes, order_names, oracle)
     features, label, by_subtask = demos
-    columns = object_columns(policy)
+    columns = object_feature_columns(policy)
     k = policy.config.moe.top_k
     episodes = []
     for record, judged in zip(result.episodes, report["episodes"]):
@@ -175,7 +173,7 @@ def diagnose(policy, skills, task: str, order_text: str, choice: str, args, demo
                    "nn_object_any_subtask": float(nearest(inputs[i: i + 1, columns], features[:, columns])[0])}
             if s is not None:
                 ref = features[by_subtask[s]]
-                own = [columns.start + j for j in range(slots[obj].start, slots[obj].stop)] if obj else []
+                own = [columns.start + int(j) for j in slots[obj].columns] if obj else []
                 other = [c for c in range(columns.start, columns.stop) if c not in own]
                 row |= {"nn_object": float(nearest(inputs[i: i + 1, columns], ref[:, columns])[0]),
                         "nn_commanded_object": float(nearest(inputs[i: i + 1, own], ref[:, own])[0]) if own else None,
