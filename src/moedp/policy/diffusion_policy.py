@@ -27,8 +27,8 @@ from moedp.policy.config import PolicyConfig
 from moedp.policy.denoisers import build_denoiser
 from moedp.policy.encoder import ObsEncoder
 from moedp.policy.finite import check_finite
-from moedp.policy.moe import (DenseMlp, MoE, RouterOverride, RoutingInfo, entropy_loss, load_balance_loss,
-                             stack_per_expert_keys)
+from moedp.policy.moe import (DenseMlp, MoE, RouterOverride, RoutingInfo, default_pruned, entropy_loss,
+                             load_balance_loss, stack_per_expert_keys)
 from moedp.policy.normalizer import Normalizer
 from moedp.policy.sampling import ddim_coefficients, recordings
 
@@ -52,6 +52,8 @@ class DiffusionPolicy(nn.Module):
         self.encoder = ObsEncoder(config.encoder)
         d = self.encoder.feature_dim
         self.moe = MoE(d, config.moe) if config.moe is not None else None
+        # beta of the training loss; training/adaptive_moe.py may steer it during a run
+        self.entropy_weight = config.moe.entropy_weight if config.moe is not None else 0.0
         self.dense = DenseMlp(d, config.dense) if config.dense is not None else None
         cond_dim = config.n_obs_steps * d
         self.denoiser = build_denoiser(config, cond_dim)
@@ -110,7 +112,7 @@ class DiffusionPolicy(nn.Module):
             moe = self.config.moe
             load = load_balance_loss(routing, moe.load_balance_fraction)
             entropy = entropy_loss(routing)
-            loss = loss + moe.load_balance_weight * load + moe.entropy_weight * entropy
+            loss = loss + moe.load_balance_weight * load + self.entropy_weight * entropy
             logs |= {"load_balance_loss": load.item(), "entropy_loss": entropy.item()}
         logs["loss"] = loss.item()
         return loss, logs
@@ -231,6 +233,8 @@ class DiffusionPolicy(nn.Module):
             raise CheckpointError(f"{Path(directory) / 'config.json'}: {e}") from None
         policy = cls(config)
         state = stack_per_expert_keys(state)  # weights written before the experts were stacked
+        if policy.moe is not None:  # ... or before experts could be pruned
+            state = default_pruned(state, "moe.", policy.moe.num_experts)
         check_state_dict(policy.state_dict(), state, str(Path(directory) / "model.safetensors"))
         policy.load_state_dict(state)
         return policy.to(map_location).eval()

@@ -134,13 +134,26 @@ class MoE(nn.Module):
         else:
             self.router = _mlp([dim, hidden, config.num_experts], config.activation)
         self.experts = ExpertStack(config.num_experts, [dim, hidden, dim], config.activation)
+        # experts taken out of routing (training/adaptive_moe.py prunes them); saved with the weights
+        self.register_buffer("pruned", torch.zeros(config.num_experts, dtype=torch.bool))
+        self.register_load_state_dict_pre_hook(_default_pruned)
+
+    @property
+    def active_experts(self) -> list[int]:
+        return [i for i, p in enumerate(self.pruned.tolist()) if not p]
+
+    def prune(self, experts: list[int]) -> None:
+        """Take `experts` out of routing: the router gives them probability 0 from now on."""
+        if len(set(self.active_experts) - set(experts)) <= self.top_k:
+            raise ValueError(f"pruning {experts} would leave at most top_k = {self.top_k} experts")
+        self.pruned[list(experts)] = True
 
     def forward(self, z: torch.Tensor, override: RouterOverride | None = None,
                 few_rows: bool = False) -> tuple[torch.Tensor, RoutingInfo]:
         """few_rows: at most FEW_ROWS (row, expert) assignments and no gradient, each selected
         expert runs on its rows directly (the sampler's batch-1 path: ~4x fewer kernels than the
         packed dispatch); the same sums, to float rounding."""
-        logits = self.router(z)
+        logits = self.router(z).masked_fill(self.pruned, float("-inf"))  # a no-op until an expert is pruned
         probs = logits.softmax(dim=-1)
         if override is None:
             weights, indices = probs.topk(self.top_k, dim=-1)
@@ -191,6 +204,16 @@ class MoE(nn.Module):
             rows = slots // k
             out.index_add_(0, rows, self.experts.one(e, flat_z[rows]) * weight[slots].unsqueeze(-1))
         return out.view(z.shape)
+
+
+def default_pruned(state_dict: dict, prefix: str, num_experts: int) -> dict:
+    """Weights saved before pruning existed have no `pruned` buffer: none is pruned."""
+    state_dict.setdefault(prefix + "pruned", torch.zeros(num_experts, dtype=torch.bool))
+    return state_dict
+
+
+def _default_pruned(module: MoE, state_dict: dict, prefix: str, *args) -> None:
+    default_pruned(state_dict, prefix, module.num_experts)
 
 
 class ExpertStack(nn.Module):
@@ -313,7 +336,9 @@ def load_balance_loss(routing: RoutingInfo, fraction: str = "argmax") -> torch.T
         f = F.one_hot(chosen, n).float().sum(dim=(0, 1)) / chosen.numel()
     else:
         raise ValueError(f"fraction must be 'argmax' or 'topk', got {fraction!r}")
-    return n * torch.sum(f.detach() * probs.mean(dim=0))
+    # N counts the experts the router may pick (pruned ones have -inf logits): 1 is the floor
+    active = torch.isfinite(routing.logits.reshape(-1, n)[0]).sum()
+    return active * torch.sum(f.detach() * probs.mean(dim=0))
 
 
 def entropy_loss(routing: RoutingInfo) -> torch.Tensor:

@@ -64,6 +64,21 @@ class LogConfig:
 
 
 @dataclass
+class AdaptiveMoEConfig:
+    """Adapting the MoE layer inside one run (training/adaptive_moe.py), the cheap alternative to
+    `moedp sweep --auto-moe`: start with many experts, prune the ones the router leaves unused,
+    and steer beta so that the router's entropy reaches a target. Off by default."""
+
+    every_steps: int = 0  # how often the router is measured (on fixed training windows); 0: off
+    prune_share: float = 0.0  # prune experts that win fewer than this share of a uniform router's windows; 0: none
+    prune_until: float = 0.5  # fraction of the step budget after which the experts stay as they are
+    min_experts: int = 0  # never fewer active experts (0: top_k + 1)
+    target_entropy: float | None = None  # mean router entropy / ln(active experts) to steer to; None: beta fixed
+    entropy_gain: float = 1.0  # beta *= exp(gain * (entropy fraction - target)) at each measurement
+    max_entropy_weight: float = 1.0  # beta is kept within [1e-5, this]
+
+
+@dataclass
 class TrainConfig:
     task: str | None = None
     method: str = "moe_dp"
@@ -77,6 +92,7 @@ class TrainConfig:
     optim: OptimConfig = field(default_factory=OptimConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
     log: LogConfig = field(default_factory=LogConfig)
+    adaptive: AdaptiveMoEConfig = field(default_factory=AdaptiveMoEConfig)
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
@@ -103,7 +119,8 @@ class TrainConfig:
             raise ValueError(f"unknown config key(s) {', '.join(unknown)}")
         if isinstance(data.get("data"), dict) and "filter_key" not in data["data"]:
             data["data"] = {**data["data"], "filter_key": None}  # a run from before filter keys used every demo
-        sections = {"data": DataConfig, "optim": OptimConfig, "eval": EvalConfig, "log": LogConfig}
+        sections = {"data": DataConfig, "optim": OptimConfig, "eval": EvalConfig, "log": LogConfig,
+                    "adaptive": AdaptiveMoEConfig}
         for name, section in sections.items():
             if name in data:
                 data[name] = _section(section, data[name], name)
@@ -273,5 +290,5 @@ def _convert(value: Any, tp: Any) -> Any:
     return value
 
 
-__all__ = ["DataConfig", "EvalConfig", "INFER_FROM_DATA", "LogConfig", "METHODS", "OptimConfig", "TrainConfig",
+__all__ = ["AdaptiveMoEConfig", "DataConfig", "EvalConfig", "INFER_FROM_DATA", "LogConfig", "METHODS", "OptimConfig", "TrainConfig",
            "apply_overrides"]

@@ -31,6 +31,7 @@ from moedp.data.lerobot import convert, is_lerobot_folder, policy_features
 from moedp.evaluation.loop import EvalError, conditions_for, evaluate
 from moedp.policy import EMA, DiffusionPolicy
 from moedp.policy.moe import stack_per_expert_optimizer_state
+from moedp.training.adaptive_moe import AdaptiveMoE
 from moedp.run_folder import BEST, LATEST, RunFolder
 from moedp.training.checkpoint import find_checkpoint, load_training_checkpoint, save_training_checkpoint
 from moedp.training.config import INFER_FROM_DATA
@@ -159,6 +160,10 @@ class Trainer:
         self.best_score = -1.0
         self._last_saved: tuple | None = None  # (name, step, epoch, batch) of the last checkpoint written
         self.wall_time = self.wall_seconds = 0.0
+        try:
+            self.adaptive = AdaptiveMoE(config.adaptive, self.total_steps, self.train_set, policy)
+        except ValueError as err:
+            raise SystemExit(f"moedp train: {err}") from None
         ema_state = None
         checkpoint = find_checkpoint(self.run.checkpoints) if resume else None
         if resume and checkpoint is None:
@@ -171,6 +176,8 @@ class Trainer:
             self.step, self.epoch, self.batch_in_epoch = state["step"], state["epoch"], state["batch_in_epoch"]
             self.history, self.best_score, self.wall_time = state["history"], state["best_score"], state["wall_time"]
             self.log_window = state.get("log_window", [])
+            if "adaptive" in state:
+                self.adaptive.load_state_dict(state["adaptive"], policy)
             self.wall_seconds = self.wall_time
             ema_state = (state["ema_step"], DiffusionPolicy.from_pretrained(checkpoint / "policy").state_dict())
         policy.to(self.device)
@@ -219,6 +226,8 @@ class Trainer:
                 self.optimizer.zero_grad(set_to_none=True)
                 self.ema.update(self.accelerator.unwrap_model(self.model))
                 self.step += 1
+                if self.adaptive.enabled:
+                    self._adapt()
                 self.batch_in_epoch += 1
                 window.append(logs)
                 bar.update(1)
@@ -233,6 +242,7 @@ class Trainer:
                     extra = {"train/lr": lr, "train/samples_per_s": samples / max(1e-9, now - last_log)}
                     if self.thread_choice.threads:
                         extra["train/threads"] = self.thread_choice.threads
+                    extra |= self.adaptive.scalars()
                     if self.device.type == "cuda":
                         extra["train/peak_gpu_memory_gb"] = torch.cuda.max_memory_allocated(self.device) / 2**30
                     self.logger.scalars(self.step, {**means, **extra})
@@ -252,6 +262,15 @@ class Trainer:
         self._save(LATEST, started)
         self._check_replicas()
         return self._summary()
+
+    def _adapt(self) -> None:
+        """The adaptive MoE's measurement and decisions for this step; the EMA copy routes as
+        the trained model does from the same step on."""
+        trained = self.accelerator.unwrap_model(self.model)
+        note = self.adaptive.after_step(self.step, trained)
+        self.ema.model.moe.pruned.copy_(trained.moe.pruned)
+        if note and self.is_main:
+            tqdm.write(note)
 
     def _batches(self, epoch: int) -> list[list[int]]:
         """This process's batches of window indices in epoch `epoch`."""
@@ -322,7 +341,8 @@ class Trainer:
             self.wall_seconds = self.wall_time + time.perf_counter() - started
             state = {"step": self.step, "epoch": self.epoch, "batch_in_epoch": self.batch_in_epoch,
                      "ema_step": self.ema.step, "history": self.history, "best_score": self.best_score,
-                     "wall_time": self.wall_seconds, "log_window": self.log_window}
+                     "wall_time": self.wall_seconds, "log_window": self.log_window,
+                     "adaptive": self.adaptive.state_dict()}
             unwrapped = self.accelerator.unwrap_model(self.model)
             save_training_checkpoint(self.run.checkpoint(name), self.ema.model, unwrapped.state_dict(),
                                      self.optimizer.state_dict(), state)
@@ -340,7 +360,7 @@ class Trainer:
             "best_score": self.best_score if self.history else None,
             # training wall time up to the last checkpoint, evaluations during training included
             "wall_seconds": round(self.wall_seconds, 1),
-        }
+        } | ({"adaptive": self.adaptive.summary()} if self.adaptive.enabled else {})
 
     def _check_replicas(self) -> None:
         """Multi-process runs: record a checksum of every replica's weights (they must agree)."""
