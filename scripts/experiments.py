@@ -9,6 +9,9 @@
     python scripts/experiments.py control --tasks pick_two_cubes --order red_cube,green_cube
         [--seeds 0] [--episodes 10] [--controller oracle] [--expert-choice shares|masked|masked_top1]
         [--context real|demo]
+    python scripts/experiments.py automoe --tasks table_cleanup kitchen_cleanup --seeds 0 1 2
+        [--root runs/automoe] [--reference runs/cpu_lowdim] [--samples 16] [--rung-steps 2000] [--rungs 4]
+        [--score-top 3] [--score-episodes 20] [same options as table1]
     python scripts/experiments.py export --root runs/cpu_lowdim --to results/cpu_lowdim
     moedp report results/cpu_lowdim --out docs/results.md --notes results/NOTES.md --overwrite
 
@@ -98,6 +101,57 @@ def control(args: argparse.Namespace) -> None:
             print(f"{task} seed{seed} {args.controller} {args.order}: {summary['successes']}/{summary['episodes']}")
 
 
+ADAPTIVE = ["policy.moe.num_experts=16", "adaptive.every_steps=1000", "adaptive.prune_share=0.25",
+            "adaptive.prune_until=0.5", "adaptive.target_entropy=0.2"]  # docs/training.md, "adaptive.*"
+
+
+def automoe(args: argparse.Namespace) -> None:
+    """Issue #29's measurement, per task: the `--auto-moe` search (ROOT/search), the chosen settings
+    trained and evaluated for every seed as table1 trains (ROOT/chosen/<task>/moe_dp/seed<k>), the
+    in-run adaptive MoE likewise (ROOT/adaptive/...), each beside the paper's Table 2 setting (the
+    table1 MoE-DP runs in --reference). Prints the comparison and the search's cost."""
+    for task in args.tasks:
+        search = args.root / "search"
+        best = search / "auto_moe" / task / "best.set"
+        if not best.is_file():
+            code = moedp(["sweep", "--auto-moe", "--tasks", task, "--seeds", "0", "--root", str(search),
+                          "--data", str(args.data), "--demos", str(args.demos), "--samples", str(args.samples),
+                          "--rung-steps", str(args.rung_steps), "--rungs", str(args.rungs),
+                          "--score-top", str(args.score_top), "--episodes", str(args.score_episodes),
+                          "--condition", args.conditions, "--set", "data.valid_fraction=0.1",
+                          *(["--num-cpus", str(args.num_cpus)] if args.num_cpus else [])])
+            if code or not best.is_file():
+                raise SystemExit(code or 1)
+        chosen = [line.strip() for line in best.read_text().splitlines() if line.strip() and not line.startswith("#")]
+        for variant, sets in (("chosen", chosen), ("adaptive", ADAPTIVE)):
+            grid = argparse.Namespace(**{**vars(args), "tasks": [task], "root": args.root / variant,
+                                         "set": [*sets, *args.set]})
+            sweep(grid, ["moe_dp"])
+        print(automoe_summary(args, task, chosen))
+
+
+def automoe_summary(args: argparse.Namespace, task: str, chosen: list[str]) -> str:
+    """Mean success per condition over the seeds for the paper's setting, the search's choice and
+    the adaptive run, and the search's cost (core-minutes of its trials' training and scoring)."""
+    lines = [f"{task}: chosen {' '.join(chosen)}"]
+    for label, root in (("paper Table 2", args.reference), ("auto-moe choice", args.root / "chosen"),
+                        ("adaptive", args.root / "adaptive")):
+        rates: dict[str, list[float]] = {}
+        for seed in args.seeds:
+            found = final_eval_file(cell_dir(root, task, "moe_dp", seed))
+            if found.is_file():
+                for condition, summary in json.loads(found.read_text())["summary"].items():
+                    rates.setdefault(condition, []).append(summary["success_rate"])
+        cells = ", ".join(f"{c} {100 * sum(v) / len(v):.0f} % ({len(v)} seeds)" for c, v in sorted(rates.items()))
+        lines.append(f"  {label:16s} {cells or 'no evaluated seeds'}")
+    trials = args.root / "search" / "auto_moe" / task
+    train = sum(json.loads(f.read_text()).get("wall_seconds") or 0.0 for f in trials.glob("*/summary.json"))
+    scoring = sum(json.loads(f.read_text())["timing"]["wall_seconds"] for f in trials.glob("*/eval/auto_moe/eval.json"))
+    lines.append(f"  search: {len(list(trials.glob('*/summary.json')))} trials, {train / 60:.0f} core-min training + "
+                 f"{scoring / 60:.0f} core-min closed-loop scoring")
+    return "\n".join(lines)
+
+
 def keep_weights(run: Path, dst: Path) -> bool:
     """The run's final EMA weights as float16 (~1-2 MB), so that evaluation, control and analysis
     run on them later without retraining; False where the run has none (runs before 2026-12-18)."""
@@ -157,13 +211,22 @@ def main() -> None:
     ct.add_argument("--controller", default="oracle", choices=["oracle", "vlm"])
     ct.add_argument("--expert-choice", default="shares", choices=list(EXPERT_CHOICES))
     ct.add_argument("--context", default="real", choices=list(CONTEXTS))
-    for p in (t1, ab, ct):
+    am = sub.add_parser("automoe", help="--auto-moe search and in-run adaptive MoE against Table 2 (issue #29)")
+    am.add_argument("--reference", type=Path, default=Path("runs/cpu_lowdim"),
+                    help="root of the table1 MoE-DP runs with the paper's Table 2 settings")
+    am.add_argument("--samples", type=int, default=16)
+    am.add_argument("--rung-steps", type=int, default=2000)
+    am.add_argument("--rungs", type=int, default=4)
+    am.add_argument("--score-top", type=int, default=3)
+    am.add_argument("--score-episodes", type=int, default=20)
+    for p in (t1, ab, ct, am):
         p.add_argument("--tasks", nargs="+", required=True)
         p.add_argument("--seeds", nargs="+", type=int, default=[0])
         p.add_argument("--root", type=Path, default=Path("runs/cpu_lowdim"))
         p.add_argument("--workers", type=int, default=2)
         p.add_argument("--episodes", type=int, default=10 if p is ct else 50, help="evaluation episodes per condition")
-    for p in (t1, ab):
+    am.set_defaults(root=Path("runs/automoe"))
+    for p in (t1, ab, am):
         p.add_argument("--data", type=Path, default=Path("data"))
         p.add_argument("--demos", type=int, default=100)
         p.add_argument("--conditions", type=condition_grammar, default="both",
@@ -171,13 +234,14 @@ def main() -> None:
         p.add_argument("--eval-every", type=int, default=0, help="periodic evaluation every N epochs (0: final only)")
         p.add_argument("--set", action="append", default=[], help="extra training overrides")
     ex = sub.add_parser("export", help="copy the runs' JSON files and float16 EMA weights for committing")
-    for p in (t1, ab):
+    for p in (t1, ab, am):
         p.add_argument("--num-cpus", type=int, help="cores this grid's Ray may use (default: all; give 1 to run "
                                                    "two grids side by side, one per core)")
     ex.add_argument("--root", type=Path, default=Path("runs/cpu_lowdim"))
     ex.add_argument("--to", type=Path, default=Path("results/cpu_lowdim"))
     args = parser.parse_args()
-    {"table1": table1, "ablation": ablation, "control": control, "export": export}[args.experiment](args)
+    {"table1": table1, "ablation": ablation, "control": control, "automoe": automoe,
+     "export": export}[args.experiment](args)
 
 
 if __name__ == "__main__":
