@@ -10,7 +10,7 @@
         [--seeds 0] [--episodes 10] [--controller oracle] [--expert-choice shares|masked|masked_top1]
         [--context real|demo]
     python scripts/experiments.py automoe --tasks table_cleanup kitchen_cleanup --seeds 0 1 2
-        [--root runs/automoe] [--reference runs/cpu_lowdim] [--samples 16] [--rung-steps 2000] [--rungs 4]
+        [--variants chosen adaptive] [--root runs/automoe] [--reference runs/cpu_lowdim] [--samples 16] [--rung-steps 2000] [--rungs 4]
         [--score-top 3] [--score-episodes 20] [same options as table1]
     python scripts/experiments.py export --root runs/cpu_lowdim --to results/cpu_lowdim
     moedp report results/cpu_lowdim --out docs/results.md --notes results/NOTES.md --overwrite
@@ -101,7 +101,9 @@ def control(args: argparse.Namespace) -> None:
             print(f"{task} seed{seed} {args.controller} {args.order}: {summary['successes']}/{summary['episodes']}")
 
 
-ADAPTIVE = ["policy.moe.num_experts=16", "adaptive.every_steps=1000", "adaptive.prune_share=0.25",
+# the in-run alternative starts from the defaults for a dataset without a Table 2 row (presets.DEFAULT_MOE)
+ADAPTIVE = ["policy.moe.num_experts=16", "policy.moe.top_k=2", "policy.moe.load_balance_weight=0.1",
+            "policy.moe.entropy_weight=0.01", "adaptive.every_steps=1000", "adaptive.prune_share=0.25",
             "adaptive.prune_until=0.5", "adaptive.target_entropy=0.2"]  # docs/training.md, "adaptive.*"
 
 
@@ -113,7 +115,7 @@ def automoe(args: argparse.Namespace) -> None:
     for task in args.tasks:
         search = args.root / "search"
         best = search / "auto_moe" / task / "best.set"
-        if not best.is_file():
+        if "chosen" in args.variants and not best.is_file():
             code = moedp(["sweep", "--auto-moe", "--tasks", task, "--seeds", "0", "--root", str(search),
                           "--data", str(args.data), "--demos", str(args.demos), "--samples", str(args.samples),
                           "--rung-steps", str(args.rung_steps), "--rungs", str(args.rungs),
@@ -122,8 +124,11 @@ def automoe(args: argparse.Namespace) -> None:
                           *(["--num-cpus", str(args.num_cpus)] if args.num_cpus else [])])
             if code or not best.is_file():
                 raise SystemExit(code or 1)
-        chosen = [line.strip() for line in best.read_text().splitlines() if line.strip() and not line.startswith("#")]
+        chosen = ([line.strip() for line in best.read_text().splitlines() if line.strip() and not line.startswith("#")]
+                  if best.is_file() else [])
         for variant, sets in (("chosen", chosen), ("adaptive", ADAPTIVE)):
+            if variant not in args.variants:
+                continue
             grid = argparse.Namespace(**{**vars(args), "tasks": [task], "root": args.root / variant,
                                          "set": [*sets, *args.set]})
             sweep(grid, ["moe_dp"])
@@ -133,7 +138,7 @@ def automoe(args: argparse.Namespace) -> None:
 def automoe_summary(args: argparse.Namespace, task: str, chosen: list[str]) -> str:
     """Mean success per condition over the seeds for the paper's setting, the search's choice and
     the adaptive run, and the search's cost (core-minutes of its trials' training and scoring)."""
-    lines = [f"{task}: chosen {' '.join(chosen)}"]
+    lines = [f"{task}: chosen {' '.join(chosen) or '(no search yet)'}"]
     for label, root in (("paper Table 2", args.reference), ("auto-moe choice", args.root / "chosen"),
                         ("adaptive", args.root / "adaptive")):
         rates: dict[str, list[float]] = {}
@@ -214,6 +219,8 @@ def main() -> None:
     am = sub.add_parser("automoe", help="--auto-moe search and in-run adaptive MoE against Table 2 (issue #29)")
     am.add_argument("--reference", type=Path, default=Path("runs/cpu_lowdim"),
                     help="root of the table1 MoE-DP runs with the paper's Table 2 settings")
+    am.add_argument("--variants", nargs="+", default=["chosen", "adaptive"], choices=["chosen", "adaptive"],
+                    help="chosen: the search, then its settings; adaptive: the in-run adaptive MoE")
     am.add_argument("--samples", type=int, default=16)
     am.add_argument("--rung-steps", type=int, default=2000)
     am.add_argument("--rungs", type=int, default=4)
