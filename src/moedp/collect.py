@@ -280,8 +280,9 @@ def run_episode(env, seed: int, horizon: int, start_spread: float = 0.0,
     record: dict[str, list] = {key: [] for key in ("obs", "actions", "rewards", "states", "subtask")}
     skill = None
     for _ in range(horizon):
-        if skill_starts and expert.pending_skill() is not skill:
-            skill = expert.pending_skill()
+        pending = expert.pending_skill() if skill_starts else None
+        if pending is not skill:
+            skill = pending
             if skill is not None and rng.random() < skill_starts:
                 if record["actions"]:
                     stretches.append(_stretch(record))
