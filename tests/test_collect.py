@@ -6,7 +6,7 @@ import pytest
 
 from helpers import write_excerpt
 from moedp.cli import main
-from moedp.collect import CollectError, collect, episode_seed
+from moedp.collect import CollectError, RandomStarts, collect, episode_seed
 from moedp.data.hdf5 import DemoFile
 from moedp.replay import replay
 
@@ -88,7 +88,7 @@ def test_replay_video(dataset, tmp_path):
 @pytest.mark.slow
 def test_start_spread_records_from_a_random_gripper_start(dataset, tmp_path):
     out = tmp_path / "spread.hdf5"
-    collect(TASK, EPISODES, out, workers=1, seed=0, progress=False, start_spread=0.2)
+    collect(TASK, EPISODES, out, workers=1, seed=0, progress=False, starts=RandomStarts(spread=0.2))
     with DemoFile(dataset) as f:
         home = f.read_demo(0, ["robot0_eef_pos"])["obs"]["robot0_eef_pos"][0]
     with DemoFile(out) as f:
@@ -107,7 +107,8 @@ def test_skill_starts_begin_a_demo_at_each_skill_from_a_random_start(tmp_path):
     from moedp import sim
 
     out = tmp_path / "skills.hdf5"
-    stats = collect(TASK, EPISODES, out, workers=1, seed=0, progress=False, start_spread=0.2, skill_starts=1.0)
+    stats = collect(TASK, EPISODES, out, workers=1, seed=0, progress=False,
+                    starts=RandomStarts(spread=0.2, skill_prob=1.0))
     skills = len(sim.make_env(TASK).make_expert(0).skills)
     with DemoFile(out) as f:
         assert f.env_args["skill_starts"] == 1.0 and f.env_args["start_spread"] == 0.2
@@ -126,6 +127,36 @@ def test_skill_starts_begin_a_demo_at_each_skill_from_a_random_start(tmp_path):
     assert max(replay(out, 1).values()) < 1e-9  # each demo replays from its own first state
 
 
+@pytest.mark.slow
+def test_starts_around_objects_begin_near_an_object_or_home(tmp_path):
+    out = tmp_path / "objects.hdf5"
+    collect(TASK, EPISODES, out, workers=1, seed=0, progress=False,
+            starts=RandomStarts(spread=0.05, skill_prob=1.0, around="objects"))
+    with DemoFile(out) as f:
+        assert f.env_args["start_around"] == "objects"
+        firsts = [f.read_demo(d, ["robot0_eef_pos", "object"])["obs"] for d in f.demos]
+    from moedp import sim
+
+    env = sim.make_env(TASK)
+    layout, fixtures = dict(env.object_layout), {fx.name: env.world.pos(fx.name)[:2] for fx in env.task.fixtures()}
+    home = env.world.eef_pos[:2].copy()
+    env.close()
+    offsets, start = {}, 0
+    for label, size in layout.items():
+        offsets[label] = slice(start, start + size)
+        start += size
+    near = 0
+    for obs in firsts:
+        eef = obs["robot0_eef_pos"][0][:2]
+        centres = [home, *fixtures.values(),
+                   *(obs["object"][0][offsets[label]][:2] for label in layout
+                     if label.endswith("_pos") and not label.endswith("_to_robot0_eef_pos"))]
+        # within the +-5 cm box of one centre (objects as the demo starts: they had not moved since)
+        assert min(np.abs(eef - c).max() for c in centres) <= 0.05 + 0.011
+        near += np.abs(eef - home).max() > 0.06
+    assert near >= 1  # some start away from home
+
+
 def test_bad_options_write_nothing(tmp_path, capsys):
     out = tmp_path / "x.hdf5"
     with pytest.raises(CollectError, match="--task: .*no_such_task"):
@@ -133,11 +164,13 @@ def test_bad_options_write_nothing(tmp_path, capsys):
     with pytest.raises(CollectError, match=r"--max-attempts \(1\) must be >= --episodes \(2\)"):
         collect(TASK, 2, out, max_attempts=1, progress=False)
     with pytest.raises(CollectError, match="--start-spread must be between 0 and 0.5 m, got 2.0"):
-        collect(TASK, 1, out, progress=False, start_spread=2.0)
+        collect(TASK, 1, out, progress=False, starts=RandomStarts(spread=2.0))
     with pytest.raises(CollectError, match="--skill-starts must be a probability between 0 and 1, got 1.5"):
-        collect(TASK, 1, out, progress=False, start_spread=0.2, skill_starts=1.5)
-    with pytest.raises(CollectError, match="--skill-starts needs --start-spread M"):
-        collect(TASK, 1, out, progress=False, skill_starts=0.5)
+        collect(TASK, 1, out, progress=False, starts=RandomStarts(spread=0.2, skill_prob=1.5))
+    with pytest.raises(CollectError, match="--skill-starts and --start-around need --start-spread M"):
+        collect(TASK, 1, out, progress=False, starts=RandomStarts(skill_prob=0.5))
+    with pytest.raises(CollectError, match="--start-around 'table': expected one of"):
+        collect(TASK, 1, out, progress=False, starts=RandomStarts(spread=0.1, around="table"))
     with pytest.raises(CollectError, match="--observations 'rgb'"):
         collect(TASK, 1, out, observations="rgb", progress=False)
     assert main(["collect", "--task", "no_such_task", "--episodes", "1", "--out", str(out)]) == 1

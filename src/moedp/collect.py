@@ -63,6 +63,35 @@ class CollectStats:
         return 60.0 * self.successes / max(self.seconds, 1e-9)
 
 
+START_AROUND = ("home", "objects")
+
+
+@dataclass(frozen=True)
+class RandomStarts:
+    """Where recording starts (`--start-spread`, `--skill-starts`, `--start-around`; `run_episode`).
+    The default records every demo from home, as the scripted expert starts."""
+    spread: float = 0.0  # m: how far from its centre a random start may be; 0: none
+    skill_prob: float = 0.0  # per skill, the chance of a random start before it; 0: only the demo's start
+    around: str = "home"  # centres: home, or home and (at home's height) above every object and fixture
+
+    def check(self) -> None:
+        if not 0.0 <= self.spread <= 0.5:
+            raise CollectError(f"--start-spread must be between 0 and 0.5 m, got {self.spread}")
+        if not 0.0 <= self.skill_prob <= 1.0:
+            raise CollectError(f"--skill-starts must be a probability between 0 and 1, got {self.skill_prob}")
+        if self.around not in START_AROUND:
+            raise CollectError(f"--start-around {self.around!r}: expected one of {START_AROUND}")
+        if (self.skill_prob or self.around != "home") and not self.spread:
+            raise CollectError("--skill-starts and --start-around need --start-spread M "
+                               "(how far from its centre a random start may be)")
+
+    def env_args(self) -> dict[str, Any]:
+        """What the dataset's env_args record (nothing for the default)."""
+        return {key: value for key, value in (("start_spread", self.spread), ("skill_starts", self.skill_prob),
+                                              ("start_around", self.around if self.spread else "home"))
+                if value and value != "home"}
+
+
 def episode_seed(base_seed: int, attempt: int) -> int:
     """Seed of attempt ``attempt``: depends on nothing else, so workers cannot change it."""
     return int(np.random.SeedSequence([base_seed, attempt]).generate_state(1)[0])
@@ -70,12 +99,11 @@ def episode_seed(base_seed: int, attempt: int) -> int:
 
 def collect(task: str, episodes: int, out: str | Path, observations: str = "lowdim", workers: int = 2,
             seed: int = 0, max_attempts: int | None = None, progress: bool = True,
-            overwrite: bool = False, start_spread: float = 0.0, skill_starts: float = 0.0) -> CollectStats:
+            overwrite: bool = False, starts: RandomStarts = RandomStarts()) -> CollectStats:
     """Collect ``episodes`` successful expert episodes of ``task`` into ``out``; an existing ``out``
-    is replaced only with ``overwrite`` (checked before anything runs). ``start_spread`` (m):
-    each demo starts from a random gripper position (0: from home); with ``skill_starts`` = P,
-    each skill does with probability P, and an episode is stored as one demo per stretch
-    (`run_episode`)."""
+    is replaced only with ``overwrite`` (checked before anything runs). ``starts``: where the
+    recording starts (`run_episode`); with random skill starts an episode is stored as one demo
+    per recorded stretch."""
     out = Path(out)
     if out.is_dir():
         raise CollectError(f"--out {out} is a directory; give the .hdf5 file to write")
@@ -87,12 +115,7 @@ def collect(task: str, episodes: int, out: str | Path, observations: str = "lowd
         raise CollectError(f"--observations {observations!r}: expected one of {OBSERVATION_MODES}")
     if workers < 1:
         raise CollectError(f"--workers must be >= 1, got {workers}")
-    if not 0.0 <= start_spread <= 0.5:
-        raise CollectError(f"--start-spread must be between 0 and 0.5 m, got {start_spread}")
-    if not 0.0 <= skill_starts <= 1.0:
-        raise CollectError(f"--skill-starts must be a probability between 0 and 1, got {skill_starts}")
-    if skill_starts and not start_spread:
-        raise CollectError("--skill-starts needs --start-spread M (how far from home a random start may be)")
+    starts.check()
     max_attempts = 2 * episodes + 10 if max_attempts is None else max_attempts
     if max_attempts < episodes:
         raise CollectError(f"--max-attempts ({max_attempts}) must be >= --episodes ({episodes})")
@@ -105,14 +128,11 @@ def collect(task: str, episodes: int, out: str | Path, observations: str = "lowd
     attempts = successes = steps = demos = 0
     with _EpisodeRunner(task, observations, workers) as runner:
         env_args = _dataset_env_args(runner.env_args())
-        if start_spread:
-            env_args["start_spread"] = start_spread
-        if skill_starts:
-            env_args["skill_starts"] = skill_starts
+        env_args |= starts.env_args()
         seeds = [episode_seed(seed, i) for i in range(max_attempts)]
         with DatasetWriter(out, env_args, task_spec.subtask_names) as writer, \
                 tqdm(total=episodes, unit="episode", desc=f"collect {task}", disable=not progress) as bar:
-            for stretches in runner.episodes(seeds, start_spread, skill_starts):  # in attempt order
+            for stretches in runner.episodes(seeds, starts):  # in attempt order
                 attempts += 1
                 if stretches is not None:
                     for stretch in stretches:
@@ -158,10 +178,9 @@ class _EpisodeRunner:
             return _worker_env_args(self.env_spec)
         return self.pool.apply(_worker_env_args, (self.env_spec,))
 
-    def episodes(self, seeds: list[int], start_spread: float = 0.0,
-                 skill_starts: float = 0.0) -> Iterator[list[dict[str, Any]] | None]:
+    def episodes(self, seeds: list[int], starts: RandomStarts) -> Iterator[list[dict[str, Any]] | None]:
         """Each seed's episode as its recorded stretches (None when it failed), in the order of ``seeds``."""
-        jobs = [(self.env_spec, seed, start_spread, skill_starts) for seed in seeds]
+        jobs = [(self.env_spec, seed, starts) for seed in seeds]
         if self.pool is None:
             return map(_run_attempt, jobs)
         return self._in_flight(iter(jobs))
@@ -222,9 +241,9 @@ def _worker_env_args(env_spec: tuple[str, str]) -> dict[str, Any]:
     return _env_for(env_spec).env_args
 
 
-def _run_attempt(job: tuple[tuple[str, str], int, float, float]) -> list[dict[str, Any]] | None:
-    env_spec, seed, start_spread, skill_starts = job
-    return run_episode(_env_for(env_spec), seed, sim.get_task(env_spec[0]).horizon, start_spread, skill_starts)
+def _run_attempt(job: tuple[tuple[str, str], int, RandomStarts]) -> list[dict[str, Any]] | None:
+    env_spec, seed, starts = job
+    return run_episode(_env_for(env_spec), seed, sim.get_task(env_spec[0]).horizon, starts)
 
 
 START_MAX_STEPS = 100  # steps to reach the random start; a start not reached by then is taken as it is
@@ -232,10 +251,18 @@ START_MIN_HEIGHT = 0.12  # m above the table top: the gripper never starts among
 RELEASE_STEPS = 8  # steps to open the gripper before leaving a finished skill (a drawer handle may be held)
 
 
-def _random_target(env, rng: np.random.Generator, home: np.ndarray, spread: float) -> np.ndarray:
-    """A point drawn uniformly within +-spread (x, y) and -spread .. +spread/4 (z) of ``home``,
-    at least START_MIN_HEIGHT above the table."""
-    target = home + rng.uniform([-spread, -spread, -spread], [spread, spread, spread / 4])
+def _random_target(env, rng: np.random.Generator, home: np.ndarray, starts: RandomStarts) -> np.ndarray:
+    """A point drawn uniformly within +-spread (x, y) and -spread .. +spread/4 (z) of a centre, at
+    least START_MIN_HEIGHT above the table. The centre is home, or (``around`` "objects") one drawn
+    uniformly from home and the points at home's height above every object and fixture as they
+    are now: skills end near objects, so a later skill then also starts where another one ended."""
+    centre = home
+    if starts.around == "objects":
+        names = [*env.world.movable_names, *(f.name for f in env.task.fixtures())]
+        centres = [home, *(np.array([*env.world.pos(n)[:2], home[2]]) for n in names)]
+        centre = centres[int(rng.integers(len(centres)))]
+    spread = starts.spread
+    target = centre + rng.uniform([-spread, -spread, -spread], [spread, spread, spread / 4])
     target[2] = max(target[2], env.world.table_top + START_MIN_HEIGHT)
     return target
 
@@ -258,36 +285,35 @@ def _random_start(env, expert, target: np.ndarray, lift: bool, obs: dict, info: 
     return obs, info
 
 
-def run_episode(env, seed: int, horizon: int, start_spread: float = 0.0,
-                skill_starts: float = 0.0) -> list[dict[str, Any]] | None:
+def run_episode(env, seed: int, horizon: int, starts: RandomStarts = RandomStarts()) -> list[dict[str, Any]] | None:
     """One expert episode of at most ``horizon`` recorded steps: its recorded stretches if it
-    succeeded, else None. Each stretch becomes one demo; without ``skill_starts`` there is one,
+    succeeded, else None. Each stretch becomes one demo; without random skill starts there is one,
     the whole episode.
 
-    ``start_spread`` > 0 (m): the recording starts once the open gripper has been moved to a
-    random point near home (`_random_target`). ``skill_starts`` = P > 0: instead, before each of
-    the expert's skills (the first included) with probability P, the gripper is moved, unrecorded,
-    to such a point, and a new stretch begins there: every subtask is then seen starting from
-    many gripper positions, not only from where the previous one ended (docs/control.md). The
-    draws come from a stream of their own, seeded by ``seed``."""
+    ``starts.spread`` > 0 (m): the recording starts once the open gripper has been moved to a
+    random point (`_random_target`). ``starts.skill_prob`` = P > 0: instead, before each of the
+    expert's skills (the first included) with probability P, the gripper is moved, unrecorded, to
+    such a point, and a new stretch begins there: every subtask is then seen starting from many
+    gripper positions, not only from where the previous one ended (docs/control.md). The draws
+    come from a stream of their own, seeded by ``seed``."""
     obs, info = env.reset(seed=seed)
     expert = env.make_expert(seed)
     rng = np.random.default_rng([seed, 1])
     home = env.world.eef_pos.copy()
-    if start_spread > 0 and not skill_starts:
-        obs, info = _random_start(env, expert, _random_target(env, rng, home, start_spread), False, obs, info)
+    if starts.spread > 0 and not starts.skill_prob:
+        obs, info = _random_start(env, expert, _random_target(env, rng, home, starts), False, obs, info)
     stretches: list[dict[str, Any]] = []
     record: dict[str, list] = {key: [] for key in ("obs", "actions", "rewards", "states", "subtask")}
     skill = None
     for _ in range(horizon):
-        pending = expert.pending_skill() if skill_starts else None
+        pending = expert.pending_skill() if starts.skill_prob else None
         if pending is not skill:
             skill = pending
-            if skill is not None and rng.random() < skill_starts:
+            if skill is not None and rng.random() < starts.skill_prob:
                 if record["actions"]:
                     stretches.append(_stretch(record))
                     record = {key: [] for key in record}
-                target = _random_target(env, rng, home, start_spread)
+                target = _random_target(env, rng, home, starts)
                 obs, info = _random_start(env, expert, target, bool(stretches), obs, info)
         # Copy: the env may hand out views of buffers it overwrites on the next step.
         record["obs"].append({key: np.array(value) for key, value in obs.items()})

@@ -23,18 +23,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--skill-starts", type=float, default=0.0, metavar="P",
                         help="with --start-spread: before each skill (the first included) with probability P, "
                              "move the gripper to such a random start and begin a new demo there (default 0)")
+    parser.add_argument("--start-around", default="home", metavar="home|objects",
+                        help="with --start-spread: random starts around home (default), or around home and "
+                             "the points at home's height above every object and fixture")
     parser.add_argument("--max-attempts", type=positive(int), default=None,
                         help="give up after this many episodes (default: 2 * episodes + 10)")
 
 
 def run(args: argparse.Namespace) -> int:
-    from moedp.collect import CollectError, collect
+    from moedp.collect import CollectError, RandomStarts, collect
 
     try:
         stats = collect(args.task, args.episodes, args.out, observations=args.observations,
                         workers=args.workers, seed=args.seed, max_attempts=args.max_attempts,
-                        overwrite=args.overwrite, start_spread=args.start_spread,
-                        skill_starts=args.skill_starts)
+                        overwrite=args.overwrite,
+                        starts=RandomStarts(args.start_spread, args.skill_starts, args.start_around))
     except CollectError as err:
         print(f"moedp collect: error: {err}")
         return 1
