@@ -159,6 +159,22 @@ def test_a_root_whose_run_was_trained_otherwise_is_refused(tmp_path):
 
 
 @pytest.mark.slow
+def test_a_run_from_before_a_config_field_existed_still_counts_as_the_sweeps(tmp_path):
+    from moedp.sweep.grid import SweepError, SweepSpec
+
+    spec = SweepSpec(tasks=["table_cleanup"], methods=["moe_dp"], seeds=[0], root=str(tmp_path), data=str(tmp_path))
+    config = spec.train_config("table_cleanup", "moe_dp", 0)
+    del config["adaptive"]  # config.json of a run trained before adaptive.* existed
+    run = tmp_path / "table_cleanup" / "moe_dp" / "seed0"
+    run.mkdir(parents=True)
+    (run / "config.json").write_text(json.dumps(config))
+    spec.check_existing_runs()
+    config["optim"]["lr"] = 1.0
+    (run / "config.json").write_text(json.dumps(config))
+    with pytest.raises(SweepError, match="was trained otherwise .optim.lr: 1.0 here"):
+        spec.check_existing_runs()
+
+
 def test_a_sweep_killed_mid_training_resumes_where_it_stopped(tmp_path):
     args = ["--tasks", "table_cleanup", "--methods", "dp", *TOY_EVAL, *LOCAL, *TOY_NET, "--max-train-steps", "300",
             "--set", "log.every_steps=10"]

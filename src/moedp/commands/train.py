@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import json
 from pathlib import Path
-from typing import Any
 
 from moedp.commands import deprecated_alias, positive
 from moedp.run_folder import RunFolder
@@ -118,7 +117,7 @@ def build_config(args: argparse.Namespace):
 def _refuse_changes_on_resume(config, args: argparse.Namespace) -> None:
     """A resumed run continues exactly as configured: a --seed or --set that would change it is
     an error (one that repeats the run's own value is fine)."""
-    from moedp.training.config import apply_overrides
+    from moedp.training.config import apply_overrides, config_differences
 
     if args.seed is not None and args.seed != config.seed:
         raise SystemExit(f"moedp train --resume: the run's seed is {config.seed}; --seed {args.seed} would change it "
@@ -129,13 +128,7 @@ def _refuse_changes_on_resume(config, args: argparse.Namespace) -> None:
             after = apply_overrides(json.loads(config.to_json()), args.set)
         except (TypeError, ValueError) as e:
             raise SystemExit(f"moedp train --resume: {e}") from None
-        changed = [f"{k}: {b!r} -> {a!r}" for k, b, a in _differences(before, after)]
+        changed = [f"{k}: {b!r} -> {a!r}" for k, b, a in config_differences(before, after)]
         if changed:
             raise SystemExit(f"moedp train --resume: --set would change the run's config ({'; '.join(changed)}); "
                              "a resumed run continues as configured (start a new run with --out instead)")
-
-
-def _differences(a: Any, b: Any, path: str = "") -> list[tuple[str, Any, Any]]:
-    if isinstance(a, dict) and isinstance(b, dict):
-        return [d for k in sorted(set(a) | set(b)) for d in _differences(a.get(k), b.get(k), f"{path}.{k}" if path else k)]
-    return [] if a == b else [(path, a, b)]

@@ -19,7 +19,7 @@ import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from moedp.training.config import METHODS
+from moedp.training.config import METHODS, TrainConfig, config_differences
 
 # MoE-DP with auxiliary losses switched off (the paper's Table V); plain moe_dp is "LE", both on
 ABLATION_VARIANTS: dict[str, list[str]] = {
@@ -122,8 +122,13 @@ class SweepSpec:
             folder = RunFolder(cell_dir(self.root, task, method, seed))
             if not folder.config_path.is_file():
                 continue
-            found = json.loads(folder.config_path.read_text())
-            changed = [f"{k}: {a!r} here, {b!r} in the sweep" for k, a, b in differences(found, self.train_config(task, method, seed))
+            # read back as moedp train reads it: a config.json from before a field existed has its default
+            try:
+                found = json.loads(TrainConfig.from_dict(json.loads(folder.config_path.read_text())).to_json())
+            except (ValueError, TypeError) as err:
+                raise SweepError(f"--root {self.root}: {folder.config_path}: {err}") from None
+            wanted = self.train_config(task, method, seed)
+            changed = [f"{k}: {a!r} here, {b!r} in the sweep" for k, a, b in config_differences(found, wanted)
                        if k != "data.dataset" and b != INFER]
             if changed:
                 raise SweepError(f"--root {self.root}: {folder.path} was trained otherwise ({'; '.join(changed[:3])}); "
@@ -162,9 +167,3 @@ class SweepSpec:
 
 INFER = -1  # moedp.training.config.INFER_FROM_DATA: a size `moedp train` reads from the data
 
-
-def differences(a, b, path: str = "") -> list[tuple[str, object, object]]:
-    """(dotted key, a's value, b's value) wherever two JSON trees differ."""
-    if isinstance(a, dict) and isinstance(b, dict):
-        return [d for k in sorted(set(a) | set(b)) for d in differences(a.get(k), b.get(k), f"{path}.{k}" if path else k)]
-    return [] if a == b else [(path, a, b)]

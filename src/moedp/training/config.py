@@ -129,6 +129,14 @@ class TrainConfig:
         return cls(**data)
 
 
+def config_differences(a: Any, b: Any, path: str = "") -> list[tuple[str, Any, Any]]:
+    """(dotted key, a's value, b's value) wherever two config JSON trees differ."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        return [d for k in sorted(set(a) | set(b))
+                for d in config_differences(a.get(k), b.get(k), f"{path}.{k}" if path else k)]
+    return [] if a == b else [(path, a, b)]
+
+
 def _section(cls: type, values: dict[str, Any], path: str) -> Any:
     if not isinstance(values, dict):
         raise ValueError(f"config {path}: expected an object")
@@ -290,5 +298,5 @@ def _convert(value: Any, tp: Any) -> Any:
     return value
 
 
-__all__ = ["AdaptiveMoEConfig", "DataConfig", "EvalConfig", "INFER_FROM_DATA", "LogConfig", "METHODS", "OptimConfig", "TrainConfig",
+__all__ = ["AdaptiveMoEConfig", "DataConfig", "EvalConfig", "config_differences", "INFER_FROM_DATA", "LogConfig", "METHODS", "OptimConfig", "TrainConfig",
            "apply_overrides"]
