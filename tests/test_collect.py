@@ -114,7 +114,10 @@ def test_skill_starts_begin_a_demo_at_each_skill_from_a_random_start(tmp_path):
         assert f.env_args["skill_starts"] == 1.0 and f.env_args["start_spread"] == 0.2
         demos = [f.read_demo(d, ["robot0_eef_pos"]) for d in f.demos]
         labels = [f.subtask_labels(d) for d in f.demos]
-    # every skill of every episode is a demo of its own (probability 1), in task order
+        continued = [f.continued(d) for d in f.demos]
+    # every skill of every episode is a demo of its own (probability 1), in task order; all but an
+    # episode's last go on unrecorded
+    assert continued == ([True] * (skills - 1) + [False]) * EPISODES
     assert stats.successes == EPISODES and stats.demos == len(demos) == EPISODES * skills > EPISODES
     assert stats.steps == sum(len(d["actions"]) for d in demos)
     first = [label[0] for label in labels]

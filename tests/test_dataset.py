@@ -17,6 +17,18 @@ def test_window_starts_follow_diffusion_policy_padding():
     assert starts[:, 1].tolist() == [-1, 0, 1]
 
 
+def test_a_demo_whose_episode_went_on_is_not_padded_past_its_end(tmp_path):
+    starts = window_starts(np.array([[0, 30], [30, 55]]), horizon=16, pad_before=1, pad_after=7,
+                           continued=np.array([True, False]))
+    assert starts[starts[:, 0] == 0, 1].max() == 30 - 16  # every window's actions are the expert's own
+    assert starts[starts[:, 0] == 1, 1].max() == 25 - 16 + 7
+    path = write_synthetic(tmp_path / "d.hdf5", lengths=(30, 25))
+    with h5py.File(path, "a") as f:
+        f["data/demo_0"].attrs["continued"] = True  # as `moedp collect --skill-starts` marks a cut stretch
+    ds = SequenceDataset(load_episodes(path, LOWDIM), horizon=16, n_obs_steps=2, n_action_steps=8)
+    assert len(ds) == (30 - 16 + 1 + 1) + (25 - 16 + 7 + 1 + 1)
+
+
 def test_windows_are_edge_padded_inside_their_episode(tmp_path):
     path = write_synthetic(tmp_path / "d.hdf5", lengths=(30, 25))
     ds = SequenceDataset(load_episodes(path, LOWDIM), horizon=16, n_obs_steps=2, n_action_steps=8)

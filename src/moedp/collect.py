@@ -135,8 +135,8 @@ def collect(task: str, episodes: int, out: str | Path, observations: str = "lowd
             for stretches in runner.episodes(seeds, starts):  # in attempt order
                 attempts += 1
                 if stretches is not None:
-                    for stretch in stretches:
-                        writer.add_demo(stretch)
+                    for i, stretch in enumerate(stretches):
+                        writer.add_demo(stretch, continued=i < len(stretches) - 1)
                         demos += 1
                         steps += len(stretch["actions"])
                     successes += 1

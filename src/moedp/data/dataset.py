@@ -29,6 +29,7 @@ class Episodes:
     actions: np.ndarray
     bounds: np.ndarray  # (E, 2) int64
     names: list[str]  # demo names, in order
+    continued: np.ndarray | None = None  # (E,) bool: the episode went on after the demo's end (None: none did)
 
 
 def load_episodes(
@@ -46,7 +47,7 @@ def load_episodes(
     key_map = dict(key_map or {})
     obs: dict[str, list[np.ndarray]] = {k: [] for k in (*lowdim, *cameras)}
     file_keys = {key: key_map.get(key, key) for key in obs}
-    actions, bounds, names, row = [], [], [], 0
+    actions, bounds, names, continued, row = [], [], [], [], 0
     with DemoFile(path) as f:
         for demo in (demos if demos is not None else f.demos):
             check_obs_keys(f, demo, lowdim, cameras, key_map)
@@ -68,11 +69,12 @@ def load_episodes(
             actions.append(data["actions"].astype(np.float32))
             bounds.append((row, row + length))
             names.append(demo)
+            continued.append(f.continued(demo))
             row += length
     if not bounds:
         raise DatasetError(f"{path}: no demos selected")
     return Episodes({k: np.concatenate(v) for k, v in obs.items()}, np.concatenate(actions),
-                    np.asarray(bounds, dtype=np.int64), names)
+                    np.asarray(bounds, dtype=np.int64), names, np.asarray(continued, dtype=bool))
 
 
 def check_obs_keys(f: DemoFile, demo: str, lowdim: Iterable[str], cameras: Iterable[str],
@@ -93,12 +95,16 @@ def check_obs_keys(f: DemoFile, demo: str, lowdim: Iterable[str], cameras: Itera
                                f"with --set 'data.key_map={{\"{key}\": \"FILE_KEY\"}}'")
 
 
-def window_starts(bounds: np.ndarray, horizon: int, pad_before: int, pad_after: int) -> np.ndarray:
-    """(episode index, first step) of every window, Diffusion Policy's padding included."""
+def window_starts(bounds: np.ndarray, horizon: int, pad_before: int, pad_after: int,
+                  continued: np.ndarray | None = None) -> np.ndarray:
+    """(episode index, first step) of every window, Diffusion Policy's padding included. After a
+    demo whose episode went on (``continued``) nothing is padded: repeating its last action
+    would teach the policy to stop where the expert did not."""
     starts = []
     for e, (begin, end) in enumerate(bounds):
         length = end - begin
-        first, last = -pad_before, length - horizon + pad_after
+        after = 0 if continued is not None and continued[e] else pad_after
+        first, last = -pad_before, length - horizon + after
         starts.extend((e, s) for s in range(first, max(first, last) + 1))
     return np.asarray(starts, dtype=np.int64)
 
@@ -109,7 +115,8 @@ class SequenceDataset(torch.utils.data.Dataset):
     def __init__(self, episodes: Episodes, horizon: int, n_obs_steps: int, n_action_steps: int):
         self.episodes = episodes
         self.horizon, self.n_obs_steps = horizon, n_obs_steps
-        self.windows = window_starts(episodes.bounds, horizon, n_obs_steps - 1, n_action_steps - 1)
+        self.windows = window_starts(episodes.bounds, horizon, n_obs_steps - 1, n_action_steps - 1,
+                                     episodes.continued)
 
     def __len__(self) -> int:
         return len(self.windows)

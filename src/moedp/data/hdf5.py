@@ -3,7 +3,8 @@
 Layout (see docs/data.md for dtypes and shapes)::
 
     data/                      attrs: total (int), env_args (JSON str), subtask_names (JSON str)
-      demo_<i>/                attrs: num_samples (int)
+      demo_<i>/                attrs: num_samples (int); continued (bool, ours, optional): the episode went
+                               on, unrecorded, after this demo's last step (`moedp collect --skill-starts`)
         obs/<key>              (T, ...) low-dim float64, or images (T, H, W, 3) uint8 (gzip, 1-frame chunks)
         actions                (T, A) float64
         rewards                (T,) float64
@@ -109,13 +110,16 @@ class DatasetWriter:
         self._data.attrs["env_args"] = json.dumps(dict(env_args))
         self._data.attrs["subtask_names"] = json.dumps(self.subtask_names)
 
-    def add_demo(self, demo: Mapping[str, Any]) -> str:
-        """Append one episode; returns its name (demo_<i>, i counting from 0)."""
+    def add_demo(self, demo: Mapping[str, Any], continued: bool = False) -> str:
+        """Append one episode (``continued``: a stretch of one, which went on unrecorded after its
+        last step); returns its name (demo_<i>, i counting from 0)."""
         arrays = _check_demo(demo, len(self.subtask_names))
         name = f"demo_{len(self.demo_names)}"
         group = self._data.create_group(name)
         steps = len(arrays["actions"])
         group.attrs["num_samples"] = steps
+        if continued:
+            group.attrs["continued"] = True
         for key, value in arrays["obs"].items():
             if value.dtype == np.uint8 and value.ndim == 4:  # (T, H, W, C) camera frames
                 group.create_dataset(f"obs/{key}", data=value, chunks=(1, *value.shape[1:]),
@@ -229,6 +233,10 @@ class DemoFile:
             full_key = f"{group.name.rstrip('/')}/{key}".lstrip("/")
             raise DatasetError(f"{self.path}: missing key '{full_key}'")
         return group[key]
+
+    def continued(self, demo: str) -> bool:
+        """Whether the episode went on after `demo`'s last step (no real end there to pad to)."""
+        return bool(self._require(f"data/{demo}").attrs.get("continued", False))
 
     @property
     def demos(self) -> list[str]:
