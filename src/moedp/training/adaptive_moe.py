@@ -47,7 +47,8 @@ class AdaptiveMoE:
         self.enabled = config.every_steps > 0 and (config.prune_share > 0 or config.target_entropy is not None)
         if self.enabled and policy.moe is None:
             raise ValueError("adaptive.* adapts the MoE layer; this method has none (use --policy moe_dp)")
-        self.min_experts = config.min_experts or (policy.moe.top_k + 1 if policy.moe is not None else 0)
+        # never fewer than top_k + 1: MoE.prune refuses to leave only the experts every row runs
+        self.min_experts = max(config.min_experts, policy.moe.top_k + 1) if policy.moe is not None else 0
         self.entropy_weight = policy.entropy_weight
         self.history: list[dict[str, Any]] = []  # one entry per measurement
         self.train_set = train_set

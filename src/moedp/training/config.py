@@ -72,7 +72,7 @@ class AdaptiveMoEConfig:
     every_steps: int = 0  # how often the router is measured (on fixed training windows); 0: off
     prune_share: float = 0.0  # prune experts that win fewer than this share of a uniform router's windows; 0: none
     prune_until: float = 0.5  # fraction of the step budget after which the experts stay as they are
-    min_experts: int = 0  # never fewer active experts (0: top_k + 1)
+    min_experts: int = 0  # never fewer active experts (at least top_k + 1)
     target_entropy: float | None = None  # mean router entropy / ln(active experts) to steer to; None: beta fixed
     entropy_gain: float = 1.0  # beta *= exp(gain * (entropy fraction - target)) at each measurement
     max_entropy_weight: float = 1.0  # beta is kept within [1e-5, this]
