@@ -139,21 +139,17 @@ def test_starts_around_objects_begin_near_an_object_or_home(tmp_path):
         assert f.env_args["start_around"] == "objects"
         firsts = [f.read_demo(d, ["robot0_eef_pos", "object"])["obs"] for d in f.demos]
     from moedp import sim
+    from moedp.control.context import object_columns
 
     env = sim.make_env(TASK)
-    layout, fixtures = dict(env.object_layout), {fx.name: env.world.pos(fx.name)[:2] for fx in env.task.fixtures()}
+    fixtures = {fx.name: env.world.pos(fx.name)[:2] for fx in env.task.fixtures()}
+    movables = object_columns(env.object_layout, env.world.movable_names, [])
     home = env.world.eef_pos[:2].copy()
     env.close()
-    offsets, start = {}, 0
-    for label, size in layout.items():
-        offsets[label] = slice(start, start + size)
-        start += size
     near = 0
     for obs in firsts:
         eef = obs["robot0_eef_pos"][0][:2]
-        centres = [home, *fixtures.values(),
-                   *(obs["object"][0][offsets[label]][:2] for label in layout
-                     if label.endswith("_pos") and not label.endswith("_to_robot0_eef_pos"))]
+        centres = [home, *fixtures.values(), *(obs["object"][0][m.pos][:2] for m in movables)]
         # within the +-5 cm box of one centre (objects as the demo starts: they had not moved since)
         assert min(np.abs(eef - c).max() for c in centres) <= 0.05 + 0.011
         near += np.abs(eef - home).max() > 0.06
