@@ -143,14 +143,15 @@ def automoe_summary(args: argparse.Namespace, task: str, chosen: list[str]) -> s
                         ("adaptive", args.root / "adaptive")):
         rates: dict[str, list[float]] = {}
         for seed in args.seeds:
-            found = final_eval_file(cell_dir(root, task, "moe_dp", seed))
-            if found.is_file():
-                for condition, summary in json.loads(found.read_text())["summary"].items():
-                    rates.setdefault(condition, []).append(summary["success_rate"])
+            cell = cell_dir(root, task, "moe_dp", seed)
+            if final_eval_file(cell).is_file():
+                run = read_run(cell)
+                for condition in run.conditions:
+                    rates.setdefault(condition, []).append(run.last_success(condition))
         cells = ", ".join(f"{c} {100 * sum(v) / len(v):.0f} % ({len(v)} seeds)" for c, v in sorted(rates.items()))
         lines.append(f"  {label:16s} {cells or 'no evaluated seeds'}")
     trials = args.root / "search" / "auto_moe" / task
-    train = sum(json.loads(f.read_text()).get("wall_seconds") or 0.0 for f in trials.glob("*/summary.json"))
+    train = sum(read_run(f.parent).wall_seconds or 0.0 for f in trials.glob("*/summary.json"))
     scoring = sum(json.loads(f.read_text())["timing"]["wall_seconds"] for f in trials.glob("*/eval/auto_moe/eval.json"))
     lines.append(f"  search: {len(list(trials.glob('*/summary.json')))} trials, {train / 60:.0f} core-min training + "
                  f"{scoring / 60:.0f} core-min closed-loop scoring")
