@@ -95,10 +95,10 @@ class AdaptiveMoE:
             unused = [i for i in active if shares[i] < cfg.prune_share / len(active)]
             room = len(active) - self.min_experts
             if unused and room > 0:
-                prune = sorted(unused, key=lambda i: (shares[i], i))[:room]  # the least used first
+                prune = sorted(sorted(unused, key=lambda i: (shares[i], i))[:room])  # the least used go first
                 policy.moe.prune(prune)
-                entry["pruned"] = sorted(prune)
-                notes.append(f"pruned experts {sorted(prune)} ({len(active) - len(prune)} left)")
+                entry["pruned"] = prune
+                notes.append(f"pruned experts {prune} ({len(active) - len(prune)} left)")
         if cfg.target_entropy is not None:
             factor = math.exp(cfg.entropy_gain * (entropy - cfg.target_entropy))
             self.entropy_weight = min(max(self.entropy_weight * factor, MIN_ENTROPY_WEIGHT), cfg.max_entropy_weight)
