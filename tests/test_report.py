@@ -232,6 +232,8 @@ def test_dense_baseline_is_a_column_of_table1_ablation_and_headline_with_paramet
         write_run(tmp_path, "moe_dp_N", 0, {"final": {"nominal": 0.7, "disturbed:hammer": 0.3}}, task=task,
                   moe={**MOE, "load_balance_weight": 0, "entropy_weight": 0})
     write_run(tmp_path, "dp_mlp", 0, {"final": {"nominal": 0.5, "disturbed:hammer": 0.4}}, task=TASK)
+    for method in ("dp", "moe_dp", "dp_mlp"):  # a real-robot task outside the ablation
+        write_run(tmp_path, method, 0, {"final": {"nominal": 0.9, "disturbed:red_cube": 0.1}}, task="pick_two_cubes")
     runs, _ = find([tmp_path])
     assert {r.variant for r in runs} == {"dp", "LE", "N", "dp_mlp"}
     table = "\n".join(table1_markdown(runs, "last")).splitlines()
@@ -245,6 +247,9 @@ def test_dense_baseline_is_a_column_of_table1_ablation_and_headline_with_paramet
     headline = "\n".join(headline_markdown(runs))
     assert "| rows | DP | DP-MLP | MoE-DP | MoE-DP N | paper DP | paper MoE-DP |" in headline
     assert "| simulation tasks (Table I), nominal (2 rows) | 20.0 | – | 80.0 | 70.0 | 93.3 | 92.0 |" in headline
+    assert "| real-robot tasks (Table II), nominal (1 row) | 90.0 | 90.0 | 90.0 | – |" in headline
+    # the ablation's rows stay its two tasks: pick_two_cubes' DP-MLP run does not make it one
+    assert "| ablation tasks (hammer_cleanup, table_cleanup), nominal (2 rows) | 20.0 | – | 80.0 | 70.0 |" in headline
     params = "\n".join(parameters_markdown(runs)).splitlines()
     row = next(line for line in params if TASK in line)
     dp, dense, moe = (cell.strip() for cell in row.split("|")[3:6])

@@ -217,7 +217,8 @@ def headline_markdown(runs: list[Run], metric: str = "last") -> list[str]:
     if "dp" not in variants or "LE" not in variants:
         return []
     groups = group_runs(runs)
-    ablation = {t for _, t in ablation_tasks(groups)} | {t for _, t, v in groups if v in DENSE_VARIANTS}
+    # the ablation's rows are where its loss variants ran; a dense baseline elsewhere adds none
+    ablation = {t for _, t in ablation_tasks(groups)}
     scopes = [("simulation tasks (Table I)", lambda t: t not in REAL_ROBOT_TASKS),
               ("real-robot tasks (Table II)", lambda t: t in REAL_ROBOT_TASKS),
               ("ablation tasks (" + ", ".join(sorted(ablation)) + ")", lambda t: t in ablation)]
