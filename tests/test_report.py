@@ -161,9 +161,26 @@ def test_control_results_are_read_from_the_run_they_steered(tmp_path):
     (seen / "eval.json").write_text(json.dumps({"subtask_names": ["pick_green", "pick_red"], "summary": {}}))
     _, controls = find([tmp_path])
     rows = [x for x in control_markdown(controls) if "oracle" in x]
-    assert "| pick_two_cubes | oracle | shares | real | pick_green → pick_red | yes | 9/10 | – | – | `moe_dp/seed0` |" == rows[0]
+    assert ("| pick_two_cubes | oracle | shares | real | pick_green → pick_red | yes | 9/10 | – | 100 % | – | "
+            "`pick_two_cubes/moe_dp/seed0` |") == rows[0]
     # how far the episodes got in the commanded order: 2, 1, 0 (wrong first subtask) and 0 of 2
-    assert "| pick_two_cubes | oracle | masked | demo | pick_red → pick_green | no | 7/10 | 0.8 of 2 | 7/10 / 6/10 |" in rows[1]
+    assert "| pick_two_cubes | oracle | masked | demo | pick_red → pick_green | no | 7/10 | 0.8 of 2 | 100 % | 7/10 / 6/10 |" in rows[1]
+
+
+def test_controls_folders_add_their_table_iv_rows_but_not_their_runs(tmp_path):
+    """A policy trained on other demos (a remedy) is steered and reported, not averaged into Table I."""
+    main = write_run(tmp_path / "main", "moe_dp", 0, {"final": {"nominal": 0.9}}, task="pick_two_cubes")
+    remedy = write_run(tmp_path / "remedies", "moe_dp", 0, {"final": {"nominal": 0.25}}, task="pick_two_cubes")
+    for run, successes in ((main, 0), (remedy, 7)):
+        folder = run / "control" / "oracle-3-4-1-2-masked"
+        folder.mkdir(parents=True)
+        (folder / "control.json").write_text(json.dumps({"controller": "oracle", "order": ["pick_red", "pick_green"],
+                                                         "summary": {"successes": successes, "episodes": 10}}))
+    runs, controls = find([tmp_path / "main"], [tmp_path / "remedies"])
+    assert [r.path for r in runs] == [main]
+    assert sorted((c.successes, c.nominal) for c in controls) == [(0, 0.9), (7, 0.25)]
+    with pytest.raises(ReportError, match="nowhere: no such file"):
+        find([tmp_path / "main"], [tmp_path / "nowhere"])
 
 
 def test_cli_writes_markdown_and_figures_and_rejects_a_path_without_runs(tmp_path, capsys):

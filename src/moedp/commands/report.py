@@ -14,6 +14,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="replace --out and its <out stem>_figures/ folder if they exist (default: refuse)")
     parser.add_argument("--notes", type=Path, help="markdown put verbatim under the title (the discussion)")
     parser.add_argument("--title", default="Results", help="the page's title")
+    parser.add_argument("--controls", type=Path, action="append", default=[], metavar="FOLDER",
+                        help="also put the commanded-order results (RUN/control/*) found below FOLDER in Table IV, "
+                             "leaving its runs out of the other tables (e.g. policies trained on other demos); "
+                             "repeatable")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -24,7 +28,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         for path in (args.out, figures_dir(args.out)):
             refuse_existing(path, args.overwrite, ReportError)
-        text = build(args.runs, args.out, args.notes, args.title)
+        text = build(args.runs, args.out, args.notes, args.title, args.controls)
     except ReportError as err:
         print(f"moedp report: {err}", file=sys.stderr)
         return 2

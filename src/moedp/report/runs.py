@@ -15,6 +15,7 @@ import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from moedp.evaluation.conditions import NOMINAL
 from moedp.run_folder import LATEST, RunFolder
 
 
@@ -99,6 +100,7 @@ class ControlResult:
     demonstrated: bool | None = None  # the order is the task's own (the demos'); None: unknown
     context: str = "real"  # what the policy was shown during a commanded subtask (`--context`)
     prefix_done: float | None = None  # mean over episodes: leading commanded subtasks done in that order
+    nominal: float | None = None  # the policy's own nominal success, its run's last evaluation
 
 
 def aux_variant(moe: dict | None) -> str:
@@ -203,11 +205,14 @@ def read_control(path: Path) -> ControlResult:
     summary = data["summary"]
     evaluation = path.parent / "eval.json"  # written beside control.json; it names the task's own order
     names = _json(evaluation).get("subtask_names") if evaluation.is_file() else None
+    nominal = None
+    if config.is_file() and RunFolder(run).eval_root.is_dir():
+        nominal = read_run(run).last_success(NOMINAL)
     return ControlResult(path=path, task=task, controller=data["controller"], order=list(data["order"]),
                          successes=int(summary["successes"]), episodes=int(summary["episodes"]), run=run,
                          expert_choice=data.get("expert_choice", "shares"),
                          demonstrated=None if names is None else list(data["order"]) == list(names),
-                         context=data.get("context", "real"), prefix_done=_prefix_done(data))
+                         context=data.get("context", "real"), prefix_done=_prefix_done(data), nominal=nominal)
 
 
 def _prefix_done(control: dict) -> float | None:
@@ -227,15 +232,21 @@ def _prefix_done(control: dict) -> float | None:
     return sum(lengths) / len(lengths)
 
 
-def find(paths: list[str | os.PathLike]) -> tuple[list[Run], list[ControlResult]]:
+def find(paths: list[str | os.PathLike], control_paths: list[str | os.PathLike] = ()
+         ) -> tuple[list[Run], list[ControlResult]]:
     """Every run folder (a folder with config.json and an eval/ or summary.json) at or below
-    the given paths, and every control.json below them."""
+    the given paths, and every control.json below them and below control_paths (whose runs, e.g.
+    policies trained on other demos, stay out of the other tables)."""
     runs: dict[Path, Run] = {}
     controls: dict[Path, ControlResult] = {}
+    for given in [*paths, *control_paths]:
+        if not Path(given).exists():
+            raise ReportError(f"{given}: no such file or folder; expected run folders or a folder holding them")
+    for given in control_paths:
+        for control in sorted(Path(given).rglob("control/*/control.json")):
+            controls.setdefault(control.resolve(), read_control(control))
     for given in paths:
         root = Path(given)
-        if not root.exists():
-            raise ReportError(f"{root}: no such file or folder; expected run folders or a folder holding them")
         name = RunFolder(root).config_path.name
         configs = [root / name] if (root / name).is_file() else sorted(root.rglob(name))
         for config in configs:

@@ -15,9 +15,9 @@ import statistics
 from collections import defaultdict
 from dataclasses import dataclass
 
+from moedp.evaluation.conditions import NOMINAL
 from moedp.report.runs import ControlResult, Run
 
-NOMINAL = "nominal"
 METRICS = ("max", "last")  # max: the paper's (best evaluation during training); last: the final one
 
 # The paper's success rates (%), (DP, MoE-DP), per task and condition. Simulation tasks are its
@@ -353,20 +353,22 @@ def ablation_skills_markdown(runs: list[Run]) -> list[str]:
 
 
 def control_markdown(controls: list[ControlResult]) -> list[str]:
-    """The paper's numbers apply to new orders only; a demonstrated order is the control's baseline."""
+    """The paper's numbers apply to new orders only; a demonstrated order is the control's baseline.
+    Beside each, the steered policy's own nominal success: a remedy must not buy the order with it."""
     if not controls:
         return []
     lines = ["| task | controller | experts | context | commanded order | order seen in demos | successes | "
-             "subtasks done in order (mean) | paper, new order (human / VLM) | run |",
-             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
-    for c in sorted(controls, key=lambda c: (c.task, c.controller, c.demonstrated is False, c.order, c.context,
-                                             c.expert_choice)):
+             "subtasks done in order (mean) | policy nominal | paper, new order (human / VLM) | run |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for c in sorted(controls, key=lambda c: (c.task, c.run.parts[-3:], c.controller, c.demonstrated is False,
+                                             c.order, c.context, c.expert_choice)):
         paper = PAPER_CONTROL.get(c.task) if c.demonstrated is not True else None
         seen = {True: "yes", False: "no", None: "?"}[c.demonstrated]
         prefix = f"{c.prefix_done:.1f} of {len(c.order)}" if c.prefix_done is not None else "–"
+        nominal = f"{100 * c.nominal:.0f} %" if c.nominal is not None else "–"
         lines.append(f"| {c.task} | {c.controller} | {c.expert_choice} | {c.context} | {' → '.join(c.order)} | {seen} | "
-                     f"{c.successes}/{c.episodes} | {prefix} | {f'{paper[0]}/10 / {paper[1]}/10' if paper else '–'} | "
-                     f"`{'/'.join(c.run.parts[-2:])}` |")
+                     f"{c.successes}/{c.episodes} | {prefix} | {nominal} | "
+                     f"{f'{paper[0]}/10 / {paper[1]}/10' if paper else '–'} | `{'/'.join(c.run.parts[-3:])}` |")
     return lines + [""]
 
 
