@@ -87,8 +87,13 @@ def test_latest_old_is_found_by_eval_and_serve(tmp_path, dataset):
     assert resolve_checkpoint(run, "latest")[1].parent.name == "latest.old"
 
 
-def test_metrics_and_tensorboard_after_a_resume_equal_the_uninterrupted_run(tmp_path, dataset):
+def test_metrics_and_tensorboard_after_a_resume_equal_the_uninterrupted_run(tmp_path, dataset, monkeypatch):
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+    from tensorboard.summary.writer import event_file_writer
+
+    # the two resumes' event files get counters 9 and 10, which sort as text the wrong way round
+    # whenever both open in the same second (it failed so when other tests had opened writers first)
+    monkeypatch.setattr(event_file_writer, "_global_uid", event_file_writer.AtomicCounter(7))
 
     extra = ["log.every_steps=4", "log.tensorboard=true"]
     full = tmp_path / "full"
@@ -103,6 +108,8 @@ def test_metrics_and_tensorboard_after_a_resume_equal_the_uninterrupted_run(tmp_
     shutil.rmtree(run / "checkpoints" / "latest")
     shutil.copytree(saved, run / "checkpoints" / "latest")  # its step-10 checkpoint never made it
     Trainer(config, run, resume=True).fit(until_step=16)
+    opened = [int(p.name.split(".")[3]) for p in sorted((run / "tb").iterdir())]
+    assert opened == sorted(set(opened)), opened  # one second per resume: name order is time order
 
     got, reference = losses(run), losses(full)
     assert sorted(got) == sorted(reference) == [4, 8, 12, 16]

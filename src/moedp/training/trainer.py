@@ -386,6 +386,15 @@ class Trainer:
         write_text_atomic(path, "".join(line + "\n" for line in kept))
 
 
+def _next_second_after(tb_dir: Path) -> None:
+    """TensorBoard reads a run's event files in name order, and a name is the second it was opened
+    followed by a per-process counter compared as text (".9" after ".10"). A resume's purge only
+    hides the dropped steps if its file sorts last, so it must not open in the second of the last one."""
+    opened = [int(p.name.split(".")[3]) for p in tb_dir.glob("events.out.tfevents.*") if p.name.split(".")[3].isdigit()]
+    if opened and (wait := max(opened) + 1 - time.time()) > 0:
+        time.sleep(wait)
+
+
 class _Logger:
     """metrics.jsonl always, TensorBoard unless disabled, W&B when asked; main process only."""
 
@@ -398,6 +407,7 @@ class _Logger:
         if config.log.tensorboard:
             from torch.utils.tensorboard import SummaryWriter  # loads TensorBoard: only when logging to it
 
+            _next_second_after(run_dir / "tb")
             self.tb = SummaryWriter(str(run_dir / "tb"), purge_step=purge_step)
         if config.log.wandb:
             try:
