@@ -156,6 +156,23 @@ def test_starts_around_objects_begin_near_an_object_or_home(tmp_path):
     assert near >= 1  # some start away from home
 
 
+@pytest.mark.slow
+def test_a_random_start_that_finishes_the_task_rejects_the_attempt():
+    """Opening the gripper for the move before the last skill set the bowl down for good (attempt
+    48 of seed 0, found by a 100-episode collection that then stopped on a demo labelled past the
+    last subtask): nothing of the task is left to record, so the attempt does not count."""
+    from moedp import sim
+    from moedp.collect import run_episode
+
+    env = sim.make_env("duck_place_bowl_transport", disturbance=None)
+    try:
+        assert run_episode(env, episode_seed(0, 48), 700, RandomStarts(0.1, 0.5, "objects")) is None
+        stretches = run_episode(env, episode_seed(0, 47), 700, RandomStarts(0.1, 0.5, "objects"))
+    finally:
+        env.close()
+    assert len(stretches) == 3 and all(s["subtask"].max() < 6 for s in stretches)
+
+
 def test_bad_options_write_nothing(tmp_path, capsys):
     out = tmp_path / "x.hdf5"
     with pytest.raises(CollectError, match="--task: .*no_such_task"):

@@ -315,6 +315,8 @@ def run_episode(env, seed: int, horizon: int, starts: RandomStarts = RandomStart
                     record = {key: [] for key in record}
                 target = _random_target(env, rng, home, starts)
                 obs, info = _random_start(env, expert, target, bool(stretches), obs, info)
+                if info["success"]:  # the move itself let go of the last object: no skill left to record
+                    return None
         # Copy: the env may hand out views of buffers it overwrites on the next step.
         record["obs"].append({key: np.array(value) for key, value in obs.items()})
         record["states"].append(np.array(env.get_state()))
