@@ -16,11 +16,12 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	MUJOCO_GL=egl $(VENV)/bin/moedp demo --overwrite
 
+# one test file per core (--dist loadfile: a file's module fixtures are built once)
 test: $(STAMP)
-	MUJOCO_GL=egl $(PY) -m pytest -q
+	MUJOCO_GL=egl $(PY) -m pytest -q -n auto --dist loadfile
 
 test-fast: $(STAMP)
-	MUJOCO_GL=egl $(PY) -m pytest -q -m "not slow"
+	MUJOCO_GL=egl $(PY) -m pytest -q -n auto --dist loadfile -m "not slow"
 
 bench: $(STAMP)
 	$(PY) benchmarks/bench_policy.py
