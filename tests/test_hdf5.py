@@ -191,3 +191,38 @@ def test_no_subtask_labels_is_one_line(tmp_path):
         with pytest.raises(DatasetError, match=r"plain\.hdf5: no subtask labels: 'data' has no attribute "
                                                r"'subtask_names' and 'data/demo_0' no 'datagen_info/subtask_term_signals'"):
             f.subtask_names
+
+
+def test_merge_keeps_every_demo_in_order_with_its_continued_mark_and_sources(tmp_path, capsys):
+    from moedp.cli import main
+
+    rng = np.random.default_rng(1)
+    home, starts = tmp_path / "home.hdf5", tmp_path / "starts.hdf5"
+    homes = [make_demo(rng, 10), make_demo(rng, 12)]
+    stretches = [make_demo(rng, 9), make_demo(rng, 11)]
+    write_dataset(home, homes, ENV_ARGS, SUBTASKS)
+    with DatasetWriter(starts, {**ENV_ARGS, "start_spread": 0.1, "skill_starts": 0.5}, SUBTASKS) as writer:
+        writer.add_demo(stretches[0], continued=True)
+        writer.add_demo(stretches[1])
+    out = tmp_path / "both.hdf5"
+    assert main(["merge", str(home), str(starts), "--out", str(out)]) == 0
+    assert "wrote 4 demos from 2 files" in capsys.readouterr().out
+    with DemoFile(out) as f:
+        assert f.subtask_names == SUBTASKS and len(f.demos) == 4
+        for name, demo in zip(f.demos, [*homes, *stretches]):
+            np.testing.assert_array_equal(f.read_demo(name)["actions"], demo["actions"])
+        assert [f.continued(d) for d in f.demos] == [False, False, True, False]
+        assert "start_spread" not in f.env_args  # the merge is not all random starts
+        assert f.env_args["merged"] == [{"file": "home.hdf5", "demos": 2},
+                                        {"file": "starts.hdf5", "demos": 2, "start_spread": 0.1, "skill_starts": 0.5}]
+        assert sorted(f.mask("train") + f.mask("valid")) == f.demos
+
+    other = tmp_path / "other.hdf5"
+    write_dataset(other, [make_demo(rng, 10, subtask_changes=(3,))], ENV_ARGS, ["pick_a", "place_a"])
+    for argv, message in (([str(home), str(other), "--out", str(tmp_path / "x.hdf5")], "other.hdf5: its subtask_names"),
+                          ([str(home), str(starts), "--out", str(out)], "already exists; pass --overwrite"),
+                          ([str(home), str(starts), "--out", str(home)], "is one of the inputs"),
+                          ([str(home), "--out", str(tmp_path / "y.hdf5")], "two or more")):
+        with pytest.raises(SystemExit, match=message):
+            main(["merge", *argv])
+    assert not (tmp_path / "x.hdf5").exists() and not list(tmp_path.glob("*.tmp"))

@@ -20,6 +20,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("moedp.commands.demo", "roll out the bundled DP and MoE-DP (or your runs): videos, timeline, success table"),
     "selfcheck": ("moedp.commands.selfcheck", "build DP and MoE-DP, train a few steps, sample actions"),
     "collect": ("moedp.commands.collect", "run a task's scripted expert and save successful demos as robomimic hdf5"),
+    "merge": ("moedp.commands.merge", "merge demo files of one task (e.g. from home and from random starts) into one"),
     "replay": ("moedp.commands.replay", "replay a demo's stored states: check obs, render an mp4"),
     "train": ("moedp.commands.train", "train DP or MoE-DP on demonstrations (resumable; accelerate launch for multi-GPU)"),
     "eval": ("moedp.commands.eval", "evaluate a trained run in simulation, nominal and disturbed (eval.json + routing.npz)"),

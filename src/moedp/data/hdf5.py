@@ -172,6 +172,38 @@ def write_dataset(path: str | os.PathLike, demos: Sequence[Mapping[str, Any]], e
         return [writer.add_demo(demo) for demo in demos]
 
 
+START_KEYS = ("start_spread", "skill_starts", "start_around")  # env_args of `moedp collect`'s random starts
+
+
+def merge_datasets(inputs: Sequence[str | os.PathLike], out: str | os.PathLike) -> int:
+    """Write the demos of ``inputs``, in order, into one new file ``out`` (e.g. demos from home
+    beside demos from random starts); returns how many. The files must share the task's subtasks and
+    its environment (``env_kwargs``); where each file's demos came from goes into env_args' "merged"."""
+    if len(inputs) < 2:
+        raise DatasetError(f"give two or more dataset files to merge, got {len(inputs)}")
+    files = [DemoFile(path) for path in inputs]
+    try:
+        first = files[0]
+        for f in files[1:]:
+            for what, mine, theirs in (("subtask_names", f.subtask_names, first.subtask_names),
+                                       ("env_args.env_kwargs", f.env_args.get("env_kwargs"),
+                                        first.env_args.get("env_kwargs"))):
+                if mine != theirs:
+                    raise DatasetError(f"{f.path}: its {what} {mine!r} differ from {first.path}'s {theirs!r}; "
+                                       "only demos of the same task and environment merge")
+        env_args = {k: v for k, v in first.env_args.items() if k not in START_KEYS}
+        env_args["merged"] = [{"file": f.path.name, "demos": len(f.demos),
+                               **{k: f.env_args[k] for k in START_KEYS if k in f.env_args}} for f in files]
+        with DatasetWriter(out, env_args, first.subtask_names) as writer:
+            for f in files:
+                for demo in f.demos:
+                    writer.add_demo(f.read_demo(demo), continued=f.continued(demo))
+            return len(writer.demo_names)
+    finally:
+        for f in files:
+            f.close()
+
+
 def _check_demo(demo: Mapping[str, Any], num_subtasks: int) -> dict[str, Any]:
     """Convert to stored dtypes and check that every per-step array has the same length."""
     missing = [key for key in ("obs", *STEP_KEYS) if key not in demo]
