@@ -217,6 +217,15 @@ def test_merge_keeps_every_demo_in_order_with_its_continued_mark_and_sources(tmp
                                         {"file": "starts.hdf5", "demos": 2, "start_spread": 0.1, "skill_starts": 0.5}]
         assert sorted(f.mask("train") + f.mask("valid")) == f.demos
 
+    unlabelled = tmp_path / "unlabelled.hdf5"  # e.g. a file of another tool, without per-step states
+    with h5py.File(unlabelled, "w") as f:
+        f.create_group("data")
+        f["data"].attrs["env_args"] = json.dumps(ENV_ARGS)
+        f["data"].attrs["subtask_names"] = json.dumps(SUBTASKS)
+        f.create_dataset("data/demo_0/actions", data=np.zeros((4, 7)))
+        f.create_dataset("data/demo_0/obs/robot0_eef_pos", data=np.zeros((4, 3)))
+    with pytest.raises(SystemExit, match=r"unlabelled.hdf5: demo_0: demo lacks \['rewards'"):
+        main(["merge", str(home), str(unlabelled), "--out", str(tmp_path / "z.hdf5")])
     other = tmp_path / "other.hdf5"
     write_dataset(other, [make_demo(rng, 10, subtask_changes=(3,))], ENV_ARGS, ["pick_a", "place_a"])
     for argv, message in (([str(home), str(other), "--out", str(tmp_path / "x.hdf5")], "other.hdf5: its subtask_names"),
@@ -225,4 +234,4 @@ def test_merge_keeps_every_demo_in_order_with_its_continued_mark_and_sources(tmp
                           ([str(home), "--out", str(tmp_path / "y.hdf5")], "two or more")):
         with pytest.raises(SystemExit, match=message):
             main(["merge", *argv])
-    assert not (tmp_path / "x.hdf5").exists() and not list(tmp_path.glob("*.tmp"))
+    assert not any((tmp_path / n).exists() for n in ("x.hdf5", "z.hdf5")) and not list(tmp_path.glob("*.tmp"))

@@ -197,7 +197,10 @@ def merge_datasets(inputs: Sequence[str | os.PathLike], out: str | os.PathLike) 
         with DatasetWriter(out, env_args, first.subtask_names) as writer:
             for f in files:
                 for demo in f.demos:
-                    writer.add_demo(f.read_demo(demo), continued=f.continued(demo))
+                    try:
+                        writer.add_demo(f.read_demo(demo), continued=f.continued(demo))
+                    except DatasetError as err:  # name the file: the writer knows only the arrays
+                        raise DatasetError(f"{f.path}: {demo}: {err}") from None
             return len(writer.demo_names)
     finally:
         for f in files:
