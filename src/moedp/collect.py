@@ -34,7 +34,7 @@ from tqdm import tqdm
 
 from moedp import sim
 from moedp.atomic import refuse_existing
-from moedp.data.hdf5 import DatasetWriter
+from moedp.data.hdf5 import START_KEYS, DatasetWriter
 from moedp.sim.primitives import OPEN
 
 # Robomimic's EnvType.ROBOSUITE_TYPE: the sim is robosuite, though env_name is a moedp task.
@@ -87,9 +87,8 @@ class RandomStarts:
 
     def env_args(self) -> dict[str, Any]:
         """What the dataset's env_args record (nothing for the default)."""
-        return {key: value for key, value in (("start_spread", self.spread), ("skill_starts", self.skill_prob),
-                                              ("start_around", self.around if self.spread else "home"))
-                if value and value != "home"}
+        values = (self.spread, self.skill_prob, self.around if self.spread else "home")
+        return {key: value for key, value in zip(START_KEYS, values) if value and value != "home"}
 
 
 def episode_seed(base_seed: int, attempt: int) -> int:

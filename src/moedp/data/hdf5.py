@@ -172,7 +172,8 @@ def write_dataset(path: str | os.PathLike, demos: Sequence[Mapping[str, Any]], e
         return [writer.add_demo(demo) for demo in demos]
 
 
-START_KEYS = ("start_spread", "skill_starts", "start_around")  # env_args of `moedp collect`'s random starts
+# env_args of `moedp collect`'s random starts: spread (m), skill-start probability, centres
+START_KEYS = ("start_spread", "skill_starts", "start_around")
 
 
 def merge_datasets(inputs: Sequence[str | os.PathLike], out: str | os.PathLike) -> int:
