@@ -100,7 +100,7 @@ class ControlResult:
     demonstrated: bool | None = None  # the order is the task's own (the demos'); None: unknown
     context: str = "real"  # what the policy was shown during a commanded subtask (`--context`)
     prefix_done: float | None = None  # mean over episodes: leading commanded subtasks done in that order
-    nominal: float | None = None  # the policy's own nominal success, its run's last evaluation
+    nominal: float | None = None  # the policy's own nominal success, its run's last evaluation (`find`)
 
 
 def aux_variant(moe: dict | None) -> str:
@@ -205,14 +205,11 @@ def read_control(path: Path) -> ControlResult:
     summary = data["summary"]
     evaluation = path.parent / "eval.json"  # written beside control.json; it names the task's own order
     names = _json(evaluation).get("subtask_names") if evaluation.is_file() else None
-    nominal = None
-    if config.is_file() and RunFolder(run).eval_root.is_dir():
-        nominal = read_run(run).last_success(NOMINAL)
     return ControlResult(path=path, task=task, controller=data["controller"], order=list(data["order"]),
                          successes=int(summary["successes"]), episodes=int(summary["episodes"]), run=run,
                          expert_choice=data.get("expert_choice", "shares"),
                          demonstrated=None if names is None else list(data["order"]) == list(names),
-                         context=data.get("context", "real"), prefix_done=_prefix_done(data), nominal=nominal)
+                         context=data.get("context", "real"), prefix_done=_prefix_done(data))
 
 
 def _prefix_done(control: dict) -> float | None:
@@ -242,9 +239,6 @@ def find(paths: list[str | os.PathLike], control_paths: list[str | os.PathLike] 
     for given in [*paths, *control_paths]:
         if not Path(given).exists():
             raise ReportError(f"{given}: no such file or folder; expected run folders or a folder holding them")
-    for given in control_paths:
-        for control in sorted(Path(given).rglob("control/*/control.json")):
-            controls.setdefault(control.resolve(), read_control(control))
     for given in paths:
         root = Path(given)
         name = RunFolder(root).config_path.name
@@ -253,8 +247,16 @@ def find(paths: list[str | os.PathLike], control_paths: list[str | os.PathLike] 
             folder = RunFolder(config.parent)
             if folder.summary_path.is_file() or folder.eval_root.is_dir():
                 runs.setdefault(folder.path.resolve(), read_run(folder.path))
-        for control in sorted(root.rglob("control/*/control.json")):
+    for given in [*paths, *control_paths]:
+        for control in sorted(Path(given).rglob("control/*/control.json")):
             controls.setdefault(control.resolve(), read_control(control))
+    steered = dict(runs)  # each steered run read once, as a table's run or for its nominal alone
+    for control in controls.values():
+        key = control.run.resolve()
+        if key not in steered:
+            folder = RunFolder(control.run)
+            steered[key] = read_run(control.run) if folder.config_path.is_file() and folder.eval_root.is_dir() else None
+        control.nominal = steered[key].last_success(NOMINAL) if steered[key] else None
     if not runs and not controls:
         raise ReportError(f"no run folders under {', '.join(map(str, paths))}: expected folders written by "
                           "`moedp train` (config.json + summary.json)")
