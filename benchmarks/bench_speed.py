@@ -13,7 +13,8 @@ Inference: `policy.fast_sampling = False` is the reference loop (a denoiser call
 step per denoising step, as before the fast path); both paths are timed in alternating rounds,
 DDIM-10, one thread, batch 1, and checked to give the same actions for the same noise. Wall time
 is what a caller waits on this machine as loaded now; CPU time (the process's) is what a chunk
-costs, which the other processes' share of the cores does not inflate.
+costs, which the other processes' share of the cores does not inflate. The fast path is then
+profiled once more: its matrix products bound how fast a chunk with the same arithmetic can be.
 Training: the trainer's step (forward, backward, fused AdamW, zero_grad, EMA update) on synthetic
 batches of the preset's shapes; FLOPs counted with torch's FlopCounterMode (forward + backward).
 """
@@ -138,9 +139,31 @@ def inference_section(torch, args) -> None:
         old, new = statistics.median(wall[False]), statistics.median(wall[True])
         old_cpu, new_cpu = statistics.median(cpu[False]), statistics.median(cpu[True])
         diff = (actions[True] - actions[False]).abs().max().item()
+        products, profiled = matrix_product_share(torch, policy, obs, args.calls)
         print(f"  {label:32s} wall: reference {old * 1e3:6.1f} ms, fast {new * 1e3:6.1f} ms -> {old / new:4.1f}x | "
               f"CPU time: {old_cpu * 1e3:6.1f} -> {new_cpu * 1e3:6.1f} ms -> {old_cpu / new_cpu:4.1f}x | "
               f"same noise: max |action difference| {diff:.1e}", flush=True)
+        print(f"  {'':32s} fast chunk profiled: matrix products {products * 1e3:5.1f} of {profiled * 1e3:5.1f} ms; "
+              f"with the same products and nothing else, at most {old_cpu / products:3.1f}x the reference", flush=True)
+
+
+PRODUCTS = {"aten::mm", "aten::addmm", "aten::bmm", "aten::baddbmm", "aten::matmul"}
+
+
+def matrix_product_share(torch, policy, obs, calls: int) -> tuple[float, float]:
+    """(seconds of matrix products, seconds of everything) per fast-path chunk, from the profiler's
+    self CPU time: the products are a floor on the chunk that kernel fusion or fewer launches
+    cannot lower (at batch 1 they read every weight once per denoising step)."""
+    from torch.profiler import ProfilerActivity, profile
+
+    policy.fast_sampling = True
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        for _ in range(calls):
+            policy.predict_action(obs)
+    events = prof.key_averages()
+    total = sum(e.self_cpu_time_total for e in events)
+    products = sum(e.self_cpu_time_total for e in events if e.key in PRODUCTS)
+    return products / calls / 1e6, total / calls / 1e6
 
 
 class TrainStep:
