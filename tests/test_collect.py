@@ -157,20 +157,25 @@ def test_starts_around_objects_begin_near_an_object_or_home(tmp_path):
 
 
 @pytest.mark.slow
-def test_a_random_start_that_finishes_the_task_rejects_the_attempt():
-    """Opening the gripper for the move before the last skill set the bowl down for good (attempt
-    48 of seed 0, found by a 100-episode collection that then stopped on a demo labelled past the
-    last subtask): nothing of the task is left to record, so the attempt does not count."""
+def test_random_skill_starts_never_record_past_the_last_subtask():
+    """Opening the gripper for the move before the last skill once set the bowl down for good
+    (attempt 48 of seed 0 on the machine that found it: a 100-episode collection then stopped on a
+    demo labelled past the last subtask); such an attempt now does not count. Which attempt does
+    it differs between machines (the controller's floating point), so this checks what must hold
+    on every one: an attempt is rejected, or each of its stretches has steps and labels inside
+    the task's subtasks."""
     from moedp import sim
     from moedp.collect import run_episode
 
     env = sim.make_env("duck_place_bowl_transport", disturbance=None)
     try:
-        assert run_episode(env, episode_seed(0, 48), 700, RandomStarts(0.1, 0.5, "objects")) is None
-        stretches = run_episode(env, episode_seed(0, 47), 700, RandomStarts(0.1, 0.5, "objects"))
+        last = len(env.task.subtask_names) - 1
+        for attempt in (47, 48):
+            stretches = run_episode(env, episode_seed(0, attempt), 700, RandomStarts(0.1, 0.5, "objects"))
+            assert stretches is None or all(len(s["actions"]) >= 1 and 0 <= s["subtask"].min()
+                                            and s["subtask"].max() <= last for s in stretches), attempt
     finally:
         env.close()
-    assert len(stretches) == 3 and all(s["subtask"].max() < 6 for s in stretches)
 
 
 def test_bad_options_write_nothing(tmp_path, capsys):
