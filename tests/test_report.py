@@ -187,11 +187,14 @@ def test_cli_writes_markdown_and_figures_and_rejects_a_path_without_runs(tmp_pat
     write_run(tmp_path / "runs", "dp", 0, {"final": {"nominal": 0.5}})
     write_run(tmp_path / "runs", "moe_dp", 0, {"final": {"nominal": 0.75}})
     notes = tmp_path / "notes.md"
-    notes.write_text("Our honest paragraph.\n")
+    notes.write_text("Our honest paragraph.\n\n<!-- more -->\n\nHow it was measured.\n")
     out = tmp_path / "docs" / "results.md"
     assert moedp(["report", str(tmp_path / "runs"), "--out", str(out), "--notes", str(notes)]) == 0
     text = out.read_text()
-    assert "Our honest paragraph." in text and "(the paper's metric)" in text and "last evaluation" in text
+    assert "(the paper's metric)" in text and "last evaluation" in text and "<!-- more -->" not in text
+    # the answer above the tables, the provenance below them
+    assert (text.index("Our honest paragraph.") < text.index("## DP vs MoE-DP") < text.index("## Notes")
+            < text.index("How it was measured.") < text.index("## Runs"))
     assert "50.0 (1×50) | 75.0 (1×50)" in text
     assert (tmp_path / "docs" / "results_figures" / "table1.png").stat().st_size > 1000
     assert (tmp_path / "docs" / "results_figures" / "learning_curves.png").is_file()

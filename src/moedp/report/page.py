@@ -10,8 +10,10 @@ paper's (best evaluation during training) and the last evaluation —, the auxil
 ablation (Table V) where LE/L/E/N runs exist, with each variant's skill scores, the control
 results (Table IV) from RUN/control/*/control.json, a list of the runs behind them, and figures
 (Table I bars, ablation bars, learning curves) written to <out stem>_figures/ beside it.
---notes puts a hand-written file (the discussion) at the top. An existing --out (or its figures
-folder) is replaced only with --overwrite.
+--notes adds a hand-written file (the discussion): what comes before its line `<!-- more -->` (the
+answer, one short paragraph) right under the opening table, the rest under "## Notes" after the
+tables, so that the numbers come first; without the line, all of it under the opening table. An
+existing --out (or its figures folder) is replaced only with --overwrite.
 """
 
 from __future__ import annotations
@@ -25,13 +27,27 @@ from moedp.report.tables import (ablation_markdown, ablation_skills_markdown, co
                                  parameters_markdown, recovery_markdown, runs_markdown, table1_markdown)
 
 
+NOTES_BREAK = "<!-- more -->"  # the line in --notes after which the discussion goes below the tables
+
+
 def figures_dir(out: Path) -> Path:
     return out.parent / f"{out.stem}_figures"
+
+
+def split_notes(notes: Path | None) -> tuple[str, str]:
+    """(the lead: above the tables, the rest: below them) of a --notes file."""
+    if notes is None:
+        return "", ""
+    if not notes.is_file():
+        raise ReportError(f"--notes {notes}: no such file")
+    lead, _, rest = notes.read_text().partition(f"\n{NOTES_BREAK}\n")
+    return lead.strip(), rest.strip()
 
 
 def build(runs_paths: list[Path], out: Path, notes: Path | None = None, title: str = "Results",
           control_paths: list[Path] = ()) -> str:
     runs, controls = find(runs_paths, control_paths)
+    lead, rest = split_notes(notes)
     figures = figures_dir(out)
     bars = table1_bars(runs, figures / "table1.png")
     ablation_figure = ablation_bars(runs, figures / "ablation.png")
@@ -44,10 +60,8 @@ def build(runs_paths: list[Path], out: Path, notes: Path | None = None, title: s
              "no ± where one seed is behind a cell).", ""]
     if headline := headline_markdown(runs):
         lines += headline
-    if notes is not None:
-        if not notes.is_file():
-            raise ReportError(f"--notes {notes}: no such file")
-        lines += [notes.read_text().rstrip(), ""]
+    if lead:
+        lines += [lead, ""]
     if runs:
         lines += ["## DP vs MoE-DP (paper Table I / II)", "",
                   "DP-MLP: DP with one dense MLP between encoder and denoiser, of MoE-DP's active compute "
@@ -74,6 +88,8 @@ def build(runs_paths: list[Path], out: Path, notes: Path | None = None, title: s
                       "", *skills]
     if control := control_markdown(controls):
         lines += ["## Commanded subtask order (paper Table IV)", "", *control]
+    if rest:
+        lines += ["## Notes", "", rest, ""]
     if runs:
         lines += ["## Runs", "", *runs_markdown(runs)]
         if curves:
