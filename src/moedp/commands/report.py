@@ -12,8 +12,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, default=Path("docs/results.md"), help="markdown file to write")
     parser.add_argument("--overwrite", action="store_true",
                         help="replace --out and its <out stem>_figures/ folder if they exist (default: refuse)")
-    parser.add_argument("--notes", type=Path, help="hand-written markdown (the discussion): the part before its line '<!-- more -->' goes "
-                             "under the opening table, the rest under '## Notes' after the tables")
+    parser.add_argument("--notes", type=Path,
+                        help="hand-written markdown (the discussion): the part before its line '<!-- more -->' "
+                             "goes under the opening table, the rest under '## Notes' after the tables")
     parser.add_argument("--title", default="Results", help="the page's title")
     parser.add_argument("--controls", type=Path, action="append", default=[], metavar="FOLDER",
                         help="also put the commanded-order results (RUN/control/*) found below FOLDER in Table IV, "
