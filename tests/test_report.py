@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 
 from moedp.cli import main as moedp
+from moedp.report.page import split_notes
 from moedp.report.runs import ReportError, aux_variant, find
 from moedp.report.tables import (ablation_markdown, ablation_skills_markdown, cell, control_markdown, headline_markdown,
                                  parameters_markdown, recovery_markdown, table1_markdown)
@@ -181,6 +182,16 @@ def test_controls_folders_add_their_table_iv_rows_but_not_their_runs(tmp_path):
     assert sorted((c.successes, c.nominal) for c in controls) == [(0, 0.9), (7, 0.25)]
     with pytest.raises(ReportError, match="nowhere: no such file"):
         find([tmp_path / "main"], [tmp_path / "nowhere"])
+
+
+def test_notes_split_at_the_marker_line_wherever_it_stands(tmp_path):
+    notes = tmp_path / "notes.md"
+    for text, expected in [("Lead.\n<!-- more -->  \nRest.\n", ("Lead.", "Rest.")),
+                           ("<!-- more -->\nAll below.\n", ("", "All below.")),
+                           ("All above.\n<!-- more -->", ("All above.", "")),
+                           ("No marker; <!-- more --> inline.\n", ("No marker; <!-- more --> inline.", ""))]:
+        notes.write_text(text)
+        assert split_notes(notes) == expected
 
 
 def test_cli_writes_markdown_and_figures_and_rejects_a_path_without_runs(tmp_path, capsys):

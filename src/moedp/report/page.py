@@ -40,8 +40,10 @@ def split_notes(notes: Path | None) -> tuple[str, str]:
         return "", ""
     if not notes.is_file():
         raise ReportError(f"--notes {notes}: no such file")
-    lead, _, rest = notes.read_text().partition(f"\n{NOTES_BREAK}\n")
-    return lead.strip(), rest.strip()
+    lines = notes.read_text().splitlines()
+    # the first line that is the marker alone, wherever it stands; without one, all of it leads
+    cut = next((i for i, line in enumerate(lines) if line.strip() == NOTES_BREAK), len(lines))
+    return "\n".join(lines[:cut]).strip(), "\n".join(lines[cut + 1:]).strip()
 
 
 def build(runs_paths: list[Path], out: Path, notes: Path | None = None, title: str = "Results",
