@@ -13,7 +13,7 @@
         [--variants chosen adaptive] [--root runs/automoe] [--reference runs/cpu_lowdim] [--samples 16] [--rung-steps 2000] [--rungs 4]
         [--score-top 3] [--score-episodes 20] [same options as table1]
     python scripts/experiments.py export --root runs/cpu_lowdim --to results/cpu_lowdim
-    moedp report results/cpu_lowdim --controls results/control_remedies --out docs/results.md --notes results/NOTES.md --overwrite
+    moedp report results/cpu_lowdim --controls results/control_remedies --automoe results/automoe --out docs/results.md --notes results/NOTES.md --overwrite
 
 Every stage is skipped when its output exists and resumed when it was interrupted, so a
 command can be run again and again on a machine that may stop at any moment. Per (task,
@@ -37,8 +37,10 @@ from moedp.cli import main as moedp
 from moedp.commands import conditions as condition_grammar
 from moedp.control.order import CONTEXTS, EXPERT_CHOICES
 from moedp.run_folder import LATEST, RunFolder
+from moedp.sweep.auto_moe import BEST_FILE
 from moedp.sweep.grid import ABLATION_VARIANTS, cell_dir, final_eval_dir
 from moedp.training.config import METHODS
+from moedp.report.automoe import is_search_trial
 from moedp.report.runs import read_run
 
 VARIANTS = ["LE", *(name.removeprefix("moe_dp_") for name in ABLATION_VARIANTS)]  # paper Table V
@@ -114,7 +116,7 @@ def automoe(args: argparse.Namespace) -> None:
     table1 MoE-DP runs in --reference). Prints the comparison and the search's cost."""
     for task in args.tasks:
         search = args.root / "search"
-        best = search / "auto_moe" / task / "best.set"
+        best = search / "auto_moe" / task / BEST_FILE
         if "chosen" in args.variants and not best.is_file():
             code = moedp(["sweep", "--auto-moe", "--tasks", task, "--seeds", "0", "--root", str(search),
                           "--data", str(args.data), "--demos", str(args.demos), "--samples", str(args.samples),
@@ -132,30 +134,17 @@ def automoe(args: argparse.Namespace) -> None:
             grid = argparse.Namespace(**{**vars(args), "tasks": [task], "root": args.root / variant,
                                          "set": [*sets, *args.set]})
             sweep(grid, ["moe_dp"])
-        print(automoe_summary(args, task, chosen))
+    print(automoe_summary(args))
 
 
-def automoe_summary(args: argparse.Namespace, task: str, chosen: list[str]) -> str:
-    """Mean success per condition over the seeds for the paper's setting, the search's choice and
-    the adaptive run, and the search's cost (core-minutes of its trials' training and scoring)."""
-    lines = [f"{task}: chosen {' '.join(chosen) or '(no search yet)'}"]
-    for label, root in (("paper Table 2", args.reference), ("auto-moe choice", args.root / "chosen"),
-                        ("adaptive", args.root / "adaptive")):
-        rates: dict[str, list[float]] = {}
-        for seed in args.seeds:
-            cell = cell_dir(root, task, "moe_dp", seed)
-            if final_eval_file(cell).is_file():
-                run = read_run(cell)
-                for condition in run.conditions:
-                    rates.setdefault(condition, []).append(run.last_success(condition))
-        cells = ", ".join(f"{c} {100 * sum(v) / len(v):.0f} % ({len(v)} seeds)" for c, v in sorted(rates.items()))
-        lines.append(f"  {label:16s} {cells or 'no evaluated seeds'}")
-    trials = args.root / "search" / "auto_moe" / task
-    train = sum(read_run(f.parent).wall_seconds or 0.0 for f in trials.glob("*/summary.json"))
-    scoring = sum(json.loads(f.read_text())["timing"]["wall_seconds"] for f in trials.glob("*/eval/auto_moe/eval.json"))
-    lines.append(f"  search: {len(list(trials.glob('*/summary.json')))} trials, {train / 60:.0f} core-min training + "
-                 f"{scoring / 60:.0f} core-min closed-loop scoring")
-    return "\n".join(lines)
+def automoe_summary(args: argparse.Namespace) -> str:
+    """The report's comparison (moedp.report.automoe): per task, the Table 2 runs in --reference,
+    the search's choice and the adaptive runs in ROOT, every seed evaluated so far, and the search's cost."""
+    from moedp.report.automoe import automoe_markdown, read_automoe
+    from moedp.report.runs import find
+
+    reference = find([args.reference])[0] if args.reference.exists() else []
+    return "\n".join(automoe_markdown([r for r in reference if r.task in args.tasks], read_automoe([args.root])))
 
 
 def keep_weights(run: Path, dst: Path) -> bool:
@@ -181,10 +170,11 @@ def export(args: argparse.Namespace) -> None:
     for marker in sorted(args.root.rglob("summary.json")):  # a run folder (checkpoints hold config.json too)
         run = marker.parent
         progress = json.loads(marker.read_text())
-        if progress.get("step", 0) < progress.get("total_steps", 0):  # summary.json is rewritten at each checkpoint
+        trial = is_search_trial(run)  # an --auto-moe trial: ASHA may stop it early; no final evaluation, no weights
+        if not trial and progress.get("step", 0) < progress.get("total_steps", 0):  # summary.json is rewritten at each checkpoint
             print(f"skipped {run}: still training ({progress['step']}/{progress['total_steps']} steps)")
             continue
-        if not final_eval_file(run).is_file():  # being evaluated now: the tables need its final cell
+        if not trial and not final_eval_file(run).is_file():  # being evaluated now: the tables need its final cell
             print(f"skipped {run}: trained, final evaluation not written yet")
             continue
         for pattern in EXPORTED:
@@ -193,7 +183,6 @@ def export(args: argparse.Namespace) -> None:
                 dst.parent.mkdir(parents=True, exist_ok=True)
                 shutil.copyfile(src, dst)
                 copied += 1
-        weights += keep_weights(run, args.to / run.relative_to(args.root))
         # runs from before summary.json carried the wall time: keep the one the report found in
         # the checkpoint, which is not exported
         summary = args.to / run.relative_to(args.root) / "summary.json"
@@ -201,6 +190,11 @@ def export(args: argparse.Namespace) -> None:
         if data.get("wall_seconds") is None and (wall := read_run(run).wall_seconds) is not None:
             data["wall_seconds"] = round(wall, 1)
             summary.write_text(json.dumps(data, indent=1) + "\n")
+        if trial:
+            if (best := run.parent / BEST_FILE).is_file():
+                shutil.copyfile(best, args.to / best.relative_to(args.root))
+        else:
+            weights += keep_weights(run, args.to / run.relative_to(args.root))
     print(f"copied {copied} files from {args.root} to {args.to}; {weights} runs there have kept weights")
 
 

@@ -184,6 +184,47 @@ def test_controls_folders_add_their_table_iv_rows_but_not_their_runs(tmp_path):
         find([tmp_path / "main"], [tmp_path / "nowhere"])
 
 
+def test_automoe_rows_compare_table2_with_the_search_choice_and_adaptive_and_count_the_search(tmp_path, capsys):
+    write_run(tmp_path / "runs", "moe_dp", 0, {"final": {"nominal": 0.5, "disturbed:red_cube": 0.2}})
+    write_run(tmp_path / "runs", "moe_dp", 1, {"final": {"nominal": 0.7, "disturbed:red_cube": 0.4}})
+    auto = tmp_path / "automoe"
+    chosen = {**MOE, "num_experts": 8, "top_k": 1, "entropy_weight": 0.005}
+    write_run(auto / "chosen", "moe_dp", 0, {"final": {"nominal": 0.9, "disturbed:red_cube": 0.6}}, moe=chosen)
+    adaptive = write_run(auto / "adaptive", "moe_dp", 0, {"final": {"nominal": 0.8}})
+    config = json.loads((adaptive / "config.json").read_text())
+    (adaptive / "config.json").write_text(json.dumps({**config, "adaptive": {"every_steps": 1000, "prune_share": 0.25,
+                                                                             "target_entropy": 0.2}}))
+    summary = json.loads((adaptive / "summary.json").read_text())
+    (adaptive / "summary.json").write_text(json.dumps({**summary, "adaptive": {"active_experts": 12,
+                                                                               "entropy_weight": 0.002}}))
+    trials = auto / "search" / "auto_moe" / TASK
+    for name, wall in (("a", 120.0), ("b", 240.0)):
+        trial = trials / name
+        trial.mkdir(parents=True)
+        (trial / "config.json").write_text((adaptive / "config.json").read_text().replace('"every_steps": 1000', '"every_steps": 0'))
+        (trial / "summary.json").write_text(json.dumps({"step": 2000, "total_steps": 9500, "wall_seconds": wall}))
+    (trials / "b" / "eval" / "auto_moe").mkdir(parents=True)
+    (trials / "b" / "eval" / "auto_moe" / "eval.json").write_text(json.dumps(
+        {"task": TASK, "summary": {"nominal": {"success_rate": 0.5, "episodes": 20}}, "timing": {"wall_seconds": 300.0}}))
+    (trials / "best.set").write_text("# valid/loss 0.1\npolicy.moe.num_experts=8\n")
+    out = tmp_path / "results.md"
+    assert moedp(["report", str(tmp_path / "runs"), "--automoe", str(auto), "--out", str(out)]) == 0
+    text = out.read_text()
+    table = text[text.index("## Automatic MoE configuration"):]
+    rows = {line.split(" | ")[0].strip("| "): line for line in table.splitlines() if line.startswith("| ")}
+    assert "16 experts, top-2" in rows["paper Table 2"] and "60.0 ± 10.0 (2×50) | 30.0 ± 10.0 (2×50)" in rows["paper Table 2"]
+    assert "8 experts, top-1, λ 0.1, β 0.005" in rows["`--auto-moe` choice"]
+    assert "90.0 (1×50) | 60.0 (1×50)" in rows["`--auto-moe` choice"]
+    assert "2 trials: 6 core-min training + 5 core-min closed-loop scoring" in rows["`--auto-moe` choice"]
+    assert "→ 12 experts, β 0.002 at the end" in rows["adaptive (in-run)"] and "| 80.0 (1×50) | – |" in rows["adaptive (in-run)"]
+    # the searched and adaptive runs are no MoE-DP cells of Table I
+    assert "60.0 ± 10.0 (2×50)" in text[text.index("## DP vs MoE-DP"):text.index("## Automatic")]
+    assert "90.0" not in text[:text.index("## Automatic")]
+    write_run(auto / "chosen", "dp", 0, {"final": {"nominal": 0.1}})
+    assert moedp(["report", str(tmp_path / "runs"), "--automoe", str(auto), "--out", str(out), "--overwrite"]) == 2
+    assert "a dp run; --automoe folders hold MoE-DP runs only" in capsys.readouterr().err
+
+
 def test_notes_split_at_the_marker_line_wherever_it_stands(tmp_path):
     notes = tmp_path / "notes.md"
     for text, expected in [("Lead.\n<!-- more -->  \nRest.\n", ("Lead.", "Rest.")),
@@ -239,6 +280,13 @@ def test_export_keeps_float16_weights_not_training_checkpoints_and_skips_unfinis
     training = write_run(root, "moe_dp", 0, {})
     (training / "summary.json").write_text(json.dumps({"step": 4000, "total_steps": 9500, "wall_seconds": 60.0}))
     write_run(root, "dp", 1, {})  # trained (write_run's summary says 9500 of 9500), not evaluated yet
+    # an --auto-moe trial ASHA stopped early: its small files and the search's choice go, no weights
+    trial = root / "search" / "auto_moe" / TASK / "t1"
+    trial.parent.mkdir(parents=True)
+    write_run(tmp_path / "scratch", "moe_dp", 0, {"auto_moe": {"nominal": 0.3}}).rename(trial)
+    (trial / "summary.json").write_text(json.dumps({"step": 2000, "total_steps": 9500, "wall_seconds": 60.0}))
+    policy.save_pretrained(trial / "checkpoints" / "latest" / "policy")
+    (trial.parent / "best.set").write_text("policy.moe.num_experts=8\n")
     script = Path(__file__).parents[1] / "scripts" / "experiments.py"
     out = subprocess.run([sys.executable, str(script), "export", "--root", str(root), "--to", str(to)],
                          capture_output=True, text=True, check=True).stdout
@@ -252,6 +300,10 @@ def test_export_keeps_float16_weights_not_training_checkpoints_and_skips_unfinis
     for name, tensor in policy.state_dict().items():
         torch.testing.assert_close(again.state_dict()[name], tensor, atol=1e-3, rtol=1e-3)
     assert "1 runs there have kept weights" in out
+    exported_trial = to / trial.relative_to(root)
+    assert (exported_trial / "eval" / "auto_moe" / "eval.json").is_file() and (exported_trial / "summary.json").is_file()
+    assert not (exported_trial / "checkpoints").exists()
+    assert (exported_trial.parent / "best.set").read_text() == "policy.moe.num_experts=8\n"
     assert not (to / TASK / "moe_dp").exists() and "still training (4000/9500 steps)" in out
     assert not (to / TASK / "dp" / "seed1").exists() and "final evaluation not written yet" in out
 

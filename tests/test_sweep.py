@@ -267,6 +267,12 @@ def test_auto_moe_chooses_moe_settings_by_asha_and_train_takes_the_file(tmp_path
     assert [x for x in chosen.read_text().splitlines() if not x.startswith("#")] == [
         f"policy.moe.{k}={v}" for k, v in best["config"].items()]
     assert "# closed loop: nominal" in chosen.read_text()
+    # the report counts the trials as the search's cost, with its choice, and makes none a row of its own
+    from moedp.report.automoe import read_automoe
+    found = read_automoe([tmp_path / "runs"])
+    assert not found.fixed and not found.adaptive and found.searches["table_cleanup"].trials == 4
+    assert found.searches["table_cleanup"].chosen == [f"policy.moe.{k}={v}" for k, v in best["config"].items()]
+    assert found.searches["table_cleanup"].scoring_seconds > 0
 
     env = {**os.environ, "PYTHONPATH": SRC, "OMP_NUM_THREADS": "1"}
     train = subprocess.run([sys.executable, "-m", "moedp", "train", "--task", "table_cleanup", "--dataset",

@@ -20,6 +20,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="also put the commanded-order results (RUN/control/*) found below FOLDER in Table IV, "
                              "leaving its runs out of the other tables (e.g. policies trained on other demos); "
                              "repeatable")
+    parser.add_argument("--automoe", type=Path, action="append", default=[], metavar="FOLDER",
+                        help="also compare, per task, the MoE-DP runs below FOLDER (the --auto-moe search's trials "
+                             "and choice, adaptive runs; as scripts/experiments.py automoe writes them) with the "
+                             "paper's Table 2 setting among RUNS; repeatable")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -30,7 +34,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         for path in (args.out, figures_dir(args.out)):
             refuse_existing(path, args.overwrite, ReportError)
-        text = build(args.runs, args.out, args.notes, args.title, args.controls)
+        text = build(args.runs, args.out, args.notes, args.title, args.controls, args.automoe)
     except ReportError as err:
         print(f"moedp report: {err}", file=sys.stderr)
         return 2

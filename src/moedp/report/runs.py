@@ -60,6 +60,12 @@ class Run:
     losses: list[tuple[int, float]] = field(default_factory=list)  # (step, train/diffusion_loss)
     skills: SkillScores | None = None  # MoE-DP runs that `moedp analyze` has seen
     policy: dict = field(default_factory=dict)  # config.json's "policy" (sizes for parameter counts)
+    adaptive: dict = field(default_factory=dict)  # config.json's "adaptive" (the in-run MoE adaptation; off: {})
+    adapted: dict = field(default_factory=dict)  # summary.json's "adaptive": what that adaptation ended with
+
+    @property
+    def is_adaptive(self) -> bool:
+        return self.adaptive.get("every_steps", 0) > 0
 
     def max_success(self, condition: str) -> float | None:
         """The paper's metric: the best success rate over all evaluations of the run."""
@@ -194,7 +200,8 @@ def read_run(path: str | os.PathLike) -> Run:
     return Run(path=path, task=config["task"], method=method, variant=variant, policy=config["policy"],
                seed=int(config["seed"]), preset=config.get("preset") or "custom", steps=int(summary.get("step", 0)),
                wall_seconds=wall, evaluations=evaluations, losses=losses,
-               skills=_skill_scores(folder.analysis_dir / "analysis.json"))
+               skills=_skill_scores(folder.analysis_dir / "analysis.json"),
+               adaptive=config.get("adaptive") or {}, adapted=summary.get("adaptive") or {})
 
 
 def read_control(path: Path) -> ControlResult:

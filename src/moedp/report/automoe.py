@@ -1,0 +1,116 @@
+"""Issue #29's comparison, per task: the paper's Table 2 MoE setting against the `--auto-moe`
+search's choice and the in-run adaptive MoE, same recipe and budget, with what the search cost.
+
+A folder given to `moedp report --automoe` (as `scripts/experiments.py automoe` writes it) holds
+MoE-DP run folders of three kinds, told apart by what they are, not by where they lie:
+- the search's trials, `<root>/auto_moe/<task>/<trial>/` (`moedp sweep --auto-moe`): not a row;
+  their training and closed-loop scoring time is the search's cost, and `best.set` its choice;
+- adaptive runs (config "adaptive" with every_steps > 0): the in-run alternative;
+- any other MoE-DP run: a fixed setting (the search's choice, trained for every seed).
+The Table 2 rows are the report's own MoE-DP runs (both auxiliary losses) of the same task.
+"""
+
+from __future__ import annotations
+
+import json
+import statistics
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from moedp.report.runs import ReportError, Run, find
+from moedp.report.tables import cell, conditions_of
+from moedp.sweep.auto_moe import BEST_FILE, SCORE_EVAL  # (imports no Ray)
+
+
+@dataclass
+class Search:
+    """One task's `--auto-moe` search as its trial folders left it."""
+
+    trials: int = 0
+    train_seconds: float = 0.0  # the trials' training wall time, summed (one core each)
+    scoring_seconds: float = 0.0  # their closed-loop scoring, summed
+    chosen: list[str] = field(default_factory=list)  # best.set's KEY=VALUE lines
+
+
+@dataclass
+class AutoMoe:
+    fixed: list[Run] = field(default_factory=list)
+    adaptive: list[Run] = field(default_factory=list)
+    searches: dict[str, Search] = field(default_factory=dict)  # task -> its search
+
+
+def is_search_trial(run: Path) -> bool:
+    return run.parent.parent.name == "auto_moe"  # <root>/auto_moe/<task>/<trial>
+
+
+def read_automoe(folders: list[Path]) -> AutoMoe:
+    runs, _ = find(folders)
+    found = AutoMoe()
+    for run in runs:
+        if run.method != "moe_dp":
+            raise ReportError(f"{run.path}: a {run.method} run; --automoe folders hold MoE-DP runs only")
+        if is_search_trial(run.path):
+            search = found.searches.setdefault(run.task, Search())
+            search.trials += 1
+            search.train_seconds += run.wall_seconds or 0.0
+            scored = run.path / "eval" / SCORE_EVAL / "eval.json"
+            if scored.is_file():
+                search.scoring_seconds += json.loads(scored.read_text()).get("timing", {}).get("wall_seconds", 0.0)
+        else:
+            (found.adaptive if run.is_adaptive else found.fixed).append(run)
+    for folder in folders:
+        for best in Path(folder).rglob(f"auto_moe/*/{BEST_FILE}"):
+            found.searches.setdefault(best.parent.name, Search()).chosen = [
+                line.strip() for line in best.read_text().splitlines() if line.strip() and not line.startswith("#")]
+    return found
+
+
+def setting(run: Run) -> str:
+    moe = run.policy.get("moe") or {}
+    text = (f"{moe.get('num_experts')} experts, top-{moe.get('top_k')}, λ {moe.get('load_balance_weight'):g}, "
+            f"β {moe.get('entropy_weight'):g}")
+    if run.is_adaptive:
+        end = run.adapted
+        text += (f"; adapting every {run.adaptive['every_steps']} steps (prune share "
+                 f"{run.adaptive.get('prune_share', 0):g}, target entropy {run.adaptive.get('target_entropy')})")
+        if end:
+            text += f" → {end.get('active_experts')} experts, β {end.get('entropy_weight', 0):.3g} at the end"
+    return text
+
+
+def automoe_markdown(reference: list[Run], found: AutoMoe, metric: str = "last") -> list[str]:
+    """Rows per task: paper Table 2 (the reference MoE-DP runs), the search's choice, adaptive."""
+    tasks = sorted({r.task for r in found.fixed + found.adaptive} | set(found.searches))
+    if not tasks:
+        return []
+    lines = []
+    for task in tasks:
+        groups = [("paper Table 2", [r for r in reference if r.task == task and r.variant == "LE"
+                                     and not r.is_adaptive]),
+                  ("`--auto-moe` choice", [r for r in found.fixed if r.task == task]),
+                  ("adaptive (in-run)", [r for r in found.adaptive if r.task == task])]
+        conditions = conditions_of([r for _, runs in groups for r in runs])
+        lines += [f"**{task}**", "",
+                  "| setting | MoE | " + " | ".join(conditions) + " | training per run (min) | search |",
+                  "| --- | --- | " + " | ".join("---" for _ in conditions) + " | --- | --- |"]
+        for label, runs in groups:
+            runs = sorted(runs, key=lambda r: r.seed)
+            settings = " / ".join(dict.fromkeys(setting(r) for r in runs))
+            if not settings and label.startswith("`--auto-moe`") and task in found.searches:
+                settings = "chose " + " ".join(found.searches[task].chosen) + " (not trained yet)"
+            settings = settings or "–"
+            cells = " | ".join(cell(runs, c, metric).text() for c in conditions)
+            walls = [r.wall_seconds for r in runs if r.wall_seconds]
+            wall = f"{statistics.fmean(walls) / 60:.0f}" if walls else "–"
+            lines.append(f"| {label} | {settings} | {cells} | {wall} | {_search_text(label, found.searches.get(task))} |")
+        lines.append("")
+    return lines
+
+
+def _search_text(label: str, search: Search | None) -> str:
+    if not label.startswith("`--auto-moe`"):
+        return "–"
+    if search is None:
+        return "not run"
+    return (f"{search.trials} trials: {search.train_seconds / 60:.0f} core-min training + "
+            f"{search.scoring_seconds / 60:.0f} core-min closed-loop scoring")
