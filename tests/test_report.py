@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 
 from moedp.cli import main as moedp
+from moedp.report.automoe import automoe_markdown, read_automoe
 from moedp.report.page import split_notes
 from moedp.report.runs import ReportError, aux_variant, find
 from moedp.report.tables import (ablation_markdown, ablation_skills_markdown, cell, control_markdown, headline_markdown,
@@ -220,6 +221,9 @@ def test_automoe_rows_compare_table2_with_the_search_choice_and_adaptive_and_cou
     # the searched and adaptive runs are no MoE-DP cells of Table I
     assert "60.0 ± 10.0 (2×50)" in text[text.index("## DP vs MoE-DP"):text.index("## Automatic")]
     assert "90.0" not in text[:text.index("## Automatic")]
+    # a search whose choice is not trained yet says what it chose
+    searched = "\n".join(automoe_markdown([], read_automoe([auto / "search"])))
+    assert "| `--auto-moe` choice | chose policy.moe.num_experts=8 (not trained yet) |" in searched
     write_run(auto / "chosen", "dp", 0, {"final": {"nominal": 0.1}})
     assert moedp(["report", str(tmp_path / "runs"), "--automoe", str(auto), "--out", str(out), "--overwrite"]) == 2
     assert "a dp run; --automoe folders hold MoE-DP runs only" in capsys.readouterr().err

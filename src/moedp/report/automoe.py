@@ -85,31 +85,30 @@ def automoe_markdown(reference: list[Run], found: AutoMoe, metric: str = "last")
         return []
     lines = []
     for task in tasks:
+        search = found.searches.get(task)
         groups = [("paper Table 2", [r for r in reference if r.task == task and r.variant == "LE"
-                                     and not r.is_adaptive]),
-                  ("`--auto-moe` choice", [r for r in found.fixed if r.task == task]),
-                  ("adaptive (in-run)", [r for r in found.adaptive if r.task == task])]
-        conditions = conditions_of([r for _, runs in groups for r in runs])
+                                     and not r.is_adaptive], False),
+                  ("`--auto-moe` choice", [r for r in found.fixed if r.task == task], True),
+                  ("adaptive (in-run)", [r for r in found.adaptive if r.task == task], False)]
+        conditions = conditions_of([r for _, runs, _ in groups for r in runs])
         lines += [f"**{task}**", "",
                   "| setting | MoE | " + " | ".join(conditions) + " | training per run (min) | search |",
                   "| --- | --- | " + " | ".join("---" for _ in conditions) + " | --- | --- |"]
-        for label, runs in groups:
+        for label, runs, searched in groups:
             runs = sorted(runs, key=lambda r: r.seed)
             settings = " / ".join(dict.fromkeys(setting(r) for r in runs))
-            if not settings and label.startswith("`--auto-moe`") and task in found.searches:
-                settings = "chose " + " ".join(found.searches[task].chosen) + " (not trained yet)"
-            settings = settings or "–"
+            if not settings and searched and search:
+                settings = "chose " + " ".join(search.chosen) + " (not trained yet)"
             cells = " | ".join(cell(runs, c, metric).text() for c in conditions)
             walls = [r.wall_seconds for r in runs if r.wall_seconds]
             wall = f"{statistics.fmean(walls) / 60:.0f}" if walls else "–"
-            lines.append(f"| {label} | {settings} | {cells} | {wall} | {_search_text(label, found.searches.get(task))} |")
+            cost = _search_text(search) if searched else "–"
+            lines.append(f"| {label} | {settings or '–'} | {cells} | {wall} | {cost} |")
         lines.append("")
     return lines
 
 
-def _search_text(label: str, search: Search | None) -> str:
-    if not label.startswith("`--auto-moe`"):
-        return "–"
+def _search_text(search: Search | None) -> str:
     if search is None:
         return "not run"
     return (f"{search.trials} trials: {search.train_seconds / 60:.0f} core-min training + "
