@@ -36,12 +36,12 @@ from pathlib import Path
 from moedp.cli import main as moedp
 from moedp.commands import conditions as condition_grammar
 from moedp.control.order import CONTEXTS, EXPERT_CHOICES
+from moedp.report.automoe import is_search_trial
+from moedp.report.runs import read_run
 from moedp.run_folder import LATEST, RunFolder
 from moedp.sweep.auto_moe import BEST_FILE
 from moedp.sweep.grid import ABLATION_VARIANTS, cell_dir, final_eval_dir
 from moedp.training.config import METHODS
-from moedp.report.automoe import is_search_trial
-from moedp.report.runs import read_run
 
 VARIANTS = ["LE", *(name.removeprefix("moe_dp_") for name in ABLATION_VARIANTS)]  # paper Table V
 
