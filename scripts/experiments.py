@@ -35,6 +35,7 @@ from pathlib import Path
 
 from moedp.cli import main as moedp
 from moedp.commands import conditions as condition_grammar
+from moedp.commands.train import read_set_file
 from moedp.control.order import CONTEXTS, EXPERT_CHOICES
 from moedp.report.automoe import is_search_trial
 from moedp.report.runs import read_run
@@ -126,8 +127,7 @@ def automoe(args: argparse.Namespace) -> None:
                           *(["--num-cpus", str(args.num_cpus)] if args.num_cpus else [])])
             if code or not best.is_file():
                 raise SystemExit(code or 1)
-        chosen = ([line.strip() for line in best.read_text().splitlines() if line.strip() and not line.startswith("#")]
-                  if best.is_file() else [])
+        chosen = read_set_file(best) if best.is_file() else []
         for variant, sets in (("chosen", chosen), ("adaptive", ADAPTIVE)):
             if variant not in args.variants:
                 continue

@@ -17,6 +17,7 @@ import statistics
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from moedp.commands.train import read_set_file
 from moedp.report.runs import ReportError, Run, find
 from moedp.report.tables import cell, conditions_of
 from moedp.sweep.auto_moe import BEST_FILE, SCORE_EVAL  # (imports no Ray)
@@ -60,8 +61,7 @@ def read_automoe(folders: list[Path]) -> AutoMoe:
             (found.adaptive if run.is_adaptive else found.fixed).append(run)
     for folder in folders:
         for best in Path(folder).rglob(f"auto_moe/*/{BEST_FILE}"):
-            found.searches.setdefault(best.parent.name, Search()).chosen = [
-                line.strip() for line in best.read_text().splitlines() if line.strip() and not line.startswith("#")]
+            found.searches.setdefault(best.parent.name, Search()).chosen = read_set_file(best)
     return found
 
 
