@@ -37,10 +37,9 @@ from moedp.cli import main as moedp
 from moedp.commands import conditions as condition_grammar
 from moedp.commands.train import read_set_file
 from moedp.control.order import CONTEXTS, EXPERT_CHOICES
-from moedp.report.automoe import is_search_trial
 from moedp.report.runs import read_run
 from moedp.run_folder import LATEST, RunFolder
-from moedp.sweep.auto_moe import BEST_FILE
+from moedp.sweep.auto_moe import BEST_FILE, SEARCH_FOLDER, is_trial
 from moedp.sweep.grid import ABLATION_VARIANTS, cell_dir, final_eval_dir
 from moedp.training.config import METHODS
 
@@ -117,7 +116,7 @@ def automoe(args: argparse.Namespace) -> None:
     table1 MoE-DP runs in --reference). Prints the comparison and the search's cost."""
     for task in args.tasks:
         search = args.root / "search"
-        best = search / "auto_moe" / task / BEST_FILE
+        best = search / SEARCH_FOLDER / task / BEST_FILE
         if "chosen" in args.variants and not best.is_file():
             code = moedp(["sweep", "--auto-moe", "--tasks", task, "--seeds", "0", "--root", str(search),
                           "--data", str(args.data), "--demos", str(args.demos), "--samples", str(args.samples),
@@ -170,7 +169,7 @@ def export(args: argparse.Namespace) -> None:
     for marker in sorted(args.root.rglob("summary.json")):  # a run folder (checkpoints hold config.json too)
         run = marker.parent
         progress = json.loads(marker.read_text())
-        trial = is_search_trial(run)  # an --auto-moe trial: ASHA may stop it early; no final evaluation, no weights
+        trial = is_trial(run)  # an --auto-moe trial: ASHA may stop it early; no final evaluation, no weights
         if not trial and progress.get("step", 0) < progress.get("total_steps", 0):  # summary.json is rewritten at each checkpoint
             print(f"skipped {run}: still training ({progress['step']}/{progress['total_steps']} steps)")
             continue

@@ -20,7 +20,7 @@ from pathlib import Path
 from moedp.commands.train import read_set_file
 from moedp.report.runs import ReportError, Run, find
 from moedp.report.tables import cell, conditions_of
-from moedp.sweep.auto_moe import BEST_FILE, SCORE_EVAL  # (imports no Ray)
+from moedp.sweep.auto_moe import BEST_FILE, SCORE_EVAL, SEARCH_FOLDER, is_trial  # (imports no Ray)
 
 
 @dataclass
@@ -40,17 +40,13 @@ class AutoMoe:
     searches: dict[str, Search] = field(default_factory=dict)  # task -> its search
 
 
-def is_search_trial(run: Path) -> bool:
-    return run.parent.parent.name == "auto_moe"  # <root>/auto_moe/<task>/<trial>
-
-
 def read_automoe(folders: list[Path]) -> AutoMoe:
     runs, _ = find(folders)
     found = AutoMoe()
     for run in runs:
         if run.method != "moe_dp":
             raise ReportError(f"{run.path}: a {run.method} run; --automoe folders hold MoE-DP runs only")
-        if is_search_trial(run.path):
+        if is_trial(run.path):
             search = found.searches.setdefault(run.task, Search())
             search.trials += 1
             search.train_seconds += run.wall_seconds or 0.0
@@ -60,7 +56,7 @@ def read_automoe(folders: list[Path]) -> AutoMoe:
         else:
             (found.adaptive if run.is_adaptive else found.fixed).append(run)
     for folder in folders:
-        for best in Path(folder).rglob(f"auto_moe/*/{BEST_FILE}"):
+        for best in Path(folder).rglob(f"{SEARCH_FOLDER}/*/{BEST_FILE}"):
             found.searches.setdefault(best.parent.name, Search()).chosen = read_set_file(best)
     return found
 

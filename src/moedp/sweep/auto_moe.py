@@ -34,7 +34,13 @@ LAMBDA, BETA = (0.01, 0.3), (0.001, 0.1)  # log-uniform ranges: load balancing, 
 KEYS = {"num_experts": "policy.moe.num_experts", "top_k": "policy.moe.top_k",
         "load_balance_weight": "policy.moe.load_balance_weight", "entropy_weight": "policy.moe.entropy_weight"}
 BEST_FILE = "best.set"
+SEARCH_FOLDER = "auto_moe"  # ROOT/<this>/<task>/<trial id>: a search's trials; best.set beside them
 SCORE_EVAL = "auto_moe"  # RUN/eval/<this>: a scored configuration's closed-loop evaluation
+
+
+def is_trial(run: Path) -> bool:
+    """Whether a run folder is one of a search's trials (the layout `AutoMoeSpec.folder` writes)."""
+    return run.parent.parent.name == SEARCH_FOLDER
 
 
 @dataclass
@@ -58,7 +64,7 @@ class AutoMoeSpec:
 
     @property
     def folder(self) -> Path:
-        return Path(self.root) / "auto_moe" / self.task
+        return Path(self.root) / SEARCH_FOLDER / self.task
 
     @property
     def experiment_dir(self) -> Path:
