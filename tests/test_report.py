@@ -319,29 +319,35 @@ def test_dense_baseline_is_a_column_of_table1_ablation_and_headline_with_paramet
         write_run(tmp_path, "moe_dp_N", 0, {"final": {"nominal": 0.7, "disturbed:hammer": 0.3}}, task=task,
                   moe={**MOE, "load_balance_weight": 0, "entropy_weight": 0})
     write_run(tmp_path, "dp_mlp", 0, {"final": {"nominal": 0.5, "disturbed:hammer": 0.4}}, task=TASK)
+    write_run(tmp_path, "dp_mlp_wide", 0, {"final": {"nominal": 0.6, "disturbed:hammer": 0.2}}, task=TASK)
     for method in ("dp", "moe_dp", "dp_mlp"):  # a real-robot task outside the ablation
         write_run(tmp_path, method, 0, {"final": {"nominal": 0.9, "disturbed:red_cube": 0.1}}, task="pick_two_cubes")
     runs, _ = find([tmp_path])
-    assert {r.variant for r in runs} == {"dp", "LE", "N", "dp_mlp"}
+    assert {r.variant for r in runs} == {"dp", "LE", "N", "dp_mlp", "dp_mlp_wide"}
     table = "\n".join(table1_markdown(runs, "last")).splitlines()
-    assert "| task | condition | DP | DP-MLP | MoE-DP | paper DP | paper MoE-DP |" in table
-    assert f"| {TASK} | nominal | 20.0 (1×50) | 50.0 (1×50) | 80.0 (1×50) | 100.0 | 100.0 |" in table
+    assert "| task | condition | DP | DP-MLP | DP-MLP-wide | MoE-DP | paper DP | paper MoE-DP |" in table
+    assert f"| {TASK} | nominal | 20.0 (1×50) | 50.0 (1×50) | 60.0 (1×50) | 80.0 (1×50) | 100.0 | 100.0 |" in table
     # hammer_cleanup has no DP-MLP run: its average over the two nominal rows is not given
     average = next(line for line in table if "average, simulation tasks** | nominal" in line)
-    assert average.startswith("| **average, simulation tasks** | nominal (2 rows) | 20.0 | – | 80.0 |")
+    assert average.startswith("| **average, simulation tasks** | nominal (2 rows) | 20.0 | – | – | 80.0 |")
     ablation = "\n".join(ablation_markdown(runs, "last"))
-    assert "| LE | L | E | N | DP-MLP |" in ablation
+    assert "| LE | L | E | N | DP-MLP | DP-MLP-wide |" in ablation
     headline = "\n".join(headline_markdown(runs))
-    assert "| rows | DP | DP-MLP | MoE-DP | MoE-DP N | paper DP | paper MoE-DP |" in headline
-    assert "| simulation tasks (Table I), nominal (2 rows) | 20.0 | – | 80.0 | 70.0 | 93.3 | 92.0 |" in headline
-    assert "| real-robot tasks (Table II), nominal (1 row) | 90.0 | 90.0 | 90.0 | – |" in headline
+    assert "| rows | DP | DP-MLP | DP-MLP-wide | MoE-DP | MoE-DP N | paper DP | paper MoE-DP |" in headline
+    assert "| simulation tasks (Table I), nominal (2 rows) | 20.0 | – | – | 80.0 | 70.0 | 93.3 | 92.0 |" in headline
+    assert "| real-robot tasks (Table II), nominal (1 row) | 90.0 | 90.0 | – | 90.0 | – |" in headline
     # the ablation's rows stay its two tasks: pick_two_cubes' DP-MLP run does not make it one
-    assert "| ablation tasks (hammer_cleanup, table_cleanup), nominal (2 rows) | 20.0 | – | 80.0 | 70.0 |" in headline
+    assert "| ablation tasks (hammer_cleanup, table_cleanup), nominal (2 rows) | 20.0 | – | – | 80.0 | 70.0 |" in headline
+    # the parameter-matched baseline's own rows: every method on the one task it ran
+    assert f"| DP-MLP-wide tasks ({TASK}), nominal (1 row) | 20.0 | 50.0 | 60.0 | 80.0 | 70.0 |" in headline
+    assert f"| DP-MLP-wide tasks ({TASK}), disturbed (1 row) | 10.0 | 40.0 | 20.0 | 60.0 | 30.0 |" in headline
     params = "\n".join(parameters_markdown(runs)).splitlines()
     row = next(line for line in params if TASK in line)
-    dp, dense, moe = (cell.strip() for cell in row.split("|")[3:6])
-    total = {name: float(text.split("k")[0]) for name, text in (("dp", dp), ("dense", dense), ("moe", moe))}
-    assert total["dp"] < total["dense"] < total["moe"]
+    dp, dense, wide, moe = (cell.strip() for cell in row.split("|")[3:7])
+    total = {name: float(text.split("k")[0]) for name, text in (("dp", dp), ("dense", dense), ("wide", wide), ("moe", moe))}
+    assert total["dp"] < total["dense"] < total["wide"] <= total["moe"]
+    assert total["moe"] - total["wide"] < 0.05 * total["moe"]  # about MoE-DP's total: all but the router
+    assert wide.split(" / ")[0] == wide.split(" / ")[1]
     assert moe.split(" / ")[0] != moe.split(" / ")[1]  # MoE-DP runs 2 of its 16 experts per step
     assert dense.split(" / ")[0] == dense.split(" / ")[1]
 

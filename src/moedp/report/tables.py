@@ -210,7 +210,8 @@ def table1_markdown(runs: list[Run], metric: str) -> list[str]:
 
 def headline_markdown(runs: list[Run], metric: str = "last") -> list[str]:
     """One short table: every method's mean success on one set of rows per scope (Table I's
-    simulation tasks, Table II's real-robot tasks, the ablation's tasks), the rows that DP and
+    simulation tasks, Table II's real-robot tasks, the ablation's tasks, the tasks DP-MLP-wide
+    ran on), the rows that DP and
     MoE-DP both have; a method without all of a scope's rows gets '–'. The paper's means over the
     same rows beside them."""
     variants = [v for v in (*TABLE1_VARIANTS, "L", "E", "N") if any(r.variant == v for r in runs)]
@@ -219,9 +220,12 @@ def headline_markdown(runs: list[Run], metric: str = "last") -> list[str]:
     groups = group_runs(runs)
     # the ablation's rows are where its loss variants ran; a dense baseline elsewhere adds none
     ablation = {t for _, t in ablation_tasks(groups)}
+    # likewise the parameter-matched dense baseline's rows: it ran on a few tasks only
+    wide = {t for _, t, v in groups if v == "dp_mlp_wide"}
     scopes = [("simulation tasks (Table I)", lambda t: t not in REAL_ROBOT_TASKS),
               ("real-robot tasks (Table II)", lambda t: t in REAL_ROBOT_TASKS),
-              ("ablation tasks (" + ", ".join(sorted(ablation)) + ")", lambda t: t in ablation)]
+              ("ablation tasks (" + ", ".join(sorted(ablation)) + ")", lambda t: t in ablation),
+              ("DP-MLP-wide tasks (" + ", ".join(sorted(wide)) + ")", lambda t: t in wide)]
     lines = [f"metric: {_metric_name(metric)}; mean over rows (task × condition) of the mean over seeds", "",
              "| rows | " + " | ".join(VARIANT_LABELS[v] for v in variants) + " | paper DP | paper MoE-DP |",
              "| --- | " + " | ".join("---" for _ in variants) + " | --- | --- |"]
