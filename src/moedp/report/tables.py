@@ -211,9 +211,8 @@ def table1_markdown(runs: list[Run], metric: str) -> list[str]:
 def headline_markdown(runs: list[Run], metric: str = "last") -> list[str]:
     """One short table: every method's mean success on one set of rows per scope (Table I's
     simulation tasks, Table II's real-robot tasks, the ablation's tasks, the tasks DP-MLP-wide
-    ran on), the rows that DP and
-    MoE-DP both have; a method without all of a scope's rows gets '–'. The paper's means over the
-    same rows beside them."""
+    ran on), the rows that DP and MoE-DP both have; a method without all of a scope's rows gets
+    '–'. The paper's means over the same rows beside them."""
     variants = [v for v in (*TABLE1_VARIANTS, "L", "E", "N") if any(r.variant == v for r in runs)]
     if "dp" not in variants or "LE" not in variants:
         return []
