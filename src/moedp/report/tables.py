@@ -208,6 +208,11 @@ def table1_markdown(runs: list[Run], metric: str) -> list[str]:
     return lines
 
 
+def _task_set_scope(name: str, tasks: set[str]):
+    """A lead-table scope over a set of tasks, named with them: (label, whether a task is in it)."""
+    return f"{name} ({', '.join(sorted(tasks))})", lambda t: t in tasks
+
+
 def headline_markdown(runs: list[Run], metric: str = "last") -> list[str]:
     """One short table: every method's mean success on one set of rows per scope (Table I's
     simulation tasks, Table II's real-robot tasks, the ablation's tasks, the tasks DP-MLP-wide
@@ -217,14 +222,14 @@ def headline_markdown(runs: list[Run], metric: str = "last") -> list[str]:
     if "dp" not in variants or "LE" not in variants:
         return []
     groups = group_runs(runs)
-    # the ablation's rows are where its loss variants ran; a dense baseline elsewhere adds none
+    # the ablation's rows are where its loss variants ran (a dense baseline elsewhere adds none);
+    # likewise the parameter-matched dense baseline's: it ran on a few tasks only
     ablation = {t for _, t in ablation_tasks(groups)}
-    # likewise the parameter-matched dense baseline's rows: it ran on a few tasks only
     wide = {t for _, t, v in groups if v == "dp_mlp_wide"}
     scopes = [("simulation tasks (Table I)", lambda t: t not in REAL_ROBOT_TASKS),
               ("real-robot tasks (Table II)", lambda t: t in REAL_ROBOT_TASKS),
-              ("ablation tasks (" + ", ".join(sorted(ablation)) + ")", lambda t: t in ablation),
-              ("DP-MLP-wide tasks (" + ", ".join(sorted(wide)) + ")", lambda t: t in wide)]
+              _task_set_scope("ablation tasks", ablation),
+              _task_set_scope(f"{VARIANT_LABELS['dp_mlp_wide']} tasks", wide)]
     lines = [f"metric: {_metric_name(metric)}; mean over rows (task × condition) of the mean over seeds", "",
              "| rows | " + " | ".join(VARIANT_LABELS[v] for v in variants) + " | paper DP | paper MoE-DP |",
              "| --- | " + " | ".join("---" for _ in variants) + " | --- | --- |"]
