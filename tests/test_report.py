@@ -207,7 +207,9 @@ def test_automoe_rows_compare_table2_with_the_search_choice_and_adaptive_and_cou
     (trials / "b" / "eval" / "auto_moe").mkdir(parents=True)
     (trials / "b" / "eval" / "auto_moe" / "eval.json").write_text(json.dumps(
         {"task": TASK, "summary": {"nominal": {"success_rate": 0.5, "episodes": 20}}, "timing": {"wall_seconds": 300.0}}))
-    (trials / "best.set").write_text("# valid/loss 0.1\npolicy.moe.num_experts=8\n")
+    (trials / "best.set").write_text("# valid/loss 0.1\npolicy.moe.num_experts=8\npolicy.moe.top_k=4\n"
+                                     "policy.moe.load_balance_weight=0.01712825153837959\n"
+                                     "policy.moe.entropy_weight=0.009602700569429034\n")
     out = tmp_path / "results.md"
     assert moedp(["report", str(tmp_path / "runs"), "--automoe", str(auto), "--out", str(out)]) == 0
     text = out.read_text()
@@ -221,9 +223,9 @@ def test_automoe_rows_compare_table2_with_the_search_choice_and_adaptive_and_cou
     # the searched and adaptive runs are no MoE-DP cells of Table I
     assert "60.0 ± 10.0 (2×50)" in text[text.index("## DP vs MoE-DP"):text.index("## Automatic")]
     assert "90.0" not in text[:text.index("## Automatic")]
-    # a search whose choice is not trained yet says what it chose
+    # a search whose choice is not trained yet says what it chose, spelled as a trained run's setting
     searched = "\n".join(automoe_markdown([], read_automoe([auto / "search"])))
-    assert "| `--auto-moe` choice | chose policy.moe.num_experts=8 (not trained yet) |" in searched
+    assert "| `--auto-moe` choice | 8 experts, top-4, λ 0.017, β 0.0096 (chosen, not trained yet) |" in searched
     write_run(auto / "chosen", "dp", 0, {"final": {"nominal": 0.1}})
     assert moedp(["report", str(tmp_path / "runs"), "--automoe", str(auto), "--out", str(out), "--overwrite"]) == 2
     assert "a dp run; --automoe folders hold MoE-DP runs only" in capsys.readouterr().err

@@ -61,10 +61,22 @@ def read_automoe(folders: list[Path]) -> AutoMoe:
     return found
 
 
+def moe_text(moe: dict) -> str:
+    """A MoE setting as the table spells it: "16 experts, top-2, λ 0.1, β 0.01" (what it names)."""
+    spelled = {"num_experts": "{} experts", "top_k": "top-{}", "load_balance_weight": "λ {:.2g}", "entropy_weight": "β {:.2g}"}
+    return ", ".join(form.format(float(moe[key]) if "." in form else moe[key])
+                     for key, form in spelled.items() if moe.get(key) is not None)
+
+
+def chosen_moe(chosen: list[str]) -> dict:
+    """best.set's policy.moe.* lines as a `policy.moe` mapping (values as written)."""
+    prefix = "policy.moe."
+    return {key[len(prefix):]: value for key, _, value in (line.partition("=") for line in chosen)
+            if key.startswith(prefix)}
+
+
 def setting(run: Run) -> str:
-    moe = run.policy.get("moe") or {}
-    text = (f"{moe.get('num_experts')} experts, top-{moe.get('top_k')}, λ {moe.get('load_balance_weight'):g}, "
-            f"β {moe.get('entropy_weight'):g}")
+    text = moe_text(run.policy.get("moe") or {})
     if run.is_adaptive:
         end = run.adapted
         text += (f"; adapting every {run.adaptive['every_steps']} steps (prune share "
@@ -94,7 +106,7 @@ def automoe_markdown(reference: list[Run], found: AutoMoe, metric: str = "last")
             runs = sorted(runs, key=lambda r: r.seed)
             settings = " / ".join(dict.fromkeys(setting(r) for r in runs))
             if not settings and searched and search:
-                settings = "chose " + " ".join(search.chosen) + " (not trained yet)"
+                settings = moe_text(chosen_moe(search.chosen)) + " (chosen, not trained yet)"
             cells = " | ".join(cell(runs, c, metric).text() for c in conditions)
             walls = [r.wall_seconds for r in runs if r.wall_seconds]
             wall = f"{statistics.fmean(walls) / 60:.0f}" if walls else "–"
