@@ -191,13 +191,14 @@ def test_automoe_rows_compare_table2_with_the_search_choice_and_adaptive_and_cou
     auto = tmp_path / "automoe"
     chosen = {**MOE, "num_experts": 8, "top_k": 1, "entropy_weight": 0.005}
     write_run(auto / "chosen", "moe_dp", 0, {"final": {"nominal": 0.9, "disturbed:red_cube": 0.6}}, moe=chosen)
-    adaptive = write_run(auto / "adaptive", "moe_dp", 0, {"final": {"nominal": 0.8}})
-    config = json.loads((adaptive / "config.json").read_text())
-    (adaptive / "config.json").write_text(json.dumps({**config, "adaptive": {"every_steps": 1000, "prune_share": 0.25,
-                                                                             "target_entropy": 0.2}}))
-    summary = json.loads((adaptive / "summary.json").read_text())
-    (adaptive / "summary.json").write_text(json.dumps({**summary, "adaptive": {"active_experts": 12,
-                                                                               "entropy_weight": 0.002}}))
+    for seed, success, experts, beta in ((0, 0.8, 12, 0.002), (1, 0.6, 16, 0.0013)):
+        adaptive = write_run(auto / "adaptive", "moe_dp", seed, {"final": {"nominal": success}})
+        config = json.loads((adaptive / "config.json").read_text())
+        (adaptive / "config.json").write_text(json.dumps({**config, "adaptive": {
+            "every_steps": 1000, "prune_share": 0.25, "target_entropy": 0.2}}))
+        summary = json.loads((adaptive / "summary.json").read_text())
+        (adaptive / "summary.json").write_text(json.dumps({**summary, "adaptive": {
+            "active_experts": experts, "entropy_weight": beta}}))
     trials = auto / "search" / "auto_moe" / TASK
     for name, wall in (("a", 120.0), ("b", 240.0)):
         trial = trials / name
@@ -219,7 +220,10 @@ def test_automoe_rows_compare_table2_with_the_search_choice_and_adaptive_and_cou
     assert "8 experts, top-1, λ 0.1, β 0.005" in rows["`--auto-moe` choice"]
     assert "90.0 (1×50) | 60.0 (1×50)" in rows["`--auto-moe` choice"]
     assert "2 trials: 6 core-min training + 5 core-min closed-loop scoring" in rows["`--auto-moe` choice"]
-    assert "→ 12 experts, β 0.002 at the end" in rows["adaptive (in-run)"] and "| 80.0 (1×50) | – |" in rows["adaptive (in-run)"]
+    # the starting setting once, where each seed's adaptation ended seed by seed
+    assert rows["adaptive (in-run)"].count("adapting every 1000 steps") == 1
+    assert "→ 12 / 16 experts, β 0.002 / 0.0013 at the end" in rows["adaptive (in-run)"]
+    assert "| 70.0 ± 10.0 (2×50) | – |" in rows["adaptive (in-run)"]
     # the searched and adaptive runs are no MoE-DP cells of Table I
     assert "60.0 ± 10.0 (2×50)" in text[text.index("## DP vs MoE-DP"):text.index("## Automatic")]
     assert "90.0" not in text[:text.index("## Automatic")]

@@ -75,14 +75,22 @@ def chosen_moe(chosen: list[str]) -> dict:
             if key.startswith(prefix)}
 
 
-def setting(run: Run) -> str:
-    text = moe_text(run.policy.get("moe") or {})
-    if run.is_adaptive:
-        end = run.adapted
-        text += (f"; adapting every {run.adaptive['every_steps']} steps (prune share "
-                 f"{run.adaptive.get('prune_share', 0):g}, target entropy {run.adaptive.get('target_entropy')})")
-        if end:
-            text += f" → {end.get('active_experts')} experts, β {end.get('entropy_weight', 0):.3g} at the end"
+def setting(runs: list[Run]) -> str:
+    """The runs' MoE setting as they started it (each different one once) and, for adaptive runs,
+    where each seed's adaptation ended ("16 / 12 experts, β 0.0021 / 0.0013", seed by seed)."""
+    starts = []
+    for run in runs:
+        text = moe_text(run.policy.get("moe") or {})
+        if run.is_adaptive:
+            text += (f"; adapting every {run.adaptive['every_steps']} steps (prune share "
+                     f"{run.adaptive.get('prune_share', 0):g}, target entropy {run.adaptive.get('target_entropy')})")
+        starts.append(text)
+    text = " / ".join(dict.fromkeys(starts))
+    ends = [run.adapted for run in runs if run.is_adaptive and run.adapted]
+    if ends:
+        experts = " / ".join(str(end.get("active_experts")) for end in ends)
+        betas = " / ".join(f"{end.get('entropy_weight', 0):.2g}" for end in ends)
+        text += f" → {experts} experts, β {betas} at the end"
     return text
 
 
@@ -104,7 +112,7 @@ def automoe_markdown(reference: list[Run], found: AutoMoe, metric: str = "last")
                   "| --- | --- | " + " | ".join("---" for _ in conditions) + " | --- | --- |"]
         for label, runs, searched in groups:
             runs = sorted(runs, key=lambda r: r.seed)
-            settings = " / ".join(dict.fromkeys(setting(r) for r in runs))
+            settings = setting(runs)
             if not settings and searched and search:
                 settings = moe_text(chosen_moe(search.chosen)) + " (chosen, not trained yet)"
             cells = " | ".join(cell(runs, c, metric).text() for c in conditions)
