@@ -20,7 +20,7 @@ from pathlib import Path
 from moedp.commands.train import read_set_file
 from moedp.report.runs import ReportError, Run, find
 from moedp.report.tables import cell, conditions_of
-from moedp.sweep.auto_moe import BEST_FILE, SCORE_EVAL, SEARCH_FOLDER, is_trial  # (imports no Ray)
+from moedp.sweep.auto_moe import BEST_FILE, KEYS, SCORE_EVAL, SEARCH_FOLDER, is_trial  # (imports no Ray)
 
 
 @dataclass
@@ -61,18 +61,20 @@ def read_automoe(folders: list[Path]) -> AutoMoe:
     return found
 
 
+MOE_SPELLING = {"num_experts": "{:g} experts", "top_k": "top-{:g}", "load_balance_weight": "λ {:.2g}",
+                "entropy_weight": "β {:.2g}"}
+
+
 def moe_text(moe: dict) -> str:
-    """A MoE setting as the table spells it: "16 experts, top-2, λ 0.1, β 0.01" (what it names)."""
-    spelled = {"num_experts": "{} experts", "top_k": "top-{}", "load_balance_weight": "λ {:.2g}", "entropy_weight": "β {:.2g}"}
-    return ", ".join(form.format(float(moe[key]) if "." in form else moe[key])
-                     for key, form in spelled.items() if moe.get(key) is not None)
+    """A MoE setting as the table spells it, "16 experts, top-2, λ 0.1, β 0.01", of what it names
+    (values as numbers or, from best.set, as written)."""
+    return ", ".join(form.format(float(moe[key])) for key, form in MOE_SPELLING.items() if moe.get(key) is not None)
 
 
 def chosen_moe(chosen: list[str]) -> dict:
-    """best.set's policy.moe.* lines as a `policy.moe` mapping (values as written)."""
-    prefix = "policy.moe."
-    return {key[len(prefix):]: value for key, _, value in (line.partition("=") for line in chosen)
-            if key.startswith(prefix)}
+    """best.set's KEY=VALUE lines as a `policy.moe` mapping of the searched settings."""
+    values = dict(line.split("=", 1) for line in chosen)
+    return {name: values[key] for name, key in KEYS.items() if key in values}
 
 
 def setting(runs: list[Run]) -> str:
