@@ -137,13 +137,14 @@ def automoe(args: argparse.Namespace) -> None:
 
 
 def automoe_summary(args: argparse.Namespace) -> str:
-    """The report's comparison (moedp.report.automoe): per task, the Table 2 runs in --reference,
-    the search's choice and the adaptive runs in ROOT, every seed evaluated so far, and the search's cost."""
+    """The report's comparison (moedp.report.automoe): for every task in ROOT, not only --tasks, the
+    Table 2 runs in --reference, the search's choice and the adaptive runs in ROOT, every seed
+    evaluated so far, and the search's cost."""
     from moedp.report.automoe import automoe_markdown, read_automoe
     from moedp.report.runs import find
 
     reference = find([args.reference])[0] if args.reference.exists() else []
-    return "\n".join(automoe_markdown([r for r in reference if r.task in args.tasks], read_automoe([args.root])))
+    return "\n".join(automoe_markdown(reference, read_automoe([args.root])))
 
 
 def keep_weights(run: Path, dst: Path) -> bool:
