@@ -13,6 +13,7 @@ of the MoE's active width (the dp_mlp baseline: DP plus the MoE's extra compute,
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -21,6 +22,7 @@ import torch
 import torch.nn.functional as F
 from diffusers import DDIMScheduler, DDPMScheduler
 from torch import nn
+from torch.utils._pytree import tree_flatten, tree_unflatten
 
 from moedp.policy.checkpoint import CheckpointError, check_state_dict, load_checkpoint, save_checkpoint
 from moedp.policy.config import PolicyConfig
@@ -30,6 +32,7 @@ from moedp.policy.finite import check_finite
 from moedp.policy.moe import (DenseMlp, MoE, RouterOverride, RoutingInfo, default_pruned, entropy_loss,
                              load_balance_loss, stack_per_expert_keys)
 from moedp.policy.normalizer import Normalizer
+from moedp.policy.precision import autocast, check_precision
 from moedp.policy.sampling import ddim_coefficients, recordings
 
 DEFAULT_DDIM_STEPS = 10
@@ -44,6 +47,8 @@ class PolicyOutput:
 
 class DiffusionPolicy(nn.Module):
     fast_sampling = True  # predict_action's fast path; an instance may switch it off (the reference loop)
+    # the networks' arithmetic (policy/precision.py), a run-time choice: not part of the config or weights
+    precision = "fp32"
 
     def __init__(self, config: PolicyConfig):
         super().__init__()
@@ -71,6 +76,13 @@ class DiffusionPolicy(nn.Module):
     def fit_normalizer(self, stats: dict[str, dict[str, np.ndarray]]) -> None:
         """stats: {key: {"min", "max"}} for every low-dim key and "action"."""
         self.normalizer.fit(stats)
+
+    def set_precision(self, precision: str) -> "DiffusionPolicy":
+        """fp32 or bf16 (resolve `auto` first: policy.precision.resolve_precision)."""
+        if check_precision(precision) == "auto":
+            raise ValueError("set_precision takes fp32 or bf16; resolve auto with resolve_precision")
+        self.precision = precision
+        return self
 
     def num_parameters(self) -> int:
         return sum(p.numel() for p in self.parameters())
@@ -101,12 +113,15 @@ class DiffusionPolicy(nn.Module):
 
     def compute_loss(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, dict[str, float]]:
         """batch: {"obs": {key: (B, To, ...)}, "action": (B, H, Da)} raw. Returns (loss, scalars to log)."""
-        cond, routing = self.condition(batch["obs"])
         actions = self.normalizer.normalize("action", batch["action"].float())
+        with autocast(self.precision, actions.device):
+            cond, routing = self.condition(batch["obs"])
         noise = torch.randn_like(actions)
         steps = torch.randint(0, self.config.diffusion.num_train_timesteps, (actions.shape[0],), device=actions.device)
         noisy = self.train_scheduler.add_noise(actions, noise, steps)
-        diffusion_loss = F.mse_loss(self.denoiser(noisy, steps, cond), noise)
+        with autocast(self.precision, actions.device):
+            predicted = self.denoiser(noisy, steps, cond)
+        diffusion_loss = F.mse_loss(predicted.float(), noise)
         loss, logs = diffusion_loss, {"diffusion_loss": diffusion_loss.item()}
         if routing is not None:
             moe = self.config.moe
@@ -150,7 +165,9 @@ class DiffusionPolicy(nn.Module):
         if sampler not in self.samplers:
             raise ValueError(f"sampler must be one of {sorted(self.samplers)}, got {sampler!r}")
         steps = num_inference_steps or self.default_inference_steps(sampler)
-        cond, routing = self.condition(obs, override, few_rows=self.fast_sampling)
+        device = next(self.parameters()).device
+        with autocast(self.precision, device):
+            cond, routing = self.condition(obs, override, few_rows=self.fast_sampling)
         shape = (cond.shape[0], self.config.horizon, self.config.action_dim)
         if noise is None:
             noise = torch.randn(shape, generator=generator, device="cpu" if generator is None else generator.device)
@@ -171,7 +188,9 @@ class DiffusionPolicy(nn.Module):
         scheduler.set_timesteps(steps)
         for t in scheduler.timesteps:
             t_batch = torch.full((x.shape[0],), int(t), device=cond.device, dtype=torch.long)
-            x = scheduler.step(self.denoiser(x, t_batch, cond), t, x, generator=generator).prev_sample
+            with autocast(self.precision, cond.device):
+                eps = self.denoiser(x, t_batch, cond).float()
+            x = scheduler.step(eps, t, x, generator=generator).prev_sample
         return x
 
     def _denoise_fast(self, x: torch.Tensor, cond: torch.Tensor, sampler: str, steps: int,
@@ -182,10 +201,16 @@ class DiffusionPolicy(nn.Module):
         b, k = x.shape[0], len(timesteps)
         # one pass for all K steps; row j * B + i is denoising step j, sample i
         steps_all, cond_all = timesteps.to(cond.device).repeat_interleave(b), cond.repeat(k, 1)
-        film, spec = recordings.film(self.denoiser, steps_all, cond_all)
-        film = film(steps_all, cond_all)
-        film_at = [[f[j * b:(j + 1) * b] for f in film] for j in range(k)]
-        trunk = recordings.trunk(self.denoiser, spec, x, film_at[0], conv_as_matmul=x.device.type == "cpu")
+        if self.precision == "fp32":
+            film, spec = recordings.film(self.denoiser, steps_all, cond_all)
+            film = film(steps_all, cond_all)
+            film_at = [[f[j * b:(j + 1) * b] for f in film] for j in range(k)]
+            trunk = recordings.trunk(self.denoiser, spec, x, film_at[0], conv_as_matmul=x.device.type == "cpu")
+        else:  # a recording under autocast would keep the bf16 copy of the weights it saw as constants
+            with autocast(self.precision, cond.device):
+                film, spec = tree_flatten(self.denoiser.film(steps_all, cond_all))
+            film_at = [[f[j * b:(j + 1) * b] for f in film] for j in range(k)]
+            trunk = functools.partial(self._trunk_autocast, spec, x.device.type == "cpu")
         if sampler == "ddim":
             clip = scheduler.config.clip_sample_range if scheduler.config.clip_sample else None
             for j, (sqrt_beta, sqrt_alpha, sqrt_alpha_prev, sqrt_direction) in enumerate(self._ddim_table(steps)):
@@ -198,6 +223,11 @@ class DiffusionPolicy(nn.Module):
         for j, t in enumerate(timesteps):
             x = scheduler.step(trunk(x, film_at[j]), t, x, generator=generator).prev_sample
         return x
+
+    def _trunk_autocast(self, spec, conv_as_matmul: bool, x: torch.Tensor, film: list[torch.Tensor]) -> torch.Tensor:
+        """The denoiser's trunk in this policy's precision, its noise prediction in float32."""
+        with autocast(self.precision, x.device):
+            return self.denoiser.trunk(x, tree_unflatten(film, spec), conv_as_matmul).float()
 
     def _ddim_table(self, steps: int) -> list[tuple[torch.Tensor, ...]]:
         """ddim_coefficients for `steps`, computed once (they depend only on the fixed schedule)."""

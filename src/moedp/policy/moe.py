@@ -19,6 +19,7 @@ from torch import nn
 
 from moedp.policy.activations import make_activation
 from moedp.policy.config import DenseMlpConfig, MoEConfig
+from moedp.policy.precision import full_precision
 
 ENTROPY_EPS = 1e-8
 FEW_ROWS = 16  # MoE.forward(few_rows=True) routes this many (row, expert) assignments one expert at a time
@@ -153,8 +154,9 @@ class MoE(nn.Module):
         """few_rows: at most FEW_ROWS (row, expert) assignments and no gradient, each selected
         expert runs on its rows directly (the sampler's batch-1 path: ~4x fewer kernels than the
         packed dispatch); the same sums, to float rounding."""
-        logits = self.router(z).masked_fill(self.pruned, float("-inf"))  # a no-op until an expert is pruned
-        probs = logits.softmax(dim=-1)
+        with full_precision(z.device):  # the choice of experts and the auxiliary losses in float32
+            logits = self.router(z.float()).masked_fill(self.pruned, float("-inf"))  # a no-op until one is pruned
+            probs = logits.softmax(dim=-1)
         if override is None:
             weights, indices = probs.topk(self.top_k, dim=-1)
             if self.config.renormalize:

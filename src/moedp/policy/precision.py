@@ -1,0 +1,89 @@
+"""Arithmetic precision of the policy's networks: `fp32`, `bf16`, or `auto` (bf16 where the hardware
+computes it natively, else fp32).
+
+`bf16` runs the encoder, the MoE / dense layer's experts and the denoiser under `torch.autocast` with
+bfloat16: their matrix products and convolutions in bf16, everything autocast keeps in float32 in
+float32. What stays float32 whatever the precision: the weights themselves (master weights), the
+optimiser state, the EMA copy, the normaliser, the router (its softmax and top-k choose the experts, and
+feed the two auxiliary losses), every loss and its reduction, and the diffusion schedulers' arithmetic
+(noising in training, the DDPM / DDIM updates in sampling).
+
+Native bf16: an x86 CPU with the `avx512_bf16` or `amx_bf16` flag (matrix products 4.5-5x faster than
+float32 on this project's EPYC machines, docs/cpu_recipe.md); a CUDA device that reports bf16 support.
+Elsewhere bf16 is emulated and slower than float32, so `auto` chooses fp32 there.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import functools
+from pathlib import Path
+
+import torch
+
+PRECISIONS = ("auto", "fp32", "bf16")
+AUTO = "auto"
+CPU_BF16_FLAGS = ("avx512_bf16", "amx_bf16")
+
+
+class PrecisionError(ValueError):
+    """A precision name that is not one of PRECISIONS."""
+
+
+@functools.lru_cache(maxsize=None)
+def cpu_bf16_flags(cpuinfo: str = "/proc/cpuinfo") -> tuple[str, ...]:
+    """The CPU flags of CPU_BF16_FLAGS this machine reports (empty where /proc/cpuinfo is absent)."""
+    try:
+        text = Path(cpuinfo).read_text()
+    except OSError:
+        return ()
+    flags = set()
+    for line in text.splitlines():
+        if line.startswith("flags"):
+            flags |= set(line.partition(":")[2].split())
+    return tuple(f for f in CPU_BF16_FLAGS if f in flags)
+
+
+def native_bf16(device: torch.device | str) -> tuple[bool, str]:
+    """(does `device` compute bf16 natively, why: a few words naming the flag or the device)."""
+    device = torch.device(device)
+    if device.type == "cuda":
+        if torch.cuda.is_available() and torch.cuda.is_bf16_supported():
+            return True, f"{torch.cuda.get_device_name(device)} supports bf16"
+        return False, "this CUDA device has no bf16 support"
+    if device.type == "cpu":
+        flags = cpu_bf16_flags()
+        if flags:
+            return True, f"CPU flag {flags[0]}"
+        return False, f"the CPU has neither {' nor '.join(CPU_BF16_FLAGS)}"
+    return False, f"no native bf16 known for device type {device.type!r}"
+
+
+def check_precision(name: str) -> str:
+    if name not in PRECISIONS:
+        raise PrecisionError(f"precision must be one of {', '.join(PRECISIONS)}, got {name!r}")
+    return name
+
+
+def resolve_precision(name: str, device: torch.device | str) -> tuple[str, str]:
+    """`name` (auto | fp32 | bf16) -> (fp32 | bf16, a one-line note saying what was chosen and why)."""
+    check_precision(name)
+    native, why = native_bf16(device)
+    if name == AUTO:
+        chosen = "bf16" if native else "fp32"
+        return chosen, f"precision=auto: {chosen} ({why})"
+    if name == "bf16" and not native:
+        return name, f"precision=bf16 although {why}: emulated, likely slower than fp32"
+    return name, f"precision={name}"
+
+
+def autocast(precision: str, device: torch.device | str):
+    """The context the networks run in: bf16 autocast for `bf16`, nothing for `fp32`."""
+    if precision == "bf16":
+        return torch.autocast(torch.device(device).type, dtype=torch.bfloat16)
+    return contextlib.nullcontext()
+
+
+def full_precision(device: torch.device | str):
+    """A block that runs in float32 inside a bf16 autocast region (the router, the losses)."""
+    return torch.autocast(torch.device(device).type, enabled=False)
