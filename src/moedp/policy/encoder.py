@@ -77,8 +77,16 @@ class CameraEncoder(nn.Module):
         self.project = nn.Linear(2 * config.num_keypoints, config.camera_feature_dim)
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
-        """images: (B, 3, H, W) float in [-1, 1] -> (B, camera_feature_dim)."""
+        """images: (B, 3, H, W) as stored (uint8 0..255; any memory layout) -> (B, camera_feature_dim).
+
+        Cropped before normalising (a quarter less to convert) and run channels-last: frames are
+        stored height x width x channel, which is channels-last already, and the CPU's convolutions
+        (bf16 backward above all) are faster in that layout than in NCHW (docs/cpu_recipe.md)."""
         images = random_crop(images, self.crop_size) if self.training else center_crop(images, self.crop_size)
+        # float32 channels-last first, then normalised in place: elementwise ops on the crop's
+        # strided view take ~4 ms a camera, on a dense tensor ~0.3 ms
+        dense = torch.empty(images.shape, device=images.device, memory_format=torch.channels_last).copy_(images)
+        images = normalize_image(dense, out=dense)
         return self.project(self.keypoints(self.backbone(images)))
 
 
@@ -89,14 +97,13 @@ def center_crop(images: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
 
 
 def random_crop(images: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
-    """An independent random crop per image (a data augmentation, training only)."""
+    """An independent random crop per image of (B, C, H, W) (a data augmentation, training only):
+    one gather from the view of every crop window, 4-8x faster than indexing pixel by pixel."""
     b, _, h, w = images.shape
     tops = torch.randint(0, h - size[0] + 1, (b,), device=images.device)
     lefts = torch.randint(0, w - size[1] + 1, (b,), device=images.device)
-    rows = tops[:, None] + torch.arange(size[0], device=images.device)  # (B, h')
-    cols = lefts[:, None] + torch.arange(size[1], device=images.device)  # (B, w')
-    batch = torch.arange(b, device=images.device)[:, None, None]
-    return images.permute(0, 2, 3, 1)[batch, rows[:, :, None], cols[:, None, :]].permute(0, 3, 1, 2)
+    windows = images.unfold(2, size[0], 1).unfold(3, size[1], 1)  # (B, C, H - h' + 1, W - w' + 1, h', w')
+    return windows[torch.arange(b, device=images.device), :, tops, lefts]  # (B, C, h', w')
 
 
 class ObsEncoder(nn.Module):
@@ -122,7 +129,7 @@ class ObsEncoder(nn.Module):
             expected = (3, *self.config.image_size)
             if tuple(images.shape[2:]) != expected:
                 raise ValueError(f"observation {name!r}: expected images of shape {expected}, got {tuple(images.shape[2:])}")
-            feats = encoder(normalize_image(images.reshape(b * t, *images.shape[2:])))
+            feats = encoder(images.reshape(b * t, *images.shape[2:]))
             features.append(feats.view(b, t, -1))
         for key, dim in self.config.lowdim.items():
             x = obs[key].float()

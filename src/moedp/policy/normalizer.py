@@ -52,9 +52,11 @@ class Normalizer(nn.Module):
         return (x - getattr(self, _name(key, "offset"))) / getattr(self, _name(key, "scale"))
 
 
-def normalize_image(x: torch.Tensor) -> torch.Tensor:
-    """uint8 (or float 0..255) images -> float in [-1, 1]."""
-    return x.float() * (2.0 / 255.0) - 1.0
+def normalize_image(x: torch.Tensor, out: torch.Tensor | None = None) -> torch.Tensor:
+    """uint8 (or float 0..255) images -> float in [-1, 1]; `out` (float, may be `x` itself) receives them."""
+    if out is None:
+        return x.float() * (2.0 / 255.0) - 1.0
+    return torch.mul(x, 2.0 / 255.0, out=out).sub_(1.0)
 
 
 def _name(key: str, what: str) -> str:
