@@ -37,7 +37,7 @@ from moedp.atomic import refuse_existing
 from moedp.evaluation.conditions import NOMINAL
 from moedp.evaluation.loop import conditions_for, evaluate
 from moedp.policy import DiffusionPolicy
-from moedp.run_folder import RunFolder, RunFolderError, is_policy_folder
+from moedp.run_folder import RunFolder, RunFolderError, is_policy_folder, locate
 from moedp.video import VideoWriter
 
 BUNDLED_TASK = "kitchen_cleanup"  # where the disturbed gap holds over seeds (docs/results.md)
@@ -51,6 +51,10 @@ class DemoError(ValueError):
 
 def _policy_dir(path: Path) -> tuple[Path, str | None]:
     """(policy folder, task from the run's config or None)."""
+    try:
+        path = locate(path, "--checkpoint")  # a Hub repo id -> its folder in the Hugging Face cache
+    except RunFolderError as e:
+        raise DemoError(str(e)) from None
     run = RunFolder(path)
     if run.is_run():
         try:  # the rule every command follows: best if the run has one, else latest

@@ -42,7 +42,7 @@ from moedp.analysis.overlay import overlay_videos
 from moedp.analysis.runs import AnalysisError, load_run_policy
 from moedp.atomic import atomic_path, refuse_existing
 from moedp.evaluation.conditions import NOMINAL, check_conditions, expand_conditions
-from moedp.run_folder import RunFolder
+from moedp.run_folder import open_run
 from moedp.run_folder.skill_map import DEFAULT_SHARE_THRESHOLD, skill_map_from_counts
 
 FORMAT = "moedp-analysis/1"
@@ -53,7 +53,7 @@ def analyze(run_dir: str | os.PathLike, eval_dir: str | os.PathLike | None = Non
             share_threshold: float = DEFAULT_SHARE_THRESHOLD, video: bool = False, video_episodes: int = 1,
             video_condition: str | None = None, max_episode_steps: int | None = None, workers: int = 2) -> dict:
     """Analyse the run (see the module docstring); returns what analysis.json holds, plus "out"."""
-    run = RunFolder(run_dir)
+    run = open_run(run_dir)  # a local run, or org/name from the Hugging Face cache
     for option, value in (("--timelines", timelines), ("--video-episodes", video_episodes)):
         if value < 0:
             raise AnalysisError(f"{option} must be >= 0, got {value}")
@@ -105,7 +105,7 @@ def analyze(run_dir: str | os.PathLike, eval_dir: str | os.PathLike | None = Non
     counts = co_occurrence(demo_record.dominant, demo_record.subtask, demo_record.num_experts, s)
     skills = skill_map_from_counts(counts, names, share_threshold, task=task, source="demos",
                                    checkpoint=checkpoint)
-    skills.save(run.skill_map_path)
+    skills.save(run.skill_map_out_path)  # never into the Hugging Face cache
     skills.save(out / run.skill_map_path.name)
     analysis["skill_map"] = str(run.skill_map_path)
 

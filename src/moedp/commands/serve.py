@@ -64,13 +64,13 @@ def run(args: argparse.Namespace) -> int:
     if not is_loopback(args.host) and not token:  # before loading anything
         raise SystemExit(f"moedp serve: --host {args.host} needs --token, --token-file or ${TOKEN_ENV} (every "
                          "connection must present it); bind to 127.0.0.1 for local use")
-    from moedp.run_folder import RunFolder, RunFolderError
+    from moedp.run_folder import RunFolderError, open_run
     from moedp.run_folder.skill_map import SkillMap, SkillMapError
     from moedp.policy import CheckpointError, DiffusionPolicy
     from moedp.serve.server import PolicyServer, PolicyService
 
     try:
-        run = RunFolder(args.run)
+        run = open_run(args.run)
         run.read_config()
         name, path = run.resolve_checkpoint(args.checkpoint)
         policy = DiffusionPolicy.from_pretrained(path, map_location=args.device)

@@ -95,6 +95,7 @@ def read_set_file(path: Path) -> list[str]:
 
 
 def build_config(args: argparse.Namespace):
+    from moedp.hub import HubError, resolve_dataset
     from moedp.training.config import INFER_FROM_DATA, TrainConfig, apply_overrides
     from moedp.training.presets import make_preset
 
@@ -102,7 +103,10 @@ def build_config(args: argparse.Namespace):
         raise SystemExit("moedp train: give --task, --dataset, or --resume RUN")
     config = make_preset(args.preset, args.task, args.policy)
     config.seed = args.seed if args.seed is not None else 0
-    config.data.dataset = str(Path(args.dataset).expanduser().absolute()) if args.dataset else None
+    try:  # a local hdf5 or LeRobot folder as before, or a Hugging Face dataset repo org/name (moedp.hub)
+        config.data.dataset = str(resolve_dataset(args.dataset)) if args.dataset else None
+    except HubError as e:
+        raise SystemExit(f"moedp train: {e}") from None
     if args.num_demos is not None:
         config.data.num_demos = args.num_demos
     try:

@@ -35,7 +35,7 @@ from moedp.control.context import DemoContext
 from moedp.control.order import CONTEXTS, ControlError, completion_order, done_steps, followed_order, parse_order
 from moedp.control.registry import ControllerSetup, build_controller
 from moedp.evaluation.loop import EvalResult, conditions_for, evaluate
-from moedp.run_folder import RunFolder
+from moedp.run_folder import open_run
 
 CONTROL_FILE = "control.json"
 
@@ -60,7 +60,7 @@ def run_control(run_dir: str | os.PathLike, controller: str, order: str, episode
         raise ControlError(f"--episodes must be >= 1, got {episodes}")
     if context not in CONTEXTS:
         raise ControlError(f"--context {context!r}: expected one of {', '.join(CONTEXTS)}")
-    run = RunFolder(run_dir)
+    run = open_run(run_dir)  # a local run, or org/name from the Hugging Face cache
     run_config = run.read_config()
     task = run_config.get("task")
     if not task:

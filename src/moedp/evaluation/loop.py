@@ -72,7 +72,7 @@ from moedp.evaluation.records import EVAL_FILE, ROUTING_FILE, recovered, routing
 from moedp.evaluation.workers import EnvSpec, EpisodeStart, Reply, WorkerPool, video_tmp_path
 from moedp.policy import DiffusionPolicy
 from moedp.policy.runner import PolicyRunner, predict_chunks
-from moedp.run_folder import RunFolder
+from moedp.run_folder import open_run
 
 # Mixed into every evaluation seed, so evaluation and collection draw unrelated streams.
 EVAL_SEED_TAG = 0x6D6F6564  # "moed"
@@ -443,7 +443,7 @@ def evaluate_run(run_dir: str | os.PathLike, checkpoint: str | None = None, epis
     """`moedp eval`: evaluate a run folder's policy (the checkpoint rule of moedp.run_folder), with
     the run's own eval settings where an option is left out; saved to `out` (default
     RUN/eval/<checkpoint>-<conditions>). Returns (result, out)."""
-    run = RunFolder(run_dir)
+    run = open_run(run_dir)  # a local run, or org/name from the Hugging Face cache
     run_config = run.read_config()
     if not run_config.get("task"):
         raise EvalError(f"{run.config_path}: no 'task' key; cannot tell which task to evaluate")

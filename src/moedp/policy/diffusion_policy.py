@@ -24,6 +24,7 @@ from diffusers import DDIMScheduler, DDPMScheduler
 from torch import nn
 from torch.utils._pytree import tree_flatten, tree_unflatten
 
+from moedp import hub
 from moedp.policy.checkpoint import CheckpointError, check_state_dict, load_checkpoint, save_checkpoint
 from moedp.policy.config import PolicyConfig
 from moedp.policy.denoisers import build_denoiser
@@ -254,8 +255,15 @@ class DiffusionPolicy(nn.Module):
             state = {k: v.half() if v.is_floating_point() else v for k, v in state.items()}
         save_checkpoint(directory, self.config.to_dict(), state)
 
+    def push_to_hub(self, repo_id: str, **kwargs) -> str:
+        """Upload save_pretrained's files and a model card to the Hub model repo `repo_id`; returns
+        the commit URL (moedp.hub.push_policy: private, token, revision, commit_message, half)."""
+        return hub.push_policy(self, repo_id, **kwargs)
+
     @classmethod
     def from_pretrained(cls, directory: str | Path, map_location: str | torch.device = "cpu") -> "DiffusionPolicy":
+        """directory: a policy folder, or a Hub repo id org/name[@revision] (moedp.hub.resolve_pretrained)."""
+        directory = hub.resolve_pretrained(directory)
         config_dict, state = load_checkpoint(directory)
         try:
             config = PolicyConfig.from_dict(config_dict)

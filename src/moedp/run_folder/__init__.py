@@ -17,6 +17,10 @@ and the one rule for choosing its checkpoint.
 Checkpoint rule (`resolve_checkpoint`): no choice means `best` when the run has one, else
 `latest`, said once on stdout; a name (`best`, `latest`) means that one; anything else is a path
 to a policy folder (config.json + model.safetensors) or to another run folder.
+
+A run from the Hugging Face Hub (`--run org/name[@revision]`, `open_run`) is read in the Hugging
+Face cache (moedp.hub) and never written there: `RunFolder.out`, where the commands write, is
+runs/hub/<org>/<name>; for a local run it is the run itself.
 """
 
 from __future__ import annotations
@@ -26,12 +30,15 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
+from moedp import hub
+
 CONFIG_FILE = "config.json"
 SKILL_MAP_FILE = "skill_map.json"  # the format: moedp.run_folder.skill_map
 BEST, LATEST = "best", "latest"  # RUN/checkpoints/<name>: the best evaluated one (if the run evaluates), the last
 CHECKPOINT_NAMES = (BEST, LATEST)  # the default order: the first that exists is used
 POLICY_FILES = ("config.json", "model.safetensors")  # a policy folder (moedp.policy.checkpoint)
-CHECKPOINT_HELP = ("best, latest, or a policy folder's path (default: best if the run has one, "
+POLICY_DIR = "policy"  # RUN/checkpoints/<name>/policy: the EMA weights every command loads
+CHECKPOINT_HELP = ("best, latest, or a policy folder's path or Hub repo id (default: best if the run has one, "
                    "else latest)")
 
 
@@ -41,12 +48,16 @@ class RunFolderError(ValueError):
 
 @dataclass(frozen=True)
 class RunFolder:
-    """Paths under a run folder; nothing is read or created until asked."""
+    """Paths under a run folder; nothing is read or created until asked. `path` is where the run
+    is read, `out` where commands write into it (the same folder, except for a run in the Hugging
+    Face cache: see the module docstring)."""
 
     path: Path
+    out: Path
 
     def __init__(self, path: str | os.PathLike):
         object.__setattr__(self, "path", Path(path))
+        object.__setattr__(self, "out", hub.outputs_for(path) or Path(path))
 
     # --- written by moedp train -----------------------------------------------------------------
     @property
@@ -73,7 +84,7 @@ class RunFolder:
         """RUN/checkpoints/<name>/policy, or <name>.old's when a kill came between the two renames
         that publish a checkpoint; None when neither exists."""
         for candidate in (name, f"{name}.old"):
-            path = self.checkpoints / candidate / "policy"
+            path = self.checkpoints / candidate / POLICY_DIR
             if path.is_dir():
                 return path
         return None
@@ -84,7 +95,7 @@ class RunFolder:
     # --- written by the other commands ----------------------------------------------------------
     @property
     def eval_root(self) -> Path:
-        return self.path / "eval"
+        return self.out / "eval"
 
     def eval_dir(self, checkpoint: str, conditions: str) -> Path:
         """moedp eval's default output: RUN/eval/<checkpoint>-<conditions>."""
@@ -92,18 +103,25 @@ class RunFolder:
 
     @property
     def analysis_dir(self) -> Path:
-        return self.path / "analysis"
+        return self.out / "analysis"
 
     @property
     def skill_map_path(self) -> Path:
-        return self.path / SKILL_MAP_FILE
+        """The run's skill map: the one written for it (moedp analyze), else the one it came with."""
+        written = self.out / SKILL_MAP_FILE
+        return written if written.is_file() or not (self.path / SKILL_MAP_FILE).is_file() else self.path / SKILL_MAP_FILE
+
+    @property
+    def skill_map_out_path(self) -> Path:
+        """Where moedp analyze writes the skill map."""
+        return self.out / SKILL_MAP_FILE
 
     def control_dir(self, name: str) -> Path:
-        return self.path / "control" / name
+        return self.out / "control" / name
 
     @property
     def vlm_knowledge_path(self) -> Path:
-        return self.path / "vlm_knowledge.json"
+        return self.out / "vlm_knowledge.json"
 
     # --- reading --------------------------------------------------------------------------------
     def is_run(self) -> bool:
@@ -129,10 +147,29 @@ class RunFolder:
                     print(f"{self.path}: no {CHECKPOINT_NAMES[0]} checkpoint (no evaluation during training); "
                           f"using {name}")
                 return name, path
-        found = sorted(p.name for p in self.checkpoints.glob("*") if (p / "policy").is_dir())
+        found = sorted(p.name for p in self.checkpoints.glob("*") if (p / POLICY_DIR).is_dir())
         wanted = checkpoint or " or ".join(CHECKPOINT_NAMES)
         raise RunFolderError(f"--run {self.path}: no checkpoints/{wanted}/policy; checkpoints in this run: "
                              f"{', '.join(found) or 'none'}")
+
+
+def locate(path: str | os.PathLike, option: str = "--run") -> Path:
+    """A local path as given; a Hub repo id (org/name[@revision]) -> its snapshot folder in the
+    Hugging Face cache (downloaded unless HF_HUB_OFFLINE=1); a RunFolderError names `option`."""
+    try:
+        return hub.resolve_run(path, what=option)
+    except hub.HubError as err:
+        raise RunFolderError(str(err)) from None
+
+
+def open_run(run: str | os.PathLike) -> RunFolder:
+    """The run to read for --run: a local folder, or a run pushed to the Hub by moedp.hub.push_run."""
+    folder = RunFolder(locate(run))
+    if folder.path != Path(run) and not folder.is_run():
+        kind = "a policy folder (DiffusionPolicy.push_to_hub)" if is_policy_folder(folder.path) else "no run"
+        raise RunFolderError(f"--run {run}: the Hub repo holds {kind}, not a run pushed by moedp.hub.push_run "
+                             f"(config.json + checkpoints/); give a policy as --checkpoint {run}")
+    return folder
 
 
 def is_policy_folder(path: str | os.PathLike) -> bool:
@@ -141,12 +178,12 @@ def is_policy_folder(path: str | os.PathLike) -> bool:
 
 def resolve_policy_path(path: str | os.PathLike) -> tuple[str, Path]:
     """(name, policy folder) for a path given as --checkpoint: a policy folder, a training
-    checkpoint (its policy/), or a run folder (the checkpoint rule inside it)."""
-    path = Path(path)
+    checkpoint (its policy/), or a run folder (the checkpoint rule inside it); each may be a Hub repo id."""
+    path = locate(path, "--checkpoint")
     if is_policy_folder(path):
         return str(path), path
-    if is_policy_folder(path / "policy"):
-        return str(path), path / "policy"
+    if is_policy_folder(path / POLICY_DIR):
+        return str(path), path / POLICY_DIR
     if RunFolder(path).is_run():
         return RunFolder(path).resolve_checkpoint()
     raise RunFolderError(f"--checkpoint {path}: expected {', '.join(CHECKPOINT_NAMES)}, a policy folder "
