@@ -13,6 +13,7 @@ from typing import Any
 
 from moedp.evaluation.conditions import ConditionError, check_conditions
 from moedp.policy.config import PolicyConfig
+from moedp.policy.precision import PrecisionError, check_precision
 
 METHODS = ("moe_dp", "dp", "dp_mlp", "dp_mlp_wide")  # presets.bottleneck_for says what each is
 INFER_FROM_DATA = -1  # a low-dim size of -1 in a preset is read from the dataset at start-up
@@ -85,6 +86,9 @@ class TrainConfig:
     preset: str = "cpu_lowdim"
     seed: int = 0
     threads: int | str | None = None  # torch intra-op threads: a number, "auto" (training/threads.py) or None (torch's default)
+    # the networks' arithmetic: fp32, bf16 or auto (bf16 where the hardware has it); config.json of a
+    # run holds what was chosen (policy/precision.py)
+    precision: str = "fp32"
     ema_power: float = 0.75
     ema_max_decay: float = 0.9999
     policy: PolicyConfig = field(default_factory=PolicyConfig)
@@ -103,6 +107,10 @@ class TrainConfig:
             check_conditions(self.eval.conditions)
         except ConditionError as err:
             raise ValueError(f"eval.conditions: {err}") from None
+        try:
+            check_precision(self.precision)
+        except PrecisionError as err:
+            raise ValueError(str(err)) from None
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)

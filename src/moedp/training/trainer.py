@@ -31,6 +31,7 @@ from moedp.data.lerobot import convert, is_lerobot_folder, policy_features
 from moedp.evaluation.loop import EvalError, conditions_for, evaluate
 from moedp.policy import EMA, DiffusionPolicy
 from moedp.policy.moe import stack_per_expert_optimizer_state
+from moedp.policy.precision import resolve_precision
 from moedp.training.adaptive_moe import AdaptiveMoE
 from moedp.run_folder import BEST, LATEST, RunFolder
 from moedp.training.checkpoint import find_checkpoint, load_training_checkpoint, save_training_checkpoint
@@ -91,6 +92,10 @@ class Trainer:
                                        kwargs_handlers=[DistributedDataParallelKwargs(find_unused_parameters=True)])
         self.is_main = self.accelerator.is_main_process
         self.device = self.accelerator.device
+        precision, note = resolve_precision(config.precision, self.device)
+        if self.is_main and note != f"precision={precision}":  # say what auto chose, or why bf16 may be slow
+            print(f"moedp train: {note}")
+        config.precision = precision  # config.json records the arithmetic the run uses
         if self.is_main and resume:  # what a kill mid-write left behind
 
             for stale in remove_stale_tmp(self.run_dir) + remove_stale_tmp(self.run.checkpoints):
@@ -149,7 +154,7 @@ class Trainer:
             self.total_steps = min(self.total_steps, config.optim.max_steps)
 
         torch.manual_seed(config.seed)  # identical initial weights on every rank
-        policy = DiffusionPolicy(config.policy)
+        policy = DiffusionPolicy(config.policy).set_precision(config.precision)  # the EMA copy inherits it
         policy.fit_normalizer(self.train_set.normalizer_stats())
         optimizer = torch.optim.AdamW(policy.parameters(), lr=config.optim.lr, betas=tuple(config.optim.betas),
                                       weight_decay=config.optim.weight_decay,
@@ -353,6 +358,7 @@ class Trainer:
         conditions = sorted({c for h in self.history for c in h["success"]})
         return {
             "step": self.step, "epoch": self.epoch, "total_steps": self.total_steps,
+            "precision": self.config.precision,
             "evaluations": len(self.history),
             # the paper's metric: the best success over evaluations during training
             "max_success": {c: max(h["success"].get(c, 0.0) for h in self.history) for c in conditions},
