@@ -159,7 +159,7 @@ def _cli(*args) -> list[str]:
 def test_sigkill_at_any_moment_leaves_a_resumable_run(tmp_path, dataset):
     run = tmp_path / "run"
     sets = [a for s in TINY if not s.startswith("log.checkpoint") for a in ("--set", s)]
-    sets += ["--set", "log.checkpoint_every_steps=1", "--set", "optim.num_epochs=6"]
+    sets += ["--set", "log.checkpoint_every_steps=1", "--set", "log.checkpoint_min_seconds=0", "--set", "optim.num_epochs=6"]
     proc = subprocess.Popen(_cli("--dataset", dataset, "--out", str(run), *sets), stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL)
     deadline = time.time() + 120

@@ -42,7 +42,7 @@ def run(args: argparse.Namespace) -> int:
     from moedp.training.config import TrainConfig
     from moedp.data.hdf5 import DatasetError
     from moedp.policy.checkpoint import CheckpointError
-    from moedp.training.trainer import Trainer
+    from moedp.training.trainer import Trainer, TrainingInterrupted
 
     if args.resume:
         run_dir = Path(args.resume)
@@ -72,6 +72,10 @@ def run(args: argparse.Namespace) -> int:
                 shutil.rmtree(run_dir, ignore_errors=True)
             raise
         summary = trainer.fit(until_step=args.max_train_steps)
+    except TrainingInterrupted as e:
+        print(f"moedp train: {e}; {RunFolder(run_dir).checkpoint('latest')} holds it; continue with: "
+              f"moedp train --resume {run_dir}")
+        return 128 + e.signal_number
     except (DatasetError, CheckpointError) as e:
         if args.debug:
             raise

@@ -58,7 +58,10 @@ class EvalConfig:
 @dataclass
 class LogConfig:
     every_steps: int = 50  # metrics.jsonl / TensorBoard scalars
-    checkpoint_every_steps: int = 500  # `latest` is also written at every epoch end
+    # `latest` is written every this many steps if checkpoint_min_seconds have passed since the last
+    # save, after an evaluation during training, at the end, and on SIGTERM / Ctrl-C
+    checkpoint_every_steps: int = 500
+    checkpoint_min_seconds: float = 30.0
     tensorboard: bool = True
     wandb: bool = False
     wandb_project: str = "moedp"

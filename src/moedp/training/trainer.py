@@ -70,6 +70,14 @@ def _import_lerobot(folder: Path, out: Path, config, accelerator, reuse: bool) -
 THREAD_CHECK_STEPS = 200  # threads=auto looks at the other processes' CPU use this often (~5-10 s)
 
 
+class TrainingInterrupted(Exception):
+    """SIGTERM or Ctrl-C stopped training after a step; `latest` holds that step (resume continues it)."""
+
+    def __init__(self, signal_number: int, step: int):
+        super().__init__(f"stopped by {signal.Signals(signal_number).name} after step {step}")
+        self.signal_number, self.step = signal_number, step
+
+
 def step_seed(seed: int, rank: int, step: int) -> int:
     return int(np.random.SeedSequence([seed, rank, step]).generate_state(1)[0])
 
@@ -164,6 +172,8 @@ class Trainer:
         self.log_window: list[dict[str, float]] = []  # steps since the last log line (kept across a resume)
         self.best_score = -1.0
         self._last_saved: tuple | None = None  # (name, step, epoch, batch) of the last checkpoint written
+        self._last_save_time = time.monotonic()  # the floor between step-interval saves counts from here
+        self._stop_signal: int | None = None  # SIGTERM / SIGINT received: save and stop after this step
         self.wall_time = self.wall_seconds = 0.0
         try:
             self.adaptive = AdaptiveMoE(config.adaptive, self.total_steps, self.train_set, policy)
@@ -209,7 +219,18 @@ class Trainer:
         rank = self.accelerator.process_index
         started = last_log = time.perf_counter()
         window = self.log_window
-        while self.step < stop:
+        with self._stop_on_signals():
+            self._loop(stop, bar, rank, started, last_log, window)
+        bar.close()
+        self._save(LATEST, started)
+        if self._stop_signal is not None:
+            raise TrainingInterrupted(self._stop_signal, self.step)
+        self._check_replicas()
+        return self._summary()
+
+    def _loop(self, stop: int, bar, rank: int, started: float, last_log: float, window: list) -> None:
+        cfg = self.config
+        while self.step < stop and self._stop_signal is None:
             loader = self._loader(self.epoch, self.batch_in_epoch)
             self.model.train()
             for batch in loader:
@@ -253,9 +274,10 @@ class Trainer:
                     self.logger.scalars(self.step, {**means, **extra})
                     last_log = now
                     window.clear()
-                if self.step % cfg.log.checkpoint_every_steps == 0:
+                if self.step % cfg.log.checkpoint_every_steps == 0 and (
+                        time.monotonic() - self._last_save_time >= cfg.log.checkpoint_min_seconds):
                     self._save(LATEST, started)
-                if self.step >= stop:
+                if self.step >= stop or self._stop_signal is not None:
                     break
             # an epoch ends when its batches are done, or when a step budget (optim.max_steps)
             # ends training inside it: that last partial epoch gets the final evaluation
@@ -263,10 +285,34 @@ class Trainer:
                 self.epoch += 1
                 self.batch_in_epoch = 0
                 self._end_of_epoch(started)
-        bar.close()
-        self._save(LATEST, started)
-        self._check_replicas()
-        return self._summary()
+
+    def _stop_on_signals(self):
+        """SIGTERM and the first Ctrl-C end training after the running step (saved, then
+        TrainingInterrupted); a second Ctrl-C interrupts at once. Single-process runs in the main
+        thread only: under `accelerate launch` every rank must stop at the same step."""
+        trainer = self
+
+        class _Handlers:
+            def __enter__(self):
+                self.previous = {}
+                if trainer.accelerator.num_processes > 1 or threading.current_thread() is not threading.main_thread():
+                    return self
+                for number in (signal.SIGTERM, signal.SIGINT):
+                    self.previous[number] = signal.signal(number, self.handle)
+                return self
+
+            def handle(self, number, frame):
+                if trainer._stop_signal is not None and number == signal.SIGINT:
+                    raise KeyboardInterrupt
+                trainer._stop_signal = number
+                tqdm.write(f"moedp train: {signal.Signals(number).name}: stopping after step {trainer.step + 1} "
+                           "(saving latest); Ctrl-C again to stop at once")
+
+            def __exit__(self, *exc):
+                for number, handler in self.previous.items():
+                    signal.signal(number, handler)
+
+        return _Handlers()
 
     def _adapt(self) -> None:
         """The adaptive MoE's measurement and decisions for this step; the EMA copy routes as
@@ -307,7 +353,7 @@ class Trainer:
             if self.history and self.history[-1]["score"] > self.best_score:
                 self.best_score = self.history[-1]["score"]
                 self._save(BEST, started)
-        self._save(LATEST, started)
+            self._save(LATEST, started)  # an evaluation is too dear to repeat after a kill
 
     def _validation_loss(self) -> float:
         policy = self.ema.model
@@ -352,6 +398,7 @@ class Trainer:
             save_training_checkpoint(self.run.checkpoint(name), self.ema.model, unwrapped.state_dict(),
                                      self.optimizer.state_dict(), state)
             write_text_atomic(self.run.summary_path, json.dumps(self._summary(), indent=1) + "\n")
+        self._last_save_time = time.monotonic()
         self.accelerator.wait_for_everyone()
 
     def _summary(self) -> dict[str, Any]:
