@@ -119,6 +119,7 @@ def test_eval_json_and_routing_npz_schema(policy, pool, tmp_path):
     assert report["task"] == TASK and report["conditions"] == conditions
     assert report["subtask_names"][0] == "pick_red_cube"
     assert report["settings"]["sampler"] == "ddim" and report["settings"]["num_inference_steps"] == 3
+    assert report["settings"]["precision"] == "fp32"  # the policy's arithmetic (policy/precision.py)
     assert report["settings"]["policy"] == {"moe": True, "num_experts": NUM_EXPERTS, "top_k": 2}
     for condition in conditions:
         summary = report["summary"][condition]

@@ -34,6 +34,7 @@ from moedp.analysis.evaluations import episode_record
 from moedp.analysis.overlay import annotate_episode, annotate_plain, read_frames, side_by_side
 from moedp.analysis.plots import plot_timeline
 from moedp.atomic import refuse_existing
+from moedp.policy.precision import apply_precision
 from moedp.evaluation.conditions import NOMINAL
 from moedp.evaluation.loop import conditions_for, evaluate
 from moedp.policy import DiffusionPolicy
@@ -67,7 +68,7 @@ def _policy_dir(path: Path) -> tuple[Path, str | None]:
                     "(model.safetensors + config.json)")
 
 
-def load_policies(checkpoints: list[Path] | None, task: str | None):
+def load_policies(checkpoints: list[Path] | None, task: str | None, precision: str = "fp32"):
     """[(label, policy)], DP first, and the task they run."""
 
     if not checkpoints:
@@ -86,6 +87,7 @@ def load_policies(checkpoints: list[Path] | None, task: str | None):
     for d in dirs:
         policy = DiffusionPolicy.from_pretrained(d)
         policy.eval()
+        apply_precision(policy, precision, "cpu")
         config = policy.config
         policies.append(("MoE-DP" if config.is_moe else "DP-MLP" if config.dense is not None else "DP", policy))
     labels = [label for label, _ in policies]
@@ -183,7 +185,7 @@ def write_outputs(out: Path, task: str, disturbed: str, results: dict, subtask_n
 
 def demo(checkpoints: list[Path] | None = None, task: str | None = None, condition: str | None = None,
          episodes: int = 3, workers: int = 2, max_episode_steps: int | None = None, out: Path = Path("moedp-demo"),
-         overwrite: bool = False) -> int:
+         overwrite: bool = False, precision: str = "fp32") -> int:
     """Roll the policies out (the bundled ones without `checkpoints`) and write the demo into `out`.
     `condition` (the condition grammar) picks the disturbed condition: its first disturbed one."""
     if episodes < 1:
@@ -192,7 +194,7 @@ def demo(checkpoints: list[Path] | None = None, task: str | None = None, conditi
     refuse_existing(out / "results.md", overwrite, DemoError, "--out DIR")
     torch.set_num_threads(1)  # the env workers take the other cores
     started = time.monotonic()
-    policies, task = load_policies(checkpoints, task)
+    policies, task = load_policies(checkpoints, task, precision)
     # a bad name fails here, listing the valid ones
     disturbed = next((c for c in conditions_for(task, condition or "disturbed") if c != NOMINAL), None)
     if disturbed is None:

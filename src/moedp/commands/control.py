@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from moedp.policy.precision import PRECISION_HELP, PRECISIONS
 from moedp.commands import conditions, deprecated_alias, positive
 from moedp.control.order import CONTEXTS, EXPERT_CHOICES
 from moedp.control.registry import CONTROLLERS
@@ -42,6 +43,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--overwrite", action="store_true", help="replace an earlier result in that folder")
     parser.add_argument("--device", default=None, help="torch device (default: cuda if available, else cpu)")
     parser.add_argument("--threads", type=positive(int), default=1, help="torch threads (default 1)")
+    parser.add_argument("--precision", choices=PRECISIONS, default="fp32", help=PRECISION_HELP)
     parser.add_argument("--expert-choice", choices=EXPERT_CHOICES, default="shares",
                         help="how a subtask becomes experts: shares (the skill map's experts, weighted by share; "
                              "default), masked (the router chooses among the skill map's experts only) or "
@@ -84,7 +86,8 @@ def run(args: argparse.Namespace) -> int:
                            num_inference_steps=args.num_inference_steps, video_dir=args.video_dir, videos=args.videos,
                            out=args.out, overwrite=args.overwrite,
                            device=args.device or ("cuda" if torch.cuda.is_available() else "cpu"),
-                           expert_choice=args.expert_choice, context=args.context, options={k: getattr(args, k) for k in CONTROLLER_OPTIONS})
+                           expert_choice=args.expert_choice, context=args.context, options={k: getattr(args, k) for k in CONTROLLER_OPTIONS},
+                           precision=args.precision)
     except (ControlError, AnalysisError, RunFolderError, ConditionError, SkillMapError, EvalError,
             CheckpointError) as err:
         print(f"moedp control: error: {err}")

@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 from moedp.commands import conditions, deprecated_alias, positive
+from moedp.policy.precision import PRECISION_HELP, PRECISIONS
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -23,6 +24,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     deprecated_alias(parser, "--max-steps", max_episode_steps)
     parser.add_argument("--out", type=Path, default=Path("moedp-demo"), help="output folder (default ./moedp-demo)")
     parser.add_argument("--overwrite", action="store_true", help="replace an earlier demo in that folder (default: refuse)")
+    parser.add_argument("--precision", choices=PRECISIONS, default="fp32", help=PRECISION_HELP)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -33,7 +35,8 @@ def run(args: argparse.Namespace) -> int:
 
     try:
         return demo(args.checkpoint, args.task, args.condition, episodes=args.episodes, workers=args.workers,
-                    max_episode_steps=args.max_episode_steps, out=args.out, overwrite=args.overwrite)
+                    max_episode_steps=args.max_episode_steps, out=args.out, overwrite=args.overwrite,
+                    precision=args.precision)
     except (DemoError, ConditionError, EvalError, CheckpointError) as err:
         print(f"moedp demo: {err}", file=sys.stderr)
         return 2

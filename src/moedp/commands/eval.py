@@ -7,6 +7,7 @@ from pathlib import Path
 
 from moedp.commands import conditions, deprecated_alias, positive
 from moedp.evaluation.conditions import CONDITIONS_HELP
+from moedp.policy.precision import PRECISION_HELP, PRECISIONS
 from moedp.run_folder import CHECKPOINT_HELP
 
 
@@ -32,6 +33,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--overwrite", action="store_true", help="replace an earlier evaluation in that folder")
     parser.add_argument("--device", default=None, help="torch device for the policy (default: cuda if available, else cpu)")
     parser.add_argument("--threads", type=positive(int), default=1, help="torch threads for the policy (default 1: small nets, busy CPUs)")
+    parser.add_argument("--precision", choices=PRECISIONS, default="fp32", help=PRECISION_HELP)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -41,15 +43,20 @@ def run(args: argparse.Namespace) -> int:
     from moedp.evaluation.loop import EvalError, evaluate_run, format_summary
     from moedp.evaluation.records import ROUTING_FILE
     from moedp.policy.checkpoint import CheckpointError
+    from moedp.policy.precision import resolve_precision
     from moedp.run_folder import RunFolderError
 
     torch.set_num_threads(args.threads)
+    device = args.device or ("cuda" if torch.cuda.is_available() else "cpu")
+    precision, note = resolve_precision(args.precision, device)
+    if args.precision == "auto":
+        print(f"moedp eval: {note}")
     try:
         result, out = evaluate_run(args.run, checkpoint=args.checkpoint, episodes=args.episodes, conditions=args.condition,
                                    workers=args.workers, sampler=args.sampler, num_inference_steps=args.num_inference_steps,
                                    seed=args.seed, max_episode_steps=args.max_episode_steps, video_dir=args.video_dir,
                                    videos=args.videos, out=args.out, overwrite=args.overwrite,
-                                   device=args.device or ("cuda" if torch.cuda.is_available() else "cpu"))
+                                   device=device, precision=precision)
     except (EvalError, ConditionError, CheckpointError, RunFolderError) as err:
         print(f"moedp eval: error: {err}")
         return 1

@@ -15,6 +15,7 @@ import os
 from pathlib import Path
 
 from moedp.commands import positive
+from moedp.policy.precision import PRECISION_HELP, PRECISIONS
 from moedp.run_folder import CHECKPOINT_HELP
 from moedp.serve.protocol import (DEFAULT_IDLE_TIMEOUT_S, DEFAULT_MAX_CONNECTIONS, DEFAULT_MAX_MESSAGE_BYTES,
                                   DEFAULT_PORT, TOKEN_ENV, is_loopback)
@@ -29,6 +30,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "visible in ps: prefer --token-file or $" + TOKEN_ENV + ")")
     parser.add_argument("--token-file", type=Path, help="read the token from this file's first line (any UTF-8)")
     parser.add_argument("--device", default="cpu", help="torch device for the policy, e.g. cuda (default cpu)")
+    parser.add_argument("--precision", choices=PRECISIONS, default="fp32", help=PRECISION_HELP)
     parser.add_argument("--sampler", choices=("ddpm", "ddim"), help="default: the run's own sampler")
     parser.add_argument("--num-inference-steps", type=positive(int), help="denoising steps (default: the run's)")
     parser.add_argument("--max-message-mb", type=positive(float), default=DEFAULT_MAX_MESSAGE_BYTES / 2**20,
@@ -67,6 +69,7 @@ def run(args: argparse.Namespace) -> int:
     from moedp.run_folder import RunFolderError, open_run
     from moedp.run_folder.skill_map import SkillMap, SkillMapError
     from moedp.policy import CheckpointError, DiffusionPolicy
+    from moedp.policy.precision import apply_precision
     from moedp.serve.server import PolicyServer, PolicyService
 
     try:
@@ -74,6 +77,7 @@ def run(args: argparse.Namespace) -> int:
         run.read_config()
         name, path = run.resolve_checkpoint(args.checkpoint)
         policy = DiffusionPolicy.from_pretrained(path, map_location=args.device)
+        precision_note = apply_precision(policy, args.precision, args.device)
         skills_path = run.skill_map_path
         skills = SkillMap.load(skills_path) if policy.moe is not None and skills_path.is_file() else None
         server = PolicyServer(PolicyService(policy, skills, args.sampler, args.num_inference_steps),
@@ -85,7 +89,7 @@ def run(args: argparse.Namespace) -> int:
     c = policy.config
     print(f"moedp serve: {args.run} ({name}, {'MoE-DP' if policy.moe is not None else 'DP'}), "
           f"obs {sorted([*c.encoder.lowdim, *c.encoder.cameras])}, action {c.n_action_steps} x {c.action_dim}, "
-          f"skills {'from ' + str(skills_path) if skills else 'none'}")
+          f"skills {'from ' + str(skills_path) if skills else 'none'}; {precision_note}")
     try:
         server.start()
     except OSError as err:  # e.g. address already in use

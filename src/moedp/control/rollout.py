@@ -29,6 +29,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from moedp.analysis.runs import load_run_policy
+from moedp.policy.precision import apply_precision
 from moedp.analysis.skills import load_or_build_skill_map
 from moedp.atomic import atomic_path, refuse_existing
 from moedp.control.context import DemoContext
@@ -53,7 +54,7 @@ def run_control(run_dir: str | os.PathLike, controller: str, order: str, episode
                 num_inference_steps: int | None = None, video_dir: str | os.PathLike | None = None,
                 videos: int = 2, out: str | os.PathLike | None = None, overwrite: bool = False,
                 device: str = "cpu", expert_choice: str = "shares", context: str = "real",
-                options: dict | None = None) -> ControlRun:
+                options: dict | None = None, precision: str = "fp32") -> ControlRun:
     """Roll the run out under `controller` (a name in moedp.control.registry.CONTROLLERS) commanding
     `order`; writes OUT/control.json beside `moedp eval`'s files and returns them."""
     if episodes < 1:
@@ -67,6 +68,7 @@ def run_control(run_dir: str | os.PathLike, controller: str, order: str, episode
         raise ControlError(f"{run.config_path}: no 'task' key; cannot tell which task to run")
     condition_names = conditions_for(task, conditions)  # a bad one fails before the policy loads
     policy, checkpoint = load_run_policy(run.path, checkpoint, device)
+    apply_precision(policy, precision, device)
     skills = load_or_build_skill_map(run.path, checkpoint)
     if skills.task not in (None, task) or skills.num_experts != policy.config.moe.num_experts:
         raise ControlError(f"{run.skill_map_path}: made for task {skills.task!r} with {skills.num_experts} "

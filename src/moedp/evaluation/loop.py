@@ -71,6 +71,7 @@ from moedp.evaluation.conditions import NOMINAL, ConditionError, disturbed_objec
 from moedp.evaluation.records import EVAL_FILE, ROUTING_FILE, recovered, routing_arrays
 from moedp.evaluation.workers import EnvSpec, EpisodeStart, Reply, WorkerPool, video_tmp_path
 from moedp.policy import DiffusionPolicy
+from moedp.policy.precision import apply_precision
 from moedp.policy.runner import PolicyRunner, predict_chunks
 from moedp.run_folder import open_run
 
@@ -305,6 +306,7 @@ def evaluate(policy, task: str, episodes: int = 50, conditions=(NOMINAL,), worke
     timing |= {"wall_seconds": wall, "env_steps_per_second": timing["env_steps"] / max(wall, 1e-9),
                "worker_restarts": pool.restarts - restarts}
     settings = {"episodes_per_condition": episodes, "workers": pool.size, "sampler": sampler or config.diffusion.sampler,
+                "precision": policy.precision,
                 "num_inference_steps": num_inference_steps or policy.default_inference_steps(sampler or config.diffusion.sampler),
                 "seed": seed, "eval_seed_tag": EVAL_SEED_TAG, "max_steps": max_steps,
                 "n_obs_steps": config.n_obs_steps, "n_action_steps": config.n_action_steps,
@@ -439,7 +441,7 @@ def evaluate_run(run_dir: str | os.PathLike, checkpoint: str | None = None, epis
                  num_inference_steps: int | None = None, seed: int = 0, max_episode_steps: int | None = None,
                  video_dir: str | os.PathLike | None = None, videos: int | None = None,
                  out: str | os.PathLike | None = None, overwrite: bool = False,
-                 device: str = "cpu") -> tuple[EvalResult, Path]:
+                 device: str = "cpu", precision: str = "fp32") -> tuple[EvalResult, Path]:
     """`moedp eval`: evaluate a run folder's policy (the checkpoint rule of moedp.run_folder), with
     the run's own eval settings where an option is left out; saved to `out` (default
     RUN/eval/<checkpoint>-<conditions>). Returns (result, out)."""
@@ -455,6 +457,7 @@ def evaluate_run(run_dir: str | os.PathLike, checkpoint: str | None = None, epis
     task = run_config["task"]
     names = conditions_for(task, conditions)  # a bad condition fails before the policy loads
     policy = DiffusionPolicy.from_pretrained(policy_dir, map_location=device)
+    apply_precision(policy, precision, device)  # auto: bf16 where the hardware has it
     result = evaluate(policy, task, episodes=episodes or eval_config.get("episodes", 50), conditions=names,
                       workers=workers or eval_config.get("workers", 2), sampler=sampler or eval_config.get("sampler"),
                       num_inference_steps=num_inference_steps or (None if sampler else eval_config.get("num_inference_steps")),

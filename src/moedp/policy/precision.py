@@ -19,11 +19,13 @@ import contextlib
 import functools
 from pathlib import Path
 
-import torch
-
+# torch is imported inside the functions: the commands read PRECISIONS for their --help without it
 PRECISIONS = ("auto", "fp32", "bf16")
+PRECISION_HELP = ("the policy's arithmetic: fp32 (default), bf16, or auto (bf16 where the CPU or GPU computes "
+                  "it natively, else fp32)")
 AUTO = "auto"
 CPU_BF16_FLAGS = ("avx512_bf16", "amx_bf16")
+CPUINFO = "/proc/cpuinfo"
 
 
 class PrecisionError(ValueError):
@@ -31,7 +33,7 @@ class PrecisionError(ValueError):
 
 
 @functools.lru_cache(maxsize=None)
-def cpu_bf16_flags(cpuinfo: str = "/proc/cpuinfo") -> tuple[str, ...]:
+def cpu_bf16_flags(cpuinfo: str = CPUINFO) -> tuple[str, ...]:
     """The CPU flags of CPU_BF16_FLAGS this machine reports (empty where /proc/cpuinfo is absent)."""
     try:
         text = Path(cpuinfo).read_text()
@@ -44,15 +46,18 @@ def cpu_bf16_flags(cpuinfo: str = "/proc/cpuinfo") -> tuple[str, ...]:
     return tuple(f for f in CPU_BF16_FLAGS if f in flags)
 
 
-def native_bf16(device: torch.device | str) -> tuple[bool, str]:
-    """(does `device` compute bf16 natively, why: a few words naming the flag or the device)."""
+def native_bf16(device, cpuinfo: str = CPUINFO) -> tuple[bool, str]:
+    """(does `device` (a torch.device or its name) compute bf16 natively, why: a few words naming the
+    flag or the device)."""
+    import torch
+
     device = torch.device(device)
     if device.type == "cuda":
         if torch.cuda.is_available() and torch.cuda.is_bf16_supported():
             return True, f"{torch.cuda.get_device_name(device)} supports bf16"
         return False, "this CUDA device has no bf16 support"
     if device.type == "cpu":
-        flags = cpu_bf16_flags()
+        flags = cpu_bf16_flags(cpuinfo)
         if flags:
             return True, f"CPU flag {flags[0]}"
         return False, f"the CPU has neither {' nor '.join(CPU_BF16_FLAGS)}"
@@ -65,10 +70,10 @@ def check_precision(name: str) -> str:
     return name
 
 
-def resolve_precision(name: str, device: torch.device | str) -> tuple[str, str]:
+def resolve_precision(name: str, device, cpuinfo: str = CPUINFO) -> tuple[str, str]:
     """`name` (auto | fp32 | bf16) -> (fp32 | bf16, a one-line note saying what was chosen and why)."""
     check_precision(name)
-    native, why = native_bf16(device)
+    native, why = native_bf16(device, cpuinfo)
     if name == AUTO:
         chosen = "bf16" if native else "fp32"
         return chosen, f"precision=auto: {chosen} ({why})"
@@ -77,13 +82,24 @@ def resolve_precision(name: str, device: torch.device | str) -> tuple[str, str]:
     return name, f"precision={name}"
 
 
-def autocast(precision: str, device: torch.device | str):
+def apply_precision(policy, name: str, device) -> str:
+    """Resolve `name` for `device`, set it on `policy` (a DiffusionPolicy); the note of resolve_precision."""
+    chosen, note = resolve_precision(name, device)
+    policy.set_precision(chosen)
+    return note
+
+
+def autocast(precision: str, device):
     """The context the networks run in: bf16 autocast for `bf16`, nothing for `fp32`."""
+    import torch
+
     if precision == "bf16":
         return torch.autocast(torch.device(device).type, dtype=torch.bfloat16)
     return contextlib.nullcontext()
 
 
-def full_precision(device: torch.device | str):
+def full_precision(device):
     """A block that runs in float32 inside a bf16 autocast region (the router, the losses)."""
+    import torch
+
     return torch.autocast(torch.device(device).type, enabled=False)
