@@ -20,6 +20,9 @@ from moedp.atomic import atomic_path
 CONFIG_FILE = "config.json"
 WEIGHTS_FILE = "model.safetensors"
 FORMAT = "moedp-policy/1"
+# Keys a policy config must spell out: their defaults would silently give another policy
+# (the denoiser's weights fit any horizon, so a missing `horizon` would not show in the shapes).
+REQUIRED_CONFIG_KEYS = ("action_dim", "horizon", "n_obs_steps", "n_action_steps", "encoder")
 
 
 class CheckpointError(ValueError):
@@ -34,6 +37,24 @@ def tensor_checksum(tensors: dict[str, torch.Tensor]) -> str:
         digest.update(f"{name}|{t.dtype}|{tuple(t.shape)}|".encode())
         digest.update(t.reshape(-1).view(torch.uint8).numpy())
     return digest.hexdigest()
+
+
+def parse_json(text: str, source: str):
+    """json.loads; invalid or absurdly nested JSON is a CheckpointError naming `source`."""
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as e:
+        raise CheckpointError(f"{source}: not valid JSON ({e})") from None
+    except RecursionError:
+        raise CheckpointError(f"{source}: JSON nested too deeply to be a moedp file") from None
+
+
+def read_json(path: str | Path):
+    try:
+        text = Path(path).read_text()
+    except (OSError, UnicodeDecodeError) as e:
+        raise CheckpointError(f"{path}: cannot be read ({getattr(e, 'strerror', None) or e})") from None
+    return parse_json(text, str(path))
 
 
 def save_tensors(path: str | Path, tensors: dict[str, torch.Tensor], metadata: dict[str, str] | None = None) -> None:
@@ -80,15 +101,25 @@ def load_checkpoint(directory: str | Path) -> tuple[dict, dict[str, torch.Tensor
     for path in (config_path, weights_path):
         if not path.is_file():
             raise CheckpointError(f"{path}: file not found (a policy checkpoint has {CONFIG_FILE} and {WEIGHTS_FILE})")
-    try:
-        config = json.loads(config_path.read_text())
-    except json.JSONDecodeError as e:
-        raise CheckpointError(f"{config_path}: not valid JSON ({e})") from None
+    config = read_json(config_path)
     state, metadata = load_tensors(weights_path, finite=True)
     if metadata.get("format") != FORMAT:
         raise CheckpointError(f"{weights_path}: format {metadata.get('format')!r}, expected {FORMAT!r}")
-    saved_config = json.loads(metadata["config"])
-    differences = _diff(saved_config, config)
+    if "config" not in metadata:
+        raise CheckpointError(f"{weights_path}: its metadata holds no 'config' (the policy config the weights "
+                              "were saved with); not written by moedp's save_pretrained?")
+    saved_config = parse_json(metadata["config"], f"{weights_path}: metadata 'config'")
+    for source, value in ((config_path, config), (f"{weights_path}: metadata 'config'", saved_config)):
+        if not isinstance(value, dict):
+            raise CheckpointError(f"{source}: expected a JSON object (a policy config), got {type(value).__name__}")
+    missing = [key for key in REQUIRED_CONFIG_KEYS if key not in config]
+    if missing:
+        raise CheckpointError(f"{config_path}: no {', '.join(missing)}; a policy config must give them "
+                              "(a default would silently make another policy)")
+    try:
+        differences = _diff(saved_config, config)
+    except RecursionError:
+        raise CheckpointError(f"{config_path}: nested too deeply to be a policy config") from None
     if differences:
         raise CheckpointError(
             f"{config_path} does not match the configuration stored in {weights_path}: " + "; ".join(differences[:10])
