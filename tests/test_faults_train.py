@@ -2,7 +2,11 @@
 a resume changes nothing silently and leaves no leftovers, checkpoints cannot be silently corrupted."""
 
 import json
+import os
 import shutil
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -15,8 +19,11 @@ from moedp.training.config import TrainConfig
 from moedp.data.hdf5 import write_dataset
 from moedp.policy import CheckpointError, DiffusionPolicy
 from moedp.policy.checkpoint import save_checkpoint
+from moedp.training.checkpoint import find_checkpoint
 from moedp.training.trainer import Trainer
 from test_train import TINY, losses, tiny_config
+
+DEAD_PID = 2**22 + 12345  # above Linux's pid_max: no such process
 
 
 @pytest.fixture(scope="module")
@@ -69,8 +76,7 @@ def test_resume_refuses_a_conflicting_seed_or_set(tmp_path, dataset):
 def test_resume_removes_stale_tmp_left_by_a_kill(tmp_path, dataset):
     run = tmp_path / "run"
     Trainer(tiny_config(dataset), run).fit(until_step=2)
-    dead_pid = 2**22 + 12345  # above Linux's pid_max: no such process
-    stale = [run / "checkpoints" / f".latest.{dead_pid}.tmp", run / f".config.json.{dead_pid}.tmp"]
+    stale = [run / "checkpoints" / f".latest.{DEAD_PID}.tmp", run / f".config.json.{DEAD_PID}.tmp"]
     stale[0].mkdir()
     (stale[0] / "model.safetensors").write_bytes(b"half")
     stale[1].write_text("{")
@@ -85,6 +91,72 @@ def test_latest_old_is_found_by_eval_and_serve(tmp_path, dataset):
     (run / "checkpoints" / "latest").rename(run / "checkpoints" / "latest.old")  # killed between the renames
     assert resolve_checkpoint(run) == ("latest", run / "checkpoints" / "latest.old" / "policy")
     assert resolve_checkpoint(run, "latest")[1].parent.name == "latest.old"
+
+
+def test_two_kills_at_every_rename_and_delete_of_the_publication_lose_no_checkpoint(tmp_path, dataset):
+    """Real processes SIGKILLed through moedp.atomic's file-operation hook: every publication
+    operation of a run's first two checkpoints x every one of its resume's recovery and next
+    checkpoint, then a second resume to the end (tests/publication_kills.py)."""
+    harness = Path(__file__).with_name("publication_kills.py")
+    result = subprocess.run([sys.executable, str(harness), dataset, str(tmp_path)], capture_output=True,
+                            text=True, timeout=900)
+    assert result.returncode == 0, result.stderr[-3000:]
+    report = json.loads(result.stdout.splitlines()[-1])
+    assert report["failures"] == [], report["failures"][:3]
+    # 2 operations publish the first checkpoint, 5 the second (the old copy's marker and folder go too);
+    # each first kill is followed by one run per operation of the resume up to its next checkpoint
+    assert report["first_run_kill_points"] >= 7 and report["pairs"] >= 7 * 6, report
+    assert report["final_step"] == 8
+
+
+def test_a_finished_temp_checkpoint_alone_is_resumed_not_removed(tmp_path, dataset, capsys):
+    """The layout the issue's two kills left with the old publication: only `.latest.PID.tmp`."""
+    run = tmp_path / "run"
+    Trainer(tiny_config(dataset), run).fit(until_step=3)
+    checkpoints = run / "checkpoints"
+    finished = checkpoints / f".latest.{DEAD_PID}.tmp"
+    os.replace(checkpoints / "latest", finished)
+    (checkpoints / f".latest.{DEAD_PID + 1}.tmp").mkdir()  # and a half-written one beside it
+    assert find_checkpoint(checkpoints) == finished
+    capsys.readouterr()
+    trainer = Trainer(TrainConfig.from_dict(json.loads((run / "config.json").read_text())), run, resume=True)
+    assert trainer.step == 3
+    assert sorted(p.name for p in checkpoints.iterdir()) == ["latest"]
+    out = capsys.readouterr().out
+    assert f"published .latest.{DEAD_PID}.tmp (step 3) as {checkpoints / 'latest'}" in out
+    assert "starting from step 0" not in out
+
+
+def test_the_newest_complete_copy_wins_and_older_ones_go(tmp_path, dataset):
+    """latest.old at step 3, a finished temp folder at step 5 (killed before its renames), an older
+    finished temp folder at step 3: the resume continues from 5 and keeps one copy."""
+    run = tmp_path / "run"
+    Trainer(tiny_config(dataset), run).fit(until_step=3)
+    checkpoints = run / "checkpoints"
+    shutil.copytree(checkpoints / "latest", tmp_path / "step3")
+    config = TrainConfig.from_dict(json.loads((run / "config.json").read_text()))
+    Trainer(config, run, resume=True).fit(until_step=5)
+    newest = checkpoints / f".latest.{DEAD_PID}.tmp"
+    os.replace(checkpoints / "latest", newest)
+    shutil.copytree(tmp_path / "step3", checkpoints / "latest.old")
+    shutil.copytree(tmp_path / "step3", checkpoints / f".latest.{DEAD_PID + 1}.tmp")
+    assert find_checkpoint(checkpoints) == newest
+    assert Trainer(config, run, resume=True).step == 5
+    assert sorted(p.name for p in checkpoints.iterdir()) == ["latest"]
+
+
+def test_stale_tmp_cleanup_keeps_a_complete_checkpoint(tmp_path, dataset):
+    from moedp.atomic import remove_stale_tmp
+    from moedp.training.checkpoint import is_complete
+
+    run = tmp_path / "run"
+    Trainer(tiny_config(dataset), run).fit(until_step=2)
+    checkpoints = run / "checkpoints"
+    finished = checkpoints / f".latest.{DEAD_PID}.tmp"
+    os.replace(checkpoints / "latest", finished)
+    (checkpoints / f".best.{DEAD_PID}.tmp").mkdir()
+    assert remove_stale_tmp(checkpoints, keep=is_complete) == [checkpoints / f".best.{DEAD_PID}.tmp"]
+    assert is_complete(finished)
 
 
 def test_metrics_and_tensorboard_after_a_resume_equal_the_uninterrupted_run(tmp_path, dataset, monkeypatch):

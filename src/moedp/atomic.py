@@ -2,6 +2,10 @@
 
 Temporary files and folders are named `.<name>.<pid>.tmp` beside their final place; one left
 by a killed process is removed by `remove_stale_tmp` when the next run starts.
+
+Every rename and delete that kill-safety depends on goes through `replace`, `unlink` and
+`remove_tree` here, which call `before_file_op` first when it is set: tests set it to SIGKILL
+the process at a chosen operation (tests/test_faults_train.py).
 """
 
 from __future__ import annotations
@@ -10,10 +14,48 @@ import contextlib
 import os
 import re
 import shutil
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
-_TMP_NAME = re.compile(r"^\..+\.(\d+)\.tmp$")
+_TMP_NAME = re.compile(r"^\.(.+)\.(\d+)\.tmp$")
+
+# Called with (operation, path) before every rename / delete below; None in normal use.
+before_file_op: Callable[[str, Path], None] | None = None
+
+
+def announce(operation: str, path: str | os.PathLike) -> None:
+    """A point a kill may hit (`before_file_op`); the operations below announce themselves."""
+    if before_file_op is not None:
+        before_file_op(operation, Path(path))
+
+
+def replace(src: str | os.PathLike, dst: str | os.PathLike) -> None:
+    """os.replace (atomic on one file system)."""
+    announce("replace", src)
+    os.replace(src, dst)
+
+
+def unlink(path: str | os.PathLike) -> None:
+    announce("unlink", path)
+    Path(path).unlink(missing_ok=True)
+
+
+def remove_tree(path: str | os.PathLike) -> None:
+    """Remove a folder (or a file) and everything in it; nothing when it does not exist."""
+    path = Path(path)
+    if not path.exists() and not path.is_symlink():
+        return
+    announce("remove_tree", path)
+    if path.is_dir() and not path.is_symlink():
+        shutil.rmtree(path, ignore_errors=True)
+    else:
+        path.unlink(missing_ok=True)
+
+
+def tmp_owner(path: str | os.PathLike) -> tuple[str, int] | None:
+    """(final name, pid) of a `.<name>.<pid>.tmp` path, else None."""
+    match = _TMP_NAME.match(Path(path).name)
+    return (match.group(1), int(match.group(2))) if match else None
 
 
 def tmp_path_for(path: str | os.PathLike) -> Path:
@@ -57,7 +99,7 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
         yield tmp
         with open(tmp, "rb") as f:  # make the bytes durable before the rename publishes them
             os.fsync(f.fileno())
-        os.replace(tmp, path)
+        replace(tmp, path)
         fsync_dir(path.parent)
     except BaseException:
         tmp.unlink(missing_ok=True)
@@ -69,7 +111,7 @@ def write_text_atomic(path: str | os.PathLike, text: str) -> None:
         tmp.write_text(text)
 
 
-def _alive(pid: int) -> bool:
+def alive(pid: int) -> bool:
     if pid == os.getpid():
         return True
     try:
@@ -81,21 +123,37 @@ def _alive(pid: int) -> bool:
     return True
 
 
-def remove_stale_tmp(directory: str | os.PathLike) -> list[Path]:
+def remove_stale_tmp(directory: str | os.PathLike, keep: Callable[[Path], bool] | None = None) -> list[Path]:
     """Remove the `.<name>.<pid>.tmp` files and folders directly in `directory` whose process is
-    gone (a kill mid-write); returns what was removed."""
+    gone (a kill mid-write), except those `keep` says to keep (e.g. a finished checkpoint whose
+    publication a kill interrupted); returns what was removed."""
     directory, removed = Path(directory), []
     if not directory.is_dir():
         return removed
-    for entry in directory.iterdir():
-        match = _TMP_NAME.match(entry.name)
-        if match and not _alive(int(match.group(1))):
-            if entry.is_dir() and not entry.is_symlink():
-                shutil.rmtree(entry, ignore_errors=True)
-            else:
-                entry.unlink(missing_ok=True)
+    for entry in sorted(directory.iterdir()):
+        owner = tmp_owner(entry)
+        if owner and not alive(owner[1]) and not (keep is not None and keep(entry)):
+            remove_tree(entry)
             removed.append(entry)
     return removed
+
+
+def unwritable_reason(path: str | os.PathLike) -> str | None:
+    """Why `path` (a file or folder to create or replace) cannot be written, or None if it can:
+    checked on its nearest existing folder before any long work starts."""
+    path = Path(path).absolute()
+    existing = path if path.is_dir() else path.parent
+    while not existing.exists() and existing != existing.parent:
+        existing = existing.parent
+    if not existing.is_dir():
+        return f"{existing} is not a folder"
+    if os.access(existing, os.W_OK | os.X_OK):
+        return None
+    try:  # access() does not say why; statvfs tells a read-only mount from missing permission
+        read_only = bool(os.statvfs(existing).f_flag & os.ST_RDONLY)
+    except OSError:
+        read_only = False
+    return f"{existing} is " + ("on a read-only file system" if read_only else "not writable (permission denied)")
 
 
 def refuse_existing(path: str | os.PathLike, overwrite: bool, error: type[Exception], alternative: str = "") -> None:

@@ -34,7 +34,8 @@ from moedp.policy.moe import stack_per_expert_optimizer_state
 from moedp.policy.precision import resolve_precision
 from moedp.training.adaptive_moe import AdaptiveMoE
 from moedp.run_folder import BEST, LATEST, RunFolder
-from moedp.training.checkpoint import find_checkpoint, load_training_checkpoint, save_training_checkpoint
+from moedp.training.checkpoint import (find_checkpoint, is_complete, load_training_checkpoint, recover_checkpoint,
+                                       save_training_checkpoint, unfit_checkpoint_error)
 from moedp.training.config import INFER_FROM_DATA
 from moedp.training.threads import AUTO, ThreadChoice, available_cores
 
@@ -104,10 +105,14 @@ class Trainer:
         if self.is_main and note != f"precision={precision}":  # say what auto chose, or why bf16 may be slow
             print(f"moedp train: {note}")
         config.precision = precision  # config.json records the arithmetic the run uses
-        if self.is_main and resume:  # what a kill mid-write left behind
-
-            for stale in remove_stale_tmp(self.run_dir) + remove_stale_tmp(self.run.checkpoints):
-                print(f"moedp train: removed {stale} (left by a process killed mid-write)")
+        if resume:  # what a kill left behind: first finish an interrupted publication, then clean up
+            if self.is_main:
+                for note in recover_checkpoint(self.run.checkpoints, LATEST) + recover_checkpoint(
+                        self.run.checkpoints, BEST):
+                    print(f"moedp train: {note}")
+                for stale in remove_stale_tmp(self.run_dir) + remove_stale_tmp(self.run.checkpoints, keep=is_complete):
+                    print(f"moedp train: removed {stale} (left by a process killed mid-write)")
+            self.accelerator.wait_for_everyone()  # every rank reads the checkpoint recovered above
 
         dataset_path = Path(config.data.dataset or DEFAULT_DATA_DIR / f"{config.task}.hdf5").expanduser().absolute()
         if is_lerobot_folder(dataset_path):  # converted once into the run folder, then trained from there
@@ -186,13 +191,16 @@ class Trainer:
                 print(f"moedp train: no checkpoint in {self.run.checkpoints} yet; starting from step 0")
         if checkpoint is not None:
             model_state, optim_state, state = load_training_checkpoint(checkpoint)
-            policy.load_state_dict(model_state)
-            optimizer.load_state_dict(stack_per_expert_optimizer_state(optim_state, policy))  # runs begun before stacking
+            try:  # e.g. config.json's policy edited after the run started: one line, no traceback
+                policy.load_state_dict(model_state)
+                optimizer.load_state_dict(stack_per_expert_optimizer_state(optim_state, policy))  # runs begun before stacking
+                if "adaptive" in state:
+                    self.adaptive.load_state_dict(state["adaptive"], policy)
+            except (RuntimeError, ValueError, KeyError, TypeError) as err:
+                raise unfit_checkpoint_error(checkpoint, self.run.config_path, err) from None
             self.step, self.epoch, self.batch_in_epoch = state["step"], state["epoch"], state["batch_in_epoch"]
             self.history, self.best_score, self.wall_time = state["history"], state["best_score"], state["wall_time"]
             self.log_window = state.get("log_window", [])
-            if "adaptive" in state:
-                self.adaptive.load_state_dict(state["adaptive"], policy)
             self.wall_seconds = self.wall_time
             ema_state = (state["ema_step"], DiffusionPolicy.from_pretrained(checkpoint / "policy").state_dict())
         policy.to(self.device)
