@@ -28,7 +28,7 @@ from moedp.run_folder import RunFolder, RunFolderError, open_run, resolve_checkp
 
 RESULTS = Path(__file__).resolve().parents[1] / "results"
 KEPT_RUN = RESULTS / "cpu_lowdim" / "table_cleanup" / "dp_mlp" / "seed0"  # real weights and a 50-episode eval
-LFS_SUFFIXES = {".safetensors", ".hdf5", ".h5", ".npz"}  # the Hub's default .gitattributes stores these in LFS
+LFS_SUFFIXES = {".safetensors", ".hdf5", ".h5", ".npz"}  # the Hub's default .gitattributes: stored in LFS
 PREDICT = """
 import sys, numpy as np, torch
 from moedp.policy import DiffusionPolicy
@@ -42,7 +42,8 @@ np.save(sys.argv[2], policy.predict_action(obs, generator=g).action.numpy())
 
 
 # --- an offline Hugging Face cache ---------------------------------------------------------------
-def cache_repo(cache: Path, repo_id: str, folder: Path, repo_type: str = "model", revision: str = "main") -> Path:
+def cache_repo(cache: Path, repo_id: str, folder: Path, repo_type: str = "model",
+               revision: str = "main") -> Path:
     """Put `folder`'s files in the cache as snapshot_download leaves a downloaded repo, with the
     library's own functions: blobs/<etag> (sha256 for LFS files, git's sha1 otherwise),
     snapshots/<commit>/<path> relative symlinks to them, refs/<revision>, trees/<commit>.json."""
@@ -52,8 +53,9 @@ def cache_repo(cache: Path, repo_id: str, folder: Path, repo_type: str = "model"
         data, name = path.read_bytes(), path.relative_to(folder).as_posix()
         if path.suffix in LFS_SUFFIXES:
             sha = hashlib.sha256(data).hexdigest()
-            pointer = f"version https://git-lfs.github.com/spec/v1\noid sha256:{sha}\nsize {len(data)}\n".encode()
-            entries[name] = TreeCacheEntry(size=len(data), blob_id=git_hash(pointer), lfs_sha256=sha, lfs_size=len(data))
+            pointer = f"version https://git-lfs.github.com/spec/v1\noid sha256:{sha}\nsize {len(data)}\n"
+            entries[name] = TreeCacheEntry(size=len(data), blob_id=git_hash(pointer.encode()), lfs_sha256=sha,
+                                           lfs_size=len(data))
             etags[name] = sha
         else:
             entries[name] = TreeCacheEntry(size=len(data), blob_id=git_hash(data))
@@ -75,14 +77,17 @@ def cache_repo(cache: Path, repo_id: str, folder: Path, repo_type: str = "model"
     (repo,) = [r for r in info.repos if r.repo_id == repo_id and r.repo_type == repo_type]
     (rev,) = repo.revisions
     assert rev.commit_hash == commit and set(rev.refs) == {revision} and rev.nb_files == len(entries)
-    assert Path(snapshot_download(repo_id, repo_type=repo_type, cache_dir=cache, local_files_only=True)) == snapshot
-    assert {f.path for f in get_cached_repo_tree(repo_id, repo_type=repo_type, cache_dir=cache)} == set(entries)
+    found = snapshot_download(repo_id, repo_type=repo_type, cache_dir=cache, local_files_only=True)
+    assert Path(found) == snapshot
+    listed = get_cached_repo_tree(repo_id, repo_type=repo_type, cache_dir=cache)
+    assert {f.path for f in listed} == set(entries)
     assert all(os.path.islink(snapshot / name) for name in entries)
     return snapshot
 
 
 def tree(folder: Path) -> dict[str, bytes]:
-    return {p.relative_to(folder).as_posix(): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+    files = sorted(p for p in folder.rglob("*") if p.is_file())
+    return {p.relative_to(folder).as_posix(): p.read_bytes() for p in files}
 
 
 @pytest.fixture
@@ -108,7 +113,7 @@ def moedp(args, cwd, timeout=240) -> subprocess.CompletedProcess:
 def test_a_pushed_policy_loads_by_repo_id_offline_and_predicts_the_same(hf_cache, tmp_path):
     local = KEPT_RUN / "checkpoints" / "latest" / "policy"
     policy = DiffusionPolicy.from_pretrained(local)
-    folder = hub.build_policy_repo(policy, tmp_path / "push", "moedp-test/tc-policy")  # what push_to_hub sends
+    folder = hub.build_policy_repo(policy, tmp_path / "push", "moedp-test/tc-policy")  # push_to_hub's folder
     assert sorted(tree(folder)) == ["README.md", "config.json", "model.safetensors"]
     card = (folder / "README.md").read_text()
     assert card.startswith("---\n") and "library_name: moedp" in card and "- robotics" in card
@@ -117,13 +122,13 @@ def test_a_pushed_policy_loads_by_repo_id_offline_and_predicts_the_same(hf_cache
     before = tree(hf_cache)
 
     out = tmp_path / "actions.npy"
-    proc = subprocess.run([sys.executable, "-c", PREDICT, "moedp-test/tc-policy", str(out)], capture_output=True,
-                          text=True, timeout=120)
+    proc = subprocess.run([sys.executable, "-c", PREDICT, "moedp-test/tc-policy", str(out)],
+                          capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
     proc = subprocess.run([sys.executable, "-c", PREDICT, str(local), str(tmp_path / "local.npy")],
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
-    np.testing.assert_array_equal(np.load(out), np.load(tmp_path / "local.npy"))  # the same weights, bit for bit
+    np.testing.assert_array_equal(np.load(out), np.load(tmp_path / "local.npy"))  # the same weights exactly
     assert tree(hf_cache) == before  # reading wrote nothing into the cache
 
     # in this process too, and by an explicit revision
@@ -133,19 +138,20 @@ def test_a_pushed_policy_loads_by_repo_id_offline_and_predicts_the_same(hf_cache
 
 
 def test_a_repo_id_not_in_the_cache_is_one_line_naming_it(hf_cache, tmp_path):
-    with pytest.raises(CheckpointError, match=r"^from_pretrained moedp-test/absent: .*model repo moedp-test/absent "
-                                              r"is not in the cache .* and HF_HUB_OFFLINE=1 is set$"):
+    absent = r"^from_pretrained moedp-test/absent: .*model repo moedp-test/absent is not in the cache .* and "
+    with pytest.raises(CheckpointError, match=absent + r"HF_HUB_OFFLINE=1 is set$"):
         DiffusionPolicy.from_pretrained("moedp-test/absent")
     proc = moedp(["eval", "--run", "moedp-test/absent", "--episodes", "1"], cwd=tmp_path)
     assert proc.returncode == 1
     lines = proc.stdout.strip().splitlines()
-    assert len(lines) == 1 and "--run moedp-test/absent: no such local path" in lines[0], proc.stdout + proc.stderr
+    assert len(lines) == 1, proc.stdout + proc.stderr
+    assert "--run moedp-test/absent: no such local path" in lines[0]
     assert "HF_HUB_OFFLINE=1 is set" in lines[0] and not (tmp_path / "runs").exists()
 
 
 def test_local_paths_stay_local(hf_cache, tmp_path, monkeypatch):
     assert hub.resolve_run(tmp_path) == tmp_path and hub.resolve_run("r") == Path("r")
-    with pytest.raises(CheckpointError, match="config.json"):  # a missing local folder: the same error as before
+    with pytest.raises(CheckpointError, match="config.json"):  # a missing local folder: the error as before
         DiffusionPolicy.from_pretrained(tmp_path / "nothing")
     assert RunFolder(tmp_path).out == tmp_path
     # org/name is a local folder when one exists there
@@ -154,11 +160,19 @@ def test_local_paths_stay_local(hf_cache, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     assert hub.resolve_pretrained("org/name") == Path("org/name")
     DiffusionPolicy.from_pretrained("org/name")
+    # a missing folder under an existing one is a local typo, not a repo id (no Hub lookup) ...
+    assert hub.resolve_run("org/nmae") == Path("org/nmae")
+    assert hub.resolve_dataset("org/x.hdf5") == tmp_path / "org" / "x.hdf5"
+    with pytest.raises(RunFolderError, match=r"^--run org/nmae: no config.json"):
+        open_run("org/nmae").read_config()
+    with pytest.raises(hub.HubError, match=r"^--run org/nmae@main: no such local path, and the Hugging Face"):
+        hub.resolve_run("org/nmae@main")  # ... unless a revision says it is one
 
 
 def test_pushing_needs_the_network_and_a_repo_id(hf_cache, tmp_path):
     policy = DiffusionPolicy.from_pretrained(KEPT_RUN / "checkpoints" / "latest" / "policy")
-    with pytest.raises(hub.HubError, match=r"^push_to_hub org/name: HF_HUB_OFFLINE=1 is set; uploading needs the network$"):
+    with pytest.raises(hub.HubError,
+                       match=r"^push_to_hub org/name: HF_HUB_OFFLINE=1 is set; uploading needs the network$"):
         policy.push_to_hub("org/name")
     with pytest.raises(hub.HubError, match="expected a Hugging Face repo id ORG/NAME"):
         policy.push_to_hub("just-a-name")
@@ -175,7 +189,7 @@ def run_repo(hf_cache, tmp_path, repo_id="moedp-test/tc-run") -> Path:
 
 def test_a_pushed_run_holds_what_commands_read_and_a_card_with_its_figures(hf_cache, tmp_path, capsys):
     folder = hub.build_run_repo(KEPT_RUN, tmp_path / "push-run", "moedp-test/tc-run")
-    assert "no best checkpoint" in capsys.readouterr().out  # the checkpoint rule, said as every command says it
+    assert "no best checkpoint" in capsys.readouterr().out  # the checkpoint rule, said as every command does
     assert sorted(tree(folder)) == ["README.md", "checkpoints/latest/policy/config.json",
                                     "checkpoints/latest/policy/model.safetensors", "config.json",
                                     "eval/final/eval.json", "summary.json"]
@@ -184,9 +198,12 @@ def test_a_pushed_run_holds_what_commands_read_and_a_card_with_its_figures(hf_ca
     card = (folder / "README.md").read_text()
     final = json.loads((KEPT_RUN / "eval" / "final" / "eval.json").read_text())["summary"]
     for condition, s in final.items():  # the run's eval figures
-        assert f"| final | {condition} | {s['episodes']} | {s['success_rate']:.0%} | {s['mean_steps']:.1f} |" in card
-    assert "| training data | `table_cleanup.hdf5` |" in card and "/work/data" not in card.split("## Configuration")[0]
-    assert "| task | `table_cleanup` |" in card and "28000 optimiser steps" in card and "moedp eval --run moedp-test/tc-run" in card
+        row = f"| final | {condition} | {s['episodes']} | {s['success_rate']:.0%} | {s['mean_steps']:.1f} |"
+        assert row in card
+    assert "| training data | `table_cleanup.hdf5` |" in card
+    assert "/work/data" not in card.split("## Configuration")[0]  # no local path but in the config itself
+    assert "| task | `table_cleanup` |" in card and "28000 optimiser steps" in card
+    assert "moedp eval --run moedp-test/tc-run" in card
     assert '"method": "dp_mlp"' in card  # the run's config.json
 
     snapshot = cache_repo(hf_cache, "moedp-test/tc-run", folder)
@@ -214,17 +231,19 @@ def test_eval_by_repo_id_writes_beside_not_into_the_cache(hf_cache, tmp_path):
     local = moedp(["eval", "--run", str(KEPT_RUN), *args, "--out", str(tmp_path / "local")], cwd=tmp_path)
     assert local.returncode == 0, local.stdout + local.stderr
     mine = json.loads((tmp_path / "local" / "eval.json").read_text())["episodes"]
-    untimed = [[{k: v for k, v in e.items() if k != "seconds"} for e in episodes] for episodes in (report["episodes"], mine)]
-    assert untimed[0] == untimed[1]
+    def untimed(episodes):
+        return [{k: v for k, v in e.items() if k != "seconds"} for e in episodes]
+    assert untimed(report["episodes"]) == untimed(mine)
 
 
 def test_a_policy_repo_is_not_a_run(hf_cache, tmp_path):
     policy = DiffusionPolicy.from_pretrained(KEPT_RUN / "checkpoints" / "latest" / "policy")
-    cache_repo(hf_cache, "moedp-test/tc-policy", hub.build_policy_repo(policy, tmp_path / "p", "moedp-test/tc-policy"))
-    with pytest.raises(RunFolderError, match=r"--run moedp-test/tc-policy: the Hub repo holds a policy folder .*"
-                                             r"give a policy as --checkpoint moedp-test/tc-policy"):
+    folder = hub.build_policy_repo(policy, tmp_path / "p", "moedp-test/tc-policy")
+    cache_repo(hf_cache, "moedp-test/tc-policy", folder)
+    with pytest.raises(RunFolderError, match=r"--run moedp-test/tc-policy: the Hub repo holds a policy "
+                                             r"folder .*give a policy as --checkpoint moedp-test/tc-policy"):
         open_run("moedp-test/tc-policy")
-    name, path = RunFolder(KEPT_RUN).resolve_checkpoint("moedp-test/tc-policy")  # --checkpoint takes a repo id
+    name, path = RunFolder(KEPT_RUN).resolve_checkpoint("moedp-test/tc-policy")  # --checkpoint org/name
     assert path == hub.resolve_run("moedp-test/tc-policy")
 
 
@@ -248,14 +267,14 @@ def test_dataset_repo_resolution(hf_cache, tmp_path):
     (lerobot / "data").mkdir()
     (lerobot / "data" / "episode.parquet").write_bytes(b"PAR1")
     lerobot_snapshot = cache_repo(hf_cache, "moedp-test/lerobot", lerobot, "dataset")
-    assert hub.resolve_dataset("moedp-test/lerobot") == lerobot_snapshot  # a LeRobot folder, as the trainer takes it
-    with pytest.raises(hub.HubError, match=r"^--dataset moedp-test/absent: .*dataset repo moedp-test/absent is not "
-                                           r"in the cache .* and HF_HUB_OFFLINE=1 is set$"):
+    assert hub.resolve_dataset("moedp-test/lerobot") == lerobot_snapshot  # the trainer converts the folder
+    with pytest.raises(hub.HubError, match=r"^--dataset moedp-test/absent: .*dataset repo moedp-test/absent "
+                                           r"is not in the cache .* and HF_HUB_OFFLINE=1 is set$"):
         hub.resolve_dataset("moedp-test/absent")
     assert hub.resolve_dataset(str(data / "demos.hdf5")) == data / "demos.hdf5"  # a local file as before
 
 
-def test_train_on_a_hub_dataset_then_analyze_the_pushed_run_by_repo_id(hf_cache, tmp_path, monkeypatch, capsys):
+def test_train_on_a_hub_dataset_then_analyze_the_pushed_run_by_id(hf_cache, tmp_path, monkeypatch, capsys):
     from test_train import TINY
 
     data = tmp_path / "data"
@@ -266,13 +285,16 @@ def test_train_on_a_hub_dataset_then_analyze_the_pushed_run_by_repo_id(hf_cache,
         main(["train", "--dataset", "moedp-test/nope", "--out", "run"])
     assert not (tmp_path / "run").exists()
     sets = [*TINY, "optim.max_steps=10", "log.tensorboard=false", "policy.moe.num_experts=4"]
-    assert main(["train", "--dataset", "moedp-test/demos", "--out", "run", *[a for s in sets for a in ("--set", s)]]) == 0
-    assert json.loads((tmp_path / "run" / "config.json").read_text())["data"]["dataset"] == str(snapshot / "demos.hdf5")
+    options = [a for s in sets for a in ("--set", s)]
+    assert main(["train", "--dataset", "moedp-test/demos", "--out", "run", *options]) == 0
+    config = json.loads((tmp_path / "run" / "config.json").read_text())
+    assert config["data"]["dataset"] == str(snapshot / "demos.hdf5")  # the file in the cache
 
     folder = hub.build_run_repo(tmp_path / "run", tmp_path / "push", "moedp-test/moe-run")
     card = (folder / "README.md").read_text()
     assert "datasets:\n- moedp-test/demos" in card  # the Hub's metadata links the dataset
-    assert f"[moedp-test/demos](https://huggingface.co/datasets/moedp-test/demos) (commit {snapshot.name[:7]}" in card
+    link = "[moedp-test/demos](https://huggingface.co/datasets/moedp-test/demos)"
+    assert f"{link} (commit {snapshot.name[:7]}" in card
     assert "| method | MoE-DP (4 experts, top-2) |" in card and "- mixture-of-experts" in card
     run_snapshot = cache_repo(hf_cache, "moedp-test/moe-run", folder)
     before = tree(hf_cache)

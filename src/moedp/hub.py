@@ -2,9 +2,9 @@
 
 | given | becomes |
 | --- | --- |
-| a local path that exists (or one that cannot be a repo id: absolute, `./x`, one name) | itself, as before |
-| `org/name[@revision]` (`--run`, `--checkpoint`, `from_pretrained`) | the model repo's snapshot folder in the Hugging Face cache |
-| `org/name[@revision][/file.hdf5]` (`moedp train --dataset`) | the dataset repo's snapshot: a LeRobot v3 folder, its one hdf5, or the file named |
+| a local path: it exists, cannot be a repo id (`/abs`, `./x`, `name`) or its first folder exists | itself |
+| `org/name[@revision]` (`--run`, `--checkpoint`, `from_pretrained`) | the model repo's snapshot folder |
+| `org/name[@revision][/file.hdf5]` (`--dataset`) | the dataset repo's LeRobot folder, one hdf5, or the file |
 
 A repo id is looked up with `huggingface_hub.snapshot_download`: downloaded into the cache
 (`HF_HOME`, `HF_HUB_CACHE`) when online, found there only when `HF_HUB_OFFLINE=1`. A run from the
@@ -27,10 +27,11 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-HUB_RUNS_DIR = Path("runs") / "hub"  # a Hub run's outputs: HUB_RUNS_DIR/<org>/<name>, under the working directory
+HUB_RUNS_DIR = Path("runs") / "hub"  # a Hub run's outputs: HUB_RUNS_DIR/<org>/<name> under the working dir
 CARD_FILE = "README.md"
 HDF5_SUFFIXES = (".hdf5", ".h5")
 LIBRARY_NAME = "moedp"
+METHOD_NAMES = {"moe_dp": "MoE-DP", "dp": "DP", "dp_mlp": "DP-MLP", "dp_mlp_wide": "DP-MLP-wide"}  # on cards
 
 
 class HubError(ValueError):
@@ -38,7 +39,8 @@ class HubError(ValueError):
 
 
 # --- repo ids ------------------------------------------------------------------------------------
-def parse_repo_spec(value: str | os.PathLike, path_in_repo: bool = False) -> tuple[str, str | None, str | None] | None:
+def parse_repo_spec(value: str | os.PathLike,
+                    path_in_repo: bool = False) -> tuple[str, str | None, str | None] | None:
     """(repo_id, revision, path in repo) when `value` reads as `org/name[@revision]` (with
     `path_in_repo`: `org/name[@revision]/sub/file`), else None. Never looks at the disk."""
     text = str(value)
@@ -62,8 +64,12 @@ def parse_repo_spec(value: str | os.PathLike, path_in_repo: bool = False) -> tup
 
 
 def is_local(value: str | os.PathLike) -> bool:
-    """True for a path that exists, or one that cannot be a repo id: it is used as a local path."""
-    return Path(value).expanduser().exists() or parse_repo_spec(value, path_in_repo=True) is None
+    """True for a path used as a local one: it exists, it cannot be a repo id, or (no @revision) its
+    first folder exists here, so that a typo in `runs/name` gets the local error, not a Hub lookup."""
+    spec = parse_repo_spec(value, path_in_repo=True)
+    if Path(value).expanduser().exists() or spec is None:
+        return True
+    return spec[1] is None and Path(str(value).split("/")[0]).is_dir()
 
 
 def cache_location(path: str | os.PathLike) -> tuple[str, str, str, str] | None:
@@ -105,20 +111,22 @@ def snapshot(repo_id: str, revision: str | None = None, repo_type: str = "model"
     Every failure is one HubError line naming `what`, the repo id and the reason."""
     from huggingface_hub import snapshot_download
     from huggingface_hub.errors import (GatedRepoError, HfHubHTTPError, IncompleteSnapshotError,
-                                        LocalEntryNotFoundError, RepositoryNotFoundError, RevisionNotFoundError)
+                                        LocalEntryNotFoundError, RepositoryNotFoundError,
+                                        RevisionNotFoundError)
 
     spec = repo_id + (f"@{revision}" if revision else "")
     named = f"{what} {spec}: no such local path, and the Hugging Face {repo_type} repo {spec}"
     try:
-        return Path(snapshot_download(repo_id, repo_type=repo_type, revision=revision, allow_patterns=allow_patterns,
-                                      library_name=LIBRARY_NAME))
+        return Path(snapshot_download(repo_id, repo_type=repo_type, revision=revision,
+                                      allow_patterns=allow_patterns, library_name=LIBRARY_NAME))
     except RevisionNotFoundError:
         raise HubError(f"{named} has no revision {revision!r}") from None
     except (RepositoryNotFoundError, GatedRepoError):
         raise HubError(f"{named} does not exist or is private/gated (log in with `hf auth login`)") from None
     except IncompleteSnapshotError:
-        raise HubError(f"{named} is only partly in the cache {_cache_dir()}"
-                       f"{' and HF_HUB_OFFLINE=1 is set' if _offline() else ''}; download it again online") from None
+        offline = " and HF_HUB_OFFLINE=1 is set" if _offline() else ""
+        raise HubError(f"{named} is only partly in the cache {_cache_dir()}{offline}; "
+                       "download it again online") from None
     except LocalEntryNotFoundError:
         reason = ("HF_HUB_OFFLINE=1 is set" if _offline() else "the Hub could not be reached")
         raise HubError(f"{named} is not in the cache {_cache_dir()} and {reason}") from None
@@ -173,9 +181,10 @@ def resolve_dataset(dataset: str | os.PathLike) -> Path:
         return folder
     files = sorted(str(p.relative_to(folder)) for p in folder.rglob("*") if p.suffix in HDF5_SUFFIXES)
     if len(files) != 1:
-        raise HubError(f"--dataset {dataset}: the dataset repo {repo_id} is not a LeRobot v3 dataset (no meta/info.json) "
-                       f"and holds {len(files)} hdf5 files{' (' + ', '.join(files[:5]) + ')' if files else ''}; "
-                       f"name one: --dataset {repo_id}{'@' + revision if revision else ''}/FILE.hdf5")
+        listed = f" ({', '.join(files[:5])})" if files else ""
+        raise HubError(f"--dataset {dataset}: the dataset repo {repo_id} is not a LeRobot v3 dataset (no "
+                       f"meta/info.json) and holds {len(files)} hdf5 files{listed}; name one: "
+                       f"--dataset {repo_id}{'@' + revision if revision else ''}/FILE.hdf5")
     return folder / files[0]
 
 
@@ -195,7 +204,8 @@ def describe_dataset(dataset: str | None) -> tuple[str, str | None]:
         return f"`{Path(dataset).name}`", None
     kind, repo_id, commit, inside = location
     prefix = "datasets/" if kind == "dataset" else ""
-    text = f"[{repo_id}](https://huggingface.co/{prefix}{repo_id}) (commit {commit[:7]}{', ' + inside if inside else ''})"
+    where = f"commit {commit[:7]}" + (f", {inside}" if inside else "")
+    text = f"[{repo_id}](https://huggingface.co/{prefix}{repo_id}) ({where})"
     return text, repo_id if kind == "dataset" else None
 
 
@@ -214,7 +224,7 @@ def _lerobot_source(dataset: str) -> str | None:
 def _method_name(run_config: dict | None, policy_config: dict) -> str:
     method = (run_config or {}).get("method")
     if method:
-        return {"moe_dp": "MoE-DP", "dp": "DP", "dp_mlp": "DP-MLP", "dp_mlp_wide": "DP-MLP-wide"}.get(method, method)
+        return METHOD_NAMES.get(method, method)
     if policy_config.get("moe"):
         return "MoE-DP"
     return "DP-MLP" if policy_config.get("dense") else "DP"
@@ -245,13 +255,15 @@ def model_card(policy_config: dict, repo_id: str | None = None, run_dir: str | o
 
     run = RunFolder(run_dir) if run_dir is not None else None
     run_config = run.read_config() if run is not None else None
-    summary = json.loads(run.summary_path.read_text()) if run is not None and run.summary_path.is_file() else {}
+    has_summary = run is not None and run.summary_path.is_file()
+    summary = json.loads(run.summary_path.read_text()) if has_summary else {}
     method = _method_name(run_config, policy_config)
     task = (run_config or {}).get("task")
     data_text, data_repo = describe_dataset(((run_config or {}).get("data") or {}).get("dataset"))
     moe = policy_config.get("moe")
     encoder = policy_config.get("encoder") or {}
-    tags = ["robotics", "diffusion-policy", LIBRARY_NAME] + (["mixture-of-experts"] if moe else []) + ([task] if task else [])
+    tags = ["robotics", "diffusion-policy", LIBRARY_NAME, *(["mixture-of-experts"] if moe else []),
+            *([task] if task else [])]
     data = ModelCardData(library_name=LIBRARY_NAME, pipeline_tag="robotics", tags=tags,
                          datasets=[data_repo] if data_repo else None)
     name = repo_id or "ORG/NAME"
@@ -259,40 +271,44 @@ def model_card(policy_config: dict, repo_id: str | None = None, run_dir: str | o
             ("task", f"`{task}`" if task else "not recorded (a policy folder)")]
     if run_config is not None:
         rows += [("training data", data_text),
-                 ("trained", f"{summary.get('step', '?')} optimiser steps" + (f", preset `{run_config['preset']}`"
-                                                                             if run_config.get("preset") else "")),
+                 ("trained", f"{summary.get('step', '?')} optimiser steps"
+                             + (f", preset `{run_config['preset']}`" if run_config.get("preset") else "")),
                  ("checkpoint", f"{checkpoint} (EMA weights)" if checkpoint else "EMA weights")]
     lowdim = ", ".join(f"{k} ({v})" for k, v in (encoder.get("lowdim") or {}).items()) or "none"
     rows += [("observations", f"{policy_config.get('n_obs_steps')} steps of: {lowdim}; cameras: "
                               f"{', '.join(encoder.get('cameras') or []) or 'none'}"),
-             ("actions", f"{policy_config.get('n_action_steps')} executed of {policy_config.get('horizon')} predicted, "
-                         f"{policy_config.get('action_dim')}-D")]
+             ("actions", f"{policy_config.get('n_action_steps')} executed of {policy_config.get('horizon')} "
+                         f"predicted, {policy_config.get('action_dim')}-D")]
     lines = [f"# {method}{' for ' + task if task else ''}", "",
              f"A {'Mixture-of-Experts ' if moe else ''}Diffusion Policy trained with moedp"
              f"{' on the robosuite task `' + task + '`' if task else ''}.", "", "| | |", "| --- | --- |",
              *(f"| {k} | {v} |" for k, v in rows), ""]
     evals = _eval_rows(run.eval_root) if run is not None else []
     if evals:
-        lines += ["## Evaluation", "", "In simulation (`moedp eval`; disturbed: an object is put back where it "
-                  "started once grasped).", "",
-                  "| evaluation | condition | episodes | success | mean steps |", "| --- | --- | ---: | ---: | ---: |"]
+        lines += ["## Evaluation", "",
+                  "In simulation (`moedp eval`; disturbed: an object is put back where it started once "
+                  "grasped).", "",
+                  "| evaluation | condition | episodes | success | mean steps |",
+                  "| --- | --- | ---: | ---: | ---: |"]
         lines += [f"| {folder} | {condition} | {s.get('episodes', '?')} | {s.get('success_rate', 0):.0%} | "
                   f"{s.get('mean_steps', float('nan')):.1f} |" for folder, condition, s in evals]
         lines.append("")
     lines += ["## Use", "", "```python", "from moedp.policy import DiffusionPolicy", "",
               f'policy = DiffusionPolicy.from_pretrained("{name}")  # downloaded into the Hugging Face cache',
-              "out = policy.predict_action(obs)  # obs[key]: (B, n_obs_steps, ...) -> out.action (B, n_action_steps, D)",
+              "out = policy.predict_action(obs)  # obs[key]: (B, n_obs_steps, ...) -> out.action",
               "```", ""]
     if run_config is not None:
         lines += ["```bash", f"moedp eval --run {name} --episodes 50   # writes runs/hub/{name}/eval/...",
                   f"moedp serve --run {name}", "```", ""]
     config_text = json.dumps(run_config if run_config is not None else policy_config, indent=2)
-    lines += ["## Configuration", "", f"<details><summary>{'the run' if run_config is not None else 'the policy'}'s "
-              "config.json</summary>", "", "```json", config_text, "```", "", "</details>", ""]
+    whose = "the run" if run_config is not None else "the policy"
+    lines += ["## Configuration", "", f"<details><summary>{whose}'s config.json</summary>", "",
+              "```json", config_text, "```", "", "</details>", ""]
     return str(ModelCard(f"---\n{data.to_yaml()}\n---\n\n" + "\n".join(lines)))
 
 
-def build_policy_repo(policy: Any, folder: str | os.PathLike, repo_id: str | None = None, half: bool = False) -> Path:
+def build_policy_repo(policy: Any, folder: str | os.PathLike, repo_id: str | None = None,
+                      half: bool = False) -> Path:
     """What `push_policy` uploads, written to `folder`: save_pretrained's files + README.md."""
     folder = Path(folder)
     policy.save_pretrained(folder, half=half)
@@ -306,8 +322,8 @@ def build_run_repo(run: str | os.PathLike, folder: str | os.PathLike, repo_id: s
     skill_map.json, one checkpoint's policy folder (by the checkpoint rule) as
     checkpoints/<best|latest>/policy/, every eval/*/eval.json but those made while training, and
     README.md. Nothing of training's state (optimiser, metrics, TensorBoard) goes."""
-    from moedp.run_folder import (CHECKPOINT_NAMES, LATEST, POLICY_DIR, POLICY_FILES, SKILL_MAP_FILE, RunFolder,
-                                  RunFolderError)
+    from moedp.run_folder import (CHECKPOINT_NAMES, LATEST, POLICY_DIR, POLICY_FILES, SKILL_MAP_FILE,
+                                  RunFolder, RunFolderError)
 
     run_folder, repo = RunFolder(run), RunFolder(folder)
     try:
@@ -315,8 +331,9 @@ def build_run_repo(run: str | os.PathLike, folder: str | os.PathLike, repo_id: s
         name, policy_dir = run_folder.resolve_checkpoint(checkpoint)
     except RunFolderError as err:
         raise HubError(str(err)) from None
-    name = name if name in CHECKPOINT_NAMES else LATEST  # a policy given by path lands where the rule finds it
-    for source, target in ((run_folder.config_path, repo.config_path), (run_folder.summary_path, repo.summary_path),
+    name = name if name in CHECKPOINT_NAMES else LATEST  # a policy given by path: where the rule finds it
+    for source, target in ((run_folder.config_path, repo.config_path),
+                           (run_folder.summary_path, repo.summary_path),
                            (run_folder.skill_map_path, repo.path / SKILL_MAP_FILE)):
         if source.is_file():
             _copy(source, target)
@@ -360,14 +377,16 @@ def _upload(build, repo_id: str, private: bool | None, token: str | None, revisi
 
 
 def push_policy(policy: Any, repo_id: str, private: bool | None = None, token: str | None = None,
-                revision: str | None = None, commit_message: str = "moedp: upload policy", half: bool = False) -> str:
+                revision: str | None = None, commit_message: str = "moedp: upload policy",
+                half: bool = False) -> str:
     """DiffusionPolicy.push_to_hub: the policy folder and its model card to the model repo `repo_id`."""
     return _upload(lambda folder: build_policy_repo(policy, folder, repo_id, half), repo_id, private, token,
                    revision, commit_message)
 
 
 def push_run(run: str | os.PathLike, repo_id: str, checkpoint: str | None = None, private: bool | None = None,
-             token: str | None = None, revision: str | None = None, commit_message: str = "moedp: upload run") -> str:
+             token: str | None = None, revision: str | None = None,
+             commit_message: str = "moedp: upload run") -> str:
     """A run folder (build_run_repo's layout) to the model repo `repo_id`; `--run repo_id` then
     reads it in every command. The run is read (and refused with one line) before anything is sent."""
     return _upload(lambda folder: build_run_repo(run, folder, repo_id, checkpoint), repo_id, private, token,
