@@ -59,6 +59,7 @@ MAX_LOGGED_ERRORS = 20
 MAX_BODY_BYTES = 4 * 2**20  # a chat completion is a few KB; a knowledge base a few tens
 MAX_KNOWLEDGE_CHARS = 20_000  # what of a knowledge base goes into each execution prompt
 MAX_REPLY_CHARS = 20_000  # what of a reply is parsed (an answer is one short JSON object)
+MAX_TIMEOUT_S = 86_400.0  # a day: no answer is worth a longer wait, and the timer's C type has a bound
 
 
 @dataclass
@@ -71,6 +72,17 @@ class VLMSettings:
     camera: str = "agentview"
     size: int = 256  # pixels of the square frames sent
     max_tokens: int = 400
+
+    def __post_init__(self) -> None:
+        # a timer and a socket timeout take the deadline: inf or NaN would overflow one or never fire
+        timeout = self.timeout_s
+        if (isinstance(timeout, bool) or not isinstance(timeout, (int, float))
+                or not 0 < timeout <= MAX_TIMEOUT_S):  # also refuses NaN and inf
+            raise ControlError(f"--vlm-timeout must be a number of seconds in (0, {MAX_TIMEOUT_S:g}], got {timeout!r}")
+        for name, option in (("every", "--vlm-every"), ("size", "--vlm-size"), ("max_tokens", "max_tokens")):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ControlError(f"{option} must be an integer >= 1, got {value!r}")
 
     @classmethod
     def resolve(cls, url: str | None = None, model: str | None = None, api_key: str | None = None,
@@ -87,10 +99,6 @@ class VLMSettings:
         if not _is_http_url(settings.url):
             raise ControlError(f"--vlm-url {settings.url!r}: expected an http:// or https:// URL with a host, "
                                "e.g. http://127.0.0.1:8000/v1")
-        if settings.timeout_s <= 0:
-            raise ControlError(f"--vlm-timeout must be > 0 seconds, got {settings.timeout_s}")
-        if settings.every < 1:
-            raise ControlError(f"--vlm-every must be >= 1 policy call, got {settings.every}")
         return settings
 
 
