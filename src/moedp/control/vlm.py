@@ -79,10 +79,11 @@ class VLMSettings:
         if (isinstance(timeout, bool) or not isinstance(timeout, (int, float))
                 or not 0 < timeout <= MAX_TIMEOUT_S):  # also refuses NaN and inf
             raise ControlError(f"--vlm-timeout must be a number of seconds in (0, {MAX_TIMEOUT_S:g}], got {timeout!r}")
-        for name, option in (("every", "--vlm-every"), ("size", "--vlm-size"), ("max_tokens", "max_tokens")):
+        for name, option, unit in (("every", "--vlm-every", " policy call"), ("size", "--vlm-size", " pixel"),
+                                   ("max_tokens", "max_tokens", "")):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ControlError(f"{option} must be an integer >= 1, got {value!r}")
+                raise ControlError(f"{option} must be >= 1{unit} (an integer), got {value!r}")
 
     @classmethod
     def resolve(cls, url: str | None = None, model: str | None = None, api_key: str | None = None,
