@@ -42,6 +42,20 @@ def test_collect_train_evaluate(tmp_path, demos, method):
     assert any("train/diffusion_loss" in m for m in metrics)
     assert any("eval/nominal/success_rate" in m for m in metrics)
     assert any(run.glob("tb/events.out.tfevents.*"))
+    # training you can watch: an evaluation video per condition, and (MoE-DP) the router in TensorBoard
+    videos = sorted(p.name for p in run.glob("eval/epoch_*/videos/*.mp4"))
+    assert {v.split("_ep")[0] for v in videos} == {c.replace(":", "-") for c in conditions}
+    if method == "moe_dp":
+        from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+        events = EventAccumulator(str(run / "tb"), size_guidance={"scalars": 0, "histograms": 0})
+        events.Reload()
+        experts = config["policy"]["moe"]["num_experts"]
+        shares = [events.Scalars(f"train/expert_usage/{i:02d}")[-1].value for i in range(experts)]
+        assert sum(shares) == pytest.approx(1.0, abs=1e-3) and max(shares) < 1.0
+        assert "train/expert_usage" in events.Tags()["histograms"]
+        entropy = [e.value for e in events.Scalars("train/entropy_loss")]  # the router's mean entropy
+        assert entropy and all(0 < h <= np.log(experts) + 1e-3 for h in entropy)
 
     out = tmp_path / f"{method}-eval"
     assert moedp(["eval", "--run", str(run), "--checkpoint", "latest", "--episodes", "1", "--condition", "both",

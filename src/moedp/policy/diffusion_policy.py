@@ -31,7 +31,7 @@ from moedp.policy.denoisers import build_denoiser
 from moedp.policy.encoder import ObsEncoder
 from moedp.policy.finite import check_finite
 from moedp.policy.moe import (DenseMlp, MoE, RouterOverride, RoutingInfo, default_pruned, entropy_loss,
-                             load_balance_loss, stack_per_expert_keys)
+                             expert_usage, load_balance_loss, stack_per_expert_keys)
 from moedp.policy.normalizer import Normalizer
 from moedp.policy.precision import autocast, check_precision
 from moedp.policy.sampling import ddim_coefficients, recordings
@@ -113,7 +113,8 @@ class DiffusionPolicy(nn.Module):
         return z.flatten(1), routing
 
     def compute_loss(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, dict[str, float]]:
-        """batch: {"obs": {key: (B, To, ...)}, "action": (B, H, Da)} raw. Returns (loss, scalars to log)."""
+        """batch: {"obs": {key: (B, To, ...)}, "action": (B, H, Da)} raw. Returns (loss, scalars to log):
+        the loss terms, and for MoE-DP `expert_usage/<i>`, expert i's share of the top-k assignments."""
         actions = self.normalizer.normalize("action", batch["action"].float())
         with autocast(self.precision, actions.device):
             cond, routing = self.condition(batch["obs"])
@@ -123,15 +124,17 @@ class DiffusionPolicy(nn.Module):
         with autocast(self.precision, actions.device):
             predicted = self.denoiser(noisy, steps, cond)
         diffusion_loss = F.mse_loss(predicted.float(), noise)
-        loss, logs = diffusion_loss, {"diffusion_loss": diffusion_loss.item()}
+        loss, scalars = diffusion_loss, {"diffusion_loss": diffusion_loss}
         if routing is not None:
             moe = self.config.moe
             load = load_balance_loss(routing, moe.load_balance_fraction)
-            entropy = entropy_loss(routing)
+            entropy = entropy_loss(routing)  # the router's mean entropy, nats (ln N: uniform)
             loss = loss + moe.load_balance_weight * load + self.entropy_weight * entropy
-            logs |= {"load_balance_loss": load.item(), "entropy_loss": entropy.item()}
-        logs["loss"] = loss.item()
-        return loss, logs
+            scalars |= {"load_balance_loss": load, "entropy_loss": entropy}
+            scalars |= {f"expert_usage/{i:02d}": share for i, share in enumerate(expert_usage(routing).unbind())}
+        scalars["loss"] = loss
+        values = torch.stack([v.detach().float() for v in scalars.values()]).tolist()  # one device sync for all
+        return loss, dict(zip(scalars, values))
 
     def forward(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, dict[str, float]]:
         """The training forward pass (what DDP / Accelerate wrap): the same as compute_loss."""

@@ -347,3 +347,9 @@ def entropy_loss(routing: RoutingInfo) -> torch.Tensor:
     """L_entropy = -mean_t sum_i p_ti log(p_ti + eps): low when each sample picks one expert."""
     probs = routing.probs.reshape(-1, routing.num_experts)
     return -(probs * torch.log(probs + ENTROPY_EPS)).sum(dim=-1).mean()
+
+
+def expert_usage(routing: RoutingInfo) -> torch.Tensor:
+    """(N,) each expert's share of the top-k assignments the layer ran (sums to 1; no gradient)."""
+    chosen = routing.indices.reshape(-1)
+    return torch.bincount(chosen, minlength=routing.num_experts).float() / max(1, chosen.numel())

@@ -53,6 +53,7 @@ class EvalConfig:
     sampler: str = "ddpm"
     num_inference_steps: int | None = None  # None: the sampler's default (DDPM 100, DDIM 10)
     max_steps: int | None = None  # cut episodes short (quick checks); None: the task's horizon
+    videos: int = 1  # mp4s per condition of each evaluation during training (RUN/eval/epoch_NNNN/videos); 0: none
 
 
 @dataclass

@@ -272,7 +272,8 @@ class Trainer:
                 if self.step % cfg.log.every_steps == 0:
                     now = time.perf_counter()
                     samples = len(window) * cfg.optim.batch_size * self.accelerator.num_processes
-                    means = {f"train/{k}": sum(w[k] for w in window) / len(window) for k in window[0]}
+                    keys = [k for k in window[-1] if all(k in w for w in window)]  # a resumed window may predate a key
+                    means = {f"train/{k}": sum(w[k] for w in window) / len(window) for k in keys}
                     extra = {"train/lr": lr, "train/samples_per_s": samples / max(1e-9, now - last_log)}
                     if self.thread_choice.threads:
                         extra["train/threads"] = self.thread_choice.threads
@@ -280,6 +281,7 @@ class Trainer:
                     if self.device.type == "cuda":
                         extra["train/peak_gpu_memory_gb"] = torch.cuda.max_memory_allocated(self.device) / 2**30
                     self.logger.scalars(self.step, {**means, **extra})
+                    self.logger.expert_usage(self.step, means)
                     last_log = now
                     window.clear()
                 if self.step % cfg.log.checkpoint_every_steps == 0 and (
@@ -378,11 +380,14 @@ class Trainer:
     def _evaluate(self) -> None:
         cfg = self.config
         if self.is_main:
+            out = self.run.epoch_eval_dir(self.epoch)
             result = evaluate(self.ema.model, task=cfg.task, episodes=cfg.eval.episodes,
                               conditions=cfg.eval.conditions, workers=cfg.eval.workers,
                               sampler=cfg.eval.sampler, num_inference_steps=cfg.eval.num_inference_steps,
-                              seed=cfg.seed, max_steps=cfg.eval.max_steps, progress=True)
-            result.save(self.run.epoch_eval_dir(self.epoch))
+                              seed=cfg.seed, max_steps=cfg.eval.max_steps, progress=True,
+                              video_dir=out / "videos" if cfg.eval.videos else None,
+                              videos_per_condition=cfg.eval.videos)
+            result.save(out)
             rates = {c: s["success_rate"] for c, s in result.summary.items()}
             entry = {"step": self.step, "epoch": self.epoch, "success": rates,
                      "score": sum(rates.values()) / len(rates)}
@@ -482,6 +487,17 @@ class _Logger:
         if self.enabled:
             with open(self.path, "a") as f:
                 f.write(json.dumps(entry) + "\n")
+
+    def expert_usage(self, step: int, means: dict[str, float]) -> None:
+        """TensorBoard's distribution of top-k assignments over experts (the `train/expert_usage/<i>`
+        scalars as one histogram, x = expert index): which experts the router uses, over time."""
+        shares = [means[k] for k in sorted(means) if k.startswith("train/expert_usage/")]
+        if not self.enabled or self.tb is None or not shares:
+            return
+        counts = np.round(np.asarray(shares) * 10_000).astype(np.int64)
+        self.tb.add_histogram("train/expert_usage", np.repeat(np.arange(len(shares)), counts), step,
+                              bins=np.arange(len(shares) + 1) - 0.5)
+        self.tb.flush()
 
     def scalars(self, step: int, values: dict[str, float]) -> None:
         if not self.enabled:
