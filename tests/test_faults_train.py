@@ -3,6 +3,7 @@ a resume changes nothing silently and leaves no leftovers, checkpoints cannot be
 
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -49,6 +50,15 @@ def test_non_finite_data_is_refused_before_training_naming_key_and_demo(tmp_path
     assert not (tmp_path / "run" / "checkpoints").exists()
 
 
+@pytest.mark.parametrize("where, value", [("actions", 1e30), ("object", -2e6)])
+def test_absurd_magnitudes_are_refused_before_training_naming_key_and_demo(tmp_path, where, value):
+    path = spoiled_dataset(tmp_path / "bad.hdf5", where, value)
+    with pytest.raises(SystemExit, match=rf"holds values beyond \+-1e\+06 \({where}: 1 step\(s\) in demo\(s\) "
+                                         rf"demo_1, up to {re.escape(f'{abs(value):.3g}')}\)"):
+        Trainer(tiny_config(path), tmp_path / "run")
+    assert not (tmp_path / "run").exists()
+
+
 def test_first_non_finite_loss_stops_training_naming_step_and_demos(tmp_path, dataset):
     trainer = Trainer(tiny_config(dataset, ["optim.lr=1e30", "optim.warmup_steps=0", "optim.grad_clip_norm=0"]),
                       tmp_path / "run")  # diverges at once
@@ -71,6 +81,77 @@ def test_resume_refuses_a_conflicting_seed_or_set(tmp_path, dataset):
     # repeating the run's own values is fine
     assert moedp(["train", "--resume", str(run), "--seed", "0", "--set", "optim.batch_size=16",
                   "--max-train-steps", "3"]) == 0
+
+
+# --- a resume from a damaged or edited run folder: one line naming the file and key, nothing changed ---------
+
+def _edit_json(relative: str, change):
+    def edit(run: Path) -> None:
+        path = run / relative
+        value = json.loads(path.read_text())
+        change(value)
+        path.write_text(json.dumps(value))
+    return edit
+
+
+def _write(relative: str, text: str):
+    return lambda run: (run / relative).write_text(text)
+
+
+STATE, CONFIG = "checkpoints/latest/train_state.json", "config.json"
+DEEP = "[" * 100_000 + "]" * 100_000
+BAD_RESUMES = {
+    "train_state without step": (_edit_json(STATE, lambda s: s.pop("step")), rf"{STATE}: 'step' is missing; expected"),
+    "train_state without optimizer": (_edit_json(STATE, lambda s: s.pop("optimizer")),
+                                      rf"{STATE}: 'optimizer' is missing; expected an object"),
+    'step="abc"': (_edit_json(STATE, lambda s: s.update(step="abc")), rf"{STATE}: 'step' is 'abc'; expected an integer"),
+    "step=-5": (_edit_json(STATE, lambda s: s.update(step=-5)), rf"{STATE}: 'step' is -5; expected an integer >= 0"),
+    "wall_time=NaN": (_edit_json(STATE, lambda s: s.update(wall_time=float("nan"))), rf"{STATE}: 'wall_time' is nan"),
+    "train_state nested 100k deep": (_write(STATE, DEEP), rf"{STATE}: JSON nested too deeply"),
+    "train_state not JSON": (_write(STATE, '{"step": 3,'), rf"{STATE}: not valid JSON"),
+    "optimizer naming a missing tensor": (
+        _edit_json(STATE, lambda s: s["optimizer"]["state"]["0"].update(exp_avg={"__tensor__": "nope"})),
+        rf"{STATE}: 'optimizer' does not describe .*optimizer.safetensors"),
+    'optim.lr="fast"': (_edit_json(CONFIG, lambda c: c["optim"].update(lr="fast")),
+                        r"config.json: config optim.lr: expected a number, got 'fast'"),
+    "policy.horizon missing": (_edit_json(CONFIG, lambda c: c["policy"].pop("horizon")),
+                               r"config.json: config policy.horizon: missing"),
+    "run config nested 100k deep": (_write(CONFIG, DEEP), r"config.json: JSON nested too deeply"),
+    "changed architecture": (_edit_json(CONFIG, lambda c: c["policy"]["moe"].update(num_experts=8)),
+                             r"checkpoints/latest: does not fit the policy configured in .*config.json "
+                             r"\(moe\.pruned: \[16\] saved, \[8\] configured; .*; was the config changed"),
+    "policy config nested 100k deep": (_write("checkpoints/latest/policy/config.json", DEEP),
+                                       r"policy/config.json: JSON nested too deeply"),
+    "truncated weights": (lambda run: (run / "checkpoints/latest/model.safetensors").write_bytes(
+        (run / "checkpoints/latest/model.safetensors").read_bytes()[:1000]), r"model.safetensors: not a readable"),
+}
+
+
+@pytest.fixture(scope="module")
+def trained_run(tmp_path_factory, dataset):
+    run = tmp_path_factory.mktemp("resume") / "run"
+    Trainer(tiny_config(dataset), run).fit(until_step=2)
+    return run
+
+
+def _snapshot(folder: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+@pytest.mark.parametrize("case", list(BAD_RESUMES))
+def test_a_bad_run_folder_is_one_line_on_resume_and_changes_nothing(case, trained_run, tmp_path, capsys):
+    edit, message = BAD_RESUMES[case]
+    run = tmp_path / "run"
+    shutil.copytree(trained_run, run)
+    edit(run)
+    before = _snapshot(run)
+    with pytest.raises(SystemExit) as exited:
+        moedp(["train", "--resume", str(run), "--max-train-steps", "3"])
+    text = exited.value.code
+    assert isinstance(text, str) and "\n" not in text and text.startswith("moedp train"), text  # exit status 1
+    assert re.search(message, text), text
+    assert "Traceback" not in capsys.readouterr().err
+    assert _snapshot(run) == before
 
 
 def test_resume_removes_stale_tmp_left_by_a_kill(tmp_path, dataset):

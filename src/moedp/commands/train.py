@@ -53,6 +53,8 @@ def run(args: argparse.Namespace) -> int:
             config = TrainConfig.from_dict(json.loads(config_path.read_text()))
         except (TypeError, ValueError) as e:  # json.JSONDecodeError is a ValueError
             raise SystemExit(f"moedp train --resume: {config_path}: {e}") from None
+        except RecursionError:
+            raise SystemExit(f"moedp train --resume: {config_path}: JSON nested too deeply to be a run config") from None
         _refuse_changes_on_resume(config, args)
         resume = True
     else:

@@ -114,8 +114,8 @@ def load_checkpoint(directory: str | Path) -> tuple[dict, dict[str, torch.Tensor
             raise CheckpointError(f"{source}: expected a JSON object (a policy config), got {type(value).__name__}")
     missing = [key for key in REQUIRED_CONFIG_KEYS if key not in config]
     if missing:
-        raise CheckpointError(f"{config_path}: no {', '.join(missing)}; a policy config must give them "
-                              "(a default would silently make another policy)")
+        raise CheckpointError(f"{config_path}: no {', '.join(repr(k) for k in missing)}; a policy config gives "
+                              f"{', '.join(REQUIRED_CONFIG_KEYS)} (a default would silently make another policy)")
     try:
         differences = _diff(saved_config, config)
     except RecursionError:

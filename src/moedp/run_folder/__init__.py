@@ -135,6 +135,8 @@ class RunFolder:
             return json.loads(self.config_path.read_text())
         except json.JSONDecodeError as err:
             raise RunFolderError(f"{self.config_path}: not valid JSON ({err})") from None
+        except RecursionError:
+            raise RunFolderError(f"{self.config_path}: JSON nested too deeply to be a run config") from None
 
     def resolve_checkpoint(self, checkpoint: str | os.PathLike | None = None) -> tuple[str, Path]:
         """(name, policy folder) by the module's checkpoint rule."""

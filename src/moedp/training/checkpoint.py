@@ -24,6 +24,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 from pathlib import Path
 from typing import Any
 
@@ -241,12 +242,18 @@ def _check_train_state(state: Any, path: Path) -> None:
         fail("optimizer", "an object with 'state' and 'param_groups' (torch's optimizer state_dict)")
 
 
+_SIZE_MISMATCH = re.compile(r"size mismatch for (\S+): copying a param with shape torch\.Size\(\[(.*?)\]\) from "
+                            r"checkpoint, the shape in current model is torch\.Size\(\[(.*?)\]\)")
+
+
 def unfit_checkpoint_error(directory: Path, config_path: Path, err: Exception) -> CheckpointError:
     """The one-line error for weights or an optimiser state that do not fit the configured policy
-    (torch's message spans lines: its first problems are kept)."""
-    lines = [line.strip() for line in str(err).splitlines() if line.strip()]
-    if lines and lines[0].startswith("Error(s) in loading state_dict"):
-        lines = lines[1:]
-    shown = "; ".join(lines[:3])[:400] + (f"; ... ({len(lines)} problems)" if len(lines) > 3 else "")
+    (torch's message spans lines: the first problems are kept, shapes written short)."""
+    problems = [f"{name}: [{saved}] saved, [{configured}] configured"
+                for name, saved, configured in _SIZE_MISMATCH.findall(str(err))]
+    if not problems:
+        problems = [line.strip() for line in str(err).splitlines()
+                    if line.strip() and not line.startswith("Error(s) in loading state_dict")]
+    shown = "; ".join(problems[:3])[:400] + (f"; ... ({len(problems)} problems)" if len(problems) > 3 else "")
     return CheckpointError(f"{directory}: does not fit the policy configured in {config_path} ({shown}); "
                            "was the config changed after the run started?")

@@ -133,12 +133,53 @@ class TrainConfig:
             data["data"] = {**data["data"], "filter_key": None}  # a run from before filter keys used every demo
         sections = {"data": DataConfig, "optim": OptimConfig, "eval": EvalConfig, "log": LogConfig,
                     "adaptive": AdaptiveMoEConfig}
+        _check_field_types(cls, data, "")  # e.g. optim.lr="fast" in an edited config.json: one line naming it
+        if isinstance(data.get("policy"), dict):
+            from moedp.policy.checkpoint import REQUIRED_CONFIG_KEYS
+
+            missing = [f"policy.{k}" for k in REQUIRED_CONFIG_KEYS if k not in data["policy"]]
+            if missing:  # a default would silently train (or resume into) another policy
+                raise ValueError(f"config {missing[0]}: missing; a run config gives {', '.join(missing)}")
         for name, section in sections.items():
             if name in data:
                 data[name] = _section(section, data[name], name)
         if "policy" in data:
             data["policy"] = PolicyConfig.from_dict(data["policy"])
         return cls(**data)
+
+
+def _check_field_types(cls: type, values: Any, path: str) -> None:
+    """Each value of a config read from JSON against its field's type, nested sections included;
+    a ValueError names the first dotted key that does not fit (floats must be finite)."""
+    import math
+
+    if not isinstance(values, dict):
+        return  # reported by the section's own check
+    hints = typing.get_type_hints(cls)
+    for key, value in values.items():
+        if key not in hints:
+            continue  # unknown keys are reported by name when the section is built
+        tp, where = hints[key], f"{path}.{key}" if path else key
+        if dataclasses.is_dataclass(value) or (value is None and type(None) in typing.get_args(tp)):
+            continue  # a section already built, or null where the field may be None
+        try:
+            _convert(_as_json(value), tp)
+        except _Mismatch:
+            raise ValueError(f"config {where}: expected {_type_name(tp)}, got {value!r}"[:300]) from None
+        if _strip_optional(tp) is float and isinstance(value, float) and not math.isfinite(value):
+            raise ValueError(f"config {where}: expected a finite number, got {value!r}")
+        section = _dataclass_of(tp)
+        if section is not None:
+            _check_field_types(section, value, where)
+
+
+def _as_json(value: Any) -> Any:
+    """Tuples as lists, as JSON holds them (a config dict from dataclasses.asdict has tuples)."""
+    if isinstance(value, (list, tuple)):
+        return [_as_json(v) for v in value]
+    if isinstance(value, dict):
+        return {k: _as_json(v) for k, v in value.items()}
+    return value
 
 
 def config_differences(a: Any, b: Any, path: str = "") -> list[tuple[str, Any, Any]]:

@@ -513,18 +513,36 @@ class _Logger:
 
 
 def _check_finite_episodes(episodes, path: Path) -> None:
-    """SystemExit naming every key (and its first demos) holding NaN or inf, before training."""
-    problems = []
+    """SystemExit naming every key (and its first demos) holding NaN or inf, or a value beyond
+    +-MAX_ABS_VALUE (no robot reports or takes one: a unit bug or a corrupted file, and normalised
+    it would squash every other value of the key to one point), before training."""
+    from moedp.policy.finite import MAX_ABS_VALUE
+
+    def demos_of(rows: np.ndarray) -> str:
+        demos = sorted({episodes.names[int(np.searchsorted(episodes.bounds[:, 1], r, side="right"))] for r in rows})
+        return f"{', '.join(demos[:5])}{' ...' if len(demos) > 5 else ''}"
+
+    non_finite, absurd = [], []
     for key, values in [*episodes.obs.items(), ("actions", episodes.actions)]:
         if values.dtype.kind != "f":
             continue
-        bad_rows = np.flatnonzero(~np.isfinite(values.reshape(len(values), -1)).all(axis=1))
+        flat = values.reshape(len(values), -1)
+        finite = np.isfinite(flat)
+        bad_rows = np.flatnonzero(~finite.all(axis=1))
         if len(bad_rows):
-            demos = sorted({episodes.names[int(np.searchsorted(episodes.bounds[:, 1], r, side="right"))] for r in bad_rows})
-            problems.append(f"{key}: {len(bad_rows)} step(s) in demo(s) {', '.join(demos[:5])}{' ...' if len(demos) > 5 else ''}")
-    if problems:
-        raise SystemExit(f"moedp train: {path} holds NaN or inf values ({'; '.join(problems)}); "
+            non_finite.append(f"{key}: {len(bad_rows)} step(s) in demo(s) {demos_of(bad_rows)}")
+        large = finite & (np.abs(np.where(finite, flat, 0)) > MAX_ABS_VALUE)
+        large_rows = np.flatnonzero(large.any(axis=1))
+        if len(large_rows):
+            peak = float(np.abs(flat[large]).max())
+            absurd.append(f"{key}: {len(large_rows)} step(s) in demo(s) {demos_of(large_rows)}, up to {peak:.3g}")
+    if non_finite:
+        raise SystemExit(f"moedp train: {path} holds NaN or inf values ({'; '.join(non_finite)}); "
                          "fix or drop those demos (--num-demos, data filter keys)")
+    if absurd:
+        raise SystemExit(f"moedp train: {path} holds values beyond +-{MAX_ABS_VALUE:g} ({'; '.join(absurd)}); "
+                         "no robot reports or takes such a value: fix or drop those demos (--num-demos, data "
+                         "filter keys)")
 
 
 def _batched(batch):
