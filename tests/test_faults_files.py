@@ -1,6 +1,12 @@
 """Faults and bad input around files: nothing overwritten unasked, options validated up front,
-run folders that survive a kill at any moment, checkpoints that cannot be silently corrupted."""
+run folders that survive a kill at any moment, checkpoints that cannot be silently corrupted, and a
+full disk, a read-only folder or a truncated or malformed file answered in one line naming it."""
 
+import contextlib
+import json
+import os
+import shutil
+import subprocess
 import time
 
 import pytest
@@ -147,3 +153,191 @@ def test_report_never_overwrites_an_earlier_page_unasked(tmp_path, capsys):
     assert capsys.readouterr().err.splitlines() == [f"moedp report: {refusal(tmp_path / 'docs' / 'results_figures')}"]
     assert not out.exists()
     assert moedp([*command, "--overwrite"]) == 0 and out.is_file()
+
+
+# --- a full disk, a read-only folder, truncated or malformed files: one line, nothing half-written -----------
+
+
+@contextlib.contextmanager
+def small_file_system(path, size_bytes: int):
+    """A real tmpfs of `size_bytes` at `path` (root only): writes past it fail with ENOSPC."""
+    path.mkdir()
+    if os.geteuid() != 0 or subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size_bytes}", "tmpfs", str(path)],
+                                           capture_output=True).returncode != 0:
+        pytest.skip("mounting a small tmpfs (a real full file system) needs root")
+    try:
+        yield path
+    finally:
+        subprocess.run(["umount", "-l", str(path)], check=False)
+
+
+@contextlib.contextmanager
+def read_only(path):
+    """Make the folder `path` read-only for this process: a read-only remount of a tmpfs holding
+    its files when root (root ignores permissions), else no write permission."""
+    if os.geteuid() == 0:
+        copy = path.with_name(path.name + ".files")
+        shutil.move(path, copy)
+        path.mkdir()
+        if subprocess.run(["mount", "-t", "tmpfs", "tmpfs", str(path)], capture_output=True).returncode != 0:
+            pytest.skip("cannot mount a tmpfs to make a read-only folder")
+        try:
+            shutil.copytree(copy, path, dirs_exist_ok=True)
+            subprocess.run(["mount", "-o", "remount,ro", str(path)], check=True)
+            yield path
+        finally:
+            subprocess.run(["umount", "-l", str(path)], check=False)
+    else:
+        modes = {p: p.stat().st_mode for p in [path, *path.rglob("*")] if p.is_dir()}
+        for p in modes:
+            p.chmod(0o555)
+        try:
+            yield path
+        finally:
+            for p, mode in modes.items():
+                p.chmod(mode)
+
+
+def tree(folder) -> dict[str, bytes]:
+    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def train_argv(dataset, out, *extra) -> list[str]:
+    from test_train import TINY
+
+    sets = [*TINY, "log.checkpoint_every_steps=2", "log.checkpoint_min_seconds=0", "log.tensorboard=false"]
+    return ["train", "--dataset", str(dataset), "--out", str(out), *extra, *(a for s in sets for a in ("--set", s))]
+
+
+@pytest.fixture(scope="module")
+def demos(tmp_path_factory):
+    from helpers import write_synthetic
+
+    return write_synthetic(tmp_path_factory.mktemp("demos") / "demos.hdf5", lengths=(60, 50, 70))
+
+
+def test_a_full_disk_during_a_checkpoint_keeps_the_last_one_and_leaves_no_partial_one(tmp_path, demos):
+    from moedp.training.checkpoint import find_checkpoint, is_complete
+
+    moedp(train_argv(demos, tmp_path / "measure", "--max-train-steps", "2"))  # one checkpoint's size, on disk
+    one = sum(p.stat().st_size for p in (tmp_path / "measure" / "checkpoints" / "latest").rglob("*") if p.is_file())
+    with small_file_system(tmp_path / "disk", int(1.5 * one) + 2**20) as disk:  # room for one checkpoint only
+        run = disk / "run"
+        with pytest.raises(SystemExit) as exited:
+            moedp(train_argv(demos, run, "--max-train-steps", "6"))
+        latest = run / "checkpoints" / "latest"
+        assert exited.value.code == (f"moedp train: {latest}: could not write the checkpoint (No space left on "
+                                     "device); the partial one was removed, latest (step 2) is kept")
+        assert not list(run.rglob("*.tmp")) and sorted(p.name for p in (run / "checkpoints").iterdir()) == ["latest"]
+        assert is_complete(latest) and find_checkpoint(run / "checkpoints") == latest
+        assert json.loads((latest / "train_state.json").read_text())["step"] == 2
+
+
+def test_a_read_only_output_folder_is_one_line_before_any_work(tmp_path, demos, capsys):
+    from moedp.training.trainer import Trainer
+    from test_train import tiny_config
+
+    (tmp_path / "out").mkdir()
+    Trainer(tiny_config(demos), tmp_path / "out" / "run").fit(until_step=2)
+    with read_only(tmp_path / "out") as folder:
+        reason = "is on a read-only file system" if os.geteuid() == 0 else "is not writable (permission denied)"
+        before = tree(folder)
+        with pytest.raises(SystemExit) as exited:
+            moedp(train_argv(demos, folder / "new_run", "--max-train-steps", "2"))
+        assert exited.value.code == f"moedp train: --out {folder / 'new_run'}: cannot be written: {folder} {reason}"
+        with pytest.raises(SystemExit) as exited:
+            moedp(["train", "--resume", str(folder / "run")])
+        assert exited.value.code == (f"moedp train: --resume {folder / 'run'}: cannot be written: "
+                                     f"{folder / 'run'} {reason}")
+        capsys.readouterr()
+        started = time.perf_counter()
+        assert moedp(["collect", "--task", TASK, "--episodes", "1", "--workers", "1",
+                      "--out", str(folder / "demos.hdf5")]) == 1
+        assert time.perf_counter() - started < 5  # before any episode
+        assert capsys.readouterr().out.splitlines() == [
+            f"moedp collect: error: --out {folder / 'demos.hdf5'}: cannot be written: {folder} {reason}"]
+        assert tree(folder) == before
+
+
+@pytest.fixture(scope="module")
+def lerobot_folder(tmp_path_factory):
+    from test_lerobot import write_lerobot_v3
+
+    return write_lerobot_v3(tmp_path_factory.mktemp("lerobot") / "so100")
+
+
+@pytest.mark.parametrize("relative", ["data/chunk-000/file-000.parquet", "meta/episodes/chunk-000/file-000.parquet",
+                                      "meta/tasks.parquet"])
+def test_a_truncated_parquet_file_is_one_line_in_inspect_and_train(relative, lerobot_folder, tmp_path, capsys):
+    folder = tmp_path / "so100"
+    shutil.copytree(lerobot_folder, folder)
+    damaged = folder / relative
+    damaged.write_bytes(damaged.read_bytes()[: damaged.stat().st_size // 2])
+    expected = f"{damaged}: not a readable parquet file, truncated or corrupted? (no parquet footer)"
+    with pytest.raises(SystemExit) as exited:
+        moedp(["inspect", str(folder)])
+    assert exited.value.code == f"moedp inspect: {expected}"
+    sets = ['policy.encoder.lowdim={"state": -1}', "policy.action_dim=3", "optim.batch_size=4",
+            "policy.unet.down_dims=[8,16]", "policy.unet.step_embed_dim=8", "eval.every_epochs=0"]
+    with pytest.raises(SystemExit) as exited:
+        moedp(["train", "--dataset", str(folder), "--policy", "dp", "--out", str(tmp_path / "run"),
+               *(a for s in sets for a in ("--set", s))])
+    assert exited.value.code == f"moedp train: {expected}"
+    assert "Traceback" not in capsys.readouterr().err
+    assert not (tmp_path / "run").exists()
+
+
+DEEP_OBJECT = '{"a":' * 100_000 + "1" + "}" * 100_000
+
+
+def _policy_edits():
+    from safetensors import safe_open
+    from safetensors.torch import load_file, save_file
+
+    def metadata(change):
+        def edit(policy):
+            weights = policy / "model.safetensors"
+            with safe_open(str(weights), "pt") as f:
+                meta = dict(f.metadata())
+            tensors = load_file(str(weights))
+            change(meta)
+            save_file(tensors, str(weights), metadata=meta)
+        return edit
+
+    def without_horizon(policy):  # from both config files: a default horizon would be used silently
+        config = json.loads((policy / "config.json").read_text())
+        del config["horizon"]
+        (policy / "config.json").write_text(json.dumps(config))
+        metadata(lambda m: m.update(config=json.dumps(config, indent=2)))(policy)
+
+    return {
+        "config.json nested 100k deep": (lambda p: (p / "config.json").write_text(DEEP_OBJECT),
+                                         "config.json: JSON nested too deeply to be a moedp file"),
+        "config.json a list": (lambda p: (p / "config.json").write_text("[1]"),
+                               "config.json: expected a JSON object (a policy config), got list"),
+        "weights metadata without config": (metadata(lambda m: m.pop("config")),
+                                            "model.safetensors: its metadata holds no 'config'"),
+        "weights metadata config not JSON": (metadata(lambda m: m.update(config="{not json")),
+                                             "model.safetensors: metadata 'config': not valid JSON"),
+        "horizon missing from both": (without_horizon, "config.json: no 'horizon'; a policy config gives"),
+    }
+
+
+@pytest.mark.parametrize("case", ["config.json nested 100k deep", "config.json a list",
+                                  "weights metadata without config", "weights metadata config not JSON",
+                                  "horizon missing from both"])
+def test_a_malformed_policy_checkpoint_is_one_line_in_eval_naming_the_file(case, tmp_path, capsys):
+    from test_serve import tiny_policy
+
+    run = tmp_path / "run"
+    policy = run / "checkpoints" / "best" / "policy"
+    tiny_policy().save_pretrained(policy)
+    (run / "config.json").write_text(json.dumps({"task": TASK, "eval": {"conditions": "nominal"}}))
+    edit, message = _policy_edits()[case]
+    edit(policy)
+    capsys.readouterr()
+    assert moedp(["eval", "--run", str(run), "--episodes", "1", "--workers", "1"]) == 1
+    out, err = capsys.readouterr()
+    assert out.splitlines()[-1].startswith(f"moedp eval: error: {policy}/"), out
+    assert message in out.splitlines()[-1] and "Traceback" not in err
+    assert not (run / "eval").exists()

@@ -33,7 +33,7 @@ import numpy as np
 from tqdm import tqdm
 
 from moedp import sim
-from moedp.atomic import refuse_existing
+from moedp.atomic import refuse_existing, unwritable_reason
 from moedp.data.hdf5 import START_KEYS, DatasetWriter
 from moedp.sim.primitives import OPEN
 
@@ -107,6 +107,8 @@ def collect(task: str, episodes: int, out: str | Path, observations: str = "lowd
     if out.is_dir():
         raise CollectError(f"--out {out} is a directory; give the .hdf5 file to write")
     refuse_existing(out, overwrite, CollectError)
+    if (reason := unwritable_reason(out)) is not None:  # before any episode, not after all of them
+        raise CollectError(f"--out {out}: cannot be written: {reason}")
 
     if episodes < 1:
         raise CollectError(f"--episodes must be >= 1, got {episodes}")

@@ -39,6 +39,7 @@ def run(args: argparse.Namespace) -> int:
 
     if args.set_file is not None:
         args.set = [*read_set_file(args.set_file), *args.set]
+    from moedp.atomic import unwritable_reason
     from moedp.training.config import TrainConfig
     from moedp.data.hdf5 import DatasetError
     from moedp.policy.checkpoint import CheckpointError
@@ -65,6 +66,8 @@ def run(args: argparse.Namespace) -> int:
             raise SystemExit(f"moedp train: {run_dir} already holds a run; continue it with --resume {run_dir}")
         config = build_config(args)
         resume = False
+    if (reason := unwritable_reason(run_dir / "config.json")) is not None:  # before the data is loaded
+        raise SystemExit(f"moedp train: {'--resume' if resume else '--out'} {run_dir}: cannot be written: {reason}")
     fresh_dir = not resume and not run_dir.exists()
     try:
         try:
@@ -82,6 +85,10 @@ def run(args: argparse.Namespace) -> int:
         if args.debug:
             raise
         raise SystemExit(f"moedp train: {e}") from None
+    except OSError as e:  # e.g. the disk filled up while writing metrics.jsonl or summary.json
+        if args.debug:
+            raise
+        raise SystemExit(f"moedp train: {e.filename or run_dir}: {e.strerror or e}") from None
     if trainer.is_main:
         print(json.dumps(summary, indent=1))
     return 0

@@ -18,7 +18,7 @@ import h5py
 import numpy as np
 
 from moedp.data.hdf5 import DatasetError, DemoFile
-from moedp.data.lerobot import ACTION_FEATURE, INDEX_FEATURES, LeRobotFolder, default_key
+from moedp.data.lerobot import ACTION_FEATURE, INDEX_FEATURES, LeRobotFolder, default_key, read_parquet
 
 
 def hdf5_summary(path: str | Path) -> dict[str, Any]:
@@ -82,8 +82,6 @@ def inspect_hdf5(path: Path) -> list[str]:
 
 def lerobot_summary(folder: str | Path) -> dict[str, Any]:
     """`hdf5_summary`'s facts for a LeRobot v3 folder, plus each feature's moedp key after import."""
-    import pyarrow.parquet as pq
-
     meta = LeRobotFolder(folder)
     lengths = [int(e["length"]) for e in meta.episodes]
     action = meta.feature(ACTION_FEATURE)
@@ -91,7 +89,7 @@ def lerobot_summary(folder: str | Path) -> dict[str, Any]:
     for path in sorted({meta.data_file(e) for e in meta.episodes}):
         if not path.is_file():
             raise DatasetError(f"{path}: data file not found (from info.json data_path)")
-        column = pq.read_table(path, columns=[ACTION_FEATURE])[ACTION_FEATURE].combine_chunks()
+        column = read_parquet(path, [ACTION_FEATURE])[ACTION_FEATURE].combine_chunks()
         flat = column.flatten() if hasattr(column, "flatten") else column  # (fixed-size) list per frame
         values = flat.to_numpy(zero_copy_only=False).astype(np.float64).reshape(len(column), -1)
         low = values.min(0) if low is None else np.minimum(low, values.min(0))

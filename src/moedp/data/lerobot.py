@@ -49,6 +49,33 @@ IMAGE_FEATURE_PREFIX = "observation.images."
 INDEX_FEATURES = {"timestamp", "frame_index", "episode_index", "index", "task_index"}
 
 
+def read_parquet(path: str | os.PathLike, columns: Sequence[str] | None = None):
+    """pyarrow.parquet.read_table; a truncated or corrupted file is a DatasetError naming it."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    try:
+        return pq.read_table(path, columns=None if columns is None else list(columns))
+    except (pa.ArrowException, OSError) as err:
+        raise DatasetError(_unreadable(path, err)) from None
+
+
+def parquet_columns(path: str | os.PathLike) -> list[str]:
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    try:
+        return list(pq.read_schema(path).names)
+    except (pa.ArrowException, OSError) as err:
+        raise DatasetError(_unreadable(path, err)) from None
+
+
+def _unreadable(path: str | os.PathLike, err: Exception) -> str:
+    text = str(err)
+    detail = "no parquet footer" if "magic bytes not found" in text else (text.splitlines() or [type(err).__name__])[0]
+    return f"{path}: not a readable parquet file, truncated or corrupted? ({detail[:200]})"
+
+
 def is_lerobot_folder(path: str | os.PathLike) -> bool:
     return Path(path).is_dir() and (Path(path) / INFO_FILE).is_file()
 
@@ -103,15 +130,13 @@ class LeRobotFolder:
                 if k.startswith("observation.") and f.get("dtype") not in ("video", "image", "string")]
 
     def _read_episodes(self) -> list[dict[str, Any]]:
-        import pyarrow.parquet as pq
-
         files = sorted((self.root / "meta" / "episodes").glob("chunk-*/file-*.parquet"))
         if not files:
             raise DatasetError(f"{self.root / 'meta' / 'episodes'}: no chunk-*/file-*.parquet; expected the v3 "
                                "episodes metadata")
         rows = []
         for path in files:
-            table = pq.read_table(path, columns=None)
+            table = read_parquet(path)
             columns = set(table.column_names)
             missing = [c for c in ("episode_index", "length", "data/chunk_index", "data/file_index") if c not in columns]
             if missing:
@@ -121,12 +146,10 @@ class LeRobotFolder:
         return sorted(rows, key=lambda r: r["episode_index"])
 
     def _read_tasks(self) -> dict[int, str]:
-        import pyarrow.parquet as pq
-
         path = self.root / "meta" / "tasks.parquet"
         if not path.is_file():
             return {}
-        table = pq.read_table(path)
+        table = read_parquet(path)
         text = [c for c in table.column_names if c != "task_index" and str(table.schema.field(c).type) in ("string", "large_string")]
         if "task_index" not in table.column_names or not text:
             raise DatasetError(f"{path}: expected a task_index column and the task strings (index or 'task' column), "
@@ -157,16 +180,15 @@ class _DataFiles:
 
     def episode(self, path: Path, episode_index: int, length: int) -> dict[str, np.ndarray]:
         import pyarrow.compute as pc
-        import pyarrow.parquet as pq
 
         if path != self._path:
             if not path.is_file():
                 raise DatasetError(f"{path}: data file not found (from info.json data_path)")
-            names = set(pq.read_schema(path).names)
+            names = set(parquet_columns(path))
             missing = [c for c in (*self.columns, "episode_index", "frame_index") if c not in names]
             if missing:
                 raise DatasetError(f"{path}: missing column(s) {missing}; the file has {sorted(names)}")
-            self._table = pq.read_table(path, columns=[*self.columns, "episode_index", "frame_index"])
+            self._table = read_parquet(path, [*self.columns, "episode_index", "frame_index"])
             self._path = path
         rows = self._table.filter(pc.equal(self._table["episode_index"], episode_index))
         rows = rows.sort_by("frame_index")
@@ -219,7 +241,6 @@ def _subtask_labels(meta: LeRobotFolder, column: str, episodes: Sequence[Mapping
                     ) -> tuple[list[str], dict[int, np.ndarray]]:
     """(subtask names, per-episode labels) from the per-frame `column` of the data files."""
     import pyarrow.compute as pc
-    import pyarrow.parquet as pq
 
     values: dict[int, list] = {}
     by_file: dict[Path, list[int]] = {}
@@ -228,9 +249,9 @@ def _subtask_labels(meta: LeRobotFolder, column: str, episodes: Sequence[Mapping
     for path, indices in by_file.items():
         if not path.is_file():
             raise DatasetError(f"{path}: data file not found (from info.json data_path)")
-        if column not in pq.read_schema(path).names:
+        if column not in parquet_columns(path):
             raise DatasetError(f"{path}: missing column {column!r} (data.subtask_column)")
-        table = pq.read_table(path, columns=[column, "episode_index", "frame_index"])
+        table = read_parquet(path, [column, "episode_index", "frame_index"])
         for index in indices:
             rows = table.filter(pc.equal(table["episode_index"], index)).sort_by("frame_index")
             values[index] = [v[0] if isinstance(v, list) and len(v) == 1 else v for v in rows[column].to_pylist()]
@@ -428,6 +449,6 @@ def convert(
 def _image_cells(pq, path: Path, episode_index: int, columns: list[str]) -> dict[str, list]:
     import pyarrow.compute as pc
 
-    table = pq.read_table(path, columns=[*columns, "episode_index", "frame_index"])
+    table = read_parquet(path, [*columns, "episode_index", "frame_index"])
     rows = table.filter(pc.equal(table["episode_index"], episode_index)).sort_by("frame_index")
     return {c: rows[c].to_pylist() for c in columns}

@@ -95,15 +95,24 @@ def save_training_checkpoint(directory: Path, ema_policy, model_state: dict, opt
     except BaseException as err:
         remove_tree(tmp)
         if isinstance(err, (OSError, SafetensorError)):
-            reason = err.strerror if isinstance(err, OSError) and err.strerror else str(err)
-            raise CheckpointError(f"{directory}: could not write the checkpoint ({reason}); the previous "
-                                  "checkpoint is kept and the partial one removed") from None
+            kept = find_checkpoint(directory.parent, directory.name)
+            raise CheckpointError(f"{directory}: could not write the checkpoint ({_io_reason(err)}); the partial "
+                                  "one was removed, " + (f"{kept.name} (step {_step_of(kept)}) is kept" if kept
+                                                         else "no earlier checkpoint exists")) from None
         raise
     try:
         _publish(tmp, directory)
     except OSError as err:  # the renames failed: what is on disk is still recoverable on resume
         raise CheckpointError(f"{directory}: could not publish the checkpoint ({err.strerror or err}); "
                               f"{tmp} holds it, `moedp train --resume` picks it up") from None
+
+
+def _io_reason(err: Exception) -> str:
+    """'No space left on device' from an OSError or from safetensors' wrapped I/O error."""
+    if isinstance(err, OSError) and err.strerror:
+        return err.strerror
+    match = re.search(r"I/O error: (.*?) \(os error \d+\)", str(err))
+    return match.group(1) if match else str(err)
 
 
 def _old(directory: Path) -> Path:
