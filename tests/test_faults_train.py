@@ -122,6 +122,9 @@ BAD_RESUMES = {
                              r"\(moe\.pruned: \[16\] saved, \[8\] configured; .*; was the config changed"),
     "policy config nested 100k deep": (_write("checkpoints/latest/policy/config.json", DEEP),
                                        r"policy/config.json: JSON nested too deeply"),
+    "latest without optimizer.safetensors": (lambda run: (run / "checkpoints/latest/optimizer.safetensors").unlink(),
+                                             r"checkpoints/latest: incomplete training checkpoint \(no "
+                                             r"optimizer.safetensors\); restore the files, or delete"),
     "truncated weights": (lambda run: (run / "checkpoints/latest/model.safetensors").write_bytes(
         (run / "checkpoints/latest/model.safetensors").read_bytes()[:1000]), r"model.safetensors: not a readable"),
 }

@@ -176,6 +176,17 @@ def find_checkpoint(checkpoints: Path, name: str = LATEST) -> Path | None:
     return _newest(_candidates(checkpoints, name))
 
 
+def incomplete_checkpoint_error(checkpoints: Path, name: str = LATEST) -> CheckpointError | None:
+    """When no complete checkpoint `name` exists but `<name>` or `<name>.old` does: the error naming
+    what it lacks (kills never leave that; a resume from step 0 would silently drop the run's progress)."""
+    for folder in (Path(checkpoints) / name, Path(checkpoints) / f"{name}.old"):
+        if folder.is_dir() and not is_complete(folder):
+            missing = [f for f in CHECKPOINT_FILES if not (folder / f).is_file()]
+            return CheckpointError(f"{folder}: incomplete training checkpoint (no {', '.join(missing)}); restore "
+                                   f"the files, or delete {folder} to start the run again from step 0")
+    return None
+
+
 def recover_checkpoint(checkpoints: Path, name: str = LATEST) -> list[str]:
     """Finish a publication a kill interrupted, so that `<name>` is the newest complete
     checkpoint again, and delete the complete temp folders it makes redundant. Safe to be

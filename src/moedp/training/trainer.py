@@ -34,8 +34,9 @@ from moedp.policy.moe import stack_per_expert_optimizer_state
 from moedp.policy.precision import resolve_precision
 from moedp.training.adaptive_moe import AdaptiveMoE
 from moedp.run_folder import BEST, LATEST, RunFolder
-from moedp.training.checkpoint import (find_checkpoint, is_complete, load_training_checkpoint, recover_checkpoint,
-                                       save_training_checkpoint, unfit_checkpoint_error)
+from moedp.training.checkpoint import (find_checkpoint, incomplete_checkpoint_error, is_complete,
+                                       load_training_checkpoint, recover_checkpoint, save_training_checkpoint,
+                                       unfit_checkpoint_error)
 from moedp.training.config import INFER_FROM_DATA
 from moedp.training.threads import AUTO, ThreadChoice, available_cores
 
@@ -187,6 +188,8 @@ class Trainer:
         ema_state = None
         checkpoint = find_checkpoint(self.run.checkpoints) if resume else None
         if resume and checkpoint is None:
+            if (damaged := incomplete_checkpoint_error(self.run.checkpoints)) is not None:
+                raise damaged
             if self.is_main:
                 print(f"moedp train: no checkpoint in {self.run.checkpoints} yet; starting from step 0")
         if checkpoint is not None:
