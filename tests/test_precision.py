@@ -33,6 +33,9 @@ def test_auto_takes_bf16_only_where_the_cpu_has_it(tmp_path):
     assert chosen == "bf16" and "emulated" in note
     with pytest.raises(PrecisionError, match="auto, fp32, bf16"):
         resolve_precision("fp16", "cpu")
+    # sampling on a CPU: the fp32 fast path beats bf16 at rollout batch sizes, so auto keeps fp32
+    assert resolve_precision("auto", "cpu", with_bf16, purpose="inference")[0] == "fp32"
+    assert resolve_precision("bf16", "cpu", with_bf16, purpose="inference")[0] == "bf16"
 
 
 def test_this_machine_reads_its_own_flags():

@@ -48,7 +48,7 @@ def run(args: argparse.Namespace) -> int:
 
     torch.set_num_threads(args.threads)
     device = args.device or ("cuda" if torch.cuda.is_available() else "cpu")
-    precision, note = resolve_precision(args.precision, device)
+    precision, note = resolve_precision(args.precision, device, purpose="inference")
     if args.precision == "auto":
         print(f"moedp eval: {note}")
     try:

@@ -21,8 +21,8 @@ from pathlib import Path
 
 # torch is imported inside the functions: the commands read PRECISIONS for their --help without it
 PRECISIONS = ("auto", "fp32", "bf16")
-PRECISION_HELP = ("the policy's arithmetic: fp32 (default), bf16, or auto (bf16 where the CPU or GPU computes "
-                  "it natively, else fp32)")
+PRECISION_HELP = ("the policy's arithmetic: fp32 (default), bf16, or auto (bf16 on a GPU that has it; fp32 on a "
+                  "CPU, where sampling in fp32 is faster)")
 AUTO = "auto"
 CPU_BF16_FLAGS = ("avx512_bf16", "amx_bf16")
 CPUINFO = "/proc/cpuinfo"
@@ -70,11 +70,19 @@ def check_precision(name: str) -> str:
     return name
 
 
-def resolve_precision(name: str, device, cpuinfo: str = CPUINFO) -> tuple[str, str]:
-    """`name` (auto | fp32 | bf16) -> (fp32 | bf16, a one-line note saying what was chosen and why)."""
+def resolve_precision(name: str, device, cpuinfo: str = CPUINFO, purpose: str = "training") -> tuple[str, str]:
+    """`name` (auto | fp32 | bf16) -> (fp32 | bf16, a one-line note saying what was chosen and why).
+
+    purpose "inference": `auto` stays fp32 on a CPU whatever its flags, because the sampler's fp32 fast
+    path (torch.jit-recorded, policy/sampling.py) beats bf16 under autocast at the batch sizes of a rollout
+    (batch 1, CPU time per chunk: cpu_lowdim 1.8 vs 4.8 ms, cpu_image 28 vs 41 ms; docs/cpu_recipe.md)."""
     check_precision(name)
     native, why = native_bf16(device, cpuinfo)
     if name == AUTO:
+        import torch
+
+        if purpose == "inference" and torch.device(device).type == "cpu":
+            return "fp32", "precision=auto: fp32 (sampling on a CPU: the fp32 fast path is faster than bf16)"
         chosen = "bf16" if native else "fp32"
         return chosen, f"precision=auto: {chosen} ({why})"
     if name == "bf16" and not native:
@@ -83,8 +91,9 @@ def resolve_precision(name: str, device, cpuinfo: str = CPUINFO) -> tuple[str, s
 
 
 def apply_precision(policy, name: str, device) -> str:
-    """Resolve `name` for `device`, set it on `policy` (a DiffusionPolicy); the note of resolve_precision."""
-    chosen, note = resolve_precision(name, device)
+    """Resolve `name` for sampling on `device`, set it on `policy` (a DiffusionPolicy); the note of
+    resolve_precision."""
+    chosen, note = resolve_precision(name, device, purpose="inference")
     policy.set_precision(chosen)
     return note
 

@@ -31,7 +31,8 @@ from moedp.data.lerobot import convert, is_lerobot_folder, policy_features
 from moedp.evaluation.loop import EvalError, conditions_for, evaluate
 from moedp.policy import EMA, DiffusionPolicy
 from moedp.policy.moe import stack_per_expert_optimizer_state
-from moedp.policy.precision import resolve_precision
+from moedp.policy.precision import AUTO as AUTO_PRECISION
+from moedp.policy.precision import apply_precision, resolve_precision
 from moedp.training.adaptive_moe import AdaptiveMoE
 from moedp.run_folder import BEST, LATEST, RunFolder
 from moedp.training.checkpoint import (find_checkpoint, incomplete_checkpoint_error, is_complete,
@@ -384,12 +385,15 @@ class Trainer:
         cfg = self.config
         if self.is_main:
             out = self.run.epoch_eval_dir(self.epoch)
+            # sampling in the precision `auto` picks for inference (fp32 on a CPU: its fast path is quicker)
+            apply_precision(self.ema.model, AUTO_PRECISION, self.device)
             result = evaluate(self.ema.model, task=cfg.task, episodes=cfg.eval.episodes,
                               conditions=cfg.eval.conditions, workers=cfg.eval.workers,
                               sampler=cfg.eval.sampler, num_inference_steps=cfg.eval.num_inference_steps,
                               seed=cfg.seed, max_steps=cfg.eval.max_steps, progress=True,
                               video_dir=out / "videos" if cfg.eval.videos else None,
                               videos_per_condition=cfg.eval.videos)
+            self.ema.model.set_precision(cfg.precision)  # validation losses in the run's own precision
             result.save(out)
             rates = {c: s["success_rate"] for c, s in result.summary.items()}
             entry = {"step": self.step, "epoch": self.epoch, "success": rates,
