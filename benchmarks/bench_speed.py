@@ -1,10 +1,13 @@
 """Speed on this machine, in one run: the CLI's --help, batch-1 action chunks (the sampler's fast
-path against the reference loop, side by side), training steps of `cpu_lowdim` DP and MoE-DP (one
-thread and two), each beside the machine's load and the sgemm rate of one core measured in the
-same run. Figures only, no thresholds asserted; docs/cpu_recipe.md quotes them.
+path against the reference loop, side by side, in float32 and bf16), training steps of `cpu_lowdim`
+and `cpu_image` DP and MoE-DP in float32 and bf16 (one thread and two), whole `moedp train` runs on a
+real demo file against an older source tree, each beside the machine's load and one core's float32
+and bf16 matrix-product rates measured in the same run. Figures only, no thresholds asserted;
+docs/cpu_recipe.md quotes them.
 
-    python benchmarks/bench_speed.py [--sections cli inference training threads] [--seconds 3]
+    python benchmarks/bench_speed.py [--sections cli inference training threads train_cli] [--seconds 3]
         [--rounds 5] [--object-dim 30] [--src OTHER/src]
+        [--dataset data/pick_two_cubes_image.hdf5 --baseline-src /tmp/old/src --train-steps 150]
 
 `--src` times another source tree, e.g. `git archive main src | tar -x -C /tmp/old` before a
 change: its training section against this one's, run one after the other.
@@ -17,6 +20,10 @@ costs, which the other processes' share of the cores does not inflate. The fast 
 profiled once more: its matrix products bound how fast a chunk with the same arithmetic can be.
 Training: the trainer's step (forward, backward, fused AdamW, zero_grad, EMA update) on synthetic
 batches of the preset's shapes; FLOPs counted with torch's FlopCounterMode (forward + backward).
+train_cli: `moedp train --preset cpu_image` (eval off, one thread unless the row says two) for
+--train-steps steps on --dataset, its steps/s read from metrics.jsonl (the logged windows after the
+first), for --baseline-src (e.g. `git archive 9297cc1 src | tar -x -C /tmp/old`) and this tree in
+alternating rounds; the baseline has no precision setting and runs as it always did.
 """
 
 from __future__ import annotations
@@ -50,10 +57,10 @@ def cpu_model() -> str:
     return platform.processor() or "unknown CPU"
 
 
-def sgemm_gflops(torch, n: int = 512, seconds: float = 2.0) -> float:
-    """One core's float32 matrix-product rate now, per second of this process's CPU time (best of
-    short windows), so that other processes' share of the core does not count against it."""
-    a, b = torch.randn(n, n), torch.randn(n, n)
+def sgemm_gflops(torch, n: int = 512, seconds: float = 2.0, dtype=None) -> float:
+    """One core's matrix-product rate now (float32, or `dtype`), per second of this process's CPU
+    time (best of short windows), so that other processes' share of the core does not count against it."""
+    a, b = torch.randn(n, n, dtype=dtype), torch.randn(n, n, dtype=dtype)
     best, end = 0.0, time.perf_counter() + seconds
     while time.perf_counter() < end:
         start = time.process_time()
@@ -120,31 +127,42 @@ def inference_configs(args):
 def inference_section(torch, args) -> None:
     print(f"inference: batch 1, DDIM-10, 1 thread, median of {args.rounds} alternating rounds of "
           f"{args.calls} chunks per path; {load()}")
+    paths = [("reference fp32", False, "fp32"), ("fast fp32", True, "fp32"), ("fast bf16", True, "bf16")]
     for label, config in inference_configs(args):
         policy = make_policy(torch, config, args.object_dim).eval()
+        paths_here = [p for p in paths if p[2] == "fp32" or hasattr(policy, "set_precision")]
         obs = observation(torch, policy.config, 1)
-        actions, wall, cpu = {}, {False: [], True: []}, {False: [], True: []}
-        for fast in (False, True):
-            policy.fast_sampling = fast
-            actions[fast] = policy.predict_action(obs, generator=torch.Generator().manual_seed(0)).action_pred
+        noise = torch.randn(1, policy.config.horizon, policy.config.action_dim, generator=torch.Generator().manual_seed(0))
+        actions, wall, cpu = {}, {p: [] for p in paths_here}, {p: [] for p in paths_here}
+
+        def use(path):
+            policy.fast_sampling = path[1]
+            if hasattr(policy, "set_precision"):
+                policy.set_precision(path[2])
+
+        for path in paths_here:
+            use(path)
+            actions[path] = policy.predict_action(obs, noise=noise).action_pred
             policy.predict_action(obs)  # warm-up (the fast path records its trunk here)
         for _ in range(args.rounds):
-            for fast in (False, True):
-                policy.fast_sampling = fast
+            for path in paths_here:
+                use(path)
                 start, start_cpu = time.perf_counter(), time.process_time()
                 for _ in range(args.calls):
                     policy.predict_action(obs)
-                wall[fast].append((time.perf_counter() - start) / args.calls)
-                cpu[fast].append((time.process_time() - start_cpu) / args.calls)
-        old, new = statistics.median(wall[False]), statistics.median(wall[True])
-        old_cpu, new_cpu = statistics.median(cpu[False]), statistics.median(cpu[True])
-        diff = (actions[True] - actions[False]).abs().max().item()
+                wall[path].append((time.perf_counter() - start) / args.calls)
+                cpu[path].append((time.process_time() - start_cpu) / args.calls)
+        ref = paths_here[0]
+        cells = []
+        for path in paths_here:
+            diff = (actions[path] - actions[ref]).abs().max().item()
+            cells.append(f"{path[0]} {statistics.median(wall[path]) * 1e3:6.1f} ms wall / "
+                         f"{statistics.median(cpu[path]) * 1e3:6.1f} CPU ({statistics.median(cpu[ref]) / statistics.median(cpu[path]):3.1f}x)"
+                         + (f" max |action diff| {diff:.1e}" if path != ref else ""))
+        print(f"  {label:32s} " + " | ".join(cells), flush=True)
+        use(paths_here[1])
         products, profiled = matrix_product_share(torch, policy, obs, args.calls)
-        print(f"  {label:32s} wall: reference {old * 1e3:6.1f} ms, fast {new * 1e3:6.1f} ms -> {old / new:4.1f}x | "
-              f"CPU time: {old_cpu * 1e3:6.1f} -> {new_cpu * 1e3:6.1f} ms -> {old_cpu / new_cpu:4.1f}x | "
-              f"same noise: max |action difference| {diff:.1e}", flush=True)
-        print(f"  {'':32s} fast chunk profiled: matrix products {products * 1e3:5.1f} of {profiled * 1e3:5.1f} ms; "
-              f"with the same products and nothing else, at most {old_cpu / products:3.1f}x the reference", flush=True)
+        print(f"  {'':32s} fast fp32 chunk profiled: matrix products {products * 1e3:5.1f} of {profiled * 1e3:5.1f} ms", flush=True)
 
 
 PRODUCTS = {"aten::mm", "aten::addmm", "aten::bmm", "aten::baddbmm", "aten::matmul"}
@@ -169,13 +187,15 @@ def matrix_product_share(torch, policy, obs, calls: int) -> tuple[float, float]:
 class TrainStep:
     """One trainer step (as Trainer.fit does it) on a fixed synthetic batch."""
 
-    def __init__(self, torch, method: str, args):
+    def __init__(self, torch, method: str, args, preset_name: str = "cpu_lowdim", precision: str = "fp32"):
         from moedp.policy import EMA
         from moedp.training.presets import make_preset
 
-        preset = make_preset("cpu_lowdim", args.task, method)
+        preset = make_preset(preset_name, args.task, method)
         self.torch, self.batch_size = torch, preset.optim.batch_size
         self.policy = make_policy(torch, preset.policy, args.object_dim).train()
+        if hasattr(self.policy, "set_precision"):  # an older --src has no precision setting
+            self.policy.set_precision(precision)
         config = self.policy.config
         self.batch = {"obs": observation(torch, config, self.batch_size),
                       "action": torch.rand(self.batch_size, config.horizon, config.action_dim) * 2 - 1}
@@ -219,28 +239,36 @@ def steps_per_second(step: TrainStep, seconds: float, record: bool = False) -> t
     return n / (time.perf_counter() - start), n / (time.process_time() - start_cpu)
 
 
-def training_section(torch, args, core_gflops: float) -> None:
+def training_section(torch, args, core_gflops: dict[str, float]) -> None:
     torch.set_num_threads(1)
-    steps = {method: TrainStep(torch, method, args) for method in ("dp", "moe_dp")}
-    wall, cpu = {method: [] for method in steps}, {method: [] for method in steps}
-    for _ in range(args.rounds):  # alternate, so both see the same load
-        for method, step in steps.items():
-            rate, rate_cpu = steps_per_second(step, args.seconds, record=True)
-            wall[method].append(rate)
-            cpu[method].append(rate_cpu)
-    print(f"training: cpu_lowdim, batch {steps['dp'].batch_size}, 1 thread, median of {args.rounds} alternating "
-          f"{args.seconds:.0f}-s windows; steps/s per wall second and per CPU second; {load()}")
-    medians = {}
-    for method, step in steps.items():
-        rate, rate_cpu = statistics.median(wall[method]), statistics.median(cpu[method])
-        medians[method] = rate_cpu
-        gflop = step.flops() / 1e9
-        parts = ", ".join(f"{k} {statistics.median(v) * 1e3:.1f}" for k, v in step.parts.items())
-        print(f"  {method:7s} {rate:6.2f} steps/s wall, {rate_cpu:6.2f} CPU ({1e3 / rate_cpu:5.1f} ms CPU; wall: {parts} ms) "
-              f"| {gflop:.2f} GFLOP/step -> {gflop * rate_cpu:5.1f} GFLOP/s = {100 * gflop * rate_cpu / core_gflops:3.0f} % "
-              f"of the core's sgemm | {args.budget:,} steps: {args.budget / rate_cpu / 60:5.1f} min of a core", flush=True)
-    print(f"  MoE-DP / DP step time: {medians['dp'] / medians['moe_dp']:.3f} (CPU time), "
-          f"{statistics.median(wall['dp']) / statistics.median(wall['moe_dp']):.3f} (wall)")
+    for preset in args.presets:
+        steps = {(method, precision): TrainStep(torch, method, args, preset, precision)
+                 for method in ("dp", "moe_dp") for precision in args.precisions}
+        seconds = args.seconds * (3 if preset == "cpu_image" else 1)  # a few image steps per window at least
+        wall, cpu = {key: [] for key in steps}, {key: [] for key in steps}
+        for _ in range(args.rounds):  # alternate, so all see the same load
+            for key, step in steps.items():
+                rate, rate_cpu = steps_per_second(step, seconds, record=True)
+                wall[key].append(rate)
+                cpu[key].append(rate_cpu)
+        first = next(iter(steps.values()))
+        print(f"training: {preset}, batch {first.batch_size}, 1 thread, median of {args.rounds} alternating "
+              f"{seconds:.0f}-s windows; steps/s per wall second and per CPU second; {load()}")
+        medians = {}
+        for (method, precision), step in steps.items():
+            rate, rate_cpu = statistics.median(wall[method, precision]), statistics.median(cpu[method, precision])
+            medians[method, precision] = rate_cpu
+            gflop = step.flops() / 1e9
+            parts = ", ".join(f"{k} {statistics.median(v) * 1e3:.1f}" for k, v in step.parts.items())
+            print(f"  {method:7s} {precision} {rate:6.2f} steps/s wall, {rate_cpu:6.2f} CPU ({1e3 / rate_cpu:6.1f} ms CPU; "
+                  f"wall: {parts} ms) | {gflop:.2f} GFLOP/step -> {gflop * rate_cpu:5.1f} GFLOP/s = "
+                  f"{100 * gflop * rate_cpu / core_gflops[precision]:3.0f} % of the core's {precision} matmul | "
+                  f"{args.budget:,} steps: {args.budget / rate_cpu / 60:5.1f} min of a core", flush=True)
+        for precision in args.precisions:
+            print(f"  {precision}: MoE-DP / DP step time {medians['dp', precision] / medians['moe_dp', precision]:.3f} (CPU time)")
+        if "fp32" in args.precisions and "bf16" in args.precisions:
+            for method in ("dp", "moe_dp"):
+                print(f"  {method}: bf16 / fp32 steps/s {medians[method, 'bf16'] / medians[method, 'fp32']:.2f}x (CPU time)")
 
 
 def threads_section(torch, args) -> None:
@@ -255,10 +283,63 @@ def threads_section(torch, args) -> None:
     torch.set_num_threads(1)
 
 
+def train_cli_section(args) -> None:
+    """`moedp train` itself on a real demo file: the baseline tree against this one (see the docstring)."""
+    import json
+    import shutil
+    import tempfile
+
+    if args.dataset is None:
+        raise SystemExit("--sections train_cli needs --dataset (a demo file with both cameras)")
+    common = ["--num-demos", "20", "--set", "eval.every_epochs=0", "--set", "log.every_steps=25", "--set", "log.tensorboard=false",
+              "--max-train-steps", str(args.train_steps)]
+    variants = [("this tree, fp32", args.src, ["--set", "threads=1", "--set", "precision=fp32"]),
+                ("this tree, bf16", args.src, ["--set", "threads=1", "--set", "precision=bf16"]),
+                ("this tree, bf16, no loader worker", args.src, ["--set", "threads=1", "--set", "precision=bf16",
+                                                                  "--set", "data.num_workers=0"]),
+                ("this tree, bf16, 2 threads", args.src, ["--set", "threads=2", "--set", "precision=bf16"])]
+    if args.baseline_src is not None:
+        variants.insert(0, (f"baseline {args.baseline_src}", args.baseline_src, ["--set", "threads=1"]))
+    rates: dict[str, list[float]] = {label: [] for label, _, _ in variants}
+    totals: dict[str, list[float]] = {label: [] for label, _, _ in variants}
+    scratch = Path(tempfile.mkdtemp(prefix="bench_train_"))
+    try:
+        for round_ in range(args.train_rounds):
+            for label, src, sets in variants:
+                out = scratch / f"run{round_}_{len(rates[label])}_{abs(hash(label))}"
+                start = time.perf_counter()
+                subprocess.run([sys.executable, "-m", "moedp", "train", "--dataset", str(args.dataset), "--preset",
+                                "cpu_image", "--policy", args.method, "--out", str(out), *common, *sets],
+                               env={**os.environ, "PYTHONPATH": str(src)}, check=True, stdout=subprocess.DEVNULL,
+                               stderr=subprocess.DEVNULL)
+                totals[label].append(time.perf_counter() - start)
+                lines = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+                logged = [m["train/samples_per_s"] for m in lines if "train/samples_per_s" in m][1:]
+                rates[label].append(statistics.mean(logged) / 32)
+                shutil.rmtree(out)
+    finally:
+        shutil.rmtree(scratch, ignore_errors=True)
+    print(f"train_cli: moedp train --preset cpu_image --policy {args.method} on {args.dataset}, {args.train_steps} steps, "
+          f"eval off, median of {args.train_rounds} alternating rounds; steps/s from metrics.jsonl after the first "
+          f"window; {load()}")
+    base = statistics.median(rates[variants[0][0]])
+    for label, _, _ in variants:
+        rate = statistics.median(rates[label])
+        print(f"  {label:40s} {rate:6.2f} steps/s ({1e3 / rate:6.1f} ms a step) = {rate / base:4.2f}x the first row | "
+              f"whole command {statistics.median(totals[label]):5.0f} s", flush=True)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--sections", nargs="+", default=["cli", "inference", "training", "threads"],
-                        choices=["cli", "inference", "training", "threads"])
+                        choices=["cli", "inference", "training", "threads", "train_cli"])
+    parser.add_argument("--presets", nargs="+", default=["cpu_lowdim", "cpu_image"], help="training section's presets")
+    parser.add_argument("--precisions", nargs="+", default=["fp32", "bf16"], choices=["fp32", "bf16"])
+    parser.add_argument("--dataset", type=Path, help="train_cli: a demo file with both cameras")
+    parser.add_argument("--baseline-src", type=Path, help="train_cli: the source tree to compare against")
+    parser.add_argument("--train-steps", type=int, default=150, help="train_cli: steps per run")
+    parser.add_argument("--train-rounds", type=int, default=2, help="train_cli: alternating rounds")
+    parser.add_argument("--method", default="moe_dp", help="train_cli: --policy")
     parser.add_argument("--task", default="table_cleanup", help="task whose MoE settings (paper Table 2) are used")
     parser.add_argument("--object-dim", type=int, default=30, help="size of the low-dim `object` vector")
     parser.add_argument("--seconds", type=float, default=3.0, help="training timing window")
@@ -279,14 +360,17 @@ def main() -> None:
     import torch
 
     torch.set_num_threads(1)
-    core = sgemm_gflops(torch)
-    print(f"torch {torch.__version__}; one core's sgemm (512^3, float32): {core:.1f} GFLOP/s")
+    core = {"fp32": sgemm_gflops(torch), "bf16": sgemm_gflops(torch, dtype=torch.bfloat16)}
+    print(f"torch {torch.__version__}; one core's matmul (512^3): float32 {core['fp32']:.1f} GFLOP/s, "
+          f"bf16 {core['bf16']:.1f} GFLOP/s")
     if "inference" in args.sections:
         inference_section(torch, args)
     if "training" in args.sections:
         training_section(torch, args, core)
     if "threads" in args.sections:
         threads_section(torch, args)
+    if "train_cli" in args.sections:
+        train_cli_section(args)
     print(f"end: one core's sgemm {sgemm_gflops(torch):.1f} GFLOP/s; {load()}")
 
 
