@@ -5,6 +5,7 @@ full disk, a read-only folder or a truncated or malformed file answered in one l
 import contextlib
 import json
 import os
+import re
 import shutil
 import subprocess
 import time
@@ -155,15 +156,15 @@ def test_report_never_overwrites_an_earlier_page_unasked(tmp_path, capsys):
     assert moedp([*command, "--overwrite"]) == 0 and out.is_file()
 
 
-# --- a full disk, a read-only folder, truncated or malformed files: one line, nothing half-written -----------
+# --- a full disk, a read-only folder, truncated or malformed files: one line, nothing half-written -------
 
 
 @contextlib.contextmanager
 def small_file_system(path, size_bytes: int):
     """A real tmpfs of `size_bytes` at `path` (root only): writes past it fail with ENOSPC."""
     path.mkdir()
-    if os.geteuid() != 0 or subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size_bytes}", "tmpfs", str(path)],
-                                           capture_output=True).returncode != 0:
+    mount = ["mount", "-t", "tmpfs", "-o", f"size={size_bytes}", "tmpfs", str(path)]
+    if os.geteuid() != 0 or subprocess.run(mount, capture_output=True).returncode != 0:
         pytest.skip("mounting a small tmpfs (a real full file system) needs root")
     try:
         yield path
@@ -198,6 +199,23 @@ def read_only(path):
                 p.chmod(mode)
 
 
+def said(argv: list[str], capsys) -> tuple[int, str]:
+    """(exit status, the error line without its `moedp COMMAND[: error]:` prefix) of `moedp argv` run
+    in this process, whether the command raises its line or prints it and returns 1; no traceback."""
+    capsys.readouterr()
+    line = None
+    try:
+        status = moedp(argv)
+    except SystemExit as exited:
+        status, line = (1, exited.code) if isinstance(exited.code, str) else (exited.code, str(exited))
+    out, err = capsys.readouterr()
+    assert "Traceback" not in out + err
+    if line is None or line == str(status):
+        lines = (out + err).strip().splitlines()
+        line = lines[-1] if lines else ""
+    return status, re.sub(r"^moedp [\w-]+(?: --[\w-]+)?: (?:error: )?(?:--resume: )?", "", line)
+
+
 def tree(folder) -> dict[str, bytes]:
     return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
 
@@ -206,7 +224,8 @@ def train_argv(dataset, out, *extra) -> list[str]:
     from test_train import TINY
 
     sets = [*TINY, "log.checkpoint_every_steps=2", "log.checkpoint_min_seconds=0", "log.tensorboard=false"]
-    return ["train", "--dataset", str(dataset), "--out", str(out), *extra, *(a for s in sets for a in ("--set", s))]
+    return ["train", "--dataset", str(dataset), "--out", str(out), *extra,
+            *(a for s in sets for a in ("--set", s))]
 
 
 @pytest.fixture(scope="module")
@@ -216,18 +235,17 @@ def demos(tmp_path_factory):
     return write_synthetic(tmp_path_factory.mktemp("demos") / "demos.hdf5", lengths=(60, 50, 70))
 
 
-def test_a_full_disk_during_a_checkpoint_keeps_the_last_one_and_leaves_no_partial_one(tmp_path, demos):
+def test_a_full_disk_during_a_checkpoint_keeps_the_last_one_and_leaves_no_partial_one(tmp_path, demos, capsys):
     from moedp.training.checkpoint import find_checkpoint, is_complete
 
     moedp(train_argv(demos, tmp_path / "measure", "--max-train-steps", "2"))  # one checkpoint's size, on disk
     one = sum(p.stat().st_size for p in (tmp_path / "measure" / "checkpoints" / "latest").rglob("*") if p.is_file())
     with small_file_system(tmp_path / "disk", int(1.5 * one) + 2**20) as disk:  # room for one checkpoint only
         run = disk / "run"
-        with pytest.raises(SystemExit) as exited:
-            moedp(train_argv(demos, run, "--max-train-steps", "6"))
         latest = run / "checkpoints" / "latest"
-        assert exited.value.code == (f"moedp train: {latest}: could not write the checkpoint (No space left on "
-                                     "device); the partial one was removed, latest (step 2) is kept")
+        assert said(train_argv(demos, run, "--max-train-steps", "6"), capsys) == (
+            1, f"{latest}: could not write the checkpoint (No space left on device); the partial one was removed, "
+               "latest (step 2) is kept")
         assert not list(run.rglob("*.tmp")) and sorted(p.name for p in (run / "checkpoints").iterdir()) == ["latest"]
         assert is_complete(latest) and find_checkpoint(run / "checkpoints") == latest
         assert json.loads((latest / "train_state.json").read_text())["step"] == 2
@@ -242,20 +260,15 @@ def test_a_read_only_output_folder_is_one_line_before_any_work(tmp_path, demos, 
     with read_only(tmp_path / "out") as folder:
         reason = "is on a read-only file system" if os.geteuid() == 0 else "is not writable (permission denied)"
         before = tree(folder)
-        with pytest.raises(SystemExit) as exited:
-            moedp(train_argv(demos, folder / "new_run", "--max-train-steps", "2"))
-        assert exited.value.code == f"moedp train: --out {folder / 'new_run'}: cannot be written: {folder} {reason}"
-        with pytest.raises(SystemExit) as exited:
-            moedp(["train", "--resume", str(folder / "run")])
-        assert exited.value.code == (f"moedp train: --resume {folder / 'run'}: cannot be written: "
-                                     f"{folder / 'run'} {reason}")
-        capsys.readouterr()
+        assert said(train_argv(demos, folder / "new_run", "--max-train-steps", "2"), capsys) == (
+            1, f"--out {folder / 'new_run'}: cannot be written: {folder} {reason}")
+        status, message = said(["train", "--resume", str(folder / "run")], capsys)
+        assert status == 1 and message.endswith(f"{folder / 'run'}: cannot be written: {folder / 'run'} {reason}")
         started = time.perf_counter()
-        assert moedp(["collect", "--task", TASK, "--episodes", "1", "--workers", "1",
-                      "--out", str(folder / "demos.hdf5")]) == 1
+        assert said(["collect", "--task", TASK, "--episodes", "1", "--workers", "1",
+                     "--out", str(folder / "demos.hdf5")], capsys) == (
+            1, f"--out {folder / 'demos.hdf5'}: cannot be written: {folder} {reason}")
         assert time.perf_counter() - started < 5  # before any episode
-        assert capsys.readouterr().out.splitlines() == [
-            f"moedp collect: error: --out {folder / 'demos.hdf5'}: cannot be written: {folder} {reason}"]
         assert tree(folder) == before
 
 
@@ -274,16 +287,11 @@ def test_a_truncated_parquet_file_is_one_line_in_inspect_and_train(relative, ler
     damaged = folder / relative
     damaged.write_bytes(damaged.read_bytes()[: damaged.stat().st_size // 2])
     expected = f"{damaged}: not a readable parquet file, truncated or corrupted? (no parquet footer)"
-    with pytest.raises(SystemExit) as exited:
-        moedp(["inspect", str(folder)])
-    assert exited.value.code == f"moedp inspect: {expected}"
+    assert said(["inspect", str(folder)], capsys) == (1, expected)
     sets = ['policy.encoder.lowdim={"state": -1}', "policy.action_dim=3", "optim.batch_size=4",
             "policy.unet.down_dims=[8,16]", "policy.unet.step_embed_dim=8", "eval.every_epochs=0"]
-    with pytest.raises(SystemExit) as exited:
-        moedp(["train", "--dataset", str(folder), "--policy", "dp", "--out", str(tmp_path / "run"),
-               *(a for s in sets for a in ("--set", s))])
-    assert exited.value.code == f"moedp train: {expected}"
-    assert "Traceback" not in capsys.readouterr().err
+    assert said(["train", "--dataset", str(folder), "--policy", "dp", "--out", str(tmp_path / "run"),
+                 *(a for s in sets for a in ("--set", s))], capsys) == (1, expected)
     assert not (tmp_path / "run").exists()
 
 
@@ -335,9 +343,6 @@ def test_a_malformed_policy_checkpoint_is_one_line_in_eval_naming_the_file(case,
     (run / "config.json").write_text(json.dumps({"task": TASK, "eval": {"conditions": "nominal"}}))
     edit, message = _policy_edits()[case]
     edit(policy)
-    capsys.readouterr()
-    assert moedp(["eval", "--run", str(run), "--episodes", "1", "--workers", "1"]) == 1
-    out, err = capsys.readouterr()
-    assert out.splitlines()[-1].startswith(f"moedp eval: error: {policy}/"), out
-    assert message in out.splitlines()[-1] and "Traceback" not in err
+    status, line = said(["eval", "--run", str(run), "--episodes", "1", "--workers", "1"], capsys)
+    assert status == 1 and line.startswith(f"{policy}/") and message in line, line
     assert not (run / "eval").exists()

@@ -22,6 +22,7 @@ from moedp.policy import CheckpointError, DiffusionPolicy
 from moedp.policy.checkpoint import save_checkpoint
 from moedp.training.checkpoint import find_checkpoint
 from moedp.training.trainer import Trainer
+from test_faults_files import said
 from test_train import TINY, losses, tiny_config
 
 DEAD_PID = 2**22 + 12345  # above Linux's pid_max: no such process
@@ -148,12 +149,8 @@ def test_a_bad_run_folder_is_one_line_on_resume_and_changes_nothing(case, traine
     shutil.copytree(trained_run, run)
     edit(run)
     before = _snapshot(run)
-    with pytest.raises(SystemExit) as exited:
-        moedp(["train", "--resume", str(run), "--max-train-steps", "3"])
-    text = exited.value.code
-    assert isinstance(text, str) and "\n" not in text and text.startswith("moedp train"), text  # exit status 1
-    assert re.search(message, text), text
-    assert "Traceback" not in capsys.readouterr().err
+    status, text = said(["train", "--resume", str(run), "--max-train-steps", "3"], capsys)
+    assert status == 1 and "\n" not in text and re.search(message, text), text
     assert _snapshot(run) == before
 
 

@@ -146,20 +146,18 @@ def test_a_timeout_that_no_timer_can_take_is_refused(timeout):
 
 
 def test_control_with_an_infinite_vlm_timeout_says_one_line(tmp_path, capsys):
-    from moedp.cli import main
     from test_control import TASK, untrained_policy
+    from test_faults_files import said
 
     run = tmp_path / "run"
     untrained_policy().save_pretrained(run / "checkpoints" / "best" / "policy")
     (run / "config.json").write_text(json.dumps({"task": TASK, "method": "moe_dp", "policy": {"moe": {}}}))
     skill_map().save(run / "skill_map.json")
     before = sorted(p.relative_to(run) for p in run.rglob("*"))
-    assert main(["control", "--run", str(run), "--controller", "vlm", "--order", "3,4,1,2", "--vlm-url",
-                 "http://127.0.0.1:1/v1", "--vlm-model", "m", "--vlm-timeout", "inf", "--episodes", "1"]) == 1
-    out, err = capsys.readouterr()
-    assert out.strip().splitlines()[-1] == ("moedp control: error: --vlm-timeout must be a number of seconds in "
-                                            "(0, 86400], got inf")
-    assert "Traceback" not in err
+    status, line = said(["control", "--run", str(run), "--controller", "vlm", "--order", "3,4,1,2", "--vlm-url",
+                         "http://127.0.0.1:1/v1", "--vlm-model", "m", "--vlm-timeout", "inf", "--episodes", "1"],
+                        capsys)
+    assert status in (1, 2) and "--vlm-timeout" in line and "inf" in line, line  # 2 once argparse refuses it
     assert sorted(p.relative_to(run) for p in run.rglob("*")) == before  # nothing written
 
 

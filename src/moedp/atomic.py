@@ -153,7 +153,8 @@ def unwritable_reason(path: str | os.PathLike) -> str | None:
         read_only = bool(os.statvfs(existing).f_flag & os.ST_RDONLY)
     except OSError:
         read_only = False
-    return f"{existing} is " + ("on a read-only file system" if read_only else "not writable (permission denied)")
+    why = "on a read-only file system" if read_only else "not writable (permission denied)"
+    return f"{existing} is {why}"
 
 
 def refuse_existing(path: str | os.PathLike, overwrite: bool, error: type[Exception], alternative: str = "") -> None:

@@ -78,7 +78,8 @@ class VLMSettings:
         timeout = self.timeout_s
         if (isinstance(timeout, bool) or not isinstance(timeout, (int, float))
                 or not 0 < timeout <= MAX_TIMEOUT_S):  # also refuses NaN and inf
-            raise ControlError(f"--vlm-timeout must be a number of seconds in (0, {MAX_TIMEOUT_S:g}], got {timeout!r}")
+            raise ControlError(f"--vlm-timeout must be a number of seconds in (0, {MAX_TIMEOUT_S:g}], "
+                               f"got {timeout!r}")
         for name, option, unit in (("every", "--vlm-every", " policy call"), ("size", "--vlm-size", " pixel"),
                                    ("max_tokens", "max_tokens", "")):
             value = getattr(self, name)

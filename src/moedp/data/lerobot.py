@@ -72,7 +72,8 @@ def parquet_columns(path: str | os.PathLike) -> list[str]:
 
 def _unreadable(path: str | os.PathLike, err: Exception) -> str:
     text = str(err)
-    detail = "no parquet footer" if "magic bytes not found" in text else (text.splitlines() or [type(err).__name__])[0]
+    first_line = (text.splitlines() or [type(err).__name__])[0]
+    detail = "no parquet footer" if "magic bytes not found" in text else first_line
     return f"{path}: not a readable parquet file, truncated or corrupted? ({detail[:200]})"
 
 

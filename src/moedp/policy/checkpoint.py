@@ -106,16 +106,18 @@ def load_checkpoint(directory: str | Path) -> tuple[dict, dict[str, torch.Tensor
     if metadata.get("format") != FORMAT:
         raise CheckpointError(f"{weights_path}: format {metadata.get('format')!r}, expected {FORMAT!r}")
     if "config" not in metadata:
-        raise CheckpointError(f"{weights_path}: its metadata holds no 'config' (the policy config the weights "
-                              "were saved with); not written by moedp's save_pretrained?")
+        raise CheckpointError(f"{weights_path}: its metadata holds no 'config' (the policy config the "
+                              "weights were saved with); not written by moedp's save_pretrained?")
     saved_config = parse_json(metadata["config"], f"{weights_path}: metadata 'config'")
     for source, value in ((config_path, config), (f"{weights_path}: metadata 'config'", saved_config)):
         if not isinstance(value, dict):
-            raise CheckpointError(f"{source}: expected a JSON object (a policy config), got {type(value).__name__}")
+            raise CheckpointError(f"{source}: expected a JSON object (a policy config), "
+                                  f"got {type(value).__name__}")
     missing = [key for key in REQUIRED_CONFIG_KEYS if key not in config]
     if missing:
-        raise CheckpointError(f"{config_path}: no {', '.join(repr(k) for k in missing)}; a policy config gives "
-                              f"{', '.join(REQUIRED_CONFIG_KEYS)} (a default would silently make another policy)")
+        raise CheckpointError(f"{config_path}: no {', '.join(repr(k) for k in missing)}; a policy config "
+                              f"gives {', '.join(REQUIRED_CONFIG_KEYS)} (a default would silently make another "
+                              "policy)")
     try:
         differences = _diff(saved_config, config)
     except RecursionError:

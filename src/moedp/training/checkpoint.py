@@ -96,9 +96,9 @@ def save_training_checkpoint(directory: Path, ema_policy, model_state: dict, opt
         remove_tree(tmp)
         if isinstance(err, (OSError, SafetensorError)):
             kept = find_checkpoint(directory.parent, directory.name)
-            raise CheckpointError(f"{directory}: could not write the checkpoint ({_io_reason(err)}); the partial "
-                                  "one was removed, " + (f"{kept.name} (step {_step_of(kept)}) is kept" if kept
-                                                         else "no earlier checkpoint exists")) from None
+            kept_note = f"{kept.name} (step {_step_of(kept)}) is kept" if kept else "no earlier checkpoint exists"
+            raise CheckpointError(f"{directory}: could not write the checkpoint ({_io_reason(err)}); the "
+                                  f"partial one was removed, {kept_note}") from None
         raise
     try:
         _publish(tmp, directory)
@@ -182,8 +182,8 @@ def incomplete_checkpoint_error(checkpoints: Path, name: str = LATEST) -> Checkp
     for folder in (Path(checkpoints) / name, Path(checkpoints) / f"{name}.old"):
         if folder.is_dir() and not is_complete(folder):
             missing = [f for f in CHECKPOINT_FILES if not (folder / f).is_file()]
-            return CheckpointError(f"{folder}: incomplete training checkpoint (no {', '.join(missing)}); restore "
-                                   f"the files, or delete {folder} to start the run again from step 0")
+            return CheckpointError(f"{folder}: incomplete training checkpoint (no {', '.join(missing)}); "
+                                   f"restore the files, or delete {folder} to start the run again from step 0")
     return None
 
 
@@ -262,8 +262,8 @@ def _check_train_state(state: Any, path: Path) -> None:
         fail("optimizer", "an object with 'state' and 'param_groups' (torch's optimizer state_dict)")
 
 
-_SIZE_MISMATCH = re.compile(r"size mismatch for (\S+): copying a param with shape torch\.Size\(\[(.*?)\]\) from "
-                            r"checkpoint, the shape in current model is torch\.Size\(\[(.*?)\]\)")
+_SIZE_MISMATCH = re.compile(r"size mismatch for (\S+): copying a param with shape torch\.Size\(\[(.*?)\]\) "
+                            r"from checkpoint, the shape in current model is torch\.Size\(\[(.*?)\]\)")
 
 
 def unfit_checkpoint_error(directory: Path, config_path: Path, err: Exception) -> CheckpointError:
