@@ -11,7 +11,9 @@ or the MOEDP_SERVE_TOKEN environment variable (the last two keep it out of `ps`)
 from __future__ import annotations
 
 import argparse
+import math
 import os
+import sys
 from pathlib import Path
 
 from moedp.commands import positive
@@ -21,11 +23,41 @@ from moedp.serve.protocol import (DEFAULT_IDLE_TIMEOUT_S, DEFAULT_MAX_CONNECTION
                                   DEFAULT_PORT, TOKEN_ENV, is_loopback)
 
 
+MAX_MESSAGE_MB = 1024  # past this a "message" is a file transfer, not an observation
+
+
+def port_number(text: str) -> int:
+    """argparse type for --port: an integer in [0, 65535] (0: any free port)."""
+    port = int(text)
+    if not 0 <= port <= 65535:
+        raise argparse.ArgumentTypeError(f"must be in [0, 65535] (0: any free port), got {text}")
+    return port
+
+
+port_number.__name__ = "int"  # argparse names the type in its "invalid int value" message
+
+
+def finite_positive(limit: float = math.inf):
+    """argparse type for sizes and durations: a finite number > 0 (and <= limit)."""
+
+    def parse(text: str) -> float:
+        value = float(text)
+        if not 0 < value < math.inf:  # also refuses NaN
+            raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text}")
+        if value > limit:
+            raise argparse.ArgumentTypeError(f"must be at most {limit:g}, got {text}")
+        return value
+
+    parse.__name__ = "float"  # argparse names the type in its "invalid float value" message
+    return parse
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--run", required=True, type=Path, help="run folder written by moedp train")
     parser.add_argument("--checkpoint", help=CHECKPOINT_HELP)
     parser.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1; others need a token)")
-    parser.add_argument("--port", type=int, default=DEFAULT_PORT, help=f"default {DEFAULT_PORT}; 0 picks a free one")
+    parser.add_argument("--port", type=port_number, default=DEFAULT_PORT,
+                        help=f"default {DEFAULT_PORT}; 0 picks a free one")
     parser.add_argument("--token", help="shared secret every connection must present (required off loopback; "
                         "visible in ps: prefer --token-file or $" + TOKEN_ENV + ")")
     parser.add_argument("--token-file", type=Path, help="read the token from this file's first line (any UTF-8)")
@@ -33,9 +65,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--precision", choices=PRECISIONS, default="fp32", help=PRECISION_HELP)
     parser.add_argument("--sampler", choices=("ddpm", "ddim"), help="default: the run's own sampler")
     parser.add_argument("--num-inference-steps", type=positive(int), help="denoising steps (default: the run's)")
-    parser.add_argument("--max-message-mb", type=positive(float), default=DEFAULT_MAX_MESSAGE_BYTES / 2**20,
+    parser.add_argument("--max-message-mb", type=finite_positive(MAX_MESSAGE_MB),
+                        default=DEFAULT_MAX_MESSAGE_BYTES / 2**20,
                         help="largest request accepted, in MiB (bigger ones close the connection, code 1009)")
-    parser.add_argument("--idle-timeout-s", type=positive(float), default=DEFAULT_IDLE_TIMEOUT_S,
+    parser.add_argument("--idle-timeout-s", type=finite_positive(), default=DEFAULT_IDLE_TIMEOUT_S,
                         help=f"close a connection silent this long (default {DEFAULT_IDLE_TIMEOUT_S:g})")
     parser.add_argument("--max-connections", type=positive(int), default=DEFAULT_MAX_CONNECTIONS,
                         help=f"connections open at once; more get HTTP 503 (default {DEFAULT_MAX_CONNECTIONS})")
@@ -61,11 +94,38 @@ def resolve_token(args: argparse.Namespace) -> str | None:
     return token
 
 
+def check_device(name: str) -> str | None:
+    """Why --device cannot run the policy here (None: it can): not a torch device, or one this
+    machine lacks. Checked before anything is loaded."""
+    import torch
+
+    try:
+        device = torch.device(name)
+    except (RuntimeError, ValueError):
+        return f"--device {name}: not a torch device; expected cpu, cuda, cuda:N or mps"
+    if device.type == "cuda":
+        count = torch.cuda.device_count() if torch.cuda.is_available() else 0
+        if count == 0:
+            return f"--device {name}: no CUDA GPU is available here; use --device cpu"
+        if device.index is not None and device.index >= count:
+            return f"--device {name}: this machine has {count} CUDA GPU(s) (cuda:0 to cuda:{count - 1})"
+    elif device.type == "mps":
+        if not torch.backends.mps.is_available():
+            return f"--device {name}: MPS (Apple GPU) is not available here; use --device cpu"
+    elif device.type != "cpu":
+        return f"--device {name}: the server runs on cpu, cuda or mps, not {device.type}"
+    return None
+
+
 def run(args: argparse.Namespace) -> int:
     token = resolve_token(args)
     if not is_loopback(args.host) and not token:  # before loading anything
         raise SystemExit(f"moedp serve: --host {args.host} needs --token, --token-file or ${TOKEN_ENV} (every "
                          "connection must present it); bind to 127.0.0.1 for local use")
+    problem = check_device(args.device)
+    if problem is not None:
+        print(f"moedp serve: {problem}", file=sys.stderr)
+        return 2
     from moedp.run_folder import RunFolderError, open_run
     from moedp.run_folder.skill_map import SkillMap, SkillMapError
     from moedp.policy import CheckpointError, DiffusionPolicy
@@ -92,7 +152,7 @@ def run(args: argparse.Namespace) -> int:
           f"skills {'from ' + str(skills_path) if skills else 'none'}; {precision_note}")
     try:
         server.start()
-    except OSError as err:  # e.g. address already in use
+    except (OSError, OverflowError) as err:  # e.g. address already in use
         raise SystemExit(f"moedp serve: cannot listen on {args.host}:{args.port} ({err})") from None
     print(f"listening on {server.url}{' (token required)' if token else ''}; Ctrl-C stops", flush=True)
     try:
