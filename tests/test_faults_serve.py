@@ -3,6 +3,7 @@ robot, an unauthenticated client cannot make the server decode its payload, limi
 server keeps serving throughout (a bounded fuzz run at the end)."""
 
 import argparse
+import re
 import time
 
 import msgpack
@@ -15,7 +16,7 @@ from websockets.sync.client import connect
 from moedp.policy import NonFiniteError, RouterOverride
 from moedp.serve.client import PolicyClient, PolicyServerError
 from moedp.commands.serve import resolve_token
-from moedp.serve.protocol import MAX_CONTAINERS, pack, request, unpack
+from moedp.serve.protocol import MAX_OBJECTS, ProtocolError, pack, request, unpack
 from moedp.serve.server import TOKEN_ENV, PolicyServer, PolicyService
 from test_serve import LOWDIM, in_process, observation, tiny_policy
 
@@ -109,14 +110,61 @@ def test_the_token_is_checked_before_any_message_is_read(policy):
         PolicyServer(PolicyService(policy), token=" padded")
 
 
-def test_decode_limits_refuse_a_message_of_too_many_maps(server):
+def short_strings_message(megabytes: float = 7.9) -> bytes:
+    """Issue 45's expensive message inside the old limits: 42 lists of 65536 one-letter strings
+    (2.75 M strings, ~400 ms to decode with the GIL held)."""
+    lists = int(megabytes * 2**20 / (2 * 65536))
+    return msgpack.packb({"id": 9, "method": "act", "params": {"observation": {
+        f"k{i}": ["a"] * 65536 for i in range(lists)}}})
+
+
+def fixarrays_message(count: int) -> bytes:
+    """Values in many 15-entry arrays: no header gives the count away, the walk must count them."""
+    return msgpack.packb({"id": 9, "method": "act", "params": {"observation": {"x": [["a"] * 15] * count}}})
+
+
+SHAPES_REFUSED = {
+    "too many maps": (tiny_maps_message(MAX_OBJECTS), f"at most {MAX_OBJECTS} values"),
+    "2.75 M short strings": (short_strings_message(), f"at most {MAX_OBJECTS} values"),
+    "many small arrays": (fixarrays_message(MAX_OBJECTS // 16 + 1), f"at most {MAX_OBJECTS} values"),
+    "a 70000-entry list": (msgpack.packb({"id": 1, "method": "info", "params": [[]] * 70_000}),
+                           f"at most {MAX_OBJECTS} values"),
+    "nested 9 deep": (msgpack.packb({"id": 1, "method": "info", "params": [[[[[[[[1]]]]]]]]}),
+                      "nest at most 8 deep"),
+    "a 2 KB string": (msgpack.packb({"id": 1, "method": "x" * 2048}), "at most 1024 bytes"),
+    "an ext value": (msgpack.packb({"id": msgpack.ExtType(5, b"x"), "method": "info"}),
+                     "ext values are not accepted"),
+    "a float map key": (msgpack.packb({"id": 1, "method": "info", "params": {1.5: 1}}),
+                        "map keys must be strings"),
+    "bytes after the map": (pack(request("info")) + b"\xc0", "1 bytes after the message's map"),
+    "a truncated map": (pack(request("info"))[:-2], "ends inside a value"),
+    "a list header past the end": (b"\x81\xa6method\xdd\x00\x00\x10\x00", "ends inside a value"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(SHAPES_REFUSED))
+def test_message_shapes_no_client_sends_are_refused_before_decoding(server, case):
+    data, message = SHAPES_REFUSED[case]
+    started = time.perf_counter()
+    with pytest.raises(ProtocolError, match=re.escape(message)):
+        unpack(data)
+    # generous: a walk of at most MAX_OBJECTS headers is ~2 ms; decoding the 2.75 M strings took ~400
+    assert time.perf_counter() - started < 0.1, case
     with connect(server.url, max_size=None) as ws:
-        answer = exchange(ws, tiny_maps_message(MAX_CONTAINERS + 1))
-        assert answer["error"]["type"] == "bad_request"
-        assert f"at most {MAX_CONTAINERS} maps and arrays" in answer["error"]["message"]
-        answer = exchange(ws, msgpack.packb({"id": 1, "method": "info", "params": [[]] * 70_000}))
-        assert "exceeds max_array_len" in answer["error"]["message"]
+        answer = exchange(ws, data)
+        assert answer["error"]["type"] == "bad_request" and message in answer["error"]["message"], answer
         assert exchange(ws, pack(request("info", request_id=2)))["ok"]  # the connection stays usable
+
+
+def test_the_largest_shapes_within_the_limits_decode():
+    """What a client may send: a low-dim key as a long list, a request 8 deep, long names."""
+    long_list = [0.5] * (MAX_OBJECTS - 16)
+    decoded = unpack(msgpack.packb({"id": 1, "method": "act", "params": {"observation": {"x": long_list}}}))
+    assert decoded["params"]["observation"]["x"] == long_list
+    deep = {"id": 1, "method": "info", "params": {"a": [[[[[[1]]]]]]}}  # 8 maps and arrays inside each other
+    assert unpack(msgpack.packb(deep)) == deep
+    named = {"id": "x" * 1024, "method": "info", "params": {"y" * 1024: b"\x00" * 2**20, 7: None, -3: True}}
+    assert unpack(msgpack.packb(named)) == named
 
 
 @pytest.mark.parametrize("token", ["pässwörd-秘密", "plain ascii"])
@@ -244,3 +292,240 @@ def test_every_param_given_every_kind_of_value_gets_a_clear_refusal(policy):
             answer = exchange(ws, pack({"id": 1, "method": "info", "params": params}))
             assert answer["ok"] is False and answer["error"]["type"] == "bad_request", answer
     print(f"{tried} requests of every method x param x type: replies {sorted(kinds)}")
+
+
+@pytest.mark.parametrize("experts", [{0: 1e308, 1: 1.0}, {0: 1e7}, {0: True}, {0: "1"}, [True], [False, 1],
+                                     {True: 1.0}, [1, 1], [], {}, [1.0], ["0"], [2**64 - 1]])
+def test_override_edge_cases_are_bad_requests(server, experts):
+    with PolicyClient(server.url) as client:
+        with pytest.raises(PolicyServerError) as refused:
+            client.override(experts=experts)
+        assert refused.value.kind == "bad_request", refused.value
+        said = str(refused.value)
+        assert "override:" in said or "map keys must be strings or integers" in said, said
+        assert not client.act(observation(0), seed=0).routing["overridden"]  # nothing was set
+        assert client.override(experts={0: 1e6, 1: 0.0}) == {"experts": [0, 1], "weights": [1e6, 0.0]}
+
+
+def raw_handshake(port: int, *headers: str) -> bytes:
+    """An opening handshake written by hand (websockets' client would not send a header twice)."""
+    import socket
+
+    lines = ["GET / HTTP/1.1", f"Host: 127.0.0.1:{port}", "Upgrade: websocket", "Connection: Upgrade",
+             "Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==", "Sec-WebSocket-Version: 13", *headers]
+    with socket.create_connection(("127.0.0.1", port), timeout=10) as sock:
+        sock.sendall(("\r\n".join(lines) + "\r\n\r\n").encode())
+        return sock.recv(4096)
+
+
+def test_duplicate_authorization_headers_get_400_and_no_traceback(policy, caplog):
+    import logging
+
+    caplog.set_level(logging.DEBUG, logger="websockets")
+    with PolicyServer(PolicyService(policy), port=0, token="s3cret") as srv:
+        assert raw_handshake(srv.port, "Authorization: Bearer s3cret").startswith(b"HTTP/1.1 101")
+        caplog.clear()
+        tries = 20
+        for second in ("Bearer s3cret", "Bearer wrong", ""):
+            for _ in range(tries):
+                answer = raw_handshake(srv.port, "Authorization: Bearer s3cret", f"Authorization: {second}")
+                assert answer.startswith(b"HTTP/1.1 400"), answer[:200]
+                assert b"2 Authorization headers" in answer
+        with PolicyClient(srv.url, token="s3cret") as client:  # still serving
+            assert client.act(observation(0), seed=0).action.shape == (8, 7)
+    refusals = [r for r in caplog.records if "rejected" in r.getMessage()]
+    assert len(refusals) <= 3 * tries + 1
+    assert all(r.exc_info is None and r.levelno < logging.WARNING for r in caplog.records), \
+        [(r.levelname, r.getMessage()) for r in caplog.records if r.exc_info or r.levelno >= logging.WARNING]
+    assert all(len(r.getMessage()) < 120 for r in refusals)
+    # without a token the header means nothing: no refusal for it
+    with PolicyServer(PolicyService(policy), port=0) as srv:
+        assert raw_handshake(srv.port, "Authorization: a", "Authorization: b").startswith(b"HTTP/1.1 101")
+
+
+def test_large_requests_past_the_total_budget_are_answered_busy(policy):
+    """Requests held by all connections stay within max_buffered_bytes; small ones always fit."""
+    import threading
+
+    gate = threading.Event()
+    padded = {**observation(0), "padding": np.zeros(600_000, np.uint8)}  # ~0.6 MiB, ignored by the policy
+    with PolicyServer(PolicyService(policy), port=0, max_message_bytes=4 * 2**20,
+                      max_buffered_bytes=2**20) as srv:
+        srv.service.executor.submit(gate.wait, 30)  # the policy worker is busy: a request waits, held
+        with connect(srv.url, max_size=None) as first, connect(srv.url) as small:
+            first.send(pack(request("act", {"observation": padded, "seed": 0}, 1)))
+            deadline = time.monotonic() + 10
+            while srv.buffered_bytes == 0 and time.monotonic() < deadline:
+                time.sleep(0.01)
+            assert 600_000 < srv.buffered_bytes < 700_000
+            with PolicyClient(srv.url, max_message_bytes=4 * 2**20) as second:
+                with pytest.raises(PolicyServerError, match=r"busy: the server holds 0\.6 MiB .*is 1 MiB"):
+                    second.act(padded, seed=0)
+            small.send(pack(request("act", {"observation": observation(1), "seed": 1}, 2)))  # taken, waits
+            gate.set()
+            answers = [unpack(first.recv(timeout=10)), unpack(small.recv(timeout=10))]
+            assert [a["ok"] for a in answers] == [True, True] and [a["id"] for a in answers] == [1, 2]
+        assert srv.buffered_bytes == 0
+
+
+def server_rss_mb(pid: int, field: str = "VmRSS") -> float:
+    with open(f"/proc/{pid}/status") as status:
+        for line in status:
+            if line.startswith(field + ":"):
+                return int(line.split()[1]) / 1024
+    raise KeyError(field)
+
+
+@pytest.fixture(scope="module")
+def run_folder(tmp_path_factory):
+    """A run folder as `moedp train` leaves it (config.json, checkpoints/latest/policy)."""
+    import json
+
+    run = tmp_path_factory.mktemp("run")
+    tiny_policy().save_pretrained(run / "checkpoints" / "latest" / "policy")
+    (run / "config.json").write_text(json.dumps({"method": "moe_dp", "task": None, "policy": {"moe": {}}}))
+    return run
+
+
+@pytest.mark.slow
+def test_pipelined_large_requests_do_not_grow_the_server(run_folder):
+    """Issue 45: 8 connections send 30 act requests of ~8 MiB each without reading a reply (before:
+    +1.36 GB, kept after they closed). A real `moedp serve` process; its RSS from /proc."""
+    import os
+    import subprocess
+    import sys
+    import threading
+
+    # 20 denoising steps: predictions slower than the clients send, so that requests pile up
+    # wherever the server lets them (before: 16 per connection in websockets' queue, +1.1 GB here)
+    argv = ["serve", "--run", str(run_folder), "--port", "0", "--max-message-mb", "9",
+            "--num-inference-steps", "20"]
+    process = subprocess.Popen([sys.executable, "-m", "moedp", *argv], stdout=subprocess.PIPE, text=True,
+                               stderr=subprocess.STDOUT, env={**os.environ, "OMP_NUM_THREADS": "1"})
+    try:
+        for line in process.stdout:
+            if line.startswith("listening on "):
+                break
+        url = line.split()[2].rstrip(";")
+        with PolicyClient(url) as client:
+            client.act(observation(0), seed=0)  # warm: the first prediction's allocations
+        before = server_rss_mb(process.pid)
+        # random bytes: nothing a compression layer could shrink
+        padding = np.random.default_rng(0).integers(0, 256, 8 * 2**20 - 400, dtype=np.uint8)
+        payload = pack(request("act", {"observation": {**observation(1), "padding": padding}, "seed": 1}))
+        peak, done = [before], threading.Event()
+
+        def sample() -> None:
+            while not done.is_set():
+                peak[0] = max(peak[0], server_rss_mb(process.pid))
+                time.sleep(0.01)
+
+        def pipeline(ws) -> None:
+            for _ in range(30):
+                ws.send(payload)
+
+        sampler = threading.Thread(target=sample, daemon=True)
+        sampler.start()
+        connections = [connect(url, max_size=None, ping_interval=None, compression=None) for _ in range(8)]
+        senders = [threading.Thread(target=pipeline, args=(ws,)) for ws in connections]
+        for sender in senders:
+            sender.start()
+        for sender in senders:
+            sender.join(300)
+        assert not any(sender.is_alive() for sender in senders)
+        for ws in connections:  # every request was answered (read now: a client that closes with replies
+            replies = [unpack(ws.recv(timeout=60)) for _ in range(30)]  # unread waits out its close timeout)
+            assert all(reply["ok"] for reply in replies), replies[0]
+            ws.close()
+        time.sleep(1.0)  # the server sees the closes and trims its heap
+        done.set()
+        sampler.join()
+        after = server_rss_mb(process.pid)
+        growth, kept = peak[0] - before, after - before
+        print(f"server RSS {before:.0f} MB before, peak +{growth:.0f} MB, +{kept:.0f} MB after the clients "
+              "closed")
+        assert growth < 300, f"peak RSS growth {growth:.0f} MB"
+        assert kept < 64, f"{kept:.0f} MB kept after the clients closed"
+        with PolicyClient(url) as client:  # still serving
+            assert client.act(observation(2), seed=2).action.shape == (8, 7)
+    finally:
+        process.terminate()
+        process.wait(10)
+
+
+def folder_state(folder) -> dict:
+    return {str(p): (p.stat().st_size, p.stat().st_mtime_ns) for p in sorted(folder.rglob("*"))}
+
+
+def spoil_checkpoint(run, how: str) -> None:
+    """Damage a copy of a run folder the way issue 45's cases do."""
+    from moedp.policy.checkpoint import CONFIG_FILE, FORMAT, WEIGHTS_FILE, load_tensors, save_tensors
+
+    policy_dir = run / "checkpoints" / "latest" / "policy"
+    if how == "policy config.json nested 100k deep":
+        (policy_dir / CONFIG_FILE).write_text("[" * 100_000 + "]" * 100_000)
+    elif how == "run config.json nested 100k deep":
+        (run / "config.json").write_text('{"a": ' * 100_000 + "1" + "}" * 100_000)
+    else:
+        tensors, metadata = load_tensors(policy_dir / WEIGHTS_FILE)
+        metadata = {"format": FORMAT} if how == "weights metadata without config" else \
+            {"format": FORMAT, "config": "{not json"}
+        save_tensors(policy_dir / WEIGHTS_FILE, tensors, metadata)
+
+
+BAD_SERVE_ARGS = {  # argv after `moedp serve --run RUN` -> (exit code, what the line must name)
+    "--max-message-mb inf": (2, "argument --max-message-mb: must be a finite number > 0, got inf"),
+    "--max-message-mb nan": (2, "argument --max-message-mb: must be a finite number > 0, got nan"),
+    "--max-message-mb 1e12": (2, "argument --max-message-mb: must be at most 1024"),
+    "--idle-timeout-s inf": (2, "argument --idle-timeout-s: must be a finite number > 0"),
+    "--port 70000": (2, "argument --port: must be in [0, 65535]"),
+    "--port -1": (2, "argument --port: must be in [0, 65535]"),
+    "--port http": (2, "argument --port: invalid int value: 'http'"),
+    "--device nonsense": (2, "--device nonsense: not a torch device"),
+    "--device meta": (2, "--device meta: the server runs on cpu, cuda or mps"),
+    "--device cuda": (2, "--device cuda: no CUDA GPU is available here"),
+    "--device cuda:7": (2, "--device cuda:7:"),
+}
+BAD_CHECKPOINTS = {  # how the run folder is spoiled -> (the file the line must name, what it must say)
+    "policy config.json nested 100k deep": ("checkpoints/latest/policy/config.json: ", "nested too deeply"),
+    "run config.json nested 100k deep": ("run/config.json: ", "nested too deeply"),
+    "weights metadata without config": ("policy/model.safetensors: ", "no 'config'"),
+    "weights metadata with non-JSON config": ("policy/model.safetensors: metadata 'config'", "JSON"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD_SERVE_ARGS) + sorted(BAD_CHECKPOINTS))
+def test_every_bad_serve_input_gets_one_line_and_a_usage_or_failure_code(run_folder, tmp_path, capsys, case):
+    """Issue 45, item 6 for `moedp serve`: one line naming what was wrong, exit 2 (usage) or 1
+    (failure), no traceback, nothing written."""
+    import shutil
+
+    from moedp.cli import main as moedp
+
+    if case.startswith("--device cuda") and torch.cuda.is_available() and case == "--device cuda":
+        pytest.skip("this machine has a GPU: --device cuda is valid here")
+    run = tmp_path / "run"
+    shutil.copytree(run_folder, run)
+    argv = ["serve", "--run", str(run), "--port", "0"]
+    if case in BAD_SERVE_ARGS:
+        argv += case.split()
+        expected_code, expected = BAD_SERVE_ARGS[case]
+    else:
+        spoil_checkpoint(run, case)
+        expected_code, (expected, said) = 1, BAD_CHECKPOINTS[case]
+    before = folder_state(run)
+    with pytest.raises(SystemExit) as exited:
+        code = moedp(argv)
+        raise SystemExit(code)  # the command returned its exit code instead of raising
+    out, err = capsys.readouterr()
+    code = exited.value.code
+    if isinstance(code, str):  # SystemExit("message"): Python prints it and exits 1
+        err, code = err + code + "\n", 1
+    assert code == expected_code, (code, err)
+    last = err.strip().splitlines()[-1]
+    assert expected in last and last.startswith("moedp serve"), err
+    assert "Traceback" not in err + out and len(last) < 400, err
+    if code == 1:
+        assert err.strip().count("\n") == 0, err  # one line (a usage error may add argparse's usage)
+        assert str(run) in last and said in last  # names the file and what is wrong with it
+    assert folder_state(run) == before  # nothing written, nothing half-written

@@ -82,12 +82,13 @@ class PolicyClient:
             reason = err.rcvd.reason if err.rcvd is not None else "no close frame"
             code = err.rcvd.code if err.rcvd is not None else None
             raise PolicyServerError("connection_closed", f"the server closed the connection (code {code}: {reason})") from None
-        if answer.get("id") != self._next_id:
+        refused_unread = answer.get("ok") is False and answer.get("id") is None  # e.g. busy: never decoded
+        if answer.get("id") != self._next_id and not refused_unread:
             raise PolicyServerError("protocol", f"reply id {answer.get('id')!r} for request {self._next_id}")
         if not answer.get("ok"):
             error = answer.get("error") or {}
             raise PolicyServerError(error.get("type", "error"), error.get("message", "no message"))
-        return answer["result"]
+        return _writable(answer["result"])
 
     def info(self) -> dict[str, Any]:
         """Observation keys and shapes, action size, n_obs_steps / n_action_steps, experts, skills."""
@@ -128,3 +129,14 @@ class PolicyClient:
 
 def _arrays(observation: dict[str, Any]) -> dict[str, np.ndarray]:
     return {k: np.asarray(v, dtype=np.float32) if not isinstance(v, np.ndarray) else v for k, v in observation.items()}
+
+
+def _writable(value: Any) -> Any:
+    """Replies decode to read-only views of the message; hand the caller arrays of its own."""
+    if isinstance(value, np.ndarray):
+        return value.copy()
+    if isinstance(value, dict):
+        return {k: _writable(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_writable(v) for v in value]
+    return value

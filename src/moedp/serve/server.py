@@ -40,17 +40,30 @@ clients while a prediction runs or a large message decodes.
 
 Hostile input: observations holding NaN, inf or values beyond +-MAX_ABS_VALUE are refused
 (`bad_request`) before they enter the window, and a non-finite action is never sent (a
-`policy_error` instead). With a token, the opening handshake must carry it (see protocol.py):
-a missing or wrong one gets HTTP 401 before any message is read. Messages are decoded within
-limits; a connection silent for `idle_timeout_s` is closed (code 1000); beyond
-`max_connections` open at once, new ones get HTTP 503.
+`policy_error` instead). With a token, the opening handshake must carry it exactly once (see
+protocol.py): a missing or wrong one gets HTTP 401, two or more 400, before any message is read.
+Messages are checked within limits before they are decoded (protocol.unpack); a connection
+silent for `idle_timeout_s` is closed (code 1000); beyond `max_connections` open at once, new
+ones get HTTP 503.
+
+Memory: a connection's next message is read only after the previous one is answered (reading
+from its socket is paused meanwhile, so a client that pipelines requests without reading the
+replies makes the server hold one request, not all it sent); and requests over
+SMALL_REQUEST_BYTES held by all connections together stay within `max_buffered_bytes`: one that
+would go past it is answered `busy` at once, before it is decoded. Small requests (a robot's
+low-dim or 84x84 camera observations) always fit, so attackers holding the budget cannot lock
+a robot out. Freed memory is handed back to the system when a connection that sent large
+requests closes (glibc's malloc_trim; other C libraries keep it for reuse).
 """
 
 from __future__ import annotations
 
 import asyncio
 import concurrent.futures
+import ctypes
+import ctypes.util
 import hmac
+import math
 import threading
 import time
 from typing import Any
@@ -58,11 +71,12 @@ from typing import Any
 import numpy as np
 import torch
 
-from moedp.policy.finite import NonFiniteError, check_finite
+from moedp.policy.finite import MAX_ABS_VALUE, NonFiniteError, check_finite
 from moedp.policy.runner import PolicyRunner, predict_chunks
 from moedp.serve.protocol import (
-    DEFAULT_IDLE_TIMEOUT_S, DEFAULT_MAX_CONNECTIONS, DEFAULT_MAX_MESSAGE_BYTES, METHODS, TOKEN_ENV, ProtocolError,
-    authorization_header, check_token, error_reply, is_loopback, pack, reply, unpack,
+    DEFAULT_IDLE_TIMEOUT_S, DEFAULT_MAX_BUFFERED_BYTES, DEFAULT_MAX_CONNECTIONS, DEFAULT_MAX_MESSAGE_BYTES,
+    METHODS, SMALL_REQUEST_BYTES, TOKEN_ENV, ProtocolError, authorization_header, check_token, error_reply,
+    is_loopback, pack, reply, unpack,
 )
 
 
@@ -198,24 +212,15 @@ class PolicyService:
         given = [k for k in ("experts", "skill", "none") if k in params]
         if len(given) != 1:
             raise RequestError("override: give exactly one of params.experts ([i, ...] or {i: weight}), "
-                               f"params.skill (a subtask name) or params.none (true); got {sorted(params)}")
+                               "params.skill (a subtask name) or params.none (true); "
+                               f"got {_short(sorted(map(str, params)))}")
         if given == ["none"]:
             session.runner.override = session.override_summary = None
             return {"override": None}
         if self.num_experts == 0:
             raise RequestError("override: this policy has no MoE layer (a DP run); only {'none': true} applies")
         if given == ["experts"]:
-            experts = params["experts"]
-            if isinstance(experts, list):
-                weights = {e: 1.0 / max(1, len(experts)) for e in experts}
-            elif isinstance(experts, dict):
-                weights = experts
-            else:
-                raise RequestError(f"override: params.experts must be a list of indices or a map index -> weight, "
-                                   f"got {type(experts).__name__}")
-            if not weights or not all(isinstance(e, int) and isinstance(w, (int, float)) for e, w in weights.items()):
-                raise RequestError(f"override: params.experts must name integer experts in [0, {self.num_experts}) "
-                                   f"with numeric weights, got {experts!r}")
+            weights = self._expert_weights(params["experts"])
         else:
             weights = self._skill_weights(params["skill"])
         try:
@@ -224,6 +229,30 @@ class PolicyService:
             raise RequestError(f"override: {err}") from None
         session.override_summary = {"experts": [int(e) for e in weights], "weights": [float(w) for w in weights.values()]}
         return {"override": session.override_summary}
+
+    def _expert_weights(self, experts: Any) -> dict[int, float]:
+        """params.experts ([i, ...] shares the weight equally, {i: w} as given) -> {index: weight}.
+        Booleans are not indices or weights (msgpack keeps them apart; Python would take True as 1)."""
+        if isinstance(experts, list):
+            indices = experts
+        elif isinstance(experts, dict):
+            indices = list(experts)
+        else:
+            raise RequestError("override: params.experts must be a list of indices or a map index -> "
+                               f"weight, got {_describe(experts)}")
+        if not indices or not all(_is_int(e) for e in indices):
+            raise RequestError("override: params.experts must name integer experts in "
+                               f"[0, {self.num_experts}), got {_short(experts)}")
+        if len(set(indices)) != len(indices):
+            raise RequestError(f"override: params.experts names an expert twice: {_short(experts)}")
+        if isinstance(experts, list):
+            return {e: 1.0 / len(experts) for e in experts}
+        for e, w in experts.items():
+            numeric = isinstance(w, (int, float)) and not isinstance(w, bool)
+            if not numeric or not 0 <= w <= MAX_ABS_VALUE:  # False for NaN
+                raise RequestError(f"override: the weight of expert {e} must be finite and non-negative, "
+                                   f"at most {MAX_ABS_VALUE:g}, got {_short(w)}")
+        return {e: float(w) for e, w in experts.items()}
 
     def _skill_weights(self, skill: Any) -> dict[int, float]:
         """A subtask's skill-map experts (at most top_k), weighted by their share, as `moedp control` does."""
@@ -256,8 +285,18 @@ class PolicyService:
 def _seed(params: dict) -> int | None:
     seed = params.get("seed")
     if seed is not None and (not isinstance(seed, int) or isinstance(seed, bool) or not 0 <= seed < 2**63):
-        raise RequestError(f"params.seed must be a non-negative integer or null, got {seed!r}")
+        raise RequestError(f"params.seed must be a non-negative integer or null, got {_short(seed)}")
     return seed
+
+
+def _is_int(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _short(value: Any, limit: int = 80) -> str:
+    """repr of a client's value for an error message, cut short (a message may be 8 MiB)."""
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
 def _describe(value: Any) -> str:
@@ -272,21 +311,27 @@ class PolicyServer:
 
     def __init__(self, service: PolicyService, host: str = "127.0.0.1", port: int = 0, token: str | None = None,
                  max_message_bytes: int = DEFAULT_MAX_MESSAGE_BYTES, idle_timeout_s: float = DEFAULT_IDLE_TIMEOUT_S,
-                 max_connections: int = DEFAULT_MAX_CONNECTIONS):
+                 max_connections: int = DEFAULT_MAX_CONNECTIONS, max_buffered_bytes: int | None = None):
         if not is_loopback(host) and not token:
             raise ValueError(f"--host {host}: serving beyond this machine needs --token (every connection must present it); "
                              "bind to 127.0.0.1 for local use")
         if token is not None:
             check_token(token)
+        if max_buffered_bytes is None:  # room for two of the largest requests at least
+            max_buffered_bytes = max(DEFAULT_MAX_BUFFERED_BYTES, 2 * max_message_bytes)
         for name, value in (("max_message_bytes", max_message_bytes), ("idle_timeout_s", idle_timeout_s),
-                            ("max_connections", max_connections)):
-            if not value > 0:
-                raise ValueError(f"{name} must be > 0, got {value}")
+                            ("max_connections", max_connections), ("max_buffered_bytes", max_buffered_bytes)):
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 < value < math.inf:
+                raise ValueError(f"{name} must be > 0 and finite, got {value!r}")
+        if not isinstance(port, int) or isinstance(port, bool) or not 0 <= port <= 65535:
+            raise ValueError(f"port must be an integer in [0, 65535] (0: any free one), got {port!r}")
         self.service, self.host, self.port = service, host, port
         # the header as the handshake parser keeps it (raw bytes as surrogates), compared as bytes
         # (hmac.compare_digest refuses non-ASCII str)
         self._authorization = authorization_header(token).encode() if token else None
         self.max_message_bytes, self.idle_timeout_s, self.max_connections = max_message_bytes, idle_timeout_s, max_connections
+        self.max_buffered_bytes = max_buffered_bytes
+        self.buffered_bytes = 0  # large requests held now, all connections together (event-loop side)
         # decoding runs off the event loop, beside (not behind) the policy worker
         self._decoder = concurrent.futures.ThreadPoolExecutor(max_workers=2, thread_name_prefix="moedp-decode")
         self._websocket_server = None
@@ -301,12 +346,16 @@ class PolicyServer:
         return f"ws://{self.host}:{self.port}"
 
     def _process_request(self, connection, request):
-        """Opening handshake: a missing or wrong token gets HTTP 401, a connection beyond the cap
-        503, both before any message is read."""
+        """Opening handshake: a missing or wrong token gets HTTP 401, two or more Authorization
+        headers 400, a connection beyond the cap 503, all before any message is read."""
         from http import HTTPStatus
 
         if self._authorization is not None:
-            given = request.headers.get("Authorization", "").encode("ascii", "surrogateescape")
+            headers = request.headers.get_all("Authorization")
+            if len(headers) > 1:  # which one would count is anyone's guess: refuse, as a proxy would
+                return connection.respond(HTTPStatus.BAD_REQUEST,
+                                          f"moedp serve: {len(headers)} Authorization headers; send one\n")
+            given = (headers[0] if headers else "").encode("ascii", "surrogateescape")
             if not hmac.compare_digest(given, self._authorization):
                 return connection.respond(HTTPStatus.UNAUTHORIZED, "moedp serve: missing or wrong token\n")
         # open (authenticated) connections; the one asking is not open yet
@@ -319,29 +368,59 @@ class PolicyServer:
         from websockets.exceptions import ConnectionClosed
 
         session = self.service.new_session()
+        received_large = False
         try:
             while True:
+                _reading(connection, True)
                 try:
                     data = await asyncio.wait_for(connection.recv(), self.idle_timeout_s)
                 except TimeoutError:
                     await connection.close(1000, f"idle for {self.idle_timeout_s:g} s")
                     return
-                await connection.send(pack(await self._answer(session, data)))
+                # nothing more is read from this client until this request is answered, however
+                # many it sent: its socket buffers fill and its own sends block
+                _reading(connection, False)
+                size = len(data) if len(data) > SMALL_REQUEST_BYTES else 0
+                received_large = received_large or size > 0
+                if self.buffered_bytes + size > self.max_buffered_bytes:
+                    del data  # refused unread: what is held stays within the budget
+                    answer = error_reply(None, "busy", (
+                        f"the server holds {self.buffered_bytes / 2**20:.1f} MiB of requests over "
+                        f"{SMALL_REQUEST_BYTES // 1024} KiB (the limit is "
+                        f"{self.max_buffered_bytes / 2**20:g} MiB); retry, or send a smaller one"))
+                else:
+                    self.buffered_bytes += size
+                    holder = [data]
+                    del data  # _answer drops the bytes once decoded
+                    try:
+                        answer = await self._answer(session, holder)
+                    finally:
+                        self.buffered_bytes -= size
+                await connection.send(pack(answer))
         except ConnectionClosed:  # a client that vanished mid-request: drop its session only
             pass
+        finally:
+            if received_large:  # hand the freed buffers back (in the background: it takes a few ms)
+                try:
+                    asyncio.get_running_loop().run_in_executor(self._decoder, _trim_heap)
+                except RuntimeError:  # the server is stopping: the process is about to end anyway
+                    pass
 
-    async def _answer(self, session: Session, data: bytes | str) -> dict:
+    async def _answer(self, session: Session, holder: list) -> dict:
+        """The reply to the request in holder[0], which is emptied once decoded (so that the
+        request's bytes are freed while a prediction runs)."""
         request_id = None
         try:
-            message = await asyncio.get_running_loop().run_in_executor(self._decoder, unpack, data)
+            message = await asyncio.get_running_loop().run_in_executor(self._decoder, unpack, holder.pop())
             request_id = message.get("id")
             method, params = message.get("method"), message.get("params", {})
             if method not in METHODS:
-                raise RequestError(f"unknown method {method!r}; expected one of {list(METHODS)}")
+                raise RequestError(f"unknown method {_short(method)}; expected one of {list(METHODS)}")
             if not isinstance(params, dict):
                 raise RequestError(f"params must be a map, got {type(params).__name__}")
             if method in ("act", "step"):
                 getattr(self.service, f"prepare_{method}")(session, params)
+                del message, params  # the observation now lives in the session's window
                 loop = asyncio.get_running_loop()
                 compute_ms = await loop.run_in_executor(self.service.executor, self.service.predict, session)
                 result = getattr(self.service, f"{method}_result")(session, compute_ms)
@@ -359,8 +438,11 @@ class PolicyServer:
         from websockets.asyncio.server import serve
 
         self._stopped = asyncio.Event()
-        async with serve(self._handle, self.host, self.port, max_size=self.max_message_bytes,
-                         process_request=self._process_request) as server:
+        # max_queue=1: websockets' own read-ahead, a backstop to _reading's pause. No compression:
+        # arrays barely shrink, and with permessage-deflate one 256 KiB read could inflate into
+        # dozens of max_size messages before anything is paused
+        async with serve(self._handle, self.host, self.port, max_size=self.max_message_bytes, max_queue=1,
+                         compression=None, process_request=self._process_request) as server:
             self._websocket_server = server
             self.port = server.sockets[0].getsockname()[1]  # the real one when port 0 was asked
             self._ready.set()
@@ -372,6 +454,7 @@ class PolicyServer:
             self._thread.join(0.5)
 
     def start(self, timeout: float = 10.0) -> "PolicyServer":
+        _tune_heap()
         def main():
             self._loop = asyncio.new_event_loop()
             try:
@@ -403,3 +486,53 @@ class PolicyServer:
 
     def __exit__(self, *exc) -> None:
         self.stop()
+
+
+def _reading(connection, on: bool) -> None:
+    """Pause or resume reading from a connection's socket. websockets pauses reading on its own
+    only once max_queue frames wait; this pauses it while a request is being answered. Resuming
+    leaves a pause of websockets' own (its queue still full) in place. Without these attributes
+    (another websockets version), max_queue alone bounds what is read ahead."""
+    transport, assembler = getattr(connection, "transport", None), getattr(connection, "recv_messages", None)
+    if transport is None or assembler is None or transport.is_closing():
+        return
+    if not on:
+        transport.pause_reading()
+    elif not getattr(assembler, "paused", False):
+        transport.resume_reading()
+
+
+M_MMAP_THRESHOLD = -3  # glibc's mallopt parameter
+LARGE_ALLOCATION_BYTES = 2**20
+
+
+def _tune_heap() -> None:
+    """Serve buffers of LARGE_ALLOCATION_BYTES and more with their own mappings, given back to
+    the system when freed. By default glibc raises that threshold to the largest block freed so
+    far (up to 32 MiB), after which a client's 8 MiB requests are carved out of the heaps of
+    several threads and stay there, fragmented, long after they are freed (the process-wide
+    setting costs a few page faults per large request, nothing for small ones)."""
+    libc = _libc()
+    if libc is not None and hasattr(libc, "mallopt"):
+        libc.mallopt(M_MMAP_THRESHOLD, LARGE_ALLOCATION_BYTES)
+
+
+def _trim_heap() -> None:
+    """Return freed heap memory to the system (glibc keeps freed buffers of a few MiB for reuse,
+    in every thread's arena, so a burst of large requests would stay in the RSS)."""
+    libc = _libc()
+    if libc is not None:
+        libc.malloc_trim(0)
+
+
+_LIBC: list = []
+
+
+def _libc():
+    if not _LIBC:
+        try:
+            libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+            _LIBC.append(libc if hasattr(libc, "malloc_trim") else None)
+        except OSError:
+            _LIBC.append(None)
+    return _LIBC[0]
