@@ -30,11 +30,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from tqdm import tqdm
 
 from moedp import sim
 from moedp.atomic import refuse_existing, unwritable_reason
 from moedp.data.hdf5 import START_KEYS, DatasetWriter
+from moedp.progress import progress_bar
 from moedp.sim.primitives import OPEN
 
 # Robomimic's EnvType.ROBOSUITE_TYPE: the sim is robosuite, though env_name is a moedp task.
@@ -132,7 +132,7 @@ def collect(task: str, episodes: int, out: str | Path, observations: str = "lowd
         env_args |= starts.env_args()
         seeds = [episode_seed(seed, i) for i in range(max_attempts)]
         with DatasetWriter(out, env_args, task_spec.subtask_names) as writer, \
-                tqdm(total=episodes, unit="episode", desc=f"collect {task}", disable=not progress) as bar:
+                progress_bar(total=episodes, unit="episode", desc=f"collect {task}", disable=not progress) as bar:
             for stretches in runner.episodes(seeds, starts):  # in attempt order
                 attempts += 1
                 if stretches is not None:

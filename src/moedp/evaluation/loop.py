@@ -63,7 +63,6 @@ from typing import Any
 
 import numpy as np
 import torch
-from tqdm import tqdm
 
 from moedp import sim
 from moedp.atomic import atomic_path, refuse_existing
@@ -73,6 +72,7 @@ from moedp.evaluation.workers import EnvSpec, EpisodeStart, Reply, WorkerPool, v
 from moedp.policy import DiffusionPolicy
 from moedp.policy.precision import apply_precision
 from moedp.policy.runner import PolicyRunner, predict_chunks
+from moedp.progress import progress_bar
 from moedp.run_folder import open_run
 
 # Mixed into every evaluation seed, so evaluation and collection draw unrelated streams.
@@ -254,7 +254,7 @@ def evaluate(policy, task: str, episodes: int = 50, conditions=(NOMINAL,), worke
     try:
         _check_observations(pool.describe(), config, task)
         queue, running = deque(plan), {}
-        bar = tqdm(total=len(plan), unit="episode", desc=f"eval {task}", disable=not progress)
+        bar = progress_bar(total=len(plan), unit="episode", desc=f"eval {task}", disable=not progress)
 
         def finish(slot: int, run: _Running, reply: Reply) -> None:
             records[run.plan.index] = _episode_record(run, reply, config, task_spec)

@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 import torch
 from accelerate import Accelerator, DistributedDataParallelKwargs
-from tqdm import tqdm
+from moedp.progress import progress_bar, progress_write
 
 from moedp.atomic import remove_stale_tmp, write_text_atomic
 from moedp.data.dataset import SequenceDataset, action_dim_of, load_episodes, resolve_lowdim, split_demos
@@ -228,8 +228,8 @@ class Trainer:
     def fit(self, until_step: int | None = None) -> dict[str, Any]:
         cfg = self.config
         stop = self.total_steps if until_step is None else min(until_step, self.total_steps)
-        bar = tqdm(total=self.total_steps, initial=self.step, desc="train", disable=not self.is_main,
-                   dynamic_ncols=True)
+        bar = progress_bar(total=self.total_steps, initial=self.step, desc="train", unit="step",
+                           disable=not self.is_main)
         rank = self.accelerator.process_index
         started = last_log = time.perf_counter()
         window = self.log_window
@@ -274,7 +274,7 @@ class Trainer:
                 bar.set_postfix(loss=f"{logs['loss']:.4f}", epoch=self.epoch, refresh=False)
                 if self.step % THREAD_CHECK_STEPS == 0 and self.thread_choice.check():
                     torch.set_num_threads(1)
-                    tqdm.write(f"moedp train: threads=auto: other processes use a core; 1 thread from step {self.step} on")
+                    progress_write(f"moedp train: threads=auto: other processes use a core; 1 thread from step {self.step} on")
                 if self.step % cfg.log.every_steps == 0:
                     now = time.perf_counter()
                     samples = len(window) * cfg.optim.batch_size * self.accelerator.num_processes
@@ -321,7 +321,7 @@ class Trainer:
                 if trainer._stop_signal is not None and number == signal.SIGINT:
                     raise KeyboardInterrupt
                 trainer._stop_signal = number
-                tqdm.write(f"moedp train: {signal.Signals(number).name}: stopping after step {trainer.step + 1} "
+                progress_write(f"moedp train: {signal.Signals(number).name}: stopping after step {trainer.step + 1} "
                            "(saving latest); Ctrl-C again to stop at once")
 
             def __exit__(self, *exc):
@@ -337,7 +337,7 @@ class Trainer:
         note = self.adaptive.after_step(self.step, trained)
         self.ema.model.moe.pruned.copy_(trained.moe.pruned)
         if note and self.is_main:
-            tqdm.write(note)
+            progress_write(note)
 
     def _batches(self, epoch: int) -> list[list[int]]:
         """This process's batches of window indices in epoch `epoch`."""
