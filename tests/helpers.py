@@ -134,3 +134,16 @@ def scheduling_kept():
             with contextlib.suppress(OSError):  # a thread that has just ended
                 if os.sched_getscheduler(tid) != policy:
                     os.sched_setscheduler(tid, policy, param)
+
+
+def exit_status(argv: list[str], capsys) -> tuple[int, str]:
+    """(exit status, what went to stderr) of `moedp argv` run in this process (moedp.cli.main
+    returns 0 on success and raises SystemExit with the status after saying why)."""
+    from moedp.cli import main
+
+    capsys.readouterr()
+    try:
+        status = main(argv)
+    except SystemExit as exited:
+        status = exited.code
+    return status, capsys.readouterr().err

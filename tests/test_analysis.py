@@ -199,12 +199,15 @@ def test_analyze_refuses_a_dp_run_and_names_missing_inputs(tmp_path, tiny_run, c
     config = json.loads((tiny_run / "config.json").read_text())
     dp = tmp_path / "dp"
     Trainer(tiny_config(config["data"]["dataset"], ["optim.max_steps=2", "method=dp"]), dp).fit()
-    assert main(["analyze", "--run", str(dp)]) == 1
-    assert "DP run" in capsys.readouterr().out
-    assert main(["analyze", "--run", str(tmp_path / "nothing")]) == 1
-    assert "no config.json" in capsys.readouterr().out
-    assert main(["analyze", "--run", str(tiny_run), "--eval", str(tmp_path), "--out", str(tmp_path / "a")]) == 1
-    assert "no eval.json" in capsys.readouterr().out
+    from helpers import exit_status
+
+    status, err = exit_status(["analyze", "--run", str(dp)], capsys)
+    assert status == 2 and "a dp run has no router to analyse" in err
+    status, err = exit_status(["analyze", "--run", str(tmp_path / "nothing")], capsys)
+    assert status == 2 and "no such folder" in err
+    status, err = exit_status(["analyze", "--run", str(tiny_run), "--eval", str(tmp_path), "--out", str(tmp_path / "a")],
+                              capsys)
+    assert status == 2 and "no eval.json" in err
 
 
 @pytest.mark.slow
@@ -223,10 +226,12 @@ def test_overlay_video_pairs_nominal_and_disturbed_episodes(tmp_path):
 
 def test_analyze_option_errors_name_the_option(tiny_run, tmp_path, capsys):
     base = ["analyze", "--run", str(tiny_run), "--out", str(tmp_path)]
-    assert main([*base, "--share-threshold", "1.5"]) == 1
-    assert "--share-threshold must be in [0, 1]" in capsys.readouterr().out
-    assert main([*base, "--video", "--video-condition", "nominal"]) == 1
-    assert "--video-condition 'nominal': expected a disturbed condition" in capsys.readouterr().out
+    from helpers import exit_status
+
+    status, err = exit_status([*base, "--share-threshold", "1.5"], capsys)
+    assert status == 2 and "--share-threshold: must be in [0, 1]" in err
+    status, err = exit_status([*base, "--video", "--video-condition", "nominal"], capsys)
+    assert status == 2 and "--video-condition 'nominal': expected a disturbed condition" in err
 
 
 def test_analyze_a_mimicgen_run_uses_its_term_signals(tmp_path, capsys):

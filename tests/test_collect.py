@@ -194,16 +194,20 @@ def test_bad_options_write_nothing(tmp_path, capsys):
         collect(TASK, 1, out, progress=False, starts=RandomStarts(spread=0.1, around="table"))
     with pytest.raises(CollectError, match="--observations 'rgb'"):
         collect(TASK, 1, out, observations="rgb", progress=False)
-    assert main(["collect", "--task", "no_such_task", "--episodes", "1", "--out", str(out)]) == 1
-    assert "no_such_task" in capsys.readouterr().out
+    from helpers import exit_status
+
+    status, err = exit_status(["collect", "--task", "no_such_task", "--episodes", "1", "--out", str(out)], capsys)
+    assert status == 2 and "--task no_such_task: no such task" in err
     assert list(tmp_path.iterdir()) == []
 
 
 def test_replay_errors_name_the_file(tmp_path, capsys):
     bad = tmp_path / "bad.hdf5"
     bad.write_text("hello")
-    assert main(["replay", str(bad)]) == 1
-    assert f"{bad}: not an hdf5 file" in capsys.readouterr().out
+    from helpers import exit_status
+
+    status, err = exit_status(["replay", str(bad)], capsys)
+    assert status == 1 and f"moedp replay: error: {bad}: not an hdf5 file" in err
 
 
 def _video_frames(path):

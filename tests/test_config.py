@@ -50,7 +50,7 @@ def test_cli_bad_set_is_one_line_before_any_work(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "moedp", "train", "--dataset", str(tmp_path / "missing.hdf5"),
                            "--out", str(out), "--set", "log.wandb=yes"], capture_output=True, text=True, timeout=120)
     assert proc.returncode != 0
-    assert proc.stderr.strip() == "moedp train: --set log.wandb: expected true or false, got 'yes'"
+    assert proc.stderr.strip() == "moedp train: error: --set log.wandb: expected true or false, got 'yes'"
     assert not out.exists()
 
 

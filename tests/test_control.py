@@ -429,8 +429,11 @@ def test_cli_runs_the_oracle_and_writes_control_json(tmp_path, capsys):
     (run / "config.json").write_text(json.dumps({"task": TASK, "method": "moe_dp", "policy": {"moe": {}},
                                                  "eval": {"sampler": "ddim"}}))
     skill_map().save(run / "skill_map.json")
-    assert main(["control", "--run", str(run), "--controller", "oracle", "--order", "red_cube,blue_cube"]) == 1
-    assert "'blue_cube' is not a subtask number" in capsys.readouterr().out
+    from helpers import exit_status
+
+    status, err = exit_status(["control", "--run", str(run), "--controller", "oracle", "--order", "red_cube,blue_cube"],
+                              capsys)
+    assert status == 2 and "'blue_cube' is not a subtask number" in err
     assert main(["control", "--run", str(run), "--controller", "oracle", "--order", "red_cube,green_cube",
                  "--episodes", "1", "--workers", "1", "--max-episode-steps", str(TA)]) == 0
     out = run / "control" / "oracle-3-4-1-2"

@@ -164,7 +164,7 @@ def test_train_dataset_errors_name_the_option(tmp_path, sets, message):
     out = tmp_path / "run"
     with pytest.raises(SystemExit) as exit_info:
         main(["train", "--dataset", path, "--out", str(out), *[a for s in sets for a in ("--set", s)]])
-    assert str(exit_info.value).startswith(f"moedp train: {path}: ") and message in str(exit_info.value)
+    assert str(exit_info.value).startswith(f"moedp train: error: {path}: ") and message in str(exit_info.value)
     assert not out.exists()
 
 
@@ -177,6 +177,6 @@ def test_train_error_is_one_line_without_debug(tmp_path):
             "--set", "data.filter_key=test"]
     proc = subprocess.run(args, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 1
-    assert proc.stderr.strip().splitlines() == [f"moedp train: {path}: no filter key 'mask/test'; the file has train, valid"]
+    assert proc.stderr.strip().splitlines() == [f"moedp train: error: {path}: no filter key 'mask/test'; the file has train, valid"]
     debug = subprocess.run([*args, "--debug"], capture_output=True, text=True, timeout=300)
     assert debug.returncode == 1 and "Traceback" in debug.stderr and "DatasetError" in debug.stderr

@@ -43,16 +43,22 @@ def test_demo_writes_videos_timeline_and_table(tmp_path):
 
 
 def test_demo_rejects_a_folder_that_is_not_a_checkpoint(tmp_path, capsys):
-    assert moedp(["demo", "--checkpoint", str(tmp_path), "--out", str(tmp_path / "out")]) == 2
-    assert "expected a run folder written by `moedp train` or a policy folder" in capsys.readouterr().err
+    from helpers import exit_status
+
+    status, err = exit_status(["demo", "--checkpoint", str(tmp_path), "--out", str(tmp_path / "out")], capsys)
+    assert status == 2 and "a policy folder (config.json + model.safetensors) or a run folder" in err
     assert not (tmp_path / "out").exists()
 
 
 def test_demo_needs_a_task_for_a_bare_policy_folder(tmp_path, capsys):
-    assert moedp(["demo", "--checkpoint", str(BUNDLED / "dp"), "--out", str(tmp_path / "out")]) == 2
-    assert "--task is needed" in capsys.readouterr().err
+    from helpers import exit_status
+
+    status, err = exit_status(["demo", "--checkpoint", str(BUNDLED / "dp"), "--out", str(tmp_path / "out")], capsys)
+    assert status == 2 and "--task is needed" in err
 
 
 def test_demo_rejects_an_unknown_condition(tmp_path, capsys):
-    assert moedp(["demo", "--condition", "disturbed:blue_cube", "--out", str(tmp_path / "out")]) == 2
-    assert "disturbed:blue_cube" in capsys.readouterr().err
+    from helpers import exit_status
+
+    status, err = exit_status(["demo", "--condition", "disturbed:blue_cube", "--out", str(tmp_path / "out")], capsys)
+    assert status == 2 and "disturbed:blue_cube" in err

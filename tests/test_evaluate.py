@@ -265,8 +265,10 @@ def test_cli_evaluates_a_run_folder(policy, tmp_path, capsys):
     policy.save_pretrained(run / "checkpoints" / "best" / "policy")
     (run / "config.json").write_text(json.dumps({"task": TASK, "eval": {"episodes": 1, "conditions": "nominal",
                                                                         "workers": 1, "sampler": "ddim"}}))
-    assert main(["eval", "--run", str(run), "--checkpoint", "latest"]) == 1
-    assert "checkpoints in this run: best" in capsys.readouterr().out
+    from helpers import exit_status
+
+    status, err = exit_status(["eval", "--run", str(run), "--checkpoint", "latest"], capsys)
+    assert status == 2 and "checkpoints in this run: best" in err
     assert main(["eval", "--run", str(run), "--max-episode-steps", str(TA)]) == 0
     report = json.loads((run / "eval" / "best-nominal" / "eval.json").read_text())
     assert report["summary"]["nominal"]["episodes"] == 1 and report["settings"]["workers"] == 1

@@ -23,8 +23,8 @@ def test_collect_never_overwrites_unasked(tmp_path, capsys):
     out = tmp_path / "demos.hdf5"
     collect(TASK, 1, out, workers=1, seed=0, progress=False)
     before = out.read_bytes()
-    assert moedp(["collect", "--task", TASK, "--episodes", "2", "--workers", "1", "--out", str(out)]) == 1
-    assert f"{out} already exists; pass --overwrite to replace it" in capsys.readouterr().out
+    status, line = said(["collect", "--task", TASK, "--episodes", "2", "--workers", "1", "--out", str(out)], capsys)
+    assert (status, line) == (2, f"{out} already exists; pass --overwrite to replace it")
     assert out.read_bytes() == before
     collect(TASK, 2, out, workers=1, seed=1, progress=False, overwrite=True)
     with DemoFile(out) as f:
@@ -69,8 +69,7 @@ def test_eval_never_overwrites_an_earlier_evaluation_unasked(tmp_path, capsys):
     earlier = run / "eval" / "best-nominal" / "eval.json"
     earlier.parent.mkdir(parents=True)
     earlier.write_text('{"earlier": true}')
-    assert moedp(["eval", "--run", str(run), "--episodes", "1"]) == 1
-    assert f"{earlier} already exists; pass --overwrite" in capsys.readouterr().out
+    assert said(["eval", "--run", str(run), "--episodes", "1"], capsys) == (2, refusal(earlier, True))
     assert earlier.read_text() == '{"earlier": true}'
 
 
@@ -94,8 +93,7 @@ def test_analyze_never_overwrites_an_earlier_analysis_unasked(tmp_path, capsys):
     earlier.parent.mkdir()
     earlier.write_text('{"earlier": true}')
     capsys.readouterr()
-    assert moedp(["analyze", "--run", str(run), "--timelines", "0"]) == 1
-    assert capsys.readouterr().out.splitlines() == [f"moedp analyze: error: {refusal(earlier, True)}"]
+    assert said(["analyze", "--run", str(run), "--timelines", "0"], capsys) == (2, refusal(earlier, True))
     assert earlier.read_text() == '{"earlier": true}'
     assert sorted(p.name for p in earlier.parent.iterdir()) == ["analysis.json"]
     assert not (run / "skill_map.json").exists()  # refused before any work
@@ -113,8 +111,7 @@ def test_replay_never_overwrites_a_video_unasked(tmp_path, capsys):
     video = tmp_path / "replay.mp4"
     video.write_bytes(b"earlier")
     command = ["replay", str(dataset), "--video", str(video), "--size", "32", "--tolerance", "1"]
-    assert moedp(command) == 1
-    assert capsys.readouterr().out.splitlines() == [f"moedp replay: error: {refusal(video)}"]
+    assert said(command, capsys) == (2, refusal(video))
     assert video.read_bytes() == b"earlier"
     assert moedp([*command, "--overwrite"]) == 0
     assert video.read_bytes()[4:8] == b"ftyp"  # an mp4 now
@@ -126,14 +123,13 @@ def test_demo_never_overwrites_an_earlier_demo_unasked(tmp_path, capsys):
     out.mkdir()
     (out / "results.md").write_text("earlier\n")
     started = time.perf_counter()
-    assert moedp(["demo", "--out", str(out)]) == 2
-    assert capsys.readouterr().err.splitlines() == [f"moedp demo: {refusal(out / 'results.md', True)}"]
+    assert said(["demo", "--out", str(out)], capsys) == (2, refusal(out / 'results.md', True))
     assert time.perf_counter() - started < 5  # before any rollout
     assert (out / "results.md").read_text() == "earlier\n" and sorted(p.name for p in out.iterdir()) == ["results.md"]
     # --overwrite goes on to the work (here up to the check of the condition's name); the full
     # rollout over an earlier demo is tests/test_demo.py's slow test
-    assert moedp(["demo", "--out", str(out), "--overwrite", "--condition", "disturbed:blue_cube"]) == 2
-    assert "disturbed:blue_cube" in capsys.readouterr().err
+    status, line = said(["demo", "--out", str(out), "--overwrite", "--condition", "disturbed:blue_cube"], capsys)
+    assert status == 2 and "disturbed:blue_cube" in line
 
 
 def test_report_never_overwrites_an_earlier_page_unasked(tmp_path, capsys):
@@ -144,14 +140,12 @@ def test_report_never_overwrites_an_earlier_page_unasked(tmp_path, capsys):
     out.parent.mkdir()
     out.write_text("earlier\n")
     command = ["report", str(tmp_path / "runs"), "--out", str(out)]
-    assert moedp(command) == 2
-    assert capsys.readouterr().err.splitlines() == [f"moedp report: {refusal(out)}"]
+    assert said(command, capsys) == (2, refusal(out))
     assert out.read_text() == "earlier\n" and not (tmp_path / "docs" / "results_figures").exists()
     assert moedp([*command, "--overwrite"]) == 0
     assert "75.0 (1×50)" in out.read_text()
     out.unlink()  # the figures folder alone is earlier output too
-    assert moedp(command) == 2
-    assert capsys.readouterr().err.splitlines() == [f"moedp report: {refusal(tmp_path / 'docs' / 'results_figures')}"]
+    assert said(command, capsys) == (2, refusal(tmp_path / 'docs' / 'results_figures'))
     assert not out.exists()
     assert moedp([*command, "--overwrite"]) == 0 and out.is_file()
 

@@ -281,7 +281,7 @@ def test_train_on_a_hub_dataset_then_analyze_the_pushed_run_by_id(hf_cache, tmp_
     write_synthetic(data / "demos.hdf5", lengths=(60, 50, 70))
     snapshot = cache_repo(hf_cache, "moedp-test/demos", data, repo_type="dataset")
     monkeypatch.chdir(tmp_path)
-    with pytest.raises(SystemExit, match=r"^moedp train: --dataset moedp-test/nope: .* is not in the cache"):
+    with pytest.raises(SystemExit, match=r"^moedp train: error: --dataset moedp-test/nope: .* is not in the cache"):
         main(["train", "--dataset", "moedp-test/nope", "--out", "run"])
     assert not (tmp_path / "run").exists()
     sets = [*TINY, "optim.max_steps=10", "log.tensorboard=false", "policy.moe.num_experts=4"]

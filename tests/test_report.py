@@ -231,8 +231,11 @@ def test_automoe_rows_compare_table2_with_the_search_choice_and_adaptive_and_cou
     searched = "\n".join(automoe_markdown([], read_automoe([auto / "search"])))
     assert "| `--auto-moe` choice | 8 experts, top-4, λ 0.017, β 0.0096 (chosen, not trained yet) |" in searched
     write_run(auto / "chosen", "dp", 0, {"final": {"nominal": 0.1}})
-    assert moedp(["report", str(tmp_path / "runs"), "--automoe", str(auto), "--out", str(out), "--overwrite"]) == 2
-    assert "a dp run; --automoe folders hold MoE-DP runs only" in capsys.readouterr().err
+    from helpers import exit_status
+
+    status, err = exit_status(["report", str(tmp_path / "runs"), "--automoe", str(auto), "--out", str(out),
+                               "--overwrite"], capsys)
+    assert status == 2 and "a dp run; --automoe folders hold MoE-DP runs only" in err
 
 
 def test_notes_split_at_the_marker_line_wherever_it_stands(tmp_path):
@@ -269,8 +272,10 @@ def test_cli_writes_markdown_and_figures_and_rejects_a_path_without_runs(tmp_pat
 
     empty = tmp_path / "empty"
     empty.mkdir()
-    assert moedp(["report", str(empty), "--out", str(tmp_path / "x.md")]) == 2
-    assert "no run folders under" in capsys.readouterr().err
+    from helpers import exit_status
+
+    status, err = exit_status(["report", str(empty), "--out", str(tmp_path / "x.md")], capsys)
+    assert status == 2 and "no run folders under" in err
     assert not (tmp_path / "x.md").exists()
     with pytest.raises(ReportError, match="no such file"):
         find([tmp_path / "missing"])

@@ -11,6 +11,11 @@ One flag vocabulary across commands:
   --max-episode-steps     cut episodes short, in env steps (was --max-steps in eval, control, demo, analyze)
   --max-train-steps       stop training after this many optimiser steps (was --max-steps in train)
 Old spellings still work, hidden from --help, and warn once.
+
+One voice (cli.main prints it): a command raises `UsageError` (exit 2: the command line asks for
+something that cannot be done as given; checked before anything loads) or `CommandError` (exit 1:
+the work started and failed) with a message naming the option or file; the user sees one line
+`moedp COMMAND: error: MESSAGE` on stderr, as argparse's own errors.
 """
 
 from __future__ import annotations
@@ -21,6 +26,23 @@ import sys
 from moedp.evaluation.conditions import ConditionError, check_conditions
 
 _warned: set[str] = set()
+
+CHECKPOINT_HELP = ("which weights: best or latest of --run, or a run folder (its best, else latest), a training "
+                   "checkpoint (RUN/checkpoints/<name>) or a policy folder, each a path or a Hub repo id org/name")
+CHECKPOINT_DEFAULT = " (default: best if the run has one, else latest)"
+RUN_HELP = "run folder written by `moedp train` (runs/NAME), or a Hugging Face repo id org/name"
+
+
+class CommandError(SystemExit):
+    """The command started its work and failed: exit status 1 (cli.main prints the one line)."""
+
+    status = 1
+
+
+class UsageError(CommandError):
+    """The command line asks for something that cannot be done as given: exit status 2."""
+
+    status = 2
 
 
 def positive(kind: type = int):
@@ -35,6 +57,17 @@ def positive(kind: type = int):
 
     parse.__name__ = kind.__name__  # argparse names the type in its "invalid int value" message
     return parse
+
+
+def non_negative(text: str) -> int:
+    """argparse type for counts that may be zero (videos to write, timelines to draw)."""
+    value = int(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {text}")
+    return value
+
+
+non_negative.__name__ = "int"  # argparse names the type in its "invalid int value" message
 
 
 def conditions(text: str) -> str:

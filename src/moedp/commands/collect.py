@@ -9,11 +9,11 @@ from moedp.commands import positive
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--task", required=True, help="task id (see moedp.sim.TASK_NAMES)")
+    parser.add_argument("--task", required=True, help="simulation task (moedp tasks lists them)")
     parser.add_argument("--episodes", type=positive(int), required=True, help="number of successful demos to keep")
     parser.add_argument("--out", type=Path, required=True, help="output .hdf5 path (written atomically)")
     parser.add_argument("--overwrite", action="store_true", help="replace --out if it exists (default: refuse)")
-    parser.add_argument("--observations", default="lowdim",  # checked by collect() before any work
+    parser.add_argument("--observations", default="lowdim", choices=("lowdim", "image"),
                         help="lowdim: proprio + object state; image: also agentview and wrist cameras")
     parser.add_argument("--workers", type=positive(int), default=2, help="parallel worker processes (default 2)")
     parser.add_argument("--seed", type=int, default=0, help="base seed; same seed gives the same file")
@@ -23,7 +23,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--skill-starts", type=float, default=0.0, metavar="P",
                         help="with --start-spread: before each skill (the first included) with probability P, "
                              "move the gripper to such a random start and begin a new demo there (default 0)")
-    parser.add_argument("--start-around", default="home", metavar="home|objects",
+    parser.add_argument("--start-around", default="home", choices=("home", "objects"),
                         help="with --start-spread: random starts around home (default), or around home and "
                              "the points at home's height above every object and fixture")
     parser.add_argument("--max-attempts", type=positive(int), default=None,
@@ -31,6 +31,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from moedp.commands import CommandError
+    from moedp.commands.checks import check_out, check_task
+
+    check_task(args.task)  # before robosuite loads
+    check_out(args.out, args.overwrite, "--out")
+
     from moedp.collect import CollectError, RandomStarts, collect
 
     try:
@@ -39,8 +45,7 @@ def run(args: argparse.Namespace) -> int:
                         overwrite=args.overwrite,
                         starts=RandomStarts(args.start_spread, args.skill_starts, args.start_around))
     except CollectError as err:
-        print(f"moedp collect: error: {err}")
-        return 1
+        raise CommandError(str(err)) from None
     except KeyboardInterrupt:
         print(f"moedp collect: interrupted; nothing written to {args.out}")
         return 130

@@ -7,19 +7,19 @@ import argparse
 from pathlib import Path
 
 from moedp.policy.precision import PRECISION_HELP, PRECISIONS
-from moedp.commands import conditions, deprecated_alias, positive
+from moedp.commands import CHECKPOINT_DEFAULT, CHECKPOINT_HELP, RUN_HELP, conditions, deprecated_alias, non_negative, positive
 from moedp.control.order import CONTEXTS, EXPERT_CHOICES
 from moedp.control.registry import CONTROLLERS
 from moedp.evaluation.conditions import CONDITIONS_HELP
-from moedp.run_folder import CHECKPOINT_HELP
 
+CONTROL_FILE = "control.json"  # moedp.control.rollout.CONTROL_FILE, without its imports (test_cli_voice.py)
 # the controller-specific options, handed to the controller's build() as ControllerSetup.options
 CONTROLLER_OPTIONS = ("frame", "vlm_url", "vlm_model", "vlm_api_key", "vlm_every", "vlm_timeout", "vlm_size",
                       "vlm_demo_frames", "vlm_refresh")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--run", type=Path, required=True, help="MoE-DP run folder written by `moedp train`")
+    parser.add_argument("--run", required=True, help="MoE-DP " + RUN_HELP)
     parser.add_argument("--controller", choices=CONTROLLERS, required=True,
                         help="oracle (reads the simulator's subtask state), terminal (you type), vlm")
     parser.add_argument("--order", required=True,
@@ -27,7 +27,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              'subtask names, or object names ("red_cube,green_cube")')
     parser.add_argument("--episodes", type=positive(int), default=10, help="episodes (default 10, as in the paper's Table 3)")
     parser.add_argument("--workers", type=positive(int), default=2, help="env worker processes (default 2; terminal uses 1)")
-    parser.add_argument("--checkpoint", default=None, help=CHECKPOINT_HELP)
+    parser.add_argument("--checkpoint", default=None, help=CHECKPOINT_HELP + CHECKPOINT_DEFAULT)
     parser.add_argument("--condition", type=conditions, default="nominal", help=CONDITIONS_HELP + " (default nominal)")
     parser.add_argument("--seed", type=int, default=0, help="evaluation seed (episode k: the same scene as `moedp eval`)")
     max_episode_steps = parser.add_argument("--max-episode-steps", type=positive(int), default=None,
@@ -38,7 +38,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                                           help="denoising steps (default: the run's, else the sampler's)")
     deprecated_alias(parser, "--steps", inference_steps)
     parser.add_argument("--video-dir", type=Path, default=None, help="write mp4s of the first --videos episodes here")
-    parser.add_argument("--videos", type=int, default=2, help="videos with --video-dir (default 2)")
+    parser.add_argument("--videos", type=non_negative, default=2, help="videos with --video-dir (default 2)")
     parser.add_argument("--out", type=Path, default=None, help="output folder (default RUN/control/<controller>-<order>[-<expert choice>][-demo-context])")
     parser.add_argument("--overwrite", action="store_true", help="replace an earlier result in that folder")
     parser.add_argument("--device", default=None, help="torch device (default: cuda if available, else cpu)")
@@ -66,11 +66,34 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from moedp.commands import UsageError
+    from moedp.commands.checks import check_conditions, check_device_spelling, check_out, check_run
+    from moedp.control.order import ControlError, parse_order
+    from moedp.commands.task_index import task_facts
+    from moedp.run_folder import is_moe_run
+
+    # every option and file checked before torch, the policy or the simulator loads
+    checked = check_run(args.run, args.checkpoint)
+    if not is_moe_run(checked.config):
+        raise UsageError(f"--run {args.run}: a {checked.config.get('method', 'dp')} run has no experts to command; "
+                         "moedp control needs an MoE-DP run")
+    check_conditions(checked.task, args.condition)
+    try:
+        parse_order(args.order, task_facts(checked.task)[0])
+    except ControlError as err:
+        raise UsageError(str(err)) from None
+    if args.out is not None:
+        check_out(args.out / CONTROL_FILE, args.overwrite, "--out", "--out DIR")
+    for option, folder in (("--video-dir", args.video_dir), ("--frame", args.frame)):
+        if folder is not None:
+            check_out(folder, True, option)
+    check_device_spelling(args.device)  # the checkpoint's note comes from run_control, which records its name
+
     import torch
 
     from moedp.analysis.runs import AnalysisError
-    from moedp.control.order import ControlError
-    from moedp.control.rollout import CONTROL_FILE, run_control
+    from moedp.commands import CommandError
+    from moedp.control.rollout import run_control
     from moedp.evaluation.loop import EvalError, format_summary
     from moedp.evaluation.conditions import ConditionError
     from moedp.evaluation.records import EVAL_FILE, ROUTING_FILE
@@ -86,17 +109,18 @@ def run(args: argparse.Namespace) -> int:
                            num_inference_steps=args.num_inference_steps, video_dir=args.video_dir, videos=args.videos,
                            out=args.out, overwrite=args.overwrite,
                            device=args.device or ("cuda" if torch.cuda.is_available() else "cpu"),
-                           expert_choice=args.expert_choice, context=args.context, options={k: getattr(args, k) for k in CONTROLLER_OPTIONS},
-                           precision=args.precision)
+                           expert_choice=args.expert_choice, context=args.context,
+                           options={k: getattr(args, k) for k in CONTROLLER_OPTIONS}, precision=args.precision)
     except (ControlError, AnalysisError, RunFolderError, ConditionError, SkillMapError, EvalError,
             CheckpointError) as err:
-        print(f"moedp control: error: {err}")
-        return 1
+        raise CommandError(str(err)) from None
     report = done.report
     print(format_summary(done.result))
     s = report["summary"]
     fallbacks = ", ".join(f"{k} {v}" for k, v in s["fallbacks"].items()) or "none"
     print(f"{args.controller} control, order {' -> '.join(report['order'])}: {s['successes']}/{s['episodes']} "
           f"in the commanded order (task goal reached: {s['task_successes']}); fallbacks to the router: {fallbacks}")
-    print(f"wrote {done.out / CONTROL_FILE}, {done.out / EVAL_FILE} and {done.out / ROUTING_FILE}")
+    videos = [e["video"] for e in done.result.episodes if e.get("video")]
+    print(f"wrote {done.out / CONTROL_FILE}, {done.out / EVAL_FILE} and {done.out / ROUTING_FILE}"
+          + (f"; {len(videos)} videos in {args.video_dir}" if videos else ""))
     return 0

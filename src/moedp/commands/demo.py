@@ -3,17 +3,18 @@
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
-from moedp.commands import conditions, deprecated_alias, positive
+from moedp.commands import CHECKPOINT_HELP, conditions, deprecated_alias, positive
 from moedp.policy.precision import PRECISION_HELP, PRECISIONS
+
+BUNDLED_TASK = "kitchen_cleanup"  # the bundled policies' task (moedp.demo.BUNDLED_TASK; tests/test_cli_voice.py)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--checkpoint", type=Path, action="append", default=None,
-                        help="a run folder (the checkpoint rule: best, else latest) or a policy folder; repeat for "
-                             "two (default: the bundled DP and MoE-DP)")
+    parser.add_argument("--checkpoint", action="append", default=None,
+                        help=CHECKPOINT_HELP + "; repeat for two (default: the bundled DP and MoE-DP; "
+                                               "demo has no --run)")
     parser.add_argument("--task", help="task to run (default: the run's task, or the bundled policies' kitchen_cleanup)")
     parser.add_argument("--condition", type=conditions,
                         help="disturbed condition (default: the task's first disturbance object)")
@@ -28,15 +29,29 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from moedp.commands import CommandError, UsageError
+    from moedp.commands.checks import check_conditions, check_out, check_policy_path, check_task
+
+    # every option and file checked before torch, the policies or the simulator load
+    if args.checkpoint and len(args.checkpoint) > 2:
+        raise UsageError(f"--checkpoint given {len(args.checkpoint)} times; the demo compares at most two policies")
+    found = [check_policy_path(c) for c in args.checkpoint or []]
+    task = args.task or next((t for _, t in found if t), None) or (None if found else BUNDLED_TASK)
+    if task is None:
+        raise UsageError("--task is needed: a bare policy folder does not say which task it was trained on")
+    check_task(task)
+    if args.condition is not None and not [c for c in check_conditions(task, args.condition) if c != "nominal"]:
+        raise UsageError(f"--condition {args.condition}: expected a disturbed condition (nominal is always run)")
+    check_out(args.out / "results.md", args.overwrite, "--out", "--out DIR")
+
     from moedp.demo import DemoError, demo
     from moedp.evaluation.conditions import ConditionError
     from moedp.evaluation.loop import EvalError
     from moedp.policy import CheckpointError
 
     try:
-        return demo(args.checkpoint, args.task, args.condition, episodes=args.episodes, workers=args.workers,
+        return demo([d for d, _ in found] or None, task, args.condition, episodes=args.episodes, workers=args.workers,
                     max_episode_steps=args.max_episode_steps, out=args.out, overwrite=args.overwrite,
                     precision=args.precision)
     except (DemoError, ConditionError, EvalError, CheckpointError) as err:
-        print(f"moedp demo: {err}", file=sys.stderr)
-        return 2
+        raise CommandError(str(err)) from None

@@ -5,15 +5,14 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from moedp.commands import conditions, deprecated_alias, positive
+from moedp.commands import CHECKPOINT_DEFAULT, CHECKPOINT_HELP, RUN_HELP, conditions, deprecated_alias, non_negative, positive
 from moedp.evaluation.conditions import CONDITIONS_HELP
 from moedp.policy.precision import PRECISION_HELP, PRECISIONS
-from moedp.run_folder import CHECKPOINT_HELP
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--run", type=Path, required=True, help="run folder written by `moedp train` (runs/NAME)")
-    parser.add_argument("--checkpoint", default=None, help=CHECKPOINT_HELP)
+    parser.add_argument("--run", required=True, help=RUN_HELP)
+    parser.add_argument("--checkpoint", default=None, help=CHECKPOINT_HELP + CHECKPOINT_DEFAULT)
     parser.add_argument("--episodes", type=positive(int), default=None, help="episodes per condition (default: the run's eval.episodes, else 50)")
     parser.add_argument("--condition", type=conditions, default=None,
                         help=CONDITIONS_HELP + " (default: the run's eval.conditions, else both)")
@@ -28,7 +27,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                                             help="cut episodes after this many env steps (default: task horizon)")
     deprecated_alias(parser, "--max-steps", max_episode_steps)
     parser.add_argument("--video-dir", type=Path, default=None, help="write mp4s of the first --videos episodes per condition here")
-    parser.add_argument("--videos", type=int, default=None, help="videos per condition with --video-dir (default 2)")
+    parser.add_argument("--videos", type=non_negative, default=None, help="videos per condition with --video-dir (default 2)")
     parser.add_argument("--out", type=Path, default=None, help="output folder (default: RUN/eval/<checkpoint>-<condition>)")
     parser.add_argument("--overwrite", action="store_true", help="replace an earlier evaluation in that folder")
     parser.add_argument("--device", default=None, help="torch device for the policy (default: cuda if available, else cpu)")
@@ -37,29 +36,48 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from moedp.commands.checks import (check_conditions, check_device_spelling, check_out, check_run,
+                                       device_problem)
+    from moedp.evaluation.records import EVAL_FILE, ROUTING_FILE
+
+    # every option and file checked before torch, the policy or the simulator loads
+    checked = check_run(args.run, args.checkpoint)
+    conditions = args.condition or (checked.config.get("eval") or {}).get("conditions", "both")
+    check_conditions(checked.task, conditions)
+    out = args.out if args.out is not None else checked.run.eval_dir(checked.checkpoint, conditions)
+    check_out(out / EVAL_FILE, args.overwrite, "--out", "--out DIR")
+    if args.video_dir is not None:
+        check_out(args.video_dir, True, "--video-dir")
+    check_device_spelling(args.device)
+    checked.say_note()
+
     import torch
 
+    from moedp.commands import CommandError, UsageError
     from moedp.evaluation.conditions import ConditionError
     from moedp.evaluation.loop import EvalError, evaluate_run, format_summary
-    from moedp.evaluation.records import ROUTING_FILE
     from moedp.policy.checkpoint import CheckpointError
     from moedp.policy.precision import resolve_precision
     from moedp.run_folder import RunFolderError
 
     torch.set_num_threads(args.threads)
     device = args.device or ("cuda" if torch.cuda.is_available() else "cpu")
+    if (problem := device_problem(device)) is not None:
+        raise UsageError(problem)
     precision, note = resolve_precision(args.precision, device, purpose="inference")
     if args.precision == "auto":
         print(f"moedp eval: {note}")
     try:
-        result, out = evaluate_run(args.run, checkpoint=args.checkpoint, episodes=args.episodes, conditions=args.condition,
-                                   workers=args.workers, sampler=args.sampler, num_inference_steps=args.num_inference_steps,
-                                   seed=args.seed, max_episode_steps=args.max_episode_steps, video_dir=args.video_dir,
-                                   videos=args.videos, out=args.out, overwrite=args.overwrite,
+        result, out = evaluate_run(args.run, checkpoint=str(checked.policy_dir), episodes=args.episodes,
+                                   conditions=conditions, workers=args.workers, sampler=args.sampler,
+                                   num_inference_steps=args.num_inference_steps, seed=args.seed,
+                                   max_episode_steps=args.max_episode_steps, video_dir=args.video_dir,
+                                   videos=args.videos, out=out, overwrite=args.overwrite,
                                    device=device, precision=precision)
     except (EvalError, ConditionError, CheckpointError, RunFolderError) as err:
-        print(f"moedp eval: error: {err}")
-        return 1
+        raise CommandError(str(err)) from None
     print(format_summary(result))
-    print(f"wrote {out / 'eval.json'} and {out / ROUTING_FILE}")
+    videos = [e["video"] for e in result.episodes if e.get("video")]
+    print(f"wrote {out / EVAL_FILE} and {out / ROUTING_FILE}"
+          + (f"; {len(videos)} videos in {args.video_dir}" if videos else ""))
     return 0

@@ -13,15 +13,23 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from moedp.atomic import refuse_existing
+    from moedp.commands import CommandError, UsageError
+    from moedp.commands.checks import check_out
+
+    if len(args.inputs) < 2:
+        raise UsageError(f"give two or more dataset files to merge, got {len(args.inputs)}")
+    if args.out.resolve() in {p.resolve() for p in args.inputs}:
+        raise UsageError(f"--out {args.out} is one of the inputs; write the merge to a new file")
+    for path in args.inputs:
+        if not path.is_file():
+            raise UsageError(f"{path}: no such file; expected an hdf5 demo file")
+    check_out(args.out, args.overwrite, "--out")
+
     from moedp.data.hdf5 import DatasetError, merge_datasets
 
     try:
-        if args.out.resolve() in {p.resolve() for p in args.inputs}:
-            raise DatasetError(f"--out {args.out} is one of the inputs; write the merge to a new file")
-        refuse_existing(args.out, args.overwrite, DatasetError)
         demos = merge_datasets(args.inputs, args.out)
     except (DatasetError, FileNotFoundError) as err:
-        raise SystemExit(f"moedp merge: {err}") from None
+        raise CommandError(str(err)) from None
     print(f"wrote {demos} demos from {len(args.inputs)} files to {args.out}")
     return 0

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 
@@ -27,18 +26,26 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from moedp.atomic import atomic_path, refuse_existing
+    from moedp.commands import UsageError
+    from moedp.commands.checks import check_out
+
+    for option, paths in (("RUNS", args.runs), ("--controls", args.controls), ("--automoe", args.automoe),
+                          ("--notes", [args.notes] if args.notes else [])):
+        for path in paths:
+            if not path.exists():
+                raise UsageError(f"{'' if option == 'RUNS' else option + ' '}{path}: no such file or folder")
+    from moedp.atomic import atomic_path
     from moedp.report.page import build, figures_dir
     from moedp.report.runs import ReportError
 
+    for path in (args.out, figures_dir(args.out)):
+        check_out(path, args.overwrite, "--out")
     try:
-        for path in (args.out, figures_dir(args.out)):
-            refuse_existing(path, args.overwrite, ReportError)
         text = build(args.runs, args.out, args.notes, args.title, args.controls, args.automoe)
-    except ReportError as err:
-        print(f"moedp report: {err}", file=sys.stderr)
-        return 2
+    except ReportError as err:  # the folders given hold nothing the report can use: the command line's fault
+        raise UsageError(str(err)) from None
     with atomic_path(args.out) as tmp:
         tmp.write_text(text)
-    print(f"wrote {args.out}")
+    figures = figures_dir(args.out)
+    print(f"wrote {args.out}" + (f" and its figures in {figures}" if figures.is_dir() else ""))
     return 0

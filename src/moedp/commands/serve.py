@@ -16,9 +16,8 @@ import os
 import sys
 from pathlib import Path
 
-from moedp.commands import positive
+from moedp.commands import CHECKPOINT_DEFAULT, CHECKPOINT_HELP, RUN_HELP, UsageError, positive
 from moedp.policy.precision import PRECISION_HELP, PRECISIONS
-from moedp.run_folder import CHECKPOINT_HELP
 from moedp.serve.protocol import (DEFAULT_IDLE_TIMEOUT_S, DEFAULT_MAX_CONNECTIONS, DEFAULT_MAX_MESSAGE_BYTES,
                                   DEFAULT_PORT, TOKEN_ENV, is_loopback)
 
@@ -53,8 +52,8 @@ def finite_positive(limit: float = math.inf):
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--run", required=True, type=Path, help="run folder written by moedp train")
-    parser.add_argument("--checkpoint", help=CHECKPOINT_HELP)
+    parser.add_argument("--run", required=True, type=Path, help=RUN_HELP)
+    parser.add_argument("--checkpoint", help=CHECKPOINT_HELP + CHECKPOINT_DEFAULT)
     parser.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1; others need a token)")
     parser.add_argument("--port", type=port_number, default=DEFAULT_PORT,
                         help=f"default {DEFAULT_PORT}; 0 picks a free one")
@@ -77,20 +76,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def resolve_token(args: argparse.Namespace) -> str | None:
     """--token, else --token-file's first line, else $MOEDP_SERVE_TOKEN, else None."""
     if args.token is not None and args.token_file is not None:
-        raise SystemExit("moedp serve: give --token or --token-file, not both")
+        raise UsageError("give --token or --token-file, not both")
     token = args.token
     if args.token_file is not None:
         try:
             lines = args.token_file.read_bytes().decode("utf-8").splitlines()
             token = lines[0] if lines else ""
         except (OSError, UnicodeDecodeError) as err:
-            raise SystemExit(f"moedp serve: --token-file {args.token_file}: cannot read a UTF-8 token ({err})") from None
+            raise UsageError(f"--token-file {args.token_file}: cannot read a UTF-8 token ({err})") from None
         if not token:
-            raise SystemExit(f"moedp serve: --token-file {args.token_file} is empty")
+            raise UsageError(f"--token-file {args.token_file} is empty")
     elif token is None:
         token = os.environ.get(TOKEN_ENV) or None
     if token is not None and not token:
-        raise SystemExit("moedp serve: --token is empty")
+        raise UsageError("--token is empty")
     return token
 
 
@@ -120,12 +119,11 @@ def check_device(name: str) -> str | None:
 def run(args: argparse.Namespace) -> int:
     token = resolve_token(args)
     if not is_loopback(args.host) and not token:  # before loading anything
-        raise SystemExit(f"moedp serve: --host {args.host} needs --token, --token-file or ${TOKEN_ENV} (every "
+        raise UsageError(f"--host {args.host} needs --token, --token-file or ${TOKEN_ENV} (every "
                          "connection must present it); bind to 127.0.0.1 for local use")
     problem = check_device(args.device)
     if problem is not None:
-        print(f"moedp serve: {problem}", file=sys.stderr)
-        return 2
+        raise UsageError(problem)
     from moedp.run_folder import RunFolderError, open_run
     from moedp.run_folder.skill_map import SkillMap, SkillMapError
     from moedp.policy import CheckpointError, DiffusionPolicy

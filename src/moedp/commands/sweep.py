@@ -8,7 +8,7 @@ import json
 import os
 from pathlib import Path
 
-from moedp.commands import conditions, positive
+from moedp.commands import CommandError, UsageError, conditions, non_negative, positive
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -43,7 +43,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="cores per trial: its torch threads and evaluation env workers (default 1)")
     parser.add_argument("--num-cpus", type=positive(int),
                         help="cores Ray may use on this machine (default: all); not with RAY_ADDRESS")
-    parser.add_argument("--retries", type=int, default=1, help="times a failed trial is started again (default 1)")
+    parser.add_argument("--retries", type=non_negative, default=1, help="times a failed trial is started again (default 1)")
     parser.add_argument("--workers", type=positive(int), default=2, help="collection worker processes (default 2)")
     auto = parser.add_argument_group(
         "--auto-moe", "instead of a grid, choose one task's MoE settings (num_experts, top_k, load_balance_weight, "
@@ -55,7 +55,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     auto.add_argument("--rung-steps", type=positive(int), default=1000,
                       help="optimiser steps between two ASHA decisions, at least one epoch (default 1000)")
     auto.add_argument("--rungs", type=positive(int), default=4, help="the most rungs a configuration trains (default 4)")
-    auto.add_argument("--score-top", type=int, default=0, metavar="K",
+    auto.add_argument("--score-top", type=non_negative, default=0, metavar="K",
                       help="evaluate the K configurations with the lowest valid/loss among those trained longest and "
                            "choose by closed-loop success (default 0: by valid/loss alone)")
 
@@ -63,10 +63,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from moedp.sweep.grid import RESULTS_FILE, SweepError, SweepSpec
 
-    if args.retries < 0:
-        raise SystemExit(f"moedp sweep: --retries must be >= 0, got {args.retries}")
     if args.num_cpus is not None and os.environ.get("RAY_ADDRESS"):
-        raise SystemExit(f"moedp sweep: --num-cpus {args.num_cpus}: the cluster at RAY_ADDRESS has its own cores; "
+        raise UsageError(f"--num-cpus {args.num_cpus}: the cluster at RAY_ADDRESS has its own cores; "
                          "leave --num-cpus out")
     if args.auto_moe:
         return run_auto_moe(args)
@@ -76,11 +74,14 @@ def run(args: argparse.Namespace) -> int:
                      max_episode_steps=args.max_episode_steps, cpus_per_trial=args.cpus_per_trial, analyze=args.analyze)
     try:
         spec.check()
-        from moedp.sweep.tune import run_sweep  # Ray only once the grid is known to be sound
+    except SweepError as err:
+        raise UsageError(str(err)) from None
+    from moedp.sweep.tune import run_sweep  # Ray only once the grid is known to be sound
 
+    try:
         rows = run_sweep(spec, retries=args.retries, num_cpus=args.num_cpus, collect_workers=args.workers)
     except SweepError as err:
-        raise SystemExit(f"moedp sweep: {err}") from None
+        raise CommandError(str(err)) from None
     for r in rows:
         if r["status"] == "done":
             outcome = ", ".join(f"{c} {v:.0%}" for c, v in r["success"].items())
@@ -102,18 +103,19 @@ def run_auto_moe(args: argparse.Namespace) -> int:
     for option, given in (("--methods", args.methods), ("--max-train-steps", args.max_train_steps),
                           ("--analyze", args.analyze)):
         if given:
-            raise SystemExit(f"moedp sweep: {option} does not go with --auto-moe (it trains MoE-DP for --rungs x "
+            raise UsageError(f"{option} does not go with --auto-moe (it trains MoE-DP for --rungs x "
                              "--rung-steps steps and evaluates only with --score-top)")
-    if args.score_top < 0:
-        raise SystemExit(f"moedp sweep: --score-top must be >= 0, got {args.score_top}")
     if len(args.tasks) != 1 or len(args.seeds) != 1:
-        raise SystemExit("moedp sweep: --auto-moe searches one task with one seed; give one --tasks and one --seeds value")
+        raise UsageError("--auto-moe searches one task with one seed; give one --tasks and one --seeds value")
     spec = AutoMoeSpec(task=args.tasks[0], seed=args.seeds[0], root=str(args.root.expanduser().absolute()),
                        data=str(args.data.expanduser().absolute()), samples=args.samples, rung_steps=args.rung_steps,
                        rungs=args.rungs, demos=args.demos, preset=args.preset, sets=args.set,
                        cpus_per_trial=args.cpus_per_trial)
     try:
         spec.check()
+    except SweepError as err:
+        raise UsageError(str(err)) from None
+    try:
         from moedp.sweep.tune import run_auto_moe as search
 
         scoring = Scoring(top=args.score_top, episodes=args.episodes, conditions=args.condition,
@@ -121,7 +123,7 @@ def run_auto_moe(args: argparse.Namespace) -> int:
         rows, best = search(spec, retries=args.retries, num_cpus=args.num_cpus, collect_workers=args.workers,
                             scoring=scoring)
     except SweepError as err:
-        raise SystemExit(f"moedp sweep: {err}") from None
+        raise CommandError(str(err)) from None
     for r in rows:
         said = f"valid/loss {r['valid_loss']:.4g} after {r['step']} steps" if r.get("valid_loss") is not None else r.get("error", "")
         if "success" in r:

@@ -6,10 +6,14 @@ import argparse
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("names", nargs="*", help="tasks to show (default: all)")
+    parser.add_argument("names", nargs="*", metavar="TASK", help="tasks to show (default: all)")
 
 
 def run(args: argparse.Namespace) -> int:
+    from moedp.commands.checks import check_task
+
+    for name in args.names:
+        check_task(name, "")
     from moedp import sim
 
     for name in args.names or sim.TASK_NAMES:

@@ -16,6 +16,9 @@ from moedp.policy.denoisers import DENOISERS
 # robosuite's proprioceptive keys (name -> dimension), the default low-dim input.
 DEFAULT_LOWDIM: dict[str, int] = {"robot0_eef_pos": 3, "robot0_eef_quat": 4, "robot0_gripper_qpos": 2}
 DEFAULT_CAMERAS: tuple[str, ...] = ("agentview_image", "robot0_eye_in_hand_image")
+# Keys a policy config must spell out (moedp.policy.checkpoint's REQUIRED_CONFIG_KEYS), here without
+# torch so that `moedp train` checks a config before torch loads.
+REQUIRED_CONFIG_KEYS = ("action_dim", "horizon", "n_obs_steps", "n_action_steps", "encoder")
 
 
 @dataclass

@@ -135,7 +135,7 @@ class TrainConfig:
                     "adaptive": AdaptiveMoEConfig}
         _check_field_types(cls, data, "")  # e.g. optim.lr="fast" in an edited config.json: one line naming it
         if isinstance(data.get("policy"), dict):
-            from moedp.policy.checkpoint import REQUIRED_CONFIG_KEYS
+            from moedp.policy.config import REQUIRED_CONFIG_KEYS  # checkpoint's, without torch
 
             missing = [f"policy.{k}" for k in REQUIRED_CONFIG_KEYS if k not in data["policy"]]
             if missing:  # a default would silently train (or resume into) another policy
