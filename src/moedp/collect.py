@@ -34,6 +34,7 @@ import numpy as np
 from moedp import sim
 from moedp.atomic import refuse_existing, unwritable_reason
 from moedp.data.hdf5 import START_KEYS, DatasetWriter
+from moedp.errors import MoedpError
 from moedp.progress import progress_bar
 from moedp.sim.primitives import OPEN
 
@@ -42,7 +43,7 @@ ROBOMIMIC_ROBOSUITE_TYPE = 1
 OBSERVATION_MODES = ("lowdim", "image")
 
 
-class CollectError(RuntimeError):
+class CollectError(MoedpError, RuntimeError):
     """Bad option, or too few successful episodes; nothing was written."""
 
 

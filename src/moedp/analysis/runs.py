@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import os
 
+from moedp.errors import MoedpError
 from moedp.policy import DiffusionPolicy
 from moedp.run_folder import RunFolder, is_moe_run
 
 
-class AnalysisError(ValueError):
+class AnalysisError(MoedpError, ValueError):
     """A run, option or file the analysis cannot use; the message names it and what was expected."""
 
 

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 from typing import Sequence
 
+from moedp.errors import MoedpError
+
 
 # how a commanded subtask becomes experts (`--expert-choice`); here, not in base.py, so that
 # `moedp control --help` needs no torch
@@ -17,7 +19,7 @@ EXPERT_CHOICES = ("shares", "masked", "masked_top1")
 CONTEXTS = ("real", "demo")
 
 
-class ControlError(ValueError):
+class ControlError(MoedpError, ValueError):
     """A bad control option; the message names the option and what it accepts."""
 
 

@@ -48,6 +48,7 @@ from moedp.control.base import Command, SkillController
 from moedp.control.frames import png_data_url
 from moedp.control.order import ControlError, describe_subtasks
 from moedp.data.hdf5 import DemoFile
+from moedp.errors import MoedpError
 from moedp.run_folder import RunFolder
 
 log = logging.getLogger(__name__)
@@ -113,7 +114,7 @@ def _is_http_url(url: str) -> bool:
     return parsed.scheme in ("http", "https") and bool(parsed.hostname)
 
 
-class VLMFailure(Exception):
+class VLMFailure(MoedpError):
     """A query that produced no usable answer; `kind` is one of FAILURE_KINDS."""
 
     def __init__(self, kind: str, detail: str):

@@ -39,6 +39,8 @@ from typing import Any
 import h5py
 import numpy as np
 
+from moedp.errors import DataError
+
 # Per-step arrays every demo written by us carries; the reader requires only obs and actions
 # so that plain robomimic datasets (no subtask labels) still read.
 STEP_KEYS = ("actions", "rewards", "dones", "states", "subtask")
@@ -48,7 +50,7 @@ FINAL_SUBTASK = "final"  # name of the last subtask of a file labelled by term s
 IMAGE_GZIP_LEVEL = 4  # robomimic's image datasets use gzip; 4 is near max ratio at half the time
 
 
-class DatasetError(ValueError):
+class DatasetError(DataError):
     """A dataset file is unreadable or lacks something; the message names file and key."""
 
 

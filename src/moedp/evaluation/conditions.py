@@ -15,6 +15,8 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+from moedp.errors import ConfigError
+
 NOMINAL = "nominal"
 DISTURBED = "disturbed"
 BOTH = "both"
@@ -23,7 +25,7 @@ CONDITION_GROUPS = (NOMINAL, DISTURBED, BOTH)
 CONDITIONS_HELP = "nominal, disturbed (each disturbance object), both, disturbed:<object>, or a comma list"
 
 
-class ConditionError(ValueError):
+class ConditionError(ConfigError):
     """A condition that does not follow the grammar or names no disturbance object of the task."""
 
 

@@ -66,6 +66,7 @@ import torch
 
 from moedp import sim
 from moedp.atomic import atomic_path, refuse_existing
+from moedp.errors import MoedpError
 from moedp.evaluation.conditions import NOMINAL, ConditionError, disturbed_object, expand_conditions
 from moedp.evaluation.records import EVAL_FILE, ROUTING_FILE, recovered, routing_arrays
 from moedp.evaluation.workers import EnvSpec, EpisodeStart, Reply, WorkerPool, video_tmp_path
@@ -82,7 +83,7 @@ DEFAULT_VIDEOS_PER_CONDITION = 2
 VIDEO_CAMERA, VIDEO_SIZE = "agentview", 256
 
 
-class EvalError(ValueError):
+class EvalError(MoedpError, ValueError):
     """A bad evaluation option; the message names the option and what it accepts."""
 
 

@@ -22,6 +22,8 @@ from typing import Any
 
 import numpy as np
 
+from moedp.errors import MoedpError
+
 # MuJoCo counts these warnings when the physics blows up; it then silently resets the state,
 # so the observations stay finite and only the counters tell.
 INSTABILITY_WARNINGS = ("mjWARN_BADQPOS", "mjWARN_BADQVEL", "mjWARN_BADQACC", "mjWARN_BADCTRL")
@@ -222,7 +224,7 @@ def _worker_main(conn, spec: EnvSpec) -> None:
         runner.close()
 
 
-class WorkerError(RuntimeError):
+class WorkerError(MoedpError, RuntimeError):
     """A worker raised outside an episode (a bug or a bad env spec); carries its traceback."""
 
 

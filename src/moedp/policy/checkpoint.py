@@ -16,6 +16,7 @@ from safetensors import SafetensorError, safe_open
 from safetensors.torch import save_file
 
 from moedp.atomic import atomic_path
+from moedp.errors import CheckpointError  # the base of every checkpoint error (moedp.errors)
 
 CONFIG_FILE = "config.json"
 WEIGHTS_FILE = "model.safetensors"
@@ -23,10 +24,6 @@ FORMAT = "moedp-policy/1"
 # Keys a policy config must spell out: their defaults would silently give another policy
 # (the denoiser's weights fit any horizon, so a missing `horizon` would not show in the shapes).
 REQUIRED_CONFIG_KEYS = ("action_dim", "horizon", "n_obs_steps", "n_action_steps", "encoder")
-
-
-class CheckpointError(ValueError):
-    """A checkpoint that is missing, corrupted or from another configuration."""
 
 
 def tensor_checksum(tensors: dict[str, torch.Tensor]) -> str:

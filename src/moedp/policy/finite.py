@@ -8,13 +8,15 @@ from collections.abc import Mapping
 import numpy as np
 import torch
 
+from moedp.errors import MoedpError
+
 # Far beyond any position, angle, velocity or force a robot reports (in SI units) and any action
 # it takes, far below float32's 3.4e38: a value past it is a fault (an uninitialised buffer, a
 # unit bug, a corrupted message), and normalised it would swamp everything else.
 MAX_ABS_VALUE = 1e6
 
 
-class NonFiniteError(ValueError):
+class NonFiniteError(MoedpError, ValueError):
     """An observation or action holding NaN, inf or a value beyond +-MAX_ABS_VALUE."""
 
 

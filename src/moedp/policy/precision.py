@@ -19,6 +19,8 @@ import contextlib
 import functools
 from pathlib import Path
 
+from moedp.errors import ConfigError
+
 # torch is imported inside the functions: the commands read PRECISIONS for their --help without it
 PRECISIONS = ("auto", "fp32", "bf16")
 PRECISION_HELP = ("the policy's arithmetic: fp32 (default), bf16, or auto (bf16 on a GPU that has it; fp32 on a "
@@ -28,7 +30,7 @@ CPU_BF16_FLAGS = ("avx512_bf16", "amx_bf16")
 CPUINFO = "/proc/cpuinfo"
 
 
-class PrecisionError(ValueError):
+class PrecisionError(ConfigError):
     """A precision name that is not one of PRECISIONS."""
 
 

@@ -45,12 +45,13 @@ from pathlib import Path
 import numpy as np
 
 from moedp.atomic import atomic_path
+from moedp.errors import RunFolderError
 
 FORMAT = "moedp-skill-map/1"
 DEFAULT_SHARE_THRESHOLD = 0.1
 
 
-class SkillMapError(ValueError):
+class SkillMapError(RunFolderError):
     """A skill map file that is missing, malformed, or asked about an unknown subtask/expert."""
 
 

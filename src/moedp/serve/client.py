@@ -23,10 +23,11 @@ from typing import Any
 
 import numpy as np
 
+from moedp.errors import MoedpError
 from moedp.serve.protocol import DEFAULT_MAX_MESSAGE_BYTES, DEFAULT_PORT, authorization_header, pack, request, unpack
 
 
-class PolicyServerError(RuntimeError):
+class PolicyServerError(MoedpError, RuntimeError):
     """The server refused a request (error reply) or closed the connection; `kind` says which."""
 
     def __init__(self, kind: str, message: str):

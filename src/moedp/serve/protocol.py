@@ -36,6 +36,7 @@ from typing import Any
 import msgpack
 import numpy as np
 
+from moedp.errors import MoedpError
 
 DEFAULT_PORT = 8765
 # Large enough for a few 256x256 camera frames; small enough that a bad client cannot make the
@@ -75,7 +76,7 @@ def is_loopback(host: str) -> bool:
         return False
 
 
-class ProtocolError(ValueError):
+class ProtocolError(MoedpError, ValueError):
     """A message that is not valid msgpack, or does not follow the format above."""
 
 

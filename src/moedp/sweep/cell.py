@@ -12,11 +12,12 @@ import json
 import sys
 from pathlib import Path
 
+from moedp.errors import MoedpError
 from moedp.run_folder import LATEST, RunFolder, is_moe_run
 from moedp.sweep.grid import SweepSpec, base_method, cell_dir, dataset_path, final_eval_dir
 
 
-class CellError(RuntimeError):
+class CellError(MoedpError, RuntimeError):
     """A stage of a cell that failed; the message names the command and its last words."""
 
 
