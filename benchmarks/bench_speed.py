@@ -329,10 +329,46 @@ def train_cli_section(args) -> None:
               f"whole command {statistics.median(totals[label]):5.0f} s", flush=True)
 
 
+def cadence_section(args) -> None:
+    """600 DP `cpu_lowdim` steps on the first 4 demos of --lowdim-dataset (4-step epochs): the old tree
+    saved `latest` at every epoch end, this one on the step interval with a time floor."""
+    import json
+    import shutil
+    import tempfile
+
+    if args.lowdim_dataset is None:
+        raise SystemExit("--sections cadence needs --lowdim-dataset (a low-dim demo file)")
+    sets = ["--num-demos", "4", "--set", "data.filter_key=null", "--set", "threads=1", "--set", "log.every_steps=50",
+            "--set", "log.tensorboard=false", "--set", "optim.batch_size=256", "--max-train-steps", "600"]
+    variants = [("this tree", args.src)] + ([(f"baseline {args.baseline_src}", args.baseline_src)]
+                                            if args.baseline_src is not None else [])
+    rates: dict[str, list[float]] = {label: [] for label, _ in variants}
+    scratch = Path(tempfile.mkdtemp(prefix="bench_cadence_"))
+    try:
+        for round_ in range(args.train_rounds):
+            for label, src in variants:
+                out = scratch / f"run{round_}_{len(rates[label])}_{abs(hash(label))}"
+                subprocess.run([sys.executable, "-m", "moedp", "train", "--dataset", str(args.lowdim_dataset),
+                                "--policy", "dp", "--preset", "cpu_lowdim", "--out", str(out), *sets],
+                               env={**os.environ, "PYTHONPATH": str(src)}, check=True, stdout=subprocess.DEVNULL,
+                               stderr=subprocess.DEVNULL)
+                lines = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+                logged = [m["train/samples_per_s"] for m in lines if "train/samples_per_s" in m][1:]
+                rates[label].append(statistics.mean(logged) / 256)
+                shutil.rmtree(out)
+    finally:
+        shutil.rmtree(scratch, ignore_errors=True)
+    print(f"cadence: 600 DP cpu_lowdim steps on 4 demos of {args.lowdim_dataset} (an epoch is a few steps), "
+          f"median of {args.train_rounds} alternating rounds, steps/s from metrics.jsonl; {load()}")
+    for label, _ in variants:
+        print(f"  {label:40s} {statistics.median(rates[label]):6.1f} steps/s", flush=True)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--sections", nargs="+", default=["cli", "inference", "training", "threads"],
-                        choices=["cli", "inference", "training", "threads", "train_cli"])
+                        choices=["cli", "inference", "training", "threads", "train_cli", "cadence"])
+    parser.add_argument("--lowdim-dataset", type=Path, help="cadence: a low-dim demo file")
     parser.add_argument("--presets", nargs="+", default=["cpu_lowdim", "cpu_image"], help="training section's presets")
     parser.add_argument("--precisions", nargs="+", default=["fp32", "bf16"], choices=["fp32", "bf16"])
     parser.add_argument("--dataset", type=Path, help="train_cli: a demo file with both cameras")
@@ -371,6 +407,8 @@ def main() -> None:
         threads_section(torch, args)
     if "train_cli" in args.sections:
         train_cli_section(args)
+    if "cadence" in args.sections:
+        cadence_section(args)
     print(f"end: one core's sgemm {sgemm_gflops(torch):.1f} GFLOP/s; {load()}")
 
 
