@@ -283,15 +283,41 @@ def threads_section(torch, args) -> None:
     torch.set_num_threads(1)
 
 
-def train_cli_section(args) -> None:
-    """`moedp train` itself on a real demo file: the baseline tree against this one (see the docstring)."""
+def train_runs(variants: list[tuple[str, Path, list[str]]], args_common: list[str], batch_size: int,
+               rounds: int) -> tuple[dict[str, float], dict[str, float]]:
+    """Each (label, source tree, extra args) variant's `moedp train` run, in alternating rounds:
+    (median steps/s from metrics.jsonl after its first logged window, median seconds of the whole command)."""
     import json
     import shutil
     import tempfile
 
+    rates: dict[str, list[float]] = {label: [] for label, _, _ in variants}
+    totals: dict[str, list[float]] = {label: [] for label, _, _ in variants}
+    scratch = Path(tempfile.mkdtemp(prefix="bench_train_"))
+    try:
+        for round_ in range(rounds):
+            for index, (label, src, extra) in enumerate(variants):
+                out = scratch / f"round{round_}_variant{index}"
+                start = time.perf_counter()
+                subprocess.run([sys.executable, "-m", "moedp", "train", *args_common, "--out", str(out), *extra],
+                               env={**os.environ, "PYTHONPATH": str(src)}, check=True, stdout=subprocess.DEVNULL,
+                               stderr=subprocess.DEVNULL)
+                totals[label].append(time.perf_counter() - start)
+                lines = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+                logged = [m["train/samples_per_s"] for m in lines if "train/samples_per_s" in m][1:]
+                rates[label].append(statistics.mean(logged) / batch_size)
+                shutil.rmtree(out)
+    finally:
+        shutil.rmtree(scratch, ignore_errors=True)
+    return ({k: statistics.median(v) for k, v in rates.items()}, {k: statistics.median(v) for k, v in totals.items()})
+
+
+def train_cli_section(args) -> None:
+    """`moedp train` itself on a real demo file: the baseline tree against this one (see the docstring)."""
     if args.dataset is None:
         raise SystemExit("--sections train_cli needs --dataset (a demo file with both cameras)")
-    common = ["--num-demos", "20", "--set", "eval.every_epochs=0", "--set", "log.every_steps=25", "--set", "log.tensorboard=false",
+    common = ["--dataset", str(args.dataset), "--preset", "cpu_image", "--policy", args.method, "--num-demos", "20",
+              "--set", "eval.every_epochs=0", "--set", "log.every_steps=25", "--set", "log.tensorboard=false",
               "--max-train-steps", str(args.train_steps)]
     variants = [("this tree, fp32", args.src, ["--set", "threads=1", "--set", "precision=fp32"]),
                 ("this tree, bf16", args.src, ["--set", "threads=1", "--set", "precision=bf16"]),
@@ -300,68 +326,32 @@ def train_cli_section(args) -> None:
                 ("this tree, bf16, 2 threads", args.src, ["--set", "threads=2", "--set", "precision=bf16"])]
     if args.baseline_src is not None:
         variants.insert(0, (f"baseline {args.baseline_src}", args.baseline_src, ["--set", "threads=1"]))
-    rates: dict[str, list[float]] = {label: [] for label, _, _ in variants}
-    totals: dict[str, list[float]] = {label: [] for label, _, _ in variants}
-    scratch = Path(tempfile.mkdtemp(prefix="bench_train_"))
-    try:
-        for round_ in range(args.train_rounds):
-            for label, src, sets in variants:
-                out = scratch / f"run{round_}_{len(rates[label])}_{abs(hash(label))}"
-                start = time.perf_counter()
-                subprocess.run([sys.executable, "-m", "moedp", "train", "--dataset", str(args.dataset), "--preset",
-                                "cpu_image", "--policy", args.method, "--out", str(out), *common, *sets],
-                               env={**os.environ, "PYTHONPATH": str(src)}, check=True, stdout=subprocess.DEVNULL,
-                               stderr=subprocess.DEVNULL)
-                totals[label].append(time.perf_counter() - start)
-                lines = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
-                logged = [m["train/samples_per_s"] for m in lines if "train/samples_per_s" in m][1:]
-                rates[label].append(statistics.mean(logged) / 32)
-                shutil.rmtree(out)
-    finally:
-        shutil.rmtree(scratch, ignore_errors=True)
+    rates, totals = train_runs(variants, common, 32, args.train_rounds)
     print(f"train_cli: moedp train --preset cpu_image --policy {args.method} on {args.dataset}, {args.train_steps} steps, "
           f"eval off, median of {args.train_rounds} alternating rounds; steps/s from metrics.jsonl after the first "
           f"window; {load()}")
-    base = statistics.median(rates[variants[0][0]])
+    base = rates[variants[0][0]]
     for label, _, _ in variants:
-        rate = statistics.median(rates[label])
-        print(f"  {label:40s} {rate:6.2f} steps/s ({1e3 / rate:6.1f} ms a step) = {rate / base:4.2f}x the first row | "
-              f"whole command {statistics.median(totals[label]):5.0f} s", flush=True)
+        print(f"  {label:40s} {rates[label]:6.2f} steps/s ({1e3 / rates[label]:6.1f} ms a step) = "
+              f"{rates[label] / base:4.2f}x the first row | whole command {totals[label]:5.0f} s", flush=True)
 
 
 def cadence_section(args) -> None:
     """600 DP `cpu_lowdim` steps on the first 4 demos of --lowdim-dataset (4-step epochs): the old tree
     saved `latest` at every epoch end, this one on the step interval with a time floor."""
-    import json
-    import shutil
-    import tempfile
-
     if args.lowdim_dataset is None:
         raise SystemExit("--sections cadence needs --lowdim-dataset (a low-dim demo file)")
-    sets = ["--num-demos", "4", "--set", "data.filter_key=null", "--set", "threads=1", "--set", "log.every_steps=50",
-            "--set", "log.tensorboard=false", "--set", "optim.batch_size=256", "--max-train-steps", "600"]
-    variants = [("this tree", args.src)] + ([(f"baseline {args.baseline_src}", args.baseline_src)]
-                                            if args.baseline_src is not None else [])
-    rates: dict[str, list[float]] = {label: [] for label, _ in variants}
-    scratch = Path(tempfile.mkdtemp(prefix="bench_cadence_"))
-    try:
-        for round_ in range(args.train_rounds):
-            for label, src in variants:
-                out = scratch / f"run{round_}_{len(rates[label])}_{abs(hash(label))}"
-                subprocess.run([sys.executable, "-m", "moedp", "train", "--dataset", str(args.lowdim_dataset),
-                                "--policy", "dp", "--preset", "cpu_lowdim", "--out", str(out), *sets],
-                               env={**os.environ, "PYTHONPATH": str(src)}, check=True, stdout=subprocess.DEVNULL,
-                               stderr=subprocess.DEVNULL)
-                lines = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
-                logged = [m["train/samples_per_s"] for m in lines if "train/samples_per_s" in m][1:]
-                rates[label].append(statistics.mean(logged) / 256)
-                shutil.rmtree(out)
-    finally:
-        shutil.rmtree(scratch, ignore_errors=True)
+    common = ["--dataset", str(args.lowdim_dataset), "--policy", "dp", "--preset", "cpu_lowdim", "--num-demos", "4",
+              "--set", "data.filter_key=null", "--set", "threads=1", "--set", "log.every_steps=50",
+              "--set", "log.tensorboard=false", "--set", "optim.batch_size=256", "--max-train-steps", "600"]
+    variants = [("this tree", args.src, [])]
+    if args.baseline_src is not None:
+        variants.append((f"baseline {args.baseline_src}", args.baseline_src, []))
+    rates, _ = train_runs(variants, common, 256, args.train_rounds)
     print(f"cadence: 600 DP cpu_lowdim steps on 4 demos of {args.lowdim_dataset} (an epoch is a few steps), "
           f"median of {args.train_rounds} alternating rounds, steps/s from metrics.jsonl; {load()}")
-    for label, _ in variants:
-        print(f"  {label:40s} {statistics.median(rates[label]):6.1f} steps/s", flush=True)
+    for label, _, _ in variants:
+        print(f"  {label:40s} {rates[label]:6.1f} steps/s", flush=True)
 
 
 def main() -> None:
