@@ -35,13 +35,13 @@ from pathlib import Path
 
 from moedp.cli import main as moedp
 from moedp.commands import conditions as condition_grammar
-from moedp.commands.train import read_set_file
 from moedp.control.order import CONTEXTS, EXPERT_CHOICES
+from moedp.policy.variants import VARIANTS as METHODS
 from moedp.report.runs import read_run
 from moedp.run_folder import LATEST, RunFolder
 from moedp.sweep.auto_moe import BEST_FILE, SEARCH_FOLDER, is_trial
 from moedp.sweep.grid import ABLATION_VARIANTS, cell_dir, final_eval_dir
-from moedp.training.config import METHODS
+from moedp.training.resolve import read_set_file
 
 VARIANTS = ["LE", *(name.removeprefix("moe_dp_") for name in ABLATION_VARIANTS)]  # paper Table V
 

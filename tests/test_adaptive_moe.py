@@ -6,6 +6,7 @@ import pytest
 import torch
 
 from helpers import write_synthetic
+from moedp.errors import ConfigError
 from moedp.policy import DiffusionPolicy
 from moedp.policy.config import MoEConfig
 from moedp.policy.moe import MoE, RoutingInfo, load_balance_loss
@@ -106,7 +107,7 @@ def test_a_resumed_adaptive_run_decides_and_trains_as_the_uninterrupted_one(tmp_
 
 
 def test_adaptive_settings_are_refused_for_a_policy_without_experts(tmp_path, dataset):
-    with pytest.raises(SystemExit, match="adaptive.* adapts the MoE layer; this method has none"):
+    with pytest.raises(ConfigError, match="adaptive.* adapts the MoE layer; this method has none"):
         Trainer(config_for(dataset, ADAPTIVE, method="dp"), tmp_path / "dp")
-    with pytest.raises(SystemExit, match=r"adaptive.target_entropy must be in \(0, 1\)"):
+    with pytest.raises(ConfigError, match=r"adaptive.target_entropy must be in \(0, 1\)"):
         Trainer(config_for(dataset, ["adaptive.every_steps=5", "adaptive.target_entropy=2"]), tmp_path / "bad")

@@ -21,7 +21,8 @@ from moedp.data.hdf5 import write_dataset
 from moedp.policy import CheckpointError, DiffusionPolicy
 from moedp.policy.checkpoint import save_checkpoint
 from moedp.training.checkpoint import find_checkpoint
-from moedp.training.trainer import Trainer
+from moedp.errors import DataError
+from moedp.training.trainer import Trainer, TrainingError
 from test_faults_files import said
 from test_train import TINY, losses, tiny_config
 
@@ -46,7 +47,7 @@ def spoiled_dataset(path, where: str, value: float) -> str:
 @pytest.mark.parametrize("where, value", [("actions", np.nan), ("object", np.inf)])
 def test_non_finite_data_is_refused_before_training_naming_key_and_demo(tmp_path, where, value):
     path = spoiled_dataset(tmp_path / "bad.hdf5", where, value)
-    with pytest.raises(SystemExit, match=rf"holds NaN or inf values \({where}: 1 step\(s\) in demo\(s\) demo_1\)"):
+    with pytest.raises(DataError, match=rf"holds NaN or inf values \({where}: 1 step\(s\) in demo\(s\) demo_1\)"):
         Trainer(tiny_config(path), tmp_path / "run")
     assert not (tmp_path / "run" / "checkpoints").exists()
 
@@ -54,7 +55,7 @@ def test_non_finite_data_is_refused_before_training_naming_key_and_demo(tmp_path
 @pytest.mark.parametrize("where, value", [("actions", 1e30), ("object", -2e6)])
 def test_absurd_magnitudes_are_refused_before_training_naming_key_and_demo(tmp_path, where, value):
     path = spoiled_dataset(tmp_path / "bad.hdf5", where, value)
-    with pytest.raises(SystemExit, match=rf"holds values beyond \+-1e\+06 \({where}: 1 step\(s\) in demo\(s\) "
+    with pytest.raises(DataError, match=rf"holds values beyond \+-1e\+06 \({where}: 1 step\(s\) in demo\(s\) "
                                          rf"demo_1, up to {re.escape(f'{abs(value):.3g}')}\)"):
         Trainer(tiny_config(path), tmp_path / "run")
     assert not (tmp_path / "run").exists()
@@ -63,7 +64,7 @@ def test_absurd_magnitudes_are_refused_before_training_naming_key_and_demo(tmp_p
 def test_first_non_finite_loss_stops_training_naming_step_and_demos(tmp_path, dataset):
     trainer = Trainer(tiny_config(dataset, ["optim.lr=1e30", "optim.warmup_steps=0", "optim.grad_clip_norm=0"]),
                       tmp_path / "run")  # diverges at once
-    with pytest.raises(SystemExit, match=r"non-finite loss .* at step (\d+) \(epoch 0, batch \d+\); the batch's "
+    with pytest.raises(TrainingError, match=r"non-finite loss .* at step (\d+) \(epoch 0, batch \d+\); the batch's "
                                          r"windows come from demos \['demo_\d'.*\] of .*demos.hdf5"):
         trainer.fit()
     assert trainer.step < 10

@@ -34,10 +34,12 @@ from moedp.analysis.evaluations import episode_record
 from moedp.analysis.overlay import annotate_episode, annotate_plain, read_frames, side_by_side
 from moedp.analysis.plots import plot_timeline
 from moedp.atomic import refuse_existing
+from moedp.errors import MoedpError
 from moedp.policy.precision import apply_precision
 from moedp.evaluation.conditions import NOMINAL
 from moedp.evaluation.loop import conditions_for, evaluate
 from moedp.policy import DiffusionPolicy
+from moedp.policy.variants import label_of_policy
 from moedp.run_folder import RunFolder, RunFolderError, is_policy_folder, locate
 from moedp.video import VideoWriter
 
@@ -46,7 +48,7 @@ BUNDLED = Path(__file__).parent / "demo_weights" / BUNDLED_TASK  # dp/ and moe_d
 DEMO_SEED = 0  # evaluate's seed: episode k is `moedp eval --seed 0`'s episode k (the same scene and noise)
 
 
-class DemoError(ValueError):
+class DemoError(MoedpError, ValueError):
     """A checkpoint or option the demo cannot use; the message names it."""
 
 
@@ -88,8 +90,7 @@ def load_policies(checkpoints: list[Path] | None, task: str | None, precision: s
         policy = DiffusionPolicy.from_pretrained(d)
         policy.eval()
         apply_precision(policy, precision, "cpu")
-        config = policy.config
-        policies.append(("MoE-DP" if config.is_moe else "DP-MLP" if config.dense is not None else "DP", policy))
+        policies.append((label_of_policy(policy.config), policy))
     labels = [label for label, _ in policies]
     if len(set(labels)) < len(labels):  # two of a kind: tell them apart by folder
         policies = [(f"{label} ({d.parent.parent.name if d.name == 'policy' else d.name})", p)

@@ -27,14 +27,15 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+from moedp.errors import MoedpError
+
 HUB_RUNS_DIR = Path("runs") / "hub"  # a Hub run's outputs: HUB_RUNS_DIR/<org>/<name> under the working dir
 CARD_FILE = "README.md"
 HDF5_SUFFIXES = (".hdf5", ".h5")
 LIBRARY_NAME = "moedp"
-METHOD_NAMES = {"moe_dp": "MoE-DP", "dp": "DP", "dp_mlp": "DP-MLP", "dp_mlp_wide": "DP-MLP-wide"}  # on cards
 
 
-class HubError(ValueError):
+class HubError(MoedpError, ValueError):
     """A repo id that cannot be resolved or pushed; the message names it and what was expected."""
 
 
@@ -222,12 +223,10 @@ def _lerobot_source(dataset: str) -> str | None:
 
 
 def _method_name(run_config: dict | None, policy_config: dict) -> str:
+    from moedp.policy.variants import label_of, label_of_policy
+
     method = (run_config or {}).get("method")
-    if method:
-        return METHOD_NAMES.get(method, method)
-    if policy_config.get("moe"):
-        return "MoE-DP"
-    return "DP-MLP" if policy_config.get("dense") else "DP"
+    return label_of(method) if method else label_of_policy(policy_config)
 
 
 def _eval_rows(eval_root: Path) -> list[tuple[str, str, dict]]:

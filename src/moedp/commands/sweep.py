@@ -9,6 +9,9 @@ import os
 from pathlib import Path
 
 from moedp.commands import CommandError, UsageError, conditions, non_negative, positive
+from moedp.policy.variants import ABLATIONS, DP, MOE_DP, VARIANTS
+
+DEFAULT_METHODS = [MOE_DP, DP]
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -21,9 +24,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "stopped; a failed cell is retried --retries times, then recorded in ROOT/sweeps/<name>/results.json.")
     parser.add_argument("--tasks", nargs="+", required=True, help="simulation tasks (moedp tasks)")
     parser.add_argument("--methods", nargs="+", default=None, metavar="METHOD",
-                        help="moe_dp, dp, dp_mlp, dp_mlp_wide (moedp train --policy), or MoE-DP with auxiliary "
-                             "losses off: moe_dp_L (no entropy), moe_dp_E (no load balance), moe_dp_N (neither); "
-                             "default: moe_dp dp")
+                        help=f"{', '.join(VARIANTS)} (moedp train --policy), or MoE-DP with auxiliary losses off: "
+                             + ", ".join(f"{name} ({what})" for name, (_, _, what) in ABLATIONS.items())
+                             + f"; default: {' '.join(DEFAULT_METHODS)}")
     parser.add_argument("--seeds", nargs="+", type=int, default=[0], help="training seeds (default 0)")
     parser.add_argument("--root", type=Path, default=Path("runs/sweep"), help="folder of the run folders (default runs/sweep)")
     parser.add_argument("--data", type=Path, default=Path("data"),
@@ -68,7 +71,7 @@ def run(args: argparse.Namespace) -> int:
                          "leave --num-cpus out")
     if args.auto_moe:
         return run_auto_moe(args)
-    spec = SweepSpec(tasks=args.tasks, methods=args.methods or ["moe_dp", "dp"], seeds=args.seeds, root=str(args.root.expanduser().absolute()),
+    spec = SweepSpec(tasks=args.tasks, methods=args.methods or DEFAULT_METHODS, seeds=args.seeds, root=str(args.root.expanduser().absolute()),
                      data=str(args.data.expanduser().absolute()), demos=args.demos, preset=args.preset, sets=args.set,
                      max_train_steps=args.max_train_steps, episodes=args.episodes, conditions=args.condition,
                      max_episode_steps=args.max_episode_steps, cpus_per_trial=args.cpus_per_trial, analyze=args.analyze)

@@ -11,13 +11,12 @@ from moedp.run_folder import RunFolder
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from moedp.training.config import METHODS
+    from moedp.policy.variants import MOE_DP, VARIANTS, variants_help
     from moedp.training.presets import PRESETS
 
     parser.add_argument("--task", help="simulation task (moedp tasks); its demos default to data/<task>.hdf5")
     parser.add_argument("--dataset", help="hdf5 demonstrations (ours, robomimic or MimicGen layout)")
-    parser.add_argument("--policy", choices=METHODS, default="moe_dp", help="moe_dp (default); dp; dp_mlp: DP with a dense MLP of MoE-DP's active compute; "
-                             "dp_mlp_wide: of its total parameters")
+    parser.add_argument("--policy", choices=list(VARIANTS), default=MOE_DP, help=variants_help())
     parser.add_argument("--preset", choices=sorted(PRESETS), default="cpu_lowdim")
     parser.add_argument("--out", help="run folder to create, e.g. runs/table_cleanup_moe")
     parser.add_argument("--seed", type=int, default=None, help="default 0 (a resumed run keeps its own)")
@@ -35,15 +34,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import shutil
-
     if args.set_file is not None:
-        args.set = [*read_set_file(args.set_file), *args.set]
+        from moedp.errors import ConfigError
+        from moedp.training.resolve import read_set_file
+
+        try:
+            args.set = [*read_set_file(args.set_file), *args.set]
+        except ConfigError as e:
+            raise SystemExit(f"moedp train: --set-file {e}") from None
     from moedp.atomic import unwritable_reason
+    from moedp.errors import MoedpError
     from moedp.training.config import TrainConfig
-    from moedp.data.hdf5 import DatasetError
-    from moedp.policy.checkpoint import CheckpointError
-    from moedp.training.trainer import Trainer, TrainingInterrupted
+    from moedp.training.trainer import TrainingInterrupted, train
 
     if args.resume:
         run_dir = Path(args.resume)
@@ -68,20 +70,13 @@ def run(args: argparse.Namespace) -> int:
         resume = False
     if (reason := unwritable_reason(run_dir / "config.json")) is not None:  # before the data is loaded
         raise SystemExit(f"moedp train: {'--resume' if resume else '--out'} {run_dir}: cannot be written: {reason}")
-    fresh_dir = not resume and not run_dir.exists()
-    try:
-        try:
-            trainer = Trainer(config, run_dir, resume=resume)
-        except BaseException:  # a failed start leaves no run folder behind (it would block --out)
-            if fresh_dir:
-                shutil.rmtree(run_dir, ignore_errors=True)
-            raise
-        summary = trainer.fit(until_step=args.max_train_steps)
+    try:  # a failed start leaves no run folder behind (it would block --out)
+        summary = train(config, run_dir, resume=resume, until_step=args.max_train_steps)
     except TrainingInterrupted as e:
         print(f"moedp train: {e}; {RunFolder(run_dir).checkpoint('latest')} holds it; continue with: "
               f"moedp train --resume {run_dir}")
         return 128 + e.signal_number
-    except (DatasetError, CheckpointError) as e:
+    except MoedpError as e:  # a config, data, checkpoint or training error: one line
         if args.debug:
             raise
         raise SystemExit(f"moedp train: {e}") from None
@@ -89,46 +84,29 @@ def run(args: argparse.Namespace) -> int:
         if args.debug:
             raise
         raise SystemExit(f"moedp train: {e.filename or run_dir}: {e.strerror or e}") from None
-    if trainer.is_main:
+    if summary is not None:  # the main process (accelerate launch runs one per device)
         print(json.dumps(summary, indent=1))
     return 0
 
 
-def read_set_file(path: Path) -> list[str]:
-    """The KEY=VALUE lines of a --set-file; blank lines and '#' comments skipped."""
-    try:
-        lines = path.read_text().splitlines()
-    except OSError as err:
-        raise SystemExit(f"moedp train: --set-file {path}: {err.strerror}") from None
-    sets = [line.strip() for line in lines if line.strip() and not line.lstrip().startswith("#")]
-    for line in sets:
-        if "=" not in line:
-            raise SystemExit(f"moedp train: --set-file {path}: expected KEY=VALUE lines, got {line!r}")
-    return sets
-
-
 def build_config(args: argparse.Namespace):
+    from moedp.errors import ConfigError
     from moedp.hub import HubError, resolve_dataset
-    from moedp.training.config import INFER_FROM_DATA, TrainConfig, apply_overrides
-    from moedp.training.presets import make_preset
+    from moedp.training.resolve import resolve_config
 
     if args.task is None and args.dataset is None:
         raise SystemExit("moedp train: give --task, --dataset, or --resume RUN")
-    config = make_preset(args.preset, args.task, args.policy)
-    config.seed = args.seed if args.seed is not None else 0
+    try:  # sizes the data decides stay at -1: the Trainer reads them from the dataset
+        config = resolve_config(args.preset, args.task, args.policy, args.set,
+                                seed=args.seed if args.seed is not None else 0, num_demos=args.num_demos)
+    except ConfigError as e:
+        raise SystemExit(f"moedp train: {e}") from None
     try:  # a local hdf5 or LeRobot folder as before, or a Hugging Face dataset repo org/name (moedp.hub)
-        config.data.dataset = str(resolve_dataset(args.dataset)) if args.dataset else None
+        if args.dataset:
+            config.data.dataset = str(resolve_dataset(args.dataset))
     except HubError as e:
         raise SystemExit(f"moedp train: {e}") from None
-    if args.num_demos is not None:
-        config.data.num_demos = args.num_demos
-    try:
-        values = apply_overrides(config.to_dict(), args.set)
-        if not any(a.partition("=")[0] == "policy.action_dim" for a in args.set):
-            values["policy"]["action_dim"] = INFER_FROM_DATA  # read from the data by the Trainer
-        return TrainConfig.from_dict(values)
-    except (TypeError, ValueError) as e:
-        raise SystemExit(f"moedp train: {e}") from None
+    return config
 
 
 def _refuse_changes_on_resume(config, args: argparse.Namespace) -> None:

@@ -1,1 +1,28 @@
-"""Closed-loop evaluation in simulation: conditions, the episode loop, env workers."""
+"""Closed-loop evaluation in simulation: conditions, the episode loop, env workers.
+
+    from moedp.evaluation import evaluate_run
+    result, out = evaluate_run("runs/tc_moe", episodes=20, conditions="both")   # what `moedp eval` runs
+    result.summary["nominal"]["success_rate"]
+
+`evaluate(policy, task, ...)` rolls out a policy object; errors are MoedpError subclasses
+(EvalError, ConditionError, RunFolderError, CheckpointError). Names are loaded on first use.
+"""
+
+import importlib
+
+_MODULE_OF = {
+    "EvalError": "loop", "EvalResult": "loop", "evaluate": "loop", "evaluate_run": "loop",
+    "ConditionError": "conditions", "NOMINAL": "conditions",
+}
+
+__all__ = sorted(_MODULE_OF)
+
+
+def __getattr__(name: str):
+    if name not in _MODULE_OF:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    return getattr(importlib.import_module(f"{__name__}.{_MODULE_OF[name]}"), name)
+
+
+def __dir__() -> list[str]:
+    return sorted([*globals(), *__all__])

@@ -11,6 +11,7 @@ import json
 from dataclasses import dataclass, field
 from typing import Any
 
+from moedp.policy.bottlenecks import bottleneck_fields, bottleneck_of
 from moedp.policy.denoisers import DENOISERS
 
 # robosuite's proprioceptive keys (name -> dimension), the default low-dim input.
@@ -120,8 +121,9 @@ class PolicyConfig:
             )
         if self.moe is not None and not 1 <= self.moe.top_k <= self.moe.num_experts:
             raise ValueError(f"moe.top_k must be in [1, num_experts={self.moe.num_experts}], got {self.moe.top_k}")
-        if self.moe is not None and self.dense is not None:
-            raise ValueError("moe and dense are alternatives: set at most one of them")
+        layers = [name for name in bottleneck_fields() if getattr(self, name) is not None]
+        if len(layers) > 1:
+            raise ValueError(f"{' and '.join(layers)} are alternatives: set at most one of them")
         if self.dense is not None and self.dense.hidden_factor < 1:
             raise ValueError(f"dense.hidden_factor must be >= 1, got {self.dense.hidden_factor}")
         if self.denoiser not in DENOISERS:
@@ -138,6 +140,11 @@ class PolicyConfig:
     @property
     def is_moe(self) -> bool:
         return self.moe is not None
+
+    @property
+    def bottleneck(self) -> str:
+        """The kind of layer between encoder and denoiser (moedp.policy.bottlenecks): none, moe, dense."""
+        return bottleneck_of(self)
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)

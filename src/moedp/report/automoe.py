@@ -17,10 +17,12 @@ import statistics
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from moedp.commands.train import read_set_file
+from moedp.errors import ConfigError
+from moedp.policy.variants import MOE_DP
 from moedp.report.runs import ReportError, Run, find
 from moedp.report.tables import cell, conditions_of
 from moedp.sweep.auto_moe import BEST_FILE, KEYS, SCORE_EVAL, SEARCH_FOLDER, is_trial  # (imports no Ray)
+from moedp.training.resolve import read_set_file
 
 
 @dataclass
@@ -44,7 +46,7 @@ def read_automoe(folders: list[Path]) -> AutoMoe:
     runs, _ = find(folders)
     found = AutoMoe()
     for run in runs:
-        if run.method != "moe_dp":
+        if run.method != MOE_DP:
             raise ReportError(f"{run.path}: a {run.method} run; --automoe folders hold MoE-DP runs only")
         if is_trial(run.path):
             search = found.searches.setdefault(run.task, Search())
@@ -57,7 +59,11 @@ def read_automoe(folders: list[Path]) -> AutoMoe:
             (found.adaptive if run.is_adaptive else found.fixed).append(run)
     for folder in folders:
         for best in Path(folder).rglob(f"{SEARCH_FOLDER}/*/{BEST_FILE}"):
-            found.searches.setdefault(best.parent.name, Search()).chosen = read_set_file(best)
+            try:
+                chosen = read_set_file(best)
+            except ConfigError as err:
+                raise ReportError(str(err)) from None
+            found.searches.setdefault(best.parent.name, Search()).chosen = chosen
     return found
 
 

@@ -10,11 +10,21 @@ import numpy as np
 
 from moedp.analysis.plots import pyplot
 from moedp.report.runs import Run
-from moedp.report.tables import ABLATION_VARIANTS, TABLE1_VARIANTS, ablation_tasks, cell, conditions_of, group_runs
+from moedp.policy.variants import MOE_DP, VARIANTS
+from moedp.report.tables import (ABLATION_VARIANTS, REF_MOE, ablation_tasks, cell, conditions_of, group_runs,
+                                 table1_variants)
 
-METHOD_COLOURS = {"dp": "#8c8c8c", "dp_mlp": "#4d4d4d", "dp_mlp_wide": "#1f78b4", "LE": "#d95f02", "L": "#1b9e77",
-                  "E": "#7570b3", "N": "#e7298a"}
-METHOD_LABELS = {"dp": "DP", "dp_mlp": "DP-MLP", "dp_mlp_wide": "DP-MLP-wide", "LE": "MoE-DP"}
+ABLATION_COLOURS = {"L": "#1b9e77", "E": "#7570b3", "N": "#e7298a"}  # LE is MoE-DP's own colour
+
+
+def method_colours() -> dict[str, str]:
+    """Report variant -> colour: DP and the other variants, MoE-DP (LE), then the ablation's."""
+    return {**{name: v.colour for name, v in VARIANTS.items() if name != MOE_DP}, REF_MOE: VARIANTS[MOE_DP].colour,
+            **ABLATION_COLOURS}
+
+
+def method_labels() -> dict[str, str]:
+    return {**{name: v.label for name, v in VARIANTS.items() if name != MOE_DP}, REF_MOE: VARIANTS[MOE_DP].label}
 
 
 def _bar_values(groups: dict, preset: str, task: str, variants: tuple[str, ...], metric: str,
@@ -37,7 +47,7 @@ def _grouped_bars(labels: list[str], values: dict[str, tuple[list, list]], names
     x, width = np.arange(len(labels)), 0.76 / len(values)
     for i, (variant, (means, stds)) in enumerate(values.items()):
         ax.bar(x + (i - (len(values) - 1) / 2) * width, means, width, yerr=stds, capsize=3,
-               color=METHOD_COLOURS[variant], label=names.get(variant, variant))
+               color=method_colours()[variant], label=names.get(variant, variant))
     ax.set_xticks(x, labels, fontsize=7)
     ax.set_ylabel("success (%)")
     ax.set_ylim(0, 122)  # room above 100 % for a one-row legend that covers no bar
@@ -58,14 +68,15 @@ def _metric_title(metric: str) -> str:
 def table1_bars(runs: list[Run], path: Path, metric: str = "max") -> Path | None:
     """One bar per method (DP, the dense baselines where run, MoE-DP) per (preset, task, condition);
     error bars are the std over seeds."""
-    groups = group_runs([r for r in runs if r.variant in TABLE1_VARIANTS])
-    variants = tuple(v for v in TABLE1_VARIANTS if any(g == v for _, _, g in groups))
+    table1 = table1_variants()
+    groups = group_runs([r for r in runs if r.variant in table1])
+    variants = tuple(v for v in table1 if any(g == v for _, _, g in groups))
     labels, values = [], {v: ([], []) for v in variants}
     for preset, task in sorted({(p, t) for p, t, _ in groups}):
         _bar_values(groups, preset, task, variants, metric, labels, values)
     if not labels:
         return None
-    return _grouped_bars(labels, values, METHOD_LABELS, f"DP vs MoE-DP ({_metric_title(metric)})", path)
+    return _grouped_bars(labels, values, method_labels(), f"DP vs MoE-DP ({_metric_title(metric)})", path)
 
 
 def ablation_bars(runs: list[Run], path: Path, metric: str = "max") -> Path | None:
@@ -91,7 +102,8 @@ def learning_curves(runs: list[Run], path: Path) -> Path | None:
         return [(e.order[1], e.success.get("nominal")) for e in run.evaluations if e.name.startswith("epoch_")]
 
     by_task: dict[tuple[str, str], list[Run]] = {}
-    order = {v: i for i, v in enumerate(METHOD_COLOURS)}  # DP, MoE-DP, then the ablation's variants
+    colours, names = method_colours(), method_labels()
+    order = {v: i for i, v in enumerate(colours)}  # DP, MoE-DP, then the ablation's variants
     for run in sorted(runs, key=lambda r: (r.preset, r.task, order.get(r.variant, len(order)), r.variant, r.seed)):
         by_task.setdefault((run.preset, run.task), []).append(run)
     panels = [("loss", key, members) for key, members in by_task.items()]
@@ -109,9 +121,9 @@ def learning_curves(runs: list[Run], path: Path) -> Path | None:
         seeds = Counter(run.variant for run in members)
         for run in members:
             n = seeds.pop(run.variant, None)  # one legend entry per variant, on its first run
-            label = None if n is None else f"{METHOD_LABELS.get(run.variant, run.variant)} ({n} seed{'s' * (n > 1)})"
+            label = None if n is None else f"{names.get(run.variant, run.variant)} ({n} seed{'s' * (n > 1)})"
             xy = zip(*run.losses) if kind == "loss" else zip(*periodic(run))
-            ax.plot(*xy, lw=1, alpha=0.8, color=METHOD_COLOURS.get(run.variant), label=label,
+            ax.plot(*xy, lw=1, alpha=0.8, color=colours.get(run.variant), label=label,
                     **({} if kind == "loss" else {"marker": "o", "ms": 3}))
         if kind == "loss":
             ax.set_yscale("log")

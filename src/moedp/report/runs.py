@@ -15,11 +15,13 @@ import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from moedp.errors import RunFolderError
 from moedp.evaluation.conditions import NOMINAL
+from moedp.policy.variants import DP, MOE_DP
 from moedp.run_folder import LATEST, RunFolder
 
 
-class ReportError(ValueError):
+class ReportError(RunFolderError):
     """A path or file the report cannot use; the message names it and what was expected."""
 
 
@@ -50,7 +52,7 @@ class SkillScores:
 class Run:
     path: Path
     task: str
-    method: str  # "dp" | "dp_mlp" | "dp_mlp_wide" | "moe_dp"
+    method: str  # a name in moedp.policy.variants.VARIANTS
     variant: str  # the method, or for an MoE-DP run its auxiliary-loss variant: LE, L, E, N
     seed: int
     preset: str
@@ -113,7 +115,7 @@ def aux_variant(moe: dict | None) -> str:
     """"dp" without an MoE layer; else which auxiliary losses were on (paper Table V):
     LE both, L load balance only, E entropy only, N neither."""
     if moe is None:
-        return "dp"
+        return DP
     load, entropy = moe.get("load_balance_weight", 0) > 0, moe.get("entropy_weight", 0) > 0
     return {(True, True): "LE", (True, False): "L", (False, True): "E", (False, False): "N"}[(load, entropy)]
 
@@ -196,7 +198,7 @@ def read_run(path: str | os.PathLike) -> Run:
         state = folder.checkpoint(LATEST) / "train_state.json"
         wall = _json(state).get("wall_time") if state.is_file() else None
     method = config["method"]
-    variant = aux_variant(config["policy"]["moe"]) if method == "moe_dp" else method
+    variant = aux_variant(config["policy"]["moe"]) if method == MOE_DP else method
     return Run(path=path, task=config["task"], method=method, variant=variant, policy=config["policy"],
                seed=int(config["seed"]), preset=config.get("preset") or "custom", steps=int(summary.get("step", 0)),
                wall_seconds=wall, evaluations=evaluations, losses=losses,

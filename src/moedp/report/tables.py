@@ -16,6 +16,7 @@ from collections import defaultdict
 from dataclasses import dataclass
 
 from moedp.evaluation.conditions import NOMINAL
+from moedp.policy.variants import DP, MOE_DP, VARIANTS
 from moedp.report.runs import ControlResult, Run
 
 METRICS = ("max", "last")  # max: the paper's (best evaluation during training); last: the final one
@@ -52,13 +53,28 @@ PAPER_ABLATION: dict[str, dict[str, tuple[float, float, float, float]]] = {
 }
 # Table IV: (human, VLM) successes out of 10, for a new subtask order
 PAPER_CONTROL = {"pick_two_cubes": (7, 6), "duck_place_drawer_close": (9, 5), "duck_place_bowl_transport": (9, 5)}
+# A run's report variant is its method (moedp.policy.variants), except that MoE-DP runs are told
+# apart by their auxiliary losses: LE both (MoE-DP itself), L, E, N (the ablation's, paper Table V)
 ABLATION_VARIANTS = ("LE", "L", "E", "N")
-# DP, the dense baselines (DP + one MLP of MoE-DP's active compute / total parameters) and MoE-DP
-# with the paper's two auxiliary losses; a dense column appears where such runs exist
-TABLE1_VARIANTS = ("dp", "dp_mlp", "dp_mlp_wide", "LE")
-DENSE_VARIANTS = ("dp_mlp", "dp_mlp_wide")
-VARIANT_LABELS = {"dp": "DP", "dp_mlp": "DP-MLP", "dp_mlp_wide": "DP-MLP-wide", "LE": "MoE-DP",
-                  "L": "MoE-DP L", "E": "MoE-DP E", "N": "MoE-DP N"}
+REF_DP, REF_MOE = DP, "LE"  # the paper's two columns, which the average rows and the paper's numbers pair
+
+
+def table1_variants() -> tuple[str, ...]:
+    """Table I's columns: DP and the other variants (the dense baselines: DP + one MLP of MoE-DP's
+    active compute / total parameters), then MoE-DP with the paper's two auxiliary losses; a
+    column appears where such runs exist."""
+    return (*(name for name in VARIANTS if name != MOE_DP), REF_MOE)
+
+
+def dense_variants() -> tuple[str, ...]:
+    """The variants with a dense layer in the MoE's place: the ablation's "no routing at all" end."""
+    return tuple(name for name, v in VARIANTS.items() if v.bottleneck == "dense")
+
+
+def variant_labels() -> dict[str, str]:
+    moe = VARIANTS[MOE_DP].label
+    return {**{name: v.label for name, v in VARIANTS.items() if name != MOE_DP}, REF_MOE: moe,
+            **{v: f"{moe} {v}" for v in ABLATION_VARIANTS[1:]}}
 
 
 @dataclass
@@ -158,7 +174,7 @@ def _same_rows_mean(rows: list[dict[str, float | None]], key: str) -> float | No
 def _average_row(cells: dict[str, Cell], task: str, condition: str) -> dict[str, float | None] | None:
     """One row of an average: every method's mean and the paper's DP / MoE-DP, or None unless
     both DP and MoE-DP have the row (the rows an average pools)."""
-    if not (cells.get("dp") and cells["dp"].rates and cells.get("LE") and cells["LE"].rates):
+    if not (cells.get(REF_DP) and cells[REF_DP].rates and cells.get(REF_MOE) and cells[REF_MOE].rates):
         return None
     paper = _paper_row(task, condition)
     return {**{v: c.mean for v, c in cells.items()},
@@ -174,13 +190,14 @@ def table1_markdown(runs: list[Run], metric: str) -> list[str]:
     """DP (and the dense baselines, where run) vs MoE-DP with the paper's auxiliary losses, one
     table per preset. Average rows pool the rows that DP and MoE-DP both have; a dense column's
     average is given only where it has all of them, and the paper's over the same rows."""
-    groups = group_runs([r for r in runs if r.variant in TABLE1_VARIANTS])
+    table1, labels = table1_variants(), variant_labels()
+    groups = group_runs([r for r in runs if r.variant in table1])
     lines: list[str] = []
     for preset in sorted({p for p, _, _ in groups}):
-        variants = _present(groups, preset, TABLE1_VARIANTS)
+        variants = _present(groups, preset, table1)
         tasks = sorted({t for p, t, _ in groups if p == preset})
         lines += [f"**{preset}** — metric: {_metric_name(metric)}", "",
-                  "| task | condition | " + " | ".join(VARIANT_LABELS[v] for v in variants) + " | paper DP | paper MoE-DP |",
+                  "| task | condition | " + " | ".join(labels[v] for v in variants) + " | paper DP | paper MoE-DP |",
                   "| --- | --- | " + " | ".join("---" for _ in variants) + " | --- | --- |"]
         averages: dict[tuple[str, str], list[dict[str, float | None]]] = defaultdict(list)
         for task in tasks:
@@ -218,20 +235,21 @@ def headline_markdown(runs: list[Run], metric: str = "last") -> list[str]:
     simulation tasks, Table II's real-robot tasks, the ablation's tasks, the tasks DP-MLP-wide
     ran on), the rows that DP and MoE-DP both have; a method without all of a scope's rows gets
     '–'. The paper's means over the same rows beside them."""
-    variants = [v for v in (*TABLE1_VARIANTS, "L", "E", "N") if any(r.variant == v for r in runs)]
-    if "dp" not in variants or "LE" not in variants:
+    variants = [v for v in (*table1_variants(), *ABLATION_VARIANTS[1:]) if any(r.variant == v for r in runs)]
+    if REF_DP not in variants or REF_MOE not in variants:
         return []
+    labels = variant_labels()
     groups = group_runs(runs)
     # the ablation's rows are where its loss variants ran (a dense baseline elsewhere adds none);
     # likewise the parameter-matched dense baseline's: it ran on a few tasks only
     ablation = {t for _, t in ablation_tasks(groups)}
-    wide = {t for _, t, v in groups if v == "dp_mlp_wide"}
     scopes = [("simulation tasks (Table I)", lambda t: t not in REAL_ROBOT_TASKS),
               ("real-robot tasks (Table II)", lambda t: t in REAL_ROBOT_TASKS),
               _task_set_scope("ablation tasks", ablation),
-              _task_set_scope(f"{VARIANT_LABELS['dp_mlp_wide']} tasks", wide)]
+              *(_task_set_scope(f"{v.label} tasks", {t for _, t, g in groups if g == name})
+                for name, v in VARIANTS.items() if v.own_headline_scope)]
     lines = [f"metric: {_metric_name(metric)}; mean over rows (task × condition) of the mean over seeds", "",
-             "| rows | " + " | ".join(VARIANT_LABELS[v] for v in variants) + " | paper DP | paper MoE-DP |",
+             "| rows | " + " | ".join(labels[v] for v in variants) + " | paper DP | paper MoE-DP |",
              "| --- | " + " | ".join("---" for _ in variants) + " | --- | --- |"]
     presets = sorted({p for p, _, _ in groups})
     for preset in presets:
@@ -240,7 +258,7 @@ def headline_markdown(runs: list[Run], metric: str = "last") -> list[str]:
                 rows: list[dict[str, float | None]] = []
                 for task in sorted({t for p, t, _ in groups if p == preset and in_scope(t)}):
                     members = {v: groups.get((preset, task, v), []) for v in variants}
-                    for condition in conditions_of(members["dp"] + members["LE"]):
+                    for condition in conditions_of(members[REF_DP] + members[REF_MOE]):
                         if _kind(condition) != kind:
                             continue
                         cells = {v: cell(members[v], condition, metric) for v in variants}
@@ -258,17 +276,18 @@ def parameters_markdown(runs: list[Run]) -> list[str]:
     built from each run's config (the sizes depend on the task's state and its MoE setting)."""
     from moedp.policy import DiffusionPolicy, PolicyConfig
 
+    table1, labels = table1_variants(), variant_labels()
     seen: dict[tuple[str, str, str], tuple[int, int]] = {}
     for run in runs:
         key = (run.preset, run.task, run.variant)
-        if key in seen or run.variant not in TABLE1_VARIANTS or not run.policy:
+        if key in seen or run.variant not in table1 or not run.policy:
             continue
         policy = DiffusionPolicy(PolicyConfig.from_dict(run.policy))
         seen[key] = (policy.num_parameters(), policy.num_active_parameters())
     if not seen:
         return []
-    variants = [v for v in TABLE1_VARIANTS if any(k[2] == v for k in seen)]
-    lines = ["| preset | task | " + " | ".join(VARIANT_LABELS[v] for v in variants) + " |",
+    variants = [v for v in table1 if any(k[2] == v for k in seen)]
+    lines = ["| preset | task | " + " | ".join(labels[v] for v in variants) + " |",
              "| --- | --- | " + " | ".join("---" for _ in variants) + " |"]
     for preset, task in sorted({(p, t) for p, t, _ in seen}):
         texts = []
@@ -283,7 +302,8 @@ def recovery_markdown(runs: list[Run]) -> list[str]:
     """Per disturbed row and method: in how many episodes of the last evaluations (summed over
     seeds) the policy completed the subtask the disturbance interrupted, of those where it fired."""
     groups = group_runs(runs)
-    variants = [v for v in ("dp", "dp_mlp", "dp_mlp_wide", "N", "L", "E", "LE") if any(g == v for _, _, g in groups)]
+    order = (*table1_variants()[:-1], "N", "L", "E", REF_MOE)  # DP and the baselines, then fewest losses first
+    variants = [v for v in order if any(g == v for _, _, g in groups)]
     rows = []
     for preset, task in sorted({(p, t) for p, t, _ in groups}):
         members = [r for (p, t, _), rs in groups.items() if (p, t) == (preset, task) for r in rs]
@@ -297,7 +317,8 @@ def recovery_markdown(runs: list[Run]) -> list[str]:
                 rows.append(f"| {preset} | {task} | {condition} | " + " | ".join(texts) + " |")
     if not rows:
         return []
-    return ["| preset | task | condition | " + " | ".join(VARIANT_LABELS[v] for v in variants) + " |",
+    labels = variant_labels()
+    return ["| preset | task | condition | " + " | ".join(labels[v] for v in variants) + " |",
             "| --- | --- | --- | " + " | ".join("---" for _ in variants) + " |", *rows, ""]
 
 
@@ -305,14 +326,15 @@ def ablation_markdown(runs: list[Run], metric: str) -> list[str]:
     """LE / L / E / N per (task, condition), and the dense baseline where it was run: the
     ablation's "no routing at all" end. Averages over the rows all four variants have; a dense
     column's only where it has every one of them."""
-    groups = group_runs([r for r in runs if r.variant in ABLATION_VARIANTS + DENSE_VARIANTS])
+    groups = group_runs([r for r in runs if r.variant in ABLATION_VARIANTS + dense_variants()])
     tasks = ablation_tasks(groups)
     if not tasks:
         return []
-    dense = [v for v in DENSE_VARIANTS if any(g == v and (p, t) in tasks for p, t, g in groups)]
+    dense = [v for v in dense_variants() if any(g == v and (p, t) in tasks for p, t, g in groups)]
+    labels = variant_labels()
     columns = [*ABLATION_VARIANTS, *dense]
     lines = [f"metric: {_metric_name(metric)}", "",
-             "| preset | task | condition | " + " | ".join(VARIANT_LABELS[v] if v in dense else v for v in columns)
+             "| preset | task | condition | " + " | ".join(labels[v] if v in dense else v for v in columns)
              + " | paper LE / L / E / N |",
              "| --- | --- | --- | " + " | ".join("---" for _ in columns) + " | --- |"]
     # (preset, kind) -> [({variant: our mean}, the paper's row)]

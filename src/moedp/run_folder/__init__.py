@@ -31,6 +31,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from moedp import hub
+from moedp.errors import RunFolderError  # defined there: a run folder, checkpoint or file that cannot be used
 
 CONFIG_FILE = "config.json"
 SKILL_MAP_FILE = "skill_map.json"  # the format: moedp.run_folder.skill_map
@@ -40,10 +41,6 @@ POLICY_FILES = ("config.json", "model.safetensors")  # a policy folder (moedp.po
 POLICY_DIR = "policy"  # RUN/checkpoints/<name>/policy: the EMA weights every command loads
 CHECKPOINT_HELP = ("best, latest, or a policy folder's path or Hub repo id (default: best if the run has one, "
                    "else latest)")
-
-
-class RunFolderError(ValueError):
-    """A run folder, checkpoint or file that cannot be used; the message names it and what was expected."""
 
 
 @dataclass(frozen=True)
@@ -202,4 +199,9 @@ def read_run_config(run: str | os.PathLike) -> dict:
 
 
 def is_moe_run(run_config: dict) -> bool:
-    return run_config.get("method", "moe_dp") != "dp" and (run_config.get("policy") or {}).get("moe") is not None
+    """A run with a router (expert analysis and control apply): its method's layer is routed and
+    its config has it (a config from before methods were recorded is MoE-DP's)."""
+    from moedp.policy.variants import MOE_DP, VARIANTS
+
+    variant = VARIANTS.get(run_config.get("method", MOE_DP))
+    return (variant is None or variant.routed) and (run_config.get("policy") or {}).get("moe") is not None

@@ -26,6 +26,7 @@ import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from moedp.policy.variants import MOE_DP
 from moedp.sweep.grid import SweepError, dataset_path
 
 # the search space: what the paper's Table 2 varies per task, around its values
@@ -75,8 +76,9 @@ class AutoMoeSpec:
 
     def check(self) -> None:
         from moedp import sim
-        from moedp.training.config import TrainConfig, apply_overrides
-        from moedp.training.presets import PRESETS, make_preset
+        from moedp.errors import ConfigError
+        from moedp.training.presets import PRESETS
+        from moedp.training.resolve import resolve_config
 
         if self.task not in sim.task_names():
             raise SweepError(f"--tasks {self.task}: unknown task; expected one of {', '.join(sim.task_names())}")
@@ -86,8 +88,8 @@ class AutoMoeSpec:
         if searched:
             raise SweepError(f"--set {searched[0]}: --auto-moe searches {', '.join(KEYS.values())}; leave them out")
         try:
-            TrainConfig.from_dict(apply_overrides(make_preset(self.preset, self.task, "moe_dp").to_dict(), self.sets))
-        except (TypeError, ValueError) as err:
+            resolve_config(self.preset, self.task, MOE_DP, self.sets)
+        except ConfigError as err:
             raise SweepError(str(err)) from None
 
 
@@ -127,7 +129,7 @@ def run_trial(spec: AutoMoeSpec, choice: dict, run: Path, report) -> None:
         if RunFolder(run).config_path.is_file():
             moedp(["train", "--resume", str(run), "--seed", str(spec.seed), *sets, *until])
         else:
-            moedp(["train", "--task", spec.task, "--dataset", str(dataset_path(spec.data, spec.task)), "--policy", "moe_dp",
+            moedp(["train", "--task", spec.task, "--dataset", str(dataset_path(spec.data, spec.task)), "--policy", MOE_DP,
                    "--preset", spec.preset, "--seed", str(spec.seed), "--out", str(run), *sets, *until])
         latest = latest_valid_loss(run)
         if latest is None:

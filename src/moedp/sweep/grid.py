@@ -19,26 +19,28 @@ import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from moedp.training.config import METHODS, TrainConfig, config_differences
+from moedp.errors import ConfigError
+from moedp.policy.variants import ABLATIONS, VARIANTS
+from moedp.training.config import TrainConfig, config_differences
 
-# MoE-DP with auxiliary losses switched off (the paper's Table V); plain moe_dp is "LE", both on
-ABLATION_VARIANTS: dict[str, list[str]] = {
-    "moe_dp_L": ["policy.moe.entropy_weight=0"],
-    "moe_dp_E": ["policy.moe.load_balance_weight=0"],
-    "moe_dp_N": ["policy.moe.load_balance_weight=0", "policy.moe.entropy_weight=0"],
-}
-SWEEP_METHODS = (*METHODS, *ABLATION_VARIANTS)
+# MoE-DP with auxiliary losses switched off (the paper's Table V): sweep method -> its --set values
+ABLATION_VARIANTS: dict[str, list[str]] = {name: sets for name, (_, sets, _) in ABLATIONS.items()}
 FINAL_EVAL = "final"  # RUN/eval/final: the evaluation a sweep makes of each cell's last weights
 SPEC_FILE, RESULTS_FILE = "sweep.json", "results.json"
 
 
-class SweepError(ValueError):
+class SweepError(ConfigError):
     """A sweep that cannot start or resume; the message names the option and what was expected."""
+
+
+def sweep_methods() -> tuple[str, ...]:
+    """What --methods takes: every variant (moedp.policy.variants), then the ablation's names."""
+    return (*VARIANTS, *ABLATIONS)
 
 
 def base_method(method: str) -> str:
     """The `moedp train --policy` of a sweep method (an ablation variant trains moe_dp)."""
-    return "moe_dp" if method in ABLATION_VARIANTS else method
+    return ABLATIONS[method][0] if method in ABLATIONS else method
 
 
 def method_overrides(method: str) -> list[str]:
@@ -103,15 +105,10 @@ class SweepSpec:
 
     def train_config(self, task: str, method: str, seed: int) -> dict:
         """The config.json `moedp train` would write for a cell, sizes read from the data left at -1."""
-        from moedp.training.config import INFER_FROM_DATA, TrainConfig, apply_overrides
-        from moedp.training.presets import make_preset
+        from moedp.training.resolve import resolve_config
 
-        config = make_preset(self.preset, task, base_method(method))
-        config.seed = seed
-        values = apply_overrides(config.to_dict(), self.train_overrides(method))
-        if not any(s.partition("=")[0] == "policy.action_dim" for s in self.train_overrides(method)):
-            values["policy"]["action_dim"] = INFER_FROM_DATA
-        return json.loads(TrainConfig.from_dict(values).to_json())
+        config = resolve_config(self.preset, task, base_method(method), self.train_overrides(method), seed=seed)
+        return json.loads(config.to_json())
 
     def check_existing_runs(self) -> None:
         """A cell whose run folder exists must have been trained as this sweep would train it:
@@ -138,8 +135,8 @@ class SweepSpec:
         """Every option's value, before Ray starts: tasks, methods, seeds, and the --set values
         against each method's config (the same check `moedp train` makes)."""
         from moedp import sim
-        from moedp.training.config import TrainConfig, apply_overrides
-        from moedp.training.presets import PRESETS, make_preset
+        from moedp.training.presets import PRESETS
+        from moedp.training.resolve import resolve_config
 
         for option, values in (("--tasks", self.tasks), ("--methods", self.methods), ("--seeds", self.seeds)):
             if not values:
@@ -151,16 +148,15 @@ class SweepSpec:
             if task not in known:
                 raise SweepError(f"--tasks {task}: unknown task; expected one of {', '.join(known)}")
         for method in self.methods:
-            if method not in SWEEP_METHODS:
-                raise SweepError(f"--methods {method}: expected one of {', '.join(SWEEP_METHODS)}")
+            if method not in sweep_methods():
+                raise SweepError(f"--methods {method}: expected one of {', '.join(sweep_methods())}")
         if self.preset not in PRESETS:
             raise SweepError(f"--preset {self.preset}: expected one of {', '.join(sorted(PRESETS))}")
         for task in self.tasks:
             for method in self.methods:
-                config = make_preset(self.preset, task, base_method(method))
                 try:
-                    TrainConfig.from_dict(apply_overrides(config.to_dict(), self.train_overrides(method)))
-                except (TypeError, ValueError) as err:
+                    resolve_config(self.preset, task, base_method(method), self.train_overrides(method))
+                except ConfigError as err:
                     raise SweepError(f"{err} (task {task}, method {method})") from None
         self.check_existing_runs()
 

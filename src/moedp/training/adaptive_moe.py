@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from moedp.policy.variants import MOE_DP
 from moedp.training.config import AdaptiveMoEConfig
 
 PROBE_WINDOWS = 2048
@@ -46,7 +47,7 @@ class AdaptiveMoE:
         self.config, self.total_steps = config, total_steps
         self.enabled = config.every_steps > 0 and (config.prune_share > 0 or config.target_entropy is not None)
         if self.enabled and policy.moe is None:
-            raise ValueError("adaptive.* adapts the MoE layer; this method has none (use --policy moe_dp)")
+            raise ValueError(f"adaptive.* adapts the MoE layer; this method has none (use method {MOE_DP})")
         # never fewer than top_k + 1: MoE.prune refuses to leave only the experts every row runs
         self.min_experts = max(config.min_experts, policy.moe.top_k + 1) if policy.moe is not None else 0
         self.entropy_weight = policy.entropy_weight

@@ -14,8 +14,8 @@ from typing import Any
 from moedp.evaluation.conditions import ConditionError, check_conditions
 from moedp.policy.config import PolicyConfig
 from moedp.policy.precision import PrecisionError, check_precision
+from moedp.policy.variants import DP, MOE_DP, get_variant
 
-METHODS = ("moe_dp", "dp", "dp_mlp", "dp_mlp_wide")  # presets.bottleneck_for says what each is
 INFER_FROM_DATA = -1  # a low-dim size of -1 in a preset is read from the dataset at start-up
 
 
@@ -86,7 +86,7 @@ class AdaptiveMoEConfig:
 @dataclass
 class TrainConfig:
     task: str | None = None
-    method: str = "moe_dp"
+    method: str = MOE_DP  # a name in moedp.policy.variants.VARIANTS
     preset: str = "cpu_lowdim"
     seed: int = 0
     threads: int | str | None = None  # torch intra-op threads: a number, "auto" (training/threads.py) or None (torch's default)
@@ -103,8 +103,7 @@ class TrainConfig:
     adaptive: AdaptiveMoEConfig = field(default_factory=AdaptiveMoEConfig)
 
     def __post_init__(self) -> None:
-        if self.method not in METHODS:
-            raise ValueError(f"method must be one of {METHODS}, got {self.method!r}")
+        get_variant(self.method)  # ConfigError naming the known methods
         if not (self.threads in (None, "auto") or (type(self.threads) is int and self.threads > 0)):
             raise ValueError(f"threads must be a positive number, \"auto\" or null, got {self.threads!r}")
         try:
@@ -219,7 +218,7 @@ def apply_overrides(config: dict[str, Any], assignments: list[str], schema: type
             where = ".".join(parts[:i]) or "config"
             if not isinstance(node, dict):
                 if part and parts[i - 1] == "moe" and node is None:
-                    raise ValueError(f"--set {key}: this policy has no MoE layer (method {config.get('method', 'dp')})")
+                    raise ValueError(f"--set {key}: this policy has no MoE layer (method {config.get('method', DP)})")
                 raise ValueError(f"--set {key}: {where} is not a config section")
             inner = _dataclass_of(field_type)
             if inner is not None:
@@ -351,5 +350,5 @@ def _convert(value: Any, tp: Any) -> Any:
     return value
 
 
-__all__ = ["AdaptiveMoEConfig", "DataConfig", "EvalConfig", "config_differences", "INFER_FROM_DATA", "LogConfig", "METHODS", "OptimConfig", "TrainConfig",
+__all__ = ["AdaptiveMoEConfig", "DataConfig", "EvalConfig", "config_differences", "INFER_FROM_DATA", "LogConfig", "OptimConfig", "TrainConfig",
            "apply_overrides"]

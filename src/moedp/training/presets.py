@@ -6,10 +6,12 @@ The MoE settings per task are the paper's Table 2.
 
 from __future__ import annotations
 
+from typing import Any
+
+from moedp.errors import ConfigError
+from moedp.policy.config import DiffusionConfig, EncoderConfig, MlpDenoiserConfig, MoEConfig, PolicyConfig, UnetConfig
+from moedp.policy.variants import get_variant
 from moedp.training.config import INFER_FROM_DATA, DataConfig, EvalConfig, OptimConfig, TrainConfig
-from moedp.policy.config import (
-    DenseMlpConfig, DiffusionConfig, EncoderConfig, MlpDenoiserConfig, MoEConfig, PolicyConfig, UnetConfig,
-)
 
 # task -> (experts, top-k, lambda (load balance), beta (entropy)); paper Table 2
 PAPER_MOE: dict[str, tuple[int, int, float, float]] = {
@@ -33,28 +35,18 @@ def moe_for(task: str | None) -> MoEConfig:
     return MoEConfig(num_experts=experts, top_k=top_k, load_balance_weight=lam, entropy_weight=beta)
 
 
-def bottleneck_for(task: str | None, method: str, activation: str = "mish") -> tuple[MoEConfig | None, DenseMlpConfig | None]:
-    """What sits between encoder and denoiser for each method: (moe, dense).
-
-    moe_dp: the task's MoE layer; dp: nothing; dp_mlp: one dense MLP with the MoE's active
-    compute (hidden = top_k x the experts' 2d); dp_mlp_wide: one dense MLP with about the
-    MoE layer's total parameters (hidden = num_experts x 2d)."""
+def bottleneck_for(task: str | None, method: str, activation: str = "mish") -> dict[str, Any]:
+    """PolicyConfig's fields for what sits between encoder and denoiser: the method's own
+    (moedp.policy.variants), made from the task's MoE settings with `activation`; the others None."""
     moe = moe_for(task)
     moe.activation = activation
-    if method == "moe_dp":
-        return moe, None
-    if method == "dp_mlp":
-        return None, DenseMlpConfig(hidden_factor=2 * moe.top_k, activation=activation)
-    if method == "dp_mlp_wide":
-        return None, DenseMlpConfig(hidden_factor=2 * moe.num_experts, activation=activation)
-    return None, None
+    return get_variant(method).policy_fields(moe)
 
 
 def paper_image(task: str | None, method: str) -> TrainConfig:
     """Both 84x84 cameras + proprioception, ResNet18, DP's UNet (512, 1024, 2048), batch 128,
     500 epochs, 50 rollouts every 10 epochs, DDPM-100 at evaluation (DP's settings)."""
-    moe, dense = bottleneck_for(task, method)
-    policy = PolicyConfig(encoder=EncoderConfig(lowdim=dict(PROPRIO)), moe=moe, dense=dense)
+    policy = PolicyConfig(encoder=EncoderConfig(lowdim=dict(PROPRIO)), **bottleneck_for(task, method))
     return TrainConfig(task=task, method=method, preset="paper_image", policy=policy,
                        optim=OptimConfig(), eval=EvalConfig(sampler="ddpm"))
 
@@ -77,8 +69,7 @@ def cpu_lowdim(task: str | None, method: str) -> TrainConfig:
     `--set policy.denoiser=unet` with `policy.unet.down_dims=[32,64,128]` and
     `optim.batch_size=64` gives the UNet recipe."""
     encoder = EncoderConfig(cameras=(), lowdim={**PROPRIO, "object": INFER_FROM_DATA})
-    moe, dense = bottleneck_for(task, method, activation="silu")
-    policy = PolicyConfig(encoder=encoder, moe=moe, dense=dense,
+    policy = PolicyConfig(encoder=encoder, **bottleneck_for(task, method, activation="silu"),
                           denoiser="mlp", mlp=MlpDenoiserConfig(hidden_dim=256, num_blocks=3, activation="silu"),
                           unet=UnetConfig(down_dims=(32, 64, 128)),
                           diffusion=DiffusionConfig(sampler="ddim", num_inference_steps=10))
@@ -94,8 +85,7 @@ def cpu_image(task: str | None, method: str) -> TrainConfig:
     """Both cameras at a quarter-width ResNet18 and a small UNet, batch 32: a CPU smoke-scale
     image run (hours on 2 cores; image training at paper scale is a GPU job)."""
     encoder = EncoderConfig(lowdim=dict(PROPRIO), backbone_width=0.25)
-    moe, dense = bottleneck_for(task, method)
-    policy = PolicyConfig(encoder=encoder, moe=moe, dense=dense,
+    policy = PolicyConfig(encoder=encoder, **bottleneck_for(task, method),
                           unet=UnetConfig(down_dims=(64, 128, 256)),
                           diffusion=DiffusionConfig(sampler="ddim", num_inference_steps=10))
     return TrainConfig(task=task, method=method, preset="cpu_image", policy=policy,
@@ -109,5 +99,5 @@ PRESETS = {"paper_image": paper_image, "cpu_lowdim": cpu_lowdim, "cpu_image": cp
 
 def make_preset(name: str, task: str | None, method: str) -> TrainConfig:
     if name not in PRESETS:
-        raise ValueError(f"unknown preset {name!r}; expected one of {sorted(PRESETS)}")
+        raise ConfigError(f"unknown preset {name!r}; expected one of {sorted(PRESETS)}")
     return PRESETS[name](task, method)

@@ -30,11 +30,13 @@ from moedp.progress import progress_bar, progress_write
 from moedp.atomic import remove_stale_tmp, write_text_atomic
 from moedp.data.dataset import SequenceDataset, action_dim_of, load_episodes, resolve_lowdim, split_demos
 from moedp.data.lerobot import convert, is_lerobot_folder, policy_features
+from moedp.errors import ConfigError, DataError, MoedpError, RunFolderError
 from moedp.evaluation.loop import EvalError, conditions_for, evaluate
 from moedp.policy import EMA, DiffusionPolicy
 from moedp.policy.moe import stack_per_expert_optimizer_state
 from moedp.policy.precision import AUTO as AUTO_PRECISION
 from moedp.policy.precision import apply_precision, resolve_precision
+from moedp.policy.variants import get_variant
 from moedp.training.adaptive_moe import AdaptiveMoE
 from moedp.run_folder import BEST, LATEST, RunFolder
 from moedp.training.checkpoint import (find_checkpoint, incomplete_checkpoint_error, is_complete,
@@ -75,12 +77,42 @@ def _import_lerobot(folder: Path, out: Path, config, accelerator, reuse: bool) -
 THREAD_CHECK_STEPS = 200  # threads=auto looks at the other processes' CPU use this often (~5-10 s)
 
 
+class TrainingError(MoedpError, RuntimeError):
+    """Training that started and cannot go on (a non-finite loss); nothing of the failed step is saved."""
+
+
 class TrainingInterrupted(Exception):
     """SIGTERM or Ctrl-C stopped training after a step; `latest` holds that step (resume continues it)."""
 
     def __init__(self, signal_number: int, step: int):
         super().__init__(f"stopped by {signal.Signals(signal_number).name} after step {step}")
         self.signal_number, self.step = signal_number, step
+
+
+def train(config, run_dir: str | Path, resume: bool = False, until_step: int | None = None) -> dict[str, Any] | None:
+    """Train `config` (a TrainConfig, e.g. from `resolve_config`) into the run folder `run_dir`, or
+    with `resume` continue the run there from its last checkpoint; stop after `until_step` steps in
+    total (None: the config's budget). Returns summary.json's contents on the main process (None
+    on the other ranks of `accelerate launch`). What `moedp train` runs.
+
+    Raises a MoedpError (ConfigError, DataError, CheckpointError, TrainingError) with a one-line
+    message before or during training; a new run folder whose start failed is removed, and a
+    folder that already holds a run is refused unless `resume`. On SIGTERM or Ctrl-C it raises
+    TrainingInterrupted after saving `latest` (resume continues from it)."""
+    import shutil
+
+    run_dir = Path(run_dir)
+    if not resume and RunFolder(run_dir).config_path.exists():
+        raise RunFolderError(f"{run_dir} already holds a run; continue it with resume=True")
+    fresh = not resume and not run_dir.exists()
+    try:
+        trainer = Trainer(config, run_dir, resume=resume)
+    except BaseException:  # a failed start leaves no run folder behind (it would block a new start)
+        if fresh:
+            shutil.rmtree(run_dir, ignore_errors=True)
+        raise
+    summary = trainer.fit(until_step=until_step)
+    return summary if trainer.is_main else None
 
 
 def step_seed(seed: int, rank: int, step: int) -> int:
@@ -123,27 +155,26 @@ class Trainer:
             dataset_path = _import_lerobot(dataset_path, self.run_dir.absolute() / LEROBOT_IMPORT_FILE, config,
                                            self.accelerator, reuse=resume)
         elif config.data.subtask_column and not resume:
-            raise SystemExit(f"moedp train: data.subtask_column names a column of a LeRobot dataset; {dataset_path} "
-                             "is not one (hdf5 files carry per-demo 'subtask' labels or MimicGen term signals)")
+            raise ConfigError(f"data.subtask_column names a column of a LeRobot dataset; {dataset_path} "
+                              "is not one (hdf5 files carry per-demo 'subtask' labels or MimicGen term signals)")
         if dataset_path.is_dir():
-            raise SystemExit(f"moedp train: --dataset {dataset_path} is a folder without meta/info.json; expected an "
-                             "hdf5 file or a LeRobot v3 dataset folder")
+            raise DataError(f"dataset {dataset_path} is a folder without meta/info.json; expected an "
+                            "hdf5 file or a LeRobot v3 dataset folder")
         if not dataset_path.is_file():
             hint = f"; make it with: moedp collect --task {config.task} --out {dataset_path}" if config.task else ""
-            raise SystemExit(f"moedp train: dataset {dataset_path} not found{hint}")
+            raise DataError(f"dataset {dataset_path} not found{hint}")
         config.data.dataset = str(dataset_path)
         encoder = config.policy.encoder
         encoder.lowdim = resolve_lowdim(dataset_path, encoder.lowdim, config.data.key_map, INFER_FROM_DATA,
                                         cameras=encoder.cameras)
         if config.policy.action_dim == INFER_FROM_DATA:
             config.policy.action_dim = action_dim_of(dataset_path)
-        if config.method != "moe_dp":
-            config.policy.moe = None
+        get_variant(config.method).keep_own_bottleneck(config.policy)  # e.g. no default MoE layer in a DP run
         if config.task is not None and config.eval.every_epochs:
             try:  # fail now, not after the first epochs of training
                 conditions_for(config.task, config.eval.conditions)
             except EvalError as e:
-                raise SystemExit(f"moedp train: eval.conditions: {e}") from None
+                raise ConfigError(f"eval.conditions: {e}") from None
         train_demos, valid_demos = split_demos(dataset_path, config.data.num_demos, config.data.valid_fraction,
                                                config.seed, filter_key=config.data.filter_key)
         if self.is_main and not resume:
@@ -164,8 +195,8 @@ class Trainer:
         world = self.accelerator.num_processes
         self.steps_per_epoch = len(self.train_set) // config.optim.batch_size // world
         if self.steps_per_epoch == 0:
-            raise SystemExit(f"moedp train: {len(self.train_set)} windows cannot fill one batch of "
-                             f"{config.optim.batch_size} per process; lower optim.batch_size")
+            raise ConfigError(f"{len(self.train_set)} windows cannot fill one batch of "
+                              f"{config.optim.batch_size} per process; lower optim.batch_size")
         self.total_steps = config.optim.num_epochs * self.steps_per_epoch
         if config.optim.max_steps:
             self.total_steps = min(self.total_steps, config.optim.max_steps)
@@ -187,7 +218,7 @@ class Trainer:
         try:
             self.adaptive = AdaptiveMoE(config.adaptive, self.total_steps, self.train_set, policy)
         except ValueError as err:
-            raise SystemExit(f"moedp train: {err}") from None
+            raise ConfigError(str(err)) from None
         ema_state = None
         checkpoint = find_checkpoint(self.run.checkpoints) if resume else None
         if resume and checkpoint is None:
@@ -255,10 +286,10 @@ class Trainer:
                     group["lr"] = lr
                 loss, logs = self.model(batch)
                 if not math.isfinite(logs["loss"]):  # stop before it reaches the weights or a checkpoint
-                    raise SystemExit(f"moedp train: non-finite loss ({logs}) at step {self.step + 1} (epoch "
-                                     f"{self.epoch}, batch {self.batch_in_epoch}); the batch's windows come from "
-                                     f"demos {self._batch_demos(self.epoch, self.batch_in_epoch)} of "
-                                     f"{cfg.data.dataset}; nothing was saved for this step")
+                    raise TrainingError(f"non-finite loss ({logs}) at step {self.step + 1} (epoch "
+                                        f"{self.epoch}, batch {self.batch_in_epoch}); the batch's windows come from "
+                                        f"demos {self._batch_demos(self.epoch, self.batch_in_epoch)} of "
+                                        f"{cfg.data.dataset}; nothing was saved for this step")
                 self.accelerator.backward(loss)
                 if cfg.optim.grad_clip_norm:
                     self.accelerator.clip_grad_norm_(self.model.parameters(), cfg.optim.grad_clip_norm)
@@ -488,7 +519,7 @@ class _Logger:
             try:
                 import wandb
             except ImportError:
-                raise SystemExit("moedp train: log.wandb=true needs the wandb extra: pip install 'moedp[wandb]'") from None
+                raise ConfigError("log.wandb=true needs the wandb extra: pip install 'moedp[wandb]'") from None
             self.wandb = wandb.init(project=config.log.wandb_project, name=run_dir.name, id=run_dir.name,
                                     dir=str(run_dir), config=config.to_dict(), resume="allow")
 
@@ -522,7 +553,7 @@ class _Logger:
 
 
 def _check_finite_episodes(episodes, path: Path) -> None:
-    """SystemExit naming every key (and its first demos) holding NaN or inf, or a value beyond
+    """DataError naming every key (and its first demos) holding NaN or inf, or a value beyond
     +-MAX_ABS_VALUE (no robot reports or takes one: a unit bug or a corrupted file, and normalised
     it would squash every other value of the key to one point), before training."""
     from moedp.policy.finite import MAX_ABS_VALUE
@@ -546,12 +577,12 @@ def _check_finite_episodes(episodes, path: Path) -> None:
             peak = float(np.abs(flat[large]).max())
             absurd.append(f"{key}: {len(large_rows)} step(s) in demo(s) {demos_of(large_rows)}, up to {peak:.3g}")
     if non_finite:
-        raise SystemExit(f"moedp train: {path} holds NaN or inf values ({'; '.join(non_finite)}); "
-                         "fix or drop those demos (--num-demos, data filter keys)")
+        raise DataError(f"{path} holds NaN or inf values ({'; '.join(non_finite)}); "
+                        "fix or drop those demos (data.num_demos, data filter keys)")
     if absurd:
-        raise SystemExit(f"moedp train: {path} holds values beyond +-{MAX_ABS_VALUE:g} ({'; '.join(absurd)}); "
-                         "no robot reports or takes such a value: fix or drop those demos (--num-demos, data "
-                         "filter keys)")
+        raise DataError(f"{path} holds values beyond +-{MAX_ABS_VALUE:g} ({'; '.join(absurd)}); "
+                        "no robot reports or takes such a value: fix or drop those demos (data.num_demos, data "
+                        "filter keys)")
 
 
 def _batched(batch):
