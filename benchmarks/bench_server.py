@@ -7,8 +7,14 @@ With --flood, instead: a good client's `act` p50 / p95 on a server with a token,
 an unauthenticated client sends one ~7 MB message of tiny array maps after another (the attack
 of issue 28; the target is a p95 within 2x of the idle one).
 
+With --decode-attack: a good client's `act` p50 / p95 alone, then with one and with two
+authenticated attackers (each its own process) sending expensive messages as fast as the server
+answers them: issue 45's 7.9 MiB of 2.75 M one-letter strings, alternating with the costliest
+shape the header walk has to count (7.9 MiB of 15-entry lists, refused at MAX_OBJECTS values).
+
     python benchmarks/bench_server.py [--repeats 50] [--threads 1] [--task table_cleanup] [--presets cpu_lowdim ...]
     python benchmarks/bench_server.py --flood [--repeats 100] [--presets cpu_lowdim]
+    python benchmarks/bench_server.py --decode-attack [--repeats 100] [--presets cpu_lowdim]
 """
 
 from __future__ import annotations
@@ -141,6 +147,84 @@ def flood(policy: DiffusionPolicy, obs: dict, repeats: int) -> None:
         print("server up throughout")
 
 
+def expensive_messages(megabytes: float = 7.9) -> list[bytes]:
+    """Issue 45's message (42 lists of 65536 one-letter strings: ~400 ms to decode in full) and one
+    whose lists are short (15 entries), so that only counting the values refuses it."""
+    import msgpack
+
+    lists = int(megabytes * 2**20 / (2 * 65536))
+    strings = msgpack.packb({"id": 1, "method": "act", "params": {"observation": {
+        f"k{i}": ["a"] * 65536 for i in range(lists)}}})
+    short_lists = msgpack.packb({"id": 2, "method": "act", "params": {"observation": {
+        "x": [["a"] * 15] * int(megabytes * 2**20 / 31)}}})
+    return [strings, short_lists]
+
+
+def expensive_attack(url: str, token: str, stop, sent) -> None:
+    """Send expensive_messages() one after the other, each as soon as the last was answered."""
+    from websockets.exceptions import WebSocketException
+    from websockets.sync.client import connect
+
+    from moedp.serve.protocol import authorization_header
+
+    payloads = expensive_messages()
+    headers = {"Authorization": authorization_header(token)}
+    while not stop.is_set():
+        try:
+            with connect(url, max_size=None, additional_headers=headers, compression=None) as ws:
+                while not stop.is_set():
+                    ws.send(payloads[sent.value % len(payloads)])
+                    ws.recv(timeout=60)
+                    with sent.get_lock():
+                        sent.value += 1
+        except (WebSocketException, OSError, TimeoutError):
+            pass
+
+
+def decode_attack(policy: DiffusionPolicy, obs: dict, repeats: int) -> None:
+    import multiprocessing
+
+    context = multiprocessing.get_context("spawn")
+    sizes = ", ".join(f"{len(m) / 2**20:.1f}" for m in expensive_messages())
+    with PolicyServer(PolicyService(policy), port=0, token="good", max_message_bytes=16 * 2**20) as server:
+        def good_client() -> np.ndarray:
+            times = []
+            with PolicyClient(server.url, token="good") as client:
+                client.act(obs, seed=0)
+                for i in range(repeats):
+                    start = time.perf_counter()
+                    client.act(obs, seed=i)
+                    times.append((time.perf_counter() - start) * 1e3)
+            return np.percentile(times, [50, 95])
+
+        cpu = time.process_time()  # this process: the server and the good client, not the attackers
+        idle = good_client()
+        cpu_per_call = (time.process_time() - cpu) / (repeats + 1)
+        print(f"good client act p50 / p95, alone: {idle[0]:.2f} / {idle[1]:.2f} ms", flush=True)
+        for attackers in (1, 2):
+            stop, sent = context.Event(), context.Value("i", 0)
+            processes = [context.Process(target=expensive_attack, args=(server.url, "good", stop, sent),
+                                         daemon=True) for _ in range(attackers)]
+            for process in processes:
+                process.start()
+            while sent.value < 2 * attackers:  # every attacker is up
+                time.sleep(0.05)
+            started, before, cpu = time.perf_counter(), sent.value, time.process_time()
+            loaded = good_client()
+            seconds, count = time.perf_counter() - started, sent.value - before
+            # the server's CPU time per attacking message: all of this process's, less the good client's
+            attack_cpu_ms = (time.process_time() - cpu - cpu_per_call * (repeats + 1)) / max(1, count) * 1e3
+            stop.set()
+            for process in processes:
+                process.join(60)
+            print(f"  with {attackers} attacker(s) sending {sizes} MiB messages ({count} answered, "
+                  f"{count / seconds:.1f}/s, ~{attack_cpu_ms:.1f} ms of server CPU each): {loaded[0]:.2f} / "
+                  f"{loaded[1]:.2f} ms, p95 {loaded[1] / idle[1]:.2f}x alone", flush=True)
+        with PolicyClient(server.url, token="good") as client:
+            client.info()
+        print("server up throughout")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=50)
@@ -148,9 +232,16 @@ def main() -> None:
     parser.add_argument("--task", default="table_cleanup")
     parser.add_argument("--presets", nargs="+", default=["cpu_lowdim", "cpu_image"])
     parser.add_argument("--flood", action="store_true", help="latency under an unauthenticated 7 MB flood instead")
+    parser.add_argument("--decode-attack", action="store_true",
+                        help="latency alone, beside one and beside two clients sending expensive messages")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     rng = np.random.default_rng(0)
+    if args.decode_attack:
+        policy = build(args.presets[0], args.task)
+        print(f"preset {args.presets[0]}, batch 1, {args.repeats} calls each, torch threads {args.threads}")
+        decode_attack(policy, observation(policy, rng), args.repeats)
+        return
     if args.flood:
         policy = build(args.presets[0], args.task)
         print(f"preset {args.presets[0]}, batch 1, {args.repeats} calls each, torch threads {args.threads}")

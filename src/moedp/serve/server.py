@@ -52,8 +52,10 @@ replies makes the server hold one request, not all it sent); and requests over
 SMALL_REQUEST_BYTES held by all connections together stay within `max_buffered_bytes`: one that
 would go past it is answered `busy` at once, before it is decoded. Small requests (a robot's
 low-dim or 84x84 camera observations) always fit, so attackers holding the budget cannot lock
-a robot out. Freed memory is handed back to the system when a connection that sent large
-requests closes (glibc's malloc_trim; other C libraries keep it for reuse).
+a robot out. Freed memory goes back to the system: with glibc, start() gives buffers of 1 MiB
+and more mappings of their own (a process-wide mallopt setting: ~14 ms more CPU per 8 MiB
+request in page faults, nothing for small ones), and the heap is trimmed when a connection that
+sent large requests closes (other C libraries keep freed memory for reuse).
 """
 
 from __future__ import annotations
@@ -71,7 +73,6 @@ from typing import Any
 import numpy as np
 import torch
 
-from moedp.errors import MoedpError
 from moedp.policy.finite import MAX_ABS_VALUE, NonFiniteError, check_finite
 from moedp.policy.runner import PolicyRunner, predict_chunks
 from moedp.serve.protocol import (
@@ -81,7 +82,7 @@ from moedp.serve.protocol import (
 )
 
 
-class RequestError(MoedpError, ValueError):
+class RequestError(ValueError):
     """A request the server refuses (bad params, wrong observation); sent back as an error reply."""
 
     def __init__(self, message: str, kind: str = "bad_request"):
