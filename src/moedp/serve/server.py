@@ -73,6 +73,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from moedp.errors import MoedpError
 from moedp.policy.finite import MAX_ABS_VALUE, NonFiniteError, check_finite
 from moedp.policy.runner import PolicyRunner, predict_chunks
 from moedp.serve.protocol import (
@@ -82,7 +83,7 @@ from moedp.serve.protocol import (
 )
 
 
-class RequestError(ValueError):
+class RequestError(MoedpError, ValueError):
     """A request the server refuses (bad params, wrong observation); sent back as an error reply."""
 
     def __init__(self, message: str, kind: str = "bad_request"):
