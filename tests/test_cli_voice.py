@@ -1,5 +1,5 @@
 """One CLI voice (issue 44, item 4): every command answers a wrong option value with exit status 2
-and one line `moedp COMMAND: error: ...` in under a second, before anything loads, writing nothing;
+and one line `moedp COMMAND: error: ...` in under a second of CPU time, before anything loads, writing nothing;
 suggestions for typos; --print-config; help on every option; plain progress lines off a terminal.
 Real subprocesses of `python -m moedp` in an empty working folder."""
 
@@ -9,9 +9,9 @@ import argparse
 import json
 import os
 import re
+import resource
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -25,10 +25,13 @@ ONE_SECOND = 1.0  # the issue's bound: the checks come before torch, robosuite o
 def moedp(args: list[str], cwd: Path, env: dict | None = None) -> tuple[subprocess.CompletedProcess, float]:
     environment = {**os.environ, "PYTHONPATH": str(SRC) + os.pathsep + os.environ.get("PYTHONPATH", ""),
                    **(env or {})}
-    started = time.perf_counter()
+    # the child's CPU time, not wall time: what the command costs, whatever else the machine runs
+    # (CI runs a test file per core beside training runs); importing torch alone takes ~2 s of CPU
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     proc = subprocess.run([sys.executable, "-m", "moedp", *map(str, args)], cwd=cwd, capture_output=True,
                           text=True, env=environment, timeout=120)
-    return proc, time.perf_counter() - started
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return proc, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
 
 
 def tree(folder: Path) -> dict[str, float]:
