@@ -142,9 +142,9 @@ def test_a_repo_id_not_in_the_cache_is_one_line_naming_it(hf_cache, tmp_path):
     with pytest.raises(CheckpointError, match=absent + r"HF_HUB_OFFLINE=1 is set$"):
         DiffusionPolicy.from_pretrained("moedp-test/absent")
     proc = moedp(["eval", "--run", "moedp-test/absent", "--episodes", "1"], cwd=tmp_path)
-    assert proc.returncode == 1
-    lines = proc.stdout.strip().splitlines()
-    assert len(lines) == 1, proc.stdout + proc.stderr
+    assert proc.returncode == 2  # a usage error: the --run given names nothing
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and proc.stdout == "", proc.stdout + proc.stderr
     assert "--run moedp-test/absent: no such local path" in lines[0]
     assert "HF_HUB_OFFLINE=1 is set" in lines[0] and not (tmp_path / "runs").exists()
 

@@ -132,14 +132,14 @@ def results_of(proc: subprocess.CompletedProcess) -> list[dict]:
 ])
 def test_bad_options_are_one_line_errors_before_anything_starts(tmp_path, args, message):
     proc = sweep(tmp_path, *args)
-    assert proc.returncode == 2 if "--condition" in args or "--episodes" in args else proc.returncode == 1
+    assert proc.returncode == 2  # usage errors, all of them (moedp.cli: 2 usage, 1 failure)
     assert message in proc.stderr and "Traceback" not in proc.stderr
     assert not (tmp_path / "runs").exists() and not (tmp_path / "data").exists()
 
 
 def test_num_cpus_is_refused_on_a_cluster(tmp_path):
     proc = sweep(tmp_path, "--tasks", "table_cleanup", "--num-cpus", "2", env={"RAY_ADDRESS": "127.0.0.1:1"})
-    assert proc.returncode == 1 and "--num-cpus 2: the cluster at RAY_ADDRESS has its own cores" in proc.stderr
+    assert proc.returncode == 2 and "--num-cpus 2: the cluster at RAY_ADDRESS has its own cores" in proc.stderr
 
 
 def test_a_root_whose_run_was_trained_otherwise_is_refused(tmp_path):
@@ -154,7 +154,7 @@ def test_a_root_whose_run_was_trained_otherwise_is_refused(tmp_path):
     run.mkdir(parents=True)
     (run / "config.json").write_text(json.dumps(config))
     proc = sweep(tmp_path, "--tasks", "table_cleanup", "--methods", "dp")
-    assert proc.returncode == 1 and f"was trained otherwise (optim.lr: 1.0 here, {preset_lr} in the sweep)" in proc.stderr
+    assert proc.returncode == 2 and f"was trained otherwise (optim.lr: 1.0 here, {preset_lr} in the sweep)" in proc.stderr
     assert not (tmp_path / "data").exists()
 
 
@@ -177,7 +177,7 @@ def test_a_run_from_before_a_config_field_existed_still_counts_as_the_sweeps(tmp
 
 def test_a_sweep_killed_mid_training_resumes_where_it_stopped(tmp_path):
     args = ["--tasks", "table_cleanup", "--methods", "dp", *TOY_EVAL, *LOCAL, *TOY_NET, "--max-train-steps", "300",
-            "--set", "log.every_steps=10"]
+            "--set", "log.every_steps=10", "--set", "log.checkpoint_every_steps=20", "--set", "log.checkpoint_min_seconds=0"]
     env = {k: v for k, v in os.environ.items() if k != "RAY_ADDRESS"}
     env.update(PYTHONPATH=SRC, OMP_NUM_THREADS="1", MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
     command = [sys.executable, "-m", "moedp", "sweep", "--root", str(tmp_path / "runs"), "--data", str(tmp_path / "data"), *args]
@@ -292,7 +292,7 @@ def test_auto_moe_chooses_moe_settings_by_asha_and_train_takes_the_file(tmp_path
 ])
 def test_bad_auto_moe_options_are_one_line_errors(tmp_path, args, message):
     proc = sweep(tmp_path, *args)
-    assert proc.returncode == 1 and message in proc.stderr and "Traceback" not in proc.stderr
+    assert proc.returncode == 2 and message in proc.stderr and "Traceback" not in proc.stderr
     assert not (tmp_path / "runs").exists()
 
 
@@ -304,7 +304,7 @@ def test_train_set_file_errors_name_the_file(tmp_path):
                           (bad, "expected KEY=VALUE lines, got 'policy.moe.top_k 2'")):
         proc = subprocess.run([sys.executable, "-m", "moedp", "train", "--task", "table_cleanup", "--set-file", str(path),
                                "--out", str(tmp_path / "run")], capture_output=True, text=True, env=env, timeout=120)
-        assert proc.returncode == 1 and message in proc.stderr and not (tmp_path / "run").exists()
+        assert proc.returncode == 2 and message in proc.stderr and not (tmp_path / "run").exists()
 
 
 NICENESS_CHILD = """
