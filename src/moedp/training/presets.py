@@ -83,7 +83,8 @@ def cpu_lowdim(task: str | None, method: str) -> TrainConfig:
 
 def cpu_image(task: str | None, method: str) -> TrainConfig:
     """Both cameras at a quarter-width ResNet18 and a small UNet, batch 32: a CPU smoke-scale
-    image run (hours on 2 cores; image training at paper scale is a GPU job)."""
+    image run (the first Pick Two Cubes runs: 20k steps in bf16, ~1 h of a core, docs/cpu_recipe.md;
+    image training at paper scale is a GPU job)."""
     encoder = EncoderConfig(lowdim=dict(PROPRIO), backbone_width=0.25)
     policy = PolicyConfig(encoder=encoder, **bottleneck_for(task, method),
                           unet=UnetConfig(down_dims=(64, 128, 256)),
