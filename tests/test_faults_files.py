@@ -54,7 +54,7 @@ def test_zero_or_negative_options_are_refused_up_front(argv, tmp_path, monkeypat
     with pytest.raises(SystemExit) as exited:
         moedp(argv)
     assert exited.value.code == 2
-    assert f"argument {option}: must be > 0" in capsys.readouterr().err.splitlines()[-1]
+    assert re.search(rf"argument {option}: must be (a finite number )?> 0", capsys.readouterr().err.splitlines()[-1])
     assert list(tmp_path.iterdir()) == []
 
 

@@ -15,7 +15,7 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
-from moedp.commands import UsageError
+from moedp.commands import CommandError, UsageError
 from moedp.commands.task_index import task_facts, task_names
 
 
@@ -131,8 +131,8 @@ def check_out(path: str | os.PathLike, overwrite: bool, option: str = "--out", a
 
     refuse_existing(path, overwrite, UsageError, alternative)
     reason = unwritable_reason(path)
-    if reason is not None:
-        raise UsageError(f"{option} {path}: cannot be written: {reason}")
+    if reason is not None:  # the machine's state, not the options: a failure (exit 1), as in `moedp train`
+        raise CommandError(f"{option} {path}: cannot be written: {reason}")
 
 
 DEVICE = re.compile(r"(cpu|cuda|cuda:\d+|mps|meta|xpu(:\d+)?)")
