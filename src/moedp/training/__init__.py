@@ -14,7 +14,7 @@ threads.py     how many torch threads a run takes (a number, or "auto": by what 
 Names are loaded on first use: `resolve_config` does not import torch.
 """
 
-import importlib
+from moedp.lazy_exports import lazy_exports
 
 _MODULE_OF = {
     "TrainConfig": "config", "apply_overrides": "config",
@@ -26,11 +26,4 @@ _MODULE_OF = {
 __all__ = sorted(_MODULE_OF)
 
 
-def __getattr__(name: str):
-    if name not in _MODULE_OF:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    return getattr(importlib.import_module(f"{__name__}.{_MODULE_OF[name]}"), name)
-
-
-def __dir__() -> list[str]:
-    return sorted([*globals(), *__all__])
+__getattr__, __dir__ = lazy_exports(__name__, _MODULE_OF, globals())
