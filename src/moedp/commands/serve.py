@@ -98,22 +98,15 @@ def check_device(name: str) -> str | None:
     machine lacks. Checked before anything is loaded."""
     import torch
 
+    from moedp.commands.checks import device_problem
+
     try:
         device = torch.device(name)
     except (RuntimeError, ValueError):
         return f"--device {name}: not a torch device; expected cpu, cuda, cuda:N or mps"
-    if device.type == "cuda":
-        count = torch.cuda.device_count() if torch.cuda.is_available() else 0
-        if count == 0:
-            return f"--device {name}: no CUDA GPU is available here; use --device cpu"
-        if device.index is not None and device.index >= count:
-            return f"--device {name}: this machine has {count} CUDA GPU(s) (cuda:0 to cuda:{count - 1})"
-    elif device.type == "mps":
-        if not torch.backends.mps.is_available():
-            return f"--device {name}: MPS (Apple GPU) is not available here; use --device cpu"
-    elif device.type != "cpu":
+    if device.type not in ("cpu", "cuda", "mps"):
         return f"--device {name}: the server runs on cpu, cuda or mps, not {device.type}"
-    return None
+    return device_problem(name)  # a GPU this machine lacks
 
 
 def run(args: argparse.Namespace) -> int:
