@@ -14,6 +14,7 @@ permutation seeded by (seed, epoch), resumed at the batch where the checkpoint s
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import signal
@@ -333,33 +334,26 @@ class Trainer:
                 self.batch_in_epoch = 0
                 self._end_of_epoch(started)
 
+    @contextlib.contextmanager
     def _stop_on_signals(self):
         """SIGTERM and the first Ctrl-C end training after the running step (saved, then
         TrainingInterrupted); a second Ctrl-C interrupts at once. Single-process runs in the main
         thread only: under `accelerate launch` every rank must stop at the same step."""
-        trainer = self
+        previous = {}
+        if self.accelerator.num_processes == 1 and threading.current_thread() is threading.main_thread():
+            previous = {number: signal.signal(number, self._on_stop_signal) for number in (signal.SIGTERM, signal.SIGINT)}
+        try:
+            yield
+        finally:
+            for number, handler in previous.items():
+                signal.signal(number, handler)
 
-        class _Handlers:
-            def __enter__(self):
-                self.previous = {}
-                if trainer.accelerator.num_processes > 1 or threading.current_thread() is not threading.main_thread():
-                    return self
-                for number in (signal.SIGTERM, signal.SIGINT):
-                    self.previous[number] = signal.signal(number, self.handle)
-                return self
-
-            def handle(self, number, frame):
-                if trainer._stop_signal is not None and number == signal.SIGINT:
-                    raise KeyboardInterrupt
-                trainer._stop_signal = number
-                progress_write(f"moedp train: {signal.Signals(number).name}: stopping after step {trainer.step + 1} "
-                           "(saving latest); Ctrl-C again to stop at once")
-
-            def __exit__(self, *exc):
-                for number, handler in self.previous.items():
-                    signal.signal(number, handler)
-
-        return _Handlers()
+    def _on_stop_signal(self, number, frame) -> None:
+        if self._stop_signal is not None and number == signal.SIGINT:
+            raise KeyboardInterrupt
+        self._stop_signal = number
+        progress_write(f"moedp train: {signal.Signals(number).name}: stopping after step {self.step + 1} "
+                       "(saving latest); Ctrl-C again to stop at once")
 
     def _adapt(self) -> None:
         """The adaptive MoE's measurement and decisions for this step; the EMA copy routes as
