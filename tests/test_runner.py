@@ -110,3 +110,75 @@ def test_bad_use_is_named(policy):
     runner.observe(observation(0))
     with pytest.raises(ValueError, match="noise must have shape"):
         policy.predict_action({k: v[None].float() for k, v in runner.window().items()}, noise=torch.zeros(1, 3, 7))
+
+
+def predicted_sequence(policy, window: dict, seed_draws: list[torch.Tensor], draw: int) -> np.ndarray:
+    """The whole (H, Da) sequence predict_action gives for one window and a given initial noise."""
+    obs = {k: v[None].float() for k, v in window.items()}
+    return policy.predict_action(obs, noise=seed_draws[draw][None]).action_pred[0].double().numpy()
+
+
+def test_a_prefetching_runner_asks_at_the_steps_of_a_plain_one_and_uses_the_chunk_one_step_later(policy):
+    q = 3
+    runner = PolicyRunner(policy, prefetch=q)
+    runner.reset(seed=5)
+    generator = torch.Generator().manual_seed(5)  # the noise the runner draws, chunk after chunk
+    noise = [torch.randn((policy.config.horizon, 7), generator=generator) for _ in range(3)]
+    with RecordPredictions(policy) as rec:
+        actions = [runner.select_action(observation(t)) for t in range(2 * TA + 1)]
+    # asked for at steps 0 (empty queue), Ta and 2 Ta, from those steps' windows: what a plain
+    # runner predicts from, but it keeps Ta + q + 1 actions, so the queue never runs dry
+    assert [w["robot0_eef_pos"][0, :, 0].tolist() for w in rec.windows] == [[0, 0], [TA - 1, TA]]
+    assert runner.pending is not None and runner.pending.first_step == 2 * TA
+    assert runner.predictions == 2 and runner.last_lag == 1 and runner.chunk_length == TA + q + 1
+    start = TO - 1
+    obs0 = {k: torch.from_numpy(np.stack([observation(0)[k]] * TO)).float() for k in LOWDIM}
+    first = predicted_sequence(policy, obs0, noise, 0)
+    np.testing.assert_allclose(np.stack(actions[: TA + 1]), first[start : start + TA + 1], atol=1e-6)
+    # the chunk asked for at step Ta covers steps Ta, Ta + 1, ...: from step Ta + 1 on it is used
+    window = {k: v[0] for k, v in rec.windows[1].items()}
+    second = predicted_sequence(policy, window, noise, 1)
+    np.testing.assert_allclose(np.stack(actions[TA + 1 :]), second[start + 1 : start + 1 + TA], atol=1e-6)
+    assert len(runner.actions) == q  # steps 2 Ta + 1 ... 2 Ta + q still from the second chunk
+
+
+def test_crossfade_ramps_from_the_queued_actions_to_the_new_chunk(policy):
+    q = 4
+    replace, crossfade = PolicyRunner(policy, prefetch=q), PolicyRunner(policy, prefetch=q, blend="crossfade")
+    for runner in (replace, crossfade):
+        runner.reset(seed=3)
+        for t in range(TA + 1):
+            runner.select_action(observation(t))
+        assert runner.pending is not None and len(runner.actions) == q  # asked for at step Ta
+    old = np.stack(list(crossfade.actions))  # steps Ta + 1 ... Ta + q of the first chunk
+    a, b = replace.select_action(observation(TA + 1)), crossfade.select_action(observation(TA + 1))
+    new = np.concatenate([a[None], np.stack(list(replace.actions))])  # the second chunk from step Ta + 1 on
+    both = len(old)
+    weight = (np.arange(1, both + 1) / (both + 1))[:, None]
+    blended = np.concatenate([b[None], np.stack(list(crossfade.actions))])
+    np.testing.assert_allclose(blended[:both], (1 - weight) * old + weight * new[:both], atol=1e-12)
+    np.testing.assert_array_equal(blended[both:], new[both:])
+    assert not np.allclose(blended[0], new[0])  # the first steps lean on the old chunk
+
+
+def test_a_chunk_asked_for_before_a_reset_is_dropped(policy):
+    runner = PolicyRunner(policy, prefetch=2)
+    runner.reset(seed=1)
+    for t in range(TA + 1):
+        runner.select_action(observation(t))
+    request = runner.pending
+    assert request is not None
+    from moedp.policy.runner import predict_requests
+
+    chunk = predict_requests([request])[0]
+    runner.reset(seed=2)
+    assert not runner.receive_chunk(chunk) and runner.needs_prediction and runner.predictions == 0
+
+
+def test_prefetch_beyond_the_horizon_is_refused(policy):
+    top = policy.config.horizon - TO - TA
+    PolicyRunner(policy, prefetch=top)
+    with pytest.raises(ValueError, match=rf"prefetch must be an integer in \[0, {top}\].*got {top + 1}"):
+        PolicyRunner(policy, prefetch=top + 1)
+    with pytest.raises(ValueError, match="blend must be one of"):
+        PolicyRunner(policy, prefetch=1, blend="average")
