@@ -84,7 +84,7 @@ class RecordPredictions:
     returns (the real method runs): `with RecordPredictions(policy) as rec: ...; rec.windows`."""
 
     def __init__(self, policy):
-        self.policy, self.windows, self.actions = policy, [], []
+        self.policy, self.windows, self.actions, self.sequences = policy, [], [], []
 
     def __enter__(self):
         real = self.policy.predict_action
@@ -93,6 +93,7 @@ class RecordPredictions:
             self.windows.append({k: v.detach().cpu().clone() for k, v in obs.items()})
             out = real(obs, **kwargs)
             self.actions.append(out.action.detach().cpu().clone())
+            self.sequences.append(out.action_pred.detach().cpu().clone())  # (B, H, Da): all it predicted
             return out
 
         self.policy.predict_action = predict_action

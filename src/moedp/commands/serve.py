@@ -1,11 +1,14 @@
 """`moedp serve`: serve a run's policy to a robot over WebSocket.
 
     moedp serve --run runs/tc_moe [--host 127.0.0.1] [--port 8765] [--token-file F] [--checkpoint latest|best]
+        [--prefetch Q [--blend replace|crossfade]] [--simulate-latency-ms MS]
 
 Loads the run's EMA policy (best, else latest, unless --checkpoint says) and, for MoE-DP, the
 run's skill map (RUN/skill_map.json, written by `moedp analyze`) so that clients can force
 experts by subtask name. Any host but a loopback address needs a token: --token, --token-file
 or the MOEDP_SERVE_TOKEN environment variable (the last two keep it out of `ps`).
+--prefetch Q serves `step` asynchronously: the next chunk is predicted while the robot executes
+the last Q actions of the current one (moedp.policy.runner).
 """
 
 from __future__ import annotations
@@ -18,6 +21,7 @@ from pathlib import Path
 
 from moedp.commands import CHECKPOINT_DEFAULT, CHECKPOINT_HELP, RUN_HELP, UsageError, positive
 from moedp.policy.precision import PRECISION_HELP, PRECISIONS
+from moedp.policy.runner import BLEND_HELP, BLENDS
 from moedp.serve.protocol import (DEFAULT_IDLE_TIMEOUT_S, DEFAULT_MAX_CONNECTIONS, DEFAULT_MAX_MESSAGE_BYTES,
                                   DEFAULT_PORT, TOKEN_ENV, is_loopback)
 
@@ -64,6 +68,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--precision", choices=PRECISIONS, default="fp32", help=PRECISION_HELP)
     parser.add_argument("--sampler", choices=("ddpm", "ddim"), help="default: the run's own sampler")
     parser.add_argument("--num-inference-steps", type=positive(int), help="denoising steps (default: the run's)")
+    parser.add_argument("--prefetch", type=int, default=0, metavar="Q",
+                        help="asynchronous step: predict the next chunk while the robot executes the last Q "
+                        "actions of the current one, so it never waits for a prediction that takes under Q "
+                        "control steps (0: synchronous, the default; at most horizon - n_obs_steps - "
+                        "n_action_steps, 6 for the presets)")
+    parser.add_argument("--blend", choices=BLENDS, default="replace", help=BLEND_HELP + " (default replace)")
+    parser.add_argument("--simulate-latency-ms", type=float, default=0.0, metavar="MS",
+                        help="add MS to every prediction, to try a control loop against a slower computer "
+                        "or network (default 0)")
     parser.add_argument("--max-message-mb", type=finite_positive(MAX_MESSAGE_MB),
                         default=DEFAULT_MAX_MESSAGE_BYTES / 2**20,
                         help="largest request accepted, in MiB (bigger ones close the connection, code 1009)")
@@ -109,6 +122,23 @@ def check_device(name: str) -> str | None:
     return device_problem(name)  # a GPU this machine lacks
 
 
+def prefetch_problem(prefetch: int, policy_section: dict) -> str | None:
+    """Why --prefetch does not suit the run's policy (None: it does), from its config alone."""
+    from types import SimpleNamespace
+
+    from moedp.policy.config import PolicyConfig
+    from moedp.policy.runner import check_prefetch
+
+    defaults = PolicyConfig()
+    shape = SimpleNamespace(**{key: policy_section.get(key, getattr(defaults, key))
+                               for key in ("horizon", "n_obs_steps", "n_action_steps")})
+    try:
+        check_prefetch(prefetch, "replace", shape)
+    except ValueError as err:
+        return f"--prefetch: {err}"
+    return None
+
+
 def run(args: argparse.Namespace) -> int:
     token = resolve_token(args)
     if not is_loopback(args.host) and not token:  # before loading anything
@@ -117,6 +147,10 @@ def run(args: argparse.Namespace) -> int:
     problem = check_device(args.device)
     if problem is not None:
         raise UsageError(problem)
+    if not 0 <= args.simulate_latency_ms < math.inf:
+        raise UsageError(f"--simulate-latency-ms must be a finite number >= 0, got {args.simulate_latency_ms:g}")
+    if args.blend != "replace" and not args.prefetch:
+        raise UsageError(f"--blend {args.blend} blends prefetched chunks: give --prefetch Q too")
     from moedp.run_folder import RunFolderError, open_run
     from moedp.run_folder.skill_map import SkillMap, SkillMapError
     from moedp.policy import CheckpointError, DiffusionPolicy
@@ -125,13 +159,17 @@ def run(args: argparse.Namespace) -> int:
 
     try:
         run = open_run(args.run)
-        run.read_config()
+        problem = prefetch_problem(args.prefetch, run.read_config().get("policy", {}))
+        if problem is not None:
+            raise UsageError(problem)
         name, path = run.resolve_checkpoint(args.checkpoint)
         policy = DiffusionPolicy.from_pretrained(path, map_location=args.device)
         precision_note = apply_precision(policy, args.precision, args.device)
         skills_path = run.skill_map_path
         skills = SkillMap.load(skills_path) if policy.moe is not None and skills_path.is_file() else None
-        server = PolicyServer(PolicyService(policy, skills, args.sampler, args.num_inference_steps),
+        service = PolicyService(policy, skills, args.sampler, args.num_inference_steps, args.prefetch, args.blend,
+                                args.simulate_latency_ms / 1e3)
+        server = PolicyServer(service,
                               host=args.host, port=args.port, token=token,
                               max_message_bytes=int(args.max_message_mb * 2**20),
                               idle_timeout_s=args.idle_timeout_s, max_connections=args.max_connections)
@@ -140,7 +178,8 @@ def run(args: argparse.Namespace) -> int:
     c = policy.config
     print(f"moedp serve: {args.run} ({name}, {'MoE-DP' if policy.moe is not None else 'DP'}), "
           f"obs {sorted([*c.encoder.lowdim, *c.encoder.cameras])}, action {c.n_action_steps} x {c.action_dim}, "
-          f"skills {'from ' + str(skills_path) if skills else 'none'}; {precision_note}")
+          f"skills {'from ' + str(skills_path) if skills else 'none'}; "
+          f"{f'prefetch {args.prefetch} ({args.blend})' if args.prefetch else 'synchronous'}; {precision_note}")
     try:
         server.start()
     except (OSError, OverflowError) as err:  # e.g. address already in use

@@ -50,7 +50,9 @@ class StepResult:
     step: int  # observations received since the last reset
     predicted: bool  # this step predicted a new chunk
     queued: int  # actions of that chunk left after this one
-    compute_ms: float = 0.0  # time in the policy this step (0 when no chunk was predicted)
+    compute_ms: float = 0.0  # policy time of the chunk that took over at this step (0 when none did)
+    waited_ms: float = 0.0  # time this step waited for the policy (with --prefetch: only when the queue ran dry)
+    lag: int | None = None  # steps executed between that chunk's observation and now (0 unless prefetching)
 
 
 class PolicyClient:
@@ -104,7 +106,8 @@ class PolicyClient:
         """This step's observation (low-dim (D,), cameras (H, W, 3) uint8) -> the action to execute now."""
         result = self.call("step", {"observation": _arrays(observation)})
         return StepResult(result["action"], result["routing"], result["step"], result["predicted"],
-                          result["queued"], result.get("compute_ms", 0.0))
+                          result["queued"], result.get("compute_ms", 0.0), result.get("waited_ms", 0.0),
+                          result.get("lag"))
 
     def act(self, observation: dict[str, Any], seed: int | None = None) -> ActResult:
         """One observation step (low-dim (D,), cameras (H, W, 3) uint8) -> a new action chunk."""

@@ -7,7 +7,8 @@ Methods (params -> result):
     reset     {"seed": int | None}                   -> {}            new episode: forget the observations
                                                                       and queued actions
     step      {"observation": {key: array}}          -> {"action": (Da,) float32, "step": n, "predicted": bool,
-                                                         "queued": q, "compute_ms": t, "routing": ... | None}
+                                                         "queued": q, "compute_ms": t, "waited_ms": w,
+                                                         "lag": l | None, "routing": ... | None}
     act       {"observation": {key: array}, "seed": int | None}
                                                      -> {"action": (Ta, Da) float32, "step": n, "compute_ms": t,
                                                          "routing": {"indices", "weights", "probs": (To, .),
@@ -25,6 +26,12 @@ the override, which lasts until changed (`reset` keeps it).
   predicted only when the queue is empty ("predicted": true, "queued": actions left after this
   one), so a robot that sends every step's observation gives the policy the windows t-1, t of
   `moedp eval`. routing: of the last prediction.
+- `step` with prefetching (`PolicyService(prefetch=Q)`, `moedp serve --prefetch Q`): once at
+  most Q actions are left after a step, the next chunk is predicted on the worker thread from
+  that step's window while the robot goes on stepping; the step after it is done ("predicted":
+  true, "lag": steps executed since its observation, whose actions it skips) it takes over the
+  queue, replaced or crossfaded (`blend`). A step waits ("waited_ms") only when the queue runs
+  dry first: with Q steps of the control loop longer than a prediction, never.
 - `act` (per chunk): predicts a new chunk now (the queue is replaced) and returns all of it. The
   window holds the observations of the last n_obs_steps requests, so a client that calls `act`
   once per chunk gives the policy steps t-Ta, t, unlike training; use `step` for that.
@@ -75,7 +82,7 @@ import torch
 
 from moedp.errors import MoedpError
 from moedp.policy.finite import MAX_ABS_VALUE, NonFiniteError, check_finite
-from moedp.policy.runner import PolicyRunner, predict_chunks
+from moedp.policy.runner import Chunk, ChunkRequest, PolicyRunner, check_prefetch, predict_requests
 from moedp.serve.protocol import (
     DEFAULT_IDLE_TIMEOUT_S, DEFAULT_MAX_BUFFERED_BYTES, DEFAULT_MAX_CONNECTIONS, DEFAULT_MAX_MESSAGE_BYTES,
     METHODS, SMALL_REQUEST_BYTES, TOKEN_ENV, ProtocolError, authorization_header, check_token, error_reply,
@@ -98,16 +105,25 @@ class Session:
     def __init__(self, runner: PolicyRunner):
         self.runner = runner
         self.override_summary: dict[str, list] | None = None
+        self.inflight: asyncio.Future | None = None  # the prefetched chunk being predicted
 
 
 class PolicyService:
     """The methods of the protocol on one policy, independent of the transport."""
 
-    def __init__(self, policy, skills=None, sampler: str | None = None, num_inference_steps: int | None = None):
+    def __init__(self, policy, skills=None, sampler: str | None = None, num_inference_steps: int | None = None,
+                 prefetch: int = 0, blend: str = "replace", simulated_latency_s: float = 0.0):
+        """prefetch, blend: asynchronous `step` (moedp.policy.runner); ValueError if the policy
+        cannot have them. simulated_latency_s: added to every prediction (a slower computer or
+        network, for trying a control loop against it)."""
         self.policy = policy.eval()
         self.skills = skills
         self.sampler, self.num_inference_steps = sampler, num_inference_steps
         config = policy.config
+        check_prefetch(prefetch, blend, config)
+        if not 0 <= simulated_latency_s < math.inf:
+            raise ValueError(f"simulated_latency_s must be >= 0 and finite, got {simulated_latency_s!r}")
+        self.prefetch, self.blend, self.simulated_latency_s = prefetch, blend, simulated_latency_s
         self.lowdim = dict(config.encoder.lowdim)
         self.cameras = {name: (*config.encoder.image_size, 3) for name in config.encoder.cameras}
         self.num_experts = config.moe.num_experts if config.moe is not None else 0
@@ -115,7 +131,7 @@ class PolicyService:
         self.executor = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="moedp-policy")
 
     def new_session(self) -> Session:
-        return Session(PolicyRunner(self.policy, self.sampler, self.num_inference_steps))
+        return Session(PolicyRunner(self.policy, self.sampler, self.num_inference_steps, self.prefetch, self.blend))
 
     # -- methods ------------------------------------------------------------------------------------
     def info(self, session: Session, params: dict) -> dict:
@@ -124,13 +140,14 @@ class PolicyService:
             "observation": {**{k: {"shape": [d], "dtype": "float32"} for k, d in self.lowdim.items()},
                             **{k: {"shape": list(s), "dtype": "uint8"} for k, s in self.cameras.items()}},
             "action_dim": c.action_dim, "n_obs_steps": c.n_obs_steps, "n_action_steps": c.n_action_steps,
-            "horizon": c.horizon, "num_experts": self.num_experts,
+            "horizon": c.horizon, "num_experts": self.num_experts, "prefetch": self.prefetch, "blend": self.blend,
             "skills": list(self.skills.subtask_names) if self.skills is not None else [],
         }
 
     def reset(self, session: Session, params: dict) -> dict:
         seed = _seed(params)
-        session.runner.reset(seed=seed)
+        session.runner.reset(seed=seed)  # a chunk still being predicted is dropped when it comes
+        session.inflight = None
         if seed is None:
             session.runner.generator = None  # fresh noise, as before any seed
         return {}
@@ -171,6 +188,7 @@ class PolicyService:
         seed = _seed(params)
         session.runner.observe(self.check_observation(params.get("observation")))
         session.runner.actions.clear()  # `act` always predicts a new chunk
+        session.runner.pending, session.inflight = None, None  # and drops a prefetched one
         if seed is not None:
             session.runner.seed(seed)
 
@@ -178,16 +196,57 @@ class PolicyService:
         """Validate and record the observation of `step` (event-loop side; cheap)."""
         session.runner.observe(self.check_observation(params.get("observation")))
 
-    def predict(self, session: Session) -> float | None:
-        """A new chunk if the queue is empty (worker thread); the milliseconds it took, or None."""
-        if not session.runner.needs_prediction:
-            return None
+    def predict(self, request: ChunkRequest) -> tuple[Chunk, float]:
+        """The chunk of one request (worker thread) and the milliseconds it took."""
         started = time.perf_counter()
         try:
-            predict_chunks([session.runner])
+            chunk = predict_requests([request])[0]
         except (ValueError, KeyError, RuntimeError) as err:
             raise RequestError(f"the policy failed on this observation: {err}", "policy_error") from None
-        return (time.perf_counter() - started) * 1e3  # time inside the policy: round trip minus this is transport
+        if self.simulated_latency_s:
+            time.sleep(self.simulated_latency_s)
+        return chunk, (time.perf_counter() - started) * 1e3  # round trip minus this is transport
+
+    async def act(self, session: Session) -> float:
+        """Predict `act`'s chunk (on the worker thread) and queue it; its milliseconds."""
+        runner = session.runner
+        chunk, compute_ms = await _on(self.executor, self.predict, runner.request_chunk())
+        runner.receive_chunk(chunk)
+        while len(runner.actions) > runner.n_action_steps:  # a prefetching runner's margin: not `act`'s
+            runner.actions.pop()
+        return compute_ms
+
+    async def step(self, session: Session) -> dict:
+        """The step after `prepare_step`: take a prefetched chunk that is ready (or, with the
+        queue empty, wait for it), predict one if the queue is still empty, hand out the next
+        action, and start prefetching when at most `prefetch` actions are left."""
+        runner = session.runner
+        compute_ms, waited = None, 0.0
+        inflight = session.inflight
+        if inflight is not None and (inflight.done() or runner.needs_prediction):
+            session.inflight = None
+            try:
+                if inflight.done():
+                    chunk, ms = inflight.result()
+                else:  # the queue ran dry first: the robot waits
+                    started = time.perf_counter()
+                    chunk, ms = await inflight
+                    waited += time.perf_counter() - started
+            except BaseException:
+                runner.pending = None
+                raise
+            if runner.receive_chunk(chunk):
+                compute_ms = ms
+        if runner.needs_prediction:
+            started = time.perf_counter()
+            chunk, compute_ms = await _on(self.executor, self.predict, runner.request_chunk())
+            waited += time.perf_counter() - started
+            runner.receive_chunk(chunk)
+        result = self.step_result(session, compute_ms, waited * 1e3)
+        if runner.wants_prefetch:
+            session.inflight = _on(self.executor, self.predict, runner.request_chunk())
+            session.inflight.add_done_callback(_retrieve)  # a failure is raised at the next step, or dropped
+        return result
 
     def act_result(self, session: Session, compute_ms: float) -> dict:
         """The chunk `act` predicted: all of it, taken out of the queue."""
@@ -195,12 +254,14 @@ class PolicyService:
         return {"action": actions, "step": session.runner.steps, "compute_ms": compute_ms,
                 "routing": self._routing(session)}
 
-    def step_result(self, session: Session, compute_ms: float | None) -> dict:
-        """The next action of the queue (`step`)."""
-        action = session.runner.actions.popleft().astype(np.float32)
-        return {"action": action, "step": session.runner.steps, "predicted": compute_ms is not None,
-                "queued": len(session.runner.actions), "compute_ms": compute_ms or 0.0,
-                "routing": self._routing(session)}
+    def step_result(self, session: Session, compute_ms: float | None, waited_ms: float) -> dict:
+        """The next action of the queue (`step`); compute_ms: of the chunk that took over at this
+        step (None: none did)."""
+        runner = session.runner
+        action = runner.pop_action().astype(np.float32)
+        return {"action": action, "step": runner.steps, "predicted": compute_ms is not None,
+                "queued": len(runner.actions), "compute_ms": compute_ms or 0.0, "waited_ms": waited_ms,
+                "lag": runner.last_lag if compute_ms is not None else None, "routing": self._routing(session)}
 
     def _routing(self, session: Session) -> dict | None:
         r = session.runner.routing
@@ -283,6 +344,16 @@ class PolicyService:
 
     def close(self) -> None:
         self.executor.shutdown(wait=True)
+
+
+def _on(executor, fn, *args) -> asyncio.Future:
+    return asyncio.get_running_loop().run_in_executor(executor, fn, *args)
+
+
+def _retrieve(future: asyncio.Future) -> None:
+    """Mark a prefetch's failure as seen: it is raised at the next step, or the session ended."""
+    if not future.cancelled():
+        future.exception()
 
 
 def _seed(params: dict) -> int | None:
@@ -403,6 +474,8 @@ class PolicyServer:
         except ConnectionClosed:  # a client that vanished mid-request: drop its session only
             pass
         finally:
+            if session.inflight is not None:  # its chunk is of no use to anyone now
+                session.inflight.cancel()
             if received_large:  # hand the freed buffers back (in the background: it takes a few ms)
                 try:
                     asyncio.get_running_loop().run_in_executor(self._decoder, _trim_heap)
@@ -421,12 +494,14 @@ class PolicyServer:
                 raise RequestError(f"unknown method {_short(method)}; expected one of {list(METHODS)}")
             if not isinstance(params, dict):
                 raise RequestError(f"params must be a map, got {type(params).__name__}")
-            if method in ("act", "step"):
-                getattr(self.service, f"prepare_{method}")(session, params)
+            if method == "act":
+                self.service.prepare_act(session, params)
                 del message, params  # the observation now lives in the session's window
-                loop = asyncio.get_running_loop()
-                compute_ms = await loop.run_in_executor(self.service.executor, self.service.predict, session)
-                result = getattr(self.service, f"{method}_result")(session, compute_ms)
+                result = self.service.act_result(session, await self.service.act(session))
+            elif method == "step":
+                self.service.prepare_step(session, params)
+                del message, params
+                result = await self.service.step(session)
             else:
                 result = getattr(self.service, method)(session, params)
             return reply(request_id, result)
