@@ -98,6 +98,7 @@ def run(args: argparse.Namespace) -> int:
     from moedp.evaluation.conditions import ConditionError
     from moedp.evaluation.records import EVAL_FILE, ROUTING_FILE
     from moedp.policy.checkpoint import CheckpointError
+    from moedp.policy.precision import default_device
     from moedp.run_folder import RunFolderError
     from moedp.run_folder.skill_map import SkillMapError
 
@@ -108,7 +109,7 @@ def run(args: argparse.Namespace) -> int:
                            max_episode_steps=args.max_episode_steps, sampler=args.sampler,
                            num_inference_steps=args.num_inference_steps, video_dir=args.video_dir, videos=args.videos,
                            out=args.out, overwrite=args.overwrite,
-                           device=args.device or ("cuda" if torch.cuda.is_available() else "cpu"),
+                           device=args.device or default_device(),
                            expert_choice=args.expert_choice, context=args.context,
                            options={k: getattr(args, k) for k in CONTROLLER_OPTIONS}, precision=args.precision)
     except (ControlError, AnalysisError, RunFolderError, ConditionError, SkillMapError, EvalError,

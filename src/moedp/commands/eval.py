@@ -57,11 +57,11 @@ def run(args: argparse.Namespace) -> int:
     from moedp.evaluation.conditions import ConditionError
     from moedp.evaluation.loop import EvalError, evaluate_run, format_summary
     from moedp.policy.checkpoint import CheckpointError
-    from moedp.policy.precision import resolve_precision
+    from moedp.policy.precision import default_device, resolve_precision
     from moedp.run_folder import RunFolderError
 
     torch.set_num_threads(args.threads)
-    device = args.device or ("cuda" if torch.cuda.is_available() else "cpu")
+    device = args.device or default_device()
     if (problem := device_problem(device)) is not None:
         raise UsageError(problem)
     precision, note = resolve_precision(args.precision, device, purpose="inference")

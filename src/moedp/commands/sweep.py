@@ -82,7 +82,8 @@ def run(args: argparse.Namespace) -> int:
     from moedp.sweep.tune import run_sweep  # Ray only once the grid is known to be sound
 
     try:
-        rows = run_sweep(spec, retries=args.retries, num_cpus=args.num_cpus, collect_workers=args.workers)
+        rows = run_sweep(spec, retries=args.retries, num_cpus=args.num_cpus, collect_workers=args.workers,
+                         say=lambda line: print(f"moedp sweep: {line}", flush=True))
     except SweepError as err:
         raise CommandError(str(err)) from None
     for r in rows:
@@ -124,7 +125,8 @@ def run_auto_moe(args: argparse.Namespace) -> int:
         scoring = Scoring(top=args.score_top, episodes=args.episodes, conditions=args.condition,
                           max_episode_steps=args.max_episode_steps, workers=args.cpus_per_trial)
         rows, best = search(spec, retries=args.retries, num_cpus=args.num_cpus, collect_workers=args.workers,
-                            scoring=scoring)
+                            scoring=scoring,
+                            say=lambda line: print(f"moedp sweep --auto-moe: {line}", flush=True))
     except SweepError as err:
         raise CommandError(str(err)) from None
     for r in rows:

@@ -114,7 +114,8 @@ def run(args: argparse.Namespace) -> int:
     from moedp.training.trainer import TrainingInterrupted, train
 
     try:  # a failed start leaves no run folder behind (it would block --out)
-        summary = train(config, run_dir, resume=resume, until_step=args.max_train_steps)
+        summary = train(config, run_dir, resume=resume, until_step=args.max_train_steps,
+                        note_prefix="moedp train: ")
     except TrainingInterrupted as e:
         print(f"moedp train: {e}; {RunFolder(run_dir).checkpoint('latest')} holds it; continue with: "
               f"moedp train --resume {run_dir}")
@@ -200,18 +201,16 @@ def _close_keys(message: str) -> str:
 def _refuse_changes_on_resume(config, args: argparse.Namespace) -> None:
     """A resumed run continues exactly as configured: a --seed or --set that would change it is
     an error (one that repeats the run's own value is fine)."""
-    from moedp.training.config import apply_overrides, config_differences
+    from moedp.training.config import overridden_values
 
     if args.seed is not None and args.seed != config.seed:
         raise UsageError(f"--resume: the run's seed is {config.seed}; --seed {args.seed} would change it "
                          "(start a new run with --out to train with another seed)")
     if args.set:
-        before = json.loads(config.to_json())  # as config.json holds it (lists, not tuples)
         try:
-            after = apply_overrides(json.loads(config.to_json()), args.set)
+            changed = overridden_values(config, args.set)
         except (TypeError, ValueError) as e:
             raise UsageError(f"--resume: {e}{_close_keys(str(e))}") from None
-        changed = [f"{k}: {b!r} -> {a!r}" for k, b, a in config_differences(before, after)]
         if changed:
             raise UsageError(f"--resume: --set would change the run's config ({'; '.join(changed)}); "
                              "a resumed run continues as configured (start a new run with --out instead)")

@@ -66,6 +66,13 @@ def native_bf16(device, cpuinfo: str = CPUINFO) -> tuple[bool, str]:
     return False, f"no native bf16 known for device type {device.type!r}"
 
 
+def default_device() -> str:
+    """Where a policy runs when no device is named: the GPU if there is one."""
+    import torch
+
+    return "cuda" if torch.cuda.is_available() else "cpu"
+
+
 def check_precision(name: str) -> str:
     if name not in PRECISIONS:
         raise PrecisionError(f"precision must be one of {', '.join(PRECISIONS)}, got {name!r}")

@@ -2,7 +2,7 @@
 Tune's ASHA on the validation loss, and write them as a file `moedp train --set-file` takes.
 
 Each trial is an ordinary MoE-DP run folder, ROOT/auto_moe/<task>/<trial id>/, trained in rungs
-of `rung_steps` optimiser steps (`moedp train`, then `moedp train --resume --max-train-steps`);
+of `rung_steps` optimiser steps (moedp.training.train, then resumed with a larger `until_step`);
 after each rung it reports the run's latest `valid/loss` (logged at every epoch end, so a rung
 must span an epoch), and ASHA stops the trials that trail at that rung. The winner's settings go
 to ROOT/auto_moe/<task>/best.set:
@@ -12,8 +12,8 @@ to ROOT/auto_moe/<task>/best.set:
     ...
 
 With `Scoring.top` K > 0 (`--score-top`) the validation loss only shortlists: the K configurations with the lowest
-loss among those trained longest are scored in closed loop (`moedp eval` of their latest weights
-into RUN/eval/auto_moe, and `moedp analyze` for the skill purity on the demos), and the one with
+loss among those trained longest are scored in closed loop (an evaluation of their latest weights
+into RUN/eval/auto_moe, and their analysis for the skill purity on the demos), and the one with
 the highest mean success over the evaluated conditions wins (lower loss breaks a tie). A low
 denoising loss does not make a policy that finishes its subtasks.
 """
@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from moedp.policy.variants import MOE_DP
-from moedp.sweep.grid import SweepError, dataset_path
+from moedp.sweep.grid import SweepError
 
 # the search space: what the paper's Table 2 varies per task, around its values
 EXPERTS, TOP_K = (4, 8, 16), (1, 2, 4)
@@ -121,16 +121,11 @@ def run_trial(spec: AutoMoeSpec, choice: dict, run: Path, report) -> None:
     """Train one configuration rung by rung, calling report(step, valid_loss) after each; ASHA
     ends the trial between two reports when it trails."""
     from moedp.run_folder import RunFolder
-    from moedp.sweep.cell import CellError, moedp
+    from moedp.sweep.cell import CellError, train_run
 
-    sets = [a for s in [*spec.sets, *overrides(choice)] for a in ("--set", s)]
     for rung in range(1, spec.rungs + 1):
-        until = ["--max-train-steps", str(rung * spec.rung_steps)]
-        if RunFolder(run).config_path.is_file():
-            moedp(["train", "--resume", str(run), "--seed", str(spec.seed), *sets, *until])
-        else:
-            moedp(["train", "--task", spec.task, "--dataset", str(dataset_path(spec.data, spec.task)), "--policy", MOE_DP,
-                   "--preset", spec.preset, "--seed", str(spec.seed), "--out", str(run), *sets, *until])
+        train_run(run, spec.preset, spec.task, MOE_DP, spec.seed, [*spec.sets, *overrides(choice)], spec.data,
+                  rung * spec.rung_steps)
         latest = latest_valid_loss(run)
         if latest is None:
             raise CellError(f"{run}: no valid/loss after {rung * spec.rung_steps} steps: the data needs validation demos "
@@ -167,17 +162,16 @@ def score(row: dict, scoring: Scoring) -> dict:
     """Closed-loop success per condition and skill purity of one searched run; each stage is
     skipped when its output exists (a rerun scores nothing twice)."""
     from moedp.run_folder import LATEST, RunFolder
-    from moedp.sweep.cell import moedp
+    from moedp.sweep.cell import analyze_run, evaluate_latest
 
     run = RunFolder(row["run"])
     out = run.path / "eval" / SCORE_EVAL
     if not (out / "eval.json").is_file():
-        steps = ["--max-episode-steps", str(scoring.max_episode_steps)] if scoring.max_episode_steps else []
-        moedp(["eval", "--run", str(run.path), "--checkpoint", LATEST, "--out", str(out), "--episodes",
-               str(scoring.episodes), "--condition", scoring.conditions, "--workers", str(scoring.workers), *steps])
+        evaluate_latest(run.path, out, scoring.episodes, scoring.conditions, workers=scoring.workers, threads=1,
+                        max_episode_steps=scoring.max_episode_steps)
     analysis = run.analysis_dir / "analysis.json"
     if not analysis.is_file():
-        moedp(["analyze", "--run", str(run.path), "--checkpoint", LATEST, "--eval", str(out), "--timelines", "1"])
+        analyze_run(run.path, checkpoint=LATEST, eval_dir=out, timelines=1)
     summary = json.loads((out / "eval.json").read_text())["summary"]
     success = {condition: float(s["success_rate"]) for condition, s in summary.items()}
     return {"success": success, "mean_success": sum(success.values()) / len(success),

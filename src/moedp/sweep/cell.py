@@ -1,15 +1,15 @@
 """One cell of a sweep, start to finish: train (or resume) its run, evaluate its last weights,
-analyse it when asked. Each stage runs the `moedp` command a user would type and is skipped when
-its output exists, so a cell run again after a kill continues exactly where it stopped (training
-by `moedp train --resume`). Ray-free: moedp.sweep.tune runs this inside a Tune trial.
+analyse it when asked. Each stage calls the library function behind the `moedp` command a user
+would type (training.train, evaluation.evaluate_run, analysis.analyze) and is skipped when its
+output exists, so a cell run again after a kill continues exactly where it stopped (training by
+resuming its run). Ray-free: moedp.sweep.tune runs this inside a Tune trial.
 """
 
 from __future__ import annotations
 
 import contextlib
-import io
 import json
-import sys
+from collections.abc import Iterator
 from pathlib import Path
 
 from moedp.errors import MoedpError
@@ -18,41 +18,19 @@ from moedp.sweep.grid import SweepSpec, base_method, cell_dir, dataset_path, fin
 
 
 class CellError(MoedpError, RuntimeError):
-    """A stage of a cell that failed; the message names the command and its last words."""
+    """A stage of a cell that failed; the message names the stage's command and the library's error."""
 
 
-class _Tee(io.StringIO):
-    """Keeps what a command prints (its error line) and passes it on to the trial's log."""
-
-    def __init__(self, stream):
-        super().__init__()
-        self.stream = stream
-
-    def write(self, text: str) -> int:
-        self.stream.write(text)
-        return super().write(text)
-
-    def flush(self) -> None:
-        self.stream.flush()
-
-
-def moedp(argv: list[str]) -> None:
-    """Run one `moedp` command in this process; a non-zero exit becomes a CellError that says
-    which command failed and why (the command's own one-line error where it gave one)."""
-    from moedp.cli import main
-
-    out, err = _Tee(sys.stdout), _Tee(sys.stderr)
+@contextlib.contextmanager
+def stage(command: str, also: tuple[type[BaseException], ...] = ()) -> Iterator[None]:
+    """A library error inside (or one of `also`) becomes a CellError naming the command that
+    redoes the stage."""
     try:
-        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-            code = main(argv)
-    except SystemExit as exit_:
-        code = exit_.code if isinstance(exit_.code, int) else 1
-        if not isinstance(exit_.code, int) and exit_.code is not None:
-            err.write(f"{exit_.code}\n")
-    if code:
-        said = [line for line in (out.getvalue() + err.getvalue()).splitlines() if "error" in line.lower() or
-                line.startswith("moedp ")]
-        raise CellError(f"`moedp {argv[0]}` failed: {said[-1] if said else f'exit status {code}'}")
+        yield
+    except CellError:
+        raise
+    except (MoedpError, OSError, *also) as err:
+        raise CellError(f"`moedp {command}` failed: {err}") from None
 
 
 def training_done(run: Path, max_train_steps: int | None) -> bool:
@@ -63,28 +41,70 @@ def training_done(run: Path, max_train_steps: int | None) -> bool:
     return progress["step"] >= min(progress["total_steps"], max_train_steps or progress["total_steps"])
 
 
+def train_run(run: Path, preset: str, task: str, method: str, seed: int, sets: list[str], data: str | Path,
+              until_step: int | None) -> None:
+    """Train the run folder `run` up to `until_step` steps: a new run of (preset, task, method,
+    seed, sets) on data/<task>.hdf5, or the run there resumed, which the seed and sets may only
+    repeat (a resumed run continues as configured)."""
+    from moedp.training import TrainingInterrupted, resolve_config, train
+    from moedp.training.config import TrainConfig, overridden_values
+
+    folder = RunFolder(run)
+    with stage("train", also=(TrainingInterrupted,)):
+        if folder.config_path.is_file():
+            config = TrainConfig.from_dict(folder.read_config())
+            changed = [f"seed: {config.seed} -> {seed}"] if seed != config.seed else []
+            changed += overridden_values(config, sets)
+            if changed:
+                raise CellError(f"`moedp train` failed: {run}: the cell would change the run's config "
+                                f"({'; '.join(changed)})")
+            train(config, run, resume=True, until_step=until_step)
+        else:
+            config = resolve_config(preset, task, method, sets, seed=seed)
+            config.data.dataset = str(Path(dataset_path(data, task)).expanduser().absolute())
+            train(config, run, until_step=until_step)
+
+
+def evaluate_latest(run: Path, out: Path, episodes: int, conditions: str, workers: int, threads: int,
+                    max_episode_steps: int | None) -> None:
+    """Evaluate the run's latest weights into `out` (eval.json + routing.npz)."""
+    import torch
+
+    from moedp.evaluation import evaluate_run
+    from moedp.policy.precision import default_device
+
+    torch.set_num_threads(threads)
+    with stage("eval"):
+        evaluate_run(run, checkpoint=LATEST, episodes=episodes, conditions=conditions, workers=workers,
+                     max_episode_steps=max_episode_steps, out=out, device=default_device())
+
+
+def analyze_run(run: Path, **options) -> None:
+    """The run's skill analysis and skill map (moedp.analysis.analyze's options); on one torch
+    thread, as `moedp analyze` runs it."""
+    import torch
+
+    from moedp.analysis.analyze import analyze
+
+    torch.set_num_threads(1)
+    with stage("analyze"):
+        analyze(run, **options)
+
+
 def train(spec: SweepSpec, task: str, method: str, seed: int, run: Path) -> None:
-    sets = [a for s in spec.train_overrides(method) for a in ("--set", s)]
-    until = ["--max-train-steps", str(spec.max_train_steps)] if spec.max_train_steps else []
-    if RunFolder(run).config_path.is_file():
-        # the cell's --seed and --set go along: `train --resume` refuses a run they would change
-        moedp(["train", "--resume", str(run), "--seed", str(seed), *sets, *until])
-    else:
-        moedp(["train", "--task", task, "--dataset", str(dataset_path(spec.data, task)), "--policy", base_method(method),
-               "--preset", spec.preset, "--seed", str(seed), "--out", str(run), *sets, *until])
+    train_run(run, spec.preset, task, base_method(method), seed, spec.train_overrides(method), spec.data,
+              spec.max_train_steps)
 
 
 def evaluate(spec: SweepSpec, run: Path) -> None:
-    steps = ["--max-episode-steps", str(spec.max_episode_steps)] if spec.max_episode_steps else []
-    moedp(["eval", "--run", str(run), "--checkpoint", LATEST, "--out", str(final_eval_dir(run)),
-           "--episodes", str(spec.episodes), "--condition", spec.conditions, "--workers", str(spec.cpus_per_trial),
-           "--threads", str(spec.cpus_per_trial), *steps])
+    evaluate_latest(run, final_eval_dir(run), spec.episodes, spec.conditions, workers=spec.cpus_per_trial,
+                    threads=spec.cpus_per_trial, max_episode_steps=spec.max_episode_steps)
 
 
 def analyze(spec: SweepSpec, run: Path) -> None:
     folder = RunFolder(run)
     if not (folder.analysis_dir / "analysis.json").is_file() or not folder.skill_map_path.is_file():
-        moedp(["analyze", "--run", str(run), "--workers", str(spec.cpus_per_trial), "--overwrite"])
+        analyze_run(run, workers=spec.cpus_per_trial, overwrite=True)
 
 
 def run_cell(spec: SweepSpec, task: str, method: str, seed: int) -> dict:

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import os
+from collections.abc import Callable
 from pathlib import Path
 
 import ray
@@ -85,28 +86,30 @@ def build_tuner(spec: SweepSpec, retries: int) -> tuple[tune.Tuner, bool]:
 
 def collect_missing_demos(spec: SweepSpec | AutoMoeSpec, workers: int) -> None:
     """Demos before trials: two trials of one task must not both collect its file."""
-    from moedp.sweep.cell import CellError, moedp
+    from moedp.collect import collect
+    from moedp.sweep.cell import stage
     from moedp.sweep.grid import dataset_path
 
     for task in spec.tasks if isinstance(spec, SweepSpec) else [spec.task]:
         path = dataset_path(spec.data, task)
         if not path.exists():
             try:
-                moedp(["collect", "--task", task, "--episodes", str(spec.demos), "--out", str(path),
-                       "--workers", str(workers), "--seed", "0"])
+                with stage("collect"):
+                    collect(task, spec.demos, path, workers=workers, seed=0)
             except CellError as err:
                 raise SweepError(str(err)) from None
 
 
-def run_sweep(spec: SweepSpec, retries: int = 1, num_cpus: int | None = None, collect_workers: int = 2) -> list[dict]:
-    """Every cell of `spec` to done or failed; returns results.json's rows (also written)."""
+def run_sweep(spec: SweepSpec, retries: int = 1, num_cpus: int | None = None, collect_workers: int = 2,
+              say: Callable[[str], None] = print) -> list[dict]:
+    """Every cell of `spec` to done or failed, `say`ing where it starts; returns results.json's
+    rows (also written)."""
     collect_missing_demos(spec, collect_workers)
     write_spec(spec)
     where = connect(num_cpus)
     try:
         tuner, resumed = build_tuner(spec, retries)
-        print(f"moedp sweep: {'resuming' if resumed else 'starting'} {spec.experiment_dir} "
-              f"({len(spec.cells())} cells) on {where}", flush=True)
+        say(f"{'resuming' if resumed else 'starting'} {spec.experiment_dir} ({len(spec.cells())} cells) on {where}")
         grid = tuner.fit()
         rows = [_row(spec, result) for result in grid]
     finally:
@@ -153,10 +156,11 @@ def auto_moe_trial(config: dict) -> None:
     auto_moe.run_trial(spec, choice, run, lambda step, loss: train.report({"valid_loss": loss, "step": step}))
 
 
-def run_auto_moe(spec: AutoMoeSpec, retries: int = 1, num_cpus: int | None = None,
-                 collect_workers: int = 2, scoring: auto_moe.Scoring = auto_moe.Scoring()) -> tuple[list[dict], Path | None]:
-    """ASHA over spec's search space, then `scoring` of the shortlist; returns results.json's rows
-    and the best.set written (None when every trial failed)."""
+def run_auto_moe(spec: AutoMoeSpec, retries: int = 1, num_cpus: int | None = None, collect_workers: int = 2,
+                 scoring: auto_moe.Scoring = auto_moe.Scoring(),
+                 say: Callable[[str], None] = print) -> tuple[list[dict], Path | None]:
+    """ASHA over spec's search space, then `scoring` of the shortlist, `say`ing where it starts;
+    returns results.json's rows and the best.set written (None when every trial failed)."""
     from ray.tune.schedulers import ASHAScheduler
 
     collect_missing_demos(spec, collect_workers)
@@ -174,8 +178,8 @@ def run_auto_moe(spec: AutoMoeSpec, retries: int = 1, num_cpus: int | None = Non
                                tune_config=tune.TuneConfig(num_samples=spec.samples, scheduler=scheduler),
                                run_config=train.RunConfig(name=spec.name, storage_path=str(Path(spec.root) / "sweeps"),
                                                           verbose=1, failure_config=train.FailureConfig(max_failures=retries)))
-        print(f"moedp sweep --auto-moe: {'resuming' if resumed else 'starting'} {spec.experiment_dir} "
-              f"({spec.samples} configurations of {spec.task}, ASHA on valid/loss) on {where}", flush=True)
+        say(f"{'resuming' if resumed else 'starting'} {spec.experiment_dir} "
+            f"({spec.samples} configurations of {spec.task}, ASHA on valid/loss) on {where}")
         grid = tuner.fit()
         rows = [_auto_moe_row(spec, result) for result in grid]
     finally:

@@ -109,7 +109,7 @@ class AdaptiveMoE:
         self.history.append(entry)
         if not notes:
             return None
-        return (f"moedp train: step {step}: adaptive MoE: " + "; ".join(notes)
+        return (f"step {step}: adaptive MoE: " + "; ".join(notes)
                 + f"; router entropy {entropy:.2f} x ln N, beta {self.entropy_weight:.4g}")
 
     def scalars(self) -> dict[str, float]:

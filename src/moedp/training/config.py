@@ -189,6 +189,15 @@ def config_differences(a: Any, b: Any, path: str = "") -> list[tuple[str, Any, A
     return [] if a == b else [(path, a, b)]
 
 
+def overridden_values(config: TrainConfig, overrides: list[str]) -> list[str]:
+    """"key: before -> after" for each value `overrides` would change in `config` (a resumed run
+    continues as configured, so its callers refuse any); a bad key or value raises as in
+    apply_overrides."""
+    before = json.loads(config.to_json())  # as config.json holds it (lists, not tuples)
+    after = apply_overrides(json.loads(config.to_json()), overrides)
+    return [f"{k}: {b!r} -> {a!r}" for k, b, a in config_differences(before, after)]
+
+
 def _section(cls: type, values: dict[str, Any], path: str) -> Any:
     if not isinstance(values, dict):
         raise ValueError(f"config {path}: expected an object")

@@ -60,7 +60,7 @@ def lr_at(step: int, base_lr: float, warmup: int, total: int) -> float:
 LEROBOT_IMPORT_FILE = "dataset.hdf5"
 
 
-def _import_lerobot(folder: Path, out: Path, config, accelerator, reuse: bool) -> Path:
+def _import_lerobot(folder: Path, out: Path, config, accelerator, reuse: bool, note_prefix: str = "") -> Path:
     """--dataset DIR holding meta/info.json: a LeRobot v3 dataset, written as our hdf5 to `out`
     (the features the policy uses; cameras resized to its image size) by the main process; a resumed
     run reuses it. Keys, sizes and the subtask column are checked before converting."""
@@ -68,7 +68,7 @@ def _import_lerobot(folder: Path, out: Path, config, accelerator, reuse: bool) -
     cameras, lowdim = policy_features(folder, encoder.lowdim, encoder.cameras, config.data.key_map,
                                       config.policy.action_dim, config.data.subtask_column)
     if accelerator.is_main_process and not (reuse and out.is_file()):
-        print(f"moedp train: importing LeRobot dataset {folder} into {out}")
+        print(f"{note_prefix}importing LeRobot dataset {folder} into {out}")
         convert(folder, out, image_size=tuple(encoder.image_size), cameras=cameras, lowdim=lowdim,
                 subtask_column=config.data.subtask_column, progress=True)
     accelerator.wait_for_everyone()
@@ -90,7 +90,8 @@ class TrainingInterrupted(Exception):
         self.signal_number, self.step = signal_number, step
 
 
-def train(config, run_dir: str | Path, resume: bool = False, until_step: int | None = None) -> dict[str, Any] | None:
+def train(config, run_dir: str | Path, resume: bool = False, until_step: int | None = None,
+          note_prefix: str = "") -> dict[str, Any] | None:
     """Train `config` (a TrainConfig, e.g. from `resolve_config`) into the run folder `run_dir`, or
     with `resume` continue the run there from its last checkpoint; stop after `until_step` steps in
     total (None: the config's budget). Returns summary.json's contents on the main process (None
@@ -99,7 +100,9 @@ def train(config, run_dir: str | Path, resume: bool = False, until_step: int | N
     Raises a MoedpError (ConfigError, DataError, CheckpointError, TrainingError) with a one-line
     message before or during training; a new run folder whose start failed is removed, and a
     folder that already holds a run is refused unless `resume`. On SIGTERM or Ctrl-C it raises
-    TrainingInterrupted after saving `latest` (resume continues from it)."""
+    TrainingInterrupted after saving `latest` (resume continues from it). Its notes (threads,
+    precision, demos, recovered files) go to stdout, or stderr beside a progress bar, each line
+    starting with `note_prefix` (`moedp train` gives its name)."""
     import shutil
 
     run_dir = Path(run_dir)
@@ -107,7 +110,7 @@ def train(config, run_dir: str | Path, resume: bool = False, until_step: int | N
         raise RunFolderError(f"{run_dir} already holds a run; continue it with resume=True")
     fresh = not resume and not run_dir.exists()
     try:
-        trainer = Trainer(config, run_dir, resume=resume)
+        trainer = Trainer(config, run_dir, resume=resume, note_prefix=note_prefix)
     except BaseException:  # a failed start leaves no run folder behind (it would block a new start)
         if fresh:
             shutil.rmtree(run_dir, ignore_errors=True)
@@ -121,15 +124,15 @@ def step_seed(seed: int, rank: int, step: int) -> int:
 
 
 class Trainer:
-    def __init__(self, config, run_dir: str | Path, resume: bool = False):
-
+    def __init__(self, config, run_dir: str | Path, resume: bool = False, note_prefix: str = ""):
         self.config, self.run_dir = config, Path(run_dir)
+        self.note_prefix = note_prefix  # what starts each line the trainer prints
         self.run = RunFolder(self.run_dir)
         self.thread_choice = ThreadChoice(config.threads)
         if self.thread_choice.start():
             torch.set_num_threads(self.thread_choice.threads)
         if config.threads == AUTO:
-            print(f"moedp train: threads=auto: {self.thread_choice.threads} thread(s) "
+            print(f"{note_prefix}threads=auto: {self.thread_choice.threads} thread(s) "
                   f"({available_cores()} cores, {'otherwise idle' if self.thread_choice.threads > 1 else 'in use by other processes'})")
         # find_unused_parameters: DDP must not wait for a parameter a config leaves out of the loss
         # (MoE experts are always in the graph: an unselected one gets a zero gradient)
@@ -140,21 +143,21 @@ class Trainer:
         self.device = self.accelerator.device
         precision, note = resolve_precision(config.precision, self.device)
         if self.is_main and note != f"precision={precision}":  # say what auto chose, or why bf16 may be slow
-            print(f"moedp train: {note}")
+            print(f"{note_prefix}{note}")
         config.precision = precision  # config.json records the arithmetic the run uses
         if resume:  # what a kill left behind: first finish an interrupted publication, then clean up
             if self.is_main:
                 for note in recover_checkpoint(self.run.checkpoints, LATEST) + recover_checkpoint(
                         self.run.checkpoints, BEST):
-                    print(f"moedp train: {note}")
+                    print(f"{note_prefix}{note}")
                 for stale in remove_stale_tmp(self.run_dir) + remove_stale_tmp(self.run.checkpoints, keep=is_complete):
-                    print(f"moedp train: removed {stale} (left by a process killed mid-write)")
+                    print(f"{note_prefix}removed {stale} (left by a process killed mid-write)")
             self.accelerator.wait_for_everyone()  # every rank reads the checkpoint recovered above
 
         dataset_path = Path(config.data.dataset or DEFAULT_DATA_DIR / f"{config.task}.hdf5").expanduser().absolute()
         if is_lerobot_folder(dataset_path):  # converted once into the run folder, then trained from there
             dataset_path = _import_lerobot(dataset_path, self.run_dir.absolute() / LEROBOT_IMPORT_FILE, config,
-                                           self.accelerator, reuse=resume)
+                                           self.accelerator, reuse=resume, note_prefix=note_prefix)
         elif config.data.subtask_column and not resume:
             raise ConfigError(f"data.subtask_column names a column of a LeRobot dataset; {dataset_path} "
                               "is not one (hdf5 files carry per-demo 'subtask' labels or MimicGen term signals)")
@@ -179,7 +182,7 @@ class Trainer:
         train_demos, valid_demos = split_demos(dataset_path, config.data.num_demos, config.data.valid_fraction,
                                                config.seed, filter_key=config.data.filter_key)
         if self.is_main and not resume:
-            print(f"moedp train: {len(train_demos)} training demos"
+            print(f"{note_prefix}{len(train_demos)} training demos"
                   + (f", {len(valid_demos)} for valid/loss" if valid_demos else "")
                   + f" (data.filter_key {config.data.filter_key}, data.valid_fraction {config.data.valid_fraction})")
         load = dict(lowdim=encoder.lowdim, cameras=encoder.cameras, image_size=tuple(encoder.image_size),
@@ -226,7 +229,7 @@ class Trainer:
             if (damaged := incomplete_checkpoint_error(self.run.checkpoints)) is not None:
                 raise damaged
             if self.is_main:
-                print(f"moedp train: no checkpoint in {self.run.checkpoints} yet; starting from step 0")
+                print(f"{self.note_prefix}no checkpoint in {self.run.checkpoints} yet; starting from step 0")
         if checkpoint is not None:
             model_state, optim_state, state = load_training_checkpoint(checkpoint)
             try:  # e.g. config.json's policy edited after the run started: one line, no traceback
@@ -306,7 +309,8 @@ class Trainer:
                 bar.set_postfix(loss=f"{logs['loss']:.4f}", epoch=self.epoch, refresh=False)
                 if self.step % THREAD_CHECK_STEPS == 0 and self.thread_choice.check():
                     torch.set_num_threads(1)
-                    progress_write(f"moedp train: threads=auto: other processes use a core; 1 thread from step {self.step} on")
+                    progress_write(f"{self.note_prefix}threads=auto: other processes use a core; "
+                                   f"1 thread from step {self.step} on")
                 if self.step % cfg.log.every_steps == 0:
                     now = time.perf_counter()
                     samples = len(window) * cfg.optim.batch_size * self.accelerator.num_processes
@@ -352,7 +356,7 @@ class Trainer:
         if self._stop_signal is not None and number == signal.SIGINT:
             raise KeyboardInterrupt
         self._stop_signal = number
-        progress_write(f"moedp train: {signal.Signals(number).name}: stopping after step {self.step + 1} "
+        progress_write(f"{self.note_prefix}{signal.Signals(number).name}: stopping after step {self.step + 1} "
                        "(saving latest); Ctrl-C again to stop at once")
 
     def _adapt(self) -> None:
@@ -362,7 +366,7 @@ class Trainer:
         note = self.adaptive.after_step(self.step, trained)
         self.ema.model.moe.pruned.copy_(trained.moe.pruned)
         if note and self.is_main:
-            progress_write(note)
+            progress_write(self.note_prefix + note)
 
     def _batches(self, epoch: int) -> list[list[int]]:
         """This process's batches of window indices in epoch `epoch`."""
