@@ -72,3 +72,24 @@ def test_resume_with_a_bad_config_is_one_line(tmp_path):
     (tmp_path / "config.json").write_text('{"optim": ')
     with pytest.raises(SystemExit, match=r"--resume: .*config\.json: Expecting value"):
         main(["train", "--resume", str(tmp_path)])
+
+
+def test_a_run_folder_gives_its_typed_config_and_the_demos_it_trained_on(tmp_path):
+    from helpers import write_synthetic
+    from moedp.run_folder import RunFolder, RunFolderError
+
+    dataset = write_synthetic(tmp_path / "demos.hdf5", lengths=(30, 25, 40, 20))
+    config = apply_overrides(TrainConfig(task="t").to_dict(), [f"data.dataset={dataset}", "data.valid_fraction=0.25",
+                                                                "data.num_demos=3", "seed=5"])
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "config.json").write_text(TrainConfig.from_dict(config).to_json())
+    typed = RunFolder(run).config()
+    assert isinstance(typed, TrainConfig) and typed.seed == 5 and typed.data.num_demos == 3
+    data = RunFolder(run).training_data()
+    assert (data.train, data.valid) == typed.split_demos(dataset)  # the trainer's own split
+    assert len(data.train) == 2 and len(data.valid) == 1 and data.demos == sorted([*data.train, *data.valid])
+    (run / "config.json").write_text('{"optim": {"lr": "fast"}}')
+    with pytest.raises(RunFolderError, match=r"run/config.json: config optim.lr: expected a number"):
+        RunFolder(run).config()
+

@@ -35,7 +35,7 @@ import numpy as np
 
 from moedp import sim
 from moedp.analysis import plots
-from moedp.analysis.demos import route_demos, run_dataset
+from moedp.analysis.demos import route_demos
 from moedp.analysis.evaluations import episode_record, latest_evaluation, load_evaluation
 from moedp.analysis.metrics import co_occurrence, summarize
 from moedp.analysis.overlay import overlay_videos
@@ -81,8 +81,9 @@ def analyze(run_dir: str | os.PathLike, eval_dir: str | os.PathLike | None = Non
         figures.append(path.name)
 
     # -- demonstrations ----------------------------------------------------------------------------
-    dataset, key_map, demo_names = run_dataset(run.path)
-    demos = route_demos(policy, dataset, key_map, demo_names)
+    data = run.training_data()
+    dataset = data.dataset
+    demos = route_demos(policy, dataset, data.key_map, data.demos)
     names, s = demos.subtask_names, len(demos.subtask_names)
     demo_record = demos.record()
     records = {"demos": demo_record}

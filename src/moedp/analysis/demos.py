@@ -12,16 +12,15 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 import torch
 
 from moedp.analysis.metrics import RoutingRecord
 from moedp.analysis.runs import AnalysisError, load_run_policy
-from moedp.data.dataset import load_episodes, split_demos
-from moedp.run_folder import read_run_config
-from moedp.data.hdf5 import DemoFile, demo_sort_key
+from moedp.data.dataset import load_episodes
+from moedp.data.hdf5 import DemoFile
+from moedp.run_folder import RunFolder
 
 DEFAULT_BATCH_SIZE = 512
 
@@ -95,35 +94,14 @@ def route_demos(policy, dataset: str | os.PathLike, key_map: dict | None = None,
                        np.concatenate(labels), subtask_names)
 
 
-def run_dataset(run_dir: str | os.PathLike) -> tuple[Path, dict, list[str] | None]:
-    """(dataset path, key_map, demo names or None for all) the run was trained on: its training
-    and validation demos (data.filter_key, data.num_demos)."""
-    run_config = read_run_config(run_dir)
-    data = run_config.get("data") or {}
-    if not data.get("dataset"):
-        raise AnalysisError(f"{Path(run_dir) / 'config.json'}: no data.dataset; cannot tell which demos to route")
-    path = Path(data["dataset"])
-    beside = Path(run_dir) / path.name  # a LeRobot import lives in the run folder: follow a moved run
-    if not path.is_file() and beside.is_file() and path.parent.name == Path(run_dir).name:
-        path = beside
-    if not path.is_file():
-        raise AnalysisError(f"{Path(run_dir) / 'config.json'}: data.dataset {path} does not exist "
-                            f"(moved? runs from before absolute paths stored it relative to where train ran)")
-    demos = None
-    if data.get("num_demos") or data.get("filter_key"):
-        train, valid = split_demos(path, data.get("num_demos"), data.get("valid_fraction", 0.0),
-                                   run_config.get("seed", 0), filter_key=data.get("filter_key"))
-        demos = sorted(train + valid, key=demo_sort_key)
-    return path, dict(data.get("key_map") or {}), demos
-
-
 def route_run_demos(run_dir: str | os.PathLike, checkpoint: str | None = None,
                     batch_size: int = DEFAULT_BATCH_SIZE) -> DemoRouting:
     """Route the run's demos (those it trained on, validation demos included)
     through its policy (CPU)."""
     policy, checkpoint_name = load_run_policy(run_dir, checkpoint)
-    path, key_map, demos = run_dataset(run_dir)
-    routing = route_demos(policy, path, key_map, demos, batch_size)
-    routing.task = read_run_config(run_dir).get("task")
+    run = RunFolder(run_dir)
+    data = run.training_data()
+    routing = route_demos(policy, data.dataset, data.key_map, data.demos, batch_size)
+    routing.task = run.read_config().get("task")
     routing.checkpoint = checkpoint_name
     return routing

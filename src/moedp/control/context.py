@@ -95,8 +95,9 @@ class DemoContext:
     def from_run(cls, policy, task: str, run_dir) -> "DemoContext":
         """The context of the demos `run_dir` trained on (its dataset, key map and demo split)."""
         from moedp import sim
-        from moedp.analysis.demos import read_subtask_labels, run_dataset
+        from moedp.analysis.demos import read_subtask_labels
         from moedp.data.dataset import load_episodes
+        from moedp.run_folder import RunFolder
 
         env = sim.make_env(task)
         try:
@@ -105,10 +106,10 @@ class DemoContext:
             subtask_names = [s.name for s in env.task.subtasks]
         finally:
             env.close()
-        path, key_map, demos = run_dataset(run_dir)
-        encoder = policy.config.encoder
+        data = RunFolder(run_dir).training_data()
+        path, encoder = data.dataset, policy.config.encoder
         episodes = load_episodes(path, lowdim=encoder.lowdim, action_dim=policy.config.action_dim,
-                                 key_map=key_map, demos=demos)
+                                 key_map=data.key_map, demos=data.demos)
         names, labels = read_subtask_labels(path, episodes.names)
         if list(names) != subtask_names:
             raise ControlError(f"{path}: subtasks {names} are not task {task!r}'s {subtask_names}")

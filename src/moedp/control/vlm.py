@@ -42,7 +42,7 @@ from typing import Sequence
 import numpy as np
 
 from moedp import sim
-from moedp.analysis.demos import route_demos, run_dataset
+from moedp.analysis.demos import route_demos
 from moedp.atomic import atomic_path
 from moedp.control.base import Command, SkillController
 from moedp.control.frames import png_data_url
@@ -454,9 +454,10 @@ def build(setup) -> VLMController:
                                    timeout_s=o.get("vlm_timeout", 30.0), every=o.get("vlm_every", 5),
                                    size=o.get("vlm_size", 256))
     client = ChatClient(settings)
-    dataset, key_map, _ = run_dataset(setup.run)
-    knowledge, provenance = load_or_summarise(setup.run, client, setup.policy, setup.task, setup.skills, dataset,
-                                              key_map, o.get("vlm_demo_frames", 2), refresh=o.get("vlm_refresh", False))
+    data = RunFolder(setup.run).training_data()
+    knowledge, provenance = load_or_summarise(setup.run, client, setup.policy, setup.task, setup.skills,
+                                              data.dataset, data.key_map, o.get("vlm_demo_frames", 2),
+                                              refresh=o.get("vlm_refresh", False))
     setup.report |= {"vlm": settings_json(settings), "knowledge": provenance}
     controller = VLMController(setup.skills, setup.order, setup.max_experts, client, knowledge, **setup.choice)
     setup.report["vlm_errors"] = controller.errors  # filled during the rollouts

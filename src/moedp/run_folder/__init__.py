@@ -14,6 +14,9 @@ and the one rule for choosing its checkpoint.
       control/<controller>-<order>/     moedp control: control.json and its eval files
       vlm_knowledge.json                the vlm controller's stage-1 knowledge base (cached)
 
+Read back typed: `RunFolder.config()` is the run's TrainConfig, `RunFolder.training_data()` the
+demos it trained on (dataset file, key map, training and validation split) as the trainer chose them.
+
 Checkpoint rule (`resolve_checkpoint`): no choice means `best` when the run has one, else
 `latest`, said once on stdout; a name (`best`, `latest`) means that one; anything else is a path
 to a policy folder (config.json + model.safetensors) or to another run folder.
@@ -30,8 +33,13 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
+from typing import TYPE_CHECKING
+
 from moedp import hub
 from moedp.errors import RunFolderError  # defined there: a run folder, checkpoint or file that cannot be used
+
+if TYPE_CHECKING:  # imported where used: reading a run's paths needs none of the config's modules
+    from moedp.training.config import TrainConfig
 
 CONFIG_FILE = "config.json"
 SKILL_MAP_FILE = "skill_map.json"  # the format: moedp.run_folder.skill_map
@@ -41,6 +49,24 @@ POLICY_FILES = ("config.json", "model.safetensors")  # a policy folder (moedp.po
 POLICY_DIR = "policy"  # RUN/checkpoints/<name>/policy: the EMA weights every command loads
 CHECKPOINT_HELP = ("best, latest, or a policy folder's path or Hub repo id (default: best if the run has one, "
                    "else latest)")
+
+
+@dataclass(frozen=True)
+class TrainingData:
+    """The demonstrations a run trained on (RunFolder.training_data): the hdf5 file, the key map
+    from the policy's observation names to the file's, and the training and validation demos."""
+
+    dataset: Path
+    key_map: dict[str, str]
+    train: list[str]
+    valid: list[str]
+
+    @property
+    def demos(self) -> list[str]:
+        """Training and validation demos together, in the file's order."""
+        from moedp.data.hdf5 import demo_sort_key
+
+        return sorted([*self.train, *self.valid], key=demo_sort_key)
 
 
 @dataclass(frozen=True)
@@ -134,6 +160,41 @@ class RunFolder:
             raise RunFolderError(f"{self.config_path}: not valid JSON ({err})") from None
         except RecursionError:
             raise RunFolderError(f"{self.config_path}: JSON nested too deeply to be a run config") from None
+
+    def config(self) -> TrainConfig:
+        """config.json as the TrainConfig the run trained with; a missing, malformed or invalid
+        file is a one-line RunFolderError."""
+        from moedp.training.config import TrainConfig
+
+        values = self.read_config()
+        try:
+            return TrainConfig.from_dict(values)
+        except (TypeError, ValueError) as err:
+            raise RunFolderError(f"{self.config_path}: {err}") from None
+
+    def training_data(self) -> TrainingData:
+        """The demos the run trained on, resolved as its trainer resolved them: config.json's
+        data.dataset (the trainer stores the path it read, after a LeRobot import the hdf5 in the
+        run folder) and its split of that file (TrainConfig.split_demos). Only the data section
+        and the seed are read, so a config.json written by hand with just those works too."""
+        from moedp.training.config import TrainConfig
+
+        values = self.read_config()
+        try:  # the rest of the config at its defaults: the split depends on data and seed alone
+            config = TrainConfig.from_dict({key: values[key] for key in ("data", "seed") if key in values})
+        except (TypeError, ValueError) as err:
+            raise RunFolderError(f"{self.config_path}: {err}") from None
+        if not config.data.dataset:
+            raise RunFolderError(f"{self.config_path}: no data.dataset; cannot tell which demos the run trained on")
+        path = Path(config.data.dataset)
+        beside = self.path / path.name  # a LeRobot import lives in the run folder: follow a moved run
+        if not path.is_file() and beside.is_file() and path.parent.name == self.path.name:
+            path = beside
+        if not path.is_file():
+            raise RunFolderError(f"{self.config_path}: data.dataset {path} does not exist "
+                                 f"(moved? runs from before absolute paths stored it relative to where train ran)")
+        train, valid = config.split_demos(path)
+        return TrainingData(path, dict(config.data.key_map or {}), train, valid)
 
     def resolve_checkpoint(self, checkpoint: str | os.PathLike | None = None) -> tuple[str, Path]:
         """(name, policy folder) by the module's checkpoint rule."""

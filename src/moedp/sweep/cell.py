@@ -47,12 +47,12 @@ def train_run(run: Path, preset: str, task: str, method: str, seed: int, sets: l
     seed, sets) on data/<task>.hdf5, or the run there resumed, which the seed and sets may only
     repeat (a resumed run continues as configured)."""
     from moedp.training import TrainingInterrupted, resolve_config, train
-    from moedp.training.config import TrainConfig, overridden_values
+    from moedp.training.config import overridden_values
 
     folder = RunFolder(run)
     with stage("train", also=(TrainingInterrupted,)):
         if folder.config_path.is_file():
-            config = TrainConfig.from_dict(folder.read_config())
+            config = folder.config()
             changed = [f"seed: {config.seed} -> {seed}"] if seed != config.seed else []
             changed += overridden_values(config, sets)
             if changed:

@@ -21,7 +21,7 @@ from pathlib import Path
 
 from moedp.errors import ConfigError
 from moedp.policy.variants import ABLATIONS, VARIANTS
-from moedp.training.config import TrainConfig, config_differences
+from moedp.training.config import config_differences
 
 # MoE-DP with auxiliary losses switched off (the paper's Table V): sweep method -> its --set values
 ABLATION_VARIANTS: dict[str, list[str]] = {name: sets for name, (_, sets, _) in ABLATIONS.items()}
@@ -113,7 +113,7 @@ class SweepSpec:
     def check_existing_runs(self) -> None:
         """A cell whose run folder exists must have been trained as this sweep would train it:
         otherwise the sweep would report another experiment's run as its own."""
-        from moedp.run_folder import RunFolder
+        from moedp.run_folder import RunFolder, RunFolderError
 
         for task, method, seed in self.cells():
             folder = RunFolder(cell_dir(self.root, task, method, seed))
@@ -121,9 +121,9 @@ class SweepSpec:
                 continue
             # read back as moedp train reads it: a config.json from before a field existed has its default
             try:
-                found = json.loads(TrainConfig.from_dict(json.loads(folder.config_path.read_text())).to_json())
-            except (ValueError, TypeError) as err:
-                raise SweepError(f"--root {self.root}: {folder.config_path}: {err}") from None
+                found = json.loads(folder.config().to_json())
+            except RunFolderError as err:
+                raise SweepError(f"--root {self.root}: {err}") from None
             wanted = self.train_config(task, method, seed)
             changed = [f"{k}: {a!r} here, {b!r} in the sweep" for k, a, b in config_differences(found, wanted)
                        if k != "data.dataset" and b != INFER]

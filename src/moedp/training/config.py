@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import types
 import typing
 from dataclasses import dataclass, field
@@ -117,6 +118,14 @@ class TrainConfig:
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
+
+    def split_demos(self, dataset: str | os.PathLike) -> tuple[list[str], list[str]]:
+        """(training, validation) demo names this config takes from the hdf5 file `dataset`
+        (data.filter_key, data.num_demos, data.valid_fraction, seed): what the trainer trains on."""
+        from moedp.data.dataset import split_demos
+
+        return split_demos(dataset, self.data.num_demos, self.data.valid_fraction, self.seed,
+                           filter_key=self.data.filter_key)
 
     def to_json(self) -> str:
         return json.dumps(self.to_dict(), indent=2)

@@ -29,7 +29,7 @@ from accelerate import Accelerator, DistributedDataParallelKwargs
 from moedp.progress import progress_bar, progress_write
 
 from moedp.atomic import remove_stale_tmp, write_text_atomic
-from moedp.data.dataset import SequenceDataset, action_dim_of, load_episodes, resolve_lowdim, split_demos
+from moedp.data.dataset import SequenceDataset, action_dim_of, load_episodes, resolve_lowdim
 from moedp.data.lerobot import convert, is_lerobot_folder, policy_features
 from moedp.errors import ConfigError, DataError, MoedpError, RunFolderError
 from moedp.evaluation.loop import EvalError, conditions_for, evaluate
@@ -179,8 +179,7 @@ class Trainer:
                 conditions_for(config.task, config.eval.conditions)
             except EvalError as e:
                 raise ConfigError(f"eval.conditions: {e}") from None
-        train_demos, valid_demos = split_demos(dataset_path, config.data.num_demos, config.data.valid_fraction,
-                                               config.seed, filter_key=config.data.filter_key)
+        train_demos, valid_demos = config.split_demos(dataset_path)
         if self.is_main and not resume:
             print(f"{note_prefix}{len(train_demos)} training demos"
                   + (f", {len(valid_demos)} for valid/loss" if valid_demos else "")
