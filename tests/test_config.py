@@ -93,3 +93,13 @@ def test_a_run_folder_gives_its_typed_config_and_the_demos_it_trained_on(tmp_pat
     with pytest.raises(RunFolderError, match=r"run/config.json: config optim.lr: expected a number"):
         RunFolder(run).config()
 
+
+def test_a_policy_config_states_the_observations_it_expects():
+    from moedp.policy.config import EncoderConfig, PolicyConfig
+
+    config = PolicyConfig(encoder=EncoderConfig(cameras=("agentview_image",), image_size=(64, 64),
+                                                lowdim={"robot0_eef_pos": 3, "object": 14}))
+    spec = config.observation_spec()
+    assert list(spec) == ["robot0_eef_pos", "object", "agentview_image"]  # the encoder's order, cameras last
+    assert [(f.shape, f.dtype, f.is_image) for f in spec.values()] == [
+        ((3,), "float32", False), ((14,), "float32", False), ((64, 64, 3), "uint8", True)]

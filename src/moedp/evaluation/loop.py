@@ -344,10 +344,8 @@ def _plan(task, conditions, episodes, seed, video_dir, videos_per_condition) -> 
 
 def _check_observations(description: dict, config, task: str) -> None:
     shapes = description["obs_shapes"]
-    expected = {key: (dim,) for key, dim in config.encoder.lowdim.items()}
-    expected |= {cam: (*config.encoder.image_size, 3) for cam in config.encoder.cameras}
-    wrong = [f"{key} {shapes.get(key, 'missing')} (policy expects {shape})"
-             for key, shape in expected.items() if shapes.get(key) != shape]
+    wrong = [f"{key} {shapes.get(key, 'missing')} (policy expects {field.shape})"
+             for key, field in config.observation_spec().items() if shapes.get(key) != field.shape]
     if wrong:
         available = ", ".join(f"{k} {v}" for k, v in shapes.items())
         raise EvalError(f"the policy's observations do not fit task {task!r}: {'; '.join(wrong)}. "

@@ -12,7 +12,7 @@ from moedp.lazy_exports import lazy_exports
 _MODULE_OF = {
     "CheckpointError": "checkpoint",
     **dict.fromkeys(["DenseMlpConfig", "DiffusionConfig", "EncoderConfig", "MlpDenoiserConfig", "MoEConfig",
-                     "PolicyConfig", "UnetConfig"], "config"),
+                     "ObservationField", "PolicyConfig", "UnetConfig"], "config"),
     "DiffusionPolicy": "diffusion_policy", "PolicyOutput": "diffusion_policy",
     "EMA": "ema",
     **dict.fromkeys(["MAX_ABS_VALUE", "NonFiniteError", "check_finite"], "finite"),

@@ -20,6 +20,20 @@ DEFAULT_CAMERAS: tuple[str, ...] = ("agentview_image", "robot0_eye_in_hand_image
 # Keys a policy config must spell out (moedp.policy.checkpoint's REQUIRED_CONFIG_KEYS), here without
 # torch so that `moedp train` checks a config before torch loads.
 REQUIRED_CONFIG_KEYS = ("action_dim", "horizon", "n_obs_steps", "n_action_steps", "encoder")
+LOWDIM_DTYPE, IMAGE_DTYPE = "float32", "uint8"  # an observation's dtypes, as numpy names them
+
+
+@dataclass(frozen=True)
+class ObservationField:
+    """One observation the policy reads at every step (PolicyConfig.observation_spec): a low-dim
+    vector, float32 of shape (dim,), or a camera image, uint8 of shape (H, W, 3) RGB."""
+
+    shape: tuple[int, ...]
+    dtype: str  # LOWDIM_DTYPE or IMAGE_DTYPE
+
+    @property
+    def is_image(self) -> bool:
+        return self.dtype == IMAGE_DTYPE
 
 
 @dataclass
@@ -140,6 +154,16 @@ class PolicyConfig:
     @property
     def is_moe(self) -> bool:
         return self.moe is not None
+
+    def observation_spec(self) -> dict[str, ObservationField]:
+        """Every observation key the policy expects at one step and its shape and dtype: the
+        low-dim keys in their concatenation order, then the cameras. A step's observation that
+        does not match it cannot be encoded (what evaluation and the server check)."""
+        encoder = self.encoder
+        spec = {key: ObservationField((int(dim),), LOWDIM_DTYPE) for key, dim in encoder.lowdim.items()}
+        height, width = encoder.image_size
+        return spec | {camera: ObservationField((int(height), int(width), 3), IMAGE_DTYPE)
+                       for camera in encoder.cameras}
 
     @property
     def bottleneck(self) -> str:
