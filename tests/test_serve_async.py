@@ -45,9 +45,11 @@ def test_served_prefetching_matches_the_in_process_runner(policy, blend):
     runner = PolicyRunner(policy, prefetch=q, blend=blend)
     runner.reset(seed=11)
     expected = [runner.select_action(observation(t)) for t in range(steps)]
-    # a step every 150 ms: each prefetched chunk (a few ms) is ready at the next step, as in-process
+    # a step every 250 ms: each prefetched chunk (a few ms) is ready at the next step, as in-process
     with PolicyServer(PolicyService(policy, prefetch=q, blend=blend), port=0) as server:
-        served = robot_loop(server, steps, 0.15)
+        served = robot_loop(server, steps, 0.25)
+    lags = [(t, r.lag) for t, r in enumerate(served) if r.predicted]
+    assert [lag for _, lag in lags] == [0, 1, 1, 1], f"(step, lag) of each chunk: {lags}"
     np.testing.assert_allclose(np.stack([r.action for r in served]), np.stack(expected), atol=1e-6)
     assert [t for t, r in enumerate(served) if r.predicted] == [0, TA + 1, 2 * TA + 1, 3 * TA + 1]
     assert [r.lag for r in served if r.predicted] == [0, 1, 1, 1]

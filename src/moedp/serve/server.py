@@ -124,8 +124,7 @@ class PolicyService:
         if not 0 <= simulated_latency_s < math.inf:
             raise ValueError(f"simulated_latency_s must be >= 0 and finite, got {simulated_latency_s!r}")
         self.prefetch, self.blend, self.simulated_latency_s = prefetch, blend, simulated_latency_s
-        self.lowdim = dict(config.encoder.lowdim)
-        self.cameras = {name: (*config.encoder.image_size, 3) for name in config.encoder.cameras}
+        self.observation_spec = config.observation_spec()
         self.num_experts = config.moe.num_experts if config.moe is not None else 0
         # one worker: predictions are serialised (DDIM/DDPM schedulers are stateful)
         self.executor = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="moedp-policy")
@@ -137,8 +136,7 @@ class PolicyService:
     def info(self, session: Session, params: dict) -> dict:
         c = self.policy.config
         return {
-            "observation": {**{k: {"shape": [d], "dtype": "float32"} for k, d in self.lowdim.items()},
-                            **{k: {"shape": list(s), "dtype": "uint8"} for k, s in self.cameras.items()}},
+            "observation": {k: {"shape": list(f.shape), "dtype": f.dtype} for k, f in self.observation_spec.items()},
             "action_dim": c.action_dim, "n_obs_steps": c.n_obs_steps, "n_action_steps": c.n_action_steps,
             "horizon": c.horizon, "num_experts": self.num_experts, "prefetch": self.prefetch, "blend": self.blend,
             "skills": list(self.skills.subtask_names) if self.skills is not None else [],
@@ -156,27 +154,28 @@ class PolicyService:
         """One observation step -> {key: tensor}, or RequestError naming the key and what was expected."""
         if not isinstance(observation, dict):
             raise RequestError(f"params.observation must be a map of key -> array, got {type(observation).__name__}")
-        missing = [k for k in (*self.lowdim, *self.cameras) if k not in observation]
+        missing = [k for k in self.observation_spec if k not in observation]
         if missing:
             raise RequestError(f"observation is missing key(s) {missing}; expected {self._expected()}")
         out = {}
-        for key, dim in self.lowdim.items():
+        for key, field in self.observation_spec.items():
             value = observation[key]
+            if field.is_image:
+                if not isinstance(value, np.ndarray) or value.dtype != np.uint8 or value.shape != field.shape:
+                    raise RequestError(f"observation {key!r}: expected a uint8 array of shape {field.shape} "
+                                       f"(H, W, RGB), got {_describe(value)}")
+                out[key] = torch.from_numpy(value.copy())
+                continue
             if isinstance(value, list):
                 try:  # beyond float32 becomes inf, refused below
                     with np.errstate(over="ignore"):
                         value = np.asarray(value, dtype=np.float32)
                 except (TypeError, ValueError):
-                    raise RequestError(f"observation {key!r}: expected a list of {dim} numbers") from None
-            if not isinstance(value, np.ndarray) or value.dtype.kind not in "fiu" or value.shape != (dim,):
-                raise RequestError(f"observation {key!r}: expected a numeric array of shape ({dim},), got {_describe(value)}")
-            out[key] = torch.from_numpy(value.astype(np.float32))
-        for key, shape in self.cameras.items():
-            value = observation[key]
-            if not isinstance(value, np.ndarray) or value.dtype != np.uint8 or value.shape != shape:
-                raise RequestError(f"observation {key!r}: expected a uint8 array of shape {shape} (H, W, RGB), "
+                    raise RequestError(f"observation {key!r}: expected a list of {field.shape[0]} numbers") from None
+            if not isinstance(value, np.ndarray) or value.dtype.kind not in "fiu" or value.shape != field.shape:
+                raise RequestError(f"observation {key!r}: expected a numeric array of shape {field.shape}, "
                                    f"got {_describe(value)}")
-            out[key] = torch.from_numpy(value.copy())
+            out[key] = torch.from_numpy(value.astype(np.float32))
         try:  # before the step enters the history, where it would spoil the next To - 1 predictions too
             check_finite(out, "observation")
         except NonFiniteError as err:
@@ -338,9 +337,8 @@ class PolicyService:
         return {e: s / total for e, s in shares.items()}
 
     def _expected(self) -> str:
-        parts = [f"{k}: ({d},) float" for k, d in self.lowdim.items()]
-        parts += [f"{k}: {s} uint8" for k, s in self.cameras.items()]
-        return "{" + ", ".join(parts) + "}"
+        return "{" + ", ".join(f"{k}: {f.shape} {'uint8' if f.is_image else 'float'}"
+                               for k, f in self.observation_spec.items()) + "}"
 
     def close(self) -> None:
         self.executor.shutdown(wait=True)
