@@ -382,3 +382,25 @@ def test_recovery_counts_the_interrupted_subtask_done_after_the_disturbance(tmp_
     assert by_method["moe_dp"].recovered("disturbed:red_cube") == (1, 2)  # the records' own flags
     table = "\n".join(recovery_markdown(runs))
     assert "| cpu_lowdim | table_cleanup | disturbed:red_cube | 1/2 (50%) | 1/2 (50%) |" in table
+
+
+def test_compare_pairs_runs_seed_for_seed_and_lists_the_unpaired(tmp_path, capsys):
+    from moedp.report.paired import final_loss, paired_markdown
+
+    a, b = tmp_path / "fp32", tmp_path / "bf16"
+    for seed, (x, y) in enumerate([(0.9, 0.8), (0.7, 0.6)]):
+        write_run(a, "moe_dp", seed, {"final": {"nominal": x, "disturbed:cube": x / 2}})
+        write_run(b, "moe_dp", seed, {"final": {"nominal": y, "disturbed:cube": y / 2}})
+    write_run(a, "dp", 0, {"final": {"nominal": 0.5}})  # no partner
+    write_run(b, "moe_dp", 2, {})  # not evaluated yet
+    runs_a, _ = find([a])
+    runs_b, _ = find([b])
+    lines = paired_markdown(runs_a, runs_b, ("fp32", "bf16"))
+    table = [line.strip("| ").split(" | ") for line in lines if line.startswith("| ")]
+    assert table[0][4:6] == ["nominal fp32", "nominal bf16"]
+    assert [row[4:6] for row in table[2:]] == [["90", "80"], ["70", "60"], ["**80**", "**70**"]]
+    assert table[2][6:8] == ["45", "40"]
+    assert final_loss(runs_a[0]) == pytest.approx((1 / 50 + 1 / 100 + 1 / 150) / 3)
+    assert "dp, seed 0" in lines[-1] and "seed 2, no evaluation" in lines[-1]
+    assert moedp(["compare", str(a), str(b), "--labels", "fp32", "bf16", "--out", str(tmp_path / "c.md")]) == 0
+    assert (tmp_path / "c.md").read_text() == "\n".join(lines) + "\n"
