@@ -39,8 +39,8 @@ import numpy as np
 import torch
 
 from moedp import sim
-from moedp.analysis.runs import load_run_policy
-from moedp.analysis.skills import load_or_build_skill_map
+from moedp.run_folder.loader import load_run_policy
+from moedp.skills.build import load_or_build_skill_map
 from moedp.control.context import ObjectColumns, object_columns
 from moedp.control.oracle import OracleController
 from moedp.control.order import EXPERT_CHOICES, parse_order

@@ -13,8 +13,8 @@ from moedp.analysis.demos import route_run_demos
 from moedp.analysis.evaluations import episode_record
 from moedp.analysis.metrics import (RoutingRecord, co_occurrence, mean_entropy, mutual_information, nmi, purity,
                                     summarize, utilisation)
-from moedp.analysis.skills import load_or_build_skill_map
-from moedp.run_folder.skill_map import SkillMap, SkillMapError, skill_map_from_counts
+from moedp.skills.build import load_or_build_skill_map
+from moedp.skills.skill_map import SkillMap, SkillMapError, skill_map_from_counts
 from moedp.cli import main
 from moedp.evaluation.loop import EvalResult
 from moedp.training.trainer import Trainer

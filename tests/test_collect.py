@@ -6,9 +6,9 @@ import pytest
 
 from helpers import write_excerpt
 from moedp.cli import main
-from moedp.collect import CollectError, RandomStarts, collect, episode_seed
+from moedp.demos.collect import CollectError, RandomStarts, collect, episode_seed
 from moedp.data.hdf5 import DemoFile
-from moedp.replay import replay
+from moedp.demos.replay import replay
 
 TASK = "table_cleanup"
 EPISODES = 2
@@ -165,7 +165,7 @@ def test_random_skill_starts_never_record_past_the_last_subtask():
     on every one: an attempt is rejected, or each of its stretches has steps and labels inside
     the task's subtasks."""
     from moedp import sim
-    from moedp.collect import run_episode
+    from moedp.demos.collect import run_episode
 
     env = sim.make_env("duck_place_bowl_transport", disturbance=None)
     try:

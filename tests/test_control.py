@@ -18,7 +18,7 @@ from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 import numpy as np
 import pytest
 
-from moedp.run_folder.skill_map import skill_map_from_counts
+from moedp.skills.skill_map import skill_map_from_counts
 from moedp.cli import main
 from moedp.control import ControlError, OracleController, completion_order, followed_order, parse_order
 from moedp.control.order import done_steps
@@ -448,7 +448,7 @@ def test_cli_runs_the_oracle_and_writes_control_json(tmp_path, capsys):
 
 @pytest.mark.slow
 def test_vlm_two_stages_through_the_cli(tmp_path, capsys):
-    from moedp.collect import collect
+    from moedp.demos.collect import collect
 
     data = tmp_path / "pick_two_cubes.hdf5"
     collect(TASK, 1, data, workers=1, progress=False)
@@ -489,7 +489,7 @@ def test_vlm_two_stages_through_the_cli(tmp_path, capsys):
 # --- --context demo: what the forced experts are shown -------------------------------------------
 @pytest.fixture(scope="module")
 def two_demos(tmp_path_factory) -> str:
-    from moedp.collect import collect
+    from moedp.demos.collect import collect
 
     path = tmp_path_factory.mktemp("demos") / "pick_two_cubes.hdf5"
     collect(TASK, 2, path, workers=1, progress=False)

@@ -5,7 +5,7 @@ import json
 import pytest
 
 from moedp.cli import main as moedp
-from moedp.demo import BUNDLED, BUNDLED_TASK
+from moedp.apps.demo import BUNDLED, BUNDLED_TASK
 from moedp.evaluation.loop import conditions_for, eval_seed
 
 

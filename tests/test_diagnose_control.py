@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 
 from moedp import sim
-from moedp.collect import collect
-from moedp.run_folder.skill_map import skill_map_from_counts
+from moedp.demos.collect import collect
+from moedp.skills.skill_map import skill_map_from_counts
 
 import helpers
 

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from moedp.cli import main as moedp
-from moedp.collect import collect
+from moedp.demos.collect import collect
 
 TASK = "pick_two_cubes"
 

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from moedp.cli import main
-from moedp.collect import episode_seed
+from moedp.demos.collect import episode_seed
 from moedp.evaluation.workers import EpisodeRunner, EpisodeStart, WorkerPool
 from moedp.evaluation.loop import (EVAL_SEED_OFFSET, EvalError, conditions_for, disturbance_of, eval_env_spec, eval_seed,
                             evaluate)

@@ -13,7 +13,7 @@ import time
 import pytest
 
 from moedp.cli import main as moedp
-from moedp.collect import CollectError, collect
+from moedp.demos.collect import CollectError, collect
 from moedp.data.hdf5 import DemoFile
 
 TASK = "table_cleanup"

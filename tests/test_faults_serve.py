@@ -273,7 +273,7 @@ def test_fuzz_the_server_stays_up_and_never_sends_a_non_finite_action(server):
 
 
 def test_every_param_given_every_kind_of_value_gets_a_clear_refusal(policy):
-    from moedp.run_folder.skill_map import skill_map_from_counts
+    from moedp.skills.skill_map import skill_map_from_counts
 
     values = [None, True, -1, 2**64 - 1, 1.5, float("nan"), "x", "²", b"\x00", [], [1, "a"], {}, {"a": 1}, {1: 2.0},
               {"dtype": "float32", "shape": [0], "bytes": b""}, np.zeros(3, np.float32), np.zeros((2, 2), np.uint8)]

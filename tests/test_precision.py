@@ -13,7 +13,7 @@ from moedp.policy.precision import PrecisionError, cpu_bf16_flags, resolve_preci
 from moedp.training.config import TrainConfig
 from moedp.training.trainer import Trainer
 
-BUNDLED = __import__("moedp.demo", fromlist=["BUNDLED"]).BUNDLED
+BUNDLED = __import__("moedp.apps.demo", fromlist=["BUNDLED"]).BUNDLED
 
 
 def _cpuinfo(tmp_path, name: str, flags: str) -> str:

@@ -12,7 +12,7 @@ import pytest
 import torch
 
 from moedp.run_folder import SKILL_MAP_FILE
-from moedp.run_folder.skill_map import skill_map_from_counts
+from moedp.skills.skill_map import skill_map_from_counts
 from moedp.cli import main as moedp
 from moedp.policy import DiffusionConfig, DiffusionPolicy, EncoderConfig, MoEConfig, PolicyConfig, UnetConfig
 from moedp.serve.client import PolicyClient, PolicyServerError
@@ -57,7 +57,7 @@ def policy(run_dir):
 
 @pytest.fixture
 def server(policy, run_dir):
-    from moedp.run_folder.skill_map import SkillMap
+    from moedp.skills.skill_map import SkillMap
 
     with PolicyServer(PolicyService(policy, SkillMap.load(run_dir / SKILL_MAP_FILE)), port=0,
                       max_message_bytes=MAX_BYTES) as srv:

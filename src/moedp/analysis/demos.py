@@ -17,7 +17,8 @@ import numpy as np
 import torch
 
 from moedp.analysis.metrics import RoutingRecord
-from moedp.analysis.runs import AnalysisError, load_run_policy
+from moedp.analysis import AnalysisError
+from moedp.run_folder.loader import load_run_policy
 from moedp.data.dataset import load_episodes
 from moedp.data.hdf5 import DemoFile
 from moedp.run_folder import RunFolder

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from moedp.analysis.metrics import RoutingRecord
-from moedp.analysis.runs import AnalysisError
+from moedp.analysis import AnalysisError
 from moedp.evaluation.records import EVAL_FILE, ROUTING_FILE, episode_routing
 from moedp.run_folder import RunFolder
 

@@ -44,7 +44,7 @@ from moedp.run_folder import RunFolder, RunFolderError, is_policy_folder, locate
 from moedp.video import VideoWriter
 
 BUNDLED_TASK = "kitchen_cleanup"  # where the disturbed gap holds over seeds (docs/results.md)
-BUNDLED = Path(__file__).parent / "demo_weights" / BUNDLED_TASK  # dp/ and moe_dp/ policy folders
+BUNDLED = Path(__file__).parent.parent / "demo_weights" / BUNDLED_TASK  # dp/ and moe_dp/ policy folders
 DEMO_SEED = 0  # evaluate's seed: episode k is `moedp eval --seed 0`'s episode k (the same scene and noise)
 
 

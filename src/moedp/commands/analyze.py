@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 
 from moedp.commands import CHECKPOINT_DEFAULT, CHECKPOINT_HELP, RUN_HELP, conditions, deprecated_alias, non_negative, positive
-from moedp.run_folder.skill_map import DEFAULT_SHARE_THRESHOLD
+from moedp.skills.skill_map import DEFAULT_SHARE_THRESHOLD
 
 DEFAULT_TIMELINES = 3
 
@@ -70,7 +70,7 @@ def run(args: argparse.Namespace) -> int:
     import torch
 
     from moedp.analysis.analyze import analyze, format_summary
-    from moedp.analysis.runs import AnalysisError
+    from moedp.analysis import AnalysisError
     from moedp.commands import CommandError
     from moedp.data.hdf5 import DatasetError
     from moedp.evaluation.loop import EvalError

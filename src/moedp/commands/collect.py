@@ -1,4 +1,4 @@
-"""`moedp collect`: scripted expert demos into a robomimic hdf5 file (moedp.collect)."""
+"""`moedp collect`: scripted expert demos into a robomimic hdf5 file (moedp.demos.collect)."""
 
 from __future__ import annotations
 
@@ -37,7 +37,7 @@ def run(args: argparse.Namespace) -> int:
     check_task(args.task)  # before robosuite loads
     check_out(args.out, args.overwrite, "--out")
 
-    from moedp.collect import CollectError, RandomStarts, collect
+    from moedp.demos.collect import CollectError, RandomStarts, collect
 
     try:
         stats = collect(args.task, args.episodes, args.out, observations=args.observations,

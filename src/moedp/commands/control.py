@@ -91,7 +91,7 @@ def run(args: argparse.Namespace) -> int:
 
     import torch
 
-    from moedp.analysis.runs import AnalysisError
+    from moedp.analysis import AnalysisError
     from moedp.commands import CommandError
     from moedp.control.rollout import run_control
     from moedp.evaluation.loop import EvalError, format_summary
@@ -100,7 +100,7 @@ def run(args: argparse.Namespace) -> int:
     from moedp.policy.checkpoint import CheckpointError
     from moedp.policy.precision import default_device
     from moedp.run_folder import RunFolderError
-    from moedp.run_folder.skill_map import SkillMapError
+    from moedp.skills.skill_map import SkillMapError
 
     torch.set_num_threads(args.threads)
     try:

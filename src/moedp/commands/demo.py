@@ -1,4 +1,4 @@
-"""`moedp demo`: the bundled DP and MoE-DP (or your runs) side by side: videos, timeline, success table (moedp.demo)."""
+"""`moedp demo`: the bundled DP and MoE-DP (or your runs) side by side: videos, timeline, success table (moedp.apps.demo)."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ from pathlib import Path
 from moedp.commands import CHECKPOINT_HELP, conditions, deprecated_alias, positive
 from moedp.policy.precision import PRECISION_HELP, PRECISIONS
 
-BUNDLED_TASK = "kitchen_cleanup"  # the bundled policies' task (moedp.demo.BUNDLED_TASK; tests/test_cli_voice.py)
+BUNDLED_TASK = "kitchen_cleanup"  # the bundled policies' task (moedp.apps.demo.BUNDLED_TASK; tests/test_cli_voice.py)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -44,7 +44,7 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--condition {args.condition}: expected a disturbed condition (nominal is always run)")
     check_out(args.out / "results.md", args.overwrite, "--out", "--out DIR")
 
-    from moedp.demo import DemoError, demo
+    from moedp.apps.demo import DemoError, demo
     from moedp.evaluation.conditions import ConditionError
     from moedp.evaluation.loop import EvalError
     from moedp.policy import CheckpointError

@@ -1,4 +1,4 @@
-"""`moedp replay FILE`: replay a demo's stored states, check obs, render an mp4 (moedp.replay)."""
+"""`moedp replay FILE`: replay a demo's stored states, check obs, render an mp4 (moedp.demos.replay)."""
 
 from __future__ import annotations
 
@@ -39,7 +39,7 @@ def run(args: argparse.Namespace) -> int:
         check_out(args.video, args.overwrite, "--video")
 
     from moedp.data.hdf5 import DatasetError
-    from moedp.replay import is_image_key, replay
+    from moedp.demos.replay import is_image_key, replay
 
     demo = int(args.demo) if args.demo.isdigit() else args.demo
     try:

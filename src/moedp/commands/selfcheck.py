@@ -1,4 +1,4 @@
-"""`moedp selfcheck`: train a small DP and MoE-DP on a synthetic problem and sample (moedp.selfcheck)."""
+"""`moedp selfcheck`: train a small DP and MoE-DP on a synthetic problem and sample (moedp.apps.selfcheck)."""
 
 from __future__ import annotations
 
@@ -15,6 +15,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from moedp.selfcheck import selfcheck
+    from moedp.apps.selfcheck import selfcheck
 
     return selfcheck(args.max_train_steps, args.seed)

@@ -152,7 +152,7 @@ def run(args: argparse.Namespace) -> int:
     if args.blend != "replace" and not args.prefetch:
         raise UsageError(f"--blend {args.blend} blends prefetched chunks: give --prefetch Q too")
     from moedp.run_folder import RunFolderError, open_run
-    from moedp.run_folder.skill_map import SkillMap, SkillMapError
+    from moedp.skills.skill_map import SkillMap, SkillMapError
     from moedp.policy import CheckpointError, DiffusionPolicy
     from moedp.policy.precision import apply_precision
     from moedp.serve.server import PolicyServer, PolicyService

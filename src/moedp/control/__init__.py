@@ -2,7 +2,7 @@
 command a subtask order the demonstrations never showed.
 
     from moedp.control import OracleController, parse_order
-    skills = load_or_build_skill_map("runs/p2c_moe")             # moedp.analysis.skills
+    skills = load_or_build_skill_map("runs/p2c_moe")             # moedp.skills.build
     order = parse_order("3,4,1,2", skills.subtask_names)         # red cube first
     controller = OracleController(skills, order, max_experts=policy.config.moe.top_k)
     result = evaluate(policy, "pick_two_cubes", episodes=10, controller=controller, task_failure=False)

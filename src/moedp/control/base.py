@@ -57,7 +57,7 @@ class EpisodeLog:
 
 
 class SkillController:
-    """Base class. `skills` is a `moedp.run_folder.skill_map.SkillMap`; `order` the commanded subtask
+    """Base class. `skills` is a `moedp.skills.skill_map.SkillMap`; `order` the commanded subtask
     indices; `max_experts` caps how many of a subtask's experts are forced at once (the policy's
     top_k, so the forced mixture looks like one the router produced in training); `policy` (the
     DiffusionPolicy) is needed for expert_choice="masked" only."""

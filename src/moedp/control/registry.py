@@ -26,7 +26,7 @@ class ControllerSetup:
     """What a controller may need to be built; `options` holds the command's controller-specific
     options (frame, vlm_url, ...), `report` collects what it adds to control.json."""
 
-    skills: Any  # moedp.run_folder.skill_map.SkillMap
+    skills: Any  # moedp.skills.skill_map.SkillMap
     order: list[int]
     max_experts: int
     policy: Any  # the DiffusionPolicy being steered

@@ -28,9 +28,9 @@ from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 
-from moedp.analysis.runs import load_run_policy
+from moedp.run_folder.loader import load_run_policy
 from moedp.policy.precision import apply_precision
-from moedp.analysis.skills import load_or_build_skill_map
+from moedp.skills.build import load_or_build_skill_map
 from moedp.atomic import atomic_path, refuse_existing
 from moedp.control.context import DemoContext
 from moedp.control.order import CONTEXTS, ControlError, completion_order, done_steps, followed_order, parse_order

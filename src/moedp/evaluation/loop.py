@@ -13,7 +13,7 @@ moedp.evaluation.conditions ("disturbed": all of them, "both": nominal plus all 
 
 Seeds: episode k of every condition resets its env with `eval_seed(seed, k)`, so the nominal and
 the disturbed runs of episode k start from the same scene (paired). Evaluation seeds are
-2**32 + a 32-bit hash of (EVAL_SEED_TAG, seed, k); demonstration seeds (`moedp.collect.episode_seed`)
+2**32 + a 32-bit hash of (EVAL_SEED_TAG, seed, k); demonstration seeds (`moedp.demos.collect.episode_seed`)
 are 32-bit, so no evaluation scene can be a training scene.
 
 Loop: the envs live in spawned worker processes (`moedp.evaluation.workers`), one env per worker; the

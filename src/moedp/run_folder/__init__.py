@@ -17,6 +17,8 @@ and the one rule for choosing its checkpoint.
 Read back typed: `RunFolder.config()` is the run's TrainConfig, `RunFolder.training_data()` the
 demos it trained on (dataset file, key map, training and validation split) as the trainer chose them.
 
+The policy of an MoE-DP run, for analysis and control: `moedp.run_folder.loader.load_run_policy`.
+
 Checkpoint rule (`resolve_checkpoint`): no choice means `best` when the run has one, else
 `latest`, said once on stdout; a name (`best`, `latest`) means that one; anything else is a path
 to a policy folder (config.json + model.safetensors) or to another run folder.
@@ -42,7 +44,7 @@ if TYPE_CHECKING:  # imported where used: reading a run's paths needs none of th
     from moedp.training.config import TrainConfig
 
 CONFIG_FILE = "config.json"
-SKILL_MAP_FILE = "skill_map.json"  # the format: moedp.run_folder.skill_map
+SKILL_MAP_FILE = "skill_map.json"  # the format: moedp.skills.skill_map
 BEST, LATEST = "best", "latest"  # RUN/checkpoints/<name>: the best evaluated one (if the run evaluates), the last
 CHECKPOINT_NAMES = (BEST, LATEST)  # the default order: the first that exists is used
 POLICY_FILES = ("config.json", "model.safetensors")  # a policy folder (moedp.policy.checkpoint)

@@ -319,7 +319,7 @@ class PolicyService:
 
     def _skill_weights(self, skill: Any) -> dict[int, float]:
         """A subtask's skill-map experts (at most top_k), weighted by their share, as `moedp control` does."""
-        from moedp.run_folder.skill_map import SkillMapError
+        from moedp.skills.skill_map import SkillMapError
 
         if self.skills is None:
             raise RequestError("override: this run has no skill map (RUN/skill_map.json); make it with "

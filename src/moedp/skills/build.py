@@ -1,4 +1,4 @@
-"""Building a run's skill map from its demos (the map itself, and its file: moedp.run_folder.skill_map)."""
+"""Building a run's skill map from its demos (the map itself, and its file: moedp.skills.skill_map)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import os
 from moedp.analysis.demos import route_run_demos
 from moedp.analysis.metrics import co_occurrence
 from moedp.run_folder import RunFolder
-from moedp.run_folder.skill_map import DEFAULT_SHARE_THRESHOLD, SkillMap, skill_map_from_counts
+from moedp.skills.skill_map import DEFAULT_SHARE_THRESHOLD, SkillMap, skill_map_from_counts
 
 
 def build_skill_map(run_dir: str | os.PathLike, checkpoint: str | None = None,

@@ -4,7 +4,7 @@ Built from the co-occurrence of dominant expert and subtask label over routed de
 paper's "skill summarisation" stage, Fig. 4, done from routing statistics instead of a VLM).
 Controllers read it to pick the expert(s) to force for a subtask:
 
-    from moedp.analysis.skills import load_or_build_skill_map    # builds it from demos when RUN has none
+    from moedp.skills.build import load_or_build_skill_map    # builds it from demos when RUN has none
     skills = load_or_build_skill_map("runs/tc_moe")       # runs/tc_moe/skill_map.json, else built from demos
     skills.experts_for("pick_red_cube")                   # [5, 11]: ranked, at least one
     skills.shares_for("pick_red_cube")                    # {5: 0.83, 11: 0.12}
@@ -133,7 +133,7 @@ class SkillMap:
             data["experts"] = [ExpertPhase(**e) for e in data["experts"]]
             skills = cls(**data)
         except (KeyError, TypeError) as err:
-            raise SkillMapError(f"{source}: missing or unexpected field ({err}); see moedp.run_folder.skill_map") from None
+            raise SkillMapError(f"{source}: missing or unexpected field ({err}); see moedp.skills.skill_map") from None
         if len(skills.experts) != skills.num_experts or len(skills.subtasks) != len(skills.subtask_names):
             raise SkillMapError(f"{source}: {len(skills.experts)} expert entries for num_experts={skills.num_experts}, "
                                 f"{len(skills.subtasks)} subtask entries for {len(skills.subtask_names)} subtask_names")
@@ -150,7 +150,7 @@ class SkillMap:
         path = Path(path)
         if not path.is_file():
             raise SkillMapError(f"{path}: no skill map; make it with `moedp analyze --run RUN` "
-                                f"or moedp.analysis.skills.build_skill_map(RUN)")
+                                f"or moedp.skills.build.build_skill_map(RUN)")
         return cls.from_json(path.read_text(), source=str(path))
 
 

@@ -86,7 +86,7 @@ def build_tuner(spec: SweepSpec, retries: int) -> tuple[tune.Tuner, bool]:
 
 def collect_missing_demos(spec: SweepSpec | AutoMoeSpec, workers: int) -> None:
     """Demos before trials: two trials of one task must not both collect its file."""
-    from moedp.collect import collect
+    from moedp.demos.collect import collect
     from moedp.sweep.cell import stage
     from moedp.sweep.grid import dataset_path
 

@@ -1,0 +1,5 @@
+"""Skills: which experts carry which subtask of a task (paper Fig. 4), what control forces.
+
+skill_map.py  the SkillMap type and RUN/skill_map.json (written by `moedp analyze`)
+build.py      building a run's SkillMap from its demos (the encoder and router run offline)
+"""
