@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from moedp.policy import MoE, MoEConfig, RouterOverride, entropy_loss, load_balance_loss
-from moedp.policy.moe import stack_per_expert_keys, stack_per_expert_optimizer_state
+from moedp.policy.migration import stack_per_expert_keys, stack_per_expert_optimizer_state
 
 # z_b is the b-th unit vector, so the router logits of sample b are column b of W_g.
 LOGITS = [[2.0, 1.0, 0.0, 0.0], [0.0, 3.0, 0.0, 1.0], [1.0, 0.0, 0.0, 2.0]]

@@ -34,7 +34,7 @@ from moedp.data.lerobot import convert, is_lerobot_folder, policy_features
 from moedp.errors import ConfigError, DataError, MoedpError, RunFolderError
 from moedp.evaluation.loop import EvalError, conditions_for, evaluate
 from moedp.policy import EMA, DiffusionPolicy
-from moedp.policy.moe import stack_per_expert_optimizer_state
+from moedp.policy.migration import stack_per_expert_optimizer_state
 from moedp.policy.precision import AUTO as AUTO_PRECISION
 from moedp.policy.precision import apply_precision, resolve_precision
 from moedp.policy.variants import get_variant
