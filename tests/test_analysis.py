@@ -43,7 +43,8 @@ def test_independent_assignment_has_nmi_near_zero():
     counts = co_occurrence(rng.integers(0, 8, 200_000), rng.integers(0, 4, 200_000), 8, 4)
     assert nmi(counts) < 1e-3
     assert purity(counts) == pytest.approx(0.25, abs=0.01)  # the largest of 4 equal shares
-    record = RoutingRecord.from_probs(np.eye(8)[rng.integers(0, 8, 1000)], rng.integers(0, 4, 1000))
+    dominant = rng.integers(0, 8, 1000)
+    record = RoutingRecord(np.eye(8)[dominant], dominant, rng.integers(0, 4, 1000))
     assert summarize(record, 4)["purity_chance"] == pytest.approx(0.25, abs=0.05)
 
 
@@ -63,7 +64,7 @@ def test_utilisation_entropy_and_unlabelled_calls():
     probs = np.array([[1.0, 0, 0, 0], [0.25, 0.25, 0.25, 0.25], [0, 1.0, 0, 0]])
     assert mean_entropy(probs) == pytest.approx(math.log(4) / 3)
     assert utilisation([0, 0, 1, 3], 4).tolist() == [0.5, 0.25, 0.0, 0.25]
-    record = RoutingRecord.from_probs(probs, [0, 1, 2])  # 2 == "all done" for 2 subtasks
+    record = RoutingRecord(probs, np.argmax(probs, axis=1), [0, 1, 2])  # 2 == "all done" for 2 subtasks
     summary = summarize(record, num_subtasks=2)
     assert summary["calls"] == 3 and summary["labelled_calls"] == 2
     assert summary["co_occurrence"] == [[1, 1], [0, 0], [0, 0], [0, 0]]
@@ -87,7 +88,7 @@ def synthetic_record(rng, steps=400):
     logits = rng.normal(size=(steps, NUM_EXPERTS))
     logits[np.arange(steps), dominant] += 8
     probs = np.exp(logits) / np.exp(logits).sum(axis=1, keepdims=True)
-    return RoutingRecord.from_probs(probs, subtask)
+    return RoutingRecord(probs, np.argmax(probs, axis=1), subtask)
 
 
 def test_skill_map_finds_the_expert_of_each_subtask_and_round_trips(tmp_path):
@@ -150,7 +151,7 @@ def fake_evaluation(out_dir, rng):
 
 
 def test_demo_routing_uses_the_policy_router_on_every_step(tiny_run):
-    from moedp.analysis.runs import load_run_policy
+    from moedp.run_folder.loader import load_run_policy
 
     routing = route_run_demos(tiny_run)
     assert routing.probs.shape == (180, NUM_EXPERTS) and routing.checkpoint == "latest"

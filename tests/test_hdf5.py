@@ -6,7 +6,7 @@ import h5py
 import numpy as np
 import pytest
 
-from moedp.data.hdf5 import (DatasetError, DatasetWriter, DemoFile, list_demos, read_demo, read_env_args,
+from moedp.data.hdf5 import (DatasetError, DatasetWriter, DemoFile, read_demo,
                              subtask_term_signals, write_dataset)
 
 SUBTASKS = ["pick_a", "place_a", "pick_b"]
@@ -34,9 +34,8 @@ def test_round_trip(tmp_path):
     assert write_dataset(out, demos, ENV_ARGS, SUBTASKS) == ["demo_0", "demo_1", "demo_2"]
     assert not (tmp_path / "toy.hdf5.tmp").exists()
 
-    assert read_env_args(out) == ENV_ARGS
-    assert list_demos(out) == ["demo_0", "demo_1", "demo_2"]
     with DemoFile(out) as f:
+        assert f.env_args == ENV_ARGS and f.demos == ["demo_0", "demo_1", "demo_2"]
         assert f.subtask_names == SUBTASKS
         for name, demo in zip(f.demos, demos):
             back = f.read_demo(name)
@@ -87,7 +86,9 @@ def test_existing_file_survives_failed_rewrite(tmp_path):
     bad["actions"] = bad["actions"][:5]
     with pytest.raises(DatasetError, match="differ in length"):
         write_dataset(out, [make_demo(rng, 10), bad], ENV_ARGS, SUBTASKS)
-    assert list_demos(out) == ["demo_0"] and sorted(p.name for p in tmp_path.iterdir()) == ["toy.hdf5"]
+    with DemoFile(out) as f:
+        assert f.demos == ["demo_0"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["toy.hdf5"]
 
 
 def test_writer_rejects_bad_demos(tmp_path):
@@ -123,15 +124,18 @@ def test_reader_errors_name_file_and_key(tmp_path):
     no_data = tmp_path / "no_data.hdf5"
     h5py.File(no_data, "w").close()
     with pytest.raises(DatasetError, match=r"no_data\.hdf5: missing key 'data'"):
-        list_demos(no_data)
+        with DemoFile(no_data) as f:
+            f.demos
 
     no_demos = tmp_path / "no_demos.hdf5"
     with h5py.File(no_demos, "w") as f:
         f.create_group("data")
     with pytest.raises(DatasetError, match=r"no_demos\.hdf5: 'data' holds no demos"):
-        list_demos(no_demos)
+        with DemoFile(no_demos) as f:
+            f.demos
     with pytest.raises(DatasetError, match=r"no_demos\.hdf5: missing attribute 'data.attrs\['env_args'\]'"):
-        read_env_args(no_demos)
+        with DemoFile(no_demos) as f:
+            f.env_args
 
     out = tmp_path / "toy.hdf5"
     write_dataset(out, [make_demo(np.random.default_rng(4), 10)], ENV_ARGS, SUBTASKS)

@@ -130,7 +130,7 @@ def test_override_with_weights_and_per_sample():
     layer, z = make_layer()
     out, routing = layer(z, RouterOverride.experts({1: 0.25, 2: 0.75}, 4))
     torch.testing.assert_close(out, 0.25 * expert(layer, 1, z) + 0.75 * expert(layer, 2, z))
-    torch.testing.assert_close(routing.dense_weights()[0], torch.tensor([0.0, 0.25, 0.75, 0.0]))
+    assert dict(zip(routing.indices[0].tolist(), routing.weights[0].tolist())) == {1: 0.25, 2: 0.75}
     out, routing = layer(z, RouterOverride.per_sample([3, 0, 2], 4))
     assert routing.indices[:, 0].tolist() == [3, 0, 2]
     torch.testing.assert_close(out[1], expert(layer, 0, z[1]))

@@ -58,12 +58,6 @@ class RoutingRecord:
         return self.probs.shape[1]
 
     @classmethod
-    def from_probs(cls, probs: np.ndarray, subtask: np.ndarray) -> "RoutingRecord":
-        """A record without overrides: the dominant expert is the router's argmax."""
-        probs = np.asarray(probs)
-        return cls(probs, probs.argmax(axis=1), subtask)
-
-    @classmethod
     def concatenate(cls, records: list["RoutingRecord"]) -> "RoutingRecord":
         if not records:
             raise ValueError("routing record: nothing to concatenate")

@@ -403,16 +403,6 @@ class DemoFile:
         self.close()
 
 
-def read_env_args(path: str | os.PathLike) -> dict[str, Any]:
-    with DemoFile(path) as f:
-        return f.env_args
-
-
-def list_demos(path: str | os.PathLike) -> list[str]:
-    with DemoFile(path) as f:
-        return f.demos
-
-
 def read_demo(path: str | os.PathLike, demo: str | int) -> dict[str, Any]:
     with DemoFile(path) as f:
         return f.read_demo(demo)

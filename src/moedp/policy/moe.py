@@ -42,11 +42,6 @@ class RoutingInfo:
     def num_experts(self) -> int:
         return self.probs.shape[-1]
 
-    def dense_weights(self) -> torch.Tensor:
-        """(..., N) combine weights actually applied (zero for experts that were not selected)."""
-        dense = torch.zeros_like(self.probs)
-        return dense.scatter_add(-1, self.indices, self.weights.to(dense.dtype))
-
     def detach(self) -> "RoutingInfo":
         return RoutingInfo(self.logits.detach(), self.probs.detach(), self.indices.detach(),
                            self.weights.detach(), self.overridden)

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numpy as np
 
 from moedp.sim.world import World
 
@@ -47,10 +46,6 @@ class Disturbance:
         world.set_pose(self.object_name, self._initial_pos, self._initial_quat)
         self.fired, self.fired_at = True, step
         return True
-
-    @property
-    def initial_pose(self) -> tuple[np.ndarray, np.ndarray]:
-        return self._initial_pos.copy(), self._initial_quat.copy()
 
     def info(self) -> dict:
         return {"object": self.object_name, "fired": self.fired, "step": self.fired_at}

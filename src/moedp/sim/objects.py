@@ -64,12 +64,3 @@ class Container(CompositeObject):
             density=1000.0,
         )
 
-    @property
-    def floor_top(self) -> float:
-        """Height of the inner floor surface relative to the body origin."""
-        return -self.height / 2 + self.wall
-
-    @property
-    def inner_extents(self) -> np.ndarray:
-        """Half extents of the region counted as "in the container", around its origin."""
-        return np.array([*self.inner_half, self.height / 2])
