@@ -44,10 +44,10 @@ from moedp.skills.build import load_or_build_skill_map
 from moedp.control.context import ObjectColumns, object_columns
 from moedp.control.oracle import OracleController
 from moedp.control.order import EXPERT_CHOICES, parse_order
-from moedp.control.rollout import CONTROL_FILE, control_report
+from moedp.control.rollout import control_report
 from moedp.data.hdf5 import DemoFile
 from moedp.evaluation.loop import evaluate
-from moedp.run_folder import LATEST, RunFolder
+from moedp.run_folder import CONTROL_FILE, LATEST, RunFolder
 
 OBJECT_KEY = "object"
 

@@ -188,12 +188,9 @@ def test_the_task_index_is_the_registry():
 
 
 def test_the_light_copies_of_library_constants_agree():
-    from moedp.commands.control import CONTROL_FILE
     from moedp.commands.demo import BUNDLED_TASK
 
-    assert re.search(rf'^BUNDLED_TASK = "{BUNDLED_TASK}"', (SRC / "moedp" / "demo.py").read_text(), re.M)
-    assert re.search(rf'^CONTROL_FILE = "{CONTROL_FILE}"', (SRC / "moedp" / "control" / "rollout.py").read_text(),
-                     re.M)
+    assert re.search(rf'^BUNDLED_TASK = "{BUNDLED_TASK}"', (SRC / "moedp" / "apps" / "demo.py").read_text(), re.M)
 
 
 PROGRESS = """

@@ -11,8 +11,8 @@ from moedp.commands import CHECKPOINT_DEFAULT, CHECKPOINT_HELP, RUN_HELP, condit
 from moedp.control.order import CONTEXTS, EXPERT_CHOICES
 from moedp.control.registry import CONTROLLERS
 from moedp.evaluation.conditions import CONDITIONS_HELP
+from moedp.run_folder import CONTROL_FILE
 
-CONTROL_FILE = "control.json"  # moedp.control.rollout.CONTROL_FILE, without its imports (test_cli_voice.py)
 # the controller-specific options, handed to the controller's build() as ControllerSetup.options
 CONTROLLER_OPTIONS = ("frame", "vlm_url", "vlm_model", "vlm_api_key", "vlm_every", "vlm_timeout", "vlm_size",
                       "vlm_demo_frames", "vlm_refresh")

@@ -36,9 +36,7 @@ from moedp.control.context import DemoContext
 from moedp.control.order import CONTEXTS, ControlError, completion_order, done_steps, followed_order, parse_order
 from moedp.control.registry import ControllerSetup, build_controller
 from moedp.evaluation.loop import EvalResult, conditions_for, evaluate
-from moedp.run_folder import open_run
-
-CONTROL_FILE = "control.json"
+from moedp.run_folder import CONTROL_FILE, open_run
 
 
 @dataclass

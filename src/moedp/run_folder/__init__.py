@@ -45,6 +45,7 @@ if TYPE_CHECKING:  # imported where used: reading a run's paths needs none of th
 
 CONFIG_FILE = "config.json"
 SKILL_MAP_FILE = "skill_map.json"  # the format: moedp.skills.skill_map
+CONTROL_FILE = "control.json"  # RUN/control/<name>/: what moedp control found (moedp.control.rollout)
 BEST, LATEST = "best", "latest"  # RUN/checkpoints/<name>: the best evaluated one (if the run evaluates), the last
 CHECKPOINT_NAMES = (BEST, LATEST)  # the default order: the first that exists is used
 POLICY_FILES = ("config.json", "model.safetensors")  # a policy folder (moedp.policy.checkpoint)
@@ -141,8 +142,12 @@ class RunFolder:
         """Where moedp analyze writes the skill map."""
         return self.out / SKILL_MAP_FILE
 
+    @property
+    def control_root(self) -> Path:
+        return self.out / "control"
+
     def control_dir(self, name: str) -> Path:
-        return self.out / "control" / name
+        return self.control_root / name
 
     @property
     def vlm_knowledge_path(self) -> Path:
