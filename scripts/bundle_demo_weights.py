@@ -14,15 +14,15 @@ import argparse
 import json
 from pathlib import Path
 
-from moedp.policy import DiffusionPolicy
-from moedp.run_folder import LATEST, RunFolder
+from moedp.report.export import save_half_weights
+from moedp.run_folder import RunFolder
 
 PACKAGE = Path(__file__).resolve().parents[1] / "src" / "moedp" / "demo_weights"
 
 
 def bundle(run: Path, out: Path) -> dict:
     folder = RunFolder(run)
-    DiffusionPolicy.from_pretrained(folder.resolve_checkpoint(LATEST)[1]).save_pretrained(out, half=True)
+    save_half_weights(run, out)
     run_config = folder.read_config()
     summary = json.loads(folder.summary_path.read_text())
     final = folder.eval_root / "final" / "eval.json"

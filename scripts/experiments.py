@@ -12,7 +12,7 @@
     python scripts/experiments.py automoe --tasks table_cleanup kitchen_cleanup --seeds 0 1 2
         [--variants chosen adaptive] [--root runs/automoe] [--reference runs/cpu_lowdim] [--samples 16] [--rung-steps 2000] [--rungs 4]
         [--score-top 3] [--score-episodes 20] [same options as table1]
-    python scripts/experiments.py export --root runs/cpu_lowdim --to results/cpu_lowdim
+    python scripts/experiments.py export --root runs/cpu_lowdim --to results/cpu_lowdim   # = moedp export
     moedp report results/cpu_lowdim --controls results/control_remedies --automoe results/automoe --out docs/results.md --notes results/NOTES.md --overwrite
 
 Every stage is skipped when its output exists and resumed when it was interrupted, so a
@@ -20,16 +20,15 @@ command can be run again and again on a machine that may stop at any moment. Per
 method, seed) the run folder is ROOT/<task>/<method>/seed<k>/ (ablation variants:
 ROOT/<task>/moe_dp_<variant>/seed<k>/, LE being the plain moe_dp run; moedp.sweep.grid) and its
 final evaluation RUN/eval/final/eval.json. `control` steers the table1 MoE-DP run (RUN/control/...).
-`export` copies the small JSON files (config, summary, metrics, evaluations, control) and the
-final EMA weights in float16 (RUN/checkpoints/latest/policy, ~1-2 MB; no optimiser state), for
-committing; it skips runs still training or not yet evaluated.
+`export` is `moedp export` (moedp.report.export): the small JSON files (config, summary, metrics,
+evaluations, control) and the final EMA weights in float16 (RUN/checkpoints/latest/policy, ~1-2
+MB; no optimiser state), for committing; it skips runs still training or not yet evaluated.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import shutil
 import sys
 from pathlib import Path
 
@@ -37,18 +36,13 @@ from moedp.cli import main as moedp
 from moedp.commands import conditions as condition_grammar
 from moedp.control.order import CONTEXTS, EXPERT_CHOICES
 from moedp.policy.variants import VARIANTS as METHODS
-from moedp.report.runs import read_run
-from moedp.run_folder import LATEST, RunFolder
-from moedp.sweep.auto_moe import BEST_FILE, SEARCH_FOLDER, is_trial
-from moedp.sweep.grid import ABLATION_VARIANTS, cell_dir, final_eval_dir
+from moedp.report.export import export_runs
+from moedp.run_folder import CONTROL_FILE, LATEST, RunFolder
+from moedp.sweep.auto_moe import BEST_FILE, SEARCH_FOLDER
+from moedp.sweep.grid import ABLATION_VARIANTS, cell_dir
 from moedp.training.resolve import read_set_file
 
 VARIANTS = ["LE", *(name.removeprefix("moe_dp_") for name in ABLATION_VARIANTS)]  # paper Table V
-
-
-def final_eval_file(run: Path) -> Path:
-    """The run's final evaluation: the cell the tables read."""
-    return final_eval_dir(run) / "eval.json"
 
 
 def ensure_analyzed(run: Path, workers: int) -> None:
@@ -99,7 +93,7 @@ def control(args: argparse.Namespace) -> None:
                               "--episodes", str(args.episodes), "--workers", str(args.workers),
                               "--checkpoint", LATEST, "--expert-choice", args.expert_choice,
                               "--context", args.context, "--out", str(out)]) == 0
-            summary = json.loads((out / "control.json").read_text())["summary"]
+            summary = json.loads((out / CONTROL_FILE).read_text())["summary"]
             print(f"{task} seed{seed} {args.controller} {args.order}: {summary['successes']}/{summary['episodes']}")
 
 
@@ -147,55 +141,10 @@ def automoe_summary(args: argparse.Namespace) -> str:
     return "\n".join(automoe_markdown(reference, read_automoe([args.root])))
 
 
-def keep_weights(run: Path, dst: Path) -> bool:
-    """The run's final EMA weights as float16 (~1-2 MB), so that evaluation, control and analysis
-    run on them later without retraining; False where the run has none (runs before 2026-12-18)."""
-    src, out = (RunFolder(folder).checkpoint(LATEST) / "policy" for folder in (run, dst))
-    if out.is_dir() or not src.is_dir():
-        return out.is_dir()
-    from moedp.policy import DiffusionPolicy
-
-    DiffusionPolicy.from_pretrained(src).save_pretrained(out, half=True)
-    return True
-
-
-EXPORTED = ("config.json", "summary.json", "metrics.jsonl", "eval/*/eval.json", "control/*/control.json", "control/*/eval.json",
-            "analysis/analysis.json", "analysis/skill_map.json")
-
-
 def export(args: argparse.Namespace) -> None:
-    """Copy every run's small JSON files from ROOT to TO, keeping the layout, and its final EMA
-    weights in float16 (not the training checkpoints: optimiser state, full-precision copies)."""
-    copied = weights = 0
-    for marker in sorted(args.root.rglob("summary.json")):  # a run folder (checkpoints hold config.json too)
-        run = marker.parent
-        progress = json.loads(marker.read_text())
-        trial = is_trial(run)  # an --auto-moe trial: ASHA may stop it early; no final evaluation, no weights
-        if not trial and progress.get("step", 0) < progress.get("total_steps", 0):  # summary.json is rewritten at each checkpoint
-            print(f"skipped {run}: still training ({progress['step']}/{progress['total_steps']} steps)")
-            continue
-        if not trial and not final_eval_file(run).is_file():  # being evaluated now: the tables need its final cell
-            print(f"skipped {run}: trained, final evaluation not written yet")
-            continue
-        for pattern in EXPORTED:
-            for src in run.glob(pattern):
-                dst = args.to / src.relative_to(args.root)
-                dst.parent.mkdir(parents=True, exist_ok=True)
-                shutil.copyfile(src, dst)
-                copied += 1
-        # runs from before summary.json carried the wall time: keep the one the report found in
-        # the checkpoint, which is not exported
-        summary = args.to / run.relative_to(args.root) / "summary.json"
-        data = json.loads(summary.read_text())
-        if data.get("wall_seconds") is None and (wall := read_run(run).wall_seconds) is not None:
-            data["wall_seconds"] = round(wall, 1)
-            summary.write_text(json.dumps(data, indent=1) + "\n")
-        if trial:
-            if (best := run.parent / BEST_FILE).is_file():
-                shutil.copyfile(best, args.to / best.relative_to(args.root))
-        else:
-            weights += keep_weights(run, args.to / run.relative_to(args.root))
-    print(f"copied {copied} files from {args.root} to {args.to}; {weights} runs there have kept weights")
+    """`moedp export`: the runs' small JSON files and float16 EMA weights, for committing."""
+    done = export_runs(args.root, args.to)
+    print(f"copied {done.copied} files from {args.root} to {args.to}; {done.weights} runs there have kept weights")
 
 
 def main() -> None:

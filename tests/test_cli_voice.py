@@ -76,6 +76,7 @@ WRONG = {
     "sweep": (["sweep", "--tasks", "table_cleanup", "--retries", "-1"], "--retries: must be >= 0"),
     "report": (["report", "{w}/no_runs", "--out", "r.md"], "no_runs: no such file or folder"),
     "compare": (["compare", "{w}/run", "{w}/no_runs"], "no_runs: no such file or folder"),
+    "export": (["export", "--root", "{w}/no_runs", "--to", "results"], "no_runs: no such folder"),
     "tasks": (["tasks", "--all"], "unrecognized arguments: --all"),
     "inspect": (["inspect", "{w}/run"], "is a run folder; moedp inspect reads demo files"),
     "serve": (["serve", "--run", "{w}/run", "--port", "70000"], "--port: must be in [0, 65535]"),

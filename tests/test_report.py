@@ -302,8 +302,7 @@ def test_export_keeps_float16_weights_not_training_checkpoints_and_skips_unfinis
     (trial / "summary.json").write_text(json.dumps({"step": 2000, "total_steps": 9500, "wall_seconds": 60.0}))
     policy.save_pretrained(trial / "checkpoints" / "latest" / "policy")
     (trial.parent / "best.set").write_text("policy.moe.num_experts=8\n")
-    script = Path(__file__).parents[1] / "scripts" / "experiments.py"
-    out = subprocess.run([sys.executable, str(script), "export", "--root", str(root), "--to", str(to)],
+    out = subprocess.run([sys.executable, "-m", "moedp", "export", "--root", str(root), "--to", str(to)],
                          capture_output=True, text=True, check=True).stdout
     exported = to / TASK / "dp" / "seed0"
     assert (exported / "eval" / "final" / "eval.json").is_file() and (exported / "metrics.jsonl").is_file()

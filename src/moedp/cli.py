@@ -32,6 +32,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "sweep": ("moedp.commands.sweep", "a task x method x seed grid of training + evaluation runs on Ray Tune (local, or RAY_ADDRESS)"),
     "report": ("moedp.commands.report", "the paper's tables (DP vs MoE-DP, ablation, control) and figures from run folders"),
     "compare": ("moedp.commands.compare", "two sets of runs side by side, seed for seed (e.g. fp32 against bf16)"),
+    "export": ("moedp.commands.export", "finished runs' small files and float16 weights, for committing (moedp report reads them)"),
     "tasks": ("moedp.commands.tasks", "list simulation tasks, their subtasks and disturbance objects"),
     "inspect": ("moedp.commands.inspect", "summarise a demo file (ours, robomimic, MimicGen) or a LeRobot v3 folder: keys, shapes, actions"),
     "serve": ("moedp.commands.serve", "serve a run's policy to a robot over WebSocket (act, reset, expert override)"),
