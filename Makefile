@@ -1,6 +1,6 @@
 # Two commands do all the set-up on a fresh machine (Python 3.11, pip, gcc, make):
 #   make demo   creates .venv, installs moedp, runs the main job
-#   make test   creates .venv, installs moedp with test extras, runs the test suite
+#   make test   creates .venv, installs moedp with test extras, runs ruff and the test suite
 VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
@@ -18,9 +18,11 @@ demo: $(STAMP)
 
 # one test file per core (--dist loadfile: a file's module fixtures are built once)
 test: $(STAMP)
+	$(PY) -m ruff check .
 	MUJOCO_GL=egl $(PY) -m pytest -q -n auto --dist loadfile
 
 test-fast: $(STAMP)
+	$(PY) -m ruff check .
 	MUJOCO_GL=egl $(PY) -m pytest -q -n auto --dist loadfile -m "not slow"
 
 bench: $(STAMP)
