@@ -21,6 +21,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from moedp import sim
     from moedp.evaluation.loop import evaluate, format_summary
+
     from helpers import untrained_policy
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])

@@ -14,7 +14,7 @@ import time
 import numpy as np
 import torch
 
-from moedp.policy import DiffusionConfig, DiffusionPolicy, EncoderConfig, MoEConfig, PolicyConfig, UnetConfig
+from moedp.policy import DiffusionPolicy, EncoderConfig, MoEConfig, PolicyConfig, UnetConfig
 
 CPU_LOWDIM = dict(  # the cpu_lowdim preset's shapes (table_cleanup's 30-dim object vector)
     encoder=EncoderConfig(cameras=(), lowdim={"robot0_eef_pos": 3, "robot0_eef_quat": 4, "robot0_gripper_qpos": 2,

@@ -26,9 +26,9 @@ import numpy as np
 import torch
 
 from moedp.policy import DiffusionPolicy
-from moedp.training.presets import make_preset
 from moedp.serve.client import PolicyClient
 from moedp.serve.server import PolicyServer, PolicyService
+from moedp.training.presets import make_preset
 
 OBJECT_DIM = 30  # table_cleanup's object vector (the presets infer it from data)
 

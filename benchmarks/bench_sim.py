@@ -27,8 +27,9 @@ def steps_per_second(env_step, reset, actions) -> float:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from moedp import sim  # sets MUJOCO_GL before robosuite/mujoco load
     import robosuite
+
+    from moedp import sim  # sets MUJOCO_GL before robosuite/mujoco load
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--tasks", nargs="+", default=list(sim.TASK_NAMES), choices=sim.TASK_NAMES)

@@ -39,8 +39,6 @@ import numpy as np
 import torch
 
 from moedp import sim
-from moedp.run_folder.loader import load_run_policy
-from moedp.skills.build import load_or_build_skill_map
 from moedp.control.context import ObjectColumns, object_columns
 from moedp.control.oracle import OracleController
 from moedp.control.order import EXPERT_CHOICES, parse_order
@@ -48,6 +46,8 @@ from moedp.control.rollout import control_report
 from moedp.data.hdf5 import DemoFile
 from moedp.evaluation.loop import evaluate
 from moedp.run_folder import CONTROL_FILE, LATEST, RunFolder
+from moedp.run_folder.loader import load_run_policy
+from moedp.skills.build import load_or_build_skill_map
 
 OBJECT_KEY = "object"
 

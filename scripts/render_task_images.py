@@ -11,8 +11,9 @@ from pathlib import Path
 
 
 def main(argv: list[str] | None = None) -> int:
-    from moedp import sim  # sets MUJOCO_GL before mujoco loads
     import imageio.v3 as iio
+
+    from moedp import sim  # sets MUJOCO_GL before mujoco loads
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--tasks", nargs="+", default=list(sim.TASK_NAMES), choices=sim.TASK_NAMES)

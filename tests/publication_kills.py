@@ -43,6 +43,7 @@ def main(dataset: str, work: Path) -> dict:
     from moedp.training.checkpoint import find_checkpoint
     from moedp.training.config import TrainConfig
     from moedp.training.trainer import Trainer
+
     from test_train import tiny_config
 
     def child(run: Path, resume: bool, kill_at: int | None, until: int | None) -> tuple[str, list[dict]]:

@@ -5,7 +5,6 @@ import json
 import pytest
 import torch
 
-from helpers import write_synthetic
 from moedp.errors import ConfigError
 from moedp.policy import DiffusionPolicy
 from moedp.policy.config import MoEConfig
@@ -13,6 +12,8 @@ from moedp.policy.moe import MoE, RoutingInfo, load_balance_loss
 from moedp.training.config import TrainConfig, apply_overrides
 from moedp.training.presets import make_preset
 from moedp.training.trainer import Trainer
+
+from helpers import write_synthetic
 
 TINY = [
     "optim.batch_size=16", "optim.num_epochs=3", "optim.warmup_steps=2", "log.every_steps=1",

@@ -8,16 +8,25 @@ import numpy as np
 import pytest
 import torch
 
-from helpers import write_synthetic
 from moedp.analysis.demos import route_run_demos
 from moedp.analysis.evaluations import episode_record
-from moedp.analysis.metrics import (RoutingRecord, co_occurrence, mean_entropy, mutual_information, nmi, purity,
-                                    summarize, utilisation)
-from moedp.skills.build import load_or_build_skill_map
-from moedp.skills.skill_map import SkillMap, SkillMapError, skill_map_from_counts
+from moedp.analysis.metrics import (
+    RoutingRecord,
+    co_occurrence,
+    mean_entropy,
+    mutual_information,
+    nmi,
+    purity,
+    summarize,
+    utilisation,
+)
 from moedp.cli import main
 from moedp.evaluation.loop import EvalResult
+from moedp.skills.build import load_or_build_skill_map
+from moedp.skills.skill_map import SkillMap, SkillMapError, skill_map_from_counts
 from moedp.training.trainer import Trainer
+
+from helpers import write_synthetic
 from test_train import TINY, tiny_config
 
 NUM_EXPERTS = 4
@@ -214,6 +223,7 @@ def test_analyze_refuses_a_dp_run_and_names_missing_inputs(tmp_path, tiny_run, c
 @pytest.mark.slow
 def test_overlay_video_pairs_nominal_and_disturbed_episodes(tmp_path):
     from moedp.analysis.overlay import overlay_videos, read_frames
+
     from test_evaluate import untrained_policy
 
     videos = overlay_videos(untrained_policy(), "table_cleanup", tmp_path, episodes=1, max_steps=16,

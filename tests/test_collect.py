@@ -4,11 +4,12 @@ import h5py
 import numpy as np
 import pytest
 
-from helpers import write_excerpt
 from moedp.cli import main
-from moedp.demos.collect import CollectError, RandomStarts, collect, episode_seed
 from moedp.data.hdf5 import DemoFile
+from moedp.demos.collect import CollectError, RandomStarts, collect, episode_seed
 from moedp.demos.replay import replay
+
+from helpers import write_excerpt
 
 TASK = "table_cleanup"
 EPISODES = 2

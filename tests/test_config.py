@@ -75,8 +75,9 @@ def test_resume_with_a_bad_config_is_one_line(tmp_path):
 
 
 def test_a_run_folder_gives_its_typed_config_and_the_demos_it_trained_on(tmp_path):
-    from helpers import write_synthetic
     from moedp.run_folder import RunFolder, RunFolderError
+
+    from helpers import write_synthetic
 
     dataset = write_synthetic(tmp_path / "demos.hdf5", lengths=(30, 25, 40, 20))
     config = apply_overrides(TrainConfig(task="t").to_dict(), [f"data.dataset={dataset}", "data.valid_fraction=0.25",

@@ -18,15 +18,15 @@ from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 import numpy as np
 import pytest
 
-from moedp.skills.skill_map import skill_map_from_counts
 from moedp.cli import main
 from moedp.control import ControlError, OracleController, completion_order, followed_order, parse_order
 from moedp.control.order import done_steps
 from moedp.control.rollout import control_report
 from moedp.control.vlm import ChatClient, VLMController, VLMFailure, VLMSettings, parse_choice
-from moedp.evaluation.workers import WorkerPool
 from moedp.evaluation.loop import eval_env_spec, evaluate
+from moedp.evaluation.workers import WorkerPool
 from moedp.policy import DiffusionPolicy
+from moedp.skills.skill_map import skill_map_from_counts
 
 import helpers
 

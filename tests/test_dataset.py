@@ -4,9 +4,10 @@ import h5py
 import numpy as np
 import pytest
 
-from helpers import OBJECT_DIM, write_synthetic
 from moedp.data.dataset import SequenceDataset, load_episodes, resolve_lowdim, split_demos, window_starts
 from moedp.data.hdf5 import DatasetError
+
+from helpers import OBJECT_DIM, write_synthetic
 
 LOWDIM = {"robot0_eef_pos": 3, "robot0_gripper_qpos": 2, "object": OBJECT_DIM}
 

@@ -4,8 +4,8 @@ import json
 
 import pytest
 
-from moedp.cli import main as moedp
 from moedp.apps.demo import BUNDLED, BUNDLED_TASK
+from moedp.cli import main as moedp
 from moedp.evaluation.loop import conditions_for, eval_seed
 
 

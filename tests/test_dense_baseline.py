@@ -3,8 +3,8 @@
 import pytest
 import torch
 
-from moedp.training.config import TrainConfig
 from moedp.policy import DenseMlpConfig, DiffusionPolicy, MoEConfig, PolicyConfig
+from moedp.training.config import TrainConfig
 from moedp.training.presets import make_preset
 
 

@@ -13,9 +13,16 @@ import pytest
 
 from moedp.cli import main
 from moedp.demos.collect import episode_seed
+from moedp.evaluation.loop import (
+    EVAL_SEED_OFFSET,
+    EvalError,
+    conditions_for,
+    disturbance_of,
+    eval_env_spec,
+    eval_seed,
+    evaluate,
+)
 from moedp.evaluation.workers import EpisodeRunner, EpisodeStart, WorkerPool
-from moedp.evaluation.loop import (EVAL_SEED_OFFSET, EvalError, conditions_for, disturbance_of, eval_env_spec, eval_seed,
-                            evaluate)
 from moedp.policy import DiffusionPolicy
 from moedp.policy.moe import RouterOverride
 

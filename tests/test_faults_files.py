@@ -13,8 +13,8 @@ import time
 import pytest
 
 from moedp.cli import main as moedp
-from moedp.demos.collect import CollectError, collect
 from moedp.data.hdf5 import DemoFile
+from moedp.demos.collect import CollectError, collect
 
 TASK = "table_cleanup"
 
@@ -82,8 +82,9 @@ def refusal(path, alternative=False) -> str:
 def test_analyze_never_overwrites_an_earlier_analysis_unasked(tmp_path, capsys):
     import json
 
-    from helpers import write_synthetic
     from moedp.training.trainer import Trainer
+
+    from helpers import write_synthetic
     from test_train import tiny_config
 
     run = tmp_path / "run"
@@ -247,6 +248,7 @@ def test_a_full_disk_during_a_checkpoint_keeps_the_last_one_and_leaves_no_partia
 
 def test_a_read_only_output_folder_is_one_line_before_any_work(tmp_path, demos, capsys):
     from moedp.training.trainer import Trainer
+
     from test_train import tiny_config
 
     (tmp_path / "out").mkdir()

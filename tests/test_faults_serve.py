@@ -13,11 +13,12 @@ import torch
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
+from moedp.commands.serve import resolve_token
 from moedp.policy import NonFiniteError, RouterOverride
 from moedp.serve.client import PolicyClient, PolicyServerError
-from moedp.commands.serve import resolve_token
-from moedp.serve.protocol import MAX_OBJECTS, ProtocolError, pack, request, unpack
-from moedp.serve.server import TOKEN_ENV, PolicyServer, PolicyService
+from moedp.serve.protocol import MAX_OBJECTS, TOKEN_ENV, ProtocolError, pack, request, unpack
+from moedp.serve.server import PolicyServer, PolicyService
+
 from test_serve import LOWDIM, in_process, observation, tiny_policy
 
 

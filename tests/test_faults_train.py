@@ -13,18 +13,19 @@ import numpy as np
 import pytest
 import torch
 
-from helpers import synthetic_demo, write_synthetic
-from moedp.run_folder import resolve_checkpoint
 from moedp.cli import main as moedp
-from moedp.training.config import TrainConfig
 from moedp.data.hdf5 import write_dataset
+from moedp.errors import DataError
 from moedp.policy import CheckpointError, DiffusionPolicy
 from moedp.policy.checkpoint import save_checkpoint
+from moedp.run_folder import resolve_checkpoint
 from moedp.training.checkpoint import find_checkpoint
-from moedp.errors import DataError
+from moedp.training.config import TrainConfig
 from moedp.training.trainer import Trainer, TrainingError
+
+from helpers import synthetic_demo, write_synthetic
 from test_faults_files import said
-from test_train import TINY, losses, tiny_config
+from test_train import losses, tiny_config
 
 DEAD_PID = 2**22 + 12345  # above Linux's pid_max: no such process
 

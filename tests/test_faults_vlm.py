@@ -12,6 +12,7 @@ import pytest
 
 from moedp.control import ControlError
 from moedp.control.vlm import MAX_BODY_BYTES, ChatClient, VLMController, VLMFailure, VLMSettings, parse_choice
+
 from test_control import NAMES, RED_FIRST, CannedVLM, forced, info, skill_map
 
 

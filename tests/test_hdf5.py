@@ -6,8 +6,14 @@ import h5py
 import numpy as np
 import pytest
 
-from moedp.data.hdf5 import (DatasetError, DatasetWriter, DemoFile, read_demo,
-                             subtask_term_signals, write_dataset)
+from moedp.data.hdf5 import (
+    DatasetError,
+    DatasetWriter,
+    DemoFile,
+    read_demo,
+    subtask_term_signals,
+    write_dataset,
+)
 
 SUBTASKS = ["pick_a", "place_a", "pick_b"]
 ENV_ARGS = {"env_name": "toy", "type": 1, "env_kwargs": {"control_freq": 20}, "task": "toy",

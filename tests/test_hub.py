@@ -16,15 +16,20 @@ import pytest
 import torch
 from huggingface_hub import constants, get_cached_repo_tree, scan_cache_dir, snapshot_download
 from huggingface_hub._tree_cache import TreeCacheEntry, write_tree_cache
-from huggingface_hub.file_download import (_cache_commit_hash_for_specific_revision, _create_symlink,
-                                           _get_pointer_path, repo_folder_name)
+from huggingface_hub.file_download import (
+    _cache_commit_hash_for_specific_revision,
+    _create_symlink,
+    _get_pointer_path,
+    repo_folder_name,
+)
 from huggingface_hub.utils.sha import git_hash
 
-from helpers import write_synthetic
 from moedp import hub
 from moedp.cli import main
 from moedp.policy import CheckpointError, DiffusionPolicy
 from moedp.run_folder import RunFolder, RunFolderError, open_run, resolve_checkpoint
+
+from helpers import write_synthetic
 
 RESULTS = Path(__file__).resolve().parents[1] / "results"
 KEPT_RUN = RESULTS / "cpu_lowdim" / "table_cleanup" / "dp_mlp" / "seed0"  # real weights and a 50-episode eval

@@ -8,9 +8,10 @@ import h5py
 import numpy as np
 import pytest
 
-from external_formats import MIMICGEN_OBJECT_DIM, MIMICGEN_SIGNALS, mimicgen_labels, write_mimicgen_hdf5
 from moedp.cli import main as moedp
 from moedp.data.inspect import hdf5_summary, lerobot_summary
+
+from external_formats import MIMICGEN_OBJECT_DIM, MIMICGEN_SIGNALS, mimicgen_labels, write_mimicgen_hdf5
 
 LENGTHS = (20, 24, 18)
 
@@ -44,7 +45,8 @@ def test_inspect_a_mimicgen_file(mimicgen_file, capsys):
 
 
 def test_inspect_a_lerobot_folder_gives_the_hdf5_summary(tmp_path, capsys):
-    from test_lerobot import ACTION_DIM, LENGTHS as EPISODES, write_lerobot_v3
+    from test_lerobot import ACTION_DIM, write_lerobot_v3
+    from test_lerobot import LENGTHS as EPISODES
 
     folder = write_lerobot_v3(tmp_path / "so100")
     s = lerobot_summary(folder)

@@ -8,10 +8,11 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-import helpers
 from moedp.cli import main as moedp
 from moedp.data.hdf5 import DatasetError, DemoFile
 from moedp.data.lerobot import convert
+
+import helpers
 
 FPS = 10
 LENGTHS = (12, 10, 14)  # three episodes, back to back in one parquet and one mp4 per camera

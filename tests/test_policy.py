@@ -7,7 +7,13 @@ import pytest
 import torch
 
 from moedp.policy import (
-    CheckpointError, DiffusionConfig, DiffusionPolicy, EncoderConfig, MoEConfig, PolicyConfig, RouterOverride,
+    CheckpointError,
+    DiffusionConfig,
+    DiffusionPolicy,
+    EncoderConfig,
+    MoEConfig,
+    PolicyConfig,
+    RouterOverride,
     UnetConfig,
 )
 from moedp.policy.checkpoint import CONFIG_FILE, WEIGHTS_FILE

@@ -7,11 +7,12 @@ import numpy as np
 import pytest
 import torch
 
-from helpers import write_synthetic
 from moedp.policy import DiffusionPolicy
 from moedp.policy.precision import PrecisionError, cpu_bf16_flags, resolve_precision
 from moedp.training.config import TrainConfig
 from moedp.training.trainer import Trainer
+
+from helpers import write_synthetic
 
 BUNDLED = __import__("moedp.apps.demo", fromlist=["BUNDLED"]).BUNDLED
 

@@ -3,7 +3,6 @@
 import json
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
 
@@ -11,8 +10,16 @@ from moedp.cli import main as moedp
 from moedp.report.automoe import automoe_markdown, read_automoe
 from moedp.report.page import split_notes
 from moedp.report.runs import ReportError, aux_variant, find
-from moedp.report.tables import (ablation_markdown, ablation_skills_markdown, cell, control_markdown, headline_markdown,
-                                 parameters_markdown, recovery_markdown, table1_markdown)
+from moedp.report.tables import (
+    ablation_markdown,
+    ablation_skills_markdown,
+    cell,
+    control_markdown,
+    headline_markdown,
+    parameters_markdown,
+    recovery_markdown,
+    table1_markdown,
+)
 
 TASK = "table_cleanup"
 MOE = {"num_experts": 16, "top_k": 2, "load_balance_weight": 0.1, "entropy_weight": 0.01}

@@ -10,7 +10,15 @@ import pytest
 import torch
 from torch import nn
 
-from moedp.policy import DiffusionConfig, DiffusionPolicy, EncoderConfig, MlpDenoiserConfig, MoEConfig, PolicyConfig, UnetConfig
+from moedp.policy import (
+    DiffusionConfig,
+    DiffusionPolicy,
+    EncoderConfig,
+    MlpDenoiserConfig,
+    MoEConfig,
+    PolicyConfig,
+    UnetConfig,
+)
 from moedp.policy.sampling import ddim_coefficients
 from moedp.policy.unet import conv_as_matmul
 

@@ -11,13 +11,13 @@ import numpy as np
 import pytest
 import torch
 
-from moedp.run_folder import SKILL_MAP_FILE
-from moedp.skills.skill_map import skill_map_from_counts
 from moedp.cli import main as moedp
 from moedp.policy import DiffusionConfig, DiffusionPolicy, EncoderConfig, MoEConfig, PolicyConfig, UnetConfig
+from moedp.run_folder import SKILL_MAP_FILE
 from moedp.serve.client import PolicyClient, PolicyServerError
 from moedp.serve.protocol import pack, request, unpack
 from moedp.serve.server import PolicyServer, PolicyService
+from moedp.skills.skill_map import skill_map_from_counts
 
 LOWDIM = {"robot0_eef_pos": 3, "object": 4}
 MAX_BYTES = 64 * 1024

@@ -6,6 +6,7 @@ import pytest
 
 from moedp import sim
 from moedp.sim.fixtures import Drawer
+
 from helpers import run_expert_episode
 
 TASKS = {"hammer_cleanup": "hammer", "mug_cleanup": "mug"}  # task -> its object

@@ -5,12 +5,13 @@ in order) and the disturbance (fires once, the expert recovers)."""
 import numpy as np
 import pytest
 
-from helpers import run_expert_episode
 from moedp import sim
 from moedp.sim.coffee_machine import CoffeeMachine
 from moedp.sim.fixtures import Drawer
 from moedp.sim.primitives import Swing
 from moedp.sim.tableware import Bowl
+
+from helpers import run_expert_episode
 
 SUBTASKS = {
     "duck_place_drawer_close": ("pick_duck", "place_duck", "close_drawer"),

@@ -4,14 +4,15 @@ serving board), the task specs, the scripted expert and the disturbance."""
 import numpy as np
 import pytest
 
-from helpers import run_expert_episode
 from moedp import sim
-from moedp.sim.fixtures import Drawer
 from moedp.sim.env import TaskEnv
+from moedp.sim.fixtures import Drawer
 from moedp.sim.kitchenware import Pot, ServingBoard, Stove
 from moedp.sim.primitives import Expert, Servo
 from moedp.sim.task import Movable, Placement
 from moedp.sim.tasks.kitchen import Kitchen
+
+from helpers import run_expert_episode
 
 SUBTASKS = {
     "kitchen": ("stove_on", "pot_on_stove", "bread_in_pot", "pot_served", "stove_off"),

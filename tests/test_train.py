@@ -10,11 +10,12 @@ from pathlib import Path
 
 import pytest
 
-from helpers import write_synthetic
+from moedp.training.checkpoint import find_checkpoint
 from moedp.training.config import TrainConfig, apply_overrides
 from moedp.training.presets import make_preset
 from moedp.training.trainer import Trainer, lr_at
-from moedp.training.checkpoint import find_checkpoint
+
+from helpers import write_synthetic
 
 TINY = [
     "optim.batch_size=16", "optim.num_epochs=3", "optim.warmup_steps=2", "log.every_steps=1",

@@ -111,9 +111,14 @@ def snapshot(repo_id: str, revision: str | None = None, repo_type: str = "model"
     """The repo's snapshot folder in the Hugging Face cache (downloaded unless HF_HUB_OFFLINE=1).
     Every failure is one HubError line naming `what`, the repo id and the reason."""
     from huggingface_hub import snapshot_download
-    from huggingface_hub.errors import (GatedRepoError, HfHubHTTPError, IncompleteSnapshotError,
-                                        LocalEntryNotFoundError, RepositoryNotFoundError,
-                                        RevisionNotFoundError)
+    from huggingface_hub.errors import (
+        GatedRepoError,
+        HfHubHTTPError,
+        IncompleteSnapshotError,
+        LocalEntryNotFoundError,
+        RepositoryNotFoundError,
+        RevisionNotFoundError,
+    )
 
     spec = repo_id + (f"@{revision}" if revision else "")
     named = f"{what} {spec}: no such local path, and the Hugging Face {repo_type} repo {spec}"
@@ -321,8 +326,15 @@ def build_run_repo(run: str | os.PathLike, folder: str | os.PathLike, repo_id: s
     skill_map.json, one checkpoint's policy folder (by the checkpoint rule) as
     checkpoints/<best|latest>/policy/, every eval/*/eval.json but those made while training, and
     README.md. Nothing of training's state (optimiser, metrics, TensorBoard) goes."""
-    from moedp.run_folder import (CHECKPOINT_NAMES, LATEST, POLICY_DIR, POLICY_FILES, SKILL_MAP_FILE,
-                                  RunFolder, RunFolderError)
+    from moedp.run_folder import (
+        CHECKPOINT_NAMES,
+        LATEST,
+        POLICY_DIR,
+        POLICY_FILES,
+        SKILL_MAP_FILE,
+        RunFolder,
+        RunFolderError,
+    )
 
     run_folder, repo = RunFolder(run), RunFolder(folder)
     try:

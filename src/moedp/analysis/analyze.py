@@ -34,16 +34,15 @@ from pathlib import Path
 import numpy as np
 
 from moedp import sim
-from moedp.analysis import plots
+from moedp.analysis import AnalysisError, plots
 from moedp.analysis.demos import route_demos
 from moedp.analysis.evaluations import episode_record, latest_evaluation, load_evaluation
 from moedp.analysis.metrics import co_occurrence, summarize
 from moedp.analysis.overlay import overlay_videos
-from moedp.analysis import AnalysisError
-from moedp.run_folder.loader import load_run_policy
 from moedp.atomic import atomic_path, refuse_existing
 from moedp.evaluation.conditions import NOMINAL, check_conditions, expand_conditions
 from moedp.run_folder import open_run
+from moedp.run_folder.loader import load_run_policy
 from moedp.skills.skill_map import DEFAULT_SHARE_THRESHOLD, skill_map_from_counts
 
 FORMAT = "moedp-analysis/1"

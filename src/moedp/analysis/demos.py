@@ -16,12 +16,12 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from moedp.analysis.metrics import RoutingRecord
 from moedp.analysis import AnalysisError
-from moedp.run_folder.loader import load_run_policy
+from moedp.analysis.metrics import RoutingRecord
 from moedp.data.dataset import load_episodes
 from moedp.data.hdf5 import DemoFile
 from moedp.run_folder import RunFolder
+from moedp.run_folder.loader import load_run_policy
 
 DEFAULT_BATCH_SIZE = 512
 

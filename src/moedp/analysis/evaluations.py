@@ -10,8 +10,8 @@ from pathlib import Path
 
 import numpy as np
 
-from moedp.analysis.metrics import RoutingRecord
 from moedp.analysis import AnalysisError
+from moedp.analysis.metrics import RoutingRecord
 from moedp.evaluation.records import EVAL_FILE, ROUTING_FILE, episode_routing
 from moedp.run_folder import RunFolder
 

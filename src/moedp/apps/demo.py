@@ -35,10 +35,10 @@ from moedp.analysis.overlay import annotate_episode, annotate_plain, read_frames
 from moedp.analysis.plots import plot_timeline
 from moedp.atomic import refuse_existing
 from moedp.errors import MoedpError
-from moedp.policy.precision import apply_precision
 from moedp.evaluation.conditions import NOMINAL
 from moedp.evaluation.loop import conditions_for, evaluate
 from moedp.policy import DiffusionPolicy
+from moedp.policy.precision import apply_precision
 from moedp.policy.variants import label_of_policy
 from moedp.run_folder import RunFolder, RunFolderError, is_policy_folder, locate
 from moedp.video import VideoWriter

@@ -5,7 +5,15 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from moedp.commands import CHECKPOINT_DEFAULT, CHECKPOINT_HELP, RUN_HELP, conditions, deprecated_alias, non_negative, positive
+from moedp.commands import (
+    CHECKPOINT_DEFAULT,
+    CHECKPOINT_HELP,
+    RUN_HELP,
+    conditions,
+    deprecated_alias,
+    non_negative,
+    positive,
+)
 from moedp.skills.skill_map import DEFAULT_SHARE_THRESHOLD
 
 DEFAULT_TIMELINES = 3
@@ -69,12 +77,12 @@ def run(args: argparse.Namespace) -> int:
 
     import torch
 
-    from moedp.analysis.analyze import analyze, format_summary
     from moedp.analysis import AnalysisError
+    from moedp.analysis.analyze import analyze, format_summary
     from moedp.commands import CommandError
     from moedp.data.hdf5 import DatasetError
-    from moedp.evaluation.loop import EvalError
     from moedp.evaluation.conditions import ConditionError
+    from moedp.evaluation.loop import EvalError
     from moedp.policy.checkpoint import CheckpointError
     from moedp.run_folder import RunFolderError
 

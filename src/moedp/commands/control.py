@@ -6,11 +6,19 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from moedp.policy.precision import PRECISION_HELP, PRECISIONS
-from moedp.commands import CHECKPOINT_DEFAULT, CHECKPOINT_HELP, RUN_HELP, conditions, deprecated_alias, non_negative, positive
+from moedp.commands import (
+    CHECKPOINT_DEFAULT,
+    CHECKPOINT_HELP,
+    RUN_HELP,
+    conditions,
+    deprecated_alias,
+    non_negative,
+    positive,
+)
 from moedp.control.order import CONTEXTS, EXPERT_CHOICES
 from moedp.control.registry import CONTROLLERS
 from moedp.evaluation.conditions import CONDITIONS_HELP
+from moedp.policy.precision import PRECISION_HELP, PRECISIONS
 from moedp.run_folder import CONTROL_FILE
 
 # the controller-specific options, handed to the controller's build() as ControllerSetup.options
@@ -68,8 +76,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from moedp.commands import UsageError
     from moedp.commands.checks import check_conditions, check_device_spelling, check_out, check_run
-    from moedp.control.order import ControlError, parse_order
     from moedp.commands.task_index import task_facts
+    from moedp.control.order import ControlError, parse_order
     from moedp.run_folder import is_moe_run
 
     # every option and file checked before torch, the policy or the simulator loads
@@ -94,8 +102,8 @@ def run(args: argparse.Namespace) -> int:
     from moedp.analysis import AnalysisError
     from moedp.commands import CommandError
     from moedp.control.rollout import run_control
-    from moedp.evaluation.loop import EvalError, format_summary
     from moedp.evaluation.conditions import ConditionError
+    from moedp.evaluation.loop import EvalError, format_summary
     from moedp.evaluation.records import EVAL_FILE, ROUTING_FILE
     from moedp.policy.checkpoint import CheckpointError
     from moedp.policy.precision import default_device

@@ -5,7 +5,15 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from moedp.commands import CHECKPOINT_DEFAULT, CHECKPOINT_HELP, RUN_HELP, conditions, deprecated_alias, non_negative, positive
+from moedp.commands import (
+    CHECKPOINT_DEFAULT,
+    CHECKPOINT_HELP,
+    RUN_HELP,
+    conditions,
+    deprecated_alias,
+    non_negative,
+    positive,
+)
 from moedp.evaluation.conditions import CONDITIONS_HELP
 from moedp.policy.precision import PRECISION_HELP, PRECISIONS
 
@@ -36,8 +44,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from moedp.commands.checks import (check_conditions, check_device_spelling, check_out, check_run,
-                                       device_problem)
+    from moedp.commands.checks import (
+        check_conditions,
+        check_device_spelling,
+        check_out,
+        check_run,
+        device_problem,
+    )
     from moedp.evaluation.records import EVAL_FILE, ROUTING_FILE
 
     # every option and file checked before torch, the policy or the simulator loads

@@ -16,15 +16,19 @@ from __future__ import annotations
 import argparse
 import math
 import os
-import sys
 from pathlib import Path
 
 from moedp.commands import CHECKPOINT_DEFAULT, CHECKPOINT_HELP, RUN_HELP, UsageError, positive
 from moedp.policy.precision import PRECISION_HELP, PRECISIONS
 from moedp.policy.runner import BLEND_HELP, BLENDS
-from moedp.serve.protocol import (DEFAULT_IDLE_TIMEOUT_S, DEFAULT_MAX_CONNECTIONS, DEFAULT_MAX_MESSAGE_BYTES,
-                                  DEFAULT_PORT, TOKEN_ENV, is_loopback)
-
+from moedp.serve.protocol import (
+    DEFAULT_IDLE_TIMEOUT_S,
+    DEFAULT_MAX_CONNECTIONS,
+    DEFAULT_MAX_MESSAGE_BYTES,
+    DEFAULT_PORT,
+    TOKEN_ENV,
+    is_loopback,
+)
 
 MAX_MESSAGE_MB = 1024  # past this a "message" is a file transfer, not an observation
 
@@ -151,11 +155,11 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--simulate-latency-ms must be a finite number >= 0, got {args.simulate_latency_ms:g}")
     if args.blend != "replace" and not args.prefetch:
         raise UsageError(f"--blend {args.blend} blends prefetched chunks: give --prefetch Q too")
-    from moedp.run_folder import RunFolderError, open_run
-    from moedp.skills.skill_map import SkillMap, SkillMapError
     from moedp.policy import CheckpointError, DiffusionPolicy
     from moedp.policy.precision import apply_precision
+    from moedp.run_folder import RunFolderError, open_run
     from moedp.serve.server import PolicyServer, PolicyService
+    from moedp.skills.skill_map import SkillMap, SkillMapError
 
     try:
         run = open_run(args.run)

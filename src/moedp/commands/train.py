@@ -154,8 +154,8 @@ def resumed_config(run_dir: Path, args: argparse.Namespace):
 
 def build_config(args: argparse.Namespace):
     from moedp.commands.checks import check_task
-    from moedp.hub import HubError, resolve_dataset
     from moedp.errors import ConfigError
+    from moedp.hub import HubError, resolve_dataset
     from moedp.training.resolve import resolve_config
 
     if args.task is None and args.dataset is None:

@@ -11,7 +11,6 @@ from typing import Sequence
 
 from moedp.errors import MoedpError
 
-
 # how a commanded subtask becomes experts (`--expert-choice`); here, not in base.py, so that
 # `moedp control --help` needs no torch
 EXPERT_CHOICES = ("shares", "masked", "masked_top1")

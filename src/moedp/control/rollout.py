@@ -28,15 +28,22 @@ from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 
-from moedp.run_folder.loader import load_run_policy
-from moedp.policy.precision import apply_precision
-from moedp.skills.build import load_or_build_skill_map
 from moedp.atomic import atomic_path, refuse_existing
 from moedp.control.context import DemoContext
-from moedp.control.order import CONTEXTS, ControlError, completion_order, done_steps, followed_order, parse_order
+from moedp.control.order import (
+    CONTEXTS,
+    ControlError,
+    completion_order,
+    done_steps,
+    followed_order,
+    parse_order,
+)
 from moedp.control.registry import ControllerSetup, build_controller
 from moedp.evaluation.loop import EvalResult, conditions_for, evaluate
+from moedp.policy.precision import apply_precision
 from moedp.run_folder import CONTROL_FILE, open_run
+from moedp.run_folder.loader import load_run_policy
+from moedp.skills.build import load_or_build_skill_map
 
 
 @dataclass

@@ -31,7 +31,15 @@ from moedp.policy.denoisers import build_denoiser
 from moedp.policy.encoder import ObsEncoder
 from moedp.policy.finite import check_finite
 from moedp.policy.migration import default_pruned, stack_per_expert_keys
-from moedp.policy.moe import DenseMlp, MoE, RouterOverride, RoutingInfo, entropy_loss, expert_usage, load_balance_loss
+from moedp.policy.moe import (
+    DenseMlp,
+    MoE,
+    RouterOverride,
+    RoutingInfo,
+    entropy_loss,
+    expert_usage,
+    load_balance_loss,
+)
 from moedp.policy.normalizer import Normalizer
 from moedp.policy.precision import autocast, check_precision
 from moedp.policy.sampling import ddim_coefficients, recordings

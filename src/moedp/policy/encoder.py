@@ -9,7 +9,6 @@ normalised and concatenated after the camera features, in the order of the confi
 from __future__ import annotations
 
 import torch
-import torch.nn.functional as F
 from torch import nn
 from torchvision.models.resnet import BasicBlock
 

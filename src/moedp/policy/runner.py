@@ -42,7 +42,6 @@ import torch
 
 from moedp.policy.moe import RouterOverride, RoutingInfo
 
-
 BLENDS = ("replace", "crossfade")
 BLEND_HELP = ("how a chunk that arrives while the last one still has actions queued takes over: replace "
               "(the new chunk's actions from this step on) or crossfade (a linear ramp from the queued "

@@ -9,10 +9,17 @@ from pathlib import Path
 import numpy as np
 
 from moedp.analysis.plots import pyplot
-from moedp.report.runs import Run
 from moedp.policy.variants import MOE_DP, VARIANTS
-from moedp.report.tables import (ABLATION_VARIANTS, REF_MOE, ablation_tasks, cell, conditions_of, group_runs,
-                                 table1_variants)
+from moedp.report.runs import Run
+from moedp.report.tables import (
+    ABLATION_VARIANTS,
+    REF_MOE,
+    ablation_tasks,
+    cell,
+    conditions_of,
+    group_runs,
+    table1_variants,
+)
 
 ABLATION_COLOURS = {"L": "#1b9e77", "E": "#7570b3", "N": "#e7298a"}  # LE is MoE-DP's own colour
 

@@ -26,9 +26,16 @@ from pathlib import Path
 from moedp.report.automoe import automoe_markdown, read_automoe
 from moedp.report.figures import ablation_bars, learning_curves, table1_bars
 from moedp.report.runs import ReportError, find
-from moedp.report.tables import (ablation_markdown, ablation_skills_markdown, control_markdown, headline_markdown,
-                                 parameters_markdown, recovery_markdown, runs_markdown, table1_markdown)
-
+from moedp.report.tables import (
+    ablation_markdown,
+    ablation_skills_markdown,
+    control_markdown,
+    headline_markdown,
+    parameters_markdown,
+    recovery_markdown,
+    runs_markdown,
+    table1_markdown,
+)
 
 NOTES_BREAK = "<!-- more -->"  # the line in --notes after which the discussion goes below the tables
 

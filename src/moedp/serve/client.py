@@ -24,7 +24,14 @@ from typing import Any
 import numpy as np
 
 from moedp.errors import MoedpError
-from moedp.serve.protocol import DEFAULT_MAX_MESSAGE_BYTES, DEFAULT_PORT, authorization_header, pack, request, unpack
+from moedp.serve.protocol import (
+    DEFAULT_MAX_MESSAGE_BYTES,
+    DEFAULT_PORT,
+    authorization_header,
+    pack,
+    request,
+    unpack,
+)
 
 
 class PolicyServerError(MoedpError, RuntimeError):

@@ -84,9 +84,20 @@ from moedp.errors import MoedpError
 from moedp.policy.finite import MAX_ABS_VALUE, NonFiniteError, check_finite
 from moedp.policy.runner import Chunk, ChunkRequest, PolicyRunner, check_prefetch, predict_requests
 from moedp.serve.protocol import (
-    DEFAULT_IDLE_TIMEOUT_S, DEFAULT_MAX_BUFFERED_BYTES, DEFAULT_MAX_CONNECTIONS, DEFAULT_MAX_MESSAGE_BYTES,
-    METHODS, SMALL_REQUEST_BYTES, TOKEN_ENV, ProtocolError, authorization_header, check_token, error_reply,
-    is_loopback, pack, reply, unpack,
+    DEFAULT_IDLE_TIMEOUT_S,
+    DEFAULT_MAX_BUFFERED_BYTES,
+    DEFAULT_MAX_CONNECTIONS,
+    DEFAULT_MAX_MESSAGE_BYTES,
+    METHODS,
+    SMALL_REQUEST_BYTES,
+    ProtocolError,
+    authorization_header,
+    check_token,
+    error_reply,
+    is_loopback,
+    pack,
+    reply,
+    unpack,
 )
 
 

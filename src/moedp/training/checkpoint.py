@@ -31,8 +31,17 @@ from typing import Any
 import torch
 from safetensors import SafetensorError
 
-from moedp.atomic import (alive, announce, fsync_dir, fsync_tree, remove_tree, replace, tmp_owner,
-                          tmp_path_for, unlink)
+from moedp.atomic import (
+    alive,
+    announce,
+    fsync_dir,
+    fsync_tree,
+    remove_tree,
+    replace,
+    tmp_owner,
+    tmp_path_for,
+    unlink,
+)
 from moedp.policy.checkpoint import CheckpointError, load_tensors, read_json, save_tensors
 from moedp.run_folder import LATEST
 

@@ -9,7 +9,14 @@ from __future__ import annotations
 from typing import Any
 
 from moedp.errors import ConfigError
-from moedp.policy.config import DiffusionConfig, EncoderConfig, MlpDenoiserConfig, MoEConfig, PolicyConfig, UnetConfig
+from moedp.policy.config import (
+    DiffusionConfig,
+    EncoderConfig,
+    MlpDenoiserConfig,
+    MoEConfig,
+    PolicyConfig,
+    UnetConfig,
+)
 from moedp.policy.variants import get_variant
 from moedp.training.config import INFER_FROM_DATA, DataConfig, EvalConfig, OptimConfig, TrainConfig
 

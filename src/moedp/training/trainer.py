@@ -26,7 +26,6 @@ from typing import Any
 import numpy as np
 import torch
 from accelerate import Accelerator, DistributedDataParallelKwargs
-from moedp.progress import progress_bar, progress_write
 
 from moedp.atomic import remove_stale_tmp, write_text_atomic
 from moedp.data.dataset import SequenceDataset, action_dim_of, load_episodes, resolve_lowdim
@@ -38,11 +37,18 @@ from moedp.policy.migration import stack_per_expert_optimizer_state
 from moedp.policy.precision import AUTO as AUTO_PRECISION
 from moedp.policy.precision import apply_precision, resolve_precision
 from moedp.policy.variants import get_variant
-from moedp.training.adaptive_moe import AdaptiveMoE
+from moedp.progress import progress_bar, progress_write
 from moedp.run_folder import BEST, LATEST, RunFolder
-from moedp.training.checkpoint import (find_checkpoint, incomplete_checkpoint_error, is_complete,
-                                       load_training_checkpoint, recover_checkpoint, save_training_checkpoint,
-                                       unfit_checkpoint_error)
+from moedp.training.adaptive_moe import AdaptiveMoE
+from moedp.training.checkpoint import (
+    find_checkpoint,
+    incomplete_checkpoint_error,
+    is_complete,
+    load_training_checkpoint,
+    recover_checkpoint,
+    save_training_checkpoint,
+    unfit_checkpoint_error,
+)
 from moedp.training.config import INFER_FROM_DATA
 from moedp.training.threads import AUTO, ThreadChoice, available_cores
 

@@ -13,7 +13,16 @@ from __future__ import annotations
 
 import numpy as np
 
-from moedp.sim.kitchenware import BREAD_HALF, Pot, PotObject, ServingBoard, ServingBoardObject, Stove, StoveObject, bread_cube
+from moedp.sim.kitchenware import (
+    BREAD_HALF,
+    Pot,
+    PotObject,
+    ServingBoard,
+    ServingBoardObject,
+    Stove,
+    StoveObject,
+    bread_cube,
+)
 from moedp.sim.primitives import Expert, PickPlace, Press, Servo
 from moedp.sim.registry import register
 from moedp.sim.task import Fixture, Movable, Placement, Subtask, Task
