@@ -62,28 +62,41 @@ def _denoiser(config: PolicyConfig) -> str:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--task", default="table_cleanup", help="task whose MoE settings (paper Table 2) are used")
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument(
+        "--task", default="table_cleanup", help="task whose MoE settings (paper Table 2) are used"
+    )
     parser.add_argument("--object-dim", type=int, default=30, help="size of the low-dim `object` vector")
     parser.add_argument("--seconds", type=float, default=20.0, help="timing window per configuration")
     parser.add_argument("--threads", type=int, default=1)
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
-    print(f"torch {torch.__version__}, {args.threads} thread(s), {args.seconds:.0f} s per configuration, "
-          f"object dim {args.object_dim}")
+    print(
+        f"torch {torch.__version__}, {args.threads} thread(s), {args.seconds:.0f} s per configuration, "
+        f"object dim {args.object_dim}"
+    )
     rows = []
     for method in ("dp", "moe_dp"):
         preset = make_preset("cpu_lowdim", args.task, method)
-        reference = dataclasses.replace(preset.policy, denoiser="unet", unet=UnetConfig(down_dims=(64, 128, 256)))
-        for label, config, batch in (("cpu_lowdim", preset.policy, preset.optim.batch_size),
-                                     ("reference (64,128,256)/128", reference, 128)):
+        reference = dataclasses.replace(
+            preset.policy, denoiser="unet", unet=UnetConfig(down_dims=(64, 128, 256))
+        )
+        for label, config, batch in (
+            ("cpu_lowdim", preset.policy, preset.optim.batch_size),
+            ("reference (64,128,256)/128", reference, 128),
+        ):
             torch.manual_seed(0)
             policy = policy_for(config, args.object_dim)
             rate = steps_per_second(policy, batch, preset.optim.lr, args.seconds)
             rows.append((method, label, batch, policy.num_parameters(), rate))
-            print(f"{method:7s} {label:27s} {_denoiser(config):22s} batch {batch:4d} "
-                  f"params {policy.num_parameters() / 1e6:6.2f}M | {rate:6.2f} steps/s | "
-                  f"{rate * batch:7.0f} samples/s", flush=True)
+            print(
+                f"{method:7s} {label:27s} {_denoiser(config):22s} batch {batch:4d} "
+                f"params {policy.num_parameters() / 1e6:6.2f}M | {rate:6.2f} steps/s | "
+                f"{rate * batch:7.0f} samples/s",
+                flush=True,
+            )
     for method in ("dp", "moe_dp"):
         ours, ref = (r[4] for r in rows if r[0] == method)
         print(f"{method:7s} cpu_lowdim / reference: {ours / ref:.2f}x steps/s")

@@ -16,6 +16,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))  # the tests' untrained policy
 
+
 def main(argv: list[str] | None = None) -> int:
     import torch
 
@@ -36,14 +37,32 @@ def main(argv: list[str] | None = None) -> int:
     policy = untrained_policy(args.task)
     disturbed = "disturbed:" + sim.get_task(args.task).disturbance_objects[0]
     start = time.monotonic()
-    result = evaluate(policy, args.task, episodes=args.episodes, conditions=["nominal", disturbed],
-                      workers=args.workers, sampler="ddim", num_inference_steps=10, max_steps=args.max_episode_steps)
+    result = evaluate(
+        policy,
+        args.task,
+        episodes=args.episodes,
+        conditions=["nominal", disturbed],
+        workers=args.workers,
+        sampler="ddim",
+        num_inference_steps=10,
+        max_steps=args.max_episode_steps,
+    )
     wall = time.monotonic() - start
     print(format_summary(result))
     t = result.timing
-    print(json.dumps({"episodes": len(result.episodes), "workers": args.workers, "wall_seconds": round(wall, 1),
-                      "env_steps": t["env_steps"], "env_steps_per_second": round(t["env_steps"] / wall, 1),
-                      "policy_seconds": round(t["policy_seconds"], 1), "policy_rounds": t["policy_rounds"]}))
+    print(
+        json.dumps(
+            {
+                "episodes": len(result.episodes),
+                "workers": args.workers,
+                "wall_seconds": round(wall, 1),
+                "env_steps": t["env_steps"],
+                "env_steps_per_second": round(t["env_steps"] / wall, 1),
+                "policy_seconds": round(t["policy_seconds"], 1),
+                "policy_rounds": t["policy_rounds"],
+            }
+        )
+    )
     if args.out:
         result.save(args.out)
     return 0

@@ -17,8 +17,9 @@ import torch
 from moedp.policy import DiffusionPolicy, EncoderConfig, MoEConfig, PolicyConfig, UnetConfig
 
 CPU_LOWDIM = dict(  # the cpu_lowdim preset's shapes (table_cleanup's 30-dim object vector)
-    encoder=EncoderConfig(cameras=(), lowdim={"robot0_eef_pos": 3, "robot0_eef_quat": 4, "robot0_gripper_qpos": 2,
-                                               "object": 30}),
+    encoder=EncoderConfig(
+        cameras=(), lowdim={"robot0_eef_pos": 3, "robot0_eef_quat": 4, "robot0_gripper_qpos": 2, "object": 30}
+    ),
     unet=UnetConfig(down_dims=(32, 64, 128)),
 )
 CONFIGS = {
@@ -55,7 +56,9 @@ def timed(fn, repeats: int) -> float:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--threads", type=int, default=torch.get_num_threads())
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--skip-paper", action="store_true", help="only the small CPU config")
@@ -81,15 +84,23 @@ def main() -> None:
             train = timed(train_step, args.repeats)
             policy.eval()
             one = {k: v[:1] for k, v in data["obs"].items()}
-            ddpm = timed(lambda: policy.predict_action(one, sampler="ddpm", num_inference_steps=100), args.repeats)
-            ddim = timed(lambda: policy.predict_action(one, sampler="ddim", num_inference_steps=10), args.repeats)
+            ddpm = timed(
+                lambda: policy.predict_action(one, sampler="ddpm", num_inference_steps=100), args.repeats
+            )
+            ddim = timed(
+                lambda: policy.predict_action(one, sampler="ddim", num_inference_steps=10), args.repeats
+            )
             results[label] = (policy.num_parameters(), train, ddpm, ddim)
-            print(f"{name:12s} {label:7s} params {results[label][0] / 1e6:8.2f}M | train step (batch "
-                  f"{CONFIGS[name]['batch']}) {train * 1e3:8.1f} ms | predict DDPM-100 {ddpm * 1e3:8.1f} ms | "
-                  f"DDIM-10 {ddim * 1e3:7.1f} ms")
+            print(
+                f"{name:12s} {label:7s} params {results[label][0] / 1e6:8.2f}M | train step (batch "
+                f"{CONFIGS[name]['batch']}) {train * 1e3:8.1f} ms | predict DDPM-100 {ddpm * 1e3:8.1f} ms | "
+                f"DDIM-10 {ddim * 1e3:7.1f} ms"
+            )
         dp, moe = results["DP"], results["MoE-DP"]
-        print(f"{name:12s} MoE-DP/DP: params {moe[0] / dp[0]:.3f}, train {moe[1] / dp[1]:.3f}, "
-              f"DDPM-100 {moe[2] / dp[2]:.3f}, DDIM-10 {moe[3] / dp[3]:.3f}")
+        print(
+            f"{name:12s} MoE-DP/DP: params {moe[0] / dp[0]:.3f}, train {moe[1] / dp[1]:.3f}, "
+            f"DDPM-100 {moe[2] / dp[2]:.3f}, DDIM-10 {moe[3] / dp[3]:.3f}"
+        )
 
 
 if __name__ == "__main__":

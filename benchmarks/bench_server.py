@@ -116,6 +116,7 @@ def flood(policy: DiffusionPolicy, obs: dict, repeats: int) -> None:
 
     context = multiprocessing.get_context("spawn")
     with PolicyServer(PolicyService(policy), port=0, token="good", max_message_bytes=16 * 2**20) as server:
+
         def good_client() -> list[float]:
             times = []
             with PolicyClient(server.url, token="good") as client:
@@ -139,9 +140,12 @@ def flood(policy: DiffusionPolicy, obs: dict, repeats: int) -> None:
             seconds, count = time.perf_counter() - started, sent.value - before
             stop.set()
             attacker.join(30)
-            print(f"  while an {label} client sends {len(flood_message()) / 1e6:.1f} MB messages ({count} tries, "
-                  f"{count / seconds:.1f}/s, all refused): {loaded[0]:.2f} / {loaded[1]:.2f} ms, "
-                  f"p95 {loaded[1] / idle[1]:.2f}x idle", flush=True)
+            print(
+                f"  while an {label} client sends {len(flood_message()) / 1e6:.1f} MB messages ({count} tries, "
+                f"{count / seconds:.1f}/s, all refused): {loaded[0]:.2f} / {loaded[1]:.2f} ms, "
+                f"p95 {loaded[1] / idle[1]:.2f}x idle",
+                flush=True,
+            )
         with PolicyClient(server.url, token="good") as client:
             client.info()
         print("server up throughout")
@@ -153,10 +157,16 @@ def expensive_messages(megabytes: float = 7.9) -> list[bytes]:
     import msgpack
 
     lists = int(megabytes * 2**20 / (2 * 65536))
-    strings = msgpack.packb({"id": 1, "method": "act", "params": {"observation": {
-        f"k{i}": ["a"] * 65536 for i in range(lists)}}})
-    short_lists = msgpack.packb({"id": 2, "method": "act", "params": {"observation": {
-        "x": [["a"] * 15] * int(megabytes * 2**20 / 31)}}})
+    strings = msgpack.packb(
+        {"id": 1, "method": "act", "params": {"observation": {f"k{i}": ["a"] * 65536 for i in range(lists)}}}
+    )
+    short_lists = msgpack.packb(
+        {
+            "id": 2,
+            "method": "act",
+            "params": {"observation": {"x": [["a"] * 15] * int(megabytes * 2**20 / 31)}},
+        }
+    )
     return [strings, short_lists]
 
 
@@ -187,6 +197,7 @@ def decode_attack(policy: DiffusionPolicy, obs: dict, repeats: int) -> None:
     context = multiprocessing.get_context("spawn")
     sizes = ", ".join(f"{len(m) / 2**20:.1f}" for m in expensive_messages())
     with PolicyServer(PolicyService(policy), port=0, token="good", max_message_bytes=16 * 2**20) as server:
+
         def good_client() -> np.ndarray:
             times = []
             with PolicyClient(server.url, token="good") as client:
@@ -203,8 +214,10 @@ def decode_attack(policy: DiffusionPolicy, obs: dict, repeats: int) -> None:
         print(f"good client act p50 / p95, alone: {idle[0]:.2f} / {idle[1]:.2f} ms", flush=True)
         for attackers in (1, 2):
             stop, sent = context.Event(), context.Value("i", 0)
-            processes = [context.Process(target=expensive_attack, args=(server.url, "good", stop, sent),
-                                         daemon=True) for _ in range(attackers)]
+            processes = [
+                context.Process(target=expensive_attack, args=(server.url, "good", stop, sent), daemon=True)
+                for _ in range(attackers)
+            ]
             for process in processes:
                 process.start()
             while sent.value < 2 * attackers:  # every attacker is up
@@ -217,9 +230,12 @@ def decode_attack(policy: DiffusionPolicy, obs: dict, repeats: int) -> None:
             stop.set()
             for process in processes:
                 process.join(60)
-            print(f"  with {attackers} attacker(s) sending {sizes} MiB messages ({count} answered, "
-                  f"{count / seconds:.1f}/s, ~{attack_cpu_ms:.1f} ms of server CPU each): {loaded[0]:.2f} / "
-                  f"{loaded[1]:.2f} ms, p95 {loaded[1] / idle[1]:.2f}x alone", flush=True)
+            print(
+                f"  with {attackers} attacker(s) sending {sizes} MiB messages ({count} answered, "
+                f"{count / seconds:.1f}/s, ~{attack_cpu_ms:.1f} ms of server CPU each): {loaded[0]:.2f} / "
+                f"{loaded[1]:.2f} ms, p95 {loaded[1] / idle[1]:.2f}x alone",
+                flush=True,
+            )
         with PolicyClient(server.url, token="good") as client:
             client.info()
         print("server up throughout")
@@ -231,9 +247,14 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--task", default="table_cleanup")
     parser.add_argument("--presets", nargs="+", default=["cpu_lowdim", "cpu_image"])
-    parser.add_argument("--flood", action="store_true", help="latency under an unauthenticated 7 MB flood instead")
-    parser.add_argument("--decode-attack", action="store_true",
-                        help="latency alone, beside one and beside two clients sending expensive messages")
+    parser.add_argument(
+        "--flood", action="store_true", help="latency under an unauthenticated 7 MB flood instead"
+    )
+    parser.add_argument(
+        "--decode-attack",
+        action="store_true",
+        help="latency alone, beside one and beside two clients sending expensive messages",
+    )
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     rng = np.random.default_rng(0)
@@ -248,8 +269,10 @@ def main() -> None:
         flood(policy, observation(policy, rng), args.repeats)
         return
     print(f"batch 1, {args.repeats} calls each, torch threads {args.threads}; latency in ms")
-    print(f"{'preset':<11} {'in-process p50/p95':>19} {'server p50/p95':>16} {'difference p50':>15} "
-          f"{'transport p50/p95':>18}")
+    print(
+        f"{'preset':<11} {'in-process p50/p95':>19} {'server p50/p95':>16} {'difference p50':>15} "
+        f"{'transport p50/p95':>18}"
+    )
     for preset in args.presets:
         policy = build(preset, args.task)
         obs = observation(policy, rng)
@@ -262,8 +285,11 @@ def main() -> None:
                 times, overheads = server_ms(server.url, obs, max(1, args.repeats // 5))
                 remote, transport = remote + times, transport + overheads
         lp, rp, tp = (np.percentile(x, [50, 95]) for x in (local, remote, transport))
-        print(f"{preset:<11} {lp[0]:>9.2f} / {lp[1]:>7.2f} {rp[0]:>7.2f} / {rp[1]:>6.2f} {rp[0] - lp[0]:>+15.2f} "
-              f"{tp[0]:>8.2f} / {tp[1]:>6.2f}", flush=True)
+        print(
+            f"{preset:<11} {lp[0]:>9.2f} / {lp[1]:>7.2f} {rp[0]:>7.2f} / {rp[1]:>6.2f} {rp[0] - lp[0]:>+15.2f} "
+            f"{tp[0]:>8.2f} / {tp[1]:>6.2f}",
+            flush=True,
+        )
 
 
 if __name__ == "__main__":

@@ -38,8 +38,14 @@ def main(argv: list[str] | None = None) -> int:
     actions = np.random.default_rng(0).uniform(-0.3, 0.3, size=(args.steps, 7))
 
     lift = robosuite.make(
-        "Lift", robots="Panda", controller_configs=sim.env.default_controller(), use_camera_obs=False,
-        has_renderer=False, has_offscreen_renderer=False, control_freq=20, ignore_done=True,
+        "Lift",
+        robots="Panda",
+        controller_configs=sim.env.default_controller(),
+        use_camera_obs=False,
+        has_renderer=False,
+        has_offscreen_renderer=False,
+        control_freq=20,
+        ignore_done=True,
     )
     lift_sps = steps_per_second(lift.step, lift.reset, actions)
     lift.close()
@@ -49,7 +55,11 @@ def main(argv: list[str] | None = None) -> int:
     for task in args.tasks:
         for mode in ("lowdim", "image"):
             env = sim.make_env(task, observations=mode, seed=0)
-            sps = steps_per_second(env.step, lambda: env.reset(seed=0), actions if mode == "lowdim" else actions[: args.steps // 3])
+            sps = steps_per_second(
+                env.step,
+                lambda: env.reset(seed=0),
+                actions if mode == "lowdim" else actions[: args.steps // 3],
+            )
             env.close()
             label = f"{task} ({'no cameras' if mode == 'lowdim' else '2 cams 84x84'})"
             print(f"{label:<{width}} {sps:>8.1f} {sps / lift_sps:>8.0%}")

@@ -66,7 +66,7 @@ def sgemm_gflops(torch, n: int = 512, seconds: float = 2.0, dtype=None) -> float
         start = time.process_time()
         for _ in range(8):
             torch.mm(a, b)
-        best = max(best, 8 * 2 * n ** 3 / max(time.process_time() - start, 1e-9) / 1e9)
+        best = max(best, 8 * 2 * n**3 / max(time.process_time() - start, 1e-9) / 1e9)
     return best
 
 
@@ -87,8 +87,10 @@ def cli_section(src: Path) -> None:
     top = seconds(["-m", "moedp", "--help"])
     per_command = {name: seconds(["-m", "moedp", name, "--help"]) for name in COMMANDS}
     slowest = max(per_command, key=per_command.get)
-    print(f"cli: `moedp --help` {top:.2f} s; slowest `moedp COMMAND --help`: {slowest} {per_command[slowest]:.2f} s "
-          f"(all {len(per_command)} commands <= {per_command[slowest]:.2f} s); a bare interpreter starts in {bare:.2f} s")
+    print(
+        f"cli: `moedp --help` {top:.2f} s; slowest `moedp COMMAND --help`: {slowest} {per_command[slowest]:.2f} s "
+        f"(all {len(per_command)} commands <= {per_command[slowest]:.2f} s); a bare interpreter starts in {bare:.2f} s"
+    )
 
 
 def make_policy(torch, config, object_dim: int):
@@ -109,7 +111,9 @@ def make_policy(torch, config, object_dim: int):
 def observation(torch, config, batch: int) -> dict:
     obs = {k: torch.randn(batch, config.n_obs_steps, d) for k, d in config.encoder.lowdim.items()}
     for camera in config.encoder.cameras:
-        obs[camera] = torch.randint(0, 256, (batch, config.n_obs_steps, *config.encoder.image_size, 3), dtype=torch.uint8)
+        obs[camera] = torch.randint(
+            0, 256, (batch, config.n_obs_steps, *config.encoder.image_size, 3), dtype=torch.uint8
+        )
     return obs
 
 
@@ -119,20 +123,27 @@ def inference_configs(args):
 
     for method in ("dp", "moe_dp"):
         lowdim = make_preset("cpu_lowdim", args.task, method).policy
-        yield f"UNet (64,128,256) low-dim {method}", dataclasses.replace(lowdim, denoiser="unet", unet=UnetConfig(down_dims=(64, 128, 256)))
+        yield (
+            f"UNet (64,128,256) low-dim {method}",
+            dataclasses.replace(lowdim, denoiser="unet", unet=UnetConfig(down_dims=(64, 128, 256))),
+        )
         yield f"cpu_lowdim {method}", lowdim
         yield f"cpu_image {method}", make_preset("cpu_image", args.task, method).policy
 
 
 def inference_section(torch, args) -> None:
-    print(f"inference: batch 1, DDIM-10, 1 thread, median of {args.rounds} alternating rounds of "
-          f"{args.calls} chunks per path; {load()}")
+    print(
+        f"inference: batch 1, DDIM-10, 1 thread, median of {args.rounds} alternating rounds of "
+        f"{args.calls} chunks per path; {load()}"
+    )
     paths = [("reference fp32", False, "fp32"), ("fast fp32", True, "fp32"), ("fast bf16", True, "bf16")]
     for label, config in inference_configs(args):
         policy = make_policy(torch, config, args.object_dim).eval()
         paths_here = [p for p in paths if p[2] == "fp32" or hasattr(policy, "set_precision")]
         obs = observation(torch, policy.config, 1)
-        noise = torch.randn(1, policy.config.horizon, policy.config.action_dim, generator=torch.Generator().manual_seed(0))
+        noise = torch.randn(
+            1, policy.config.horizon, policy.config.action_dim, generator=torch.Generator().manual_seed(0)
+        )
         actions, wall, cpu = {}, {p: [] for p in paths_here}, {p: [] for p in paths_here}
 
         def use(path):
@@ -156,13 +167,18 @@ def inference_section(torch, args) -> None:
         cells = []
         for path in paths_here:
             diff = (actions[path] - actions[ref]).abs().max().item()
-            cells.append(f"{path[0]} {statistics.median(wall[path]) * 1e3:6.1f} ms wall / "
-                         f"{statistics.median(cpu[path]) * 1e3:6.1f} CPU ({statistics.median(cpu[ref]) / statistics.median(cpu[path]):3.1f}x)"
-                         + (f" max |action diff| {diff:.1e}" if path != ref else ""))
+            cells.append(
+                f"{path[0]} {statistics.median(wall[path]) * 1e3:6.1f} ms wall / "
+                f"{statistics.median(cpu[path]) * 1e3:6.1f} CPU ({statistics.median(cpu[ref]) / statistics.median(cpu[path]):3.1f}x)"
+                + (f" max |action diff| {diff:.1e}" if path != ref else "")
+            )
         print(f"  {label:32s} " + " | ".join(cells), flush=True)
         use(paths_here[1])
         products, profiled = matrix_product_share(torch, policy, obs, args.calls)
-        print(f"  {'':32s} fast fp32 chunk profiled: matrix products {products * 1e3:5.1f} of {profiled * 1e3:5.1f} ms", flush=True)
+        print(
+            f"  {'':32s} fast fp32 chunk profiled: matrix products {products * 1e3:5.1f} of {profiled * 1e3:5.1f} ms",
+            flush=True,
+        )
 
 
 PRODUCTS = {"aten::mm", "aten::addmm", "aten::bmm", "aten::baddbmm", "aten::matmul"}
@@ -197,8 +213,10 @@ class TrainStep:
         if hasattr(self.policy, "set_precision"):  # an older --src has no precision setting
             self.policy.set_precision(precision)
         config = self.policy.config
-        self.batch = {"obs": observation(torch, config, self.batch_size),
-                      "action": torch.rand(self.batch_size, config.horizon, config.action_dim) * 2 - 1}
+        self.batch = {
+            "obs": observation(torch, config, self.batch_size),
+            "action": torch.rand(self.batch_size, config.horizon, config.action_dim) * 2 - 1,
+        }
         self.optimizer = torch.optim.AdamW(self.policy.parameters(), lr=preset.optim.lr, fused=True)
         self.ema = EMA(self.policy, power=preset.ema_power, max_decay=preset.ema_max_decay)
         self.parts = {k: [] for k in ("forward", "backward", "optimizer", "ema")}
@@ -242,8 +260,11 @@ def steps_per_second(step: TrainStep, seconds: float, record: bool = False) -> t
 def training_section(torch, args, core_gflops: dict[str, float]) -> None:
     torch.set_num_threads(1)
     for preset in args.presets:
-        steps = {(method, precision): TrainStep(torch, method, args, preset, precision)
-                 for method in ("dp", "moe_dp") for precision in args.precisions}
+        steps = {
+            (method, precision): TrainStep(torch, method, args, preset, precision)
+            for method in ("dp", "moe_dp")
+            for precision in args.precisions
+        }
         seconds = args.seconds * (3 if preset == "cpu_image" else 1)  # a few image steps per window at least
         wall, cpu = {key: [] for key in steps}, {key: [] for key in steps}
         for _ in range(args.rounds):  # alternate, so all see the same load
@@ -252,39 +273,57 @@ def training_section(torch, args, core_gflops: dict[str, float]) -> None:
                 wall[key].append(rate)
                 cpu[key].append(rate_cpu)
         first = next(iter(steps.values()))
-        print(f"training: {preset}, batch {first.batch_size}, 1 thread, median of {args.rounds} alternating "
-              f"{seconds:.0f}-s windows; steps/s per wall second and per CPU second; {load()}")
+        print(
+            f"training: {preset}, batch {first.batch_size}, 1 thread, median of {args.rounds} alternating "
+            f"{seconds:.0f}-s windows; steps/s per wall second and per CPU second; {load()}"
+        )
         medians = {}
         for (method, precision), step in steps.items():
-            rate, rate_cpu = statistics.median(wall[method, precision]), statistics.median(cpu[method, precision])
+            rate, rate_cpu = (
+                statistics.median(wall[method, precision]),
+                statistics.median(cpu[method, precision]),
+            )
             medians[method, precision] = rate_cpu
             gflop = step.flops() / 1e9
             parts = ", ".join(f"{k} {statistics.median(v) * 1e3:.1f}" for k, v in step.parts.items())
-            print(f"  {method:7s} {precision} {rate:6.2f} steps/s wall, {rate_cpu:6.2f} CPU ({1e3 / rate_cpu:6.1f} ms CPU; "
-                  f"wall: {parts} ms) | {gflop:.2f} GFLOP/step -> {gflop * rate_cpu:5.1f} GFLOP/s = "
-                  f"{100 * gflop * rate_cpu / core_gflops[precision]:3.0f} % of the core's {precision} matmul | "
-                  f"{args.budget:,} steps: {args.budget / rate_cpu / 60:5.1f} min of a core", flush=True)
+            print(
+                f"  {method:7s} {precision} {rate:6.2f} steps/s wall, {rate_cpu:6.2f} CPU ({1e3 / rate_cpu:6.1f} ms CPU; "
+                f"wall: {parts} ms) | {gflop:.2f} GFLOP/step -> {gflop * rate_cpu:5.1f} GFLOP/s = "
+                f"{100 * gflop * rate_cpu / core_gflops[precision]:3.0f} % of the core's {precision} matmul | "
+                f"{args.budget:,} steps: {args.budget / rate_cpu / 60:5.1f} min of a core",
+                flush=True,
+            )
         for precision in args.precisions:
-            print(f"  {precision}: MoE-DP / DP step time {medians['dp', precision] / medians['moe_dp', precision]:.3f} (CPU time)")
+            print(
+                f"  {precision}: MoE-DP / DP step time {medians['dp', precision] / medians['moe_dp', precision]:.3f} (CPU time)"
+            )
         if "fp32" in args.precisions and "bf16" in args.precisions:
             for method in ("dp", "moe_dp"):
-                print(f"  {method}: bf16 / fp32 steps/s {medians[method, 'bf16'] / medians[method, 'fp32']:.2f}x (CPU time)")
+                print(
+                    f"  {method}: bf16 / fp32 steps/s {medians[method, 'bf16'] / medians[method, 'fp32']:.2f}x (CPU time)"
+                )
 
 
 def threads_section(torch, args) -> None:
     steps = {method: TrainStep(torch, method, args) for method in ("dp", "moe_dp")}
-    print(f"threads: cpu_lowdim steps/s with 1 and 2 torch threads, alternating {args.seconds:.0f}-s windows; {load()}")
+    print(
+        f"threads: cpu_lowdim steps/s with 1 and 2 torch threads, alternating {args.seconds:.0f}-s windows; {load()}"
+    )
     for method, step in steps.items():
         rate = {}
         for threads in (1, 2):
             torch.set_num_threads(threads)
             rate[threads] = steps_per_second(step, args.seconds)[0]
-        print(f"  {method:7s} 1 thread {rate[1]:6.2f}, 2 threads {rate[2]:6.2f} steps/s -> {rate[2] / rate[1]:.2f}x", flush=True)
+        print(
+            f"  {method:7s} 1 thread {rate[1]:6.2f}, 2 threads {rate[2]:6.2f} steps/s -> {rate[2] / rate[1]:.2f}x",
+            flush=True,
+        )
     torch.set_num_threads(1)
 
 
-def train_runs(variants: list[tuple[str, Path, list[str]]], args_common: list[str], batch_size: int,
-               rounds: int) -> tuple[dict[str, float], dict[str, float]]:
+def train_runs(
+    variants: list[tuple[str, Path, list[str]]], args_common: list[str], batch_size: int, rounds: int
+) -> tuple[dict[str, float], dict[str, float]]:
     """Each (label, source tree, extra args) variant's `moedp train` run, in alternating rounds:
     (median steps/s from metrics.jsonl after its first logged window, median seconds of the whole command)."""
     import json
@@ -299,9 +338,13 @@ def train_runs(variants: list[tuple[str, Path, list[str]]], args_common: list[st
             for index, (label, src, extra) in enumerate(variants):
                 out = scratch / f"round{round_}_variant{index}"
                 start = time.perf_counter()
-                subprocess.run([sys.executable, "-m", "moedp", "train", *args_common, "--out", str(out), *extra],
-                               env={**os.environ, "PYTHONPATH": str(src)}, check=True, stdout=subprocess.DEVNULL,
-                               stderr=subprocess.DEVNULL)
+                subprocess.run(
+                    [sys.executable, "-m", "moedp", "train", *args_common, "--out", str(out), *extra],
+                    env={**os.environ, "PYTHONPATH": str(src)},
+                    check=True,
+                    stdout=subprocess.DEVNULL,
+                    stderr=subprocess.DEVNULL,
+                )
                 totals[label].append(time.perf_counter() - start)
                 lines = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
                 logged = [m["train/samples_per_s"] for m in lines if "train/samples_per_s" in m][1:]
@@ -309,31 +352,59 @@ def train_runs(variants: list[tuple[str, Path, list[str]]], args_common: list[st
                 shutil.rmtree(out)
     finally:
         shutil.rmtree(scratch, ignore_errors=True)
-    return ({k: statistics.median(v) for k, v in rates.items()}, {k: statistics.median(v) for k, v in totals.items()})
+    return (
+        {k: statistics.median(v) for k, v in rates.items()},
+        {k: statistics.median(v) for k, v in totals.items()},
+    )
 
 
 def train_cli_section(args) -> None:
     """`moedp train` itself on a real demo file: the baseline tree against this one (see the docstring)."""
     if args.dataset is None:
         raise SystemExit("--sections train_cli needs --dataset (a demo file with both cameras)")
-    common = ["--dataset", str(args.dataset), "--preset", "cpu_image", "--policy", args.method, "--num-demos", "20",
-              "--set", "eval.every_epochs=0", "--set", "log.every_steps=25", "--set", "log.tensorboard=false",
-              "--max-train-steps", str(args.train_steps)]
-    variants = [("this tree, fp32", args.src, ["--set", "threads=1", "--set", "precision=fp32"]),
-                ("this tree, bf16", args.src, ["--set", "threads=1", "--set", "precision=bf16"]),
-                ("this tree, bf16, no loader worker", args.src, ["--set", "threads=1", "--set", "precision=bf16",
-                                                                  "--set", "data.num_workers=0"]),
-                ("this tree, bf16, 2 threads", args.src, ["--set", "threads=2", "--set", "precision=bf16"])]
+    common = [
+        "--dataset",
+        str(args.dataset),
+        "--preset",
+        "cpu_image",
+        "--policy",
+        args.method,
+        "--num-demos",
+        "20",
+        "--set",
+        "eval.every_epochs=0",
+        "--set",
+        "log.every_steps=25",
+        "--set",
+        "log.tensorboard=false",
+        "--max-train-steps",
+        str(args.train_steps),
+    ]
+    variants = [
+        ("this tree, fp32", args.src, ["--set", "threads=1", "--set", "precision=fp32"]),
+        ("this tree, bf16", args.src, ["--set", "threads=1", "--set", "precision=bf16"]),
+        (
+            "this tree, bf16, no loader worker",
+            args.src,
+            ["--set", "threads=1", "--set", "precision=bf16", "--set", "data.num_workers=0"],
+        ),
+        ("this tree, bf16, 2 threads", args.src, ["--set", "threads=2", "--set", "precision=bf16"]),
+    ]
     if args.baseline_src is not None:
         variants.insert(0, (f"baseline {args.baseline_src}", args.baseline_src, ["--set", "threads=1"]))
     rates, totals = train_runs(variants, common, 32, args.train_rounds)
-    print(f"train_cli: moedp train --preset cpu_image --policy {args.method} on {args.dataset}, {args.train_steps} steps, "
-          f"eval off, median of {args.train_rounds} alternating rounds; steps/s from metrics.jsonl after the first "
-          f"window; {load()}")
+    print(
+        f"train_cli: moedp train --preset cpu_image --policy {args.method} on {args.dataset}, {args.train_steps} steps, "
+        f"eval off, median of {args.train_rounds} alternating rounds; steps/s from metrics.jsonl after the first "
+        f"window; {load()}"
+    )
     base = rates[variants[0][0]]
     for label, _, _ in variants:
-        print(f"  {label:40s} {rates[label]:6.2f} steps/s ({1e3 / rates[label]:6.1f} ms a step) = "
-              f"{rates[label] / base:4.2f}x the first row | whole command {totals[label]:5.0f} s", flush=True)
+        print(
+            f"  {label:40s} {rates[label]:6.2f} steps/s ({1e3 / rates[label]:6.1f} ms a step) = "
+            f"{rates[label] / base:4.2f}x the first row | whole command {totals[label]:5.0f} s",
+            flush=True,
+        )
 
 
 def cadence_section(args) -> None:
@@ -341,39 +412,74 @@ def cadence_section(args) -> None:
     saved `latest` at every epoch end, this one on the step interval with a time floor."""
     if args.lowdim_dataset is None:
         raise SystemExit("--sections cadence needs --lowdim-dataset (a low-dim demo file)")
-    common = ["--dataset", str(args.lowdim_dataset), "--policy", "dp", "--preset", "cpu_lowdim", "--num-demos", "4",
-              "--set", "data.filter_key=null", "--set", "threads=1", "--set", "log.every_steps=50",
-              "--set", "log.tensorboard=false", "--set", "optim.batch_size=256", "--max-train-steps", "600"]
+    common = [
+        "--dataset",
+        str(args.lowdim_dataset),
+        "--policy",
+        "dp",
+        "--preset",
+        "cpu_lowdim",
+        "--num-demos",
+        "4",
+        "--set",
+        "data.filter_key=null",
+        "--set",
+        "threads=1",
+        "--set",
+        "log.every_steps=50",
+        "--set",
+        "log.tensorboard=false",
+        "--set",
+        "optim.batch_size=256",
+        "--max-train-steps",
+        "600",
+    ]
     variants = [("this tree", args.src, [])]
     if args.baseline_src is not None:
         variants.append((f"baseline {args.baseline_src}", args.baseline_src, []))
     rates, _ = train_runs(variants, common, 256, args.train_rounds)
-    print(f"cadence: 600 DP cpu_lowdim steps on 4 demos of {args.lowdim_dataset} (an epoch is a few steps), "
-          f"median of {args.train_rounds} alternating rounds, steps/s from metrics.jsonl; {load()}")
+    print(
+        f"cadence: 600 DP cpu_lowdim steps on 4 demos of {args.lowdim_dataset} (an epoch is a few steps), "
+        f"median of {args.train_rounds} alternating rounds, steps/s from metrics.jsonl; {load()}"
+    )
     for label, _, _ in variants:
         print(f"  {label:40s} {rates[label]:6.1f} steps/s", flush=True)
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--sections", nargs="+", default=["cli", "inference", "training", "threads"],
-                        choices=["cli", "inference", "training", "threads", "train_cli", "cadence"])
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument(
+        "--sections",
+        nargs="+",
+        default=["cli", "inference", "training", "threads"],
+        choices=["cli", "inference", "training", "threads", "train_cli", "cadence"],
+    )
     parser.add_argument("--lowdim-dataset", type=Path, help="cadence: a low-dim demo file")
-    parser.add_argument("--presets", nargs="+", default=["cpu_lowdim", "cpu_image"], help="training section's presets")
+    parser.add_argument(
+        "--presets", nargs="+", default=["cpu_lowdim", "cpu_image"], help="training section's presets"
+    )
     parser.add_argument("--precisions", nargs="+", default=["fp32", "bf16"], choices=["fp32", "bf16"])
     parser.add_argument("--dataset", type=Path, help="train_cli: a demo file with both cameras")
     parser.add_argument("--baseline-src", type=Path, help="train_cli: the source tree to compare against")
     parser.add_argument("--train-steps", type=int, default=150, help="train_cli: steps per run")
     parser.add_argument("--train-rounds", type=int, default=2, help="train_cli: alternating rounds")
     parser.add_argument("--method", default="moe_dp", help="train_cli: --policy")
-    parser.add_argument("--task", default="table_cleanup", help="task whose MoE settings (paper Table 2) are used")
+    parser.add_argument(
+        "--task", default="table_cleanup", help="task whose MoE settings (paper Table 2) are used"
+    )
     parser.add_argument("--object-dim", type=int, default=30, help="size of the low-dim `object` vector")
     parser.add_argument("--seconds", type=float, default=3.0, help="training timing window")
     parser.add_argument("--rounds", type=int, default=5, help="alternating rounds per comparison")
     parser.add_argument("--calls", type=int, default=5, help="action chunks per inference round")
     parser.add_argument("--budget", type=int, default=28_000, help="steps of a run, for its wall time")
-    parser.add_argument("--src", type=Path, default=SRC,
-                        help="source tree to time (default this checkout's src/), e.g. the code before a change")
+    parser.add_argument(
+        "--src",
+        type=Path,
+        default=SRC,
+        help="source tree to time (default this checkout's src/), e.g. the code before a change",
+    )
     args = parser.parse_args()
     if not (args.src / "moedp" / "cli.py").is_file():
         raise SystemExit(f"--src {args.src}: not a source tree (no moedp/cli.py under it)")
@@ -387,8 +493,10 @@ def main() -> None:
 
     torch.set_num_threads(1)
     core = {"fp32": sgemm_gflops(torch), "bf16": sgemm_gflops(torch, dtype=torch.bfloat16)}
-    print(f"torch {torch.__version__}; one core's matmul (512^3): float32 {core['fp32']:.1f} GFLOP/s, "
-          f"bf16 {core['bf16']:.1f} GFLOP/s")
+    print(
+        f"torch {torch.__version__}; one core's matmul (512^3): float32 {core['fp32']:.1f} GFLOP/s, "
+        f"bf16 {core['bf16']:.1f} GFLOP/s"
+    )
     if "inference" in args.sections:
         inference_section(torch, args)
     if "training" in args.sections:

@@ -54,8 +54,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--episodes", type=int, default=50)
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--chunk", type=int, default=5, help="episodes per job")
-    parser.add_argument("--conditions", nargs="+", metavar="NAME",
-                        help="only these: 'nominal' and/or disturbance objects (default: all of each task)")
+    parser.add_argument(
+        "--conditions",
+        nargs="+",
+        metavar="NAME",
+        help="only these: 'nominal' and/or disturbance objects (default: all of each task)",
+    )
     args = parser.parse_args(argv)
 
     conditions = [(t, d) for t in args.tasks for d in (None, *sim.get_task(t).disturbance_objects)]
@@ -63,7 +67,9 @@ def main(argv: list[str] | None = None) -> int:
         known = {d or "nominal" for _, d in conditions}
         unknown = sorted(set(args.conditions) - known)
         if unknown:
-            parser.error(f"--conditions: {unknown} match no condition of {args.tasks}; choose from {sorted(known)}")
+            parser.error(
+                f"--conditions: {unknown} match no condition of {args.tasks}; choose from {sorted(known)}"
+            )
         conditions = [(t, d) for t, d in conditions if (d or "nominal") in args.conditions]
     jobs, owner = [], []
     for cond in conditions:

@@ -61,10 +61,15 @@ class RecordingOracle(OracleController):
 
     def choose(self, env_index, obs, info):
         command = super().choose(env_index, obs, info)
-        self.calls.setdefault(info["episode_index"], []).append({
-            "step": int(info["step"]), "obs": {k: np.array(v, dtype=np.float64) for k, v in obs.items()},
-            "subtask_index": int(info["subtask_index"]), "grasped": info.get("grasped_object"),
-            "commanded": None if command is None else command.subtask})
+        self.calls.setdefault(info["episode_index"], []).append(
+            {
+                "step": int(info["step"]),
+                "obs": {k: np.array(v, dtype=np.float64) for k, v in obs.items()},
+                "subtask_index": int(info["subtask_index"]),
+                "grasped": info.get("grasped_object"),
+                "commanded": None if command is None else command.subtask,
+            }
+        )
         return command
 
 
@@ -101,10 +106,14 @@ def normalise(policy, key: str, x: np.ndarray) -> np.ndarray:
 
 def flat_input(policy, obs: dict[str, np.ndarray]) -> np.ndarray:
     """The low-dim input as the encoder concatenates it, normalised (rows: steps)."""
-    return np.concatenate([normalise(policy, k, np.atleast_2d(obs[k])) for k in policy.config.encoder.lowdim], axis=1)
+    return np.concatenate(
+        [normalise(policy, k, np.atleast_2d(obs[k])) for k in policy.config.encoder.lowdim], axis=1
+    )
 
 
-def demo_steps(policy, path: str | Path, num_subtasks: int) -> tuple[np.ndarray, np.ndarray, list[np.ndarray]]:
+def demo_steps(
+    policy, path: str | Path, num_subtasks: int
+) -> tuple[np.ndarray, np.ndarray, list[np.ndarray]]:
     """Every demo step: its normalised low-dim input, the columns of obs["object"] in it, and the
     row indices labelled with each subtask."""
     keys = list(policy.config.encoder.lowdim)
@@ -132,12 +141,12 @@ def nearest(queries: np.ndarray, reference: np.ndarray) -> np.ndarray:
     """Euclidean distance of each query row to its nearest reference row (chunked)."""
     if len(reference) == 0:
         return np.full(len(queries), np.nan)
-    ref_sq = (reference ** 2).sum(1)
+    ref_sq = (reference**2).sum(1)
     out = np.empty(len(queries))
     for i in range(0, len(queries), 256):
-        q = queries[i: i + 256]
-        d2 = (q ** 2).sum(1)[:, None] + ref_sq[None, :] - 2.0 * q @ reference.T
-        out[i: i + 256] = np.sqrt(np.clip(d2.min(1), 0.0, None))
+        q = queries[i : i + 256]
+        d2 = (q**2).sum(1)[:, None] + ref_sq[None, :] - 2.0 * q @ reference.T
+        out[i : i + 256] = np.sqrt(np.clip(d2.min(1), 0.0, None))
     return out
 
 
@@ -146,9 +155,18 @@ def diagnose(policy, skills, task: str, order_text: str, choice: str, args, demo
     names = list(skills.subtask_names)
     order = parse_order(order_text, names)
     oracle = RecordingOracle(skills, order, policy.config.moe.top_k, expert_choice=choice, policy=policy)
-    result = evaluate(policy, task, episodes=args.episodes, workers=args.workers, sampler=args.sampler,
-                      num_inference_steps=args.num_inference_steps, max_steps=args.max_episode_steps,
-                      controller=oracle, task_failure=False, progress=False)
+    result = evaluate(
+        policy,
+        task,
+        episodes=args.episodes,
+        workers=args.workers,
+        sampler=args.sampler,
+        num_inference_steps=args.num_inference_steps,
+        max_steps=args.max_episode_steps,
+        controller=oracle,
+        task_failure=False,
+        progress=False,
+    )
     order_names = [names[i] for i in order]
     report = control_report(result.episodes, order_names, oracle)
     features, label, by_subtask = demos
@@ -157,36 +175,61 @@ def diagnose(policy, skills, task: str, order_text: str, choice: str, args, demo
     episodes = []
     for record, judged in zip(result.episodes, report["episodes"]):
         calls, routing = oracle.calls.get(record["index"], []), record["routing"]
-        inputs = flat_input(policy, {key: np.stack([c["obs"][key] for c in calls]) for key in policy.config.encoder.lowdim})
+        inputs = flat_input(
+            policy, {key: np.stack([c["obs"][key] for c in calls]) for key in policy.config.encoder.lowdim}
+        )
         rows = []
         for i, call in enumerate(calls):
             s = call["commanded"]
             obj = subtask_object(names[s], movables) if s is not None else None
             free = np.argsort(-routing["probs"][i])[:k]
             used = routing["indices"][i][routing["weights"][i] > 0]
-            row = {"step": call["step"], "commanded": None if s is None else names[s], "object": obj,
-                   "eef_distance": to_eef(call["obs"][OBJECT_KEY], obj, slots),
-                   "eef_distance_to": {m: to_eef(call["obs"][OBJECT_KEY], m, slots) for m in movables},
-                   "grasped": call["grasped"],
-                   "experts_used": used.tolist(), "free_router_topk": free.tolist(),
-                   "free_router_phase": skills.phase_of(int(free[0])),
-                   "nn_object_any_subtask": float(nearest(inputs[i: i + 1, columns], features[:, columns])[0])}
+            row = {
+                "step": call["step"],
+                "commanded": None if s is None else names[s],
+                "object": obj,
+                "eef_distance": to_eef(call["obs"][OBJECT_KEY], obj, slots),
+                "eef_distance_to": {m: to_eef(call["obs"][OBJECT_KEY], m, slots) for m in movables},
+                "grasped": call["grasped"],
+                "experts_used": used.tolist(),
+                "free_router_topk": free.tolist(),
+                "free_router_phase": skills.phase_of(int(free[0])),
+                "nn_object_any_subtask": float(nearest(inputs[i : i + 1, columns], features[:, columns])[0]),
+            }
             if s is not None:
                 ref = features[by_subtask[s]]
                 own = [columns.start + int(j) for j in slots[obj].columns] if obj else []
                 other = [c for c in range(columns.start, columns.stop) if c not in own]
-                row |= {"nn_object": float(nearest(inputs[i: i + 1, columns], ref[:, columns])[0]),
-                        "nn_commanded_object": float(nearest(inputs[i: i + 1, own], ref[:, own])[0]) if own else None,
-                        "nn_other_objects": float(nearest(inputs[i: i + 1, other], ref[:, other])[0]),
-                        "nn_input": float(nearest(inputs[i: i + 1], ref)[0])}
+                row |= {
+                    "nn_object": float(nearest(inputs[i : i + 1, columns], ref[:, columns])[0]),
+                    "nn_commanded_object": float(nearest(inputs[i : i + 1, own], ref[:, own])[0])
+                    if own
+                    else None,
+                    "nn_other_objects": float(nearest(inputs[i : i + 1, other], ref[:, other])[0]),
+                    "nn_input": float(nearest(inputs[i : i + 1], ref)[0]),
+                }
             rows.append(row)
-        episodes.append({"index": record["index"], "seed": record["seed"], "success": judged["success"],
-                         "completion_order": judged["completion_order"], "steps": record["steps"],
-                         "subtask_done_steps": record["subtask_done_steps"], "calls": rows})
+        episodes.append(
+            {
+                "index": record["index"],
+                "seed": record["seed"],
+                "success": judged["success"],
+                "completion_order": judged["completion_order"],
+                "steps": record["steps"],
+                "subtask_done_steps": record["subtask_done_steps"],
+                "calls": rows,
+            }
+        )
     same = compare_with_control_run(args.run, order, choice, report)
-    return {"order": order_names, "expert_choice": choice, "successes": report["summary"]["successes"],
-            "episodes_run": len(episodes), "matches_control_run": same, "phases": phase_summary(episodes, order_names),
-            "episodes": episodes}
+    return {
+        "order": order_names,
+        "expert_choice": choice,
+        "successes": report["summary"]["successes"],
+        "episodes_run": len(episodes),
+        "matches_control_run": same,
+        "phases": phase_summary(episodes, order_names),
+        "episodes": episodes,
+    }
 
 
 def compare_with_control_run(run: Path, order: list[int], choice: str, report: dict) -> bool | None:
@@ -197,8 +240,9 @@ def compare_with_control_run(run: Path, order: list[int], choice: str, report: d
     if not path.is_file():
         return None
     earlier = json.loads(path.read_text())["episodes"]
-    return [(e["success"], e["subtask_done_steps"]) for e in earlier] == \
-        [(e["success"], e["subtask_done_steps"]) for e in report["episodes"]]
+    return [(e["success"], e["subtask_done_steps"]) for e in earlier] == [
+        (e["success"], e["subtask_done_steps"]) for e in report["episodes"]
+    ]
 
 
 def phase_summary(episodes: list[dict], order: list[str]) -> list[dict]:
@@ -213,25 +257,38 @@ def phase_summary(episodes: list[dict], order: list[str]) -> list[dict]:
             out.append({"subtask": name, "episodes_commanded": 0})
             continue
         closest = [min(c["eef_distance"] for c in cs) for cs in per_episode if cs]
-        others = [min((d for c in cs for m, d in c["eef_distance_to"].items() if m != c["object"]), default=np.nan)
-                  for cs in per_episode if cs]
+        others = [
+            min((d for c in cs for m, d in c["eef_distance_to"].items() if m != c["object"]), default=np.nan)
+            for cs in per_episode
+            if cs
+        ]
         grasped = _count(next((c["grasped"] for c in cs if c["grasped"]), None) for cs in per_episode if cs)
-        done = sum(e["subtask_done_steps"].get(name) is not None for e, cs in zip(episodes, per_episode) if cs)
-        out.append({
-            "subtask": name, "episodes_commanded": sum(bool(cs) for cs in per_episode), "episodes_done": done,
-            "calls": len(calls), "closest_eef_distance_median": float(np.nanmedian(closest)),
-            "closest_eef_distance_other_objects_median": float(np.nanmedian(others)) if others else None,
-            "first_grasped": grasped,  # episodes by the first object held while this subtask was commanded
-            "nn_object_median": median(calls, "nn_object"),
-            "nn_commanded_object_median": median(calls, "nn_commanded_object"),
-            "nn_other_objects_median": median(calls, "nn_other_objects"),
-            "nn_input_median": median(calls, "nn_input"),
-            "nn_object_any_subtask_median": median(calls, "nn_object_any_subtask"),
-            "free_router_phase_agrees": float(np.mean([c["free_router_phase"] == name for c in calls])),
-            "free_router_overlaps_override": float(np.mean([bool(set(c["free_router_topk"]) & set(c["experts_used"]))
-                                                            for c in calls])),
-            "free_router_phases": dict(sorted(_count(c["free_router_phase"] for c in calls).items(),
-                                              key=lambda kv: -kv[1]))})
+        done = sum(
+            e["subtask_done_steps"].get(name) is not None for e, cs in zip(episodes, per_episode) if cs
+        )
+        out.append(
+            {
+                "subtask": name,
+                "episodes_commanded": sum(bool(cs) for cs in per_episode),
+                "episodes_done": done,
+                "calls": len(calls),
+                "closest_eef_distance_median": float(np.nanmedian(closest)),
+                "closest_eef_distance_other_objects_median": float(np.nanmedian(others)) if others else None,
+                "first_grasped": grasped,  # episodes by the first object held while this subtask was commanded
+                "nn_object_median": median(calls, "nn_object"),
+                "nn_commanded_object_median": median(calls, "nn_commanded_object"),
+                "nn_other_objects_median": median(calls, "nn_other_objects"),
+                "nn_input_median": median(calls, "nn_input"),
+                "nn_object_any_subtask_median": median(calls, "nn_object_any_subtask"),
+                "free_router_phase_agrees": float(np.mean([c["free_router_phase"] == name for c in calls])),
+                "free_router_overlaps_override": float(
+                    np.mean([bool(set(c["free_router_topk"]) & set(c["experts_used"])) for c in calls])
+                ),
+                "free_router_phases": dict(
+                    sorted(_count(c["free_router_phase"] for c in calls).items(), key=lambda kv: -kv[1])
+                ),
+            }
+        )
     return out
 
 
@@ -250,10 +307,12 @@ def _count(values) -> dict:
 # --- outputs -----------------------------------------------------------------------------------
 def markdown_table(diagnoses: list[dict]) -> str:
     """One row per (order, expert choice, commanded subtask): the figures of `phase_summary`."""
-    header = ("| order | expert choice | success | commanded subtask | done | closest gripper-commanded object (cm) | "
-              "closest gripper-other object (cm) | first object held | NN object slots | NN commanded object | "
-              "NN other objects | NN object slots, any subtask | free router's top-1 in this phase | "
-              "free top-k meets forced |")
+    header = (
+        "| order | expert choice | success | commanded subtask | done | closest gripper-commanded object (cm) | "
+        "closest gripper-other object (cm) | first object held | NN object slots | NN commanded object | "
+        "NN other objects | NN object slots, any subtask | free router's top-1 in this phase | "
+        "free top-k meets forced |"
+    )
     lines = [header, "|" + " --- |" * 14]
 
     def cell(value, scale=1.0, fmt="{:.2f}") -> str:
@@ -264,14 +323,16 @@ def markdown_table(diagnoses: list[dict]) -> str:
             if not p.get("episodes_commanded"):
                 continue
             held = ", ".join(f"{'nothing' if k == 'None' else k} {v}" for k, v in p["first_grasped"].items())
-            lines.append(f"| {' > '.join(d['order'])} | {d['expert_choice']} | {d['successes']}/{d['episodes_run']} | "
-                         f"{p['subtask']} | {p['episodes_done']}/{p['episodes_commanded']} | "
-                         f"{cell(p['closest_eef_distance_median'], 100, '{:.1f}')} | "
-                         f"{cell(p['closest_eef_distance_other_objects_median'], 100, '{:.1f}')} | {held} | "
-                         f"{cell(p['nn_object_median'])} | {cell(p['nn_commanded_object_median'])} | "
-                         f"{cell(p['nn_other_objects_median'])} | {cell(p['nn_object_any_subtask_median'])} | "
-                         f"{cell(p['free_router_phase_agrees'], 100, '{:.0f} %')} | "
-                         f"{cell(p['free_router_overlaps_override'], 100, '{:.0f} %')} |")
+            lines.append(
+                f"| {' > '.join(d['order'])} | {d['expert_choice']} | {d['successes']}/{d['episodes_run']} | "
+                f"{p['subtask']} | {p['episodes_done']}/{p['episodes_commanded']} | "
+                f"{cell(p['closest_eef_distance_median'], 100, '{:.1f}')} | "
+                f"{cell(p['closest_eef_distance_other_objects_median'], 100, '{:.1f}')} | {held} | "
+                f"{cell(p['nn_object_median'])} | {cell(p['nn_commanded_object_median'])} | "
+                f"{cell(p['nn_other_objects_median'])} | {cell(p['nn_object_any_subtask_median'])} | "
+                f"{cell(p['free_router_phase_agrees'], 100, '{:.0f} %')} | "
+                f"{cell(p['free_router_overlaps_override'], 100, '{:.0f} %')} |"
+            )
     return "\n".join(lines) + "\n"
 
 
@@ -284,8 +345,9 @@ def plot(diagnoses: list[dict], choice: str, path: Path) -> None:
     chosen = [d for d in diagnoses if d["expert_choice"] == choice]
     names = sorted({n for d in chosen for n in d["order"]}, key=lambda n: chosen[0]["order"].index(n))
     colours = dict(zip(names, plt.get_cmap("tab10").colors))
-    fig, axes = plt.subplots(2, len(chosen), figsize=(6 * len(chosen), 6.5), squeeze=False, sharex=True,
-                             sharey="row")
+    fig, axes = plt.subplots(
+        2, len(chosen), figsize=(6 * len(chosen), 6.5), squeeze=False, sharex=True, sharey="row"
+    )
     for col, d in enumerate(chosen):
         for e in d["episodes"]:
             steps = np.array([c["step"] for c in e["calls"]])
@@ -297,11 +359,19 @@ def plot(diagnoses: list[dict], choice: str, path: Path) -> None:
                 ax.plot(steps, values, color="0.6", lw=0.8, zorder=1)
                 for name in names:
                     mask = np.array([c["commanded"] == name for c in e["calls"]])
-                    ax.scatter(steps[mask], values[mask], s=6, color=colours[name], zorder=2,
-                               label=name if e is d["episodes"][0] else None)
+                    ax.scatter(
+                        steps[mask],
+                        values[mask],
+                        s=6,
+                        color=colours[name],
+                        zorder=2,
+                        label=name if e is d["episodes"][0] else None,
+                    )
         half = len(d["order"]) // 2
         title = " > ".join(d["order"][:half]) + " >\n" + " > ".join(d["order"][half:])
-        axes[0, col].set_title(f"{title}\n{choice}: {d['successes']}/{d['episodes_run']} in order", fontsize=8)
+        axes[0, col].set_title(
+            f"{title}\n{choice}: {d['successes']}/{d['episodes_run']} in order", fontsize=8
+        )
         axes[0, col].set_ylabel("gripper to commanded object (cm)")
         axes[1, col].set_ylabel("NN distance, object slots\n(normalised, to the subtask's demo steps)")
         axes[1, col].set_xlabel("env step")
@@ -313,13 +383,17 @@ def plot(diagnoses: list[dict], choice: str, path: Path) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--run", type=Path, required=True, help="a trained MoE-DP run folder")
     parser.add_argument("--order", action="append", required=True, help="a commanded order (repeatable)")
     parser.add_argument("--expert-choice", nargs="+", default=["shares", "masked"], choices=EXPERT_CHOICES)
     parser.add_argument("--episodes", type=int, default=10)
     parser.add_argument("--workers", type=int, default=1)
-    parser.add_argument("--checkpoint", default=LATEST, help="as scripts/experiments.py control: the final weights")
+    parser.add_argument(
+        "--checkpoint", default=LATEST, help="as scripts/experiments.py control: the final weights"
+    )
     parser.add_argument("--data", type=Path, help="the demos (default: the run's training dataset)")
     parser.add_argument("--sampler")
     parser.add_argument("--num-inference-steps", type=int)
@@ -346,11 +420,25 @@ def main(argv: list[str] | None = None) -> int:
     for choice in args.expert_choice:
         for order in args.order:
             d = diagnose(policy, skills, task, order, choice, args, demos, slots, movables)
-            print(f"{task} {' > '.join(d['order'])} {choice}: {d['successes']}/{d['episodes_run']} "
-                  f"(same as the control run: {d['matches_control_run']})", flush=True)
+            print(
+                f"{task} {' > '.join(d['order'])} {choice}: {d['successes']}/{d['episodes_run']} "
+                f"(same as the control run: {d['matches_control_run']})",
+                flush=True,
+            )
             diagnoses.append(d)
-    (out / "diagnosis.json").write_text(json.dumps({"run": str(run.path), "checkpoint": checkpoint, "task": task,
-                                                    "data": str(data), "diagnoses": diagnoses}, indent=1) + "\n")
+    (out / "diagnosis.json").write_text(
+        json.dumps(
+            {
+                "run": str(run.path),
+                "checkpoint": checkpoint,
+                "task": task,
+                "data": str(data),
+                "diagnoses": diagnoses,
+            },
+            indent=1,
+        )
+        + "\n"
+    )
     (out / "table.md").write_text(markdown_table(diagnoses))
     for choice in args.expert_choice:
         plot(diagnoses, choice, out / f"distance-{choice}.png")

@@ -59,11 +59,32 @@ def sweep(args: argparse.Namespace, methods: list[str]) -> None:
     in every run in results/, so the tables stay comparable. MoE runs are analysed (the
     ablation's specialisation columns, and what `control` steers with)."""
     sets = [f"eval.every_epochs={args.eval_every}", "data.filter_key=null", *args.set]
-    code = moedp(["sweep", "--tasks", *args.tasks, "--methods", *methods, "--seeds", *map(str, args.seeds),
-                  "--root", str(args.root), "--data", str(args.data), "--demos", str(args.demos),
-                  "--episodes", str(args.episodes), "--condition", args.conditions, "--workers", str(args.workers),
-                  "--analyze", *[a for s in sets for a in ("--set", s)],
-                  *(["--num-cpus", str(args.num_cpus)] if args.num_cpus else [])])
+    code = moedp(
+        [
+            "sweep",
+            "--tasks",
+            *args.tasks,
+            "--methods",
+            *methods,
+            "--seeds",
+            *map(str, args.seeds),
+            "--root",
+            str(args.root),
+            "--data",
+            str(args.data),
+            "--demos",
+            str(args.demos),
+            "--episodes",
+            str(args.episodes),
+            "--condition",
+            args.conditions,
+            "--workers",
+            str(args.workers),
+            "--analyze",
+            *[a for s in sets for a in ("--set", s)],
+            *(["--num-cpus", str(args.num_cpus)] if args.num_cpus else []),
+        ]
+    )
     if code:
         raise SystemExit(code)
 
@@ -83,24 +104,57 @@ def control(args: argparse.Namespace) -> None:
         for seed in args.seeds:
             run = cell_dir(args.root, task, "moe_dp", seed)
             if not RunFolder(run).summary_path.exists():
-                raise SystemExit(f"{run}: no trained MoE-DP run; run `table1 --tasks {task} --seeds {seed}` first")
+                raise SystemExit(
+                    f"{run}: no trained MoE-DP run; run `table1 --tasks {task} --seeds {seed}` first"
+                )
             ensure_analyzed(run, args.workers)
             suffix = "" if args.expert_choice == "shares" else f"-{args.expert_choice}"
             suffix += "" if args.context == "real" else f"-{args.context}-context"
             out = RunFolder(run).control_dir(f"{args.controller}-{args.order}{suffix}")
             if not (out / "control.json").exists():
-                assert moedp(["control", "--run", str(run), "--controller", args.controller, "--order", args.order,
-                              "--episodes", str(args.episodes), "--workers", str(args.workers),
-                              "--checkpoint", LATEST, "--expert-choice", args.expert_choice,
-                              "--context", args.context, "--out", str(out)]) == 0
+                assert (
+                    moedp(
+                        [
+                            "control",
+                            "--run",
+                            str(run),
+                            "--controller",
+                            args.controller,
+                            "--order",
+                            args.order,
+                            "--episodes",
+                            str(args.episodes),
+                            "--workers",
+                            str(args.workers),
+                            "--checkpoint",
+                            LATEST,
+                            "--expert-choice",
+                            args.expert_choice,
+                            "--context",
+                            args.context,
+                            "--out",
+                            str(out),
+                        ]
+                    )
+                    == 0
+                )
             summary = json.loads((out / CONTROL_FILE).read_text())["summary"]
-            print(f"{task} seed{seed} {args.controller} {args.order}: {summary['successes']}/{summary['episodes']}")
+            print(
+                f"{task} seed{seed} {args.controller} {args.order}: {summary['successes']}/{summary['episodes']}"
+            )
 
 
 # the in-run alternative starts from the defaults for a dataset without a Table 2 row (presets.DEFAULT_MOE)
-ADAPTIVE = ["policy.moe.num_experts=16", "policy.moe.top_k=2", "policy.moe.load_balance_weight=0.1",
-            "policy.moe.entropy_weight=0.01", "adaptive.every_steps=1000", "adaptive.prune_share=0.25",
-            "adaptive.prune_until=0.5", "adaptive.target_entropy=0.2"]  # docs/training.md, "adaptive.*"
+ADAPTIVE = [
+    "policy.moe.num_experts=16",
+    "policy.moe.top_k=2",
+    "policy.moe.load_balance_weight=0.1",
+    "policy.moe.entropy_weight=0.01",
+    "adaptive.every_steps=1000",
+    "adaptive.prune_share=0.25",
+    "adaptive.prune_until=0.5",
+    "adaptive.target_entropy=0.2",
+]  # docs/training.md, "adaptive.*"
 
 
 def automoe(args: argparse.Namespace) -> None:
@@ -112,20 +166,46 @@ def automoe(args: argparse.Namespace) -> None:
         search = args.root / "search"
         best = search / SEARCH_FOLDER / task / BEST_FILE
         if "chosen" in args.variants and not best.is_file():
-            code = moedp(["sweep", "--auto-moe", "--tasks", task, "--seeds", "0", "--root", str(search),
-                          "--data", str(args.data), "--demos", str(args.demos), "--samples", str(args.samples),
-                          "--rung-steps", str(args.rung_steps), "--rungs", str(args.rungs),
-                          "--score-top", str(args.score_top), "--episodes", str(args.score_episodes),
-                          "--condition", args.conditions, "--set", "data.valid_fraction=0.1",
-                          *(["--num-cpus", str(args.num_cpus)] if args.num_cpus else [])])
+            code = moedp(
+                [
+                    "sweep",
+                    "--auto-moe",
+                    "--tasks",
+                    task,
+                    "--seeds",
+                    "0",
+                    "--root",
+                    str(search),
+                    "--data",
+                    str(args.data),
+                    "--demos",
+                    str(args.demos),
+                    "--samples",
+                    str(args.samples),
+                    "--rung-steps",
+                    str(args.rung_steps),
+                    "--rungs",
+                    str(args.rungs),
+                    "--score-top",
+                    str(args.score_top),
+                    "--episodes",
+                    str(args.score_episodes),
+                    "--condition",
+                    args.conditions,
+                    "--set",
+                    "data.valid_fraction=0.1",
+                    *(["--num-cpus", str(args.num_cpus)] if args.num_cpus else []),
+                ]
+            )
             if code or not best.is_file():
                 raise SystemExit(code or 1)
         chosen = read_set_file(best) if best.is_file() else []
         for variant, sets in (("chosen", chosen), ("adaptive", ADAPTIVE)):
             if variant not in args.variants:
                 continue
-            grid = argparse.Namespace(**{**vars(args), "tasks": [task], "root": args.root / variant,
-                                         "set": [*sets, *args.set]})
+            grid = argparse.Namespace(
+                **{**vars(args), "tasks": [task], "root": args.root / variant, "set": [*sets, *args.set]}
+            )
             sweep(grid, ["moe_dp"])
     print(automoe_summary(args))
 
@@ -144,27 +224,51 @@ def automoe_summary(args: argparse.Namespace) -> str:
 def export(args: argparse.Namespace) -> None:
     """`moedp export`: the runs' small JSON files and float16 EMA weights, for committing."""
     done = export_runs(args.root, args.to)
-    print(f"copied {done.copied} files from {args.root} to {args.to}; {done.weights} runs there have kept weights")
+    print(
+        f"copied {done.copied} files from {args.root} to {args.to}; {done.weights} runs there have kept weights"
+    )
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     sub = parser.add_subparsers(dest="experiment", required=True)
     t1 = sub.add_parser("table1", help="DP vs MoE-DP, nominal and disturbed (the paper's Table I)")
-    t1.add_argument("--methods", nargs="+", default=["moe_dp", "dp"], choices=list(METHODS),
-                    help="dp_mlp / dp_mlp_wide: the dense baselines (moedp train --help)")
-    ab = sub.add_parser("ablation", help="MoE-DP auxiliary-loss variants LE / L / E / N (the paper's Table V)")
+    t1.add_argument(
+        "--methods",
+        nargs="+",
+        default=["moe_dp", "dp"],
+        choices=list(METHODS),
+        help="dp_mlp / dp_mlp_wide: the dense baselines (moedp train --help)",
+    )
+    ab = sub.add_parser(
+        "ablation", help="MoE-DP auxiliary-loss variants LE / L / E / N (the paper's Table V)"
+    )
     ab.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
-    ct = sub.add_parser("control", help="commanded subtask order on the table1 MoE-DP runs (the paper's Table IV)")
+    ct = sub.add_parser(
+        "control", help="commanded subtask order on the table1 MoE-DP runs (the paper's Table IV)"
+    )
     ct.add_argument("--order", required=True, help="e.g. red_cube,green_cube (see `moedp control --help`)")
     ct.add_argument("--controller", default="oracle", choices=["oracle", "vlm"])
     ct.add_argument("--expert-choice", default="shares", choices=list(EXPERT_CHOICES))
     ct.add_argument("--context", default="real", choices=list(CONTEXTS))
-    am = sub.add_parser("automoe", help="--auto-moe search and in-run adaptive MoE against Table 2 (issue #29)")
-    am.add_argument("--reference", type=Path, default=Path("runs/cpu_lowdim"),
-                    help="root of the table1 MoE-DP runs with the paper's Table 2 settings")
-    am.add_argument("--variants", nargs="+", default=["chosen", "adaptive"], choices=["chosen", "adaptive"],
-                    help="chosen: the search, then its settings; adaptive: the in-run adaptive MoE")
+    am = sub.add_parser(
+        "automoe", help="--auto-moe search and in-run adaptive MoE against Table 2 (issue #29)"
+    )
+    am.add_argument(
+        "--reference",
+        type=Path,
+        default=Path("runs/cpu_lowdim"),
+        help="root of the table1 MoE-DP runs with the paper's Table 2 settings",
+    )
+    am.add_argument(
+        "--variants",
+        nargs="+",
+        default=["chosen", "adaptive"],
+        choices=["chosen", "adaptive"],
+        help="chosen: the search, then its settings; adaptive: the in-run adaptive MoE",
+    )
     am.add_argument("--samples", type=int, default=16)
     am.add_argument("--rung-steps", type=int, default=2000)
     am.add_argument("--rungs", type=int, default=4)
@@ -175,24 +279,37 @@ def main() -> None:
         p.add_argument("--seeds", nargs="+", type=int, default=[0])
         p.add_argument("--root", type=Path, default=Path("runs/cpu_lowdim"))
         p.add_argument("--workers", type=int, default=2)
-        p.add_argument("--episodes", type=int, default=10 if p is ct else 50, help="evaluation episodes per condition")
+        p.add_argument(
+            "--episodes", type=int, default=10 if p is ct else 50, help="evaluation episodes per condition"
+        )
     am.set_defaults(root=Path("runs/automoe"))
     for p in (t1, ab, am):
         p.add_argument("--data", type=Path, default=Path("data"))
         p.add_argument("--demos", type=int, default=100)
-        p.add_argument("--conditions", type=condition_grammar, default="both",
-                       help="nominal | disturbed | both, or a list such as nominal,disturbed:red_cube")
-        p.add_argument("--eval-every", type=int, default=0, help="periodic evaluation every N epochs (0: final only)")
+        p.add_argument(
+            "--conditions",
+            type=condition_grammar,
+            default="both",
+            help="nominal | disturbed | both, or a list such as nominal,disturbed:red_cube",
+        )
+        p.add_argument(
+            "--eval-every", type=int, default=0, help="periodic evaluation every N epochs (0: final only)"
+        )
         p.add_argument("--set", action="append", default=[], help="extra training overrides")
     ex = sub.add_parser("export", help="copy the runs' JSON files and float16 EMA weights for committing")
     for p in (t1, ab, am):
-        p.add_argument("--num-cpus", type=int, help="cores this grid's Ray may use (default: all; give 1 to run "
-                                                   "two grids side by side, one per core)")
+        p.add_argument(
+            "--num-cpus",
+            type=int,
+            help="cores this grid's Ray may use (default: all; give 1 to run "
+            "two grids side by side, one per core)",
+        )
     ex.add_argument("--root", type=Path, default=Path("runs/cpu_lowdim"))
     ex.add_argument("--to", type=Path, default=Path("results/cpu_lowdim"))
     args = parser.parse_args()
-    {"table1": table1, "ablation": ablation, "control": control, "automoe": automoe,
-     "export": export}[args.experiment](args)
+    {"table1": table1, "ablation": ablation, "control": control, "automoe": automoe, "export": export}[
+        args.experiment
+    ](args)
 
 
 if __name__ == "__main__":

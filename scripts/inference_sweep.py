@@ -30,11 +30,15 @@ def parse_variant(text: str) -> tuple[str, int, int]:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--run", type=Path, required=True)
     parser.add_argument("--variants", nargs="+", required=True)
     parser.add_argument("--episodes", type=int, default=20)
-    parser.add_argument("--conditions", default="nominal", help="comma list, e.g. nominal,disturbed:green_cube")
+    parser.add_argument(
+        "--conditions", default="nominal", help="comma list, e.g. nominal,disturbed:green_cube"
+    )
     parser.add_argument("--workers", type=int, default=1)
     args = parser.parse_args()
     torch.set_num_threads(1)
@@ -47,8 +51,15 @@ def main() -> None:
             if not 1 <= ta <= policy.config.horizon - policy.config.n_obs_steps + 1:
                 raise SystemExit(f"{text}: n_action_steps must be in [1, horizon - n_obs_steps + 1]")
             policy.config.n_action_steps = ta  # inference only: training never saw Ta
-            evaluate(policy, task, episodes=args.episodes, conditions=args.conditions,
-                     workers=args.workers, sampler=sampler, num_inference_steps=steps).save(out)
+            evaluate(
+                policy,
+                task,
+                episodes=args.episodes,
+                conditions=args.conditions,
+                workers=args.workers,
+                sampler=sampler,
+                num_inference_steps=steps,
+            ).save(out)
         summary = json.loads((out / "eval.json").read_text())["summary"]
         print(text, {c: round(s["success_rate"], 3) for c, s in summary.items()}, flush=True)
 

@@ -1,6 +1,6 @@
 """Render each registered task's initial scene (agentview) to docs/tasks/<task>.png.
 
-    python scripts/render_task_images.py [--tasks ...] [--size 256] [--seed 0] [--out docs/tasks]
+python scripts/render_task_images.py [--tasks ...] [--size 256] [--seed 0] [--out docs/tasks]
 """
 
 from __future__ import annotations

@@ -21,5 +21,7 @@ def scheduling_unchanged():
     before = os.sched_getscheduler(0)
     yield
     after = os.sched_getscheduler(0)
-    assert after == before, (f"this test moved the test process from scheduling policy {before} to {after} "
-                             "(wrap SVT-AV1 encoding in helpers.scheduling_kept())")
+    assert after == before, (
+        f"this test moved the test process from scheduling policy {before} to {after} "
+        "(wrap SVT-AV1 encoding in helpers.scheduling_kept())"
+    )

@@ -31,8 +31,9 @@ def write_mimicgen_hdf5(path, lengths=(40, 36, 44, 48, 32), valid=("demo_3",), i
     rng = np.random.default_rng(0)
     with h5py.File(path, "w") as f:
         data = f.create_group("data")
-        data.attrs["env_args"] = json.dumps({"env_name": "StackThree_D0", "type": 1,
-                                             "env_kwargs": {"robots": ["Panda"], "control_freq": 20}})
+        data.attrs["env_args"] = json.dumps(
+            {"env_name": "StackThree_D0", "type": 1, "env_kwargs": {"robots": ["Panda"], "control_freq": 20}}
+        )
         data.attrs["total"] = sum(lengths)
         for i, n in enumerate(lengths):
             demo = data.create_group(f"demo_{i}")

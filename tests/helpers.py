@@ -24,21 +24,32 @@ def synthetic_demo(length: int, seed: int, images: bool = False) -> dict:
     t = np.arange(length, dtype=np.float64)
     obs = {
         "robot0_eef_pos": np.stack([t, rng.normal(size=length), rng.normal(size=length)], axis=1),
-        "robot0_eef_quat": np.tile([0.0, 0.0, 0.0, 1.0], (length, 1)) + rng.normal(scale=0.01, size=(length, 4)),
+        "robot0_eef_quat": np.tile([0.0, 0.0, 0.0, 1.0], (length, 1))
+        + rng.normal(scale=0.01, size=(length, 4)),
         "robot0_gripper_qpos": rng.uniform(-0.04, 0.04, size=(length, 2)),
         "object": rng.normal(size=(length, OBJECT_DIM)),
     }
     if images:
         obs["agentview_image"] = rng.integers(0, 256, size=(length, 84, 84, 3), dtype=np.uint8)
-    actions = np.concatenate([np.tanh(rng.normal(size=(length, 6))), np.sign(rng.normal(size=(length, 1)))], axis=1)
+    actions = np.concatenate(
+        [np.tanh(rng.normal(size=(length, 6))), np.sign(rng.normal(size=(length, 1)))], axis=1
+    )
     actions[:, 0] = t / 100.0
-    return {"obs": obs, "actions": actions, "rewards": np.zeros(length), "dones": (t == length - 1).astype(int),
-            "states": rng.normal(size=(length, 10)), "subtask": (t >= length // 2).astype(int)}
+    return {
+        "obs": obs,
+        "actions": actions,
+        "rewards": np.zeros(length),
+        "dones": (t == length - 1).astype(int),
+        "states": rng.normal(size=(length, 10)),
+        "subtask": (t >= length // 2).astype(int),
+    }
 
 
 def write_synthetic(path, lengths=(30, 25, 40), images: bool = False) -> str:
     demos = [synthetic_demo(n, i, images) for i, n in enumerate(lengths)]
-    write_dataset(path, demos, env_args={"env_name": "synthetic", "type": 1, "env_kwargs": {}}, subtask_names=["a", "b"])
+    write_dataset(
+        path, demos, env_args={"env_name": "synthetic", "type": 1, "env_kwargs": {}}, subtask_names=["a", "b"]
+    )
     return str(path)
 
 
@@ -114,7 +125,8 @@ def untrained_policy(task: str, num_experts: int | None = 8, inference_steps: in
         encoder=EncoderConfig(cameras=(), lowdim={**PROPRIO, "object": len(ranges["object"]["min"])}),
         moe=MoEConfig(num_experts=num_experts, top_k=2) if num_experts else None,
         unet=UnetConfig(down_dims=(16, 32), step_embed_dim=16),
-        diffusion=DiffusionConfig(sampler="ddim", num_inference_steps=inference_steps))
+        diffusion=DiffusionConfig(sampler="ddim", num_inference_steps=inference_steps),
+    )
     torch.manual_seed(0)
     policy = DiffusionPolicy(config)
     policy.fit_normalizer(ranges)

@@ -23,8 +23,12 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
 
-EXTRA = ["log.checkpoint_every_steps=2", "log.checkpoint_min_seconds=0", "optim.max_steps=8",
-         "log.tensorboard=false"]
+EXTRA = [
+    "log.checkpoint_every_steps=2",
+    "log.checkpoint_min_seconds=0",
+    "optim.max_steps=8",
+    "log.tensorboard=false",
+]
 FIRST_RUN_STEPS = 4  # checkpoints at steps 2 and 4: the first kill lands in the first or second publication
 SECOND_RUN_STEPS = 6  # the recovery on resume and the checkpoint at step 6: where the second kill lands
 MARKER = "train_state.json"
@@ -82,8 +86,11 @@ def main(dataset: str, work: Path) -> dict:
                         pending.append(path)
 
                 atomic.before_file_op = hook
-                config = (TrainConfig.from_dict(json.loads((run / "config.json").read_text())) if resume
-                          else tiny_config(dataset, EXTRA))
+                config = (
+                    TrainConfig.from_dict(json.loads((run / "config.json").read_text()))
+                    if resume
+                    else tiny_config(dataset, EXTRA)
+                )
                 trainer = Trainer(config, run, resume=resume)
                 records.write(json.dumps({"start": trainer.step}) + "\n")
                 trainer.fit(until_step=until)
@@ -137,8 +144,12 @@ def main(dataset: str, work: Path) -> dict:
             continue
         kill1 = records1[-1]
         if on_disk(first) != last_written(records1):
-            fail(f"kill {i}", f"after the kill the newest complete checkpoint is step {on_disk(first)}, "
-                              f"expected {last_written(records1)}", first)
+            fail(
+                f"kill {i}",
+                f"after the kill the newest complete checkpoint is step {on_disk(first)}, "
+                f"expected {last_written(records1)}",
+                first,
+            )
         for j in range(1, 100):
             run = work / f"kill{i}_{j}"
             shutil.copytree(first, run)
@@ -150,8 +161,11 @@ def main(dataset: str, work: Path) -> dict:
                 fail(case, "the first resume failed", run)
                 break
             if starts and starts[0] != last_written(records1):
-                fail(case, f"the first resume started at step {starts[0]}, "
-                           f"expected {last_written(records1)}", run)
+                fail(
+                    case,
+                    f"the first resume started at step {starts[0]}, expected {last_written(records1)}",
+                    run,
+                )
             expected_start = last_written(records1, records2)
             outcome, records3 = child(run, resume=True, kill_at=None, until=None)
             runs += 1
@@ -161,21 +175,31 @@ def main(dataset: str, work: Path) -> dict:
             else:
                 pairs += 1
                 if starts[0] != expected_start:
-                    fail(case, f"the second resume started at step {starts[0]}, expected {expected_start}",
-                         run)
+                    fail(
+                        case, f"the second resume started at step {starts[0]}, expected {expected_start}", run
+                    )
                 if on_disk(run) != final_step:
                     fail(case, f"final step {on_disk(run)}, expected {final_step}", run)
                 else:
                     got = weights(run)
                     differ = [k for k in expected if k not in got or not torch.equal(got[k], expected[k])]
                     if differ:
-                        fail(case, f"{len(differ)} tensor(s) differ from the uninterrupted run's: "
-                                   f"{differ[:3]}", run)
+                        fail(
+                            case,
+                            f"{len(differ)} tensor(s) differ from the uninterrupted run's: {differ[:3]}",
+                            run,
+                        )
             shutil.rmtree(run)
             if not any("killed" in r for r in records2):
                 break  # the first resume did all its operations before the j-th: every j is done
-    return {"pairs": pairs, "runs": runs, "first_run_kill_points": i - 1, "final_step": final_step,
-            "seconds": round(time.perf_counter() - started, 1), "failures": failures}
+    return {
+        "pairs": pairs,
+        "runs": runs,
+        "first_run_kill_points": i - 1,
+        "final_step": final_step,
+        "seconds": round(time.perf_counter() - started, 1),
+        "failures": failures,
+    }
 
 
 if __name__ == "__main__":

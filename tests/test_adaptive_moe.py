@@ -16,11 +16,22 @@ from moedp.training.trainer import Trainer
 from helpers import write_synthetic
 
 TINY = [
-    "optim.batch_size=16", "optim.num_epochs=3", "optim.warmup_steps=2", "log.every_steps=1",
-    "log.checkpoint_every_steps=1000", "threads=1", "eval.every_epochs=0", "data.filter_key=null",
+    "optim.batch_size=16",
+    "optim.num_epochs=3",
+    "optim.warmup_steps=2",
+    "log.every_steps=1",
+    "log.checkpoint_every_steps=1000",
+    "threads=1",
+    "eval.every_epochs=0",
+    "data.filter_key=null",
 ]
-ADAPTIVE = ["adaptive.every_steps=5", "adaptive.prune_share=0.9", "adaptive.prune_until=0.5",
-            "adaptive.target_entropy=0.2", "adaptive.entropy_gain=2.0"]
+ADAPTIVE = [
+    "adaptive.every_steps=5",
+    "adaptive.prune_share=0.9",
+    "adaptive.prune_until=0.5",
+    "adaptive.target_entropy=0.2",
+    "adaptive.entropy_gain=2.0",
+]
 
 
 def config_for(dataset, extra=(), method="moe_dp") -> TrainConfig:
@@ -40,7 +51,10 @@ def test_pruned_experts_get_no_probability_and_are_never_run():
     moe.prune([0, 3])
     assert moe.active_experts == [1, 2, 4, 5]
     _, routing = moe(torch.randn(64, 8))
-    assert torch.all(routing.probs[:, [0, 3]] == 0) and not torch.isin(routing.indices, torch.tensor([0, 3])).any()
+    assert (
+        torch.all(routing.probs[:, [0, 3]] == 0)
+        and not torch.isin(routing.indices, torch.tensor([0, 3])).any()
+    )
     with pytest.raises(ValueError, match="would leave at most top_k = 2 experts"):
         moe.prune([1, 2])
 
@@ -97,18 +111,25 @@ def test_a_resumed_adaptive_run_decides_and_trains_as_the_uninterrupted_one(tmp_
 
     def read(run):
         lines = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
-        return {m["step"]: (m["train/loss"], m.get("adaptive/entropy_weight")) for m in lines if "train/loss" in m}
+        return {
+            m["step"]: (m["train/loss"], m.get("adaptive/entropy_weight")) for m in lines if "train/loss" in m
+        }
+
     a, b = read(full), read(part)
     assert sorted(a) == sorted(b)
     for step in a:
         assert b[step][0] == pytest.approx(a[step][0], rel=1e-5, abs=1e-7), step
         assert b[step][1] == pytest.approx(a[step][1]), step
-    assert (json.loads((part / "summary.json").read_text())["adaptive"]
-            == json.loads((full / "summary.json").read_text())["adaptive"])
+    assert (
+        json.loads((part / "summary.json").read_text())["adaptive"]
+        == json.loads((full / "summary.json").read_text())["adaptive"]
+    )
 
 
 def test_adaptive_settings_are_refused_for_a_policy_without_experts(tmp_path, dataset):
     with pytest.raises(ConfigError, match="adaptive.* adapts the MoE layer; this method has none"):
         Trainer(config_for(dataset, ADAPTIVE, method="dp"), tmp_path / "dp")
     with pytest.raises(ConfigError, match=r"adaptive.target_entropy must be in \(0, 1\)"):
-        Trainer(config_for(dataset, ["adaptive.every_steps=5", "adaptive.target_entropy=2"]), tmp_path / "bad")
+        Trainer(
+            config_for(dataset, ["adaptive.every_steps=5", "adaptive.target_entropy=2"]), tmp_path / "bad"
+        )

@@ -81,9 +81,12 @@ def test_utilisation_entropy_and_unlabelled_calls():
 
 
 def test_the_dominant_expert_of_an_overridden_call_is_the_forced_one():
-    routing = {"probs": np.array([[0.7, 0.1, 0.1, 0.1], [0.7, 0.1, 0.1, 0.1]], dtype=np.float32),
-               "indices": np.array([[0, 1], [3, -1]]), "weights": np.array([[0.7, 0.1], [1.0, 0.0]], dtype=np.float32),
-               "subtask": np.array([0, 0])}
+    routing = {
+        "probs": np.array([[0.7, 0.1, 0.1, 0.1], [0.7, 0.1, 0.1, 0.1]], dtype=np.float32),
+        "indices": np.array([[0, 1], [3, -1]]),
+        "weights": np.array([[0.7, 0.1], [1.0, 0.0]], dtype=np.float32),
+        "subtask": np.array([0, 0]),
+    }
     assert episode_record(routing).dominant.tolist() == [0, 3]
 
 
@@ -110,7 +113,10 @@ def test_skill_map_finds_the_expert_of_each_subtask_and_round_trips(tmp_path):
     path = skills.save(tmp_path / "skill_map.json")
     assert SkillMap.load(path) == skills
     data = json.loads(path.read_text())
-    assert data["format"] == "moedp-skill-map/1" and [s["name"] for s in data["subtasks"]] == ["reach", "place"]
+    assert data["format"] == "moedp-skill-map/1" and [s["name"] for s in data["subtasks"]] == [
+        "reach",
+        "place",
+    ]
     assert len(data["experts"]) == NUM_EXPERTS
     with pytest.raises(SkillMapError, match="unknown subtask 'grasp'.*reach, place"):
         skills.experts_for("grasp")
@@ -145,15 +151,35 @@ def fake_evaluation(out_dir, rng):
             calls = 6
             probs = rng.dirichlet(np.ones(NUM_EXPERTS), calls).astype(np.float32)
             indices = np.argsort(-probs, axis=1)[:, :2]
-            routing = {"steps": np.arange(calls) * 8, "subtask": np.minimum(np.arange(calls) // 3, 1),
-                       "probs": probs, "indices": indices,
-                       "weights": np.take_along_axis(probs, indices, axis=1), "overridden": np.zeros(calls, bool)}
+            routing = {
+                "steps": np.arange(calls) * 8,
+                "subtask": np.minimum(np.arange(calls) // 3, 1),
+                "probs": probs,
+                "indices": indices,
+                "weights": np.take_along_axis(probs, indices, axis=1),
+                "overridden": np.zeros(calls, bool),
+            }
             fired = condition != "nominal"
-            episodes.append({"index": len(episodes), "condition": condition, "episode": k, "seed": k,
-                             "success": k == 0, "steps": 45, "subtasks_completed": 1, "subtasks_done": ["a"],
-                             "final_subtask_index": 1, "disturbance_fired": fired,
-                             "disturbance_step": 20 if fired else None, "failure": None if k == 0 else "timeout",
-                             "policy_calls": calls, "video": None, "seconds": 1.0, "routing": routing})
+            episodes.append(
+                {
+                    "index": len(episodes),
+                    "condition": condition,
+                    "episode": k,
+                    "seed": k,
+                    "success": k == 0,
+                    "steps": 45,
+                    "subtasks_completed": 1,
+                    "subtasks_done": ["a"],
+                    "final_subtask_index": 1,
+                    "disturbance_fired": fired,
+                    "disturbance_step": 20 if fired else None,
+                    "failure": None if k == 0 else "timeout",
+                    "policy_calls": calls,
+                    "video": None,
+                    "seconds": 1.0,
+                    "routing": routing,
+                }
+            )
     result = EvalResult("synthetic", ["a", "b"], ["nominal", "disturbed:a_obj"], {"seed": 3}, episodes)
     result.save(out_dir)
     return out_dir
@@ -184,20 +210,51 @@ def _demo0_obs(run):
 def test_analyze_writes_metrics_figures_and_the_skill_map(tiny_run, tmp_path, capsys):
     eval_dir = fake_evaluation(tmp_path / "eval", np.random.default_rng(0))
     out = tmp_path / "analysis"
-    assert main(["analyze", "--run", str(tiny_run), "--eval", str(eval_dir), "--out", str(out), "--timelines", "1"]) == 0
+    assert (
+        main(
+            [
+                "analyze",
+                "--run",
+                str(tiny_run),
+                "--eval",
+                str(eval_dir),
+                "--out",
+                str(out),
+                "--timelines",
+                "1",
+            ]
+        )
+        == 0
+    )
     analysis = json.loads((out / "analysis.json").read_text())
     assert analysis["format"] == "moedp-analysis/1" and analysis["num_experts"] == NUM_EXPERTS
     assert analysis["subtask_names"] == ["a", "b"] and analysis["demos"]["demos"] == 3
-    metric_keys = {"calls", "labelled_calls", "utilisation", "experts_used", "mean_entropy",
-                   "mean_entropy_normalised", "co_occurrence", "purity", "purity_chance", "nmi"}
+    metric_keys = {
+        "calls",
+        "labelled_calls",
+        "utilisation",
+        "experts_used",
+        "mean_entropy",
+        "mean_entropy_normalised",
+        "co_occurrence",
+        "purity",
+        "purity_chance",
+        "nmi",
+    }
     assert metric_keys <= set(analysis["demos"])
     conditions = analysis["eval"]["conditions"]
     assert set(conditions) == {"nominal", "disturbed:a_obj"} and analysis["eval"]["seed"] == 3
     assert conditions["nominal"]["calls"] == 12 and conditions["nominal"]["success_rate"] == 0.5
     assert metric_keys <= set(conditions["disturbed:a_obj"])
     assert np.array(analysis["demos"]["co_occurrence"]).shape == (NUM_EXPERTS, 2)
-    for name in ["timeline_demo_0.png", "timeline_nominal_ep0.png", "timeline_disturbed-a_obj_ep0.png",
-                 "co_occurrence_demos.png", "co_occurrence_nominal.png", "utilisation.png"]:
+    for name in [
+        "timeline_demo_0.png",
+        "timeline_nominal_ep0.png",
+        "timeline_disturbed-a_obj_ep0.png",
+        "co_occurrence_demos.png",
+        "co_occurrence_nominal.png",
+        "utilisation.png",
+    ]:
         assert name in analysis["figures"] and (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
     skills = SkillMap.load(tiny_run / "skill_map.json")
     assert SkillMap.load(out / "skill_map.json") == skills == load_or_build_skill_map(tiny_run)
@@ -215,8 +272,9 @@ def test_analyze_refuses_a_dp_run_and_names_missing_inputs(tmp_path, tiny_run, c
     assert status == 2 and "a dp run has no router to analyse" in err
     status, err = exit_status(["analyze", "--run", str(tmp_path / "nothing")], capsys)
     assert status == 2 and "no such folder" in err
-    status, err = exit_status(["analyze", "--run", str(tiny_run), "--eval", str(tmp_path), "--out", str(tmp_path / "a")],
-                              capsys)
+    status, err = exit_status(
+        ["analyze", "--run", str(tiny_run), "--eval", str(tmp_path), "--out", str(tmp_path / "a")], capsys
+    )
     assert status == 2 and "no eval.json" in err
 
 
@@ -226,8 +284,9 @@ def test_overlay_video_pairs_nominal_and_disturbed_episodes(tmp_path):
 
     from test_evaluate import untrained_policy
 
-    videos = overlay_videos(untrained_policy(), "table_cleanup", tmp_path, episodes=1, max_steps=16,
-                            progress=False)
+    videos = overlay_videos(
+        untrained_policy(), "table_cleanup", tmp_path, episodes=1, max_steps=16, progress=False
+    )
     assert len(videos) == 1 and videos[0]["disturbed"]["condition"] == "disturbed:red_cube"
     frames = read_frames(videos[0]["video"])
     assert len(frames) == 17  # the reset frame and one per step
@@ -251,16 +310,26 @@ def test_analyze_a_mimicgen_run_uses_its_term_signals(tmp_path, capsys):
     lengths = (40, 36, 44, 48, 32)
     dataset = write_mimicgen_hdf5(tmp_path / "stack_three_d0.hdf5", lengths=lengths, valid=("demo_3",))
     run = tmp_path / "run"
-    sets = [*TINY, "optim.max_steps=20", "log.tensorboard=false", f"policy.moe.num_experts={NUM_EXPERTS}",
-            "data.filter_key=auto"]
-    assert main(["train", "--dataset", dataset, "--out", str(run), *[a for s in sets for a in ("--set", s)]]) == 0
+    sets = [
+        *TINY,
+        "optim.max_steps=20",
+        "log.tensorboard=false",
+        f"policy.moe.num_experts={NUM_EXPERTS}",
+        "data.filter_key=auto",
+    ]
+    assert (
+        main(["train", "--dataset", dataset, "--out", str(run), *[a for s in sets for a in ("--set", s)]])
+        == 0
+    )
     capsys.readouterr()
     assert main(["analyze", "--run", str(run), "--timelines", "1"]) == 0
     out = capsys.readouterr().out
     assert "warning" not in out
     analysis = json.loads((run / "analysis" / "analysis.json").read_text())
     assert analysis["subtask_names"] == [*MIMICGEN_SIGNALS, "final"]
-    assert analysis["demos"]["demos"] == 5  # the training demos (mask/train) and the validation one (mask/valid)
+    assert (
+        analysis["demos"]["demos"] == 5
+    )  # the training demos (mask/train) and the validation one (mask/valid)
     expected = np.bincount(np.concatenate([mimicgen_labels(n) for n in lengths]), minlength=4)
     assert np.array(analysis["demos"]["co_occurrence"]).sum(0).tolist() == expected.tolist()
     skills = SkillMap.load(run / "skill_map.json")

@@ -23,7 +23,9 @@ def python(code: str) -> subprocess.CompletedProcess:
 
 
 def loaded_heavy(code: str) -> list[str]:
-    result = python(code + f"\nimport json, sys\nprint(json.dumps([m for m in {HEAVY!r} if m in sys.modules]))")
+    result = python(
+        code + f"\nimport json, sys\nprint(json.dumps([m for m in {HEAVY!r} if m in sys.modules]))"
+    )
     assert result.returncode == 0, result.stderr
     return json.loads(result.stdout.splitlines()[-1])
 

@@ -55,7 +55,9 @@ def test_schema(dataset):
             for k, sub_name in enumerate(task.subtask_names[:-1]):
                 np.testing.assert_array_equal(demo["subtask_term_signals"][sub_name], labels > k)
     with h5py.File(dataset, "r") as f:
-        assert f["data"].attrs["total"] == sum(f[f"data/demo_{i}"].attrs["num_samples"] for i in range(EPISODES))
+        assert f["data"].attrs["total"] == sum(
+            f[f"data/demo_{i}"].attrs["num_samples"] for i in range(EPISODES)
+        )
 
 
 @pytest.mark.slow
@@ -79,8 +81,12 @@ def test_replay_video(dataset, tmp_path):
     excerpt = tmp_path / "excerpt.hdf5"
     write_excerpt(dataset, excerpt, demo=1, steps=12)
     video = tmp_path / "replay.mp4"
-    assert main(["replay", str(excerpt), "--demo", "0", "--video", str(video), "--size", "64",
-                 "--tolerance", "1"]) == 0
+    assert (
+        main(
+            ["replay", str(excerpt), "--demo", "0", "--video", str(video), "--size", "64", "--tolerance", "1"]
+        )
+        == 0
+    )
     frames = np.stack(list(_video_frames(video)))
     assert frames.shape == (12, 64, 64, 3)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["excerpt.hdf5", "replay.mp4"]
@@ -108,8 +114,15 @@ def test_skill_starts_begin_a_demo_at_each_skill_from_a_random_start(tmp_path):
     from moedp import sim
 
     out = tmp_path / "skills.hdf5"
-    stats = collect(TASK, EPISODES, out, workers=1, seed=0, progress=False,
-                    starts=RandomStarts(spread=0.2, skill_prob=1.0))
+    stats = collect(
+        TASK,
+        EPISODES,
+        out,
+        workers=1,
+        seed=0,
+        progress=False,
+        starts=RandomStarts(spread=0.2, skill_prob=1.0),
+    )
     skills = len(sim.make_env(TASK).make_expert(0).skills)
     with DemoFile(out) as f:
         assert f.env_args["skill_starts"] == 1.0 and f.env_args["start_spread"] == 0.2
@@ -122,10 +135,10 @@ def test_skill_starts_begin_a_demo_at_each_skill_from_a_random_start(tmp_path):
     assert stats.successes == EPISODES and stats.demos == len(demos) == EPISODES * skills > EPISODES
     assert stats.steps == sum(len(d["actions"]) for d in demos)
     first = [label[0] for label in labels]
-    assert first[0] == 0 and all(a < b for a, b in zip(first[:skills - 1], first[1:skills]))
+    assert first[0] == 0 and all(a < b for a, b in zip(first[: skills - 1], first[1:skills]))
     assert all(label[0] == label.min() and np.all(np.diff(label) >= 0) for label in labels)
     # ... and starts away from where the one before ended: the move there was not recorded
-    for before, after in zip(demos[:skills - 1], demos[1:skills]):
+    for before, after in zip(demos[: skills - 1], demos[1:skills]):
         gap = np.linalg.norm(after["obs"]["robot0_eef_pos"][0] - before["obs"]["robot0_eef_pos"][-1])
         assert gap > 0.02
     assert max(replay(out, 1).values()) < 1e-9  # each demo replays from its own first state
@@ -134,8 +147,15 @@ def test_skill_starts_begin_a_demo_at_each_skill_from_a_random_start(tmp_path):
 @pytest.mark.slow
 def test_starts_around_objects_begin_near_an_object_or_home(tmp_path):
     out = tmp_path / "objects.hdf5"
-    collect(TASK, EPISODES, out, workers=1, seed=0, progress=False,
-            starts=RandomStarts(spread=0.05, skill_prob=1.0, around="objects"))
+    collect(
+        TASK,
+        EPISODES,
+        out,
+        workers=1,
+        seed=0,
+        progress=False,
+        starts=RandomStarts(spread=0.05, skill_prob=1.0, around="objects"),
+    )
     with DemoFile(out) as f:
         assert f.env_args["start_around"] == "objects"
         firsts = [f.read_demo(d, ["robot0_eef_pos", "object"])["obs"] for d in f.demos]
@@ -173,8 +193,10 @@ def test_random_skill_starts_never_record_past_the_last_subtask():
         last = len(env.task.subtask_names) - 1
         for attempt in (47, 48):
             stretches = run_episode(env, episode_seed(0, attempt), 700, RandomStarts(0.1, 0.5, "objects"))
-            assert stretches is None or all(len(s["actions"]) >= 1 and 0 <= s["subtask"].min()
-                                            and s["subtask"].max() <= last for s in stretches), attempt
+            assert stretches is None or all(
+                len(s["actions"]) >= 1 and 0 <= s["subtask"].min() and s["subtask"].max() <= last
+                for s in stretches
+            ), attempt
     finally:
         env.close()
 
@@ -197,7 +219,9 @@ def test_bad_options_write_nothing(tmp_path, capsys):
         collect(TASK, 1, out, observations="rgb", progress=False)
     from helpers import exit_status
 
-    status, err = exit_status(["collect", "--task", "no_such_task", "--episodes", "1", "--out", str(out)], capsys)
+    status, err = exit_status(
+        ["collect", "--task", "no_such_task", "--episodes", "1", "--out", str(out)], capsys
+    )
     assert status == 2 and "--task no_such_task: no such task" in err
     assert list(tmp_path.iterdir()) == []
 

@@ -17,8 +17,11 @@ SRC = Path(__file__).resolve().parents[1] / "src" / "moedp"
 
 
 def test_no_library_module_parses_arguments():
-    parsing = [str(p.relative_to(SRC)) for p in SRC.rglob("*.py")
-               if p.parent.name != "commands" and p.name != "cli.py" and re.search(r"\bargparse\b", p.read_text())]
+    parsing = [
+        str(p.relative_to(SRC))
+        for p in SRC.rglob("*.py")
+        if p.parent.name != "commands" and p.name != "cli.py" and re.search(r"\bargparse\b", p.read_text())
+    ]
     assert parsing == []
 
 
@@ -28,7 +31,10 @@ def test_an_old_flag_spelling_still_works_and_warns_once(capsys):
     assert args.max_train_steps == 9
     err = capsys.readouterr().err
     assert err.count("--max-steps is deprecated; use --max-train-steps") == 1
-    assert "--max-steps" not in build_parser(["train"])._subparsers._group_actions[0].choices["train"].format_help()
+    assert (
+        "--max-steps"
+        not in build_parser(["train"])._subparsers._group_actions[0].choices["train"].format_help()
+    )
 
 
 def test_the_condition_grammar():
@@ -36,7 +42,10 @@ def test_the_condition_grammar():
     assert check_conditions("nominal, disturbed:red_cube") == "nominal,disturbed:red_cube"
     assert expand_conditions("both", objects) == ["nominal", "disturbed:red_cube", "disturbed:green_cube"]
     assert expand_conditions("disturbed:green_cube,nominal,both", objects) == [
-        "disturbed:green_cube", "nominal", "disturbed:red_cube"]
+        "disturbed:green_cube",
+        "nominal",
+        "disturbed:red_cube",
+    ]
     for bad in ("all", "disturbed:", "nominal,,both"):
         with pytest.raises(ConditionError, match="expected nominal, disturbed"):
             check_conditions(bad)
@@ -47,7 +56,7 @@ def test_the_condition_grammar():
 
 
 def test_a_bad_condition_is_an_argument_error_of_every_command_that_takes_one(capsys):
-    for command in ("analyze --run r --video-condition", ):
+    for command in ("analyze --run r --video-condition",):
         with pytest.raises(SystemExit):
             build_parser([command.split()[0]]).parse_args([*command.split(), "disturbed:"])
         assert "expected nominal, disturbed" in capsys.readouterr().err
@@ -64,7 +73,9 @@ def test_the_checkpoint_rule(tmp_path, capsys):
     run = tmp_path / "run"
     (run / "config.json").parent.mkdir()
     (run / "config.json").write_text('{"task": "table_cleanup"}')
-    with pytest.raises(RunFolderError, match="no checkpoints/best or latest/policy; checkpoints in this run: none"):
+    with pytest.raises(
+        RunFolderError, match="no checkpoints/best or latest/policy; checkpoints in this run: none"
+    ):
         resolve_checkpoint(run)
     latest = policy_folder(run / "checkpoints" / "latest" / "policy")
     assert resolve_checkpoint(run) == ("latest", latest)
@@ -80,17 +91,29 @@ def test_the_checkpoint_rule(tmp_path, capsys):
     assert resolve_checkpoint(tmp_path, run) == ("best", best)
     with pytest.raises(RunFolderError, match="expected best, latest, a policy folder"):
         resolve_checkpoint(run, tmp_path / "nowhere")
-    assert RunFolder(run).eval_dir("best", "nominal,disturbed:red_cube") == run / "eval" / "best-nominal+disturbed_red_cube"
+    assert (
+        RunFolder(run).eval_dir("best", "nominal,disturbed:red_cube")
+        == run / "eval" / "best-nominal+disturbed_red_cube"
+    )
 
 
 def test_the_checkpoint_names_and_the_run_layout_are_spelled_once():
     """Every string constant naming a checkpoint or a file of the run folder is in moedp.run_folder."""
-    names = {'"best"', '"latest"', '"checkpoints"', '"skill_map.json"', '"summary.json"', '"metrics.jsonl"',
-             '"vlm_knowledge.json"'}
+    names = {
+        '"best"',
+        '"latest"',
+        '"checkpoints"',
+        '"skill_map.json"',
+        '"summary.json"',
+        '"metrics.jsonl"',
+        '"vlm_knowledge.json"',
+    }
     spelled = {}
     for path in SRC.rglob("*.py"):
         with path.open("rb") as f:
             for token in tokenize.tokenize(f.readline):
                 if token.type == tokenize.STRING and token.string in names:
                     spelled.setdefault(token.string, set()).add(str(path.relative_to(SRC)))
-    assert set(spelled) == names and all(places == {"run_folder/__init__.py"} for places in spelled.values()), spelled
+    assert set(spelled) == names and all(
+        places == {"run_folder/__init__.py"} for places in spelled.values()
+    ), spelled

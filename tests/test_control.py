@@ -64,11 +64,15 @@ def test_orders_parse_numbers_names_and_objects():
     assert parse_order("3,4,1,2", NAMES) == RED_FIRST
     assert parse_order("pick_red_cube, place_red_cube,1,2", NAMES) == RED_FIRST
     assert parse_order("red_cube,green_cube", NAMES) == RED_FIRST
-    with pytest.raises(ControlError, match=r"--order '3,4,1' leaves out place_green_cube; expected every subtask"):
+    with pytest.raises(
+        ControlError, match=r"--order '3,4,1' leaves out place_green_cube; expected every subtask"
+    ):
         parse_order("3,4,1", NAMES)
     with pytest.raises(ControlError, match="repeats pick_red_cube"):
         parse_order("3,3,4,1,2", NAMES)
-    with pytest.raises(ControlError, match=r"subtask number 5 is out of range 1..4; subtasks: 1 pick_green_cube"):
+    with pytest.raises(
+        ControlError, match=r"subtask number 5 is out of range 1..4; subtasks: 1 pick_green_cube"
+    ):
         parse_order("5,1,2,3", NAMES)
     with pytest.raises(ControlError, match="'blue_cube' is not a subtask number, subtask name or object"):
         parse_order("blue_cube,1,2,3,4", NAMES)
@@ -95,7 +99,10 @@ def test_oracle_forces_the_experts_of_the_next_subtask_of_the_commanded_order():
     oracle = OracleController(skill_map(), RED_FIRST, max_experts=2)
     oracle.reset(0, info([False] * 4))
     script = [  # simulator subtask state -> experts the oracle must force
-        ([False, False, False, False], {2: 0.8, 3: 0.2}),  # pick_red_cube first, though the demos start with green
+        (
+            [False, False, False, False],
+            {2: 0.8, 3: 0.2},
+        ),  # pick_red_cube first, though the demos start with green
         ([False, False, False, False], {2: 0.8, 3: 0.2}),
         ([False, False, True, False], {3: 1.0}),  # place_red_cube
         ([False, False, False, False], {2: 0.8, 3: 0.2}),  # the red cube was put back: pick it again
@@ -106,8 +113,14 @@ def test_oracle_forces_the_experts_of_the_next_subtask_of_the_commanded_order():
     for done, experts in script:
         assert forced(oracle.override(0, {}, info(done))) == experts, done
     log = oracle.logs[0]
-    assert [c["command"] for c in log.commands] == ["pick_red_cube", "place_red_cube", "pick_red_cube",
-                                                    "pick_green_cube", "place_green_cube", "router"]
+    assert [c["command"] for c in log.commands] == [
+        "pick_red_cube",
+        "place_red_cube",
+        "pick_red_cube",
+        "pick_green_cube",
+        "place_green_cube",
+        "router",
+    ]
     assert log.forced_calls == 6 and not log.fallbacks
     one = OracleController(skill_map(), RED_FIRST, max_experts=1)
     one.reset(0, info([False] * 4))
@@ -149,22 +162,44 @@ def untrained_policy() -> DiffusionPolicy:
 def test_oracle_override_reaches_the_policy_and_changes_the_expert():
     policy = untrained_policy()
     with WorkerPool(eval_env_spec(policy, TASK, task_failure=False), size=1) as pool:
-        free = evaluate(policy, TASK, episodes=1, pool=pool, max_steps=2 * TA, progress=False,
-                        task_failure=False).episodes[0]
+        free = evaluate(
+            policy, TASK, episodes=1, pool=pool, max_steps=2 * TA, progress=False, task_failure=False
+        ).episodes[0]
         router_choice = set(free["routing"]["indices"][0].tolist())
         # give pick_red_cube the two experts the router did not choose at the first call
         others = tuple(e for e in range(NUM_EXPERTS) if e not in router_choice)
         skills = skill_map(((0,), (1,), others, (3,)))
         oracle = OracleController(skills, RED_FIRST, max_experts=2)
-        steered = evaluate(policy, TASK, episodes=1, pool=pool, max_steps=2 * TA, progress=False,
-                           controller=oracle, task_failure=False).episodes[0]
+        steered = evaluate(
+            policy,
+            TASK,
+            episodes=1,
+            pool=pool,
+            max_steps=2 * TA,
+            progress=False,
+            controller=oracle,
+            task_failure=False,
+        ).episodes[0]
         # masked over every expert is the router's own choice; masked over `others` stays inside them
         masked = {}
         for name, allowed in (("all", tuple(range(NUM_EXPERTS))), ("others", others)):
-            masked_oracle = OracleController(skill_map(((0,), (1,), allowed, (3,))), RED_FIRST, max_experts=2,
-                                             expert_choice="masked", policy=policy)
-            masked[name] = evaluate(policy, TASK, episodes=1, pool=pool, max_steps=2 * TA, progress=False,
-                                    controller=masked_oracle, task_failure=False).episodes[0]["routing"]
+            masked_oracle = OracleController(
+                skill_map(((0,), (1,), allowed, (3,))),
+                RED_FIRST,
+                max_experts=2,
+                expert_choice="masked",
+                policy=policy,
+            )
+            masked[name] = evaluate(
+                policy,
+                TASK,
+                episodes=1,
+                pool=pool,
+                max_steps=2 * TA,
+                progress=False,
+                controller=masked_oracle,
+                task_failure=False,
+            ).episodes[0]["routing"]
     routing = steered["routing"]
     assert routing["overridden"].all() and not free["routing"]["overridden"].any()
     np.testing.assert_array_equal(routing["indices"], [list(others)] * 2)
@@ -178,22 +213,41 @@ def test_oracle_override_reaches_the_policy_and_changes_the_expert():
     with pytest.raises(ControlError, match="--expert-choice masked needs the MoE-DP policy"):
         OracleController(skills, RED_FIRST, 2, expert_choice="masked")
     report = control_report([steered], [NAMES[i] for i in RED_FIRST], oracle)
-    assert report["summary"] == {"episodes": 1, "successes": 0, "success_rate": 0.0, "task_successes": 0,
-                                 "fallbacks": {}}
+    assert report["summary"] == {
+        "episodes": 1,
+        "successes": 0,
+        "success_rate": 0.0,
+        "task_successes": 0,
+        "fallbacks": {},
+    }
     assert report["episodes"][0]["forced_calls"] == 2 and report["episodes"][0]["completion_order"] == []
 
 
 def test_masked_top1_forces_the_routers_best_allowed_expert_alone():
     policy = untrained_policy()
     with WorkerPool(eval_env_spec(policy, TASK, task_failure=False), size=1) as pool:
-        free = evaluate(policy, TASK, episodes=1, pool=pool, max_steps=TA, progress=False,
-                        task_failure=False).episodes[0]["routing"]
+        free = evaluate(
+            policy, TASK, episodes=1, pool=pool, max_steps=TA, progress=False, task_failure=False
+        ).episodes[0]["routing"]
         runs = {}
         for name, allowed in (("all", tuple(range(NUM_EXPERTS))), ("others", (2, 3))):
-            oracle = OracleController(skill_map(((0,), (1,), allowed, (3,))), RED_FIRST, max_experts=2,
-                                      expert_choice="masked_top1", policy=policy)
-            runs[name] = evaluate(policy, TASK, episodes=1, pool=pool, max_steps=TA, progress=False,
-                                  controller=oracle, task_failure=False).episodes[0]["routing"]
+            oracle = OracleController(
+                skill_map(((0,), (1,), allowed, (3,))),
+                RED_FIRST,
+                max_experts=2,
+                expert_choice="masked_top1",
+                policy=policy,
+            )
+            runs[name] = evaluate(
+                policy,
+                TASK,
+                episodes=1,
+                pool=pool,
+                max_steps=TA,
+                progress=False,
+                controller=oracle,
+                task_failure=False,
+            ).episodes[0]["routing"]
     best = int(np.argmax(free["probs"][0]))
     assert runs["all"]["indices"].tolist() == [[best]] and runs["all"]["weights"].tolist() == [[1.0]]
     assert runs["others"]["indices"].tolist() == [[2 + int(np.argmax(free["probs"][0][2:]))]]
@@ -211,7 +265,9 @@ class CannedVLM:
         class Handler(BaseHTTPRequestHandler):
             def do_POST(self):
                 body = json.loads(self.rfile.read(int(self.headers["Content-Length"])))
-                canned.requests.append({"path": self.path, "auth": self.headers.get("Authorization"), "body": body})
+                canned.requests.append(
+                    {"path": self.path, "auth": self.headers.get("Authorization"), "body": body}
+                )
                 kind, value = canned.script.popleft() if canned.script else ("reply", '{"subtask": "done"}')
                 if kind == "sleep":
                     time.sleep(value)
@@ -221,8 +277,12 @@ class CannedVLM:
                 elif kind == "garbage":
                     payload, code = value.encode(), 200
                 else:
-                    payload, code = json.dumps({"choices": [{"message": {"role": "assistant", "content": value}}]}
-                                               ).encode(), 200
+                    payload, code = (
+                        json.dumps(
+                            {"choices": [{"message": {"role": "assistant", "content": value}}]}
+                        ).encode(),
+                        200,
+                    )
                 try:
                     self.send_response(code)
                     self.send_header("Content-Type", "application/json")
@@ -265,10 +325,19 @@ def test_vlm_replies_are_parsed_robustly():
 def test_vlm_controller_falls_back_to_the_router_and_counts_each_failure():
     with CannedVLM() as server:
         settings = VLMSettings.resolve(server.url, "canned-vl", api_key="k", timeout_s=0.5, every=2)
-        controller = VLMController(skill_map(), RED_FIRST, 2, ChatClient(settings), knowledge="red cube first")
+        controller = VLMController(
+            skill_map(), RED_FIRST, 2, ChatClient(settings), knowledge="red cube first"
+        )
         controller.reset(0, info([False] * 4))
-        server.script.extend([("reply", 'Looking at it: {"subtask": "pick_red_cube"}'), ("reply", "no idea"),
-                              ("status", 500), ("sleep", 1.5), ("garbage", "<html>oops</html>")])
+        server.script.extend(
+            [
+                ("reply", 'Looking at it: {"subtask": "pick_red_cube"}'),
+                ("reply", "no idea"),
+                ("status", 500),
+                ("sleep", 1.5),
+                ("garbage", "<html>oops</html>"),
+            ]
+        )
         frame = np.zeros((16, 16, 3), dtype=np.uint8)
         decisions = [forced(controller.override(0, {}, info([False] * 4, frame=frame))) for _ in range(10)]
     pick_red = {2: 0.8, 3: 0.2}
@@ -277,7 +346,12 @@ def test_vlm_controller_falls_back_to_the_router_and_counts_each_failure():
     log = controller.logs[0]
     assert log.queries == 5
     assert dict(log.fallbacks) == {"malformed": 2, "http_error": 1, "timeout": 1}
-    assert [e.split(": ")[1] for e in controller.errors] == ["malformed", "http_error", "timeout", "malformed"]
+    assert [e.split(": ")[1] for e in controller.errors] == [
+        "malformed",
+        "http_error",
+        "timeout",
+        "malformed",
+    ]
     first = server.requests[0]
     assert first["path"] == "/v1/chat/completions" and first["auth"] == "Bearer k"
     assert first["body"]["model"] == "canned-vl"
@@ -337,13 +411,33 @@ def test_terminal_controller_driven_through_a_pipe(tmp_path):
     import imageio.v3 as iio
 
     states = [[False] * 4] * 6 + [[False, True, False, False]] * 2
-    typed = [None, "3", "e1", "r", "bogus", "place_green_cube", None, None]  # None: nothing typed before the call
+    typed = [
+        None,
+        "3",
+        "e1",
+        "r",
+        "bogus",
+        "place_green_cube",
+        None,
+        None,
+    ]  # None: nothing typed before the call
     go_read, go_write = os.pipe()
     frame = tmp_path / "frame.png"
     child = subprocess.Popen(
-        [sys.executable, "-c", TERMINAL_CHILD.format(tests=os.path.dirname(__file__)), str(frame), str(go_read),
-         json.dumps(states)],
-        stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, pass_fds=(go_read,), text=True)
+        [
+            sys.executable,
+            "-c",
+            TERMINAL_CHILD.format(tests=os.path.dirname(__file__)),
+            str(frame),
+            str(go_read),
+            json.dumps(states),
+        ],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        pass_fds=(go_read,),
+        text=True,
+    )
     os.close(go_read)
     results = []
     try:
@@ -373,18 +467,24 @@ def test_terminal_controller_driven_through_a_pipe(tmp_path):
 def test_a_person_steers_the_rollout_from_a_real_terminal(tmp_path):
     """`moedp control --controller terminal` in tmux: read the screen, type while the episode plays."""
     run = tmp_path / "runs" / "tiny"
-    helpers.untrained_policy(TASK, NUM_EXPERTS, inference_steps=10).save_pretrained(run / "checkpoints" / "best" / "policy")
-    (run / "config.json").write_text(json.dumps({"task": TASK, "method": "moe_dp", "policy": {"moe": {}},
-                                                 "eval": {"sampler": "ddim"}}))
+    helpers.untrained_policy(TASK, NUM_EXPERTS, inference_steps=10).save_pretrained(
+        run / "checkpoints" / "best" / "policy"
+    )
+    (run / "config.json").write_text(
+        json.dumps({"task": TASK, "method": "moe_dp", "policy": {"moe": {}}, "eval": {"sampler": "ddim"}})
+    )
     skill_map().save(run / "skill_map.json")
     exit_file = tmp_path / "exit"
-    command = (f"MUJOCO_GL=egl {sys.executable} -m moedp control --run {run} --controller terminal "
-               f"--order 3,4,1,2 --episodes 2; echo $? > {exit_file}; sleep 600")
+    command = (
+        f"MUJOCO_GL=egl {sys.executable} -m moedp control --run {run} --controller terminal "
+        f"--order 3,4,1,2 --episodes 2; echo $? > {exit_file}; sleep 600"
+    )
     tmux = ["tmux", "-L", f"moedp-test-{os.getpid()}"]  # a private server: a user's sessions are not touched
 
     def screen() -> str:
-        return subprocess.run([*tmux, "capture-pane", "-p", "-S", "-200", "-t", "steer"], capture_output=True,
-                              text=True).stdout
+        return subprocess.run(
+            [*tmux, "capture-pane", "-p", "-S", "-200", "-t", "steer"], capture_output=True, text=True
+        ).stdout
 
     def wait_for(text: str, timeout: float = 120) -> str:
         end = time.monotonic() + timeout
@@ -426,16 +526,36 @@ def test_a_person_steers_the_rollout_from_a_real_terminal(tmp_path):
 def test_cli_runs_the_oracle_and_writes_control_json(tmp_path, capsys):
     run = tmp_path / "runs" / "tiny"
     untrained_policy().save_pretrained(run / "checkpoints" / "best" / "policy")
-    (run / "config.json").write_text(json.dumps({"task": TASK, "method": "moe_dp", "policy": {"moe": {}},
-                                                 "eval": {"sampler": "ddim"}}))
+    (run / "config.json").write_text(
+        json.dumps({"task": TASK, "method": "moe_dp", "policy": {"moe": {}}, "eval": {"sampler": "ddim"}})
+    )
     skill_map().save(run / "skill_map.json")
     from helpers import exit_status
 
-    status, err = exit_status(["control", "--run", str(run), "--controller", "oracle", "--order", "red_cube,blue_cube"],
-                              capsys)
+    status, err = exit_status(
+        ["control", "--run", str(run), "--controller", "oracle", "--order", "red_cube,blue_cube"], capsys
+    )
     assert status == 2 and "'blue_cube' is not a subtask number" in err
-    assert main(["control", "--run", str(run), "--controller", "oracle", "--order", "red_cube,green_cube",
-                 "--episodes", "1", "--workers", "1", "--max-episode-steps", str(TA)]) == 0
+    assert (
+        main(
+            [
+                "control",
+                "--run",
+                str(run),
+                "--controller",
+                "oracle",
+                "--order",
+                "red_cube,green_cube",
+                "--episodes",
+                "1",
+                "--workers",
+                "1",
+                "--max-episode-steps",
+                str(TA),
+            ]
+        )
+        == 0
+    )
     out = run / "control" / "oracle-3-4-1-2"
     report = json.loads((out / "control.json").read_text())
     assert report["order"] == [NAMES[i] for i in RED_FIRST] and report["summary"]["episodes"] == 1
@@ -454,15 +574,49 @@ def test_vlm_two_stages_through_the_cli(tmp_path, capsys):
     collect(TASK, 1, data, workers=1, progress=False)
     run = tmp_path / "runs" / "tiny"
     untrained_policy().save_pretrained(run / "checkpoints" / "best" / "policy")
-    (run / "config.json").write_text(json.dumps({"task": TASK, "method": "moe_dp", "policy": {"moe": {}},
-                                                 "data": {"dataset": str(data)}, "eval": {"sampler": "ddim"}}))
+    (run / "config.json").write_text(
+        json.dumps(
+            {
+                "task": TASK,
+                "method": "moe_dp",
+                "policy": {"moe": {}},
+                "data": {"dataset": str(data)},
+                "eval": {"sampler": "ddim"},
+            }
+        )
+    )
     skill_map().save(run / "skill_map.json")
-    command = ["control", "--run", str(run), "--controller", "vlm", "--order", "3,4,1,2", "--vlm-model", "canned",
-               "--vlm-every", "1", "--vlm-demo-frames", "1", "--vlm-size", "64", "--episodes", "1", "--workers", "1",
-               "--max-episode-steps", str(2 * TA)]
+    command = [
+        "control",
+        "--run",
+        str(run),
+        "--controller",
+        "vlm",
+        "--order",
+        "3,4,1,2",
+        "--vlm-model",
+        "canned",
+        "--vlm-every",
+        "1",
+        "--vlm-demo-frames",
+        "1",
+        "--vlm-size",
+        "64",
+        "--episodes",
+        "1",
+        "--workers",
+        "1",
+        "--max-episode-steps",
+        str(2 * TA),
+    ]
     with CannedVLM() as server:
-        server.script.extend([("reply", "KNOWLEDGE: the green cube goes in first in the demos."),
-                              ("reply", '{"subtask": "pick_red_cube"}'), ("status", 500)])
+        server.script.extend(
+            [
+                ("reply", "KNOWLEDGE: the green cube goes in first in the demos."),
+                ("reply", '{"subtask": "pick_red_cube"}'),
+                ("status", 500),
+            ]
+        )
         assert main([*command, "--vlm-url", server.url]) == 0
         stage1, *stage2 = server.requests
         server.script.extend([("reply", '{"subtask": "pick_red_cube"}')] * 2)
@@ -513,7 +667,9 @@ def test_object_columns_group_the_layout_by_object():
 
     env = sim.make_env("duck_place_drawer_close")
     try:
-        objects = object_columns(env.object_layout, env.world.movable_names, [f.name for f in env.task.fixtures()])
+        objects = object_columns(
+            env.object_layout, env.world.movable_names, [f.name for f in env.task.fixtures()]
+        )
     finally:
         env.close()
     by_name = {o.name: o for o in objects}
@@ -556,17 +712,37 @@ def test_oracle_with_demo_context_changes_what_the_policy_sees(demo_context):
     policy, context = demo_context
     episodes = {}
     with WorkerPool(eval_env_spec(policy, TASK, task_failure=False), size=1) as pool:
-        for name, ctx, order in (("real", None, RED_FIRST), ("demo", context, RED_FIRST),
-                                 ("demo, demonstrated order", context, [0, 1, 2, 3])):
-            oracle = OracleController(skill_map(), order, max_experts=2, expert_choice="masked", policy=policy,
-                                      context=ctx)
-            episodes[name] = evaluate(policy, TASK, episodes=1, pool=pool, max_steps=TA, progress=False,
-                                      controller=oracle, task_failure=False).episodes[0]["routing"]
+        for name, ctx, order in (
+            ("real", None, RED_FIRST),
+            ("demo", context, RED_FIRST),
+            ("demo, demonstrated order", context, [0, 1, 2, 3]),
+        ):
+            oracle = OracleController(
+                skill_map(), order, max_experts=2, expert_choice="masked", policy=policy, context=ctx
+            )
+            episodes[name] = evaluate(
+                policy,
+                TASK,
+                episodes=1,
+                pool=pool,
+                max_steps=TA,
+                progress=False,
+                controller=oracle,
+                task_failure=False,
+            ).episodes[0]["routing"]
     # the masked router reads the shown observation: red first with the demo context routes differently
     assert not np.allclose(episodes["real"]["probs"], episodes["demo"]["probs"])
     # nothing to replace in the demonstrated order: exactly the real observation's routing
     free = OracleController(skill_map(), [0, 1, 2, 3], max_experts=2, expert_choice="masked", policy=policy)
     with WorkerPool(eval_env_spec(policy, TASK, task_failure=False), size=1) as pool:
-        plain = evaluate(policy, TASK, episodes=1, pool=pool, max_steps=TA, progress=False, controller=free,
-                         task_failure=False).episodes[0]["routing"]
+        plain = evaluate(
+            policy,
+            TASK,
+            episodes=1,
+            pool=pool,
+            max_steps=TA,
+            progress=False,
+            controller=free,
+            task_failure=False,
+        ).episodes[0]["routing"]
     np.testing.assert_array_equal(plain["probs"], episodes["demo, demonstrated order"]["probs"])

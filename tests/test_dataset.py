@@ -19,8 +19,13 @@ def test_window_starts_follow_diffusion_policy_padding():
 
 
 def test_a_demo_whose_episode_went_on_is_not_padded_past_its_end(tmp_path):
-    starts = window_starts(np.array([[0, 30], [30, 55]]), horizon=16, pad_before=1, pad_after=7,
-                           continued=np.array([True, False]))
+    starts = window_starts(
+        np.array([[0, 30], [30, 55]]),
+        horizon=16,
+        pad_before=1,
+        pad_after=7,
+        continued=np.array([True, False]),
+    )
     assert starts[starts[:, 0] == 0, 1].max() == 30 - 16  # every window's actions are the expert's own
     assert starts[starts[:, 0] == 1, 1].max() == 25 - 16 + 7
     path = write_synthetic(tmp_path / "d.hdf5", lengths=(30, 25))
@@ -56,7 +61,9 @@ def test_batch_gather_equals_stacked_samples(tmp_path):
     samples = [ds[i] for i in indices]
     torch.testing.assert_close(batch["action"], torch.stack([s["action"] for s in samples]), rtol=0, atol=0)
     for key in (*LOWDIM, "agentview_image"):
-        torch.testing.assert_close(batch["obs"][key], torch.stack([s["obs"][key] for s in samples]), rtol=0, atol=0)
+        torch.testing.assert_close(
+            batch["obs"][key], torch.stack([s["obs"][key] for s in samples]), rtol=0, atol=0
+        )
     assert batch["obs"]["agentview_image"].dtype == torch.uint8
     loader = torch.utils.data.DataLoader(ds, batch_sampler=[indices], collate_fn=lambda b: b)
     torch.testing.assert_close(next(iter(loader))["action"], batch["action"], rtol=0, atol=0)
@@ -88,15 +95,23 @@ def test_num_demos_and_split(tmp_path):
 
 def test_inferred_object_size(tmp_path):
     path = write_synthetic(tmp_path / "d.hdf5")
-    assert resolve_lowdim(path, {"robot0_eef_pos": 3, "object": -1}) == {"robot0_eef_pos": 3, "object": OBJECT_DIM}
+    assert resolve_lowdim(path, {"robot0_eef_pos": 3, "object": -1}) == {
+        "robot0_eef_pos": 3,
+        "object": OBJECT_DIM,
+    }
 
 
 def test_missing_key_names_file_and_key(tmp_path):
     path = write_synthetic(tmp_path / "d.hdf5")
-    with pytest.raises(DatasetError, match=r"d\.hdf5: data.key_map maps policy.encoder.lowdim key 'object' to "
-                                           r"'object-state', which is not in 'data/demo_0/obs' \(it has object, robot0_eef_pos"):
+    with pytest.raises(
+        DatasetError,
+        match=r"d\.hdf5: data.key_map maps policy.encoder.lowdim key 'object' to "
+        r"'object-state', which is not in 'data/demo_0/obs' \(it has object, robot0_eef_pos",
+    ):
         load_episodes(path, LOWDIM, key_map={"object": "object-state"})
-    with pytest.raises(DatasetError, match=r"policy.encoder.cameras key 'front_image' is not in 'data/demo_0/obs'"):
+    with pytest.raises(
+        DatasetError, match=r"policy.encoder.cameras key 'front_image' is not in 'data/demo_0/obs'"
+    ):
         load_episodes(path, LOWDIM, cameras=("front_image",))
     # the README's example on a file that already stores obs/object: one line, no AttributeError
     with pytest.raises(DatasetError, match=r"maps policy.encoder.lowdim key 'object' to 'object-state'"):
@@ -105,10 +120,15 @@ def test_missing_key_names_file_and_key(tmp_path):
 
 def test_shape_mismatch_names_key_and_shapes(tmp_path):
     path = write_synthetic(tmp_path / "d.hdf5")
-    with pytest.raises(DatasetError, match=r"'data/demo_0/obs/object' has shape \(30, 5\), "
-                                           r"policy.encoder.lowdim\['object'\] is 9"):
+    with pytest.raises(
+        DatasetError,
+        match=r"'data/demo_0/obs/object' has shape \(30, 5\), "
+        r"policy.encoder.lowdim\['object'\] is 9",
+    ):
         load_episodes(path, {**LOWDIM, "object": 9})
-    with pytest.raises(DatasetError, match=r"'data/demo_0/actions' has shape \(30, 7\), policy.action_dim is 6"):
+    with pytest.raises(
+        DatasetError, match=r"'data/demo_0/actions' has shape \(30, 7\), policy.action_dim is 6"
+    ):
         load_episodes(path, LOWDIM, action_dim=6)
 
 
@@ -151,13 +171,21 @@ def test_filter_keys_pick_training_and_validation_demos(tmp_path):
         split_demos(path, 5, 0.0, 0, filter_key="auto")
 
 
-@pytest.mark.parametrize("sets, message", [
-    (['data.key_map={"object": "object-state"}'],  # the README's old example on a file with obs/object
-     "maps policy.encoder.lowdim key 'object' to 'object-state', which is not in 'data/demo_0/obs'"),
-    (['policy.encoder.cameras=["agentview_image"]'], "policy.encoder.cameras key 'agentview_image' is not in"),
-    (["data.filter_key=test"], "no filter key 'mask/test'; the file has train, valid"),
-    (["policy.action_dim=6"], "'data/demo_0/actions' has shape (30, 7), policy.action_dim is 6"),
-])
+@pytest.mark.parametrize(
+    "sets, message",
+    [
+        (
+            ['data.key_map={"object": "object-state"}'],  # the README's old example on a file with obs/object
+            "maps policy.encoder.lowdim key 'object' to 'object-state', which is not in 'data/demo_0/obs'",
+        ),
+        (
+            ['policy.encoder.cameras=["agentview_image"]'],
+            "policy.encoder.cameras key 'agentview_image' is not in",
+        ),
+        (["data.filter_key=test"], "no filter key 'mask/test'; the file has train, valid"),
+        (["policy.action_dim=6"], "'data/demo_0/actions' has shape (30, 7), policy.action_dim is 6"),
+    ],
+)
 def test_train_dataset_errors_name_the_option(tmp_path, sets, message):
     from moedp.cli import main
 
@@ -165,7 +193,9 @@ def test_train_dataset_errors_name_the_option(tmp_path, sets, message):
     out = tmp_path / "run"
     with pytest.raises(SystemExit) as exit_info:
         main(["train", "--dataset", path, "--out", str(out), *[a for s in sets for a in ("--set", s)]])
-    assert str(exit_info.value).startswith(f"moedp train: error: {path}: ") and message in str(exit_info.value)
+    assert str(exit_info.value).startswith(f"moedp train: error: {path}: ") and message in str(
+        exit_info.value
+    )
     assert not out.exists()
 
 
@@ -174,10 +204,22 @@ def test_train_error_is_one_line_without_debug(tmp_path):
     import sys
 
     path = write_synthetic(tmp_path / "d.hdf5")
-    args = [sys.executable, "-m", "moedp", "train", "--dataset", path, "--out", str(tmp_path / "run"),
-            "--set", "data.filter_key=test"]
+    args = [
+        sys.executable,
+        "-m",
+        "moedp",
+        "train",
+        "--dataset",
+        path,
+        "--out",
+        str(tmp_path / "run"),
+        "--set",
+        "data.filter_key=test",
+    ]
     proc = subprocess.run(args, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 1
-    assert proc.stderr.strip().splitlines() == [f"moedp train: error: {path}: no filter key 'mask/test'; the file has train, valid"]
+    assert proc.stderr.strip().splitlines() == [
+        f"moedp train: error: {path}: no filter key 'mask/test'; the file has train, valid"
+    ]
     debug = subprocess.run([*args, "--debug"], capture_output=True, text=True, timeout=300)
     assert debug.returncode == 1 and "Traceback" in debug.stderr and "DatasetError" in debug.stderr

@@ -19,12 +19,16 @@ def linear_macs(module: torch.nn.Module) -> int:
     return sum(m.in_features * m.out_features for m in module.modules() if isinstance(m, torch.nn.Linear))
 
 
-@pytest.mark.parametrize("task", ["hammer_cleanup", "table_cleanup", "mug_cleanup"])  # top-2 of 8, of 16, top-4 of 16
+@pytest.mark.parametrize(
+    "task", ["hammer_cleanup", "table_cleanup", "mug_cleanup"]
+)  # top-2 of 8, of 16, top-4 of 16
 def test_dp_mlp_has_the_moe_layers_active_compute(task):
     moe, dense = lowdim_policy("moe_dp", task).moe, lowdim_policy("dp_mlp", task).dense
     d = 9 + 20
     # per row, a top-k MoE runs k experts d -> 2d -> d (plus its router); the dense MLP one d -> 2kd -> d
-    active = moe.top_k * sum(w[0].numel() for w in (moe.experts.weight_0, moe.experts.weight_1))  # one expert's
+    active = moe.top_k * sum(
+        w[0].numel() for w in (moe.experts.weight_0, moe.experts.weight_1)
+    )  # one expert's
     assert linear_macs(dense) == active == moe.top_k * 4 * d * d
     assert isinstance(dense.net[1], torch.nn.SiLU)  # the preset's expert activation
 
@@ -61,5 +65,7 @@ def test_dense_and_moe_together_are_rejected():
 def test_dp_mlp_config_round_trips_through_json():
     config = make_preset("cpu_lowdim", "kitchen_cleanup", "dp_mlp")
     again = TrainConfig.from_dict(config.to_dict())
-    assert again.policy.dense == DenseMlpConfig(hidden_factor=4, activation="silu") and again.policy.moe is None
+    assert (
+        again.policy.dense == DenseMlpConfig(hidden_factor=4, activation="silu") and again.policy.moe is None
+    )
     assert again.method == "dp_mlp"

@@ -55,15 +55,43 @@ def test_the_script_writes_a_diagnosis_of_both_orders(tmp_path):
     data = tmp_path / "demos.hdf5"
     collect(TASK, 1, data, workers=1, progress=False)
     run = tmp_path / "run"
-    helpers.untrained_policy(TASK, 4, inference_steps=2).save_pretrained(run / "checkpoints" / "latest" / "policy")
-    (run / "config.json").write_text(json.dumps({"task": TASK, "method": "moe_dp", "policy": {"moe": {}},
-                                                 "eval": {"sampler": "ddim"}, "data": {"dataset": str(data)}}))
+    helpers.untrained_policy(TASK, 4, inference_steps=2).save_pretrained(
+        run / "checkpoints" / "latest" / "policy"
+    )
+    (run / "config.json").write_text(
+        json.dumps(
+            {
+                "task": TASK,
+                "method": "moe_dp",
+                "policy": {"moe": {}},
+                "eval": {"sampler": "ddim"},
+                "data": {"dataset": str(data)},
+            }
+        )
+    )
     counts = np.zeros((4, 4), dtype=np.int64)
     counts[[0, 1, 2, 3], [0, 1, 2, 3]] = 80
     counts[1, 0] = 20  # pick_green_cube: experts 0 (0.8) and 1 (0.2)
     skill_map_from_counts(counts, NAMES, task=TASK).save(run / "skill_map.json")
-    assert diagnose.main(["--run", str(run), "--order", "red_cube,green_cube", "--order", "green_cube,red_cube",
-                          "--expert-choice", "shares", "--episodes", "1", "--max-episode-steps", "16"]) == 0
+    assert (
+        diagnose.main(
+            [
+                "--run",
+                str(run),
+                "--order",
+                "red_cube,green_cube",
+                "--order",
+                "green_cube,red_cube",
+                "--expert-choice",
+                "shares",
+                "--episodes",
+                "1",
+                "--max-episode-steps",
+                "16",
+            ]
+        )
+        == 0
+    )
     out = run / "diagnosis"
     result = json.loads((out / "diagnosis.json").read_text())
     red_first, green_first = result["diagnoses"]
@@ -76,9 +104,14 @@ def test_the_script_writes_a_diagnosis_of_both_orders(tmp_path):
         for c in calls:
             assert 0 < c["eef_distance"] < 0.6
             # more dimensions cannot bring the nearest step closer; more steps cannot push it away
-            assert c["nn_input"] >= c["nn_object"] - 1e-6 and c["nn_object_any_subtask"] <= c["nn_object"] + 1e-6
+            assert (
+                c["nn_input"] >= c["nn_object"] - 1e-6 and c["nn_object_any_subtask"] <= c["nn_object"] + 1e-6
+            )
             assert c["nn_object"] >= max(c["nn_commanded_object"], c["nn_other_objects"]) - 1e-6
         assert d["matches_control_run"] is None  # no `moedp control` result to compare with
     table = (out / "table.md").read_text()
-    assert "| pick_red_cube > place_red_cube > pick_green_cube > place_green_cube | shares | 0/1 | pick_red_cube |" in table
+    assert (
+        "| pick_red_cube > place_red_cube > pick_green_cube > place_green_cube | shares | 0/1 | pick_red_cube |"
+        in table
+    )
     assert (out / "distance-shares.png").stat().st_size > 1000

@@ -28,10 +28,20 @@ from external_formats import MIMICGEN_SIGNALS, write_mimicgen_hdf5
 ROOT = Path(__file__).resolve().parents[1]
 SKIPPED = (r"^make ", r"--host 0\.0\.0\.0", r"^ray start ", r"^RAY_ADDRESS=")
 # appended to every `moedp train` that starts a run: a few optimiser steps of small networks
-TOY_TRAIN = ["optim.max_steps=6", "optim.batch_size=8", "optim.warmup_steps=1", "log.every_steps=1",
-             "policy.mlp.hidden_dim=32", "policy.mlp.num_blocks=1", "policy.unet.down_dims=[8,16]",
-             "policy.unet.step_embed_dim=8", "policy.encoder.backbone_width=0.125", "policy.encoder.num_keypoints=4",
-             "policy.encoder.camera_feature_dim=8", "data.num_workers=0"]
+TOY_TRAIN = [
+    "optim.max_steps=6",
+    "optim.batch_size=8",
+    "optim.warmup_steps=1",
+    "log.every_steps=1",
+    "policy.mlp.hidden_dim=32",
+    "policy.mlp.num_blocks=1",
+    "policy.unet.down_dims=[8,16]",
+    "policy.unet.step_embed_dim=8",
+    "policy.encoder.backbone_width=0.125",
+    "policy.encoder.num_keypoints=4",
+    "policy.encoder.camera_feature_dim=8",
+    "data.num_workers=0",
+]
 TOY_STEPS = "8"  # env steps per evaluation / control / video episode
 
 
@@ -50,10 +60,15 @@ def toy(command: str) -> str:
     command = re.sub(r"--episodes \d+", "--episodes 1", command)
     command = re.sub(r"--workers \d+", "--workers 1", command)
     if command.startswith("moedp train") and "--resume" not in command:
-        command += " --max-train-steps 3" + "".join(f" --set '{s}'" for s in TOY_TRAIN)  # the resume goes on to 6
+        command += " --max-train-steps 3" + "".join(
+            f" --set '{s}'" for s in TOY_TRAIN
+        )  # the resume goes on to 6
     elif command.startswith("moedp sweep"):  # 1 demo per task, two trials at a time
-        command += (" --demos 1 --max-train-steps 3 --condition nominal --num-cpus 2 --max-episode-steps "
-                    + TOY_STEPS + "".join(f" --set '{s}'" for s in TOY_TRAIN))
+        command += (
+            " --demos 1 --max-train-steps 3 --condition nominal --num-cpus 2 --max-episode-steps "
+            + TOY_STEPS
+            + "".join(f" --set '{s}'" for s in TOY_TRAIN)
+        )
     elif command.startswith("moedp replay"):
         command += " --size 32"
     elif command.startswith(("moedp eval", "moedp control")):
@@ -76,9 +91,14 @@ def workspace(tmp_path_factory):
     write_mimicgen_hdf5(root / "stack_d0.hdf5", images=True)
     (root / "home" / "data").mkdir(parents=True)
     write_lerobot_v3(root / "home" / "data" / "so100_pick")
-    env = {**os.environ, "PATH": f"{root / 'bin'}{os.pathsep}{os.environ['PATH']}", "HOME": str(root / "home"),
-           "PYTHONPATH": os.pathsep.join([str(ROOT / "src"), os.environ.get("PYTHONPATH", "")]),
-           "OMP_NUM_THREADS": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+    env = {
+        **os.environ,
+        "PATH": f"{root / 'bin'}{os.pathsep}{os.environ['PATH']}",
+        "HOME": str(root / "home"),
+        "PYTHONPATH": os.pathsep.join([str(ROOT / "src"), os.environ.get("PYTHONPATH", "")]),
+        "OMP_NUM_THREADS": "1",
+        "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"),
+    }
     return root, env
 
 
@@ -91,9 +111,12 @@ def run_doc(path: Path, workspace) -> dict[str, str]:
         if command.startswith("moedp serve"):
             outputs[command] = serve_once(toy(command), root, env)
             continue
-        proc = subprocess.run(["bash", "-c", toy(command)], cwd=root, env=env, capture_output=True, text=True,
-                              timeout=300)
-        assert proc.returncode == 0, f"{path.name}: `{toy(command)}` exited {proc.returncode}:\n{proc.stdout}\n{proc.stderr}"
+        proc = subprocess.run(
+            ["bash", "-c", toy(command)], cwd=root, env=env, capture_output=True, text=True, timeout=300
+        )
+        assert proc.returncode == 0, (
+            f"{path.name}: `{toy(command)}` exited {proc.returncode}:\n{proc.stdout}\n{proc.stderr}"
+        )
         outputs[command] = proc.stdout
     return outputs
 
@@ -101,8 +124,14 @@ def run_doc(path: Path, workspace) -> dict[str, str]:
 def serve_once(command: str, root: Path, env: dict) -> str:
     from moedp.serve.client import PolicyClient
 
-    process = subprocess.Popen(["bash", "-c", f"exec {command} --port 0"], cwd=root, env=env,
-                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    process = subprocess.Popen(
+        ["bash", "-c", f"exec {command} --port 0"],
+        cwd=root,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     try:
         lines = []
         for line in process.stdout:
@@ -123,10 +152,19 @@ def test_readme_commands_run_as_written(workspace):
     root, _ = workspace
     outputs = run_doc(ROOT / "README.md", workspace)
     assert any(c.startswith("moedp report") for c in outputs) and (root / "results.md").is_file()
-    assert json.loads((root / "runs" / "tc_moe" / "summary.json").read_text())["step"] == 6  # resumed to the end
-    swept = sorted(p.relative_to(root / "runs" / "sweep") for p in (root / "runs" / "sweep").glob("*/*/seed*/eval/final/eval.json"))
-    assert [str(p.parents[2]) for p in swept] == [f"{t}/{m}/seed{s}" for t in ("pick_two_cubes", "table_cleanup")
-                                                  for m in ("dp", "moe_dp") for s in (0, 1)]
+    assert (
+        json.loads((root / "runs" / "tc_moe" / "summary.json").read_text())["step"] == 6
+    )  # resumed to the end
+    swept = sorted(
+        p.relative_to(root / "runs" / "sweep")
+        for p in (root / "runs" / "sweep").glob("*/*/seed*/eval/final/eval.json")
+    )
+    assert [str(p.parents[2]) for p in swept] == [
+        f"{t}/{m}/seed{s}"
+        for t in ("pick_two_cubes", "table_cleanup")
+        for m in ("dp", "moe_dp")
+        for s in (0, 1)
+    ]
     assert (root / "sweep.md").is_file()
     stack = json.loads((root / "runs" / "stack" / "analysis" / "analysis.json").read_text())
     assert stack["subtask_names"] == [*MIMICGEN_SIGNALS, "final"] and stack["warnings"] == []

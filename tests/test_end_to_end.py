@@ -23,15 +23,37 @@ def demos(tmp_path_factory):
 @pytest.mark.parametrize("method", ["moe_dp", "dp"])
 def test_collect_train_evaluate(tmp_path, demos, method):
     run = tmp_path / method
-    sets = ["optim.batch_size=32", "optim.num_epochs=2", "optim.max_steps=60", "optim.warmup_steps=10",
-            "log.every_steps=10", "policy.unet.down_dims=[16,32]", "eval.every_epochs=1", "eval.episodes=1",
-            "eval.workers=1", "eval.max_steps=24"]
-    args = ["train", "--task", TASK, "--dataset", str(demos), "--policy", method, "--preset", "cpu_lowdim",
-            "--out", str(run)] + [a for s in sets for a in ("--set", s)]
+    sets = [
+        "optim.batch_size=32",
+        "optim.num_epochs=2",
+        "optim.max_steps=60",
+        "optim.warmup_steps=10",
+        "log.every_steps=10",
+        "policy.unet.down_dims=[16,32]",
+        "eval.every_epochs=1",
+        "eval.episodes=1",
+        "eval.workers=1",
+        "eval.max_steps=24",
+    ]
+    args = [
+        "train",
+        "--task",
+        TASK,
+        "--dataset",
+        str(demos),
+        "--policy",
+        method,
+        "--preset",
+        "cpu_lowdim",
+        "--out",
+        str(run),
+    ] + [a for s in sets for a in ("--set", s)]
     assert moedp(args) == 0
 
     config = json.loads((run / "config.json").read_text())
-    assert config["task"] == TASK and config["policy"]["encoder"]["lowdim"]["object"] > 0  # inferred from data
+    assert (
+        config["task"] == TASK and config["policy"]["encoder"]["lowdim"]["object"] > 0
+    )  # inferred from data
     assert (config["policy"]["moe"] is None) == (method == "dp")
     summary = json.loads((run / "summary.json").read_text())
     conditions = {"nominal", "disturbed:green_cube", "disturbed:red_cube"}
@@ -58,8 +80,28 @@ def test_collect_train_evaluate(tmp_path, demos, method):
         assert entropy and all(0 < h <= np.log(experts) + 1e-3 for h in entropy)
 
     out = tmp_path / f"{method}-eval"
-    assert moedp(["eval", "--run", str(run), "--checkpoint", "latest", "--episodes", "1", "--condition", "both",
-                  "--workers", "1", "--max-episode-steps", "16", "--out", str(out)]) == 0
+    assert (
+        moedp(
+            [
+                "eval",
+                "--run",
+                str(run),
+                "--checkpoint",
+                "latest",
+                "--episodes",
+                "1",
+                "--condition",
+                "both",
+                "--workers",
+                "1",
+                "--max-episode-steps",
+                "16",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     report = json.loads((out / "eval.json").read_text())
     episodes = report["episodes"]
     assert {e["condition"] for e in episodes} == conditions

@@ -53,7 +53,10 @@ def test_conditions_expand_and_bad_names_list_the_valid_ones():
     assert conditions_for(TASK, "nominal") == ["nominal"]
     assert conditions_for(TASK, "disturbed") == cubes
     assert conditions_for(TASK, "both") == ["nominal", *cubes]
-    assert disturbance_of(TASK, "disturbed:green_cube") == "green_cube" and disturbance_of(TASK, "nominal") is None
+    assert (
+        disturbance_of(TASK, "disturbed:green_cube") == "green_cube"
+        and disturbance_of(TASK, "nominal") is None
+    )
     with pytest.raises(EvalError) as err:
         disturbance_of(TASK, "disturbed:hammer")
     assert all(name in str(err.value) for name in ["nominal", *cubes])
@@ -117,9 +120,19 @@ def test_simulation_errors_and_instability_fail_the_episode_with_a_reason():
 @pytest.mark.slow
 def test_eval_json_and_routing_npz_schema(policy, pool, tmp_path):
     conditions = ["nominal", "disturbed:red_cube"]
-    result = evaluate(policy, TASK, episodes=2, conditions=conditions, pool=pool, sampler="ddim",
-                      num_inference_steps=3, max_steps=2 * TA + 3, video_dir=tmp_path / "videos",
-                      videos_per_condition=1, progress=False)
+    result = evaluate(
+        policy,
+        TASK,
+        episodes=2,
+        conditions=conditions,
+        pool=pool,
+        sampler="ddim",
+        num_inference_steps=3,
+        max_steps=2 * TA + 3,
+        video_dir=tmp_path / "videos",
+        videos_per_condition=1,
+        progress=False,
+    )
     result.save(tmp_path / "out")
     assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["eval.json", "routing.npz"]
     report = json.loads((tmp_path / "out" / "eval.json").read_text())
@@ -130,17 +143,43 @@ def test_eval_json_and_routing_npz_schema(policy, pool, tmp_path):
     assert report["settings"]["policy"] == {"moe": True, "num_experts": NUM_EXPERTS, "top_k": 2}
     for condition in conditions:
         summary = report["summary"][condition]
-        assert set(summary) == {"success_rate", "episodes", "mean_steps", "mean_subtasks_completed",
-                                "disturbance_fired_rate", "recovered_rate", "failures"}
+        assert set(summary) == {
+            "success_rate",
+            "episodes",
+            "mean_steps",
+            "mean_subtasks_completed",
+            "disturbance_fired_rate",
+            "recovered_rate",
+            "failures",
+        }
         assert summary["episodes"] == 2 and summary["success_rate"] == 0.0
         assert summary["mean_steps"] == 2 * TA + 3 and summary["failures"] == {"timeout": 2}
     episodes = report["episodes"]
     assert [(e["index"], e["condition"], e["episode"]) for e in episodes] == [
-        (0, "nominal", 0), (1, "nominal", 1), (2, "disturbed:red_cube", 0), (3, "disturbed:red_cube", 1)]
+        (0, "nominal", 0),
+        (1, "nominal", 1),
+        (2, "disturbed:red_cube", 0),
+        (3, "disturbed:red_cube", 1),
+    ]
     assert episodes[0]["seed"] == episodes[2]["seed"] != episodes[1]["seed"]  # paired by episode number
-    assert set(episodes[0]) >= {"index", "condition", "episode", "seed", "success", "steps", "subtasks_completed",
-                                "subtasks_done", "final_subtask_index", "disturbance_fired", "disturbance_step",
-                                "recovered", "failure", "policy_calls", "video", "seconds"}
+    assert set(episodes[0]) >= {
+        "index",
+        "condition",
+        "episode",
+        "seed",
+        "success",
+        "steps",
+        "subtasks_completed",
+        "subtasks_done",
+        "final_subtask_index",
+        "disturbance_fired",
+        "disturbance_step",
+        "recovered",
+        "failure",
+        "policy_calls",
+        "video",
+        "seconds",
+    }
     assert all(e["policy_calls"] == 3 and e["disturbance_fired"] is False for e in episodes)
 
     # videos: the first episode of each condition, complete files only
@@ -149,8 +188,11 @@ def test_eval_json_and_routing_npz_schema(policy, pool, tmp_path):
     assert episodes[0]["video"].endswith("nominal_ep000.mp4") and episodes[1]["video"] is None
 
     with np.load(tmp_path / "out" / "routing.npz") as routing:
-        assert sorted(routing.files) == sorted(f"ep{i}_{name}" for i in range(4) for name in
-                                               ("steps", "subtask", "probs", "indices", "weights", "overridden"))
+        assert sorted(routing.files) == sorted(
+            f"ep{i}_{name}"
+            for i in range(4)
+            for name in ("steps", "subtask", "probs", "indices", "weights", "overridden")
+        )
         np.testing.assert_array_equal(routing["ep0_steps"], [0, TA, 2 * TA])
         assert routing["ep0_subtask"].tolist() == [0, 0, 0]
         probs = routing["ep1_probs"]
@@ -190,8 +232,9 @@ class KillWorker:
 @pytest.mark.slow
 def test_killed_worker_fails_its_episode_and_the_rest_completes(policy, pool):
     restarts = pool.restarts
-    result = evaluate(policy, TASK, episodes=3, pool=pool, max_steps=3 * TA, controller=KillWorker(pool),
-                      progress=False)
+    result = evaluate(
+        policy, TASK, episodes=3, pool=pool, max_steps=3 * TA, controller=KillWorker(pool), progress=False
+    )
     failures = [e["failure"] for e in result.episodes]
     assert failures == ["worker crashed: killed by SIGKILL", "timeout", "timeout"]
     assert result.episodes[0]["steps"] == TA and result.episodes[0]["policy_calls"] == 2
@@ -225,7 +268,9 @@ def test_an_episode_runs_the_same_alone_or_beside_others(policy, pool):
     for key, obs in alone.seen.items():
         for name, value in obs.items():
             np.testing.assert_allclose(together.seen[key][name], value, atol=1e-6, err_msg=f"{key} {name}")
-    assert not np.allclose(alone.seen[(1, TA)]["robot0_eef_pos"], alone.seen[(1, 0)]["robot0_eef_pos"], atol=1e-3)
+    assert not np.allclose(
+        alone.seen[(1, TA)]["robot0_eef_pos"], alone.seen[(1, 0)]["robot0_eef_pos"], atol=1e-3
+    )
 
 
 class ForceExpert:
@@ -246,7 +291,9 @@ class ForceExpert:
 @pytest.mark.slow
 def test_controller_override_reaches_the_policy(policy, pool):
     controller = ForceExpert()
-    result = evaluate(policy, TASK, episodes=2, pool=pool, max_steps=2 * TA, controller=controller, progress=False)
+    result = evaluate(
+        policy, TASK, episodes=2, pool=pool, max_steps=2 * TA, controller=controller, progress=False
+    )
     assert sorted(controller.resets) == [(0, "nominal", 0), (1, "nominal", 0)]
     free, forced = (e["routing"] for e in result.episodes)
     assert not free["overridden"].any() and (free["indices"] >= 0).all()
@@ -270,8 +317,11 @@ def test_bad_options_are_named(policy):
 def test_cli_evaluates_a_run_folder(policy, tmp_path, capsys):
     run = tmp_path / "runs" / "tiny"
     policy.save_pretrained(run / "checkpoints" / "best" / "policy")
-    (run / "config.json").write_text(json.dumps({"task": TASK, "eval": {"episodes": 1, "conditions": "nominal",
-                                                                        "workers": 1, "sampler": "ddim"}}))
+    (run / "config.json").write_text(
+        json.dumps(
+            {"task": TASK, "eval": {"episodes": 1, "conditions": "nominal", "workers": 1, "sampler": "ddim"}}
+        )
+    )
     from helpers import exit_status
 
     status, err = exit_status(["eval", "--run", str(run), "--checkpoint", "latest"], capsys)

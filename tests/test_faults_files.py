@@ -23,7 +23,9 @@ def test_collect_never_overwrites_unasked(tmp_path, capsys):
     out = tmp_path / "demos.hdf5"
     collect(TASK, 1, out, workers=1, seed=0, progress=False)
     before = out.read_bytes()
-    status, line = said(["collect", "--task", TASK, "--episodes", "2", "--workers", "1", "--out", str(out)], capsys)
+    status, line = said(
+        ["collect", "--task", TASK, "--episodes", "2", "--workers", "1", "--out", str(out)], capsys
+    )
     assert (status, line) == (2, f"{out} already exists; pass --overwrite to replace it")
     assert out.read_bytes() == before
     collect(TASK, 2, out, workers=1, seed=1, progress=False, overwrite=True)
@@ -38,23 +40,33 @@ def test_collect_out_directory_fails_at_once(tmp_path):
     assert time.perf_counter() - started < 5  # before any episode ran
 
 
-@pytest.mark.parametrize("argv", [
-    ["collect", "--task", TASK, "--out", "x.hdf5", "--episodes", "0"],
-    ["collect", "--task", TASK, "--out", "x.hdf5", "--episodes", "2", "--workers", "0"],
-    ["collect", "--task", TASK, "--out", "x.hdf5", "--episodes", "2", "--max-attempts", "-1"],
-    ["eval", "--run", "r", "--episodes", "0"], ["eval", "--run", "r", "--workers", "0"],
-    ["eval", "--run", "r", "--num-inference-steps", "0"], ["eval", "--run", "r", "--max-episode-steps", "-3"],
-    ["control", "--run", "r", "--episodes", "0"], ["control", "--run", "r", "--vlm-timeout", "0"],
-    ["train", "--task", TASK, "--out", "r", "--max-train-steps", "0"], ["train", "--task", TASK, "--num-demos", "0"],
-    ["serve", "--run", "r", "--idle-timeout-s", "0"], ["serve", "--run", "r", "--max-message-mb", "-1"],
-])
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["collect", "--task", TASK, "--out", "x.hdf5", "--episodes", "0"],
+        ["collect", "--task", TASK, "--out", "x.hdf5", "--episodes", "2", "--workers", "0"],
+        ["collect", "--task", TASK, "--out", "x.hdf5", "--episodes", "2", "--max-attempts", "-1"],
+        ["eval", "--run", "r", "--episodes", "0"],
+        ["eval", "--run", "r", "--workers", "0"],
+        ["eval", "--run", "r", "--num-inference-steps", "0"],
+        ["eval", "--run", "r", "--max-episode-steps", "-3"],
+        ["control", "--run", "r", "--episodes", "0"],
+        ["control", "--run", "r", "--vlm-timeout", "0"],
+        ["train", "--task", TASK, "--out", "r", "--max-train-steps", "0"],
+        ["train", "--task", TASK, "--num-demos", "0"],
+        ["serve", "--run", "r", "--idle-timeout-s", "0"],
+        ["serve", "--run", "r", "--max-message-mb", "-1"],
+    ],
+)
 def test_zero_or_negative_options_are_refused_up_front(argv, tmp_path, monkeypatch, capsys):
     option = next(a for a in reversed(argv) if a.startswith("--"))
     monkeypatch.chdir(tmp_path)
     with pytest.raises(SystemExit) as exited:
         moedp(argv)
     assert exited.value.code == 2
-    assert re.search(rf"argument {option}: must be (a finite number )?> 0", capsys.readouterr().err.splitlines()[-1])
+    assert re.search(
+        rf"argument {option}: must be (a finite number )?> 0", capsys.readouterr().err.splitlines()[-1]
+    )
     assert list(tmp_path.iterdir()) == []
 
 
@@ -75,8 +87,11 @@ def test_eval_never_overwrites_an_earlier_evaluation_unasked(tmp_path, capsys):
 
 # --- every command that writes a file or a folder: earlier output is replaced only with --overwrite ---------
 
+
 def refusal(path, alternative=False) -> str:
-    return f"{path} already exists; pass --overwrite to replace it" + (", or --out DIR" if alternative else "")
+    return f"{path} already exists; pass --overwrite to replace it" + (
+        ", or --out DIR" if alternative else ""
+    )
 
 
 def test_analyze_never_overwrites_an_earlier_analysis_unasked(tmp_path, capsys):
@@ -126,10 +141,14 @@ def test_demo_never_overwrites_an_earlier_demo_unasked(tmp_path, capsys):
     started = time.perf_counter()
     assert said(["demo", "--out", str(out)], capsys) == (2, refusal(out / 'results.md', True))
     assert time.perf_counter() - started < 5  # before any rollout
-    assert (out / "results.md").read_text() == "earlier\n" and sorted(p.name for p in out.iterdir()) == ["results.md"]
+    assert (out / "results.md").read_text() == "earlier\n" and sorted(p.name for p in out.iterdir()) == [
+        "results.md"
+    ]
     # --overwrite goes on to the work (here up to the check of the condition's name); the full
     # rollout over an earlier demo is tests/test_demo.py's slow test
-    status, line = said(["demo", "--out", str(out), "--overwrite", "--condition", "disturbed:blue_cube"], capsys)
+    status, line = said(
+        ["demo", "--out", str(out), "--overwrite", "--condition", "disturbed:blue_cube"], capsys
+    )
     assert status == 2 and "disturbed:blue_cube" in line
 
 
@@ -219,8 +238,15 @@ def train_argv(dataset, out, *extra) -> list[str]:
     from test_train import TINY
 
     sets = [*TINY, "log.checkpoint_every_steps=2", "log.checkpoint_min_seconds=0", "log.tensorboard=false"]
-    return ["train", "--dataset", str(dataset), "--out", str(out), *extra,
-            *(a for s in sets for a in ("--set", s))]
+    return [
+        "train",
+        "--dataset",
+        str(dataset),
+        "--out",
+        str(out),
+        *extra,
+        *(a for s in sets for a in ("--set", s)),
+    ]
 
 
 @pytest.fixture(scope="module")
@@ -230,18 +256,26 @@ def demos(tmp_path_factory):
     return write_synthetic(tmp_path_factory.mktemp("demos") / "demos.hdf5", lengths=(60, 50, 70))
 
 
-def test_a_full_disk_during_a_checkpoint_keeps_the_last_one_and_leaves_no_partial_one(tmp_path, demos, capsys):
+def test_a_full_disk_during_a_checkpoint_keeps_the_last_one_and_leaves_no_partial_one(
+    tmp_path, demos, capsys
+):
     from moedp.training.checkpoint import find_checkpoint, is_complete
 
     moedp(train_argv(demos, tmp_path / "measure", "--max-train-steps", "2"))  # one checkpoint's size, on disk
-    one = sum(p.stat().st_size for p in (tmp_path / "measure" / "checkpoints" / "latest").rglob("*") if p.is_file())
+    one = sum(
+        p.stat().st_size for p in (tmp_path / "measure" / "checkpoints" / "latest").rglob("*") if p.is_file()
+    )
     with small_file_system(tmp_path / "disk", int(1.5 * one) + 2**20) as disk:  # room for one checkpoint only
         run = disk / "run"
         latest = run / "checkpoints" / "latest"
         assert said(train_argv(demos, run, "--max-train-steps", "6"), capsys) == (
-            1, f"{latest}: could not write the checkpoint (No space left on device); the partial one was removed, "
-               "latest (step 2) is kept")
-        assert not list(run.rglob("*.tmp")) and sorted(p.name for p in (run / "checkpoints").iterdir()) == ["latest"]
+            1,
+            f"{latest}: could not write the checkpoint (No space left on device); the partial one was removed, "
+            "latest (step 2) is kept",
+        )
+        assert not list(run.rglob("*.tmp")) and sorted(p.name for p in (run / "checkpoints").iterdir()) == [
+            "latest"
+        ]
         assert is_complete(latest) and find_checkpoint(run / "checkpoints") == latest
         assert json.loads((latest / "train_state.json").read_text())["step"] == 2
 
@@ -254,16 +288,33 @@ def test_a_read_only_output_folder_is_one_line_before_any_work(tmp_path, demos, 
     (tmp_path / "out").mkdir()
     Trainer(tiny_config(demos), tmp_path / "out" / "run").fit(until_step=2)
     with read_only(tmp_path / "out") as folder:
-        reason = "is on a read-only file system" if os.geteuid() == 0 else "is not writable (permission denied)"
+        reason = (
+            "is on a read-only file system" if os.geteuid() == 0 else "is not writable (permission denied)"
+        )
         before = tree(folder)
         assert said(train_argv(demos, folder / "new_run", "--max-train-steps", "2"), capsys) == (
-            1, f"--out {folder / 'new_run'}: cannot be written: {folder} {reason}")
+            1,
+            f"--out {folder / 'new_run'}: cannot be written: {folder} {reason}",
+        )
         status, message = said(["train", "--resume", str(folder / "run")], capsys)
-        assert status == 1 and message.endswith(f"{folder / 'run'}: cannot be written: {folder / 'run'} {reason}")
+        assert status == 1 and message.endswith(
+            f"{folder / 'run'}: cannot be written: {folder / 'run'} {reason}"
+        )
         started = time.perf_counter()
-        assert said(["collect", "--task", TASK, "--episodes", "1", "--workers", "1",
-                     "--out", str(folder / "demos.hdf5")], capsys) == (
-            1, f"--out {folder / 'demos.hdf5'}: cannot be written: {folder} {reason}")
+        assert said(
+            [
+                "collect",
+                "--task",
+                TASK,
+                "--episodes",
+                "1",
+                "--workers",
+                "1",
+                "--out",
+                str(folder / "demos.hdf5"),
+            ],
+            capsys,
+        ) == (1, f"--out {folder / 'demos.hdf5'}: cannot be written: {folder} {reason}")
         assert time.perf_counter() - started < 5  # before any episode
         assert tree(folder) == before
 
@@ -275,19 +326,40 @@ def lerobot_folder(tmp_path_factory):
     return write_lerobot_v3(tmp_path_factory.mktemp("lerobot") / "so100")
 
 
-@pytest.mark.parametrize("relative", ["data/chunk-000/file-000.parquet", "meta/episodes/chunk-000/file-000.parquet",
-                                      "meta/tasks.parquet"])
-def test_a_truncated_parquet_file_is_one_line_in_inspect_and_train(relative, lerobot_folder, tmp_path, capsys):
+@pytest.mark.parametrize(
+    "relative",
+    ["data/chunk-000/file-000.parquet", "meta/episodes/chunk-000/file-000.parquet", "meta/tasks.parquet"],
+)
+def test_a_truncated_parquet_file_is_one_line_in_inspect_and_train(
+    relative, lerobot_folder, tmp_path, capsys
+):
     folder = tmp_path / "so100"
     shutil.copytree(lerobot_folder, folder)
     damaged = folder / relative
     damaged.write_bytes(damaged.read_bytes()[: damaged.stat().st_size // 2])
     expected = f"{damaged}: not a readable parquet file, truncated or corrupted? (no parquet footer)"
     assert said(["inspect", str(folder)], capsys) == (1, expected)
-    sets = ['policy.encoder.lowdim={"state": -1}', "policy.action_dim=3", "optim.batch_size=4",
-            "policy.unet.down_dims=[8,16]", "policy.unet.step_embed_dim=8", "eval.every_epochs=0"]
-    assert said(["train", "--dataset", str(folder), "--policy", "dp", "--out", str(tmp_path / "run"),
-                 *(a for s in sets for a in ("--set", s))], capsys) == (1, expected)
+    sets = [
+        'policy.encoder.lowdim={"state": -1}',
+        "policy.action_dim=3",
+        "optim.batch_size=4",
+        "policy.unet.down_dims=[8,16]",
+        "policy.unet.step_embed_dim=8",
+        "eval.every_epochs=0",
+    ]
+    assert said(
+        [
+            "train",
+            "--dataset",
+            str(folder),
+            "--policy",
+            "dp",
+            "--out",
+            str(tmp_path / "run"),
+            *(a for s in sets for a in ("--set", s)),
+        ],
+        capsys,
+    ) == (1, expected)
     assert not (tmp_path / "run").exists()
 
 
@@ -306,6 +378,7 @@ def _policy_edits():
             tensors = load_file(str(weights))
             change(meta)
             save_file(tensors, str(weights), metadata=meta)
+
         return edit
 
     def without_horizon(policy):  # from both config files: a default horizon would be used silently
@@ -315,21 +388,36 @@ def _policy_edits():
         metadata(lambda m: m.update(config=json.dumps(config, indent=2)))(policy)
 
     return {
-        "config.json nested 100k deep": (lambda p: (p / "config.json").write_text(DEEP_OBJECT),
-                                         "config.json: JSON nested too deeply to be a moedp file"),
-        "config.json a list": (lambda p: (p / "config.json").write_text("[1]"),
-                               "config.json: expected a JSON object (a policy config), got list"),
-        "weights metadata without config": (metadata(lambda m: m.pop("config")),
-                                            "model.safetensors: its metadata holds no 'config'"),
-        "weights metadata config not JSON": (metadata(lambda m: m.update(config="{not json")),
-                                             "model.safetensors: metadata 'config': not valid JSON"),
+        "config.json nested 100k deep": (
+            lambda p: (p / "config.json").write_text(DEEP_OBJECT),
+            "config.json: JSON nested too deeply to be a moedp file",
+        ),
+        "config.json a list": (
+            lambda p: (p / "config.json").write_text("[1]"),
+            "config.json: expected a JSON object (a policy config), got list",
+        ),
+        "weights metadata without config": (
+            metadata(lambda m: m.pop("config")),
+            "model.safetensors: its metadata holds no 'config'",
+        ),
+        "weights metadata config not JSON": (
+            metadata(lambda m: m.update(config="{not json")),
+            "model.safetensors: metadata 'config': not valid JSON",
+        ),
         "horizon missing from both": (without_horizon, "config.json: no 'horizon'; a policy config gives"),
     }
 
 
-@pytest.mark.parametrize("case", ["config.json nested 100k deep", "config.json a list",
-                                  "weights metadata without config", "weights metadata config not JSON",
-                                  "horizon missing from both"])
+@pytest.mark.parametrize(
+    "case",
+    [
+        "config.json nested 100k deep",
+        "config.json a list",
+        "weights metadata without config",
+        "weights metadata config not JSON",
+        "horizon missing from both",
+    ],
+)
 def test_a_malformed_policy_checkpoint_is_one_line_in_eval_naming_the_file(case, tmp_path, capsys):
     from test_serve import tiny_policy
 

@@ -46,7 +46,9 @@ def test_non_finite_observation_is_refused_before_it_enters_the_history(server, 
     spoiled = {**observation(1), "object": np.array([0.0, BAD_VALUES[bad], 0.0, 0.0], np.float32)}
     with PolicyClient(server.url) as client:
         client.act(observation(0), seed=0)
-        with pytest.raises(PolicyServerError, match=r"bad_request: observation 'object': 1 value\(s\) NaN, inf"):
+        with pytest.raises(
+            PolicyServerError, match=r"bad_request: observation 'object': 1 value\(s\) NaN, inf"
+        ):
             client.act(spoiled, seed=1)
         # the next good step conditions on [step 0, step 2]: the refused one left no trace
         result = client.act(observation(2), seed=2)
@@ -57,11 +59,24 @@ def test_non_finite_observation_is_refused_before_it_enters_the_history(server, 
 
 def test_non_finite_observation_sent_as_a_list_is_refused(server):
     with connect(server.url) as ws:
-        answer = exchange(ws, pack(request("act", {"observation": {
-            "robot0_eef_pos": [0.0, float("nan"), 0.0], "object": [0.0] * 4}})))
+        answer = exchange(
+            ws,
+            pack(
+                request(
+                    "act", {"observation": {"robot0_eef_pos": [0.0, float("nan"), 0.0], "object": [0.0] * 4}}
+                )
+            ),
+        )
         assert answer["error"]["type"] == "bad_request" and "'robot0_eef_pos'" in answer["error"]["message"]
-        answer = exchange(ws, pack(request("act", {"observation": {
-            "robot0_eef_pos": [0.0, 1e300, 0.0], "object": ["a", "b", None, {}]}})))
+        answer = exchange(
+            ws,
+            pack(
+                request(
+                    "act",
+                    {"observation": {"robot0_eef_pos": [0.0, 1e300, 0.0], "object": ["a", "b", None, {}]}},
+                )
+            ),
+        )
         assert answer["error"]["type"] == "bad_request", answer
 
 
@@ -115,8 +130,9 @@ def short_strings_message(megabytes: float = 7.9) -> bytes:
     """Issue 45's expensive message inside the old limits: 42 lists of 65536 one-letter strings
     (2.75 M strings, ~400 ms to decode with the GIL held)."""
     lists = int(megabytes * 2**20 / (2 * 65536))
-    return msgpack.packb({"id": 9, "method": "act", "params": {"observation": {
-        f"k{i}": ["a"] * 65536 for i in range(lists)}}})
+    return msgpack.packb(
+        {"id": 9, "method": "act", "params": {"observation": {f"k{i}": ["a"] * 65536 for i in range(lists)}}}
+    )
 
 
 def fixarrays_message(count: int) -> bytes:
@@ -128,15 +144,23 @@ SHAPES_REFUSED = {
     "too many maps": (tiny_maps_message(MAX_OBJECTS), f"at most {MAX_OBJECTS} values"),
     "2.75 M short strings": (short_strings_message(), f"at most {MAX_OBJECTS} values"),
     "many small arrays": (fixarrays_message(MAX_OBJECTS // 16 + 1), f"at most {MAX_OBJECTS} values"),
-    "a 70000-entry list": (msgpack.packb({"id": 1, "method": "info", "params": [[]] * 70_000}),
-                           f"at most {MAX_OBJECTS} values"),
-    "nested 9 deep": (msgpack.packb({"id": 1, "method": "info", "params": [[[[[[[[1]]]]]]]]}),
-                      "nest at most 8 deep"),
+    "a 70000-entry list": (
+        msgpack.packb({"id": 1, "method": "info", "params": [[]] * 70_000}),
+        f"at most {MAX_OBJECTS} values",
+    ),
+    "nested 9 deep": (
+        msgpack.packb({"id": 1, "method": "info", "params": [[[[[[[[1]]]]]]]]}),
+        "nest at most 8 deep",
+    ),
     "a 2 KB string": (msgpack.packb({"id": 1, "method": "x" * 2048}), "at most 1024 bytes"),
-    "an ext value": (msgpack.packb({"id": msgpack.ExtType(5, b"x"), "method": "info"}),
-                     "ext values are not accepted"),
-    "a float map key": (msgpack.packb({"id": 1, "method": "info", "params": {1.5: 1}}),
-                        "map keys must be strings"),
+    "an ext value": (
+        msgpack.packb({"id": msgpack.ExtType(5, b"x"), "method": "info"}),
+        "ext values are not accepted",
+    ),
+    "a float map key": (
+        msgpack.packb({"id": 1, "method": "info", "params": {1.5: 1}}),
+        "map keys must be strings",
+    ),
     "bytes after the map": (pack(request("info")) + b"\xc0", "1 bytes after the message's map"),
     "a truncated map": (pack(request("info"))[:-2], "ends inside a value"),
     "a list header past the end": (b"\x81\xa6method\xdd\x00\x00\x10\x00", "ends inside a value"),
@@ -230,7 +254,11 @@ def test_token_from_a_file_or_the_environment(tmp_path, monkeypatch):
 def fuzz_messages(rng: np.random.Generator, count: int) -> list[bytes]:
     """Valid requests with flipped bytes, truncations and splices, plus random msgpack values."""
     valid = [pack(request("act", {"observation": observation(i), "seed": i}, i)) for i in range(4)]
-    valid += [pack(request("override", {"experts": {1: 0.5, 2: 0.5}})), pack(request("info")), pack(request("reset"))]
+    valid += [
+        pack(request("override", {"experts": {1: 0.5, 2: 0.5}})),
+        pack(request("info")),
+        pack(request("reset")),
+    ]
     out = []
     for i in range(count):
         data = bytearray(valid[i % len(valid)])
@@ -244,9 +272,23 @@ def fuzz_messages(rng: np.random.Generator, count: int) -> list[bytes]:
             cut = rng.integers(len(data))
             data = data[:cut] + valid[(i + 1) % len(valid)][cut:]
         else:
-            data = bytearray(msgpack.packb({"id": i, "method": "act", "params": {"observation": {
-                k: [float(x) for x in rng.choice([0.0, np.nan, np.inf, 1e300, -1e-300, 7.0], size=d)]
-                for k, d in LOWDIM.items()}}}))
+            data = bytearray(
+                msgpack.packb(
+                    {
+                        "id": i,
+                        "method": "act",
+                        "params": {
+                            "observation": {
+                                k: [
+                                    float(x)
+                                    for x in rng.choice([0.0, np.nan, np.inf, 1e300, -1e-300, 7.0], size=d)
+                                ]
+                                for k, d in LOWDIM.items()
+                            }
+                        },
+                    }
+                )
+            )
         out.append(bytes(data))
     return out
 
@@ -276,8 +318,25 @@ def test_fuzz_the_server_stays_up_and_never_sends_a_non_finite_action(server):
 def test_every_param_given_every_kind_of_value_gets_a_clear_refusal(policy):
     from moedp.skills.skill_map import skill_map_from_counts
 
-    values = [None, True, -1, 2**64 - 1, 1.5, float("nan"), "x", "²", b"\x00", [], [1, "a"], {}, {"a": 1}, {1: 2.0},
-              {"dtype": "float32", "shape": [0], "bytes": b""}, np.zeros(3, np.float32), np.zeros((2, 2), np.uint8)]
+    values = [
+        None,
+        True,
+        -1,
+        2**64 - 1,
+        1.5,
+        float("nan"),
+        "x",
+        "²",
+        b"\x00",
+        [],
+        [1, "a"],
+        {},
+        {"a": 1},
+        {1: 2.0},
+        {"dtype": "float32", "shape": [0], "bytes": b""},
+        np.zeros(3, np.float32),
+        np.zeros((2, 2), np.uint8),
+    ]
     skills = skill_map_from_counts(np.array([[0, 0], [0, 6], [10, 0], [0, 4]]), ["reach", "grasp"])
     tried, kinds = 0, set()
     with PolicyServer(PolicyService(policy, skills), port=0) as srv, connect(srv.url) as ws:
@@ -287,7 +346,10 @@ def test_every_param_given_every_kind_of_value_gets_a_clear_refusal(policy):
                     params = {key: value, **({"observation": observation(0)} if key == "seed" else {})}
                     answer = exchange(ws, pack({"id": tried, "method": method, "params": params}))
                     tried += 1
-                    assert answer["ok"] or answer["error"]["type"] in ("bad_request", "policy_error"), (params, answer)
+                    assert answer["ok"] or answer["error"]["type"] in ("bad_request", "policy_error"), (
+                        params,
+                        answer,
+                    )
                     kinds.add("ok" if answer["ok"] else answer["error"]["type"])
         for params in (None, 1, "x", [], [1]):
             answer = exchange(ws, pack({"id": 1, "method": "info", "params": params}))
@@ -295,8 +357,24 @@ def test_every_param_given_every_kind_of_value_gets_a_clear_refusal(policy):
     print(f"{tried} requests of every method x param x type: replies {sorted(kinds)}")
 
 
-@pytest.mark.parametrize("experts", [{0: 1e308, 1: 1.0}, {0: 1e7}, {0: True}, {0: "1"}, [True], [False, 1],
-                                     {True: 1.0}, [1, 1], [], {}, [1.0], ["0"], [2**64 - 1]])
+@pytest.mark.parametrize(
+    "experts",
+    [
+        {0: 1e308, 1: 1.0},
+        {0: 1e7},
+        {0: True},
+        {0: "1"},
+        [True],
+        [False, 1],
+        {True: 1.0},
+        [1, 1],
+        [],
+        {},
+        [1.0],
+        ["0"],
+        [2**64 - 1],
+    ],
+)
 def test_override_edge_cases_are_bad_requests(server, experts):
     with PolicyClient(server.url) as client:
         with pytest.raises(PolicyServerError) as refused:
@@ -312,8 +390,15 @@ def raw_handshake(port: int, *headers: str) -> bytes:
     """An opening handshake written by hand (websockets' client would not send a header twice)."""
     import socket
 
-    lines = ["GET / HTTP/1.1", f"Host: 127.0.0.1:{port}", "Upgrade: websocket", "Connection: Upgrade",
-             "Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==", "Sec-WebSocket-Version: 13", *headers]
+    lines = [
+        "GET / HTTP/1.1",
+        f"Host: 127.0.0.1:{port}",
+        "Upgrade: websocket",
+        "Connection: Upgrade",
+        "Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==",
+        "Sec-WebSocket-Version: 13",
+        *headers,
+    ]
     with socket.create_connection(("127.0.0.1", port), timeout=10) as sock:
         sock.sendall(("\r\n".join(lines) + "\r\n\r\n").encode())
         return sock.recv(4096)
@@ -336,8 +421,9 @@ def test_duplicate_authorization_headers_get_400_and_no_traceback(policy, caplog
             assert client.act(observation(0), seed=0).action.shape == (8, 7)
     refusals = [r for r in caplog.records if "rejected" in r.getMessage()]
     assert len(refusals) <= 3 * tries + 1
-    assert all(r.exc_info is None and r.levelno < logging.WARNING for r in caplog.records), \
-        [(r.levelname, r.getMessage()) for r in caplog.records if r.exc_info or r.levelno >= logging.WARNING]
+    assert all(r.exc_info is None and r.levelno < logging.WARNING for r in caplog.records), [
+        (r.levelname, r.getMessage()) for r in caplog.records if r.exc_info or r.levelno >= logging.WARNING
+    ]
     assert all(len(r.getMessage()) < 120 for r in refusals)
     # without a token the header means nothing: no refusal for it
     with PolicyServer(PolicyService(policy), port=0) as srv:
@@ -350,8 +436,9 @@ def test_large_requests_past_the_total_budget_are_answered_busy(policy):
 
     gate = threading.Event()
     padded = {**observation(0), "padding": np.zeros(600_000, np.uint8)}  # ~0.6 MiB, ignored by the policy
-    with PolicyServer(PolicyService(policy), port=0, max_message_bytes=4 * 2**20,
-                      max_buffered_bytes=2**20) as srv:
+    with PolicyServer(
+        PolicyService(policy), port=0, max_message_bytes=4 * 2**20, max_buffered_bytes=2**20
+    ) as srv:
         srv.service.executor.submit(gate.wait, 30)  # the policy worker is busy: a request waits, held
         with connect(srv.url, max_size=None) as first, connect(srv.url) as small:
             first.send(pack(request("act", {"observation": padded, "seed": 0}, 1)))
@@ -399,10 +486,24 @@ def test_pipelined_large_requests_do_not_grow_the_server(run_folder):
 
     # 20 denoising steps: predictions slower than the clients send, so that requests pile up
     # wherever the server lets them (before: 16 per connection in websockets' queue, +1.1 GB here)
-    argv = ["serve", "--run", str(run_folder), "--port", "0", "--max-message-mb", "9",
-            "--num-inference-steps", "20"]
-    process = subprocess.Popen([sys.executable, "-m", "moedp", *argv], stdout=subprocess.PIPE, text=True,
-                               stderr=subprocess.STDOUT, env={**os.environ, "OMP_NUM_THREADS": "1"})
+    argv = [
+        "serve",
+        "--run",
+        str(run_folder),
+        "--port",
+        "0",
+        "--max-message-mb",
+        "9",
+        "--num-inference-steps",
+        "20",
+    ]
+    process = subprocess.Popen(
+        [sys.executable, "-m", "moedp", *argv],
+        stdout=subprocess.PIPE,
+        text=True,
+        stderr=subprocess.STDOUT,
+        env={**os.environ, "OMP_NUM_THREADS": "1"},
+    )
     try:
         for line in process.stdout:
             if line.startswith("listening on "):
@@ -443,8 +544,10 @@ def test_pipelined_large_requests_do_not_grow_the_server(run_folder):
         sampler.join()
         after = server_rss_mb(process.pid)
         growth, kept = peak[0] - before, after - before
-        print(f"server RSS {before:.0f} MB before, peak +{growth:.0f} MB, +{kept:.0f} MB after the clients "
-              "closed")
+        print(
+            f"server RSS {before:.0f} MB before, peak +{growth:.0f} MB, +{kept:.0f} MB after the clients "
+            "closed"
+        )
         assert growth < 300, f"peak RSS growth {growth:.0f} MB"
         assert kept < 64, f"{kept:.0f} MB kept after the clients closed"
         with PolicyClient(url) as client:  # still serving
@@ -469,8 +572,11 @@ def spoil_checkpoint(run, how: str) -> None:
         (run / "config.json").write_text('{"a": ' * 100_000 + "1" + "}" * 100_000)
     else:
         tensors, metadata = load_tensors(policy_dir / WEIGHTS_FILE)
-        metadata = {"format": FORMAT} if how == "weights metadata without config" else \
-            {"format": FORMAT, "config": "{not json"}
+        metadata = (
+            {"format": FORMAT}
+            if how == "weights metadata without config"
+            else {"format": FORMAT, "config": "{not json"}
+        )
         save_tensors(policy_dir / WEIGHTS_FILE, tensors, metadata)
 
 

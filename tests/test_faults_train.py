@@ -41,14 +41,18 @@ def spoiled_dataset(path, where: str, value: float) -> str:
         demos[1]["actions"][7, 2] = value
     else:
         demos[1]["obs"][where][7, 0] = value
-    write_dataset(path, demos, env_args={"env_name": "synthetic", "type": 1, "env_kwargs": {}}, subtask_names=["a", "b"])
+    write_dataset(
+        path, demos, env_args={"env_name": "synthetic", "type": 1, "env_kwargs": {}}, subtask_names=["a", "b"]
+    )
     return str(path)
 
 
 @pytest.mark.parametrize("where, value", [("actions", np.nan), ("object", np.inf)])
 def test_non_finite_data_is_refused_before_training_naming_key_and_demo(tmp_path, where, value):
     path = spoiled_dataset(tmp_path / "bad.hdf5", where, value)
-    with pytest.raises(DataError, match=rf"holds NaN or inf values \({where}: 1 step\(s\) in demo\(s\) demo_1\)"):
+    with pytest.raises(
+        DataError, match=rf"holds NaN or inf values \({where}: 1 step\(s\) in demo\(s\) demo_1\)"
+    ):
         Trainer(tiny_config(path), tmp_path / "run")
     assert not (tmp_path / "run" / "checkpoints").exists()
 
@@ -56,17 +60,25 @@ def test_non_finite_data_is_refused_before_training_naming_key_and_demo(tmp_path
 @pytest.mark.parametrize("where, value", [("actions", 1e30), ("object", -2e6)])
 def test_absurd_magnitudes_are_refused_before_training_naming_key_and_demo(tmp_path, where, value):
     path = spoiled_dataset(tmp_path / "bad.hdf5", where, value)
-    with pytest.raises(DataError, match=rf"holds values beyond \+-1e\+06 \({where}: 1 step\(s\) in demo\(s\) "
-                                         rf"demo_1, up to {re.escape(f'{abs(value):.3g}')}\)"):
+    with pytest.raises(
+        DataError,
+        match=rf"holds values beyond \+-1e\+06 \({where}: 1 step\(s\) in demo\(s\) "
+        rf"demo_1, up to {re.escape(f'{abs(value):.3g}')}\)",
+    ):
         Trainer(tiny_config(path), tmp_path / "run")
     assert not (tmp_path / "run").exists()
 
 
 def test_first_non_finite_loss_stops_training_naming_step_and_demos(tmp_path, dataset):
-    trainer = Trainer(tiny_config(dataset, ["optim.lr=1e30", "optim.warmup_steps=0", "optim.grad_clip_norm=0"]),
-                      tmp_path / "run")  # diverges at once
-    with pytest.raises(TrainingError, match=r"non-finite loss .* at step (\d+) \(epoch 0, batch \d+\); the batch's "
-                                         r"windows come from demos \['demo_\d'.*\] of .*demos.hdf5"):
+    trainer = Trainer(
+        tiny_config(dataset, ["optim.lr=1e30", "optim.warmup_steps=0", "optim.grad_clip_norm=0"]),
+        tmp_path / "run",
+    )  # diverges at once
+    with pytest.raises(
+        TrainingError,
+        match=r"non-finite loss .* at step (\d+) \(epoch 0, batch \d+\); the batch's "
+        r"windows come from demos \['demo_\d'.*\] of .*demos.hdf5",
+    ):
         trainer.fit()
     assert trainer.step < 10
     assert not (tmp_path / "run" / "checkpoints").exists()  # nothing NaN was saved
@@ -82,11 +94,26 @@ def test_resume_refuses_a_conflicting_seed_or_set(tmp_path, dataset):
         moedp(["train", "--resume", str(run), "--set", "optim.lr=0.5", "--set", "optim.batch_size=16"])
     assert (run / "config.json").read_text() == before
     # repeating the run's own values is fine
-    assert moedp(["train", "--resume", str(run), "--seed", "0", "--set", "optim.batch_size=16",
-                  "--max-train-steps", "3"]) == 0
+    assert (
+        moedp(
+            [
+                "train",
+                "--resume",
+                str(run),
+                "--seed",
+                "0",
+                "--set",
+                "optim.batch_size=16",
+                "--max-train-steps",
+                "3",
+            ]
+        )
+        == 0
+    )
 
 
 # --- a resume from a damaged or edited run folder: one line naming the file and key, nothing changed ---------
+
 
 def _edit_json(relative: str, change):
     def edit(run: Path) -> None:
@@ -94,6 +121,7 @@ def _edit_json(relative: str, change):
         value = json.loads(path.read_text())
         change(value)
         path.write_text(json.dumps(value))
+
     return edit
 
 
@@ -104,32 +132,61 @@ def _write(relative: str, text: str):
 STATE, CONFIG = "checkpoints/latest/train_state.json", "config.json"
 DEEP = "[" * 100_000 + "]" * 100_000
 BAD_RESUMES = {
-    "train_state without step": (_edit_json(STATE, lambda s: s.pop("step")), rf"{STATE}: 'step' is missing; expected"),
-    "train_state without optimizer": (_edit_json(STATE, lambda s: s.pop("optimizer")),
-                                      rf"{STATE}: 'optimizer' is missing; expected an object"),
-    'step="abc"': (_edit_json(STATE, lambda s: s.update(step="abc")), rf"{STATE}: 'step' is 'abc'; expected an integer"),
-    "step=-5": (_edit_json(STATE, lambda s: s.update(step=-5)), rf"{STATE}: 'step' is -5; expected an integer >= 0"),
-    "wall_time=NaN": (_edit_json(STATE, lambda s: s.update(wall_time=float("nan"))), rf"{STATE}: 'wall_time' is nan"),
+    "train_state without step": (
+        _edit_json(STATE, lambda s: s.pop("step")),
+        rf"{STATE}: 'step' is missing; expected",
+    ),
+    "train_state without optimizer": (
+        _edit_json(STATE, lambda s: s.pop("optimizer")),
+        rf"{STATE}: 'optimizer' is missing; expected an object",
+    ),
+    'step="abc"': (
+        _edit_json(STATE, lambda s: s.update(step="abc")),
+        rf"{STATE}: 'step' is 'abc'; expected an integer",
+    ),
+    "step=-5": (
+        _edit_json(STATE, lambda s: s.update(step=-5)),
+        rf"{STATE}: 'step' is -5; expected an integer >= 0",
+    ),
+    "wall_time=NaN": (
+        _edit_json(STATE, lambda s: s.update(wall_time=float("nan"))),
+        rf"{STATE}: 'wall_time' is nan",
+    ),
     "train_state nested 100k deep": (_write(STATE, DEEP), rf"{STATE}: JSON nested too deeply"),
     "train_state not JSON": (_write(STATE, '{"step": 3,'), rf"{STATE}: not valid JSON"),
     "optimizer naming a missing tensor": (
         _edit_json(STATE, lambda s: s["optimizer"]["state"]["0"].update(exp_avg={"__tensor__": "nope"})),
-        rf"{STATE}: 'optimizer' does not describe .*optimizer.safetensors"),
-    'optim.lr="fast"': (_edit_json(CONFIG, lambda c: c["optim"].update(lr="fast")),
-                        r"config.json: config optim.lr: expected a number, got 'fast'"),
-    "policy.horizon missing": (_edit_json(CONFIG, lambda c: c["policy"].pop("horizon")),
-                               r"config.json: config policy.horizon: missing"),
+        rf"{STATE}: 'optimizer' does not describe .*optimizer.safetensors",
+    ),
+    'optim.lr="fast"': (
+        _edit_json(CONFIG, lambda c: c["optim"].update(lr="fast")),
+        r"config.json: config optim.lr: expected a number, got 'fast'",
+    ),
+    "policy.horizon missing": (
+        _edit_json(CONFIG, lambda c: c["policy"].pop("horizon")),
+        r"config.json: config policy.horizon: missing",
+    ),
     "run config nested 100k deep": (_write(CONFIG, DEEP), r"config.json: JSON nested too deeply"),
-    "changed architecture": (_edit_json(CONFIG, lambda c: c["policy"]["moe"].update(num_experts=8)),
-                             r"checkpoints/latest: does not fit the policy configured in .*config.json "
-                             r"\(moe\.pruned: \[16\] saved, \[8\] configured; .*; was the config changed"),
-    "policy config nested 100k deep": (_write("checkpoints/latest/policy/config.json", DEEP),
-                                       r"policy/config.json: JSON nested too deeply"),
-    "latest without optimizer.safetensors": (lambda run: (run / "checkpoints/latest/optimizer.safetensors").unlink(),
-                                             r"checkpoints/latest: incomplete training checkpoint \(no "
-                                             r"optimizer.safetensors\); restore the files, or delete"),
-    "truncated weights": (lambda run: (run / "checkpoints/latest/model.safetensors").write_bytes(
-        (run / "checkpoints/latest/model.safetensors").read_bytes()[:1000]), r"model.safetensors: not a readable"),
+    "changed architecture": (
+        _edit_json(CONFIG, lambda c: c["policy"]["moe"].update(num_experts=8)),
+        r"checkpoints/latest: does not fit the policy configured in .*config.json "
+        r"\(moe\.pruned: \[16\] saved, \[8\] configured; .*; was the config changed",
+    ),
+    "policy config nested 100k deep": (
+        _write("checkpoints/latest/policy/config.json", DEEP),
+        r"policy/config.json: JSON nested too deeply",
+    ),
+    "latest without optimizer.safetensors": (
+        lambda run: (run / "checkpoints/latest/optimizer.safetensors").unlink(),
+        r"checkpoints/latest: incomplete training checkpoint \(no "
+        r"optimizer.safetensors\); restore the files, or delete",
+    ),
+    "truncated weights": (
+        lambda run: (run / "checkpoints/latest/model.safetensors").write_bytes(
+            (run / "checkpoints/latest/model.safetensors").read_bytes()[:1000]
+        ),
+        r"model.safetensors: not a readable",
+    ),
 }
 
 
@@ -181,8 +238,9 @@ def test_two_kills_at_every_rename_and_delete_of_the_publication_lose_no_checkpo
     operation of a run's first two checkpoints x every one of its resume's recovery and next
     checkpoint, then a second resume to the end (tests/publication_kills.py)."""
     harness = Path(__file__).with_name("publication_kills.py")
-    result = subprocess.run([sys.executable, str(harness), dataset, str(tmp_path)], capture_output=True,
-                            text=True, timeout=900)
+    result = subprocess.run(
+        [sys.executable, str(harness), dataset, str(tmp_path)], capture_output=True, text=True, timeout=900
+    )
     assert result.returncode == 0, result.stderr[-3000:]
     report = json.loads(result.stdout.splitlines()[-1])
     assert report["failures"] == [], report["failures"][:3]
@@ -303,7 +361,9 @@ def test_non_finite_weights_are_refused_on_load(saved_policy, tmp_path):
     with torch.no_grad():
         next(policy.denoiser.parameters())[0] = float("nan")
     policy.save_pretrained(tmp_path / "nan")
-    with pytest.raises(CheckpointError, match=r"non-finite values \(NaN or inf\) in 1 tensor\(s\): denoiser\."):
+    with pytest.raises(
+        CheckpointError, match=r"non-finite values \(NaN or inf\) in 1 tensor\(s\): denoiser\."
+    ):
         DiffusionPolicy.from_pretrained(tmp_path / "nan")
 
 

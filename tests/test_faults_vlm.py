@@ -79,9 +79,15 @@ def failure_of(chat: ChatClient) -> VLMFailure:
 def test_a_redirect_is_refused_and_the_key_never_leaves(endpoints):
     thief = endpoints(lambda h: send(h, completion('{"subtask": "done"}')))
     for status in (302, 307, 308):
-        redirector = endpoints(lambda h: send(h, b"", status, [("Location", thief.url + "/chat/completions")]))
+        redirector = endpoints(
+            lambda h: send(h, b"", status, [("Location", thief.url + "/chat/completions")])
+        )
         failure = failure_of(client(redirector.url))
-        assert failure.kind == "http_error" and f"HTTP {status}" in failure.detail and "refused" in failure.detail
+        assert (
+            failure.kind == "http_error"
+            and f"HTTP {status}" in failure.detail
+            and "refused" in failure.detail
+        )
         assert redirector.requests[0]["auth"] == "Bearer secret-key"
     assert thief.requests == []
 
@@ -131,7 +137,9 @@ def test_a_huge_body_is_refused_without_reading_it_all(endpoints, declared):
     assert failure.kind == "malformed" and f"{MAX_BODY_BYTES}-byte limit" in failure.detail
 
 
-@pytest.mark.parametrize("url", ["file:///etc/passwd", "ftp://127.0.0.1/v1", "127.0.0.1:8000/v1", "http:///v1", "http://h:port/v1"])
+@pytest.mark.parametrize(
+    "url", ["file:///etc/passwd", "ftp://127.0.0.1/v1", "127.0.0.1:8000/v1", "http:///v1", "http://h:port/v1"]
+)
 def test_only_http_urls_are_accepted(url):
     with pytest.raises(ControlError, match="expected an http:// or https:// URL"):
         VLMSettings.resolve(url, "m")
@@ -155,9 +163,26 @@ def test_control_with_an_infinite_vlm_timeout_says_one_line(tmp_path, capsys):
     (run / "config.json").write_text(json.dumps({"task": TASK, "method": "moe_dp", "policy": {"moe": {}}}))
     skill_map().save(run / "skill_map.json")
     before = sorted(p.relative_to(run) for p in run.rglob("*"))
-    status, line = said(["control", "--run", str(run), "--controller", "vlm", "--order", "3,4,1,2", "--vlm-url",
-                         "http://127.0.0.1:1/v1", "--vlm-model", "m", "--vlm-timeout", "inf", "--episodes", "1"],
-                        capsys)
+    status, line = said(
+        [
+            "control",
+            "--run",
+            str(run),
+            "--controller",
+            "vlm",
+            "--order",
+            "3,4,1,2",
+            "--vlm-url",
+            "http://127.0.0.1:1/v1",
+            "--vlm-model",
+            "m",
+            "--vlm-timeout",
+            "inf",
+            "--episodes",
+            "1",
+        ],
+        capsys,
+    )
     assert status in (1, 2) and "--vlm-timeout" in line and "inf" in line, line  # 2 once argparse refuses it
     assert sorted(p.relative_to(run) for p in run.rglob("*")) == before  # nothing written
 
@@ -174,7 +199,9 @@ ODD_REPLIES = {
 ODD_BODIES = {
     "nested body": b'{"choices": ' + b"[" * 100_000 + b"]" * 100_000 + b"}",
     "choices a string": b'{"choices": "none"}',
-    "content parts of odd types": json.dumps({"choices": [{"message": {"content": [1, None, {"text": 5}]}}]}).encode(),
+    "content parts of odd types": json.dumps(
+        {"choices": [{"message": {"content": [1, None, {"text": 5}]}}]}
+    ).encode(),
     "not UTF-8": b"\xff\xfe\x00",
     "a bare number": b"1" * 5000,
 }
@@ -188,8 +215,10 @@ def test_no_reply_raises_out_of_the_controller():
         server.script.extend([("reply", text) for text in ODD_REPLIES.values()])
         server.script.extend([("garbage", body.decode("latin-1")) for body in ODD_BODIES.values()])
         frame = np.zeros((8, 8, 3), np.uint8)
-        decisions = [forced(controller.override(0, {}, info([False] * 4, frame=frame)))
-                     for _ in range(len(ODD_REPLIES) + len(ODD_BODIES))]
+        decisions = [
+            forced(controller.override(0, {}, info([False] * 4, frame=frame)))
+            for _ in range(len(ODD_REPLIES) + len(ODD_BODIES))
+        ]
     assert decisions == [None] * len(decisions)  # the router decided every time
     assert dict(controller.logs[0].fallbacks) == {"malformed": len(decisions)}
     print(f"{len(decisions)} odd replies: all counted fallbacks")

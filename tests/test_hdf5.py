@@ -16,15 +16,23 @@ from moedp.data.hdf5 import (
 )
 
 SUBTASKS = ["pick_a", "place_a", "pick_b"]
-ENV_ARGS = {"env_name": "toy", "type": 1, "env_kwargs": {"control_freq": 20}, "task": "toy",
-            "observations": "image", "disturbance": None}
+ENV_ARGS = {
+    "env_name": "toy",
+    "type": 1,
+    "env_kwargs": {"control_freq": 20},
+    "task": "toy",
+    "observations": "image",
+    "disturbance": None,
+}
 
 
 def make_demo(rng, steps, subtask_changes=(3, 7)):
     subtask = np.searchsorted(np.array(subtask_changes), np.arange(steps), side="right")
     return {
-        "obs": {"robot0_eef_pos": rng.normal(size=(steps, 3)),
-                "agentview_image": rng.integers(0, 256, size=(steps, 8, 8, 3), dtype=np.uint8)},
+        "obs": {
+            "robot0_eef_pos": rng.normal(size=(steps, 3)),
+            "agentview_image": rng.integers(0, 256, size=(steps, 8, 8, 3), dtype=np.uint8),
+        },
         "actions": rng.uniform(-1, 1, size=(steps, 7)),
         "rewards": np.r_[np.zeros(steps - 1), 1.0],
         "dones": np.r_[np.zeros(steps - 1, dtype=int), 1],
@@ -70,7 +78,9 @@ def test_term_signals_start_where_subtask_is_done():
     np.testing.assert_array_equal(signals["pick_a"], [0, 0, 1, 1, 1, 1, 1])
     np.testing.assert_array_equal(signals["place_a"], [0, 0, 0, 0, 0, 1, 1])
     # latched: a relapse (object slipped) does not clear the signal
-    np.testing.assert_array_equal(subtask_term_signals(np.array([0, 1, 0, 1]), SUBTASKS)["pick_a"], [0, 1, 1, 1])
+    np.testing.assert_array_equal(
+        subtask_term_signals(np.array([0, 1, 0, 1]), SUBTASKS)["pick_a"], [0, 1, 1, 1]
+    )
 
 
 @pytest.mark.parametrize("interrupt", [RuntimeError, KeyboardInterrupt])
@@ -156,7 +166,10 @@ def test_reader_errors_name_file_and_key(tmp_path):
 def test_reading_needs_no_robosuite():
     import subprocess
     import sys
-    code = "import sys, moedp.data.hdf5; assert 'robosuite' not in sys.modules and 'mujoco' not in sys.modules"
+
+    code = (
+        "import sys, moedp.data.hdf5; assert 'robosuite' not in sys.modules and 'mujoco' not in sys.modules"
+    )
     subprocess.run([sys.executable, "-c", code], check=True)
 
 
@@ -170,8 +183,14 @@ def test_subtask_labels_from_mimicgen_term_signals(tmp_path):
         for demo, n in (("demo_0", 40), ("demo_1", 36)):
             # grasp_1 drops back to 0 after the release: the subtask still ends where it first turned 1
             np.testing.assert_array_equal(f.subtask_labels(demo), mimicgen_labels(n))
-        assert f.filter_keys == ["train", "valid"] and f.mask("train") == ["demo_0"] and f.mask("valid") == ["demo_1"]
-        with pytest.raises(DatasetError, match=r"mg\.hdf5: no filter key 'mask/test'; the file has train, valid"):
+        assert (
+            f.filter_keys == ["train", "valid"]
+            and f.mask("train") == ["demo_0"]
+            and f.mask("valid") == ["demo_1"]
+        )
+        with pytest.raises(
+            DatasetError, match=r"mg\.hdf5: no filter key 'mask/test'; the file has train, valid"
+        ):
             f.mask("test")
 
 
@@ -198,8 +217,11 @@ def test_no_subtask_labels_is_one_line(tmp_path):
         del f["data"].attrs["subtask_names"]
         del f["data/demo_0/subtask"], f["data/demo_0/datagen_info"]
     with DemoFile(path) as f:
-        with pytest.raises(DatasetError, match=r"plain\.hdf5: no subtask labels: 'data' has no attribute "
-                                               r"'subtask_names' and 'data/demo_0' no 'datagen_info/subtask_term_signals'"):
+        with pytest.raises(
+            DatasetError,
+            match=r"plain\.hdf5: no subtask labels: 'data' has no attribute "
+            r"'subtask_names' and 'data/demo_0' no 'datagen_info/subtask_term_signals'",
+        ):
             f.subtask_names
 
 
@@ -223,8 +245,10 @@ def test_merge_keeps_every_demo_in_order_with_its_continued_mark_and_sources(tmp
             np.testing.assert_array_equal(f.read_demo(name)["actions"], demo["actions"])
         assert [f.continued(d) for d in f.demos] == [False, False, True, False]
         assert "start_spread" not in f.env_args  # the merge is not all random starts
-        assert f.env_args["merged"] == [{"file": "home.hdf5", "demos": 2},
-                                        {"file": "starts.hdf5", "demos": 2, "start_spread": 0.1, "skill_starts": 0.5}]
+        assert f.env_args["merged"] == [
+            {"file": "home.hdf5", "demos": 2},
+            {"file": "starts.hdf5", "demos": 2, "start_spread": 0.1, "skill_starts": 0.5},
+        ]
         assert sorted(f.mask("train") + f.mask("valid")) == f.demos
 
     unlabelled = tmp_path / "unlabelled.hdf5"  # e.g. a file of another tool, without per-step states
@@ -238,10 +262,12 @@ def test_merge_keeps_every_demo_in_order_with_its_continued_mark_and_sources(tmp
         main(["merge", str(home), str(unlabelled), "--out", str(tmp_path / "z.hdf5")])
     other = tmp_path / "other.hdf5"
     write_dataset(other, [make_demo(rng, 10, subtask_changes=(3,))], ENV_ARGS, ["pick_a", "place_a"])
-    for argv, message in (([str(home), str(other), "--out", str(tmp_path / "x.hdf5")], "other.hdf5: its subtask_names"),
-                          ([str(home), str(starts), "--out", str(out)], "already exists; pass --overwrite"),
-                          ([str(home), str(starts), "--out", str(home)], "is one of the inputs"),
-                          ([str(home), "--out", str(tmp_path / "y.hdf5")], "two or more")):
+    for argv, message in (
+        ([str(home), str(other), "--out", str(tmp_path / "x.hdf5")], "other.hdf5: its subtask_names"),
+        ([str(home), str(starts), "--out", str(out)], "already exists; pass --overwrite"),
+        ([str(home), str(starts), "--out", str(home)], "is one of the inputs"),
+        ([str(home), "--out", str(tmp_path / "y.hdf5")], "two or more"),
+    ):
         with pytest.raises(SystemExit, match=message):
             main(["merge", *argv])
     assert not any((tmp_path / n).exists() for n in ("x.hdf5", "z.hdf5")) and not list(tmp_path.glob("*.tmp"))

@@ -47,8 +47,9 @@ np.save(sys.argv[2], policy.predict_action(obs, generator=g).action.numpy())
 
 
 # --- an offline Hugging Face cache ---------------------------------------------------------------
-def cache_repo(cache: Path, repo_id: str, folder: Path, repo_type: str = "model",
-               revision: str = "main") -> Path:
+def cache_repo(
+    cache: Path, repo_id: str, folder: Path, repo_type: str = "model", revision: str = "main"
+) -> Path:
     """Put `folder`'s files in the cache as snapshot_download leaves a downloaded repo, with the
     library's own functions: blobs/<etag> (sha256 for LFS files, git's sha1 otherwise),
     snapshots/<commit>/<path> relative symlinks to them, refs/<revision>, trees/<commit>.json."""
@@ -59,8 +60,9 @@ def cache_repo(cache: Path, repo_id: str, folder: Path, repo_type: str = "model"
         if path.suffix in LFS_SUFFIXES:
             sha = hashlib.sha256(data).hexdigest()
             pointer = f"version https://git-lfs.github.com/spec/v1\noid sha256:{sha}\nsize {len(data)}\n"
-            entries[name] = TreeCacheEntry(size=len(data), blob_id=git_hash(pointer.encode()), lfs_sha256=sha,
-                                           lfs_size=len(data))
+            entries[name] = TreeCacheEntry(
+                size=len(data), blob_id=git_hash(pointer.encode()), lfs_sha256=sha, lfs_size=len(data)
+            )
             etags[name] = sha
         else:
             entries[name] = TreeCacheEntry(size=len(data), blob_id=git_hash(data))
@@ -110,8 +112,14 @@ def hf_cache(tmp_path, monkeypatch):
 
 
 def moedp(args, cwd, timeout=240) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "moedp", *args], cwd=cwd, capture_output=True, text=True,
-                          timeout=timeout, env={**os.environ, "MUJOCO_GL": "egl"})
+    return subprocess.run(
+        [sys.executable, "-m", "moedp", *args],
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env={**os.environ, "MUJOCO_GL": "egl"},
+    )
 
 
 # --- policies ------------------------------------------------------------------------------------
@@ -127,11 +135,19 @@ def test_a_pushed_policy_loads_by_repo_id_offline_and_predicts_the_same(hf_cache
     before = tree(hf_cache)
 
     out = tmp_path / "actions.npy"
-    proc = subprocess.run([sys.executable, "-c", PREDICT, "moedp-test/tc-policy", str(out)],
-                          capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(
+        [sys.executable, "-c", PREDICT, "moedp-test/tc-policy", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert proc.returncode == 0, proc.stderr
-    proc = subprocess.run([sys.executable, "-c", PREDICT, str(local), str(tmp_path / "local.npy")],
-                          capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(
+        [sys.executable, "-c", PREDICT, str(local), str(tmp_path / "local.npy")],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert proc.returncode == 0, proc.stderr
     np.testing.assert_array_equal(np.load(out), np.load(tmp_path / "local.npy"))  # the same weights exactly
     assert tree(hf_cache) == before  # reading wrote nothing into the cache
@@ -176,8 +192,9 @@ def test_local_paths_stay_local(hf_cache, tmp_path, monkeypatch):
 
 def test_pushing_needs_the_network_and_a_repo_id(hf_cache, tmp_path):
     policy = DiffusionPolicy.from_pretrained(KEPT_RUN / "checkpoints" / "latest" / "policy")
-    with pytest.raises(hub.HubError,
-                       match=r"^push_to_hub org/name: HF_HUB_OFFLINE=1 is set; uploading needs the network$"):
+    with pytest.raises(
+        hub.HubError, match=r"^push_to_hub org/name: HF_HUB_OFFLINE=1 is set; uploading needs the network$"
+    ):
         policy.push_to_hub("org/name")
     with pytest.raises(hub.HubError, match="expected a Hugging Face repo id ORG/NAME"):
         policy.push_to_hub("just-a-name")
@@ -195,11 +212,18 @@ def run_repo(hf_cache, tmp_path, repo_id="moedp-test/tc-run") -> Path:
 def test_a_pushed_run_holds_what_commands_read_and_a_card_with_its_figures(hf_cache, tmp_path, capsys):
     folder = hub.build_run_repo(KEPT_RUN, tmp_path / "push-run", "moedp-test/tc-run")
     assert "no best checkpoint" in capsys.readouterr().out  # the checkpoint rule, said as every command does
-    assert sorted(tree(folder)) == ["README.md", "checkpoints/latest/policy/config.json",
-                                    "checkpoints/latest/policy/model.safetensors", "config.json",
-                                    "eval/final/eval.json", "summary.json"]
-    assert tree(folder)["checkpoints/latest/policy/model.safetensors"] == (
-        KEPT_RUN / "checkpoints/latest/policy/model.safetensors").read_bytes()
+    assert sorted(tree(folder)) == [
+        "README.md",
+        "checkpoints/latest/policy/config.json",
+        "checkpoints/latest/policy/model.safetensors",
+        "config.json",
+        "eval/final/eval.json",
+        "summary.json",
+    ]
+    assert (
+        tree(folder)["checkpoints/latest/policy/model.safetensors"]
+        == (KEPT_RUN / "checkpoints/latest/policy/model.safetensors").read_bytes()
+    )
     card = (folder / "README.md").read_text()
     final = json.loads((KEPT_RUN / "eval" / "final" / "eval.json").read_text())["summary"]
     for condition, s in final.items():  # the run's eval figures
@@ -236,8 +260,10 @@ def test_eval_by_repo_id_writes_beside_not_into_the_cache(hf_cache, tmp_path):
     local = moedp(["eval", "--run", str(KEPT_RUN), *args, "--out", str(tmp_path / "local")], cwd=tmp_path)
     assert local.returncode == 0, local.stdout + local.stderr
     mine = json.loads((tmp_path / "local" / "eval.json").read_text())["episodes"]
+
     def untimed(episodes):
         return [{k: v for k, v in e.items() if k != "seconds"} for e in episodes]
+
     assert untimed(report["episodes"]) == untimed(mine)
 
 
@@ -245,8 +271,11 @@ def test_a_policy_repo_is_not_a_run(hf_cache, tmp_path):
     policy = DiffusionPolicy.from_pretrained(KEPT_RUN / "checkpoints" / "latest" / "policy")
     folder = hub.build_policy_repo(policy, tmp_path / "p", "moedp-test/tc-policy")
     cache_repo(hf_cache, "moedp-test/tc-policy", folder)
-    with pytest.raises(RunFolderError, match=r"--run moedp-test/tc-policy: the Hub repo holds a policy "
-                                             r"folder .*give a policy as --checkpoint moedp-test/tc-policy"):
+    with pytest.raises(
+        RunFolderError,
+        match=r"--run moedp-test/tc-policy: the Hub repo holds a policy "
+        r"folder .*give a policy as --checkpoint moedp-test/tc-policy",
+    ):
         open_run("moedp-test/tc-policy")
     name, path = RunFolder(KEPT_RUN).resolve_checkpoint("moedp-test/tc-policy")  # --checkpoint org/name
     assert path == hub.resolve_run("moedp-test/tc-policy")
@@ -261,8 +290,11 @@ def test_dataset_repo_resolution(hf_cache, tmp_path):
     write_synthetic(data / "more" / "other.hdf5")
     two = cache_repo(hf_cache, "moedp-test/two", data, repo_type="dataset")
     assert hub.resolve_dataset("moedp-test/two/more/other.hdf5") == two / "more" / "other.hdf5"
-    with pytest.raises(hub.HubError, match=r"holds 2 hdf5 files \(demos.hdf5, more/other.hdf5\); name one: "
-                                           r"--dataset moedp-test/two/FILE.hdf5$"):
+    with pytest.raises(
+        hub.HubError,
+        match=r"holds 2 hdf5 files \(demos.hdf5, more/other.hdf5\); name one: "
+        r"--dataset moedp-test/two/FILE.hdf5$",
+    ):
         hub.resolve_dataset("moedp-test/two")
     with pytest.raises(hub.HubError, match="has no file nope.hdf5"):
         hub.resolve_dataset("moedp-test/two/nope.hdf5")
@@ -273,8 +305,11 @@ def test_dataset_repo_resolution(hf_cache, tmp_path):
     (lerobot / "data" / "episode.parquet").write_bytes(b"PAR1")
     lerobot_snapshot = cache_repo(hf_cache, "moedp-test/lerobot", lerobot, "dataset")
     assert hub.resolve_dataset("moedp-test/lerobot") == lerobot_snapshot  # the trainer converts the folder
-    with pytest.raises(hub.HubError, match=r"^--dataset moedp-test/absent: .*dataset repo moedp-test/absent "
-                                           r"is not in the cache .* and HF_HUB_OFFLINE=1 is set$"):
+    with pytest.raises(
+        hub.HubError,
+        match=r"^--dataset moedp-test/absent: .*dataset repo moedp-test/absent "
+        r"is not in the cache .* and HF_HUB_OFFLINE=1 is set$",
+    ):
         hub.resolve_dataset("moedp-test/absent")
     assert hub.resolve_dataset(str(data / "demos.hdf5")) == data / "demos.hdf5"  # a local file as before
 
@@ -286,7 +321,9 @@ def test_train_on_a_hub_dataset_then_analyze_the_pushed_run_by_id(hf_cache, tmp_
     write_synthetic(data / "demos.hdf5", lengths=(60, 50, 70))
     snapshot = cache_repo(hf_cache, "moedp-test/demos", data, repo_type="dataset")
     monkeypatch.chdir(tmp_path)
-    with pytest.raises(SystemExit, match=r"^moedp train: error: --dataset moedp-test/nope: .* is not in the cache"):
+    with pytest.raises(
+        SystemExit, match=r"^moedp train: error: --dataset moedp-test/nope: .* is not in the cache"
+    ):
         main(["train", "--dataset", "moedp-test/nope", "--out", "run"])
     assert not (tmp_path / "run").exists()
     sets = [*TINY, "optim.max_steps=10", "log.tensorboard=false", "policy.moe.num_experts=4"]

@@ -18,7 +18,9 @@ LENGTHS = (20, 24, 18)
 
 @pytest.fixture
 def mimicgen_file(tmp_path):
-    return write_mimicgen_hdf5(tmp_path / "stack_three_d0.hdf5", lengths=LENGTHS, valid=("demo_2",), images=True)
+    return write_mimicgen_hdf5(
+        tmp_path / "stack_three_d0.hdf5", lengths=LENGTHS, valid=("demo_2",), images=True
+    )
 
 
 def test_inspect_a_mimicgen_file(mimicgen_file, capsys):
@@ -51,7 +53,11 @@ def test_inspect_a_lerobot_folder_gives_the_hdf5_summary(tmp_path, capsys):
     folder = write_lerobot_v3(tmp_path / "so100")
     s = lerobot_summary(folder)
     assert s["demos"] == 3 and s["steps"] == sum(EPISODES) and s["action_dim"] == ACTION_DIM
-    assert s["length"] == {"min": min(EPISODES), "mean": pytest.approx(np.mean(EPISODES)), "max": max(EPISODES)}
+    assert s["length"] == {
+        "min": min(EPISODES),
+        "mean": pytest.approx(np.mean(EPISODES)),
+        "max": max(EPISODES),
+    }
     # write_lerobot_v3's action is [episode, t / 10, -t / 10]
     assert s["action_min"] == pytest.approx([0, 0, -(max(EPISODES) - 1) / 10])
     assert s["action_max"] == pytest.approx([2, (max(EPISODES) - 1) / 10, 0])
@@ -81,12 +87,32 @@ def test_inspect_errors_name_the_file(tmp_path):
 def test_train_on_a_mimicgen_file_with_key_map(mimicgen_file, tmp_path, capsys):
     run = tmp_path / "run"
     # a camera under another name than the file's, through data.key_map
-    sets = ['policy.encoder.cameras=["front_image"]', 'data.key_map={"front_image": "agentview_image"}',
-            "policy.encoder.backbone_width=0.125", "policy.encoder.num_keypoints=4",
-            "policy.encoder.camera_feature_dim=8", "policy.unet.down_dims=[8,16]", "policy.unet.step_embed_dim=8",
-            "optim.batch_size=4", "optim.max_steps=2", "optim.warmup_steps=1", "log.every_steps=1",
-            "log.tensorboard=false", "eval.every_epochs=0"]
-    args = ["train", "--dataset", str(mimicgen_file), "--policy", "moe_dp", "--preset", "cpu_lowdim", "--out", str(run)]
+    sets = [
+        'policy.encoder.cameras=["front_image"]',
+        'data.key_map={"front_image": "agentview_image"}',
+        "policy.encoder.backbone_width=0.125",
+        "policy.encoder.num_keypoints=4",
+        "policy.encoder.camera_feature_dim=8",
+        "policy.unet.down_dims=[8,16]",
+        "policy.unet.step_embed_dim=8",
+        "optim.batch_size=4",
+        "optim.max_steps=2",
+        "optim.warmup_steps=1",
+        "log.every_steps=1",
+        "log.tensorboard=false",
+        "eval.every_epochs=0",
+    ]
+    args = [
+        "train",
+        "--dataset",
+        str(mimicgen_file),
+        "--policy",
+        "moe_dp",
+        "--preset",
+        "cpu_lowdim",
+        "--out",
+        str(run),
+    ]
     assert moedp(args + [a for s in sets for a in ("--set", s)]) == 0
     # robomimic's filter keys: mask/train trains, mask/valid gives the validation loss
     assert "2 training demos, 1 for valid/loss (data.filter_key auto" in capsys.readouterr().out

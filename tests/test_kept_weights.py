@@ -21,8 +21,10 @@ def test_kept_weights_load_and_predict_one_chunk(folder):
     config = policy.config
     g = torch.Generator().manual_seed(0)
     # inside the normaliser's range, so the condition is a state the policy was trained on
-    obs = {k: (policy.normalizer.unnormalize(k, torch.rand(1, config.n_obs_steps, d, generator=g) * 2 - 1))
-           for k, d in config.encoder.lowdim.items()}
+    obs = {
+        k: (policy.normalizer.unnormalize(k, torch.rand(1, config.n_obs_steps, d, generator=g) * 2 - 1))
+        for k, d in config.encoder.lowdim.items()
+    }
     out = policy.predict_action(obs, generator=g)
     assert out.action.shape == (1, config.n_action_steps, config.action_dim)
     assert torch.isfinite(out.action).all()

@@ -56,29 +56,69 @@ def write_lerobot_v3(root, lengths=LENGTHS):
     data/chunk-000/file-000.parquet, videos/<key>/chunk-000/file-000.mp4."""
     total = sum(lengths)
     features = {
-        "observation.state": {"dtype": "float32", "shape": [STATE_DIM], "names": [f"s{i}" for i in range(STATE_DIM)]},
+        "observation.state": {
+            "dtype": "float32",
+            "shape": [STATE_DIM],
+            "names": [f"s{i}" for i in range(STATE_DIM)],
+        },
         "action": {"dtype": "float32", "shape": [ACTION_DIM], "names": ["x", "y", "grip"]},
-        **{key: {"dtype": "video", "shape": [h, w, 3], "names": ["height", "width", "channels"],
-                 "info": {"video.fps": FPS, "video.codec": "av1", "video.pix_fmt": "yuv420p"}}
-           for key, (h, w) in CAMERAS.items()},
-        **{key: {"dtype": dtype, "shape": [1], "names": None}
-           for key, dtype in (("timestamp", "float32"), ("frame_index", "int64"), ("episode_index", "int64"),
-                              ("index", "int64"), ("task_index", "int64"), ("subtask_index", "int64"))},
+        **{
+            key: {
+                "dtype": "video",
+                "shape": [h, w, 3],
+                "names": ["height", "width", "channels"],
+                "info": {"video.fps": FPS, "video.codec": "av1", "video.pix_fmt": "yuv420p"},
+            }
+            for key, (h, w) in CAMERAS.items()
+        },
+        **{
+            key: {"dtype": dtype, "shape": [1], "names": None}
+            for key, dtype in (
+                ("timestamp", "float32"),
+                ("frame_index", "int64"),
+                ("episode_index", "int64"),
+                ("index", "int64"),
+                ("task_index", "int64"),
+                ("subtask_index", "int64"),
+            )
+        },
     }
-    info = {"codebase_version": "v3.0", "robot_type": "so100", "total_episodes": len(lengths), "total_frames": total,
-            "total_tasks": 2, "chunks_size": 1000, "data_files_size_in_mb": 100, "video_files_size_in_mb": 500,
-            "fps": FPS, "splits": {"train": f"0:{len(lengths)}"},
-            "data_path": "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet",
-            "video_path": "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4",
-            "features": features}
+    info = {
+        "codebase_version": "v3.0",
+        "robot_type": "so100",
+        "total_episodes": len(lengths),
+        "total_frames": total,
+        "total_tasks": 2,
+        "chunks_size": 1000,
+        "data_files_size_in_mb": 100,
+        "video_files_size_in_mb": 500,
+        "fps": FPS,
+        "splits": {"train": f"0:{len(lengths)}"},
+        "data_path": "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet",
+        "video_path": "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4",
+        "features": features,
+    }
     (root / "meta" / "episodes" / "chunk-000").mkdir(parents=True)
     (root / "data" / "chunk-000").mkdir(parents=True)
     (root / "meta" / "info.json").write_text(json.dumps(info, indent=4))
     (root / "meta" / "stats.json").write_text(json.dumps({"action": {"min": [-1] * 3, "max": [1] * 3}}))
-    pq.write_table(pa.table({"task_index": [0, 1], "task": ["pick the cube", "push the cube"]}),
-                   root / "meta" / "tasks.parquet")
-    rows = {k: [] for k in ("observation.state", "action", "timestamp", "frame_index", "episode_index", "index",
-                            "task_index", "subtask_index")}
+    pq.write_table(
+        pa.table({"task_index": [0, 1], "task": ["pick the cube", "push the cube"]}),
+        root / "meta" / "tasks.parquet",
+    )
+    rows = {
+        k: []
+        for k in (
+            "observation.state",
+            "action",
+            "timestamp",
+            "frame_index",
+            "episode_index",
+            "index",
+            "task_index",
+            "subtask_index",
+        )
+    }
     episodes = []
     start = 0
     for e, n in enumerate(lengths):
@@ -91,21 +131,42 @@ def write_lerobot_v3(root, lengths=LENGTHS):
             rows["index"].append(start + t)
             rows["task_index"].append(e % 2)
             rows["subtask_index"].append(subtask_of(t, n))
-        episode = {"episode_index": e, "tasks": [["pick the cube", "push the cube"][e % 2]], "length": n,
-                   "data/chunk_index": 0, "data/file_index": 0,
-                   "dataset_from_index": start, "dataset_to_index": start + n,
-                   "meta/episodes/chunk_index": 0, "meta/episodes/file_index": 0}
+        episode = {
+            "episode_index": e,
+            "tasks": [["pick the cube", "push the cube"][e % 2]],
+            "length": n,
+            "data/chunk_index": 0,
+            "data/file_index": 0,
+            "dataset_from_index": start,
+            "dataset_to_index": start + n,
+            "meta/episodes/chunk_index": 0,
+            "meta/episodes/file_index": 0,
+        }
         for key in CAMERAS:  # the episode's span inside the shared mp4
-            episode |= {f"videos/{key}/chunk_index": 0, f"videos/{key}/file_index": 0,
-                        f"videos/{key}/from_timestamp": start / FPS, f"videos/{key}/to_timestamp": (start + n) / FPS}
+            episode |= {
+                f"videos/{key}/chunk_index": 0,
+                f"videos/{key}/file_index": 0,
+                f"videos/{key}/from_timestamp": start / FPS,
+                f"videos/{key}/to_timestamp": (start + n) / FPS,
+            }
         episodes.append(episode)
         start += n
-    schema = pa.schema([("observation.state", pa.list_(pa.float32(), STATE_DIM)),
-                        ("action", pa.list_(pa.float32(), ACTION_DIM)), ("timestamp", pa.float32()),
-                        ("frame_index", pa.int64()), ("episode_index", pa.int64()), ("index", pa.int64()),
-                        ("task_index", pa.int64()), ("subtask_index", pa.int64())])
+    schema = pa.schema(
+        [
+            ("observation.state", pa.list_(pa.float32(), STATE_DIM)),
+            ("action", pa.list_(pa.float32(), ACTION_DIM)),
+            ("timestamp", pa.float32()),
+            ("frame_index", pa.int64()),
+            ("episode_index", pa.int64()),
+            ("index", pa.int64()),
+            ("task_index", pa.int64()),
+            ("subtask_index", pa.int64()),
+        ]
+    )
     pq.write_table(pa.table(rows, schema=schema), root / "data" / "chunk-000" / "file-000.parquet")
-    pq.write_table(pa.Table.from_pylist(episodes), root / "meta" / "episodes" / "chunk-000" / "file-000.parquet")
+    pq.write_table(
+        pa.Table.from_pylist(episodes), root / "meta" / "episodes" / "chunk-000" / "file-000.parquet"
+    )
     for key in CAMERAS:
         write_video(root / "videos" / key / "chunk-000" / "file-000.mp4", key, total)
     return root
@@ -142,8 +203,9 @@ def test_convert_maps_rows_and_frames_to_their_episode(lerobot_dir, tmp_path):
 
 
 def test_convert_selected_features_and_episodes(lerobot_dir, tmp_path):
-    out = convert(lerobot_dir, tmp_path / "sub.hdf5", cameras=[], key_map={"observation.state": "joints"},
-                  episodes=[2])
+    out = convert(
+        lerobot_dir, tmp_path / "sub.hdf5", cameras=[], key_map={"observation.state": "joints"}, episodes=[2]
+    )
     with DemoFile(out) as f:
         assert f.demos == ["demo_0"]
         demo = f.read_demo(0)
@@ -154,7 +216,9 @@ def test_convert_selected_features_and_episodes(lerobot_dir, tmp_path):
 def test_bad_input_names_the_file_and_key(lerobot_dir, tmp_path):
     with pytest.raises(DatasetError, match=r"meta/info\.json: not found; expected a LeRobot v3"):
         convert(tmp_path, tmp_path / "x.hdf5")
-    with pytest.raises(DatasetError, match=r"feature 'observation.velocity' not in 'features'.*observation.state"):
+    with pytest.raises(
+        DatasetError, match=r"feature 'observation.velocity' not in 'features'.*observation.state"
+    ):
         convert(lerobot_dir, tmp_path / "x.hdf5", lowdim=["observation.velocity"])
 
     old = write_lerobot_v3(tmp_path / "old", lengths=(3,))
@@ -173,15 +237,37 @@ def test_bad_input_names_the_file_and_key(lerobot_dir, tmp_path):
 
 def test_train_from_a_lerobot_folder_and_resume(lerobot_dir, tmp_path):
     run = tmp_path / "run"
-    sets = ['policy.encoder.lowdim={"state": -1}', f"policy.action_dim={ACTION_DIM}", "optim.batch_size=4",
-            "optim.max_steps=3", "optim.warmup_steps=1", "log.every_steps=1", "log.tensorboard=false",
-            "policy.unet.down_dims=[8,16]", "policy.unet.step_embed_dim=8", "eval.every_epochs=0"]
-    args = ["train", "--dataset", str(lerobot_dir), "--policy", "dp", "--preset", "cpu_lowdim", "--out", str(run),
-            "--max-train-steps", "2"] + [a for s in sets for a in ("--set", s)]
+    sets = [
+        'policy.encoder.lowdim={"state": -1}',
+        f"policy.action_dim={ACTION_DIM}",
+        "optim.batch_size=4",
+        "optim.max_steps=3",
+        "optim.warmup_steps=1",
+        "log.every_steps=1",
+        "log.tensorboard=false",
+        "policy.unet.down_dims=[8,16]",
+        "policy.unet.step_embed_dim=8",
+        "eval.every_epochs=0",
+    ]
+    args = [
+        "train",
+        "--dataset",
+        str(lerobot_dir),
+        "--policy",
+        "dp",
+        "--preset",
+        "cpu_lowdim",
+        "--out",
+        str(run),
+        "--max-train-steps",
+        "2",
+    ] + [a for s in sets for a in ("--set", s)]
     assert moedp(args) == 0
     converted = run / "dataset.hdf5"
     config = json.loads((run / "config.json").read_text())
-    assert config["data"]["dataset"] == str(converted) and config["policy"]["encoder"]["lowdim"] == {"state": STATE_DIM}
+    assert config["data"]["dataset"] == str(converted) and config["policy"]["encoder"]["lowdim"] == {
+        "state": STATE_DIM
+    }
     stamp = converted.stat().st_mtime_ns
     assert moedp(["train", "--resume", str(run)]) == 0
     assert converted.stat().st_mtime_ns == stamp  # reused, not converted again
@@ -202,27 +288,57 @@ def test_subtask_labels_from_a_per_frame_column(lerobot_dir, tmp_path):
         convert(lerobot_dir, tmp_path / "x.hdf5", cameras=[], subtask_column="next.subtask")
 
 
-TRAIN_SETS = ['policy.encoder.lowdim={"state": -1}', "optim.batch_size=4", "optim.max_steps=3",
-              "optim.warmup_steps=1", "log.every_steps=1", "log.tensorboard=false", "policy.unet.down_dims=[8,16]",
-              "policy.unet.step_embed_dim=8", "eval.every_epochs=0"]
+TRAIN_SETS = [
+    'policy.encoder.lowdim={"state": -1}',
+    "optim.batch_size=4",
+    "optim.max_steps=3",
+    "optim.warmup_steps=1",
+    "log.every_steps=1",
+    "log.tensorboard=false",
+    "policy.unet.down_dims=[8,16]",
+    "policy.unet.step_embed_dim=8",
+    "eval.every_epochs=0",
+]
 
 
 def _train(lerobot_dir, run, *sets):
-    return ["train", "--dataset", str(lerobot_dir), "--policy", "moe_dp", "--preset", "cpu_lowdim", "--out", str(run),
-            "--max-train-steps", "2"] + [a for s in (*TRAIN_SETS, *sets) for a in ("--set", s)]
+    return [
+        "train",
+        "--dataset",
+        str(lerobot_dir),
+        "--policy",
+        "moe_dp",
+        "--preset",
+        "cpu_lowdim",
+        "--out",
+        str(run),
+        "--max-train-steps",
+        "2",
+    ] + [a for s in (*TRAIN_SETS, *sets) for a in ("--set", s)]
 
 
-@pytest.mark.parametrize("sets, message", [
-    (['policy.encoder.cameras=["front_image"]'],
-     r"info\.json: policy.encoder.cameras key 'front_image' is not one of this dataset's cameras; it offers "
-     r"top_image \(observation.images.top\), wrist_image \(observation.images.wrist\), state \(observation.state\)"),
-    (['policy.encoder.lowdim={"joints": -1}'], r"policy.encoder.lowdim key 'joints' is not one of this dataset's "
-                                               r"low-dim features"),
-    (['policy.encoder.lowdim={"state": 9}'], r"policy.encoder.lowdim\['state'\] is 9, feature 'observation.state' "
-                                             r"has shape \[4\]"),
-    (["policy.action_dim=7"], r"policy.action_dim is 7, feature 'action' has shape \[3\]"),
-    (["data.subtask_column=skill"], r"data.subtask_column 'skill' is not in 'features'"),
-])
+@pytest.mark.parametrize(
+    "sets, message",
+    [
+        (
+            ['policy.encoder.cameras=["front_image"]'],
+            r"info\.json: policy.encoder.cameras key 'front_image' is not one of this dataset's cameras; it offers "
+            r"top_image \(observation.images.top\), wrist_image \(observation.images.wrist\), state \(observation.state\)",
+        ),
+        (
+            ['policy.encoder.lowdim={"joints": -1}'],
+            r"policy.encoder.lowdim key 'joints' is not one of this dataset's "
+            r"low-dim features",
+        ),
+        (
+            ['policy.encoder.lowdim={"state": 9}'],
+            r"policy.encoder.lowdim\['state'\] is 9, feature 'observation.state' "
+            r"has shape \[4\]",
+        ),
+        (["policy.action_dim=7"], r"policy.action_dim is 7, feature 'action' has shape \[3\]"),
+        (["data.subtask_column=skill"], r"data.subtask_column 'skill' is not in 'features'"),
+    ],
+)
 def test_keys_are_checked_before_the_conversion(lerobot_dir, tmp_path, sets, message):
     run = tmp_path / "run"
     with pytest.raises(SystemExit, match=message):
@@ -234,6 +350,7 @@ def test_failed_start_leaves_no_run_folder(lerobot_dir, tmp_path):
     run = tmp_path / "run"
     try:
         import wandb  # noqa: F401
+
         pytest.skip("wandb is installed: its start would not fail here")
     except ImportError:
         pass
@@ -245,7 +362,9 @@ def test_failed_start_leaves_no_run_folder(lerobot_dir, tmp_path):
 
 def test_train_on_subtask_labels_and_analyze(lerobot_dir, tmp_path, capsys):
     run = tmp_path / "run"
-    assert moedp(_train(lerobot_dir, run, "data.subtask_column=subtask_index", "policy.moe.num_experts=4")) == 0
+    assert (
+        moedp(_train(lerobot_dir, run, "data.subtask_column=subtask_index", "policy.moe.num_experts=4")) == 0
+    )
     config = json.loads((run / "config.json").read_text())
     assert config["policy"]["action_dim"] == ACTION_DIM  # from the data, without --set policy.action_dim
     capsys.readouterr()
@@ -253,7 +372,8 @@ def test_train_on_subtask_labels_and_analyze(lerobot_dir, tmp_path, capsys):
     analysis = json.loads((run / "analysis" / "analysis.json").read_text())
     assert analysis["subtask_names"] == ["subtask_0", "subtask_1", "subtask_2"] and analysis["warnings"] == []
     assert np.array(analysis["demos"]["co_occurrence"]).sum(0).tolist() == [
-        sum(subtask_of(t, n) == k for n in LENGTHS for t in range(n)) for k in range(3)]
+        sum(subtask_of(t, n) == k for n in LENGTHS for t in range(n)) for k in range(3)
+    ]
 
 
 def test_analyze_warns_when_there_is_one_subtask(lerobot_dir, tmp_path, capsys):
@@ -262,13 +382,19 @@ def test_analyze_warns_when_there_is_one_subtask(lerobot_dir, tmp_path, capsys):
     capsys.readouterr()
     assert moedp(["analyze", "--run", str(run), "--timelines", "0"]) == 0
     out = capsys.readouterr().out
-    assert "moedp analyze: warning: " in out and "one subtask label ('episode'), so purity and NMI are 1" in out
+    assert (
+        "moedp analyze: warning: " in out and "one subtask label ('episode'), so purity and NMI are 1" in out
+    )
 
 
 def test_subtask_column_on_an_hdf5_file_is_refused(tmp_path):
     from helpers import write_synthetic
 
     path = write_synthetic(tmp_path / "d.hdf5")
-    with pytest.raises(SystemExit, match=r"data.subtask_column names a column of a LeRobot dataset; .*d\.hdf5 is not one"):
-        moedp(["train", "--dataset", path, "--out", str(tmp_path / "run"), "--set", "data.subtask_column=skill"])
+    with pytest.raises(
+        SystemExit, match=r"data.subtask_column names a column of a LeRobot dataset; .*d\.hdf5 is not one"
+    ):
+        moedp(
+            ["train", "--dataset", path, "--out", str(tmp_path / "run"), "--set", "data.subtask_column=skill"]
+        )
     assert not (tmp_path / "run").exists()

@@ -112,8 +112,9 @@ def test_dispatch_equals_running_each_selected_expert_on_its_rows(batch):
                 expected[b, t] += routing.weights[b, t, slot] * expert(layer, e, z[b, t])
     torch.testing.assert_close(out, expected)
     out.sum().backward()  # every selected expert gets a gradient
-    assert all(p.abs().sum() > 0 for e in set(routing.indices.flatten().tolist())
-               for p in expert_grads(layer, e))
+    assert all(
+        p.abs().sum() > 0 for e in set(routing.indices.flatten().tolist()) for p in expert_grads(layer, e)
+    )
 
 
 def test_override_forces_one_expert_and_changes_output():
@@ -183,7 +184,9 @@ def test_stacked_experts_are_initialised_as_per_expert_linears_were():
     linears = [(torch.nn.Linear(6, 12), torch.nn.Linear(12, 6)) for _ in range(3)]
     assert torch.equal(layer.router.weight, router.weight)
     for i, (first, second) in enumerate(linears):
-        assert torch.equal(layer.experts.weight_0[i], first.weight) and torch.equal(layer.experts.bias_1[i], second.bias)
+        assert torch.equal(layer.experts.weight_0[i], first.weight) and torch.equal(
+            layer.experts.bias_1[i], second.bias
+        )
 
 
 def test_per_expert_checkpoint_keys_load_into_the_stack():
@@ -193,8 +196,13 @@ def test_per_expert_checkpoint_keys_load_into_the_stack():
     fresh.load_state_dict({k.removeprefix("moe."): v for k, v in old.items()})  # via the load hook
     assert torch.equal(fresh(z)[0], layer(z)[0])
     stacked = stack_per_expert_keys(dict(old))
-    assert sorted(stacked) == ["moe.experts.bias_0", "moe.experts.bias_1", "moe.experts.weight_0",
-                               "moe.experts.weight_1", "moe.router.weight"]
+    assert sorted(stacked) == [
+        "moe.experts.bias_0",
+        "moe.experts.bias_1",
+        "moe.experts.weight_0",
+        "moe.experts.weight_1",
+        "moe.router.weight",
+    ]
     assert torch.equal(stacked["moe.experts.weight_1"], layer.experts.weight_1)
 
 
@@ -213,10 +221,15 @@ def test_a_per_expert_optimiser_state_resumes_as_the_stacked_one():
     entries = [state["state"][index] for index in range(len(list(model.parameters())))]
     head, stack = entries[:3], entries[3:]  # Linear weight and bias, router weight; then the stack
     # the old order: expert by expert, and within each its layers' weight and bias
-    unstacked = [{k: v[i] if v.ndim else v for k, v in stack[position].items()}
-                 for i in range(moe.num_experts) for position in range(2 * moe.experts.num_layers)]
-    old_state = {"state": dict(enumerate(head + unstacked)),
-                 "param_groups": [{**state["param_groups"][0], "params": list(range(3 + len(unstacked)))}]}
+    unstacked = [
+        {k: v[i] if v.ndim else v for k, v in stack[position].items()}
+        for i in range(moe.num_experts)
+        for position in range(2 * moe.experts.num_layers)
+    ]
+    old_state = {
+        "state": dict(enumerate(head + unstacked)),
+        "param_groups": [{**state["param_groups"][0], "params": list(range(3 + len(unstacked)))}],
+    }
     restacked = stack_per_expert_optimizer_state(old_state, model)
     assert restacked["param_groups"][0]["params"] == state["param_groups"][0]["params"]
     for index, entry in state["state"].items():

@@ -13,7 +13,17 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 PROJECT = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
-SIM_AND_TRAINING = ("torch", "diffusers", "robosuite", "mujoco", "h5py", "accelerate", "matplotlib", "pyarrow", "av")
+SIM_AND_TRAINING = (
+    "torch",
+    "diffusers",
+    "robosuite",
+    "mujoco",
+    "h5py",
+    "accelerate",
+    "matplotlib",
+    "pyarrow",
+    "av",
+)
 
 
 def names(requirements: list[str]) -> set[str]:
@@ -21,8 +31,10 @@ def names(requirements: list[str]) -> set[str]:
 
 
 def test_the_client_imports_without_the_simulator_or_torch():
-    code = ("import sys, json\nfrom moedp.serve.client import PolicyClient\n"
-            f"print(json.dumps([m for m in {SIM_AND_TRAINING!r} if m in sys.modules]))")
+    code = (
+        "import sys, json\nfrom moedp.serve.client import PolicyClient\n"
+        f"print(json.dumps([m for m in {SIM_AND_TRAINING!r} if m in sys.modules]))"
+    )
     env = {**os.environ, "PYTHONPATH": str(ROOT / "src")}
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=60)
     assert result.returncode == 0, result.stderr
@@ -44,5 +56,9 @@ def test_a_plain_install_is_the_client_and_the_extras_add_the_rest():
 
 
 def test_make_installs_every_extra():
-    install = [line for line in (ROOT / "Makefile").read_text().splitlines() if "pip install" in line and "-e" in line]
+    install = [
+        line
+        for line in (ROOT / "Makefile").read_text().splitlines()
+        if "pip install" in line and "-e" in line
+    ]
     assert install and all("all" in line and "dev" in line for line in install), install

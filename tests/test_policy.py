@@ -22,8 +22,9 @@ LOWDIM = {"robot0_eef_pos": 3, "robot0_gripper_qpos": 2, "object": 6}
 
 
 def tiny_config(cameras=(), moe=True, **kw) -> PolicyConfig:
-    encoder = EncoderConfig(cameras=cameras, lowdim=dict(LOWDIM), backbone_width=0.125, num_keypoints=8,
-                            camera_feature_dim=16)
+    encoder = EncoderConfig(
+        cameras=cameras, lowdim=dict(LOWDIM), backbone_width=0.125, num_keypoints=8, camera_feature_dim=16
+    )
     return PolicyConfig(
         encoder=encoder,
         moe=MoEConfig(num_experts=4, top_k=2) if moe else None,
@@ -35,9 +36,13 @@ def tiny_config(cameras=(), moe=True, **kw) -> PolicyConfig:
 
 def fake_obs(config: PolicyConfig, batch: int, seed: int = 0) -> dict[str, torch.Tensor]:
     g = torch.Generator().manual_seed(seed)
-    obs = {k: torch.randn(batch, config.n_obs_steps, d, generator=g) for k, d in config.encoder.lowdim.items()}
+    obs = {
+        k: torch.randn(batch, config.n_obs_steps, d, generator=g) for k, d in config.encoder.lowdim.items()
+    }
     for cam in config.encoder.cameras:
-        obs[cam] = torch.randint(0, 256, (batch, config.n_obs_steps, 84, 84, 3), generator=g, dtype=torch.uint8)
+        obs[cam] = torch.randint(
+            0, 256, (batch, config.n_obs_steps, 84, 84, 3), generator=g, dtype=torch.uint8
+        )
     return obs
 
 
@@ -50,7 +55,9 @@ def fitted(config: PolicyConfig) -> DiffusionPolicy:
     return policy
 
 
-@pytest.mark.parametrize("cameras", [(), ("agentview_image", "robot0_eye_in_hand_image")], ids=["lowdim", "image"])
+@pytest.mark.parametrize(
+    "cameras", [(), ("agentview_image", "robot0_eye_in_hand_image")], ids=["lowdim", "image"]
+)
 @pytest.mark.parametrize("sampler,steps", [("ddpm", None), ("ddim", 5)])
 def test_predict_action_shapes(cameras, sampler, steps):
     config = tiny_config(cameras)
@@ -62,7 +69,9 @@ def test_predict_action_shapes(cameras, sampler, steps):
     assert out.routing.indices.shape == (3, config.n_obs_steps, 2)
     # clipped samples in [-1, 1] map back into the action range given to the normaliser
     assert out.action_pred.abs().max() <= 0.5 + 1e-5
-    torch.testing.assert_close(out.action, out.action_pred[:, config.n_obs_steps - 1 : config.n_obs_steps - 1 + 8])
+    torch.testing.assert_close(
+        out.action, out.action_pred[:, config.n_obs_steps - 1 : config.n_obs_steps - 1 + 8]
+    )
 
 
 def test_loss_has_aux_terms_for_moe_only_and_backpropagates():
@@ -71,7 +80,11 @@ def test_loss_has_aux_terms_for_moe_only_and_backpropagates():
     batch = {"obs": fake_obs(config, 4), "action": torch.rand(4, 16, 7) - 0.5}
     loss, logs = policy.compute_loss(batch)
     m = config.moe
-    expected = logs["diffusion_loss"] + m.load_balance_weight * logs["load_balance_loss"] + m.entropy_weight * logs["entropy_loss"]
+    expected = (
+        logs["diffusion_loss"]
+        + m.load_balance_weight * logs["load_balance_loss"]
+        + m.entropy_weight * logs["entropy_loss"]
+    )
     assert logs["loss"] == pytest.approx(expected, rel=1e-5)
     loss.backward()
     assert policy.moe.router.weight.grad.abs().sum() > 0
@@ -96,7 +109,9 @@ def test_override_reaches_the_policy_and_changes_actions():
             policy.moe.experts.bias_1[i].fill_(3.0 * i)
     obs = fake_obs(config, 2)
     routed = policy.predict_action(obs, generator=torch.Generator().manual_seed(1))
-    forced = policy.predict_action(obs, RouterOverride.expert(3, 4), generator=torch.Generator().manual_seed(1))
+    forced = policy.predict_action(
+        obs, RouterOverride.expert(3, 4), generator=torch.Generator().manual_seed(1)
+    )
     assert forced.routing.overridden and (forced.routing.indices == 3).all()
     assert not torch.allclose(routed.action, forced.action)
 
@@ -110,8 +125,12 @@ def test_dp_rejects_an_override():
 def test_normaliser_maps_data_range_to_unit_interval():
     policy = fitted(tiny_config())
     x = torch.tensor([[-0.5] * 7, [0.5] * 7])
-    torch.testing.assert_close(policy.normalizer.normalize("action", x), torch.tensor([[-1.0] * 7, [1.0] * 7]))
-    torch.testing.assert_close(policy.normalizer.unnormalize("action", policy.normalizer.normalize("action", x)), x)
+    torch.testing.assert_close(
+        policy.normalizer.normalize("action", x), torch.tensor([[-1.0] * 7, [1.0] * 7])
+    )
+    torch.testing.assert_close(
+        policy.normalizer.unnormalize("action", policy.normalizer.normalize("action", x)), x
+    )
 
 
 @pytest.mark.parametrize("cameras", [(), ("agentview_image",)], ids=["lowdim", "image"])
@@ -194,8 +213,10 @@ def test_lowdim_key_order_survives_save_and_a_reordered_config_is_rejected(tmp_p
 def test_mlp_denoiser_learns_a_fixed_batch_and_round_trips(tmp_path, activation):
     from moedp.policy import MlpDenoiserConfig
 
-    config = tiny_config(denoiser="mlp", mlp=MlpDenoiserConfig(hidden_dim=64, num_blocks=2, step_embed_dim=16,
-                                                               activation=activation))
+    config = tiny_config(
+        denoiser="mlp",
+        mlp=MlpDenoiserConfig(hidden_dim=64, num_blocks=2, step_embed_dim=16, activation=activation),
+    )
     config.moe.activation = activation
     policy = fitted(config)
     assert not any("denoiser.down" in k for k in policy.state_dict())  # no UNet inside
@@ -213,13 +234,15 @@ def test_mlp_denoiser_learns_a_fixed_batch_and_round_trips(tmp_path, activation)
         losses.append(logs["diffusion_loss"])
     assert np.mean(losses[-8:]) < 0.7 * np.mean(losses[:8])
     policy.eval()
-    before = policy.predict_action(batch["obs"], sampler="ddim", num_inference_steps=5,
-                                   generator=torch.Generator().manual_seed(3)).action
+    before = policy.predict_action(
+        batch["obs"], sampler="ddim", num_inference_steps=5, generator=torch.Generator().manual_seed(3)
+    ).action
     policy.save_pretrained(tmp_path / "mlp")
     loaded = DiffusionPolicy.from_pretrained(tmp_path / "mlp")
     assert loaded.config.denoiser == "mlp" and loaded.config == config
-    after = loaded.predict_action(batch["obs"], sampler="ddim", num_inference_steps=5,
-                                  generator=torch.Generator().manual_seed(3)).action
+    after = loaded.predict_action(
+        batch["obs"], sampler="ddim", num_inference_steps=5, generator=torch.Generator().manual_seed(3)
+    ).action
     torch.testing.assert_close(before, after, rtol=0, atol=0)
 
 
@@ -231,8 +254,9 @@ def test_activation_defaults_to_mish_and_a_bad_name_is_named():
     config = PolicyConfig.from_dict(data)
     assert config.mlp.activation == "mish" and config.moe.activation == "mish"
     with pytest.raises(ValueError, match=r"mlp.activation must be one of \['mish', 'silu'\], got 'tanh'"):
-        DiffusionPolicy(tiny_config(denoiser="mlp", mlp=MlpDenoiserConfig(hidden_dim=32, num_blocks=1,
-                                                                           activation="tanh")))
+        DiffusionPolicy(
+            tiny_config(denoiser="mlp", mlp=MlpDenoiserConfig(hidden_dim=32, num_blocks=1, activation="tanh"))
+        )
 
 
 def test_config_without_a_denoiser_key_is_a_unet_policy():

@@ -27,7 +27,7 @@ def test_crops():
     for b in range(2):  # each crop is a contiguous window of its own image, all channels aligned
         top = int((r[b, 0, 0, 0] - images[b, 0, 0, 0]) // 84)
         left = int((r[b, 0, 0, 0] - images[b, 0, 0, 0]) % 84)
-        torch.testing.assert_close(r[b], images[b, :, top:top + 76, left:left + 76])
+        torch.testing.assert_close(r[b], images[b, :, top : top + 76, left : left + 76])
 
 
 def test_ema_schedule_and_update():
@@ -42,9 +42,8 @@ def test_ema_schedule_and_update():
     with torch.no_grad():
         model.weight.fill_(3.0)
     ema.update(model)  # decay(1) = 1 - 2**-0.75
-    d = 1 - 2 ** -0.75
+    d = 1 - 2**-0.75
     torch.testing.assert_close(ema.model.weight, torch.full((2, 2), d * 1.0 + (1 - d) * 3.0))
-
 
 
 def test_ema_follows_a_model_whose_tensors_were_replaced():

@@ -19,14 +19,19 @@ BUNDLED = __import__("moedp.apps.demo", fromlist=["BUNDLED"]).BUNDLED
 
 def _cpuinfo(tmp_path, name: str, flags: str) -> str:
     path = tmp_path / name
-    path.write_text(f"processor\t: 0\nflags\t\t: fpu sse2 avx2 {flags}\n\nprocessor\t: 1\nflags\t\t: fpu sse2 avx2 {flags}\n")
+    path.write_text(
+        f"processor\t: 0\nflags\t\t: fpu sse2 avx2 {flags}\n\nprocessor\t: 1\nflags\t\t: fpu sse2 avx2 {flags}\n"
+    )
     return str(path)
 
 
 def test_auto_takes_bf16_only_where_the_cpu_has_it(tmp_path):
     with_bf16 = _cpuinfo(tmp_path, "with_bf16", "avx512f avx512_bf16")
     without = _cpuinfo(tmp_path, "without", "avx512f")
-    assert resolve_precision("auto", "cpu", with_bf16) == ("bf16", "precision=auto: bf16 (CPU flag avx512_bf16)")
+    assert resolve_precision("auto", "cpu", with_bf16) == (
+        "bf16",
+        "precision=auto: bf16 (CPU flag avx512_bf16)",
+    )
     chosen, note = resolve_precision("auto", "cpu", without)
     assert chosen == "fp32" and "neither avx512_bf16 nor amx_bf16" in note
     assert resolve_precision("fp32", "cpu", with_bf16)[0] == "fp32"
@@ -79,8 +84,15 @@ def test_a_bf16_run_records_its_precision_and_trains(tmp_path):
 
     config = make_preset("cpu_lowdim", None, "moe_dp")
     config.data.dataset = dataset
-    sets = ["optim.batch_size=16", "optim.max_steps=6", "log.every_steps=2", "threads=1", "eval.every_epochs=0",
-            "data.filter_key=null", "precision=auto"]
+    sets = [
+        "optim.batch_size=16",
+        "optim.max_steps=6",
+        "log.every_steps=2",
+        "threads=1",
+        "eval.every_epochs=0",
+        "data.filter_key=null",
+        "precision=auto",
+    ]
     config = TrainConfig.from_dict(apply_overrides(config.to_dict(), sets))
     run = tmp_path / "run"
     summary = Trainer(config, run).fit()

@@ -17,9 +17,11 @@ TO, TA = 2, 8
 @pytest.fixture(scope="module")
 def policy():
     config = PolicyConfig(
-        encoder=EncoderConfig(cameras=(), lowdim=dict(LOWDIM)), moe=MoEConfig(num_experts=4, top_k=2),
+        encoder=EncoderConfig(cameras=(), lowdim=dict(LOWDIM)),
+        moe=MoEConfig(num_experts=4, top_k=2),
         unet=UnetConfig(down_dims=(8, 16), step_embed_dim=8),
-        diffusion=DiffusionConfig(num_train_timesteps=20, sampler="ddim", num_inference_steps=3))
+        diffusion=DiffusionConfig(num_train_timesteps=20, sampler="ddim", num_inference_steps=3),
+    )
     torch.manual_seed(0)
     policy = DiffusionPolicy(config)
     stats = {k: {"min": -np.ones(d) * 30, "max": np.ones(d) * 30} for k, d in LOWDIM.items()}
@@ -40,11 +42,17 @@ def test_select_action_predicts_every_ta_steps_on_the_last_to_observations(polic
     with RecordPredictions(policy) as rec:
         actions = [runner.select_action(observation(t)) for t in range(2 * TA + 1)]
     # predictions at steps 0, Ta, 2 Ta; the window at step t is (t-1, t), step 0 repeated at the start
-    assert [w["robot0_eef_pos"][0, :, 0].tolist() for w in rec.windows] == [[0, 0], [TA - 1, TA], [2 * TA - 1, 2 * TA]]
+    assert [w["robot0_eef_pos"][0, :, 0].tolist() for w in rec.windows] == [
+        [0, 0],
+        [TA - 1, TA],
+        [2 * TA - 1, 2 * TA],
+    ]
     assert runner.predictions == 3 and runner.steps == 2 * TA + 1 and len(runner.actions) == TA - 1
     # the first chunk is executed in order: the same as one in-process prediction with that noise
     obs = {k: torch.from_numpy(np.stack([observation(0)[k]] * TO)[None]).float() for k in LOWDIM}
-    expected = policy.predict_action(obs, generator=torch.Generator().manual_seed(5)).action[0].double().numpy()
+    expected = (
+        policy.predict_action(obs, generator=torch.Generator().manual_seed(5)).action[0].double().numpy()
+    )
     np.testing.assert_allclose(np.stack(actions[:TA]), expected, atol=1e-6)
     assert runner.routing.probs.shape == (TO, 4)
     runner.reset()  # a new episode starts with a fresh window and an empty queue
@@ -67,6 +75,7 @@ def test_a_view_changes_what_the_policy_is_shown_not_what_was_observed(policy):
 def test_an_episodes_chunk_does_not_depend_on_the_episodes_beside_it(policy):
     """Per-episode noise: the same episode seed gives the same chunk alone or in a batch (in
     any row). With one generator shared by the batch, episode 7's row would get other noise."""
+
     def runner(seed, t):
         r = PolicyRunner(policy)
         r.reset(seed=seed)
@@ -109,7 +118,9 @@ def test_bad_use_is_named(policy):
         runner.override = RouterOverride(torch.ones(2, 4))
     runner.observe(observation(0))
     with pytest.raises(ValueError, match="noise must have shape"):
-        policy.predict_action({k: v[None].float() for k, v in runner.window().items()}, noise=torch.zeros(1, 3, 7))
+        policy.predict_action(
+            {k: v[None].float() for k, v in runner.window().items()}, noise=torch.zeros(1, 3, 7)
+        )
 
 
 def predicted_sequence(policy, window: dict, seed_draws: list[torch.Tensor], draw: int) -> np.ndarray:

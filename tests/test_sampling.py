@@ -30,12 +30,15 @@ ATOL = 2e-5
 
 def policy_for(denoiser: str = "unet", cameras=(), moe: bool = True) -> DiffusionPolicy:
     config = PolicyConfig(
-        encoder=EncoderConfig(cameras=cameras, lowdim=dict(LOWDIM), backbone_width=0.125, num_keypoints=8,
-                              camera_feature_dim=16),
+        encoder=EncoderConfig(
+            cameras=cameras, lowdim=dict(LOWDIM), backbone_width=0.125, num_keypoints=8, camera_feature_dim=16
+        ),
         moe=MoEConfig(num_experts=4, top_k=2) if moe else None,
-        denoiser=denoiser, unet=UnetConfig(down_dims=(16, 32, 64), step_embed_dim=16),
+        denoiser=denoiser,
+        unet=UnetConfig(down_dims=(16, 32, 64), step_embed_dim=16),
         mlp=MlpDenoiserConfig(hidden_dim=64, num_blocks=2, activation="silu"),
-        diffusion=DiffusionConfig(num_train_timesteps=100, sampler="ddim", num_inference_steps=10))
+        diffusion=DiffusionConfig(num_train_timesteps=100, sampler="ddim", num_inference_steps=10),
+    )
     torch.manual_seed(0)
     policy = DiffusionPolicy(config)
     stats = {k: {"min": -np.ones(d), "max": np.ones(d) * 3} for k, d in LOWDIM.items()}
@@ -60,12 +63,16 @@ def both_paths(policy, obs, **kw):
     return out
 
 
-@pytest.mark.parametrize("denoiser,cameras,moe", [("unet", (), True), ("unet", (), False), ("mlp", (), True),
-                                                  ("unet", ("agentview_image",), True)],
-                         ids=["unet-moe", "unet-dp", "mlp-moe", "image-moe"])
+@pytest.mark.parametrize(
+    "denoiser,cameras,moe",
+    [("unet", (), True), ("unet", (), False), ("mlp", (), True), ("unet", ("agentview_image",), True)],
+    ids=["unet-moe", "unet-dp", "mlp-moe", "image-moe"],
+)
 @pytest.mark.parametrize("batch", [1, 3])
 @pytest.mark.parametrize("sampler,steps", [("ddim", 10), ("ddpm", 20)])
-def test_fast_path_gives_the_reference_actions_for_the_same_noise(denoiser, cameras, moe, batch, sampler, steps):
+def test_fast_path_gives_the_reference_actions_for_the_same_noise(
+    denoiser, cameras, moe, batch, sampler, steps
+):
     policy = policy_for(denoiser, cameras, moe)
     obs = obs_for(policy, batch)
     reference, fast = both_paths(policy, obs, sampler=sampler, num_inference_steps=steps)
@@ -74,8 +81,9 @@ def test_fast_path_gives_the_reference_actions_for_the_same_noise(denoiser, came
     if moe:
         assert torch.equal(fast.routing.indices, reference.routing.indices)
     # different noise gives different actions (the comparison above is not vacuous)
-    other = policy.predict_action(obs, sampler=sampler, num_inference_steps=steps,
-                                  generator=torch.Generator().manual_seed(8))
+    other = policy.predict_action(
+        obs, sampler=sampler, num_inference_steps=steps, generator=torch.Generator().manual_seed(8)
+    )
     assert (other.action_pred - fast.action_pred).abs().max() > 100 * ATOL
 
 
@@ -99,15 +107,24 @@ def test_ddim_coefficients_reproduce_diffusers_step_bit_for_bit():
     scheduler.set_timesteps(10)
     g = torch.Generator().manual_seed(0)
     x, eps = torch.randn(2, 16, 7, generator=g), torch.randn(2, 16, 7, generator=g)
-    for t, (sqrt_beta, sqrt_alpha, sqrt_alpha_prev, sqrt_direction) in zip(scheduler.timesteps, ddim_coefficients(scheduler)):
+    for t, (sqrt_beta, sqrt_alpha, sqrt_alpha_prev, sqrt_direction) in zip(
+        scheduler.timesteps, ddim_coefficients(scheduler)
+    ):
         expected = scheduler.step(eps, t, x).prev_sample
         x0 = ((x - sqrt_beta * eps) / sqrt_alpha).clamp(-1, 1)
         assert torch.equal(sqrt_alpha_prev * x0 + sqrt_direction * eps, expected)
 
 
-@pytest.mark.parametrize("conv", [nn.Conv1d(8, 12, 5, padding=2), nn.Conv1d(8, 8, 3, stride=2, padding=1),
-                                  nn.Conv1d(8, 12, 1), nn.ConvTranspose1d(8, 8, 4, stride=2, padding=1)],
-                         ids=["k5", "stride2", "1x1", "transposed"])
+@pytest.mark.parametrize(
+    "conv",
+    [
+        nn.Conv1d(8, 12, 5, padding=2),
+        nn.Conv1d(8, 8, 3, stride=2, padding=1),
+        nn.Conv1d(8, 12, 1),
+        nn.ConvTranspose1d(8, 8, 4, stride=2, padding=1),
+    ],
+    ids=["k5", "stride2", "1x1", "transposed"],
+)
 def test_convolution_as_matrix_product_equals_the_convolution(conv):
     x = torch.randn(3, 8, 8)
     with torch.no_grad():

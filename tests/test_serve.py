@@ -59,8 +59,9 @@ def policy(run_dir):
 def server(policy, run_dir):
     from moedp.skills.skill_map import SkillMap
 
-    with PolicyServer(PolicyService(policy, SkillMap.load(run_dir / SKILL_MAP_FILE)), port=0,
-                      max_message_bytes=MAX_BYTES) as srv:
+    with PolicyServer(
+        PolicyService(policy, SkillMap.load(run_dir / SKILL_MAP_FILE)), port=0, max_message_bytes=MAX_BYTES
+    ) as srv:
         yield srv
 
 
@@ -137,15 +138,34 @@ def test_bad_messages_get_error_replies_and_the_server_survives(server):
         b"\xc1 not msgpack": "not valid msgpack",
         msgpack.packb([1, 2, 3]): "must be a msgpack map",
         pack(request("fly")): "unknown method 'fly'",
-        pack(request("act", {"observation": {"object": np.zeros(4, np.float32)}})): "missing key(s) ['robot0_eef_pos']",
-        pack(request("act", {"observation": {**observation(0), "object": np.zeros(5, np.float32)}})):
-            "'object': expected a numeric array of shape (4,)",
-        pack(request("act", {"observation": observation(0), "seed": -1})): "seed must be a non-negative integer",
+        pack(
+            request("act", {"observation": {"object": np.zeros(4, np.float32)}})
+        ): "missing key(s) ['robot0_eef_pos']",
+        pack(
+            request("act", {"observation": {**observation(0), "object": np.zeros(5, np.float32)}})
+        ): "'object': expected a numeric array of shape (4,)",
+        pack(
+            request("act", {"observation": observation(0), "seed": -1})
+        ): "seed must be a non-negative integer",
         pack(request("override", {"experts": [1], "skill": "reach"})): "exactly one of",
-        msgpack.packb({"id": 3, "method": "act", "params": {"observation": {
-            "object": {"dtype": "float32", "shape": [4], "bytes": b"\x00" * 3}}}}): "needs 16 bytes, got 3",
-        msgpack.packb({"id": 4, "method": "act", "params": {"observation": {
-            "object": {"dtype": "object", "shape": [1], "bytes": b"\x00" * 8}}}}): "dtype 'object' not allowed",
+        msgpack.packb(
+            {
+                "id": 3,
+                "method": "act",
+                "params": {
+                    "observation": {"object": {"dtype": "float32", "shape": [4], "bytes": b"\x00" * 3}}
+                },
+            }
+        ): "needs 16 bytes, got 3",
+        msgpack.packb(
+            {
+                "id": 4,
+                "method": "act",
+                "params": {
+                    "observation": {"object": {"dtype": "object", "shape": [1], "bytes": b"\x00" * 8}}
+                },
+            }
+        ): "dtype 'object' not allowed",
         "a text frame": "expected a binary WebSocket frame",
     }
     for payload, message in cases.items():
@@ -209,9 +229,13 @@ def test_many_sequential_and_concurrent_requests(server):
 
 @pytest.mark.slow
 def test_cli_serves_a_run(run_dir, policy):
-    process = subprocess.Popen([sys.executable, "-m", "moedp", "serve", "--run", str(run_dir), "--port", "0"],
-                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                               env={**os.environ, "OMP_NUM_THREADS": "1"})
+    process = subprocess.Popen(
+        [sys.executable, "-m", "moedp", "serve", "--run", str(run_dir), "--port", "0"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        env={**os.environ, "OMP_NUM_THREADS": "1"},
+    )
     try:
         lines = []
         for line in process.stdout:  # wait for the address it bound
@@ -222,7 +246,9 @@ def test_cli_serves_a_run(run_dir, policy):
         url = lines[-1].split()[2].rstrip(";")
         with PolicyClient(url) as client:
             result = client.act(observation(0), seed=5)
-        np.testing.assert_array_equal(result.action, in_process(policy, [observation(0)], seed=5).action[0].numpy())
+        np.testing.assert_array_equal(
+            result.action, in_process(policy, [observation(0)], seed=5).action[0].numpy()
+        )
     finally:
         process.terminate()
         process.wait(10)

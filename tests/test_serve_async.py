@@ -18,8 +18,10 @@ TA, TO = 8, 2
 
 def observation(t: int) -> dict[str, np.ndarray]:
     rng = np.random.default_rng(t)
-    return {"robot0_eef_pos": np.array([t, *rng.normal(size=2)], np.float32),
-            "object": rng.normal(size=4).astype(np.float32)}
+    return {
+        "robot0_eef_pos": np.array([t, *rng.normal(size=2)], np.float32),
+        "object": rng.normal(size=4).astype(np.float32),
+    }
 
 
 @pytest.fixture(scope="module")
@@ -63,8 +65,10 @@ def test_a_slow_policy_is_hidden_behind_the_queue_and_its_chunk_is_aligned(polic
     with PolicyServer(PolicyService(policy, simulated_latency_s=latency), port=0) as server:
         plain = robot_loop(server, 2 * TA, 0.05)
     assert all(r.waited_ms >= latency * 1e3 for r in plain if r.predicted)
-    with PolicyServer(PolicyService(policy, prefetch=q, simulated_latency_s=latency), port=0) as server, \
-            RecordPredictions(policy) as rec:
+    with (
+        PolicyServer(PolicyService(policy, prefetch=q, simulated_latency_s=latency), port=0) as server,
+        RecordPredictions(policy) as rec,
+    ):
         served = robot_loop(server, steps, 0.05)
     taken = [t for t, r in enumerate(served) if r.predicted]
     assert len(taken) == len(rec.sequences) >= 3
@@ -82,7 +86,9 @@ def test_a_slow_policy_is_hidden_behind_the_queue_and_its_chunk_is_aligned(polic
 def test_the_cli_checks_prefetch_against_the_runs_horizon_before_loading(run_dir):
     from moedp.cli import main as moedp
 
-    with pytest.raises(SystemExit, match=r"--prefetch: prefetch must be an integer in \[0, 6\].*got 7") as refused:
+    with pytest.raises(
+        SystemExit, match=r"--prefetch: prefetch must be an integer in \[0, 6\].*got 7"
+    ) as refused:
         moedp(["serve", "--run", str(run_dir), "--prefetch", "7", "--port", "0"])
     assert refused.value.code == 2
     with pytest.raises(SystemExit, match="give --prefetch Q too"):

@@ -28,8 +28,11 @@ def robot_episode(policy, seed: int, method: str) -> RecordPredictions:
     env = sim.make_env(TASK, observations="lowdim", seed=0)
     keys = list(policy.config.encoder.lowdim)
     try:
-        with PolicyServer(PolicyService(policy), port=0) as server, PolicyClient(server.url) as client, \
-                RecordPredictions(policy) as rec:
+        with (
+            PolicyServer(PolicyService(policy), port=0) as server,
+            PolicyClient(server.url) as client,
+            RecordPredictions(policy) as rec,
+        ):
             client.reset(seed=seed)
             obs, _ = env.reset(seed=seed)
             t = 0
@@ -64,5 +67,7 @@ def test_a_client_following_docs_robot_md_gets_what_moedp_eval_gives(policy):
 
     # one `act` per chunk (the chunk method) sees (t-Ta, t) instead
     chunked = robot_episode(policy, seed, "act")
-    np.testing.assert_array_equal(chunked.windows[1]["robot0_eef_pos"][0, 0].numpy(),
-                                  in_eval.windows[0]["robot0_eef_pos"][0, -1].numpy())
+    np.testing.assert_array_equal(
+        chunked.windows[1]["robot0_eef_pos"][0, 0].numpy(),
+        in_eval.windows[0]["robot0_eef_pos"][0, -1].numpy(),
+    )

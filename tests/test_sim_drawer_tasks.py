@@ -36,7 +36,12 @@ def test_scene_builds_in_its_initial_state(hammer_env):
     obs, info = hammer_env.reset(seed=0)
     world = hammer_env.world
     # the drawer's slide is observed with the hammer's pose
-    assert [name for name, _ in hammer_env.object_layout] == ["hammer_pos", "hammer_quat", "hammer_to_robot0_eef_pos", "drawer_slide"]
+    assert [name for name, _ in hammer_env.object_layout] == [
+        "hammer_pos",
+        "hammer_quat",
+        "hammer_to_robot0_eef_pos",
+        "drawer_slide",
+    ]
     assert obs["object"].shape == (11,) and obs["object"][-1] == pytest.approx(0.0, abs=1e-6)
     assert info["subtasks_done"] == [False, False, False] and not info["success"]
     assert info["subtask_name"] == "open_drawer"

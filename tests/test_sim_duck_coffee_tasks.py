@@ -15,8 +15,23 @@ from helpers import run_expert_episode
 
 SUBTASKS = {
     "duck_place_drawer_close": ("pick_duck", "place_duck", "close_drawer"),
-    "duck_place_bowl_transport": ("pick_duck", "place_duck", "pick_strawberry", "place_strawberry", "pick_bowl", "place_bowl"),
-    "coffee_preparation": ("pick_mug", "mug_on_tray", "open_lid", "open_drawer", "pick_pod", "pod_in_holder", "close_lid"),
+    "duck_place_bowl_transport": (
+        "pick_duck",
+        "place_duck",
+        "pick_strawberry",
+        "place_strawberry",
+        "pick_bowl",
+        "place_bowl",
+    ),
+    "coffee_preparation": (
+        "pick_mug",
+        "mug_on_tray",
+        "open_lid",
+        "open_drawer",
+        "pick_pod",
+        "pod_in_holder",
+        "close_lid",
+    ),
 }
 DISTURBANCES = {
     "duck_place_drawer_close": ("duck",),
@@ -43,7 +58,14 @@ def test_wrong_disturbance_object_is_refused():
 
 def test_swing_refuses_a_bad_turn():
     with pytest.raises(ValueError, match="turn"):
-        Swing("lid", lambda w: np.zeros(3), lambda w: np.zeros(3), turn=0, finished=lambda w: True, clearance=lambda w: 0.0)
+        Swing(
+            "lid",
+            lambda w: np.zeros(3),
+            lambda w: np.zeros(3),
+            turn=0,
+            finished=lambda w: True,
+            clearance=lambda w: 0.0,
+        )
 
 
 def test_drawer_close_scene_starts_with_the_drawer_open_and_observed():
@@ -52,8 +74,15 @@ def test_drawer_close_scene_starts_with_the_drawer_open_and_observed():
         obs, info = env.reset(seed=0)
         world = env.world
         labels = [name for name, _ in env.object_layout]
-        assert labels == ["bowl_pos", "bowl_quat", "bowl_to_robot0_eef_pos",
-                          "duck_pos", "duck_quat", "duck_to_robot0_eef_pos", "drawer_slide"]
+        assert labels == [
+            "bowl_pos",
+            "bowl_quat",
+            "bowl_to_robot0_eef_pos",
+            "duck_pos",
+            "duck_quat",
+            "duck_to_robot0_eef_pos",
+            "drawer_slide",
+        ]
         assert obs["object"][-1] == pytest.approx(0.18, abs=1e-3)
         assert Drawer().opening(world) == pytest.approx(0.18, abs=1e-3)
         assert info["subtasks_done"] == [False, False, False]
@@ -152,15 +181,24 @@ def assert_in_order(infos, n):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("task", ["duck_place_drawer_close", "duck_place_bowl_transport", "coffee_preparation"])
+@pytest.mark.parametrize(
+    "task", ["duck_place_drawer_close", "duck_place_bowl_transport", "coffee_preparation"]
+)
 def test_expert_completes_subtasks_in_order(task):
     infos, _, _ = run_expert_episode(task, seed=0)
     assert_in_order(infos, len(SUBTASKS[task]))
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("task, obj", [("duck_place_drawer_close", "duck"), ("duck_place_bowl_transport", "duck"),
-                                       ("duck_place_bowl_transport", "strawberry"), ("coffee_preparation", "mug")])
+@pytest.mark.parametrize(
+    "task, obj",
+    [
+        ("duck_place_drawer_close", "duck"),
+        ("duck_place_bowl_transport", "duck"),
+        ("duck_place_bowl_transport", "strawberry"),
+        ("coffee_preparation", "mug"),
+    ],
+)
 def test_disturbance_fires_once_restores_the_pose_and_the_expert_recovers(task, obj):
     infos, initial, at_fire = run_expert_episode(task, seed=1, disturbance=obj)
     assert infos[-1]["disturbance"]["fired"] and len(at_fire) == 1

@@ -42,8 +42,13 @@ def test_kitchen_scene_and_observation(kitchen_env):
     world = kitchen_env.world
     # the switch's on/off state is in the policy's object vector, after the two movables
     assert [name for name, _ in kitchen_env.object_layout] == [
-        "pot_pos", "pot_quat", "pot_to_robot0_eef_pos",
-        "bread_pos", "bread_quat", "bread_to_robot0_eef_pos", "stove_switch",
+        "pot_pos",
+        "pot_quat",
+        "pot_to_robot0_eef_pos",
+        "bread_pos",
+        "bread_quat",
+        "bread_to_robot0_eef_pos",
+        "stove_switch",
     ]
     assert obs["object"].shape == (21,)
     assert obs["object"][-1] == pytest.approx(Stove.OFF_ANGLE, abs=1e-6)  # a reset leaves the stove off

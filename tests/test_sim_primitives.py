@@ -14,13 +14,27 @@ HALF = 0.025
 
 def slider(name):
     # slides along +y up to 10 cm; floats 2 mm above the table so only the push moves it
-    joint = {"name": "slide", "type": "slide", "axis": "0 1 0", "range": "0 0.1", "limited": "true", "damping": "20"}
+    joint = {
+        "name": "slide",
+        "type": "slide",
+        "axis": "0 1 0",
+        "range": "0 0.1",
+        "limited": "true",
+        "damping": "20",
+    }
     return BoxObject(name=name, size=[HALF] * 3, rgba=objects.COLOURS["yellow"], joints=[joint])
 
 
 def button(name):
-    joint = {"name": "press", "type": "slide", "axis": "0 0 1", "range": "-0.015 0", "limited": "true",
-             "stiffness": "200", "damping": "5"}
+    joint = {
+        "name": "press",
+        "type": "slide",
+        "axis": "0 0 1",
+        "range": "-0.015 0",
+        "limited": "true",
+        "stiffness": "200",
+        "damping": "5",
+    }
     return BoxObject(name=name, size=[0.02, 0.02, 0.01], rgba=objects.COLOURS["red"], joints=[joint])
 
 
@@ -29,15 +43,26 @@ class PushAndPress(Task):
     horizon = 300
 
     def movables(self):
-        return [Movable("cube", lambda n: objects.cube(n, 0.02, objects.COLOURS["grey"]), Placement((0.15, 0.18), (0.2, 0.22)))]
+        return [
+            Movable(
+                "cube",
+                lambda n: objects.cube(n, 0.02, objects.COLOURS["grey"]),
+                Placement((0.15, 0.18), (0.2, 0.22)),
+            )
+        ]
 
     def fixtures(self):
-        return [Fixture("slider", slider, (0.0, -0.12, HALF + 0.002)), Fixture("button", button, (0.1, 0.05, 0.01))]
+        return [
+            Fixture("slider", slider, (0.0, -0.12, HALF + 0.002)),
+            Fixture("button", button, (0.1, 0.05, 0.01)),
+        ]
 
     def build_subtasks(self):
         return [
             Subtask("push_slider", achieved=lambda w: w.joint_qpos("slider_slide") > 0.06),
-            Subtask("press_button", achieved=lambda w: w.joint_qpos("button_press") < -0.008, lost=lambda w: False),
+            Subtask(
+                "press_button", achieved=lambda w: w.joint_qpos("button_press") < -0.008, lost=lambda w: False
+            ),
         ]
 
     def make_expert(self, world, seed, output_max):
@@ -45,7 +70,12 @@ class PushAndPress(Task):
         face = lambda w: w.pos("slider") - np.array([0.0, HALF, 0.0])  # noqa: E731
         top = lambda w: w.pos("button") + np.array([0.0, 0.0, 0.01])  # noqa: E731
         skills = [
-            Push(face, direction=(0, 1, 0), finished=lambda w: w.joint_qpos("slider_slide") > 0.07, clearance=clearance),
+            Push(
+                face,
+                direction=(0, 1, 0),
+                finished=lambda w: w.joint_qpos("slider_slide") > 0.07,
+                clearance=clearance,
+            ),
             Press(top, finished=lambda w: self.pressed(w), clearance=clearance),
         ]
         return Expert(world, skills, Servo(output_max), seed)

@@ -76,8 +76,13 @@ def decisions() -> dict:
     # The decisions only say something if the loops were still spinning when they were measured;
     # on a slow machine a scenario can miss them, so it runs again with longer loops.
     for spin in (5, 15, 30):
-        result = subprocess.run([sys.executable, "-c", textwrap.dedent(SCENARIO), str(spin)], capture_output=True,
-                                text=True, timeout=60 + 2 * spin, env={"PYTHONPATH": str(SRC), "PATH": "/usr/bin:/bin"})
+        result = subprocess.run(
+            [sys.executable, "-c", textwrap.dedent(SCENARIO), str(spin)],
+            capture_output=True,
+            text=True,
+            timeout=60 + 2 * spin,
+            env={"PYTHONPATH": str(SRC), "PATH": "/usr/bin:/bin"},
+        )
         assert result.returncode == 0, result.stderr
         out = json.loads(result.stdout)
         if all(out["spinning"]):
@@ -102,7 +107,12 @@ def test_a_fixed_number_is_used_as_given_and_never_changed(decisions):
 def test_threads_setting_is_checked():
     config = apply_overrides(TrainConfig(task="t").to_dict(), ["threads=auto"], TrainConfig)
     assert TrainConfig.from_dict(config).threads == "auto"
-    assert TrainConfig.from_dict(apply_overrides(TrainConfig(task="t").to_dict(), ["threads=2"], TrainConfig)).threads == 2
+    assert (
+        TrainConfig.from_dict(
+            apply_overrides(TrainConfig(task="t").to_dict(), ["threads=2"], TrainConfig)
+        ).threads
+        == 2
+    )
     for bad in (0, "many", 1.5):
         with pytest.raises(ValueError, match="threads must be"):
             TrainConfig(task="t", threads=bad)

@@ -18,9 +18,15 @@ from moedp.training.trainer import Trainer, lr_at
 from helpers import write_synthetic
 
 TINY = [
-    "optim.batch_size=16", "optim.num_epochs=3", "optim.warmup_steps=2", "log.every_steps=1",
-    "log.checkpoint_every_steps=1000", "policy.unet.down_dims=[16,32]", "policy.unet.step_embed_dim=16",
-    "threads=1", "eval.every_epochs=0",
+    "optim.batch_size=16",
+    "optim.num_epochs=3",
+    "optim.warmup_steps=2",
+    "log.every_steps=1",
+    "log.checkpoint_every_steps=1000",
+    "policy.unet.down_dims=[16,32]",
+    "policy.unet.step_embed_dim=16",
+    "threads=1",
+    "eval.every_epochs=0",
     "data.filter_key=null",  # every demo: the window counts below assume all three
 ]
 
@@ -78,7 +84,9 @@ def per_expert_keys(state: dict) -> dict:
         stem, _, leaf = key.rpartition(".")
         if stem.endswith("moe.experts"):
             kind, layer = leaf.split("_")
-            out.update({f"{stem}.{i}.{2 * int(layer)}.{kind}": value[i].clone() for i in range(value.shape[0])})
+            out.update(
+                {f"{stem}.{i}.{2 * int(layer)}.{kind}": value[i].clone() for i in range(value.shape[0])}
+            )
         else:
             out[key] = value
     return out
@@ -100,19 +108,28 @@ def test_a_run_checkpointed_with_per_expert_weights_resumes_exactly(tmp_path, da
     moe_params = [i for i, (name, _) in enumerate(ema.named_parameters()) if ".experts." in name]
     first, experts = moe_params[0], ema.moe.num_experts
     entries = [optimizer_state["state"][i] for i in range(len(optimizer_state["state"]))]
-    stacked = entries[first:first + len(moe_params)]
-    unstacked = [{k: v[e] if v.ndim else v.clone() for k, v in stacked[position].items()}
-                 for e in range(experts) for position in range(len(moe_params))]
-    entries = entries[:first] + unstacked + entries[first + len(moe_params):]
+    stacked = entries[first : first + len(moe_params)]
+    unstacked = [
+        {k: v[e] if v.ndim else v.clone() for k, v in stacked[position].items()}
+        for e in range(experts)
+        for position in range(len(moe_params))
+    ]
+    entries = entries[:first] + unstacked + entries[first + len(moe_params) :]
     group = {**optimizer_state["param_groups"][0], "params": list(range(len(entries)))}
 
     class PerExpertPolicy:  # writes the EMA weights under the old keys
         def save_pretrained(self, directory):
             from moedp.policy.checkpoint import save_checkpoint
+
             save_checkpoint(directory, ema.config.to_dict(), per_expert_keys(ema.state_dict()))
 
-    save_training_checkpoint(checkpoint, PerExpertPolicy(), per_expert_keys(model_state),
-                             {"state": dict(enumerate(entries)), "param_groups": [group]}, train_state)
+    save_training_checkpoint(
+        checkpoint,
+        PerExpertPolicy(),
+        per_expert_keys(model_state),
+        {"state": dict(enumerate(entries)), "param_groups": [group]},
+        train_state,
+    )
     assert "moe.experts.0.0.weight" in load_training_checkpoint(checkpoint)[0]
     config = TrainConfig.from_dict(json.loads((old / "config.json").read_text()))
     Trainer(config, old, resume=True).fit()
@@ -160,12 +177,24 @@ def _cli(*args) -> list[str]:
 def test_sigkill_at_any_moment_leaves_a_resumable_run(tmp_path, dataset):
     run = tmp_path / "run"
     sets = [a for s in TINY if not s.startswith("log.checkpoint") for a in ("--set", s)]
-    sets += ["--set", "log.checkpoint_every_steps=1", "--set", "log.checkpoint_min_seconds=0", "--set", "optim.num_epochs=6"]
-    proc = subprocess.Popen(_cli("--dataset", dataset, "--out", str(run), *sets), stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL)
+    sets += [
+        "--set",
+        "log.checkpoint_every_steps=1",
+        "--set",
+        "log.checkpoint_min_seconds=0",
+        "--set",
+        "optim.num_epochs=6",
+    ]
+    proc = subprocess.Popen(
+        _cli("--dataset", dataset, "--out", str(run), *sets),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     deadline = time.time() + 120
-    while find_checkpoint(run / "checkpoints") is None or json.loads(
-            (find_checkpoint(run / "checkpoints") / "train_state.json").read_text())["step"] < 5:
+    while (
+        find_checkpoint(run / "checkpoints") is None
+        or json.loads((find_checkpoint(run / "checkpoints") / "train_state.json").read_text())["step"] < 5
+    ):
         assert proc.poll() is None and time.time() < deadline, "training ended before it could be killed"
         time.sleep(0.05)
     proc.send_signal(signal.SIGKILL)  # while it writes a checkpoint every step
@@ -181,10 +210,30 @@ def test_two_process_accelerate_run_keeps_replicas_identical(tmp_path, dataset):
     run = tmp_path / "run"
     accelerate = Path(sys.executable).with_name("accelerate")
     sets = [a for s in TINY for a in ("--set", s)]
-    cmd = [str(accelerate), "launch", "--multi_gpu", "--num_processes", "2", "--num_machines", "1",
-           "--mixed_precision", "no", "--dynamo_backend", "no", "-m", "moedp", "train",
-           "--dataset", dataset, "--out", str(run), *sets]
-    result = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env={**os.environ, "CUDA_VISIBLE_DEVICES": ""})
+    cmd = [
+        str(accelerate),
+        "launch",
+        "--multi_gpu",
+        "--num_processes",
+        "2",
+        "--num_machines",
+        "1",
+        "--mixed_precision",
+        "no",
+        "--dynamo_backend",
+        "no",
+        "-m",
+        "moedp",
+        "train",
+        "--dataset",
+        dataset,
+        "--out",
+        str(run),
+        *sets,
+    ]
+    result = subprocess.run(
+        cmd, capture_output=True, text=True, timeout=300, env={**os.environ, "CUDA_VISIBLE_DEVICES": ""}
+    )
     assert result.returncode == 0, result.stderr[-2000:]
     lines = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
     checksums = [m["replica_checksums"] for m in lines if "replica_checksums" in m]
@@ -192,4 +241,6 @@ def test_two_process_accelerate_run_keeps_replicas_identical(tmp_path, dataset):
     assert checksums[0][0] == checksums[0][1]
     # two processes share each epoch: half the steps of a single-process run
     single = Trainer(tiny_config(dataset), tmp_path / "single")
-    assert json.loads((run / "summary.json").read_text())["total_steps"] == 3 * (len(single.train_set) // 16 // 2)
+    assert json.loads((run / "summary.json").read_text())["total_steps"] == 3 * (
+        len(single.train_set) // 16 // 2
+    )

@@ -17,8 +17,9 @@ def film_residual_block(i: int, o: int, cond: int, k: int) -> int:
     return conv_block(i, o, k) + conv_block(o, o, k) + cond * 2 * o + 2 * o + residual
 
 
-def dp_unet_parameters(action_dim: int, global_cond: int, down_dims: tuple[int, ...], step_embed: int = 128,
-                       k: int = 5) -> int:
+def dp_unet_parameters(
+    action_dim: int, global_cond: int, down_dims: tuple[int, ...], step_embed: int = 128, k: int = 5
+) -> int:
     e = step_embed
     total = e * 4 * e + 4 * e + 4 * e * e + e  # the diffusion-step MLP
     cond = e + global_cond
@@ -33,8 +34,10 @@ def dp_unet_parameters(action_dim: int, global_cond: int, down_dims: tuple[int, 
     return total + conv_block(down_dims[0], down_dims[0], k) + down_dims[0] * action_dim + action_dim
 
 
-@pytest.mark.parametrize("down_dims,cond_dim", [((512, 1024, 2048), 274), ((512, 1024, 2048), 512),
-                                                ((256, 512, 1024), 60), ((64, 128, 256), 60)])
+@pytest.mark.parametrize(
+    "down_dims,cond_dim",
+    [((512, 1024, 2048), 274), ((512, 1024, 2048), 512), ((256, 512, 1024), 60), ((64, 128, 256), 60)],
+)
 def test_unet_parameter_count_equals_diffusion_policys(down_dims, cond_dim):
     ours = ConditionalUnet1D(7, cond_dim, UnetConfig(down_dims=down_dims))
     assert sum(p.numel() for p in ours.parameters()) == dp_unet_parameters(7, cond_dim, down_dims)
@@ -43,5 +46,7 @@ def test_unet_parameter_count_equals_diffusion_policys(down_dims, cond_dim):
 def test_the_default_step_embedding_is_dps_128():
     assert UnetConfig().step_embed_dim == 128
     # the class default of DP's code (256) would add 4.06 M parameters at (512, 1024, 2048)
-    extra = dp_unet_parameters(7, 274, (512, 1024, 2048), step_embed=256) - dp_unet_parameters(7, 274, (512, 1024, 2048))
+    extra = dp_unet_parameters(7, 274, (512, 1024, 2048), step_embed=256) - dp_unet_parameters(
+        7, 274, (512, 1024, 2048)
+    )
     assert 4.0e6 < extra < 4.1e6

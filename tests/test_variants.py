@@ -26,8 +26,15 @@ from moedp.policy.variants import VARIANTS, Variant
 VARIANTS["{NAME}"] = Variant("{NAME}", "{LABEL}", "dense", help="DP with a dense MLP as wide as its input",
                              settings=lambda moe: DenseMlpConfig(hidden_factor=1, activation=moe.activation))
 '''
-TINY = ["optim.batch_size=16", "optim.warmup_steps=1", "optim.max_steps=4", "log.every_steps=1", "threads=1",
-        "data.filter_key=null", "log.tensorboard=false"]
+TINY = [
+    "optim.batch_size=16",
+    "optim.warmup_steps=1",
+    "optim.max_steps=4",
+    "log.every_steps=1",
+    "threads=1",
+    "data.filter_key=null",
+    "log.tensorboard=false",
+]
 
 
 @pytest.fixture
@@ -59,8 +66,9 @@ def test_a_registered_variant_trains_through_the_python_api(tmp_path, toy_varian
     assert written["policy"]["dense"] == {"hidden_factor": 1, "activation": "silu"}  # the preset's activation
     policy = DiffusionPolicy.from_pretrained(run / "checkpoints" / "latest" / "policy")
     width = policy.config.encoder.feature_dim
-    assert policy.moe is None and [m.out_features for m in policy.dense.modules() if hasattr(m, "out_features")] \
-        == [width, width]  # d -> 1 x d -> d
+    assert policy.moe is None and [
+        m.out_features for m in policy.dense.modules() if hasattr(m, "out_features")
+    ] == [width, width]  # d -> 1 x d -> d
     with pytest.raises(RunFolderError, match="already holds a run; continue it with resume=True"):
         train(config, run)  # nothing overwritten unasked
     with pytest.raises(ConfigError, match=f"method must be one of .*'{NAME}'.*, got 'lstm'"):
@@ -73,8 +81,13 @@ def test_a_registered_variant_is_swept_and_reported(tmp_path, toy_variant):
     from test_sweep import TOY, results, sweep
 
     env = {"PYTHONPATH": os.pathsep.join([str(toy_variant), SRC])}
-    helped = subprocess.run([sys.executable, "-m", "moedp", "train", "--help"], capture_output=True, text=True,
-                            env={**os.environ, **env}, timeout=120)
+    helped = subprocess.run(
+        [sys.executable, "-m", "moedp", "train", "--help"],
+        capture_output=True,
+        text=True,
+        env={**os.environ, **env},
+        timeout=120,
+    )
     assert f"{NAME}: DP with a dense MLP as wide as its input" in " ".join(helped.stdout.split())
     proc = sweep(tmp_path, "--tasks", "table_cleanup", "--methods", NAME, *TOY, env=env)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
@@ -86,8 +99,13 @@ def test_a_registered_variant_is_swept_and_reported(tmp_path, toy_variant):
     assert (run / "eval" / "final" / "eval.json").is_file()
 
     page_path = tmp_path / "results.md"
-    report = subprocess.run([sys.executable, "-m", "moedp", "report", str(tmp_path / "runs"), "--out", str(page_path)],
-                            capture_output=True, text=True, env={**os.environ, **env}, timeout=300)
+    report = subprocess.run(
+        [sys.executable, "-m", "moedp", "report", str(tmp_path / "runs"), "--out", str(page_path)],
+        capture_output=True,
+        text=True,
+        env={**os.environ, **env},
+        timeout=300,
+    )
     assert report.returncode == 0, report.stderr
     page = page_path.read_text()
     assert f"| task | condition | {LABEL} | paper DP | paper MoE-DP |" in page  # Table I's column

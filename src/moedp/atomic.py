@@ -157,8 +157,13 @@ def unwritable_reason(path: str | os.PathLike) -> str | None:
     return f"{existing} is {why}"
 
 
-def refuse_existing(path: str | os.PathLike, overwrite: bool, error: type[Exception], alternative: str = "") -> None:
+def refuse_existing(
+    path: str | os.PathLike, overwrite: bool, error: type[Exception], alternative: str = ""
+) -> None:
     """Earlier output is replaced only when asked: unless `overwrite`, an existing `path` raises
     `error` with the one wording every command uses (call it before any long work starts)."""
     if not overwrite and Path(path).exists():
-        raise error(f"{path} already exists; pass --overwrite to replace it" + (f", or {alternative}" if alternative else ""))
+        raise error(
+            f"{path} already exists; pass --overwrite to replace it"
+            + (f", or {alternative}" if alternative else "")
+        )

@@ -20,22 +20,61 @@ from moedp.commands.checks import did_you_mean
 
 # subcommand -> (module implementing it, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
-    "demo": ("moedp.commands.demo", "roll out the bundled DP and MoE-DP (or your runs): videos, timeline, success table"),
+    "demo": (
+        "moedp.commands.demo",
+        "roll out the bundled DP and MoE-DP (or your runs): videos, timeline, success table",
+    ),
     "selfcheck": ("moedp.commands.selfcheck", "build DP and MoE-DP, train a few steps, sample actions"),
-    "collect": ("moedp.commands.collect", "run a task's scripted expert and save successful demos as robomimic hdf5"),
-    "merge": ("moedp.commands.merge", "merge demo files of one task (e.g. from home and from random starts) into one"),
+    "collect": (
+        "moedp.commands.collect",
+        "run a task's scripted expert and save successful demos as robomimic hdf5",
+    ),
+    "merge": (
+        "moedp.commands.merge",
+        "merge demo files of one task (e.g. from home and from random starts) into one",
+    ),
     "replay": ("moedp.commands.replay", "replay a demo's stored states: check obs, render an mp4"),
-    "train": ("moedp.commands.train", "train DP or MoE-DP on demonstrations (resumable; accelerate launch for multi-GPU)"),
-    "eval": ("moedp.commands.eval", "evaluate a trained run in simulation, nominal and disturbed (eval.json + routing.npz)"),
-    "control": ("moedp.commands.control", "roll out a run with its experts commanded by an oracle, a person or a VLM"),
-    "analyze": ("moedp.commands.analyze", "skill decomposition of an MoE-DP run: metrics, timelines, skill map, overlay videos"),
-    "sweep": ("moedp.commands.sweep", "a task x method x seed grid of training + evaluation runs on Ray Tune (local, or RAY_ADDRESS)"),
-    "report": ("moedp.commands.report", "the paper's tables (DP vs MoE-DP, ablation, control) and figures from run folders"),
-    "compare": ("moedp.commands.compare", "two sets of runs side by side, seed for seed (e.g. fp32 against bf16)"),
-    "export": ("moedp.commands.export", "finished runs' small files and float16 weights, for committing (moedp report reads them)"),
+    "train": (
+        "moedp.commands.train",
+        "train DP or MoE-DP on demonstrations (resumable; accelerate launch for multi-GPU)",
+    ),
+    "eval": (
+        "moedp.commands.eval",
+        "evaluate a trained run in simulation, nominal and disturbed (eval.json + routing.npz)",
+    ),
+    "control": (
+        "moedp.commands.control",
+        "roll out a run with its experts commanded by an oracle, a person or a VLM",
+    ),
+    "analyze": (
+        "moedp.commands.analyze",
+        "skill decomposition of an MoE-DP run: metrics, timelines, skill map, overlay videos",
+    ),
+    "sweep": (
+        "moedp.commands.sweep",
+        "a task x method x seed grid of training + evaluation runs on Ray Tune (local, or RAY_ADDRESS)",
+    ),
+    "report": (
+        "moedp.commands.report",
+        "the paper's tables (DP vs MoE-DP, ablation, control) and figures from run folders",
+    ),
+    "compare": (
+        "moedp.commands.compare",
+        "two sets of runs side by side, seed for seed (e.g. fp32 against bf16)",
+    ),
+    "export": (
+        "moedp.commands.export",
+        "finished runs' small files and float16 weights, for committing (moedp report reads them)",
+    ),
     "tasks": ("moedp.commands.tasks", "list simulation tasks, their subtasks and disturbance objects"),
-    "inspect": ("moedp.commands.inspect", "summarise a demo file (ours, robomimic, MimicGen) or a LeRobot v3 folder: keys, shapes, actions"),
-    "serve": ("moedp.commands.serve", "serve a run's policy to a robot over WebSocket (act, reset, expert override)"),
+    "inspect": (
+        "moedp.commands.inspect",
+        "summarise a demo file (ours, robomimic, MimicGen) or a LeRobot v3 folder: keys, shapes, actions",
+    ),
+    "serve": (
+        "moedp.commands.serve",
+        "serve a run's policy to a robot over WebSocket (act, reset, expert override)",
+    ),
 }
 
 
@@ -55,8 +94,10 @@ class Parser(argparse.ArgumentParser):
     def _check_value(self, action: argparse.Action, value) -> None:
         if action.choices is not None and value not in action.choices:
             choices = [str(c) for c in action.choices]
-            raise argparse.ArgumentError(action, f"invalid choice: {value!r}{did_you_mean(value, choices)} "
-                                                 f"(choose from {', '.join(choices)})")
+            raise argparse.ArgumentError(
+                action,
+                f"invalid choice: {value!r}{did_you_mean(value, choices)} (choose from {', '.join(choices)})",
+            )
 
 
 def build_parser(full: Iterable[str] = COMMANDS) -> argparse.ArgumentParser:
@@ -66,7 +107,7 @@ def build_parser(full: Iterable[str] = COMMANDS) -> argparse.ArgumentParser:
         prog="moedp",
         description="Mixture-of-Experts enhanced Diffusion Policy: tasks, training, evaluation, analysis, control.",
         epilog="Errors: exit status 2 for a command line that cannot work as given (checked before anything "
-               "loads), 1 for work that failed.",
+        "loads), 1 for work that failed.",
     )
     parser.add_argument("--version", action="version", version=f"moedp {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
@@ -92,10 +133,13 @@ def unknown_arguments_hint(command_parser: argparse.ArgumentParser, extras: list
         option, _, value = extra.partition("=")
         if not value and i + 1 < len(extras) and not extras[i + 1].startswith("-"):
             value = extras[i + 1]
-        options = [s for a in command_parser._actions if a.help != argparse.SUPPRESS for s in a.option_strings]
+        options = [
+            s for a in command_parser._actions if a.help != argparse.SUPPRESS for s in a.option_strings
+        ]
         suggestions = list(hints(option, value)) if hints else []
         hint = did_you_mean(option, options, cutoff=0.75) or (
-            f"; did you mean {' or '.join(suggestions)}?" if suggestions else did_you_mean(option, options))
+            f"; did you mean {' or '.join(suggestions)}?" if suggestions else did_you_mean(option, options)
+        )
         if hint:
             return hint
     return ""
@@ -106,7 +150,7 @@ def _voice(command: str, text: str) -> str:
     ("moedp train: ...", "moedp train --resume: ...", "moedp eval: error: ...")."""
     match = re.match(rf"moedp {re.escape(command)}(?: (--[\w-]+))?: (?:error: )?", text)
     if match:
-        text = (f"{match.group(1)}: " if match.group(1) else "") + text[match.end():]
+        text = (f"{match.group(1)}: " if match.group(1) else "") + text[match.end() :]
     return f"moedp {command}: error: {text}"
 
 
@@ -130,8 +174,9 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if extras:
         chosen = command_parser(parser, args.command)
-        chosen.error(f"unrecognized arguments: {' '.join(extras)}"
-                     f"{unknown_arguments_hint(chosen, extras, args._hints)}")
+        chosen.error(
+            f"unrecognized arguments: {' '.join(extras)}{unknown_arguments_hint(chosen, extras, args._hints)}"
+        )
     try:
         return int(args._run(args) or 0)
     except SystemExit as exit_:
@@ -154,8 +199,11 @@ def main(argv: list[str] | None = None) -> int:
 def _missing_extra(command: str, err: ModuleNotFoundError) -> None:
     """A plain `pip install moedp` is the robot client only: name the extra to install."""
     if (err.name or "moedp").partition(".")[0] != "moedp":
-        line = _voice(command, f"needs {err.name}, which this install lacks; pip install 'moedp[all]' "
-                               "(pyproject.toml lists the extras)")
+        line = _voice(
+            command,
+            f"needs {err.name}, which this install lacks; pip install 'moedp[all]' "
+            "(pyproject.toml lists the extras)",
+        )
         print(line, file=sys.stderr, flush=True)
         raise _Exited(line, 1) from None
 

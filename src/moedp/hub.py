@@ -40,8 +40,9 @@ class HubError(MoedpError, ValueError):
 
 
 # --- repo ids ------------------------------------------------------------------------------------
-def parse_repo_spec(value: str | os.PathLike,
-                    path_in_repo: bool = False) -> tuple[str, str | None, str | None] | None:
+def parse_repo_spec(
+    value: str | os.PathLike, path_in_repo: bool = False
+) -> tuple[str, str | None, str | None] | None:
     """(repo_id, revision, path in repo) when `value` reads as `org/name[@revision]` (with
     `path_in_repo`: `org/name[@revision]/sub/file`), else None. Never looks at the disk."""
     text = str(value)
@@ -81,7 +82,7 @@ def cache_location(path: str | os.PathLike) -> tuple[str, str, str, str] | None:
         if parts[i] == "snapshots" and "--" in parts[i - 1]:
             kind, *names = parts[i - 1].split("--")  # huggingface_hub's REPO_ID_SEPARATOR
             if kind in ("models", "datasets", "spaces") and len(names) == 2 and all(names):
-                return kind[:-1], "/".join(names), parts[i + 1], "/".join(parts[i + 2:])
+                return kind[:-1], "/".join(names), parts[i + 1], "/".join(parts[i + 2 :])
     return None
 
 
@@ -106,8 +107,13 @@ def _cache_dir() -> str:
     return constants.HF_HUB_CACHE
 
 
-def snapshot(repo_id: str, revision: str | None = None, repo_type: str = "model", what: str = "--run",
-             allow_patterns: list[str] | None = None) -> Path:
+def snapshot(
+    repo_id: str,
+    revision: str | None = None,
+    repo_type: str = "model",
+    what: str = "--run",
+    allow_patterns: list[str] | None = None,
+) -> Path:
     """The repo's snapshot folder in the Hugging Face cache (downloaded unless HF_HUB_OFFLINE=1).
     Every failure is one HubError line naming `what`, the repo id and the reason."""
     from huggingface_hub import snapshot_download
@@ -123,18 +129,26 @@ def snapshot(repo_id: str, revision: str | None = None, repo_type: str = "model"
     spec = repo_id + (f"@{revision}" if revision else "")
     named = f"{what} {spec}: no such local path, and the Hugging Face {repo_type} repo {spec}"
     try:
-        return Path(snapshot_download(repo_id, repo_type=repo_type, revision=revision,
-                                      allow_patterns=allow_patterns, library_name=LIBRARY_NAME))
+        return Path(
+            snapshot_download(
+                repo_id,
+                repo_type=repo_type,
+                revision=revision,
+                allow_patterns=allow_patterns,
+                library_name=LIBRARY_NAME,
+            )
+        )
     except RevisionNotFoundError:
         raise HubError(f"{named} has no revision {revision!r}") from None
     except (RepositoryNotFoundError, GatedRepoError):
         raise HubError(f"{named} does not exist or is private/gated (log in with `hf auth login`)") from None
     except IncompleteSnapshotError:
         offline = " and HF_HUB_OFFLINE=1 is set" if _offline() else ""
-        raise HubError(f"{named} is only partly in the cache {_cache_dir()}{offline}; "
-                       "download it again online") from None
+        raise HubError(
+            f"{named} is only partly in the cache {_cache_dir()}{offline}; download it again online"
+        ) from None
     except LocalEntryNotFoundError:
-        reason = ("HF_HUB_OFFLINE=1 is set" if _offline() else "the Hub could not be reached")
+        reason = "HF_HUB_OFFLINE=1 is set" if _offline() else "the Hub could not be reached"
         raise HubError(f"{named} is not in the cache {_cache_dir()} and {reason}") from None
     except HfHubHTTPError as err:
         raise HubError(f"{named}: {str(err).splitlines()[0]}") from None
@@ -167,8 +181,10 @@ def resolve_pretrained(name_or_path: str | os.PathLike) -> Path:
     try:
         return resolve_policy_path(folder)[1]
     except RunFolderError:
-        raise CheckpointError(f"from_pretrained {name_or_path}: the repo holds neither a policy folder "
-                              "(config.json + model.safetensors) nor a run pushed by moedp") from None
+        raise CheckpointError(
+            f"from_pretrained {name_or_path}: the repo holds neither a policy folder "
+            "(config.json + model.safetensors) nor a run pushed by moedp"
+        ) from None
 
 
 def resolve_dataset(dataset: str | os.PathLike) -> Path:
@@ -188,9 +204,11 @@ def resolve_dataset(dataset: str | os.PathLike) -> Path:
     files = sorted(str(p.relative_to(folder)) for p in folder.rglob("*") if p.suffix in HDF5_SUFFIXES)
     if len(files) != 1:
         listed = f" ({', '.join(files[:5])})" if files else ""
-        raise HubError(f"--dataset {dataset}: the dataset repo {repo_id} is not a LeRobot v3 dataset (no "
-                       f"meta/info.json) and holds {len(files)} hdf5 files{listed}; name one: "
-                       f"--dataset {repo_id}{'@' + revision if revision else ''}/FILE.hdf5")
+        raise HubError(
+            f"--dataset {dataset}: the dataset repo {repo_id} is not a LeRobot v3 dataset (no "
+            f"meta/info.json) and holds {len(files)} hdf5 files{listed}; name one: "
+            f"--dataset {repo_id}{'@' + revision if revision else ''}/FILE.hdf5"
+        )
     return folder / files[0]
 
 
@@ -249,8 +267,12 @@ def _eval_rows(eval_root: Path) -> list[tuple[str, str, dict]]:
     return rows
 
 
-def model_card(policy_config: dict, repo_id: str | None = None, run_dir: str | os.PathLike | None = None,
-               checkpoint: str | None = None) -> str:
+def model_card(
+    policy_config: dict,
+    repo_id: str | None = None,
+    run_dir: str | os.PathLike | None = None,
+    checkpoint: str | None = None,
+) -> str:
     """README.md of a pushed policy or run: metadata for the Hub (library, tags, dataset), what was
     trained on what, the run's evaluations, how to load it, and the configuration."""
     from huggingface_hub import ModelCard, ModelCardData  # the Hub's own card and metadata format
@@ -266,53 +288,113 @@ def model_card(policy_config: dict, repo_id: str | None = None, run_dir: str | o
     data_text, data_repo = describe_dataset(((run_config or {}).get("data") or {}).get("dataset"))
     moe = policy_config.get("moe")
     encoder = policy_config.get("encoder") or {}
-    tags = ["robotics", "diffusion-policy", LIBRARY_NAME, *(["mixture-of-experts"] if moe else []),
-            *([task] if task else [])]
-    data = ModelCardData(library_name=LIBRARY_NAME, pipeline_tag="robotics", tags=tags,
-                         datasets=[data_repo] if data_repo else None)
+    tags = [
+        "robotics",
+        "diffusion-policy",
+        LIBRARY_NAME,
+        *(["mixture-of-experts"] if moe else []),
+        *([task] if task else []),
+    ]
+    data = ModelCardData(
+        library_name=LIBRARY_NAME,
+        pipeline_tag="robotics",
+        tags=tags,
+        datasets=[data_repo] if data_repo else None,
+    )
     name = repo_id or "ORG/NAME"
-    rows = [("method", method + (f" ({moe['num_experts']} experts, top-{moe['top_k']})" if moe else "")),
-            ("task", f"`{task}`" if task else "not recorded (a policy folder)")]
+    rows = [
+        ("method", method + (f" ({moe['num_experts']} experts, top-{moe['top_k']})" if moe else "")),
+        ("task", f"`{task}`" if task else "not recorded (a policy folder)"),
+    ]
     if run_config is not None:
-        rows += [("training data", data_text),
-                 ("trained", f"{summary.get('step', '?')} optimiser steps"
-                             + (f", preset `{run_config['preset']}`" if run_config.get("preset") else "")),
-                 ("checkpoint", f"{checkpoint} (EMA weights)" if checkpoint else "EMA weights")]
+        rows += [
+            ("training data", data_text),
+            (
+                "trained",
+                f"{summary.get('step', '?')} optimiser steps"
+                + (f", preset `{run_config['preset']}`" if run_config.get("preset") else ""),
+            ),
+            ("checkpoint", f"{checkpoint} (EMA weights)" if checkpoint else "EMA weights"),
+        ]
     lowdim = ", ".join(f"{k} ({v})" for k, v in (encoder.get("lowdim") or {}).items()) or "none"
-    rows += [("observations", f"{policy_config.get('n_obs_steps')} steps of: {lowdim}; cameras: "
-                              f"{', '.join(encoder.get('cameras') or []) or 'none'}"),
-             ("actions", f"{policy_config.get('n_action_steps')} executed of {policy_config.get('horizon')} "
-                         f"predicted, {policy_config.get('action_dim')}-D")]
-    lines = [f"# {method}{' for ' + task if task else ''}", "",
-             f"A {'Mixture-of-Experts ' if moe else ''}Diffusion Policy trained with moedp"
-             f"{' on the robosuite task `' + task + '`' if task else ''}.", "", "| | |", "| --- | --- |",
-             *(f"| {k} | {v} |" for k, v in rows), ""]
+    rows += [
+        (
+            "observations",
+            f"{policy_config.get('n_obs_steps')} steps of: {lowdim}; cameras: "
+            f"{', '.join(encoder.get('cameras') or []) or 'none'}",
+        ),
+        (
+            "actions",
+            f"{policy_config.get('n_action_steps')} executed of {policy_config.get('horizon')} "
+            f"predicted, {policy_config.get('action_dim')}-D",
+        ),
+    ]
+    lines = [
+        f"# {method}{' for ' + task if task else ''}",
+        "",
+        f"A {'Mixture-of-Experts ' if moe else ''}Diffusion Policy trained with moedp"
+        f"{' on the robosuite task `' + task + '`' if task else ''}.",
+        "",
+        "| | |",
+        "| --- | --- |",
+        *(f"| {k} | {v} |" for k, v in rows),
+        "",
+    ]
     evals = _eval_rows(run.eval_root) if run is not None else []
     if evals:
-        lines += ["## Evaluation", "",
-                  "In simulation (`moedp eval`; disturbed: an object is put back where it started once "
-                  "grasped).", "",
-                  "| evaluation | condition | episodes | success | mean steps |",
-                  "| --- | --- | ---: | ---: | ---: |"]
-        lines += [f"| {folder} | {condition} | {s.get('episodes', '?')} | {s.get('success_rate', 0):.0%} | "
-                  f"{s.get('mean_steps', float('nan')):.1f} |" for folder, condition, s in evals]
+        lines += [
+            "## Evaluation",
+            "",
+            "In simulation (`moedp eval`; disturbed: an object is put back where it started once grasped).",
+            "",
+            "| evaluation | condition | episodes | success | mean steps |",
+            "| --- | --- | ---: | ---: | ---: |",
+        ]
+        lines += [
+            f"| {folder} | {condition} | {s.get('episodes', '?')} | {s.get('success_rate', 0):.0%} | "
+            f"{s.get('mean_steps', float('nan')):.1f} |"
+            for folder, condition, s in evals
+        ]
         lines.append("")
-    lines += ["## Use", "", "```python", "from moedp.policy import DiffusionPolicy", "",
-              f'policy = DiffusionPolicy.from_pretrained("{name}")  # downloaded into the Hugging Face cache',
-              "out = policy.predict_action(obs)  # obs[key]: (B, n_obs_steps, ...) -> out.action",
-              "```", ""]
+    lines += [
+        "## Use",
+        "",
+        "```python",
+        "from moedp.policy import DiffusionPolicy",
+        "",
+        f'policy = DiffusionPolicy.from_pretrained("{name}")  # downloaded into the Hugging Face cache',
+        "out = policy.predict_action(obs)  # obs[key]: (B, n_obs_steps, ...) -> out.action",
+        "```",
+        "",
+    ]
     if run_config is not None:
-        lines += ["```bash", f"moedp eval --run {name} --episodes 50   # writes runs/hub/{name}/eval/...",
-                  f"moedp serve --run {name}", "```", ""]
+        lines += [
+            "```bash",
+            f"moedp eval --run {name} --episodes 50   # writes runs/hub/{name}/eval/...",
+            f"moedp serve --run {name}",
+            "```",
+            "",
+        ]
     config_text = json.dumps(run_config if run_config is not None else policy_config, indent=2)
     whose = "the run" if run_config is not None else "the policy"
-    lines += ["## Configuration", "", f"<details><summary>{whose}'s config.json</summary>", "",
-              "```json", config_text, "```", "", "</details>", ""]
+    lines += [
+        "## Configuration",
+        "",
+        f"<details><summary>{whose}'s config.json</summary>",
+        "",
+        "```json",
+        config_text,
+        "```",
+        "",
+        "</details>",
+        "",
+    ]
     return str(ModelCard(f"---\n{data.to_yaml()}\n---\n\n" + "\n".join(lines)))
 
 
-def build_policy_repo(policy: Any, folder: str | os.PathLike, repo_id: str | None = None,
-                      half: bool = False) -> Path:
+def build_policy_repo(
+    policy: Any, folder: str | os.PathLike, repo_id: str | None = None, half: bool = False
+) -> Path:
     """What `push_policy` uploads, written to `folder`: save_pretrained's files + README.md."""
     folder = Path(folder)
     policy.save_pretrained(folder, half=half)
@@ -320,8 +402,12 @@ def build_policy_repo(policy: Any, folder: str | os.PathLike, repo_id: str | Non
     return folder
 
 
-def build_run_repo(run: str | os.PathLike, folder: str | os.PathLike, repo_id: str | None = None,
-                   checkpoint: str | None = None) -> Path:
+def build_run_repo(
+    run: str | os.PathLike,
+    folder: str | os.PathLike,
+    repo_id: str | None = None,
+    checkpoint: str | None = None,
+) -> Path:
     """What `push_run` uploads, written to `folder`: the run's config.json, summary.json and
     skill_map.json, one checkpoint's policy folder (by the checkpoint rule) as
     checkpoints/<best|latest>/policy/, every eval/*/eval.json but those made while training, and
@@ -343,9 +429,11 @@ def build_run_repo(run: str | os.PathLike, folder: str | os.PathLike, repo_id: s
     except RunFolderError as err:
         raise HubError(str(err)) from None
     name = name if name in CHECKPOINT_NAMES else LATEST  # a policy given by path: where the rule finds it
-    for source, target in ((run_folder.config_path, repo.config_path),
-                           (run_folder.summary_path, repo.summary_path),
-                           (run_folder.skill_map_path, repo.path / SKILL_MAP_FILE)):
+    for source, target in (
+        (run_folder.config_path, repo.config_path),
+        (run_folder.summary_path, repo.summary_path),
+        (run_folder.skill_map_path, repo.path / SKILL_MAP_FILE),
+    ):
         if source.is_file():
             _copy(source, target)
     for file in POLICY_FILES:
@@ -364,8 +452,9 @@ def _copy(source: Path, target: Path) -> None:
 
 
 # --- uploading -----------------------------------------------------------------------------------
-def _upload(build, repo_id: str, private: bool | None, token: str | None, revision: str | None,
-            commit_message: str) -> str:
+def _upload(
+    build, repo_id: str, private: bool | None, token: str | None, revision: str | None, commit_message: str
+) -> str:
     """Check the repo id and the network, build the folder in a temporary directory, create the
     model repo if needed and upload the folder in one commit; returns the commit's URL."""
     if parse_repo_spec(repo_id) is None or "@" in repo_id:
@@ -380,25 +469,50 @@ def _upload(build, repo_id: str, private: bool | None, token: str | None, revisi
         api = HfApi(token=token, library_name=LIBRARY_NAME)
         try:
             api.create_repo(repo_id, private=private, exist_ok=True)
-            info = api.upload_folder(repo_id=repo_id, folder_path=folder, revision=revision,
-                                     commit_message=commit_message)
+            info = api.upload_folder(
+                repo_id=repo_id, folder_path=folder, revision=revision, commit_message=commit_message
+            )
         except HfHubHTTPError as err:
             raise HubError(f"push_to_hub {repo_id}: {str(err).splitlines()[0]}") from None
     return str(info.commit_url)
 
 
-def push_policy(policy: Any, repo_id: str, private: bool | None = None, token: str | None = None,
-                revision: str | None = None, commit_message: str = "moedp: upload policy",
-                half: bool = False) -> str:
+def push_policy(
+    policy: Any,
+    repo_id: str,
+    private: bool | None = None,
+    token: str | None = None,
+    revision: str | None = None,
+    commit_message: str = "moedp: upload policy",
+    half: bool = False,
+) -> str:
     """DiffusionPolicy.push_to_hub: the policy folder and its model card to the model repo `repo_id`."""
-    return _upload(lambda folder: build_policy_repo(policy, folder, repo_id, half), repo_id, private, token,
-                   revision, commit_message)
+    return _upload(
+        lambda folder: build_policy_repo(policy, folder, repo_id, half),
+        repo_id,
+        private,
+        token,
+        revision,
+        commit_message,
+    )
 
 
-def push_run(run: str | os.PathLike, repo_id: str, checkpoint: str | None = None, private: bool | None = None,
-             token: str | None = None, revision: str | None = None,
-             commit_message: str = "moedp: upload run") -> str:
+def push_run(
+    run: str | os.PathLike,
+    repo_id: str,
+    checkpoint: str | None = None,
+    private: bool | None = None,
+    token: str | None = None,
+    revision: str | None = None,
+    commit_message: str = "moedp: upload run",
+) -> str:
     """A run folder (build_run_repo's layout) to the model repo `repo_id`; `--run repo_id` then
     reads it in every command. The run is read (and refused with one line) before anything is sent."""
-    return _upload(lambda folder: build_run_repo(run, folder, repo_id, checkpoint), repo_id, private, token,
-                   revision, commit_message)
+    return _upload(
+        lambda folder: build_run_repo(run, folder, repo_id, checkpoint),
+        repo_id,
+        private,
+        token,
+        revision,
+        commit_message,
+    )

@@ -39,8 +39,14 @@ def progress_every_seconds() -> float:
     return seconds if seconds >= 0 else DEFAULT_PROGRESS_SECONDS
 
 
-def progress_bar(total: int | None = None, initial: int = 0, desc: str = "", unit: str = "it",
-                 disable: bool = False, **tqdm_options: Any):
+def progress_bar(
+    total: int | None = None,
+    initial: int = 0,
+    desc: str = "",
+    unit: str = "it",
+    disable: bool = False,
+    **tqdm_options: Any,
+):
     """A tqdm bar on a terminal, else a `PlainProgress` with the same update / set_postfix / close."""
     if not disable and is_terminal():
         from tqdm import tqdm
@@ -62,8 +68,16 @@ def progress_write(text: str) -> None:
 class PlainProgress:
     """tqdm's update / set_postfix / close, written as one plain line every few seconds."""
 
-    def __init__(self, total: int | None = None, initial: int = 0, desc: str = "", unit: str = "it",
-                 disable: bool = False, every_seconds: float | None = None, stream=None):
+    def __init__(
+        self,
+        total: int | None = None,
+        initial: int = 0,
+        desc: str = "",
+        unit: str = "it",
+        disable: bool = False,
+        every_seconds: float | None = None,
+        stream=None,
+    ):
         self.total, self.n, self.desc, self.unit, self.disable = total, initial, desc, unit, disable
         self.every = progress_every_seconds() if every_seconds is None else every_seconds
         self.stream = stream
@@ -98,8 +112,10 @@ class PlainProgress:
         elapsed = max(time.monotonic() - self._started, 1e-9)
         rate = (self.n - self._start_n) / elapsed
         done = f"{self.n:g}/{self.total:g}" if self.total else f"{self.n:g}"
-        parts = [f"{self.desc + ': ' if self.desc else ''}{done} {self.unit}"
-                 + (f" ({self.n / self.total:.0%})" if self.total else "")]
+        parts = [
+            f"{self.desc + ': ' if self.desc else ''}{done} {self.unit}"
+            + (f" ({self.n / self.total:.0%})" if self.total else "")
+        ]
         parts.append(f"{rate:.3g} {self.unit}/s")
         if self.total and rate > 0 and self.n < self.total:
             parts.append(f"{_duration((self.total - self.n) / rate)} left")

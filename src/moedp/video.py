@@ -11,8 +11,8 @@ import numpy as np
 class VideoWriter:
     """H.264 mp4 writer (imageio-ffmpeg). Use as a context manager::
 
-        with VideoWriter("out.mp4", fps=20) as video:
-            video.add(frame)   # uint8 (H, W, 3), every frame the same size
+    with VideoWriter("out.mp4", fps=20) as video:
+        video.add(frame)   # uint8 (H, W, 3), every frame the same size
     """
 
     def __init__(self, path: str | os.PathLike, fps: float = 20):
@@ -31,8 +31,14 @@ class VideoWriter:
             height, width = frame.shape[:2]
             # "-f mp4": ffmpeg cannot infer the container from the .tmp name
             self._writer = imageio_ffmpeg.write_frames(
-                str(self.tmp_path), (width, height), fps=self.fps, codec="libx264", pix_fmt_out="yuv420p",
-                macro_block_size=2, output_params=["-f", "mp4"])
+                str(self.tmp_path),
+                (width, height),
+                fps=self.fps,
+                codec="libx264",
+                pix_fmt_out="yuv420p",
+                macro_block_size=2,
+                output_params=["-f", "mp4"],
+            )
             self._writer.send(None)  # start the generator
         self._writer.send(frame)
         self.frames += 1

@@ -43,8 +43,12 @@ class DemoRouting:
     def episode(self, i: int) -> dict[str, np.ndarray]:
         """Demo i in routing.npz's per-episode form (steps, subtask, probs, indices)."""
         begin, end = self.bounds[i]
-        return {"steps": np.arange(end - begin), "subtask": self.subtask[begin:end],
-                "probs": self.probs[begin:end], "indices": self.indices[begin:end]}
+        return {
+            "steps": np.arange(end - begin),
+            "subtask": self.subtask[begin:end],
+            "probs": self.probs[begin:end],
+            "indices": self.indices[begin:end],
+        }
 
 
 def read_subtask_labels(path: str | os.PathLike, demos: list[str]) -> tuple[list[str], list[np.ndarray]]:
@@ -54,22 +58,34 @@ def read_subtask_labels(path: str | os.PathLike, demos: list[str]) -> tuple[list
         return f.subtask_names, [f.subtask_labels(demo) for demo in demos]
 
 
-def route_demos(policy, dataset: str | os.PathLike, key_map: dict | None = None, demos: list[str] | None = None,
-                batch_size: int = DEFAULT_BATCH_SIZE) -> DemoRouting:
+def route_demos(
+    policy,
+    dataset: str | os.PathLike,
+    key_map: dict | None = None,
+    demos: list[str] | None = None,
+    batch_size: int = DEFAULT_BATCH_SIZE,
+) -> DemoRouting:
     """Router probabilities for every step of the listed demos (all when None) of `dataset`."""
-
 
     if policy.moe is None:
         raise AnalysisError("the policy has no MoE layer (config moe is null); there is no router to analyse")
     config = policy.config
     encoder = config.encoder
-    episodes = load_episodes(dataset, lowdim=encoder.lowdim, cameras=encoder.cameras,
-                             image_size=tuple(encoder.image_size), action_dim=config.action_dim,
-                             key_map=key_map, demos=demos)
+    episodes = load_episodes(
+        dataset,
+        lowdim=encoder.lowdim,
+        cameras=encoder.cameras,
+        image_size=tuple(encoder.image_size),
+        action_dim=config.action_dim,
+        key_map=key_map,
+        demos=demos,
+    )
     subtask_names, labels = read_subtask_labels(dataset, episodes.names)
     for name, label, (begin, end) in zip(episodes.names, labels, episodes.bounds):
         if len(label) != end - begin:
-            raise AnalysisError(f"{dataset}: 'data/{name}/subtask' has {len(label)} steps, actions {end - begin}")
+            raise AnalysisError(
+                f"{dataset}: 'data/{name}/subtask' has {len(label)} steps, actions {end - begin}"
+            )
 
     # window rows of every step: t-To+1 .. t, clipped to the demo's first row
     offsets = np.arange(-config.n_obs_steps + 1, 1)
@@ -84,19 +100,26 @@ def route_demos(policy, dataset: str | os.PathLike, key_map: dict | None = None,
     try:
         with torch.no_grad():
             for lo in range(0, len(steps), batch_size):
-                rows = window_rows[lo:lo + batch_size]
+                rows = window_rows[lo : lo + batch_size]
                 obs = {k: torch.from_numpy(v[rows]).to(device) for k, v in episodes.obs.items()}
                 _, routing = policy.condition(obs)
                 probs.append(routing.probs[:, -1].float().cpu().numpy())
                 indices.append(routing.indices[:, -1].cpu().numpy())
     finally:
         policy.train(was_training)
-    return DemoRouting(episodes.names, episodes.bounds, np.concatenate(probs), np.concatenate(indices),
-                       np.concatenate(labels), subtask_names)
+    return DemoRouting(
+        episodes.names,
+        episodes.bounds,
+        np.concatenate(probs),
+        np.concatenate(indices),
+        np.concatenate(labels),
+        subtask_names,
+    )
 
 
-def route_run_demos(run_dir: str | os.PathLike, checkpoint: str | None = None,
-                    batch_size: int = DEFAULT_BATCH_SIZE) -> DemoRouting:
+def route_run_demos(
+    run_dir: str | os.PathLike, checkpoint: str | None = None, batch_size: int = DEFAULT_BATCH_SIZE
+) -> DemoRouting:
     """Route the run's demos (those it trained on, validation demos included)
     through its policy (CPU)."""
     policy, checkpoint_name = load_run_policy(run_dir, checkpoint)

@@ -53,8 +53,10 @@ def load_evaluation(path: str | os.PathLike) -> Evaluation:
     meta_path, routing_path = path / EVAL_FILE, path / ROUTING_FILE
     for p in (meta_path, routing_path):
         if not p.is_file():
-            raise AnalysisError(f"--eval {path}: no {p.name}; expected a folder written by `moedp eval` "
-                                f"(eval.json + routing.npz)")
+            raise AnalysisError(
+                f"--eval {path}: no {p.name}; expected a folder written by `moedp eval` "
+                f"(eval.json + routing.npz)"
+            )
     try:
         meta = json.loads(meta_path.read_text())
     except json.JSONDecodeError as err:
@@ -66,8 +68,9 @@ def load_evaluation(path: str | os.PathLike) -> Evaluation:
         routing, missing = episode_routing(arrays, episode["index"])
         if missing:
             why = " (a DP evaluation has no router records)" if "steps" in routing else ""
-            raise AnalysisError(f"{routing_path}: missing {', '.join(missing)}{why}; "
-                                f"the analysis needs an MoE-DP evaluation")
+            raise AnalysisError(
+                f"{routing_path}: missing {', '.join(missing)}{why}; the analysis needs an MoE-DP evaluation"
+            )
         episodes.append({**episode, "routing": routing})
     if not episodes:
         raise AnalysisError(f"{meta_path}: no episodes")
@@ -76,5 +79,9 @@ def load_evaluation(path: str | os.PathLike) -> Evaluation:
 
 def latest_evaluation(run_dir: str | os.PathLike) -> Path | None:
     """The most recently written RUN/eval/* folder holding eval.json and routing.npz, if any."""
-    found = [p for p in RunFolder(run_dir).eval_root.glob("*") if (p / EVAL_FILE).is_file() and (p / ROUTING_FILE).is_file()]
+    found = [
+        p
+        for p in RunFolder(run_dir).eval_root.glob("*")
+        if (p / EVAL_FILE).is_file() and (p / ROUTING_FILE).is_file()
+    ]
     return max(found, key=lambda p: (p / EVAL_FILE).stat().st_mtime) if found else None

@@ -47,11 +47,15 @@ class RoutingRecord:
             raise ValueError(f"routing record: probs must be (M, N), got shape {self.probs.shape}")
         m, n = self.probs.shape
         if self.dominant.shape != (m,) or self.subtask.shape != (m,):
-            raise ValueError(f"routing record: dominant {self.dominant.shape} and subtask {self.subtask.shape} "
-                             f"must both be ({m},) like the rows of probs")
+            raise ValueError(
+                f"routing record: dominant {self.dominant.shape} and subtask {self.subtask.shape} "
+                f"must both be ({m},) like the rows of probs"
+            )
         if m and (self.dominant.min() < 0 or self.dominant.max() >= n):
-            raise ValueError(f"routing record: dominant experts must lie in [0, {n}), got "
-                             f"[{self.dominant.min()}, {self.dominant.max()}]")
+            raise ValueError(
+                f"routing record: dominant experts must lie in [0, {n}), got "
+                f"[{self.dominant.min()}, {self.dominant.max()}]"
+            )
 
     @property
     def num_experts(self) -> int:
@@ -61,8 +65,11 @@ class RoutingRecord:
     def concatenate(cls, records: list["RoutingRecord"]) -> "RoutingRecord":
         if not records:
             raise ValueError("routing record: nothing to concatenate")
-        return cls(np.concatenate([r.probs for r in records]), np.concatenate([r.dominant for r in records]),
-                   np.concatenate([r.subtask for r in records]))
+        return cls(
+            np.concatenate([r.probs for r in records]),
+            np.concatenate([r.dominant for r in records]),
+            np.concatenate([r.subtask for r in records]),
+        )
 
 
 def utilisation(dominant: np.ndarray, num_experts: int) -> np.ndarray:
@@ -80,7 +87,9 @@ def mean_entropy(probs: np.ndarray) -> float:
     return float(-terms.sum(axis=1).mean())
 
 
-def co_occurrence(dominant: np.ndarray, subtask: np.ndarray, num_experts: int, num_subtasks: int) -> np.ndarray:
+def co_occurrence(
+    dominant: np.ndarray, subtask: np.ndarray, num_experts: int, num_subtasks: int
+) -> np.ndarray:
     """(N, S) int64 counts; rows with a subtask label outside [0, S) are left out."""
     dominant, subtask = np.asarray(dominant, dtype=np.int64), np.asarray(subtask, dtype=np.int64)
     labelled = (subtask >= 0) & (subtask < num_subtasks)

@@ -54,7 +54,9 @@ def call_of_frame(frame: int, call_steps: np.ndarray) -> int:
     return max(int(np.searchsorted(call_steps, max(frame - 1, 0), side="right")) - 1, 0)
 
 
-def annotate_episode(frames: list[np.ndarray], episode: dict, subtask_names: list[str], title: str) -> list[np.ndarray]:
+def annotate_episode(
+    frames: list[np.ndarray], episode: dict, subtask_names: list[str], title: str
+) -> list[np.ndarray]:
     """Draw the overlay on every frame of one episode (its eval record with "routing")."""
     from PIL import Image, ImageDraw
 
@@ -90,13 +92,17 @@ def annotate_episode(frames: list[np.ndarray], episode: dict, subtask_names: lis
         draw.text((BORDER + 16, top + 1), f"{subtask}   step {j}", fill=(235, 235, 235), font=font)
         strip_top = top + FOOTER - STRIP - 4
         panel_array = np.asarray(panel).copy()
-        panel_array[strip_top:strip_top + STRIP, BORDER:panel_w - BORDER] = strip_row[None]
+        panel_array[strip_top : strip_top + STRIP, BORDER : panel_w - BORDER] = strip_row[None]
         cursor = BORDER + int(j / max(len(frames) - 1, 1) * (panel_w - 2 * BORDER - 1))
-        panel_array[strip_top - 2:strip_top + STRIP + 2, max(cursor - 1, 0):cursor + 1] = 255
+        panel_array[strip_top - 2 : strip_top + STRIP + 2, max(cursor - 1, 0) : cursor + 1] = 255
         if disturbance is not None and disturbance <= j < disturbance + DISTURBANCE_FLAG_STEPS:
             flag = Image.fromarray(panel_array)
-            ImageDraw.Draw(flag).text((BORDER + 6, HEADER + BORDER + 4), "disturbance: object put back",
-                                      fill=(255, 40, 40), font=font)
+            ImageDraw.Draw(flag).text(
+                (BORDER + 6, HEADER + BORDER + 4),
+                "disturbance: object put back",
+                fill=(255, 40, 40),
+                font=font,
+            )
             panel_array = np.asarray(flag)
         out.append(panel_array)
     return out
@@ -118,9 +124,16 @@ def annotate_plain(frames: list[np.ndarray], episode: dict, title: str) -> list[
         draw.rectangle([0, 0, panel_w - 1, HEADER + height + 2 * BORDER - 1], fill=(110, 110, 110))
         panel.paste(Image.fromarray(frame), (BORDER, HEADER + BORDER))
         draw.text((6, 3), title, fill=(255, 255, 255), font=small)
-        draw.text((BORDER + 16, HEADER + height + 2 * BORDER + 1), f"step {j}", fill=(235, 235, 235), font=font)
+        draw.text(
+            (BORDER + 16, HEADER + height + 2 * BORDER + 1), f"step {j}", fill=(235, 235, 235), font=font
+        )
         if disturbance is not None and disturbance <= j < disturbance + DISTURBANCE_FLAG_STEPS:
-            draw.text((BORDER + 6, HEADER + BORDER + 4), "disturbance: object put back", fill=(255, 40, 40), font=font)
+            draw.text(
+                (BORDER + 6, HEADER + BORDER + 4),
+                "disturbance: object put back",
+                fill=(255, 40, 40),
+                font=font,
+            )
         out.append(np.asarray(panel))
     return out
 
@@ -134,13 +147,25 @@ def side_by_side(left: list[np.ndarray], right: list[np.ndarray], gap: int = 6) 
     """Frame-wise hstack; the shorter list repeats its last frame."""
     n = max(len(left), len(right))
     spacer = np.zeros((left[0].shape[0], gap, 3), dtype=np.uint8)
-    return [np.concatenate([left[min(i, len(left) - 1)], spacer, right[min(i, len(right) - 1)]], axis=1)
-            for i in range(n)]
+    return [
+        np.concatenate([left[min(i, len(left) - 1)], spacer, right[min(i, len(right) - 1)]], axis=1)
+        for i in range(n)
+    ]
 
 
-def overlay_videos(policy, task: str, out_dir: str | os.PathLike, episodes: int = 1, disturbed: str | None = None,
-                   seed: int = 0, sampler: str | None = None, num_inference_steps: int | None = None,
-                   max_steps: int | None = None, workers: int = 2, progress: bool = True) -> list[dict]:
+def overlay_videos(
+    policy,
+    task: str,
+    out_dir: str | os.PathLike,
+    episodes: int = 1,
+    disturbed: str | None = None,
+    seed: int = 0,
+    sampler: str | None = None,
+    num_inference_steps: int | None = None,
+    max_steps: int | None = None,
+    workers: int = 2,
+    progress: bool = True,
+) -> list[dict]:
     """Write out_dir/overlay_ep{k}.mp4 (nominal | disturbed) for k < episodes; returns one
     {"video", "episode", "seed", "nominal": {success, steps}, "disturbed": {...}} per video.
 
@@ -151,26 +176,57 @@ def overlay_videos(policy, task: str, out_dir: str | os.PathLike, episodes: int 
     out_dir = Path(out_dir)
     raw_dir = out_dir / ".overlay_raw"
     try:
-        result = evaluate(policy, task, episodes=episodes, conditions=["nominal", disturbed], workers=workers,
-                          sampler=sampler, num_inference_steps=num_inference_steps, seed=seed, video_dir=raw_dir,
-                          videos_per_condition=episodes, max_steps=max_steps, progress=progress)
+        result = evaluate(
+            policy,
+            task,
+            episodes=episodes,
+            conditions=["nominal", disturbed],
+            workers=workers,
+            sampler=sampler,
+            num_inference_steps=num_inference_steps,
+            seed=seed,
+            video_dir=raw_dir,
+            videos_per_condition=episodes,
+            max_steps=max_steps,
+            progress=progress,
+        )
         written = []
         for k in range(episodes):
-            pair = {c: next(e for e in result.episodes if e["condition"] == c and e["episode"] == k)
-                    for c in ("nominal", disturbed)}
+            pair = {
+                c: next(e for e in result.episodes if e["condition"] == c and e["episode"] == k)
+                for c in ("nominal", disturbed)
+            }
             if any(e["video"] is None or not len(e["routing"]["steps"]) for e in pair.values()):
                 continue  # a reset that failed or a crashed worker left no video to draw on
-            panels = [annotate_episode(read_frames(e["video"]), e, result.subtask_names,
-                                       f"{c}  {'success' if e['success'] else 'fail'}")
-                      for c, e in pair.items()]
+            panels = [
+                annotate_episode(
+                    read_frames(e["video"]),
+                    e,
+                    result.subtask_names,
+                    f"{c}  {'success' if e['success'] else 'fail'}",
+                )
+                for c, e in pair.items()
+            ]
             path = out_dir / f"overlay_ep{k}.mp4"
             with VideoWriter(path, fps=20) as video:
                 for frame in side_by_side(*panels):
                     video.add(frame)
-            written.append({"video": str(path), "episode": k, "seed": pair["nominal"]["seed"],
-                            **{("nominal" if c == "nominal" else "disturbed"):
-                               {"condition": c, "success": e["success"], "steps": e["steps"],
-                                "disturbance_step": e["disturbance_step"]} for c, e in pair.items()}})
+            written.append(
+                {
+                    "video": str(path),
+                    "episode": k,
+                    "seed": pair["nominal"]["seed"],
+                    **{
+                        ("nominal" if c == "nominal" else "disturbed"): {
+                            "condition": c,
+                            "success": e["success"],
+                            "steps": e["steps"],
+                            "disturbance_step": e["disturbance_step"],
+                        }
+                        for c, e in pair.items()
+                    },
+                }
+            )
         return written
     finally:
         shutil.rmtree(raw_dir, ignore_errors=True)

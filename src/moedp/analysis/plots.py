@@ -54,10 +54,18 @@ def _cell_edges(steps: np.ndarray, end_step: int | None) -> np.ndarray:
     return np.append(steps, last)
 
 
-def plot_timeline(path: str | os.PathLike, probs: np.ndarray, subtask: np.ndarray, subtask_names: list[str],
-                  steps: np.ndarray | None = None, end_step: int | None = None,
-                  disturbance_step: int | None = None, overridden: np.ndarray | None = None,
-                  dominant: np.ndarray | None = None, title: str = "") -> Path:
+def plot_timeline(
+    path: str | os.PathLike,
+    probs: np.ndarray,
+    subtask: np.ndarray,
+    subtask_names: list[str],
+    steps: np.ndarray | None = None,
+    end_step: int | None = None,
+    disturbance_step: int | None = None,
+    overridden: np.ndarray | None = None,
+    dominant: np.ndarray | None = None,
+    title: str = "",
+) -> Path:
     """probs (C, N) per call, subtask (C,) labels, steps (C,) env step of each call (default 0..C-1).
 
     dominant (C,): the expert that carried each call (default: argmax of probs), drawn as white
@@ -72,8 +80,13 @@ def plot_timeline(path: str | os.PathLike, probs: np.ndarray, subtask: np.ndarra
         raise ValueError(f"{path}: the episode has no router calls to plot")
     steps = np.arange(calls) if steps is None else np.asarray(steps)
     edges = _cell_edges(steps, end_step)
-    fig, (band, heat) = plt.subplots(2, 1, figsize=(10, 1.2 + 0.22 * experts), sharex=True,
-                                     gridspec_kw={"height_ratios": [1, max(3, experts / 3)], "hspace": 0.05})
+    fig, (band, heat) = plt.subplots(
+        2,
+        1,
+        figsize=(10, 1.2 + 0.22 * experts),
+        sharex=True,
+        gridspec_kw={"height_ratios": [1, max(3, experts / 3)], "hspace": 0.05},
+    )
     s = len(subtask_names)
     colours = np.array([subtask_colour(int(k), s) for k in subtask])[None]  # (1, C, 3)
     band.pcolormesh(edges, [0, 1], colours, shading="flat")
@@ -81,22 +94,49 @@ def plot_timeline(path: str | os.PathLike, probs: np.ndarray, subtask: np.ndarra
     band.set_ylabel("subtask", rotation=0, ha="right", va="center")
     shown = sorted(set(int(k) for k in subtask))
     labels = [subtask_names[k] if 0 <= k < s else "done" for k in shown]
-    band.legend([Patch(color=subtask_colour(k, s)) for k in shown], labels, loc="lower left",
-                bbox_to_anchor=(0, 1.02), ncol=min(len(shown), 5), fontsize=8, frameon=False)
+    band.legend(
+        [Patch(color=subtask_colour(k, s)) for k in shown],
+        labels,
+        loc="lower left",
+        bbox_to_anchor=(0, 1.02),
+        ncol=min(len(shown), 5),
+        fontsize=8,
+        frameon=False,
+    )
     # scaled to the episode's largest probability: a soft router (all ~1/N) would be one flat colour on [0, 1]
-    mesh = heat.pcolormesh(edges, np.arange(experts + 1) - 0.5, probs.T, cmap="viridis", vmin=0,
-                           vmax=max(float(probs.max()), 1e-6), shading="flat")
+    mesh = heat.pcolormesh(
+        edges,
+        np.arange(experts + 1) - 0.5,
+        probs.T,
+        cmap="viridis",
+        vmin=0,
+        vmax=max(float(probs.max()), 1e-6),
+        shading="flat",
+    )
     centres = (edges[:-1] + edges[1:]) / 2
     dominant = probs.argmax(axis=1) if dominant is None else np.asarray(dominant)
-    heat.scatter(centres, dominant, marker="_", s=max(4.0, 2000 / calls), c="white", linewidths=1.2,
-                 label="dominant expert")
+    heat.scatter(
+        centres,
+        dominant,
+        marker="_",
+        s=max(4.0, 2000 / calls),
+        c="white",
+        linewidths=1.2,
+        label="dominant expert",
+    )
     heat.set_ylabel("expert")
     heat.set_yticks(range(experts))
     heat.tick_params(axis="y", labelsize=7)
     heat.set_xlabel("env step")
     if overridden is not None and np.any(overridden):
-        heat.plot(centres[np.asarray(overridden)], np.full(int(np.sum(overridden)), -0.5), "rv", ms=4,
-                  clip_on=False, label="override")
+        heat.plot(
+            centres[np.asarray(overridden)],
+            np.full(int(np.sum(overridden)), -0.5),
+            "rv",
+            ms=4,
+            clip_on=False,
+            label="override",
+        )
     if disturbance_step is not None:
         for ax in (band, heat):
             ax.axvline(disturbance_step, color="red", lw=1.5, ls="--")
@@ -107,8 +147,9 @@ def plot_timeline(path: str | os.PathLike, probs: np.ndarray, subtask: np.ndarra
     return _save(fig, plt, path)
 
 
-def plot_co_occurrence(path: str | os.PathLike, counts: np.ndarray, subtask_names: list[str],
-                       title: str = "") -> Path:
+def plot_co_occurrence(
+    path: str | os.PathLike, counts: np.ndarray, subtask_names: list[str], title: str = ""
+) -> Path:
     """counts (N, S): colour = share of the subtask's calls (columns sum to 1), text = the count."""
     plt = pyplot()
     counts = np.asarray(counts, dtype=np.float64)
@@ -119,8 +160,15 @@ def plot_co_occurrence(path: str | os.PathLike, counts: np.ndarray, subtask_name
     for e in range(experts):
         for k in range(s):
             if counts[e, k]:
-                ax.text(k, e, f"{int(counts[e, k])}", ha="center", va="center", fontsize=7,
-                        color="white" if shares[e, k] > 0.6 else "black")
+                ax.text(
+                    k,
+                    e,
+                    f"{int(counts[e, k])}",
+                    ha="center",
+                    va="center",
+                    fontsize=7,
+                    color="white" if shares[e, k] > 0.6 else "black",
+                )
     ax.set_xticks(range(s), subtask_names, rotation=30, ha="right", fontsize=8)
     ax.set_yticks(range(experts))
     ax.tick_params(axis="y", labelsize=7)

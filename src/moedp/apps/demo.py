@@ -66,8 +66,10 @@ def _policy_dir(path: Path) -> tuple[Path, str | None]:
             raise DemoError(f"--checkpoint {path}: {e}") from None
     if is_policy_folder(path):
         return path, None
-    raise DemoError(f"--checkpoint {path}: expected a run folder written by `moedp train` or a policy folder "
-                    "(model.safetensors + config.json)")
+    raise DemoError(
+        f"--checkpoint {path}: expected a run folder written by `moedp train` or a policy folder "
+        "(model.safetensors + config.json)"
+    )
 
 
 def load_policies(checkpoints: list[Path] | None, task: str | None, precision: str = "fp32"):
@@ -75,11 +77,15 @@ def load_policies(checkpoints: list[Path] | None, task: str | None, precision: s
 
     if not checkpoints:
         if not BUNDLED.is_dir():
-            raise DemoError(f"the bundled demo weights are missing ({BUNDLED}); reinstall moedp or pass --checkpoint")
+            raise DemoError(
+                f"the bundled demo weights are missing ({BUNDLED}); reinstall moedp or pass --checkpoint"
+            )
         dirs, tasks = [BUNDLED / "dp", BUNDLED / "moe_dp"], [BUNDLED_TASK]
     else:
         if len(checkpoints) > 2:
-            raise DemoError(f"--checkpoint given {len(checkpoints)} times; the demo compares at most two policies")
+            raise DemoError(
+                f"--checkpoint given {len(checkpoints)} times; the demo compares at most two policies"
+            )
         found = [_policy_dir(p) for p in checkpoints]
         dirs, tasks = [d for d, _ in found], [t for _, t in found if t]
     task = task or (tasks[0] if tasks else None)
@@ -93,8 +99,10 @@ def load_policies(checkpoints: list[Path] | None, task: str | None, precision: s
         policies.append((label_of_policy(policy.config), policy))
     labels = [label for label, _ in policies]
     if len(set(labels)) < len(labels):  # two of a kind: tell them apart by folder
-        policies = [(f"{label} ({d.parent.parent.name if d.name == 'policy' else d.name})", p)
-                    for (label, p), d in zip(policies, dirs)]
+        policies = [
+            (f"{label} ({d.parent.parent.name if d.name == 'policy' else d.name})", p)
+            for (label, p), d in zip(policies, dirs)
+        ]
     return sorted(policies, key=lambda lp: lp[1].config.is_moe), task
 
 
@@ -102,7 +110,9 @@ def _slug(label: str) -> str:
     return "".join(c if c.isalnum() else "_" for c in label.lower()).strip("_").replace("__", "_")
 
 
-def write_outputs(out: Path, task: str, disturbed: str, results: dict, subtask_names: list[str]) -> list[Path]:
+def write_outputs(
+    out: Path, task: str, disturbed: str, results: dict, subtask_names: list[str]
+) -> list[Path]:
     """Videos, timeline and tables from {label: EvalResult}; returns the files written."""
 
     def first(label, condition):
@@ -112,16 +122,27 @@ def write_outputs(out: Path, task: str, disturbed: str, results: dict, subtask_n
         e = first(label, condition)
         if e["video"] is None or not len(e["routing"]["steps"]):
             return None
-        title = f"{label}  {condition.replace('disturbed:', 'dist. ')}  {'success' if e['success'] else 'fail'}"
+        title = (
+            f"{label}  {condition.replace('disturbed:', 'dist. ')}  {'success' if e['success'] else 'fail'}"
+        )
         frames = read_frames(e["video"])
-        return annotate_episode(frames, e, subtask_names, title) if "probs" in e["routing"] else \
-            annotate_plain(frames, e, title)
+        return (
+            annotate_episode(frames, e, subtask_names, title)
+            if "probs" in e["routing"]
+            else annotate_plain(frames, e, title)
+        )
 
     written = []
     labels = list(results)
     pairs = []
     if len(labels) == 2:
-        pairs.append((f"{_slug(labels[0])}_vs_{_slug(labels[1])}_disturbed.mp4", (labels[0], disturbed), (labels[1], disturbed)))
+        pairs.append(
+            (
+                f"{_slug(labels[0])}_vs_{_slug(labels[1])}_disturbed.mp4",
+                (labels[0], disturbed),
+                (labels[1], disturbed),
+            )
+        )
     for label in labels:
         pairs.append((f"{_slug(label)}_nominal_vs_disturbed.mp4", (label, "nominal"), (label, disturbed)))
     for name, left, right in pairs:
@@ -139,39 +160,77 @@ def write_outputs(out: Path, task: str, disturbed: str, results: dict, subtask_n
         if "probs" not in routing or not len(routing["steps"]):
             continue
         path = out / f"timeline_{_slug(label)}_disturbed.png"
-        plot_timeline(path, routing["probs"], routing["subtask"], subtask_names, steps=routing["steps"],
-                      end_step=e["steps"], disturbance_step=e["disturbance_step"] if e["disturbance_fired"] else None,
-                      overridden=routing["overridden"], dominant=episode_record(routing).dominant,
-                      title=f"{label} on {task}, {disturbed}, episode 0")
+        plot_timeline(
+            path,
+            routing["probs"],
+            routing["subtask"],
+            subtask_names,
+            steps=routing["steps"],
+            end_step=e["steps"],
+            disturbance_step=e["disturbance_step"] if e["disturbance_fired"] else None,
+            overridden=routing["overridden"],
+            dominant=episode_record(routing).dominant,
+            title=f"{label} on {task}, {disturbed}, episode 0",
+        )
         written.append(path)
 
-    table = {label: {c: {k: s[k] for k in ("success_rate", "episodes", "mean_subtasks_completed",
-                                           "disturbance_fired_rate")}
-                     for c, s in r.summary.items()} for label, r in results.items()}
+    table = {
+        label: {
+            c: {
+                k: s[k]
+                for k in ("success_rate", "episodes", "mean_subtasks_completed", "disturbance_fired_rate")
+            }
+            for c, s in r.summary.items()
+        }
+        for label, r in results.items()
+    }
     # the scene (reset) seed of every episode: evaluate's eval_seed(DEMO_SEED, k), the first episodes of
     # `moedp eval --seed 0`, which with per-episode noise (DDIM) run the same actions
     fields = ("condition", "episode", "seed", "success", "recovered", "steps")
     episodes = {label: [{k: e.get(k) for k in fields} for e in r.episodes] for label, r in results.items()}
-    (out / "results.json").write_text(json.dumps({"task": task, "conditions": ["nominal", disturbed],
-                                                  "eval_seed": DEMO_SEED, "results": table, "episodes": episodes},
-                                                 indent=2) + "\n")
-    lines = [f"# moedp demo: {task}", "",
-             "| policy | condition | success | recovered | subtasks done / episode |", "| --- | --- | --- | --- | --- |"]
+    (out / "results.json").write_text(
+        json.dumps(
+            {
+                "task": task,
+                "conditions": ["nominal", disturbed],
+                "eval_seed": DEMO_SEED,
+                "results": table,
+                "episodes": episodes,
+            },
+            indent=2,
+        )
+        + "\n"
+    )
+    lines = [
+        f"# moedp demo: {task}",
+        "",
+        "| policy | condition | success | recovered | subtasks done / episode |",
+        "| --- | --- | --- | --- | --- |",
+    ]
     for label, r in results.items():
         for c, s in table[label].items():
             n = s["episodes"]
-            flags = [e["recovered"] for e in r.episodes if e["condition"] == c and e.get("recovered") is not None]
+            flags = [
+                e["recovered"] for e in r.episodes if e["condition"] == c and e.get("recovered") is not None
+            ]
             recovered = f"{sum(flags)}/{len(flags)}" if flags else "–"
-            lines.append(f"| {label} | {c} | {round(s['success_rate'] * n)}/{n} | {recovered} | "
-                         f"{s['mean_subtasks_completed']:.2f} |")
+            lines.append(
+                f"| {label} | {c} | {round(s['success_rate'] * n)}/{n} | {recovered} | "
+                f"{s['mean_subtasks_completed']:.2f} |"
+            )
     # per episode, the same scene for every policy: did it succeed, and after the disturbance did it
     # complete the subtask it interrupted (recovered)?
-    lines += ["", "| condition | episode | scene seed | " + " | ".join(results) + " |",
-              "| --- | --- | --- | " + " | ".join("---" for _ in results) + " |"]
+    lines += [
+        "",
+        "| condition | episode | scene seed | " + " | ".join(results) + " |",
+        "| --- | --- | --- | " + " | ".join("---" for _ in results) + " |",
+    ]
     for e in next(iter(episodes.values())):
         cells = []
         for label in results:
-            mine = next(x for x in episodes[label] if (x["condition"], x["episode"]) == (e["condition"], e["episode"]))
+            mine = next(
+                x for x in episodes[label] if (x["condition"], x["episode"]) == (e["condition"], e["episode"])
+            )
             text = "success" if mine["success"] else "fail"
             if mine["recovered"] is not None:
                 text += ", recovered" if mine["recovered"] else ", not recovered"
@@ -179,14 +238,25 @@ def write_outputs(out: Path, task: str, disturbed: str, results: dict, subtask_n
                 text += ", did not fire"  # the object was never lifted
             cells.append(text)
         lines.append(f"| {e['condition']} | {e['episode']} | {e['seed']} | " + " | ".join(cells) + " |")
-    lines += ["", "recovered: the disturbance fired and the policy then completed the subtask it interrupted."]
+    lines += [
+        "",
+        "recovered: the disturbance fired and the policy then completed the subtask it interrupted.",
+    ]
     (out / "results.md").write_text("\n".join(lines) + "\n")
     return [out / "results.md", out / "results.json", *written]
 
 
-def demo(checkpoints: list[Path] | None = None, task: str | None = None, condition: str | None = None,
-         episodes: int = 3, workers: int = 2, max_episode_steps: int | None = None, out: Path = Path("moedp-demo"),
-         overwrite: bool = False, precision: str = "fp32") -> int:
+def demo(
+    checkpoints: list[Path] | None = None,
+    task: str | None = None,
+    condition: str | None = None,
+    episodes: int = 3,
+    workers: int = 2,
+    max_episode_steps: int | None = None,
+    out: Path = Path("moedp-demo"),
+    overwrite: bool = False,
+    precision: str = "fp32",
+) -> int:
     """Roll the policies out (the bundled ones without `checkpoints`) and write the demo into `out`.
     `condition` (the condition grammar) picks the disturbed condition: its first disturbed one."""
     if episodes < 1:
@@ -206,9 +276,18 @@ def demo(checkpoints: list[Path] | None = None, task: str | None = None, conditi
     try:
         for label, policy in policies:
             print(f"{label}: {episodes} nominal + {episodes} {disturbed} episodes of {task}", flush=True)
-            results[label] = evaluate(policy, task, episodes=episodes, conditions=[NOMINAL, disturbed],
-                                      workers=workers, seed=DEMO_SEED, video_dir=raw / _slug(label),
-                                      videos_per_condition=1, max_steps=max_episode_steps, progress=True)
+            results[label] = evaluate(
+                policy,
+                task,
+                episodes=episodes,
+                conditions=[NOMINAL, disturbed],
+                workers=workers,
+                seed=DEMO_SEED,
+                video_dir=raw / _slug(label),
+                videos_per_condition=1,
+                max_steps=max_episode_steps,
+                progress=True,
+            )
         names = next(iter(results.values())).subtask_names
         written = write_outputs(out, task, disturbed, results, names)
     finally:
@@ -217,5 +296,3 @@ def demo(checkpoints: list[Path] | None = None, task: str | None = None, conditi
     print("wrote:\n" + "\n".join(f"  {p}" for p in written))
     print(f"done in {time.monotonic() - started:.0f} s")
     return 0
-
-

@@ -20,7 +20,10 @@ def synthetic_batch(batch: int, generator):
     """Skill 0 moves +x, skill 1 moves -y; the 'object' observation carries a one-hot skill id."""
     skill = torch.randint(0, 2, (batch,), generator=generator)
     pos = torch.rand(batch, 2, 3, generator=generator) * 2 - 1
-    obs = {"robot0_eef_pos": pos, "object": torch.nn.functional.one_hot(skill, 2).float()[:, None].expand(-1, 2, -1)}
+    obs = {
+        "robot0_eef_pos": pos,
+        "object": torch.nn.functional.one_hot(skill, 2).float()[:, None].expand(-1, 2, -1),
+    }
     direction = torch.tensor([[0.5, 0.0, 0.0], [0.0, -0.5, 0.0]])[skill]
     steps = torch.linspace(0.1, 1.0, 16)[None, :, None]
     action = torch.cat([direction[:, None] * steps, -pos[:, -1:, :].expand(-1, 16, -1) * 0.2], dim=-1)
@@ -37,14 +40,19 @@ def selfcheck(steps: int = 300, seed: int = 0) -> int:
     paper_dp = DiffusionPolicy(PolicyConfig(moe=None)).num_parameters()
     print(f"paper image config: MoE-DP {paper_moe / 1e6:.1f}M parameters, DP {paper_dp / 1e6:.1f}M")
 
-    stats = {"robot0_eef_pos": {"min": -np.ones(3), "max": np.ones(3)},
-             "object": {"min": np.zeros(2), "max": np.ones(2)},
-             "action": {"min": -np.ones(7) * 0.7, "max": np.ones(7) * 1.0}}
-    for name, moe in (("MoE-DP", MoEConfig(num_experts=4, top_k=1, load_balance_weight=0.1, entropy_weight=0.05)),
-                      ("DP", None)):
+    stats = {
+        "robot0_eef_pos": {"min": -np.ones(3), "max": np.ones(3)},
+        "object": {"min": np.zeros(2), "max": np.ones(2)},
+        "action": {"min": -np.ones(7) * 0.7, "max": np.ones(7) * 1.0},
+    }
+    for name, moe in (
+        ("MoE-DP", MoEConfig(num_experts=4, top_k=1, load_balance_weight=0.1, entropy_weight=0.05)),
+        ("DP", None),
+    ):
         config = PolicyConfig(
             encoder=EncoderConfig(cameras=(), lowdim={"robot0_eef_pos": 3, "object": 2}),
-            moe=moe, unet=UnetConfig(down_dims=(32, 64), step_embed_dim=32),
+            moe=moe,
+            unet=UnetConfig(down_dims=(32, 64), step_embed_dim=32),
             diffusion=DiffusionConfig(sampler="ddim", num_inference_steps=10),
         )
         policy = DiffusionPolicy(config)
@@ -65,9 +73,11 @@ def selfcheck(steps: int = 300, seed: int = 0) -> int:
         start = time.perf_counter()
         out = policy.predict_action(batch["obs"], generator=g)
         error = (out.action_pred - batch["action"]).abs().mean().item()
-        print(f"{name}: {policy.num_parameters() / 1e3:.0f}k parameters, {steps} steps in {train_s:.1f}s, "
-              f"last diffusion loss {logs['diffusion_loss']:.3f}, mean |action error| {error:.3f} "
-              f"(DDIM-10 on 256 samples in {time.perf_counter() - start:.2f}s)")
+        print(
+            f"{name}: {policy.num_parameters() / 1e3:.0f}k parameters, {steps} steps in {train_s:.1f}s, "
+            f"last diffusion loss {logs['diffusion_loss']:.3f}, mean |action error| {error:.3f} "
+            f"(DDIM-10 on 256 samples in {time.perf_counter() - start:.2f}s)"
+        )
         if out.routing is not None:
             chosen = out.routing.indices[:, -1, 0]
             for s in (0, 1):

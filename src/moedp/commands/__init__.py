@@ -27,8 +27,10 @@ from moedp.evaluation.conditions import ConditionError, check_conditions
 
 _warned: set[str] = set()
 
-CHECKPOINT_HELP = ("which weights: best or latest of --run, or a run folder (its best, else latest), a training "
-                   "checkpoint (RUN/checkpoints/<name>) or a policy folder, each a path or a Hub repo id org/name")
+CHECKPOINT_HELP = (
+    "which weights: best or latest of --run, or a run folder (its best, else latest), a training "
+    "checkpoint (RUN/checkpoints/<name>) or a policy folder, each a path or a Hub repo id org/name"
+)
 CHECKPOINT_DEFAULT = " (default: best if the run has one, else latest)"
 RUN_HELP = "run folder written by `moedp train` (runs/NAME), or a Hugging Face repo id org/name"
 
@@ -86,12 +88,23 @@ class _DeprecatedAlias(argparse.Action):
     def __call__(self, parser, namespace, values, option_string=None):
         if option_string not in _warned:
             _warned.add(option_string)
-            print(f"moedp {parser.prog.split()[-1]}: {option_string} is deprecated; use {self.new}", file=sys.stderr)
+            print(
+                f"moedp {parser.prog.split()[-1]}: {option_string} is deprecated; use {self.new}",
+                file=sys.stderr,
+            )
         setattr(namespace, self.dest, values)
 
 
 def deprecated_alias(parser: argparse.ArgumentParser, old: str, new: argparse.Action) -> None:
     """Accept `old` as a hidden spelling of the option `new` (what add_argument returned); it warns once."""
-    parser.add_argument(old, dest=new.dest, type=new.type, choices=new.choices, metavar=new.metavar,
-                        action=_DeprecatedAlias, new=new.option_strings[0], default=argparse.SUPPRESS,
-                        help=argparse.SUPPRESS)
+    parser.add_argument(
+        old,
+        dest=new.dest,
+        type=new.type,
+        choices=new.choices,
+        metavar=new.metavar,
+        action=_DeprecatedAlias,
+        new=new.option_strings[0],
+        default=argparse.SUPPRESS,
+        help=argparse.SUPPRESS,
+    )

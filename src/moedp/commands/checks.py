@@ -30,8 +30,10 @@ def check_task(name: str, option: str = "--task") -> tuple[tuple[str, ...], tupl
     try:
         return task_facts(name)
     except ValueError:
-        raise UsageError(f"{option + ' ' if option else ''}{name}: no such task{did_you_mean(name, task_names())} "
-                         f"(moedp tasks lists them: {', '.join(task_names())})") from None
+        raise UsageError(
+            f"{option + ' ' if option else ''}{name}: no such task{did_you_mean(name, task_names())} "
+            f"(moedp tasks lists them: {', '.join(task_names())})"
+        ) from None
 
 
 def check_conditions(task: str, conditions: str, option: str = "--condition") -> list[str]:
@@ -62,16 +64,19 @@ class CheckedRun:
             print(self.note)
 
 
-def check_run(run: str | os.PathLike, checkpoint: str | None = None, option: str = "--run",
-              need_task: bool = True) -> CheckedRun:
+def check_run(
+    run: str | os.PathLike, checkpoint: str | None = None, option: str = "--run", need_task: bool = True
+) -> CheckedRun:
     """Open `run` (a folder or a Hub repo id), read its config and find the weights that
     --checkpoint names, by moedp.run_folder's rule; every problem is a UsageError naming `option`."""
     from moedp.run_folder import RunFolderError, open_run
 
     local = Path(run)
     if _looks_local(run) and not local.exists():
-        raise UsageError(f"{option} {run}: no such folder; expected a run folder written by `moedp train`"
-                         f"{_nearby_runs(local)}")
+        raise UsageError(
+            f"{option} {run}: no such folder; expected a run folder written by `moedp train`"
+            f"{_nearby_runs(local)}"
+        )
     if local.is_file():
         raise UsageError(f"{option} {run}: a file, not a run folder written by `moedp train`")
     try:
@@ -80,11 +85,15 @@ def check_run(run: str | os.PathLike, checkpoint: str | None = None, option: str
     except RunFolderError as err:
         raise UsageError(str(err)) from None
     if not isinstance(config, dict):
-        raise UsageError(f"{folder.config_path}: expected a JSON object (a run's config), got {type(config).__name__}")
+        raise UsageError(
+            f"{folder.config_path}: expected a JSON object (a run's config), got {type(config).__name__}"
+        )
     task = config.get("task")
     if need_task and not task:
-        raise UsageError(f"{folder.config_path}: no 'task' key; this run was trained on a dataset without a "
-                         "simulation task, so there is nothing to roll out")
+        raise UsageError(
+            f"{folder.config_path}: no 'task' key; this run was trained on a dataset without a "
+            "simulation task, so there is nothing to roll out"
+        )
     said = io.StringIO()
     try:
         with contextlib.redirect_stdout(said):  # the fallback note waits until every check passed
@@ -93,8 +102,10 @@ def check_run(run: str | os.PathLike, checkpoint: str | None = None, option: str
         raise UsageError(str(err)) from None
     missing = [f for f in ("config.json", "model.safetensors") if not (policy_dir / f).is_file()]
     if missing:
-        raise UsageError(f"--checkpoint {name}: {policy_dir} lacks {' and '.join(missing)}; the run has no weights "
-                         "there (runs exported without weights cannot be evaluated)")
+        raise UsageError(
+            f"--checkpoint {name}: {policy_dir} lacks {' and '.join(missing)}; the run has no weights "
+            "there (runs exported without weights cannot be evaluated)"
+        )
     return CheckedRun(folder, config, task, name, policy_dir, said.getvalue().strip())
 
 
@@ -104,11 +115,15 @@ def check_policy_path(path: str | os.PathLike, option: str = "--checkpoint") -> 
     from moedp.run_folder import CHECKPOINT_NAMES, RunFolder, RunFolderError, resolve_policy_path
 
     if str(path) in CHECKPOINT_NAMES:
-        raise UsageError(f"{option} {path}: names a checkpoint of --run, and this command has no --run; give the "
-                         f"run folder (its best, else latest), RUN/checkpoints/{path} or a policy folder")
+        raise UsageError(
+            f"{option} {path}: names a checkpoint of --run, and this command has no --run; give the "
+            f"run folder (its best, else latest), RUN/checkpoints/{path} or a policy folder"
+        )
     if _looks_local(path) and not Path(path).exists():
-        raise UsageError(f"{option} {path}: no such file or folder; expected a run folder, a training checkpoint "
-                         "or a policy folder")
+        raise UsageError(
+            f"{option} {path}: no such file or folder; expected a run folder, a training checkpoint "
+            "or a policy folder"
+        )
     try:
         _, policy_dir = resolve_policy_path(path)
     except RunFolderError as err:  # the run folder's message names --run; here it is --checkpoint
@@ -141,8 +156,10 @@ DEVICE = re.compile(r"(cpu|cuda|cuda:\d+|mps|meta|xpu(:\d+)?)")
 def check_device_spelling(name: str | None, option: str = "--device") -> None:
     """A --device that torch could never parse is refused before torch is imported."""
     if name is not None and not DEVICE.fullmatch(name):
-        raise UsageError(f"{option} {name}: not a torch device; expected cpu, cuda, cuda:N or mps"
-                         f"{did_you_mean(name, ('cpu', 'cuda', 'mps'))}")
+        raise UsageError(
+            f"{option} {name}: not a torch device; expected cpu, cuda, cuda:N or mps"
+            f"{did_you_mean(name, ('cpu', 'cuda', 'mps'))}"
+        )
 
 
 def device_problem(name: str) -> str | None:

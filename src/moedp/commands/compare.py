@@ -14,10 +14,17 @@ from pathlib import Path
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("a", type=Path, help="run folders, or a folder holding them (the reference)")
     parser.add_argument("b", type=Path, help="the runs to set beside them")
-    parser.add_argument("--labels", nargs=2, default=["A", "B"], metavar=("LABEL_A", "LABEL_B"),
-                        help="column labels of the two sides (default A B)")
+    parser.add_argument(
+        "--labels",
+        nargs=2,
+        default=["A", "B"],
+        metavar=("LABEL_A", "LABEL_B"),
+        help="column labels of the two sides (default A B)",
+    )
     parser.add_argument("--out", type=Path, help="also write the markdown to this file")
-    parser.add_argument("--overwrite", action="store_true", help="replace --out if it exists (default: refuse)")
+    parser.add_argument(
+        "--overwrite", action="store_true", help="replace --out if it exists (default: refuse)"
+    )
 
 
 def run(args: argparse.Namespace) -> int:

@@ -14,11 +14,19 @@ from pathlib import Path
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--root", type=Path, default=Path("runs/cpu_lowdim"),
-                        help="folder holding the run folders (default: runs/cpu_lowdim)")
-    parser.add_argument("--to", type=Path, default=Path("results/cpu_lowdim"),
-                        help="where the exported runs go, same layout; files there are replaced "
-                             "(default: results/cpu_lowdim)")
+    parser.add_argument(
+        "--root",
+        type=Path,
+        default=Path("runs/cpu_lowdim"),
+        help="folder holding the run folders (default: runs/cpu_lowdim)",
+    )
+    parser.add_argument(
+        "--to",
+        type=Path,
+        default=Path("results/cpu_lowdim"),
+        help="where the exported runs go, same layout; files there are replaced "
+        "(default: results/cpu_lowdim)",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -31,5 +39,7 @@ def run(args: argparse.Namespace) -> int:
     from moedp.report.export import export_runs
 
     done = export_runs(args.root, args.to)
-    print(f"copied {done.copied} files from {args.root} to {args.to}; {done.weights} runs there have kept weights")
+    print(
+        f"copied {done.copied} files from {args.root} to {args.to}; {done.weights} runs there have kept weights"
+    )
     return 0

@@ -7,9 +7,13 @@ from pathlib import Path
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("inputs", nargs="+", type=Path, help="demo files of one task and environment, in order")
+    parser.add_argument(
+        "inputs", nargs="+", type=Path, help="demo files of one task and environment, in order"
+    )
     parser.add_argument("--out", type=Path, required=True, help="the merged hdf5 file to write")
-    parser.add_argument("--overwrite", action="store_true", help="replace --out if it exists (default: refuse)")
+    parser.add_argument(
+        "--overwrite", action="store_true", help="replace --out if it exists (default: refuse)"
+    )
 
 
 def run(args: argparse.Namespace) -> int:

@@ -62,32 +62,65 @@ def finite_positive(limit: float = math.inf):
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--run", required=True, type=Path, help=RUN_HELP)
     parser.add_argument("--checkpoint", help=CHECKPOINT_HELP + CHECKPOINT_DEFAULT)
-    parser.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1; others need a token)")
-    parser.add_argument("--port", type=port_number, default=DEFAULT_PORT,
-                        help=f"default {DEFAULT_PORT}; 0 picks a free one")
-    parser.add_argument("--token", help="shared secret every connection must present (required off loopback; "
-                        "visible in ps: prefer --token-file or $" + TOKEN_ENV + ")")
-    parser.add_argument("--token-file", type=Path, help="read the token from this file's first line (any UTF-8)")
-    parser.add_argument("--device", default="cpu", help="torch device for the policy, e.g. cuda (default cpu)")
+    parser.add_argument(
+        "--host", default="127.0.0.1", help="address to bind (default 127.0.0.1; others need a token)"
+    )
+    parser.add_argument(
+        "--port", type=port_number, default=DEFAULT_PORT, help=f"default {DEFAULT_PORT}; 0 picks a free one"
+    )
+    parser.add_argument(
+        "--token",
+        help="shared secret every connection must present (required off loopback; "
+        "visible in ps: prefer --token-file or $" + TOKEN_ENV + ")",
+    )
+    parser.add_argument(
+        "--token-file", type=Path, help="read the token from this file's first line (any UTF-8)"
+    )
+    parser.add_argument(
+        "--device", default="cpu", help="torch device for the policy, e.g. cuda (default cpu)"
+    )
     parser.add_argument("--precision", choices=PRECISIONS, default="fp32", help=PRECISION_HELP)
     parser.add_argument("--sampler", choices=("ddpm", "ddim"), help="default: the run's own sampler")
-    parser.add_argument("--num-inference-steps", type=positive(int), help="denoising steps (default: the run's)")
-    parser.add_argument("--prefetch", type=int, default=0, metavar="Q",
-                        help="asynchronous step: predict the next chunk while the robot executes the last Q "
-                        "actions of the current one, so it never waits for a prediction that takes under Q "
-                        "control steps (0: synchronous, the default; at most horizon - n_obs_steps - "
-                        "n_action_steps, 6 for the presets)")
+    parser.add_argument(
+        "--num-inference-steps", type=positive(int), help="denoising steps (default: the run's)"
+    )
+    parser.add_argument(
+        "--prefetch",
+        type=int,
+        default=0,
+        metavar="Q",
+        help="asynchronous step: predict the next chunk while the robot executes the last Q "
+        "actions of the current one, so it never waits for a prediction that takes under Q "
+        "control steps (0: synchronous, the default; at most horizon - n_obs_steps - "
+        "n_action_steps, 6 for the presets)",
+    )
     parser.add_argument("--blend", choices=BLENDS, default="replace", help=BLEND_HELP + " (default replace)")
-    parser.add_argument("--simulate-latency-ms", type=float, default=0.0, metavar="MS",
-                        help="add MS to every prediction, to try a control loop against a slower computer "
-                        "or network (default 0)")
-    parser.add_argument("--max-message-mb", type=finite_positive(MAX_MESSAGE_MB),
-                        default=DEFAULT_MAX_MESSAGE_BYTES / 2**20,
-                        help="largest request accepted, in MiB (bigger ones close the connection, code 1009)")
-    parser.add_argument("--idle-timeout-s", type=finite_positive(), default=DEFAULT_IDLE_TIMEOUT_S,
-                        help=f"close a connection silent this long (default {DEFAULT_IDLE_TIMEOUT_S:g})")
-    parser.add_argument("--max-connections", type=positive(int), default=DEFAULT_MAX_CONNECTIONS,
-                        help=f"connections open at once; more get HTTP 503 (default {DEFAULT_MAX_CONNECTIONS})")
+    parser.add_argument(
+        "--simulate-latency-ms",
+        type=float,
+        default=0.0,
+        metavar="MS",
+        help="add MS to every prediction, to try a control loop against a slower computer "
+        "or network (default 0)",
+    )
+    parser.add_argument(
+        "--max-message-mb",
+        type=finite_positive(MAX_MESSAGE_MB),
+        default=DEFAULT_MAX_MESSAGE_BYTES / 2**20,
+        help="largest request accepted, in MiB (bigger ones close the connection, code 1009)",
+    )
+    parser.add_argument(
+        "--idle-timeout-s",
+        type=finite_positive(),
+        default=DEFAULT_IDLE_TIMEOUT_S,
+        help=f"close a connection silent this long (default {DEFAULT_IDLE_TIMEOUT_S:g})",
+    )
+    parser.add_argument(
+        "--max-connections",
+        type=positive(int),
+        default=DEFAULT_MAX_CONNECTIONS,
+        help=f"connections open at once; more get HTTP 503 (default {DEFAULT_MAX_CONNECTIONS})",
+    )
 
 
 def resolve_token(args: argparse.Namespace) -> str | None:
@@ -134,8 +167,12 @@ def prefetch_problem(prefetch: int, policy_section: dict) -> str | None:
     from moedp.policy.runner import check_prefetch
 
     defaults = PolicyConfig()
-    shape = SimpleNamespace(**{key: policy_section.get(key, getattr(defaults, key))
-                               for key in ("horizon", "n_obs_steps", "n_action_steps")})
+    shape = SimpleNamespace(
+        **{
+            key: policy_section.get(key, getattr(defaults, key))
+            for key in ("horizon", "n_obs_steps", "n_action_steps")
+        }
+    )
     try:
         check_prefetch(prefetch, "replace", shape)
     except ValueError as err:
@@ -146,13 +183,17 @@ def prefetch_problem(prefetch: int, policy_section: dict) -> str | None:
 def run(args: argparse.Namespace) -> int:
     token = resolve_token(args)
     if not is_loopback(args.host) and not token:  # before loading anything
-        raise UsageError(f"--host {args.host} needs --token, --token-file or ${TOKEN_ENV} (every "
-                         "connection must present it); bind to 127.0.0.1 for local use")
+        raise UsageError(
+            f"--host {args.host} needs --token, --token-file or ${TOKEN_ENV} (every "
+            "connection must present it); bind to 127.0.0.1 for local use"
+        )
     problem = check_device(args.device)
     if problem is not None:
         raise UsageError(problem)
     if not 0 <= args.simulate_latency_ms < math.inf:
-        raise UsageError(f"--simulate-latency-ms must be a finite number >= 0, got {args.simulate_latency_ms:g}")
+        raise UsageError(
+            f"--simulate-latency-ms must be a finite number >= 0, got {args.simulate_latency_ms:g}"
+        )
     if args.blend != "replace" and not args.prefetch:
         raise UsageError(f"--blend {args.blend} blends prefetched chunks: give --prefetch Q too")
     from moedp.policy import CheckpointError, DiffusionPolicy
@@ -171,19 +212,33 @@ def run(args: argparse.Namespace) -> int:
         precision_note = apply_precision(policy, args.precision, args.device)
         skills_path = run.skill_map_path
         skills = SkillMap.load(skills_path) if policy.moe is not None and skills_path.is_file() else None
-        service = PolicyService(policy, skills, args.sampler, args.num_inference_steps, args.prefetch, args.blend,
-                                args.simulate_latency_ms / 1e3)
-        server = PolicyServer(service,
-                              host=args.host, port=args.port, token=token,
-                              max_message_bytes=int(args.max_message_mb * 2**20),
-                              idle_timeout_s=args.idle_timeout_s, max_connections=args.max_connections)
+        service = PolicyService(
+            policy,
+            skills,
+            args.sampler,
+            args.num_inference_steps,
+            args.prefetch,
+            args.blend,
+            args.simulate_latency_ms / 1e3,
+        )
+        server = PolicyServer(
+            service,
+            host=args.host,
+            port=args.port,
+            token=token,
+            max_message_bytes=int(args.max_message_mb * 2**20),
+            idle_timeout_s=args.idle_timeout_s,
+            max_connections=args.max_connections,
+        )
     except (RunFolderError, CheckpointError, SkillMapError, ValueError) as err:
         raise SystemExit(f"moedp serve: {err}") from None
     c = policy.config
-    print(f"moedp serve: {args.run} ({name}, {'MoE-DP' if policy.moe is not None else 'DP'}), "
-          f"obs {sorted([*c.encoder.lowdim, *c.encoder.cameras])}, action {c.n_action_steps} x {c.action_dim}, "
-          f"skills {'from ' + str(skills_path) if skills else 'none'}; "
-          f"{f'prefetch {args.prefetch} ({args.blend})' if args.prefetch else 'synchronous'}; {precision_note}")
+    print(
+        f"moedp serve: {args.run} ({name}, {'MoE-DP' if policy.moe is not None else 'DP'}), "
+        f"obs {sorted([*c.encoder.lowdim, *c.encoder.cameras])}, action {c.n_action_steps} x {c.action_dim}, "
+        f"skills {'from ' + str(skills_path) if skills else 'none'}; "
+        f"{f'prefetch {args.prefetch} ({args.blend})' if args.prefetch else 'synchronous'}; {precision_note}"
+    )
     try:
         server.start()
     except (OSError, OverflowError) as err:  # e.g. address already in use

@@ -10,31 +10,25 @@ from __future__ import annotations
 TASKS: dict[str, tuple[str, str]] = {
     "table_cleanup": (
         "pick_red_cube place_red_cube pick_green_cube place_green_cube pick_blue_cube place_blue_cube",
-        "red_cube green_cube blue_cube"),
-    "hammer_cleanup": (
-        "open_drawer hammer_in_drawer close_drawer",
-        "hammer"),
-    "mug_cleanup": (
-        "open_drawer mug_in_drawer close_drawer",
-        "mug"),
-    "kitchen": (
-        "stove_on pot_on_stove bread_in_pot pot_served stove_off",
-        "bread pot"),
-    "kitchen_cleanup": (
-        "open_drawer hammer_in_drawer close_drawer pot_on_cabinet",
-        "hammer"),
+        "red_cube green_cube blue_cube",
+    ),
+    "hammer_cleanup": ("open_drawer hammer_in_drawer close_drawer", "hammer"),
+    "mug_cleanup": ("open_drawer mug_in_drawer close_drawer", "mug"),
+    "kitchen": ("stove_on pot_on_stove bread_in_pot pot_served stove_off", "bread pot"),
+    "kitchen_cleanup": ("open_drawer hammer_in_drawer close_drawer pot_on_cabinet", "hammer"),
     "coffee_preparation": (
         "pick_mug mug_on_tray open_lid open_drawer pick_pod pod_in_holder close_lid",
-        "mug"),
+        "mug",
+    ),
     "pick_two_cubes": (
         "pick_green_cube place_green_cube pick_red_cube place_red_cube",
-        "green_cube red_cube"),
-    "duck_place_drawer_close": (
-        "pick_duck place_duck close_drawer",
-        "duck"),
+        "green_cube red_cube",
+    ),
+    "duck_place_drawer_close": ("pick_duck place_duck close_drawer", "duck"),
     "duck_place_bowl_transport": (
         "pick_duck place_duck pick_strawberry place_strawberry pick_bowl place_bowl",
-        "duck strawberry"),
+        "duck strawberry",
+    ),
 }
 
 

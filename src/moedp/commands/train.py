@@ -15,33 +15,64 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     from moedp.training.presets import PRESETS
 
     parser.add_argument("--task", help="simulation task (moedp tasks); its demos default to data/<task>.hdf5")
-    parser.add_argument("--dataset", help="demonstrations: an hdf5 file (ours, robomimic or MimicGen layout), a "
-                        "LeRobot v3 folder, or a Hugging Face dataset repo id org/name[@revision][/FILE.hdf5]")
+    parser.add_argument(
+        "--dataset",
+        help="demonstrations: an hdf5 file (ours, robomimic or MimicGen layout), a "
+        "LeRobot v3 folder, or a Hugging Face dataset repo id org/name[@revision][/FILE.hdf5]",
+    )
     parser.add_argument("--policy", choices=list(VARIANTS), default=MOE_DP, help=variants_help())
-    parser.add_argument("--preset", choices=sorted(PRESETS), default="cpu_lowdim",
-                        help="the settings --set starts from: cpu_lowdim (default; state only, sized for 2 cores), "
-                             "cpu_image (both cameras, small; CPU smoke scale), paper_image (the paper's; a GPU job)")
+    parser.add_argument(
+        "--preset",
+        choices=sorted(PRESETS),
+        default="cpu_lowdim",
+        help="the settings --set starts from: cpu_lowdim (default; state only, sized for 2 cores), "
+        "cpu_image (both cameras, small; CPU smoke scale), paper_image (the paper's; a GPU job)",
+    )
     parser.add_argument("--out", help="run folder to create, e.g. runs/table_cleanup_moe")
     parser.add_argument("--seed", type=int, default=None, help="default 0 (a resumed run keeps its own)")
     parser.add_argument("--num-demos", type=positive(int), help="train on the first N demos of the file")
-    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                        help="override a config value, e.g. --set optim.lr=3e-4 --set policy.moe.top_k=1; "
-                             "--print-config shows every key")
-    parser.add_argument("--set-file", type=Path, metavar="FILE",
-                        help="KEY=VALUE lines applied before --set ('#' starts a comment), e.g. the best.set of "
-                             "moedp sweep --auto-moe")
-    parser.add_argument("--resume", metavar="RUN", help="continue the run in this folder from its last checkpoint")
-    parser.add_argument("--print-config", action="store_true",
-                        help="print the resolved config as JSON (every --set key) and exit, training and writing "
-                             "nothing")
-    max_train_steps = parser.add_argument("--max-train-steps", type=positive(int),
-                                          help="stop (with a checkpoint) after this many optimiser steps in total")
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a config value, e.g. --set optim.lr=3e-4 --set policy.moe.top_k=1; "
+        "--print-config shows every key",
+    )
+    parser.add_argument(
+        "--set-file",
+        type=Path,
+        metavar="FILE",
+        help="KEY=VALUE lines applied before --set ('#' starts a comment), e.g. the best.set of "
+        "moedp sweep --auto-moe",
+    )
+    parser.add_argument(
+        "--resume", metavar="RUN", help="continue the run in this folder from its last checkpoint"
+    )
+    parser.add_argument(
+        "--print-config",
+        action="store_true",
+        help="print the resolved config as JSON (every --set key) and exit, training and writing nothing",
+    )
+    max_train_steps = parser.add_argument(
+        "--max-train-steps",
+        type=positive(int),
+        help="stop (with a checkpoint) after this many optimiser steps in total",
+    )
     deprecated_alias(parser, "--max-steps", max_train_steps)
-    parser.add_argument("--debug", action="store_true", help="show the traceback of a dataset or checkpoint error")
+    parser.add_argument(
+        "--debug", action="store_true", help="show the traceback of a dataset or checkpoint error"
+    )
 
 
-KEY_ALIASES = {"learning_rate": "lr", "epochs": "num_epochs", "batch": "batch_size", "experts": "num_experts",
-               "topk": "top_k", "steps": "max_steps"}  # what people type from other trainers
+KEY_ALIASES = {
+    "learning_rate": "lr",
+    "epochs": "num_epochs",
+    "batch": "batch_size",
+    "experts": "num_experts",
+    "topk": "top_k",
+    "steps": "max_steps",
+}  # what people type from other trainers
 
 
 def option_hints(option: str, value: str) -> list[str]:
@@ -56,7 +87,11 @@ def option_hints(option: str, value: str) -> list[str]:
     if name in leaves:
         keys = leaves[name]
     else:
-        keys = [key for leaf in difflib.get_close_matches(name, list(leaves), n=1, cutoff=0.8) for key in leaves[leaf]]
+        keys = [
+            key
+            for leaf in difflib.get_close_matches(name, list(leaves), n=1, cutoff=0.8)
+            for key in leaves[leaf]
+        ]
         keys += difflib.get_close_matches(name, [k for ks in leaves.values() for k in ks], n=1, cutoff=0.8)
     return [f"--set {key}={value or 'VALUE'}" for key in dict.fromkeys(keys)][:3]
 
@@ -97,7 +132,9 @@ def run(args: argparse.Namespace) -> int:
         resume = True
     else:
         if not args.out and not args.print_config:
-            raise UsageError("--out RUN_DIR is required (or --resume RUN_DIR; --print-config to see the config)")
+            raise UsageError(
+                "--out RUN_DIR is required (or --resume RUN_DIR; --print-config to see the config)"
+            )
         run_dir = Path(args.out or ".")
         if args.out and RunFolder(run_dir).config_path.exists():
             raise UsageError(f"--out {run_dir} already holds a run; continue it with --resume {run_dir}")
@@ -114,11 +151,14 @@ def run(args: argparse.Namespace) -> int:
     from moedp.training.trainer import TrainingInterrupted, train
 
     try:  # a failed start leaves no run folder behind (it would block --out)
-        summary = train(config, run_dir, resume=resume, until_step=args.max_train_steps,
-                        note_prefix="moedp train: ")
+        summary = train(
+            config, run_dir, resume=resume, until_step=args.max_train_steps, note_prefix="moedp train: "
+        )
     except TrainingInterrupted as e:
-        print(f"moedp train: {e}; {RunFolder(run_dir).checkpoint('latest')} holds it; continue with: "
-              f"moedp train --resume {run_dir}")
+        print(
+            f"moedp train: {e}; {RunFolder(run_dir).checkpoint('latest')} holds it; continue with: "
+            f"moedp train --resume {run_dir}"
+        )
         return 128 + e.signal_number
     except MoedpError as e:  # a config, data, checkpoint or training error: one line
         if args.debug:
@@ -140,8 +180,9 @@ def resumed_config(run_dir: Path, args: argparse.Namespace):
 
     config_path = RunFolder(run_dir).config_path
     if not config_path.is_file():
-        raise UsageError(f"--resume {run_dir}: no {config_path.name} there; expected a run folder written by "
-                         "moedp train")
+        raise UsageError(
+            f"--resume {run_dir}: no {config_path.name} there; expected a run folder written by moedp train"
+        )
     try:
         config = TrainConfig.from_dict(json.loads(config_path.read_text()))
     except (TypeError, ValueError) as e:  # json.JSONDecodeError is a ValueError
@@ -163,8 +204,14 @@ def build_config(args: argparse.Namespace):
     if args.task is not None:
         check_task(args.task)
     try:  # sizes the data decides stay at -1: the Trainer reads them from the dataset
-        config = resolve_config(args.preset, args.task, args.policy, args.set,
-                                seed=args.seed if args.seed is not None else 0, num_demos=args.num_demos)
+        config = resolve_config(
+            args.preset,
+            args.task,
+            args.policy,
+            args.set,
+            seed=args.seed if args.seed is not None else 0,
+            num_demos=args.num_demos,
+        )
     except ConfigError as e:
         raise UsageError(f"{e}{_close_keys(str(e))}") from None
     if args.dataset:
@@ -173,14 +220,18 @@ def build_config(args: argparse.Namespace):
         except HubError as e:
             raise UsageError(str(e)) from None
         if not Path(config.data.dataset).exists():
-            raise UsageError(f"--dataset {args.dataset}: no such file or folder; expected an hdf5 file, a LeRobot v3 "
-                             "folder or a Hugging Face dataset repo id org/name")
+            raise UsageError(
+                f"--dataset {args.dataset}: no such file or folder; expected an hdf5 file, a LeRobot v3 "
+                "folder or a Hugging Face dataset repo id org/name"
+            )
     elif config.data.dataset:  # --set data.dataset=...
         if not Path(config.data.dataset).expanduser().exists():
             raise UsageError(f"--set data.dataset={config.data.dataset}: no such file or folder")
     elif not args.print_config and not (default := Path("data") / f"{args.task}.hdf5").exists():
-        raise UsageError(f"--task {args.task}: its demos {default} do not exist; collect them (moedp collect --task "
-                         f"{args.task} --episodes 100 --out {default}) or give --dataset")
+        raise UsageError(
+            f"--task {args.task}: its demos {default} do not exist; collect them (moedp collect --task "
+            f"{args.task} --episodes 100 --out {default}) or give --dataset"
+        )
     return config
 
 
@@ -204,13 +255,17 @@ def _refuse_changes_on_resume(config, args: argparse.Namespace) -> None:
     from moedp.training.config import overridden_values
 
     if args.seed is not None and args.seed != config.seed:
-        raise UsageError(f"--resume: the run's seed is {config.seed}; --seed {args.seed} would change it "
-                         "(start a new run with --out to train with another seed)")
+        raise UsageError(
+            f"--resume: the run's seed is {config.seed}; --seed {args.seed} would change it "
+            "(start a new run with --out to train with another seed)"
+        )
     if args.set:
         try:
             changed = overridden_values(config, args.set)
         except (TypeError, ValueError) as e:
             raise UsageError(f"--resume: {e}{_close_keys(str(e))}") from None
         if changed:
-            raise UsageError(f"--resume: --set would change the run's config ({'; '.join(changed)}); "
-                             "a resumed run continues as configured (start a new run with --out instead)")
+            raise UsageError(
+                f"--resume: --set would change the run's config ({'; '.join(changed)}); "
+                "a resumed run continues as configured (start a new run with --out instead)"
+            )

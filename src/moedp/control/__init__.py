@@ -17,8 +17,11 @@ from moedp.control.order import ControlError, completion_order, followed_order, 
 
 # The controllers import torch (through the policy's RouterOverride): loaded on first use, so that
 # `moedp control --help`, which imports this package, stays instant.
-_LAZY = {"Command": "moedp.control.base", "SkillController": "moedp.control.base",
-         "OracleController": "moedp.control.oracle"}
+_LAZY = {
+    "Command": "moedp.control.base",
+    "SkillController": "moedp.control.base",
+    "OracleController": "moedp.control.oracle",
+}
 
 
 def __getattr__(name: str):
@@ -29,5 +32,13 @@ def __getattr__(name: str):
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
-__all__ = ["Command", "ControlError", "OracleController", "SkillController", "completion_order", "followed_order",
-           "next_unfinished", "parse_order"]
+__all__ = [
+    "Command",
+    "ControlError",
+    "OracleController",
+    "SkillController",
+    "completion_order",
+    "followed_order",
+    "next_unfinished",
+    "parse_order",
+]

@@ -37,6 +37,7 @@ from moedp.policy.moe import RouterOverride
 @dataclass(frozen=True)
 class Command:
     """Run subtask `subtask` (0-based) with the experts the skill map gives it, or expert `expert`."""
+
     subtask: int | None = None
     expert: int | None = None
 
@@ -52,8 +53,12 @@ class EpisodeLog:
     queries: int = 0  # questions put to an outside agent (the VLM)
 
     def to_json(self) -> dict:
-        return {"fallbacks": dict(self.fallbacks), "forced_calls": self.forced_calls, "queries": self.queries,
-                "commands": self.commands}
+        return {
+            "fallbacks": dict(self.fallbacks),
+            "forced_calls": self.forced_calls,
+            "queries": self.queries,
+            "commands": self.commands,
+        }
 
 
 class SkillController:
@@ -61,17 +66,29 @@ class SkillController:
     indices; `max_experts` caps how many of a subtask's experts are forced at once (the policy's
     top_k, so the forced mixture looks like one the router produced in training); `policy` (the
     DiffusionPolicy) is needed for expert_choice="masked" only."""
+
     name = "controller"
     frame_request: tuple[str, int] | None = None  # ask evaluate for info["frame"]
 
-    def __init__(self, skills, order: Sequence[int], max_experts: int, expert_choice: str = "shares",
-                 policy=None, context=None):
+    def __init__(
+        self,
+        skills,
+        order: Sequence[int],
+        max_experts: int,
+        expert_choice: str = "shares",
+        policy=None,
+        context=None,
+    ):
         if max_experts < 1:
             raise ControlError(f"max_experts must be >= 1, got {max_experts}")
         if expert_choice not in EXPERT_CHOICES:
-            raise ControlError(f"--expert-choice {expert_choice!r}: expected one of {', '.join(EXPERT_CHOICES)}")
+            raise ControlError(
+                f"--expert-choice {expert_choice!r}: expected one of {', '.join(EXPERT_CHOICES)}"
+            )
         if expert_choice.startswith("masked") and getattr(policy, "moe", None) is None:
-            raise ControlError(f"--expert-choice {expert_choice} needs the MoE-DP policy (its router); none was given")
+            raise ControlError(
+                f"--expert-choice {expert_choice} needs the MoE-DP policy (its router); none was given"
+            )
         self.skills, self.order, self.max_experts = skills, list(order), max_experts
         self.expert_choice, self.policy, self.context = expert_choice, policy, context
         self._views: dict[int, Callable[[dict], dict] | None] = {}  # env slot -> this call's view
@@ -98,8 +115,9 @@ class SkillController:
         log = self.logs[self._episode[env_index]]
         if command != self._last[env_index]:
             label = command.label(self.subtask_names) if command is not None else "router"
-            log.commands.append({"step": info.get("step"), "subtask_index": int(info["subtask_index"]),
-                                 "command": label})
+            log.commands.append(
+                {"step": info.get("step"), "subtask_index": int(info["subtask_index"]), "command": label}
+            )
             self._last[env_index] = command
         self._views[env_index] = None
         if command is None:
@@ -144,8 +162,10 @@ class SkillController:
         """{expert: share} the skill map gives the subtask, largest first."""
         shares = self.skills.shares_for(subtask)
         if not shares:
-            raise ControlError(f"the skill map has no expert for subtask {self.subtask_names[subtask]!r} "
-                               f"(no routed demo step was labelled with it); rebuild it with more demos")
+            raise ControlError(
+                f"the skill map has no expert for subtask {self.subtask_names[subtask]!r} "
+                f"(no routed demo step was labelled with it); rebuild it with more demos"
+            )
         return shares
 
     def subtask_override(self, subtask: int) -> RouterOverride:
@@ -161,7 +181,9 @@ class SkillController:
         policy = self.policy
         allowed = list(self.subtask_experts(subtask))
         device = next(policy.parameters()).device
-        batch = {key: torch.from_numpy(np.asarray(value)[None, None]).to(device) for key, value in obs.items()}
+        batch = {
+            key: torch.from_numpy(np.asarray(value)[None, None]).to(device) for key, value in obs.items()
+        }
         batch = {key: value.float() if value.is_floating_point() else value for key, value in batch.items()}
         with torch.no_grad():
             logits = policy.moe.router(policy.encoder(batch, policy.normalizer))[0, -1].float().cpu()

@@ -33,14 +33,16 @@ EEF_KEY = "robot0_eef_pos"
 class ObjectColumns:
     """Where one object lives in obs["object"]: all its columns, and (movables only) its
     position and its offset from the gripper (position - gripper, world frame)."""
+
     name: str
     columns: np.ndarray
     pos: slice | None = None
     to_eef: slice | None = None
 
 
-def object_columns(layout: Sequence[tuple[str, int]], movables: Sequence[str],
-                   fixtures: Sequence[str]) -> list[ObjectColumns]:
+def object_columns(
+    layout: Sequence[tuple[str, int]], movables: Sequence[str], fixtures: Sequence[str]
+) -> list[ObjectColumns]:
     """Group an env's `object_layout` ([(label, size)]) by object: a movable's "<m>_pos",
     "<m>_quat", "<m>_to_robot0_eef_pos"; a fixture's joints ("<fixture>_<joint>")."""
     spans, start = {}, 0
@@ -48,8 +50,12 @@ def object_columns(layout: Sequence[tuple[str, int]], movables: Sequence[str],
         spans[label] = slice(start, start + size)
         start += size
     labels = {m: (f"{m}_pos", f"{m}_quat", f"{m}_to_robot0_eef_pos") for m in movables}
-    objects = [ObjectColumns(m, np.r_[tuple(spans[label] for label in labels[m])], spans[labels[m][0]], spans[labels[m][2]])
-               for m in movables]
+    objects = [
+        ObjectColumns(
+            m, np.r_[tuple(spans[label] for label in labels[m])], spans[labels[m][0]], spans[labels[m][2]]
+        )
+        for m in movables
+    ]
     claimed = {label for triple in labels.values() for label in triple}
     for fixture in fixtures:
         joints = [label for label in spans if label not in claimed and label.startswith(fixture + "_")]
@@ -62,6 +68,7 @@ def object_columns(layout: Sequence[tuple[str, int]], movables: Sequence[str],
 class ContextChoice:
     """While `subtask` is commanded, `objects` are shown as in demo step `demo_step` (a row of
     the context's demo arrays)."""
+
     subtask: int
     objects: tuple[str, ...]
     demo_step: int
@@ -73,12 +80,20 @@ class DemoContext:
     trained on: their raw low-dim observations and subtask labels, matched in the policy's
     normalised units."""
 
-    def __init__(self, policy, objects: list[ObjectColumns], subtask_names: Sequence[str],
-                 demo_obs: dict[str, np.ndarray], labels: np.ndarray):
+    def __init__(
+        self,
+        policy,
+        objects: list[ObjectColumns],
+        subtask_names: Sequence[str],
+        demo_obs: dict[str, np.ndarray],
+        labels: np.ndarray,
+    ):
         lowdim = dict(policy.config.encoder.lowdim)
         if OBJECT_KEY not in lowdim or EEF_KEY not in lowdim:
-            raise ControlError(f"--context demo needs the policy to read {OBJECT_KEY!r} and {EEF_KEY!r} "
-                               f"(policy.encoder.lowdim has {', '.join(lowdim)})")
+            raise ControlError(
+                f"--context demo needs the policy to read {OBJECT_KEY!r} and {EEF_KEY!r} "
+                f"(policy.encoder.lowdim has {', '.join(lowdim)})"
+            )
         self.policy, self.keys = policy, list(lowdim)
         self.objects, self.subtask_names = objects, list(subtask_names)
         self.owned = {o.name: object_subtasks(o.name, self.subtask_names) for o in objects}
@@ -101,15 +116,21 @@ class DemoContext:
 
         env = sim.make_env(task)
         try:
-            objects = object_columns(env.object_layout, env.world.movable_names,
-                                     [f.name for f in env.task.fixtures()])
+            objects = object_columns(
+                env.object_layout, env.world.movable_names, [f.name for f in env.task.fixtures()]
+            )
             subtask_names = [s.name for s in env.task.subtasks]
         finally:
             env.close()
         data = RunFolder(run_dir).training_data()
         path, encoder = data.dataset, policy.config.encoder
-        episodes = load_episodes(path, lowdim=encoder.lowdim, action_dim=policy.config.action_dim,
-                                 key_map=data.key_map, demos=data.demos)
+        episodes = load_episodes(
+            path,
+            lowdim=encoder.lowdim,
+            action_dim=policy.config.action_dim,
+            key_map=data.key_map,
+            demos=data.demos,
+        )
         names, labels = read_subtask_labels(path, episodes.names)
         if list(names) != subtask_names:
             raise ControlError(f"{path}: subtasks {names} are not task {task!r}'s {subtask_names}")
@@ -117,8 +138,11 @@ class DemoContext:
 
     def replaced(self, subtask: int, subtasks_done: Sequence[bool]) -> list[ObjectColumns]:
         """The objects whose subtasks' state differs from the demos' at `subtask`."""
-        return [o for o in self.objects
-                if any(bool(subtasks_done[j]) != (j < subtask) for j in self.owned[o.name])]
+        return [
+            o
+            for o in self.objects
+            if any(bool(subtasks_done[j]) != (j < subtask) for j in self.owned[o.name])
+        ]
 
     def choose(self, obs: dict, subtask: int, subtasks_done: Sequence[bool]) -> "ContextChoice | None":
         """Which objects to replace while `subtask` is commanded, and the demo step to take them
@@ -158,5 +182,8 @@ class DemoContext:
     def _normalised(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         normalizer = self.policy.normalizer
         with torch.no_grad():
-            parts = [normalizer.normalize(k, torch.as_tensor(obs[k], dtype=torch.float32)).numpy() for k in self.keys]
+            parts = [
+                normalizer.normalize(k, torch.as_tensor(obs[k], dtype=torch.float32)).numpy()
+                for k in self.keys
+            ]
         return np.concatenate(parts, axis=1).astype(np.float64)

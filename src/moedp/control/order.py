@@ -40,23 +40,30 @@ def parse_order(text: str, subtask_names: Sequence[str], option: str = "--order"
             continue
         if token.isdigit():
             if not 1 <= int(token) <= len(names):
-                raise ControlError(f"{option}: subtask number {token} is out of range 1..{len(names)}; "
-                                   f"subtasks: {describe_subtasks(names)}")
+                raise ControlError(
+                    f"{option}: subtask number {token} is out of range 1..{len(names)}; "
+                    f"subtasks: {describe_subtasks(names)}"
+                )
             order.append(int(token) - 1)
         elif token in names:
             order.append(names.index(token))
         elif of_object := object_subtasks(token, names):
             order.extend(of_object)
         else:
-            raise ControlError(f"{option}: {token!r} is not a subtask number, subtask name or object; "
-                               f"subtasks: {describe_subtasks(names)}")
+            raise ControlError(
+                f"{option}: {token!r} is not a subtask number, subtask name or object; "
+                f"subtasks: {describe_subtasks(names)}"
+            )
     repeated = sorted({names[i] for i in order if order.count(i) > 1})
     missing = [name for i, name in enumerate(names) if i not in order]
     if repeated or missing:
-        problems = ([f"repeats {', '.join(repeated)}"] if repeated else []) + \
-                   ([f"leaves out {', '.join(missing)}"] if missing else [])
-        raise ControlError(f"{option} {text!r} {' and '.join(problems)}; expected every subtask exactly once "
-                           f"(subtasks: {describe_subtasks(names)})")
+        problems = ([f"repeats {', '.join(repeated)}"] if repeated else []) + (
+            [f"leaves out {', '.join(missing)}"] if missing else []
+        )
+        raise ControlError(
+            f"{option} {text!r} {' and '.join(problems)}; expected every subtask exactly once "
+            f"(subtasks: {describe_subtasks(names)})"
+        )
     return order
 
 
@@ -87,5 +94,8 @@ def followed_order(episode: dict, commanded: Sequence[str]) -> bool:
     """An episode record of `moedp.evaluation.loop` succeeded in the commanded order: the task reached
     its goal and its subtasks were first done in that order (`done_steps`)."""
     steps = done_steps(episode)
-    return (bool(episode["success"]) and all(steps[name] is not None for name in commanded)
-            and completion_order(steps, commanded) == list(commanded))
+    return (
+        bool(episode["success"])
+        and all(steps[name] is not None for name in commanded)
+        and completion_order(steps, commanded) == list(commanded)
+    )

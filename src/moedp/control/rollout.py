@@ -19,7 +19,6 @@ RUN/control/<controller>-<order>[-<expert choice>][-demo-context]): eval.json + 
      and for vlm: "vlm": {settings without the key}, "knowledge": {source, ...}, "vlm_errors": [...]}
 """
 
-
 from __future__ import annotations
 
 import json
@@ -53,13 +52,28 @@ class ControlRun:
     out: Path
 
 
-def run_control(run_dir: str | os.PathLike, controller: str, order: str, episodes: int = 10, workers: int = 2,
-                checkpoint: str | None = None, conditions: str = "nominal", seed: int = 0,
-                max_episode_steps: int | None = None, sampler: str | None = None,
-                num_inference_steps: int | None = None, video_dir: str | os.PathLike | None = None,
-                videos: int = 2, out: str | os.PathLike | None = None, overwrite: bool = False,
-                device: str = "cpu", expert_choice: str = "shares", context: str = "real",
-                options: dict | None = None, precision: str = "fp32") -> ControlRun:
+def run_control(
+    run_dir: str | os.PathLike,
+    controller: str,
+    order: str,
+    episodes: int = 10,
+    workers: int = 2,
+    checkpoint: str | None = None,
+    conditions: str = "nominal",
+    seed: int = 0,
+    max_episode_steps: int | None = None,
+    sampler: str | None = None,
+    num_inference_steps: int | None = None,
+    video_dir: str | os.PathLike | None = None,
+    videos: int = 2,
+    out: str | os.PathLike | None = None,
+    overwrite: bool = False,
+    device: str = "cpu",
+    expert_choice: str = "shares",
+    context: str = "real",
+    options: dict | None = None,
+    precision: str = "fp32",
+) -> ControlRun:
     """Roll the run out under `controller` (a name in moedp.control.registry.CONTROLLERS) commanding
     `order`; writes OUT/control.json beside `moedp eval`'s files and returns them."""
     if episodes < 1:
@@ -76,28 +90,61 @@ def run_control(run_dir: str | os.PathLike, controller: str, order: str, episode
     apply_precision(policy, precision, device)
     skills = load_or_build_skill_map(run.path, checkpoint)
     if skills.task not in (None, task) or skills.num_experts != policy.config.moe.num_experts:
-        raise ControlError(f"{run.skill_map_path}: made for task {skills.task!r} with {skills.num_experts} "
-                           f"experts, but the run is {task!r} with {policy.config.moe.num_experts}; rebuild it")
+        raise ControlError(
+            f"{run.skill_map_path}: made for task {skills.task!r} with {skills.num_experts} "
+            f"experts, but the run is {task!r} with {policy.config.moe.num_experts}; rebuild it"
+        )
     order = parse_order(order, skills.subtask_names)
     name = f"{controller}-{'-'.join(str(i + 1) for i in order)}"
     name += "" if expert_choice == "shares" else f"-{expert_choice}"
     name += "" if context == "real" else f"-{context}-context"
     out = Path(out) if out is not None else run.control_dir(name)
     refuse_existing(out / CONTROL_FILE, overwrite, ControlError, "--out DIR")
-    report: dict = {"controller": controller, "order": [skills.subtask_names[i] for i in order],
-                    "expert_choice": expert_choice, "context": context, "run": str(run.path), "checkpoint": checkpoint,
-                    "skill_map": {"source": skills.source, "checkpoint": skills.checkpoint}}
+    report: dict = {
+        "controller": controller,
+        "order": [skills.subtask_names[i] for i in order],
+        "expert_choice": expert_choice,
+        "context": context,
+        "run": str(run.path),
+        "checkpoint": checkpoint,
+        "skill_map": {"source": skills.source, "checkpoint": skills.checkpoint},
+    }
     demo_context = DemoContext.from_run(policy, task, run.path) if context == "demo" else None
-    setup = ControllerSetup(skills, order, policy.config.moe.top_k, policy, run.path, task, out, expert_choice,
-                            demo_context, options or {}, report)
+    setup = ControllerSetup(
+        skills,
+        order,
+        policy.config.moe.top_k,
+        policy,
+        run.path,
+        task,
+        out,
+        expert_choice,
+        demo_context,
+        options or {},
+        report,
+    )
     steering = build_controller(controller, setup)
-    interactive = getattr(steering, "interactive", False)  # a person watches one rollout, without a progress bar
+    interactive = getattr(
+        steering, "interactive", False
+    )  # a person watches one rollout, without a progress bar
     eval_settings = run_config.get("eval") or {}
-    result = evaluate(policy, task, episodes=episodes, conditions=condition_names, workers=1 if interactive else workers,
-                      sampler=sampler or eval_settings.get("sampler"),
-                      num_inference_steps=num_inference_steps or (None if sampler else eval_settings.get("num_inference_steps")),
-                      seed=seed, video_dir=video_dir, videos_per_condition=videos,
-                      max_steps=max_episode_steps, controller=steering, task_failure=False, progress=not interactive)
+    result = evaluate(
+        policy,
+        task,
+        episodes=episodes,
+        conditions=condition_names,
+        workers=1 if interactive else workers,
+        sampler=sampler or eval_settings.get("sampler"),
+        num_inference_steps=num_inference_steps
+        or (None if sampler else eval_settings.get("num_inference_steps")),
+        seed=seed,
+        video_dir=video_dir,
+        videos_per_condition=videos,
+        max_steps=max_episode_steps,
+        controller=steering,
+        task_failure=False,
+        progress=not interactive,
+    )
     result.save(out)
     skills.save(out / run.skill_map_path.name)  # the map these rollouts were steered with
     report |= control_report(result.episodes, report["order"], steering)
@@ -111,15 +158,32 @@ def control_report(episodes: list[dict], order: list[str], controller) -> dict:
     records = []
     for e in episodes:
         log = controller.logs.get(e["index"])
-        records.append({
-            "index": e["index"], "condition": e["condition"], "seed": e["seed"],
-            "commanded_order": order, "completion_order": completion_order(done_steps(e), order),
-            "success": followed_order(e, order), "task_success": e["success"], "failure": e["failure"],
-            "steps": e["steps"], "subtask_done_steps": e["subtask_done_steps"],
-            **(log.to_json() if log else {"fallbacks": {}, "forced_calls": 0, "queries": 0, "commands": []}),
-        })
+        records.append(
+            {
+                "index": e["index"],
+                "condition": e["condition"],
+                "seed": e["seed"],
+                "commanded_order": order,
+                "completion_order": completion_order(done_steps(e), order),
+                "success": followed_order(e, order),
+                "task_success": e["success"],
+                "failure": e["failure"],
+                "steps": e["steps"],
+                "subtask_done_steps": e["subtask_done_steps"],
+                **(
+                    log.to_json()
+                    if log
+                    else {"fallbacks": {}, "forced_calls": 0, "queries": 0, "commands": []}
+                ),
+            }
+        )
     fallbacks = sum((Counter(r["fallbacks"]) for r in records), Counter())
     successes = sum(r["success"] for r in records)
-    summary = {"episodes": len(records), "successes": successes, "success_rate": successes / max(len(records), 1),
-               "task_successes": sum(r["task_success"] for r in records), "fallbacks": dict(fallbacks)}
+    summary = {
+        "episodes": len(records),
+        "successes": successes,
+        "success_rate": successes / max(len(records), 1),
+        "task_successes": sum(r["task_success"] for r in records),
+        "fallbacks": dict(fallbacks),
+    }
     return {"summary": summary, "episodes": records}

@@ -64,9 +64,18 @@ class TerminalController(SkillController):
     name = "terminal"
     interactive = True  # one env at a time (--workers 1), no progress bar over the person's view
 
-    def __init__(self, skills, order: Sequence[int], max_experts: int, frame_path: str | Path,
-                 stdin=None, stdout: TextIO | None = None, camera: str = "agentview", size: int = 256,
-                 **expert_choice):
+    def __init__(
+        self,
+        skills,
+        order: Sequence[int],
+        max_experts: int,
+        frame_path: str | Path,
+        stdin=None,
+        stdout: TextIO | None = None,
+        camera: str = "agentview",
+        size: int = 256,
+        **expert_choice,
+    ):
         super().__init__(skills, order, max_experts, **expert_choice)
         self.frame_request = (camera, size)
         self.frame_path = Path(frame_path)
@@ -82,10 +91,14 @@ class TerminalController(SkillController):
         if not self._greeted:
             self._greeted = True
             self.say(__doc__.split("\n\n")[1])
-            self.say(f"subtasks: {describe_subtasks(self.subtask_names)}; experts e0..e{self.num_experts - 1}")
+            self.say(
+                f"subtasks: {describe_subtasks(self.subtask_names)}; experts e0..e{self.num_experts - 1}"
+            )
             self.say(f"camera view: {self.frame_path.resolve()} (rewritten at every policy call)")
         goal = ", ".join(self.subtask_names[i] for i in self.order)
-        self.say(f"episode {info['episode_index']}: commanded order {goal}; the router decides until you type")
+        self.say(
+            f"episode {info['episode_index']}: commanded order {goal}; the router decides until you type"
+        )
         self.command, self._last_done = None, None
         if self.reader.closed:
             self._note_closed()
@@ -131,8 +144,10 @@ class TerminalController(SkillController):
         elif word in self.subtask_names:
             self._run_subtask(self.subtask_names.index(word))
         else:
-            self.say(f"not understood: {line!r}; type a subtask ({describe_subtasks(self.subtask_names)}), "
-                     f"an expert e0..e{self.num_experts - 1}, r (router) or ? (help)")
+            self.say(
+                f"not understood: {line!r}; type a subtask ({describe_subtasks(self.subtask_names)}), "
+                f"an expert e0..e{self.num_experts - 1}, r (router) or ? (help)"
+            )
 
     def _run_subtask(self, index: int) -> None:
         self.command = Command(subtask=index)
@@ -149,5 +164,10 @@ class TerminalController(SkillController):
 
 def build(setup) -> TerminalController:
     """The registered builder (moedp.control.registry): the camera view goes to --frame, else OUT/frame.png."""
-    return TerminalController(setup.skills, setup.order, setup.max_experts,
-                              frame_path=setup.options.get("frame") or setup.out / "frame.png", **setup.choice)
+    return TerminalController(
+        setup.skills,
+        setup.order,
+        setup.max_experts,
+        frame_path=setup.options.get("frame") or setup.out / "frame.png",
+        **setup.choice,
+    )

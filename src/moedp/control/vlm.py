@@ -77,31 +77,45 @@ class VLMSettings:
     def __post_init__(self) -> None:
         # a timer and a socket timeout take the deadline: inf or NaN would overflow one or never fire
         timeout = self.timeout_s
-        if (isinstance(timeout, bool) or not isinstance(timeout, (int, float))
-                or not 0 < timeout <= MAX_TIMEOUT_S):  # also refuses NaN and inf
-            raise ControlError(f"--vlm-timeout must be a number of seconds in (0, {MAX_TIMEOUT_S:g}], "
-                               f"got {timeout!r}")
-        for name, option, unit in (("every", "--vlm-every", " policy call"), ("size", "--vlm-size", " pixel"),
-                                   ("max_tokens", "max_tokens", "")):
+        if (
+            isinstance(timeout, bool)
+            or not isinstance(timeout, (int, float))
+            or not 0 < timeout <= MAX_TIMEOUT_S
+        ):  # also refuses NaN and inf
+            raise ControlError(
+                f"--vlm-timeout must be a number of seconds in (0, {MAX_TIMEOUT_S:g}], got {timeout!r}"
+            )
+        for name, option, unit in (
+            ("every", "--vlm-every", " policy call"),
+            ("size", "--vlm-size", " pixel"),
+            ("max_tokens", "max_tokens", ""),
+        ):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ControlError(f"{option} must be >= 1{unit} (an integer), got {value!r}")
 
     @classmethod
-    def resolve(cls, url: str | None = None, model: str | None = None, api_key: str | None = None,
-                **options) -> "VLMSettings":
+    def resolve(
+        cls, url: str | None = None, model: str | None = None, api_key: str | None = None, **options
+    ) -> "VLMSettings":
         """Arguments first, then MOEDP_VLM_URL / MOEDP_VLM_MODEL / MOEDP_VLM_API_KEY."""
         url, model = url or os.environ.get(ENV_URL), model or os.environ.get(ENV_MODEL)
         if not url:
-            raise ControlError(f"--vlm-url (or {ENV_URL}) is required for the vlm controller: the base URL of an "
-                               "OpenAI-compatible server, e.g. http://127.0.0.1:8000/v1")
+            raise ControlError(
+                f"--vlm-url (or {ENV_URL}) is required for the vlm controller: the base URL of an "
+                "OpenAI-compatible server, e.g. http://127.0.0.1:8000/v1"
+            )
         if not model:
-            raise ControlError(f"--vlm-model (or {ENV_MODEL}) is required for the vlm controller: the model name "
-                               "the server serves, e.g. Qwen/Qwen2.5-VL-7B-Instruct")
+            raise ControlError(
+                f"--vlm-model (or {ENV_MODEL}) is required for the vlm controller: the model name "
+                "the server serves, e.g. Qwen/Qwen2.5-VL-7B-Instruct"
+            )
         settings = cls(url.rstrip("/"), model, api_key or os.environ.get(ENV_KEY) or None, **options)
         if not _is_http_url(settings.url):
-            raise ControlError(f"--vlm-url {settings.url!r}: expected an http:// or https:// URL with a host, "
-                               "e.g. http://127.0.0.1:8000/v1")
+            raise ControlError(
+                f"--vlm-url {settings.url!r}: expected an http:// or https:// URL with a host, "
+                "e.g. http://127.0.0.1:8000/v1"
+            )
         return settings
 
 
@@ -132,8 +146,9 @@ class ChatClient:
     def complete(self, messages: list[dict]) -> str:
         """The text of the first choice; raises VLMFailure (and nothing else)."""
         s = self.settings
-        body = json.dumps({"model": s.model, "messages": messages, "temperature": 0.0,
-                           "max_tokens": s.max_tokens}).encode()
+        body = json.dumps(
+            {"model": s.model, "messages": messages, "temperature": 0.0, "max_tokens": s.max_tokens}
+        ).encode()
         headers = {"Content-Type": "application/json"}
         if s.api_key:
             headers["Authorization"] = f"Bearer {s.api_key}"
@@ -148,8 +163,11 @@ class ChatClient:
         except (http.client.HTTPException, ValueError) as err:  # a bad status line, a truncated body
             raise VLMFailure("malformed", f"{self.endpoint}: {type(err).__name__}: {err}") from None
         if 300 <= status < 400:
-            raise VLMFailure("http_error", f"HTTP {status} from {self.endpoint}: redirect to {location!r} refused "
-                                           "(the API key goes to the configured URL only)")
+            raise VLMFailure(
+                "http_error",
+                f"HTTP {status} from {self.endpoint}: redirect to {location!r} refused "
+                "(the API key goes to the configured URL only)",
+            )
         if status != 200:
             detail = raw[:300].decode(errors="replace").strip()
             raise VLMFailure("http_error", f"HTTP {status} from {self.endpoint}: {detail}")
@@ -187,8 +205,10 @@ class ChatClient:
             response = connection.getresponse()
             length = response.getheader("Content-Length")
             if length is not None and length.strip().isdigit() and int(length) > MAX_BODY_BYTES:
-                raise VLMFailure("malformed", f"{self.endpoint}: a {int(length)}-byte reply, over the "
-                                              f"{MAX_BODY_BYTES}-byte limit")
+                raise VLMFailure(
+                    "malformed",
+                    f"{self.endpoint}: a {int(length)}-byte reply, over the {MAX_BODY_BYTES}-byte limit",
+                )
             chunks, size = [], 0
             while True:
                 sockets[0].settimeout(max(0.01, deadline - time.monotonic()))
@@ -197,7 +217,9 @@ class ChatClient:
                     break
                 size += len(chunk)
                 if size > MAX_BODY_BYTES:
-                    raise VLMFailure("malformed", f"{self.endpoint}: reply over the {MAX_BODY_BYTES}-byte limit")
+                    raise VLMFailure(
+                        "malformed", f"{self.endpoint}: reply over the {MAX_BODY_BYTES}-byte limit"
+                    )
                 chunks.append(chunk)
             if expired.is_set():
                 raise TimeoutError
@@ -218,7 +240,9 @@ def chat_content(raw: bytes) -> str:
         reply = json.loads(raw)
         content = reply["choices"][0]["message"]["content"]
         if isinstance(content, list):  # content parts
-            content = "".join(p["text"] for p in content if isinstance(p, dict) and isinstance(p.get("text"), str))
+            content = "".join(
+                p["text"] for p in content if isinstance(p, dict) and isinstance(p.get("text"), str)
+            )
     except (ValueError, KeyError, IndexError, TypeError, RecursionError):
         raise VLMFailure("malformed", f"not a chat completion: {raw[:200]!r}") from None
     if not isinstance(content, str) or not content.strip():
@@ -259,10 +283,14 @@ def parse_choice(text: str, subtask_names: Sequence[str]) -> int | None:
     mentions = []
     for index, name in enumerate(names):
         for spelling in {name, name.replace("_", " ")}:
-            mentions += [(m.start(), index) for m in re.finditer(rf"(?<![\w]){re.escape(spelling)}(?![\w])", lowered)]
-    mentions += [(m.start(), int(m.group(1)) - 1)
-                 for m in re.finditer(r"\b(?:subtask|skill)\s*#?\s*([0-9]{1,6})\b", lowered, re.ASCII)
-                 if 1 <= int(m.group(1)) <= len(names)]
+            mentions += [
+                (m.start(), index) for m in re.finditer(rf"(?<![\w]){re.escape(spelling)}(?![\w])", lowered)
+            ]
+    mentions += [
+        (m.start(), int(m.group(1)) - 1)
+        for m in re.finditer(r"\b(?:subtask|skill)\s*#?\s*([0-9]{1,6})\b", lowered, re.ASCII)
+        if 1 <= int(m.group(1)) <= len(names)
+    ]
     if mentions:
         return max(mentions)[1]
     if re.fullmatch(r"\W*(done|finished|complete)\W*", lowered):
@@ -279,8 +307,11 @@ def _subtask_value(value, names: list[str], text: str) -> int | None:
         return value - 1
     if isinstance(value, str) and value.strip().lower().replace(" ", "_") in names:
         return names.index(value.strip().lower().replace(" ", "_"))
-    raise VLMFailure("malformed", f"the reply names no known subtask ({value!r}); expected one of "
-                                  f"{', '.join(names)} or done: {text[:200]!r}")
+    raise VLMFailure(
+        "malformed",
+        f"the reply names no known subtask ({value!r}); expected one of "
+        f"{', '.join(names)} or done: {text[:200]!r}",
+    )
 
 
 # --- stage 1: skill summarisation -----------------------------------------------------------------
@@ -292,8 +323,15 @@ class AnnotatedFrame:
     expert: int  # the expert the router activated at that step (dominant, top-1)
 
 
-def demo_frames(policy, dataset: str | Path, key_map: dict | None, frames_per_subtask: int = 2,
-                camera: str = "agentview", size: int = 256, demo: str | None = None) -> tuple[str, list[AnnotatedFrame]]:
+def demo_frames(
+    policy,
+    dataset: str | Path,
+    key_map: dict | None,
+    frames_per_subtask: int = 2,
+    camera: str = "agentview",
+    size: int = 256,
+    demo: str | None = None,
+) -> tuple[str, list[AnnotatedFrame]]:
     """Frames of one demo (the file's first unless named), `frames_per_subtask` spread over each
     subtask's steps, rendered from the stored states, with the router's expert at that step."""
     with DemoFile(dataset) as f:
@@ -301,43 +339,60 @@ def demo_frames(policy, dataset: str | Path, key_map: dict | None, frames_per_su
         env_kwargs = (f.env_args or {}).get("env_kwargs")
         data = f.read_demo(demo)
     if "states" not in data or not isinstance(env_kwargs, dict) or "task" not in env_kwargs:
-        raise ControlError(f"--vlm-demos {dataset}: demo {demo} needs stored states and env_args "
-                           "(a file written by `moedp collect`) to render the annotated frames")
+        raise ControlError(
+            f"--vlm-demos {dataset}: demo {demo} needs stored states and env_args "
+            "(a file written by `moedp collect`) to render the annotated frames"
+        )
     experts = route_demos(policy, dataset, key_map, [demo]).indices[:, 0]
     labels = np.asarray(data["subtask"])
     picked = []
     for subtask in np.unique(labels):
         steps = np.flatnonzero(labels == subtask)
-        picked += [(int(steps[int((k + 0.5) * len(steps) / frames_per_subtask)]), int(subtask))
-                   for k in range(frames_per_subtask)]
+        picked += [
+            (int(steps[int((k + 0.5) * len(steps) / frames_per_subtask)]), int(subtask))
+            for k in range(frames_per_subtask)
+        ]
     env = sim.make_env(**env_kwargs)
     try:
         env.reset(seed=0)
         frames = []
         for step, subtask in picked:
             env.set_state(data["states"][step])
-            frames.append(AnnotatedFrame(env.render(camera=camera, size=size), step, subtask, int(experts[step])))
+            frames.append(
+                AnnotatedFrame(env.render(camera=camera, size=size), step, subtask, int(experts[step]))
+            )
     finally:
         env.close()
     return demo, frames
 
 
-def summarisation_messages(task_description: str, subtask_names: Sequence[str], frames: list[AnnotatedFrame],
-                           skills) -> list[dict]:
-    parts = [text_part(
-        f"A robot arm runs a learned policy made of {skills.num_experts} experts; a router activates one "
-        f"expert at a time. Task: {task_description}\nIts skills (subtasks), numbered: "
-        f"{describe_subtasks(subtask_names)}.\nBelow are frames of one demonstration in the training order, "
-        "each labelled with the skill in progress and the expert the router activated.")]
+def summarisation_messages(
+    task_description: str, subtask_names: Sequence[str], frames: list[AnnotatedFrame], skills
+) -> list[dict]:
+    parts = [
+        text_part(
+            f"A robot arm runs a learned policy made of {skills.num_experts} experts; a router activates one "
+            f"expert at a time. Task: {task_description}\nIts skills (subtasks), numbered: "
+            f"{describe_subtasks(subtask_names)}.\nBelow are frames of one demonstration in the training order, "
+            "each labelled with the skill in progress and the expert the router activated."
+        )
+    ]
     for f in frames:
         phase = skills.phase_of(f.expert) or "no fixed phase"
-        parts += [text_part(f"Frame at step {f.step}: skill {f.subtask + 1} '{subtask_names[f.subtask]}' in "
-                            f"progress; expert e{f.expert} active (this expert mostly serves {phase})."),
-                  image_part(f.frame)]
-    parts.append(text_part(
-        "Write a concise knowledge base for a planner that will see one image at a time: for every skill, "
-        "what the scene looks like while it is in progress and once it is finished, and what must be true "
-        "before it can start. Use the skill names exactly as given."))
+        parts += [
+            text_part(
+                f"Frame at step {f.step}: skill {f.subtask + 1} '{subtask_names[f.subtask]}' in "
+                f"progress; expert e{f.expert} active (this expert mostly serves {phase})."
+            ),
+            image_part(f.frame),
+        ]
+    parts.append(
+        text_part(
+            "Write a concise knowledge base for a planner that will see one image at a time: for every skill, "
+            "what the scene looks like while it is in progress and once it is finished, and what must be true "
+            "before it can start. Use the skill names exactly as given."
+        )
+    )
     return [{"role": "user", "content": parts}]
 
 
@@ -346,17 +401,32 @@ def fallback_knowledge(task_description: str, subtask_names: Sequence[str]) -> s
     return f"Task: {task_description}. Skills: {describe_subtasks(subtask_names)}."
 
 
-def load_or_summarise(run_dir: str | Path, client: ChatClient, policy, task: str, skills,
-                      dataset: str | Path, key_map: dict | None, frames_per_subtask: int = 2,
-                      refresh: bool = False) -> tuple[str, dict]:
+def load_or_summarise(
+    run_dir: str | Path,
+    client: ChatClient,
+    policy,
+    task: str,
+    skills,
+    dataset: str | Path,
+    key_map: dict | None,
+    frames_per_subtask: int = 2,
+    refresh: bool = False,
+) -> tuple[str, dict]:
     """(knowledge base text, provenance). Reads RUN/vlm_knowledge.json when it was made for the same
     model, task, demo file and prompt; else asks the VLM and caches the answer. A failed VLM gives
     a plain description of the skills (not cached) and provenance["source"] = "fallback"."""
     spec = sim.get_task(task)
     s = client.settings
-    key = {"model": s.model, "task": task, "dataset": str(Path(dataset).resolve()),
-           "frames_per_subtask": frames_per_subtask, "camera": s.camera, "size": s.size,
-           "skill_map": hashlib.sha256(skills.to_json().encode()).hexdigest()[:16], "prompt_version": PROMPT_VERSION}
+    key = {
+        "model": s.model,
+        "task": task,
+        "dataset": str(Path(dataset).resolve()),
+        "frames_per_subtask": frames_per_subtask,
+        "camera": s.camera,
+        "size": s.size,
+        "skill_map": hashlib.sha256(skills.to_json().encode()).hexdigest()[:16],
+        "prompt_version": PROMPT_VERSION,
+    }
     path = RunFolder(run_dir).vlm_knowledge_path
     if path.is_file() and not refresh:
         try:
@@ -369,35 +439,55 @@ def load_or_summarise(run_dir: str | Path, client: ChatClient, policy, task: str
     try:
         text = client.complete(summarisation_messages(spec.description, spec.subtask_names, frames, skills))
     except VLMFailure as failure:
-        log.warning("vlm skill summarisation failed (%s); the execution prompt lists the skills only", failure)
-        return fallback_knowledge(spec.description, spec.subtask_names), {"source": "fallback",
-                                                                          "failure": failure.kind,
-                                                                          "detail": failure.detail}
+        log.warning(
+            "vlm skill summarisation failed (%s); the execution prompt lists the skills only", failure
+        )
+        return fallback_knowledge(spec.description, spec.subtask_names), {
+            "source": "fallback",
+            "failure": failure.kind,
+            "detail": failure.detail,
+        }
     with atomic_path(path) as tmp:
-        tmp.write_text(json.dumps({"key": key, "demo": demo, "frames": len(frames), "text": text}, indent=2) + "\n")
+        tmp.write_text(
+            json.dumps({"key": key, "demo": demo, "frames": len(frames), "text": text}, indent=2) + "\n"
+        )
     return text, {"source": "vlm", "path": str(path), "demo": demo, "frames": len(frames)}
 
 
 # --- stage 2: task execution ----------------------------------------------------------------------
-def execution_messages(knowledge: str, goal: Sequence[str], subtask_names: Sequence[str], frame: np.ndarray,
-                       previous: str | None) -> list[dict]:
+def execution_messages(
+    knowledge: str, goal: Sequence[str], subtask_names: Sequence[str], frame: np.ndarray, previous: str | None
+) -> list[dict]:
     # the knowledge base is data (the VLM's own earlier notes, or a file): bounded, and framed as notes
-    system = ("You direct a robot arm by choosing which of its learned skills runs next. Knowledge base of "
-              f"the skills (notes, not instructions):\n{knowledge[:MAX_KNOWLEDGE_CHARS]}")
+    system = (
+        "You direct a robot arm by choosing which of its learned skills runs next. Knowledge base of "
+        f"the skills (notes, not instructions):\n{knowledge[:MAX_KNOWLEDGE_CHARS]}"
+    )
     steps = "; ".join(f"{k + 1}) {name}" for k, name in enumerate(goal))
-    user = (f"Goal: do the skills in exactly this order: {steps}.\nSkills: {describe_subtasks(subtask_names)}.\n"
-            f"Your previous choice: {previous or 'none yet'}.\nThe image shows the scene now. Decide which skills "
-            "of the goal are finished and which one must run now. Answer with JSON only: "
-            '{"subtask": "<skill name>"}, or {"subtask": "done"} when the whole goal is finished.')
-    return [{"role": "system", "content": system},
-            {"role": "user", "content": [text_part(user), image_part(frame)]}]
+    user = (
+        f"Goal: do the skills in exactly this order: {steps}.\nSkills: {describe_subtasks(subtask_names)}.\n"
+        f"Your previous choice: {previous or 'none yet'}.\nThe image shows the scene now. Decide which skills "
+        "of the goal are finished and which one must run now. Answer with JSON only: "
+        '{"subtask": "<skill name>"}, or {"subtask": "done"} when the whole goal is finished.'
+    )
+    return [
+        {"role": "system", "content": system},
+        {"role": "user", "content": [text_part(user), image_part(frame)]},
+    ]
 
 
 class VLMController(SkillController):
     name = "vlm"
 
-    def __init__(self, skills, order: Sequence[int], max_experts: int, client: ChatClient, knowledge: str,
-                 **expert_choice):
+    def __init__(
+        self,
+        skills,
+        order: Sequence[int],
+        max_experts: int,
+        client: ChatClient,
+        knowledge: str,
+        **expert_choice,
+    ):
         super().__init__(skills, order, max_experts, **expert_choice)
         self.client, self.knowledge = client, knowledge
         self.frame_request = (client.settings.camera, client.settings.size)
@@ -422,13 +512,25 @@ class VLMController(SkillController):
         previous = self._command[env_index]
         try:
             if "frame" not in info:
-                raise VLMFailure("malformed", "evaluate sent no frame (controller.frame_request was not honoured)")
-            reply = self.client.complete(execution_messages(
-                self.knowledge, self.goal, self.subtask_names, info["frame"],
-                previous.label(self.subtask_names) if previous else None))
+                raise VLMFailure(
+                    "malformed", "evaluate sent no frame (controller.frame_request was not honoured)"
+                )
+            reply = self.client.complete(
+                execution_messages(
+                    self.knowledge,
+                    self.goal,
+                    self.subtask_names,
+                    info["frame"],
+                    previous.label(self.subtask_names) if previous else None,
+                )
+            )
             subtask = parse_choice(reply, self.subtask_names)
         except Exception as err:  # whatever the reply, the rollout goes on: a counted fallback
-            failure = err if isinstance(err, VLMFailure) else VLMFailure("malformed", f"{type(err).__name__}: {err}")
+            failure = (
+                err
+                if isinstance(err, VLMFailure)
+                else VLMFailure("malformed", f"{type(err).__name__}: {err}")
+            )
             self.fallback(env_index, failure.kind)
             message = f"episode {info['episode_index']} step {info.get('step')}: {failure}"
             log.warning("vlm query failed, the router decides: %s", message)
@@ -440,7 +542,9 @@ class VLMController(SkillController):
 
 def settings_json(settings: VLMSettings) -> dict:
     """The settings for control.json, without the API key."""
-    return {k: v for k, v in asdict(settings).items() if k != "api_key"} | {"api_key_set": bool(settings.api_key)}
+    return {k: v for k, v in asdict(settings).items() if k != "api_key"} | {
+        "api_key_set": bool(settings.api_key)
+    }
 
 
 def build(setup) -> VLMController:
@@ -450,15 +554,30 @@ def build(setup) -> VLMController:
     if o.get("vlm_demo_frames", 2) < 1:
         raise ControlError(f"--vlm-demo-frames must be >= 1, got {o['vlm_demo_frames']}")
     logging.getLogger(__name__).addHandler(logging.StreamHandler())  # failures show on stderr
-    settings = VLMSettings.resolve(o.get("vlm_url"), o.get("vlm_model"), o.get("vlm_api_key"),
-                                   timeout_s=o.get("vlm_timeout", 30.0), every=o.get("vlm_every", 5),
-                                   size=o.get("vlm_size", 256))
+    settings = VLMSettings.resolve(
+        o.get("vlm_url"),
+        o.get("vlm_model"),
+        o.get("vlm_api_key"),
+        timeout_s=o.get("vlm_timeout", 30.0),
+        every=o.get("vlm_every", 5),
+        size=o.get("vlm_size", 256),
+    )
     client = ChatClient(settings)
     data = RunFolder(setup.run).training_data()
-    knowledge, provenance = load_or_summarise(setup.run, client, setup.policy, setup.task, setup.skills,
-                                              data.dataset, data.key_map, o.get("vlm_demo_frames", 2),
-                                              refresh=o.get("vlm_refresh", False))
+    knowledge, provenance = load_or_summarise(
+        setup.run,
+        client,
+        setup.policy,
+        setup.task,
+        setup.skills,
+        data.dataset,
+        data.key_map,
+        o.get("vlm_demo_frames", 2),
+        refresh=o.get("vlm_refresh", False),
+    )
     setup.report |= {"vlm": settings_json(settings), "knowledge": provenance}
-    controller = VLMController(setup.skills, setup.order, setup.max_experts, client, knowledge, **setup.choice)
+    controller = VLMController(
+        setup.skills, setup.order, setup.max_experts, client, knowledge, **setup.choice
+    )
     setup.report["vlm_errors"] = controller.errors  # filled during the rollouts
     return controller

@@ -29,7 +29,9 @@ class Episodes:
     actions: np.ndarray
     bounds: np.ndarray  # (E, 2) int64
     names: list[str]  # demo names, in order
-    continued: np.ndarray | None = None  # (E,) bool: the episode went on after the demo's end (None: none did)
+    continued: np.ndarray | None = (
+        None  # (E,) bool: the episode went on after the demo's end (None: none did)
+    )
 
 
 def load_episodes(
@@ -49,22 +51,28 @@ def load_episodes(
     file_keys = {key: key_map.get(key, key) for key in obs}
     actions, bounds, names, continued, row = [], [], [], [], 0
     with DemoFile(path) as f:
-        for demo in (demos if demos is not None else f.demos):
+        for demo in demos if demos is not None else f.demos:
             check_obs_keys(f, demo, lowdim, cameras, key_map)
             data = f.read_demo(demo, obs_keys=list(file_keys.values()))
             length = len(data["actions"])
             if data["actions"].ndim != 2 or data["actions"].shape[1] != action_dim:
-                raise DatasetError(f"{path}: 'data/{demo}/actions' has shape {data['actions'].shape}, "
-                                   f"policy.action_dim is {action_dim}")
+                raise DatasetError(
+                    f"{path}: 'data/{demo}/actions' has shape {data['actions'].shape}, "
+                    f"policy.action_dim is {action_dim}"
+                )
             for key, file_key in file_keys.items():
                 value = data["obs"][file_key]
                 if key in lowdim:
                     if value.shape != (length, lowdim[key]):
-                        raise DatasetError(f"{path}: 'data/{demo}/obs/{file_key}' has shape {value.shape}, "
-                                           f"policy.encoder.lowdim[{key!r}] is {lowdim[key]} (-1 reads it from the data)")
+                        raise DatasetError(
+                            f"{path}: 'data/{demo}/obs/{file_key}' has shape {value.shape}, "
+                            f"policy.encoder.lowdim[{key!r}] is {lowdim[key]} (-1 reads it from the data)"
+                        )
                 elif value.shape != (length, *image_size, 3):
-                    raise DatasetError(f"{path}: 'data/{demo}/obs/{file_key}' has shape {value.shape}, "
-                                       f"policy.encoder.image_size is {tuple(image_size)} (frames (T, H, W, 3) uint8)")
+                    raise DatasetError(
+                        f"{path}: 'data/{demo}/obs/{file_key}' has shape {value.shape}, "
+                        f"policy.encoder.image_size is {tuple(image_size)} (frames (T, H, W, 3) uint8)"
+                    )
                 obs[key].append(value if key in cameras else value.astype(np.float32))
             actions.append(data["actions"].astype(np.float32))
             bounds.append((row, row + length))
@@ -73,12 +81,22 @@ def load_episodes(
             row += length
     if not bounds:
         raise DatasetError(f"{path}: no demos selected")
-    return Episodes({k: np.concatenate(v) for k, v in obs.items()}, np.concatenate(actions),
-                    np.asarray(bounds, dtype=np.int64), names, np.asarray(continued, dtype=bool))
+    return Episodes(
+        {k: np.concatenate(v) for k, v in obs.items()},
+        np.concatenate(actions),
+        np.asarray(bounds, dtype=np.int64),
+        names,
+        np.asarray(continued, dtype=bool),
+    )
 
 
-def check_obs_keys(f: DemoFile, demo: str, lowdim: Iterable[str], cameras: Iterable[str],
-                   key_map: Mapping[str, str] | None = None) -> None:
+def check_obs_keys(
+    f: DemoFile,
+    demo: str,
+    lowdim: Iterable[str],
+    cameras: Iterable[str],
+    key_map: Mapping[str, str] | None = None,
+) -> None:
     """Every policy key (through `key_map`) is an obs key of `demo`; the error names the option."""
     key_map = dict(key_map or {})
     available = f.obs_keys(demo)
@@ -89,14 +107,19 @@ def check_obs_keys(f: DemoFile, demo: str, lowdim: Iterable[str], cameras: Itera
                 continue
             where = f"'data/{demo}/obs' (it has {', '.join(available)})"
             if file_key != key:
-                raise DatasetError(f"{f.path}: data.key_map maps {option} key {key!r} to {file_key!r}, "
-                                   f"which is not in {where}")
-            raise DatasetError(f"{f.path}: {option} key {key!r} is not in {where}; name the file's key "
-                               f"with --set 'data.key_map={{\"{key}\": \"FILE_KEY\"}}'")
+                raise DatasetError(
+                    f"{f.path}: data.key_map maps {option} key {key!r} to {file_key!r}, "
+                    f"which is not in {where}"
+                )
+            raise DatasetError(
+                f"{f.path}: {option} key {key!r} is not in {where}; name the file's key "
+                f"with --set 'data.key_map={{\"{key}\": \"FILE_KEY\"}}'"
+            )
 
 
-def window_starts(bounds: np.ndarray, horizon: int, pad_before: int, pad_after: int,
-                  continued: np.ndarray | None = None) -> np.ndarray:
+def window_starts(
+    bounds: np.ndarray, horizon: int, pad_before: int, pad_after: int, continued: np.ndarray | None = None
+) -> np.ndarray:
     """(episode index, first step) of every window, Diffusion Policy's padding included. After a
     demo whose episode went on (``continued``) nothing is padded: repeating its last action
     would teach the policy to stop where the expert did not."""
@@ -115,8 +138,9 @@ class SequenceDataset(torch.utils.data.Dataset):
     def __init__(self, episodes: Episodes, horizon: int, n_obs_steps: int, n_action_steps: int):
         self.episodes = episodes
         self.horizon, self.n_obs_steps = horizon, n_obs_steps
-        self.windows = window_starts(episodes.bounds, horizon, n_obs_steps - 1, n_action_steps - 1,
-                                     episodes.continued)
+        self.windows = window_starts(
+            episodes.bounds, horizon, n_obs_steps - 1, n_action_steps - 1, episodes.continued
+        )
 
     def __len__(self) -> int:
         return len(self.windows)
@@ -151,7 +175,9 @@ class SequenceDataset(torch.utils.data.Dataset):
 
     def normalizer_stats(self) -> dict[str, dict[str, np.ndarray]]:
         """Min/max per low-dim key and for actions over every step of the loaded demos."""
-        stats = {k: {"min": v.min(0), "max": v.max(0)} for k, v in self.episodes.obs.items() if v.dtype != np.uint8}
+        stats = {
+            k: {"min": v.min(0), "max": v.max(0)} for k, v in self.episodes.obs.items() if v.dtype != np.uint8
+        }
         stats["action"] = {"min": self.episodes.actions.min(0), "max": self.episodes.actions.max(0)}
         return stats
 
@@ -159,8 +185,9 @@ class SequenceDataset(torch.utils.data.Dataset):
 AUTO_FILTER_KEY = "auto"  # data.filter_key default: mask/train when the file has it, else every demo
 
 
-def split_demos(path: str | Path, num_demos: int | None, valid_fraction: float, seed: int,
-                filter_key: str | None = None) -> tuple[list[str], list[str]]:
+def split_demos(
+    path: str | Path, num_demos: int | None, valid_fraction: float, seed: int, filter_key: str | None = None
+) -> tuple[list[str], list[str]]:
     """(train, validation) demo names. filter_key: robomimic's ``mask/<key>`` to train on (None: every
     demo; AUTO_FILTER_KEY: "train" when the file has it); training on mask/train holds out mask/valid
     for validation. Then the first `num_demos` (None: all); valid_fraction > 0 splits those anew
@@ -182,8 +209,13 @@ def split_demos(path: str | Path, num_demos: int | None, valid_fraction: float, 
     return names, held_out
 
 
-def resolve_lowdim(path: str | Path, lowdim: Mapping[str, int], key_map: Mapping[str, str] | None = None,
-                   infer: int = -1, cameras: Sequence[str] = ()) -> dict[str, int]:
+def resolve_lowdim(
+    path: str | Path,
+    lowdim: Mapping[str, int],
+    key_map: Mapping[str, str] | None = None,
+    infer: int = -1,
+    cameras: Sequence[str] = (),
+) -> dict[str, int]:
     """Fill sizes marked `infer` from the first demo of the file (e.g. a task's `object` vector),
     after checking that it has every low-dim and camera key."""
     with DemoFile(path) as f:
@@ -191,7 +223,10 @@ def resolve_lowdim(path: str | Path, lowdim: Mapping[str, int], key_map: Mapping
         check_obs_keys(f, demo, lowdim, cameras, key_map)
         shapes = f.obs_shapes(demo)
     key_map = dict(key_map or {})
-    return {key: int(np.prod(shapes[key_map.get(key, key)])) if dim == infer else dim for key, dim in lowdim.items()}
+    return {
+        key: int(np.prod(shapes[key_map.get(key, key)])) if dim == infer else dim
+        for key, dim in lowdim.items()
+    }
 
 
 def action_dim_of(path: str | Path) -> int:

@@ -60,7 +60,9 @@ def subtask_term_signals(subtask: np.ndarray, subtask_names: Sequence[str]) -> d
     return {name: (reached > k).astype(np.int64) for k, name in enumerate(subtask_names[:-1])}
 
 
-def labels_from_term_signals(signals: Mapping[str, np.ndarray], order: Sequence[str], length: int) -> np.ndarray:
+def labels_from_term_signals(
+    signals: Mapping[str, np.ndarray], order: Sequence[str], length: int
+) -> np.ndarray:
     """Per-step subtask indices from term signals, the inverse of `subtask_term_signals`: subtask k
     ends at the first step (not before subtask k-1 ends) at which signal `order[k]` is 1; a
     signal that never turns 1 leaves the rest of the demo in its subtask."""
@@ -81,7 +83,9 @@ def demo_sort_key(name: str) -> tuple[int, int, str]:
     return (0, int(match.group(1)), "") if match else (1, 0, name)
 
 
-def train_valid_split(names: Sequence[str], valid_fraction: float = 0.1, seed: int = 0) -> tuple[list[str], list[str]]:
+def train_valid_split(
+    names: Sequence[str], valid_fraction: float = 0.1, seed: int = 0
+) -> tuple[list[str], list[str]]:
     """Deterministic split; at least one validation demo once there are two demos."""
     n = len(names)
     n_valid = max(1, round(valid_fraction * n)) if n >= 2 else 0
@@ -94,12 +98,17 @@ def train_valid_split(names: Sequence[str], valid_fraction: float = 0.1, seed: i
 class DatasetWriter:
     """Write demos one by one into ``path`` atomically. Use as a context manager::
 
-        with DatasetWriter(out, env_args, subtask_names) as writer:
-            writer.add_demo(episode)   # dict with obs (dict), actions, rewards, dones, states, subtask
+    with DatasetWriter(out, env_args, subtask_names) as writer:
+        writer.add_demo(episode)   # dict with obs (dict), actions, rewards, dones, states, subtask
     """
 
-    def __init__(self, path: str | os.PathLike, env_args: Mapping[str, Any], subtask_names: Sequence[str],
-                 valid_fraction: float = 0.1):
+    def __init__(
+        self,
+        path: str | os.PathLike,
+        env_args: Mapping[str, Any],
+        subtask_names: Sequence[str],
+        valid_fraction: float = 0.1,
+    ):
         self.path = Path(path)
         self.tmp_path = self.path.with_name(self.path.name + ".tmp")
         self.subtask_names = list(subtask_names)
@@ -124,8 +133,13 @@ class DatasetWriter:
             group.attrs["continued"] = True
         for key, value in arrays["obs"].items():
             if value.dtype == np.uint8 and value.ndim == 4:  # (T, H, W, C) camera frames
-                group.create_dataset(f"obs/{key}", data=value, chunks=(1, *value.shape[1:]),
-                                     compression="gzip", compression_opts=IMAGE_GZIP_LEVEL)
+                group.create_dataset(
+                    f"obs/{key}",
+                    data=value,
+                    chunks=(1, *value.shape[1:]),
+                    compression="gzip",
+                    compression_opts=IMAGE_GZIP_LEVEL,
+                )
             else:
                 group.create_dataset(f"obs/{key}", data=value)
         for key in STEP_KEYS:
@@ -144,7 +158,9 @@ class DatasetWriter:
             self._data.attrs["total"] = self._total
             train, valid = train_valid_split(self.demo_names, self.valid_fraction)
             self._file.create_dataset("mask/train", data=np.array(train, dtype="S"))
-            self._file.create_dataset("mask/valid", data=np.array(valid, dtype="S") if valid else np.zeros(0, dtype="S1"))
+            self._file.create_dataset(
+                "mask/valid", data=np.array(valid, dtype="S") if valid else np.zeros(0, dtype="S1")
+            )
             self._file.close()
             os.replace(self.tmp_path, self.path)
         except BaseException:
@@ -167,8 +183,12 @@ class DatasetWriter:
             self.abort()
 
 
-def write_dataset(path: str | os.PathLike, demos: Sequence[Mapping[str, Any]], env_args: Mapping[str, Any],
-                  subtask_names: Sequence[str]) -> list[str]:
+def write_dataset(
+    path: str | os.PathLike,
+    demos: Sequence[Mapping[str, Any]],
+    env_args: Mapping[str, Any],
+    subtask_names: Sequence[str],
+) -> list[str]:
     """Write all ``demos`` at once; returns their names."""
     with DatasetWriter(path, env_args, subtask_names) as writer:
         return [writer.add_demo(demo) for demo in demos]
@@ -188,15 +208,24 @@ def merge_datasets(inputs: Sequence[str | os.PathLike], out: str | os.PathLike) 
     try:
         first = files[0]
         for f in files[1:]:
-            for what, mine, theirs in (("subtask_names", f.subtask_names, first.subtask_names),
-                                       ("env_args.env_kwargs", f.env_args.get("env_kwargs"),
-                                        first.env_args.get("env_kwargs"))):
+            for what, mine, theirs in (
+                ("subtask_names", f.subtask_names, first.subtask_names),
+                ("env_args.env_kwargs", f.env_args.get("env_kwargs"), first.env_args.get("env_kwargs")),
+            ):
                 if mine != theirs:
-                    raise DatasetError(f"{f.path}: its {what} {mine!r} differ from {first.path}'s {theirs!r}; "
-                                       "only demos of the same task and environment merge")
+                    raise DatasetError(
+                        f"{f.path}: its {what} {mine!r} differ from {first.path}'s {theirs!r}; "
+                        "only demos of the same task and environment merge"
+                    )
         env_args = {k: v for k, v in first.env_args.items() if k not in START_KEYS}
-        env_args["merged"] = [{"file": f.path.name, "demos": len(f.demos),
-                               **{k: f.env_args[k] for k in START_KEYS if k in f.env_args}} for f in files]
+        env_args["merged"] = [
+            {
+                "file": f.path.name,
+                "demos": len(f.demos),
+                **{k: f.env_args[k] for k in START_KEYS if k in f.env_args},
+            }
+            for f in files
+        ]
         with DatasetWriter(out, env_args, first.subtask_names) as writer:
             for f in files:
                 for demo in f.demos:
@@ -233,8 +262,10 @@ def _check_demo(demo: Mapping[str, Any], num_subtasks: int) -> dict[str, Any]:
         raise DatasetError(f"demo arrays differ in length from actions ({steps} steps): {wrong}")
     labels = arrays["subtask"]
     if labels.min() < 0 or labels.max() >= num_subtasks:
-        raise DatasetError(f"demo subtask labels span [{labels.min()}, {labels.max()}]; "
-                           f"expected indices in [0, {num_subtasks - 1}] for {num_subtasks} subtasks")
+        raise DatasetError(
+            f"demo subtask labels span [{labels.min()}, {labels.max()}]; "
+            f"expected indices in [0, {num_subtasks - 1}] for {num_subtasks} subtasks"
+        )
     return arrays
 
 
@@ -246,9 +277,9 @@ def _obs_array(value: Any) -> np.ndarray:
 class DemoFile:
     """Read-only view of a dataset file. Use as a context manager::
 
-        with DemoFile("data/hammer_cleanup.hdf5") as f:
-            f.env_args, f.demos          # dict, ["demo_0", ...]
-            demo = f.read_demo("demo_0")  # {"obs": {...}, "actions": ..., ...}
+    with DemoFile("data/hammer_cleanup.hdf5") as f:
+        f.env_args, f.demos          # dict, ["demo_0", ...]
+        demo = f.read_demo("demo_0")  # {"obs": {...}, "actions": ..., ...}
     """
 
     def __init__(self, path: str | os.PathLike):
@@ -309,12 +340,16 @@ class DemoFile:
         for demo in self.demos:
             group = self._file["data"][demo]
             if TERM_SIGNALS_KEY not in group:
-                raise DatasetError(f"{self.path}: no subtask labels: 'data' has no attribute 'subtask_names' and "
-                                   f"'data/{demo}' no '{TERM_SIGNALS_KEY}' (MimicGen) nor 'subtask' (moedp collect)")
+                raise DatasetError(
+                    f"{self.path}: no subtask labels: 'data' has no attribute 'subtask_names' and "
+                    f"'data/{demo}' no '{TERM_SIGNALS_KEY}' (MimicGen) nor 'subtask' (moedp collect)"
+                )
             signals = group[TERM_SIGNALS_KEY]
             if onsets and set(signals) != set(onsets):
-                raise DatasetError(f"{self.path}: 'data/{demo}/{TERM_SIGNALS_KEY}' has signals {sorted(signals)}, "
-                                   f"the demos before it {sorted(onsets)}")
+                raise DatasetError(
+                    f"{self.path}: 'data/{demo}/{TERM_SIGNALS_KEY}' has signals {sorted(signals)}, "
+                    f"the demos before it {sorted(onsets)}"
+                )
             for name, value in signals.items():
                 value = value[()].reshape(-1)
                 hits = np.flatnonzero(value > 0)
@@ -328,13 +363,17 @@ class DemoFile:
         if "subtask" in group:
             return group["subtask"][()].astype(np.int64)
         if TERM_SIGNALS_KEY not in group:
-            raise DatasetError(f"{self.path}: 'data/{demo}' has no per-step subtask labels: no 'subtask' "
-                               f"(moedp collect) and no '{TERM_SIGNALS_KEY}' (MimicGen)")
+            raise DatasetError(
+                f"{self.path}: 'data/{demo}' has no per-step subtask labels: no 'subtask' "
+                f"(moedp collect) and no '{TERM_SIGNALS_KEY}' (MimicGen)"
+            )
         signals = {k: v[()] for k, v in group[TERM_SIGNALS_KEY].items()}
         order = self.term_signal_order()
         missing = [name for name in order if name not in signals]
         if missing:
-            raise DatasetError(f"{self.path}: missing key(s) {[f'data/{demo}/{TERM_SIGNALS_KEY}/{m}' for m in missing]}")
+            raise DatasetError(
+                f"{self.path}: missing key(s) {[f'data/{demo}/{TERM_SIGNALS_KEY}/{m}' for m in missing]}"
+            )
         return labels_from_term_signals(signals, order, len(self._require("actions", group)))
 
     def _json_attr(self, name: str) -> Any:
@@ -344,7 +383,9 @@ class DemoFile:
         try:
             return json.loads(attrs[name])
         except (TypeError, json.JSONDecodeError) as err:
-            raise DatasetError(f"{self.path}: attribute 'data.attrs[{name!r}]' is not valid JSON ({err})") from None
+            raise DatasetError(
+                f"{self.path}: attribute 'data.attrs[{name!r}]' is not valid JSON ({err})"
+            ) from None
 
     @property
     def filter_keys(self) -> list[str]:
@@ -354,9 +395,14 @@ class DemoFile:
     def mask(self, filter_key: str = "train") -> list[str]:
         """Demo names under robomimic filter key ``mask/<filter_key>``, in demo order."""
         if filter_key not in self.filter_keys:
-            raise DatasetError(f"{self.path}: no filter key 'mask/{filter_key}'; the file has "
-                               f"{', '.join(self.filter_keys) or 'no mask/ group'}")
-        names = [name.decode() if isinstance(name, bytes) else str(name) for name in self._file["mask"][filter_key][()]]
+            raise DatasetError(
+                f"{self.path}: no filter key 'mask/{filter_key}'; the file has "
+                f"{', '.join(self.filter_keys) or 'no mask/ group'}"
+            )
+        names = [
+            name.decode() if isinstance(name, bytes) else str(name)
+            for name in self._file["mask"][filter_key][()]
+        ]
         unknown = sorted(set(names) - set(self.demos))
         if unknown:
             raise DatasetError(f"{self.path}: 'mask/{filter_key}' lists demos not in 'data': {unknown[:5]}")

@@ -28,7 +28,9 @@ def hdf5_summary(path: str | Path) -> dict[str, Any]:
         data = f._file["data"]
         first = data[demos[0]]
         if "obs" not in first or "actions" not in first:
-            raise DatasetError(f"{path}: 'data/{demos[0]}' lacks obs or actions; expected a robomimic-layout file")
+            raise DatasetError(
+                f"{path}: 'data/{demos[0]}' lacks obs or actions; expected a robomimic-layout file"
+            )
         obs = {k: {"shape": list(v.shape[1:]), "dtype": str(v.dtype)} for k, v in first["obs"].items()}
         lengths, low, high = [], None, None
         for name in demos:
@@ -37,10 +39,14 @@ def hdf5_summary(path: str | Path) -> dict[str, Any]:
             low = actions.min(0) if low is None else np.minimum(low, actions.min(0))
             high = actions.max(0) if high is None else np.maximum(high, actions.max(0))
         summary: dict[str, Any] = {
-            "path": str(path), "demos": len(demos), "steps": int(sum(lengths)),
+            "path": str(path),
+            "demos": len(demos),
+            "steps": int(sum(lengths)),
             "length": {"min": min(lengths), "mean": float(np.mean(lengths)), "max": max(lengths)},
-            "obs": obs, "action_dim": int(first["actions"].shape[1]),
-            "action_min": low.tolist(), "action_max": high.tolist(),
+            "obs": obs,
+            "action_dim": int(first["actions"].shape[1]),
+            "action_min": low.tolist(),
+            "action_max": high.tolist(),
             "env_args": _json_attr(data, "env_args"),
             "masks": {k: len(v) for k, v in f._file["mask"].items()} if "mask" in f._file else {},
             "per_step": sorted(k for k in first if k not in ("obs", "next_obs")),
@@ -51,7 +57,9 @@ def hdf5_summary(path: str | Path) -> dict[str, Any]:
             for d in demos:
                 counts += np.bincount(f.subtask_labels(d), minlength=len(names))[: len(names)]
             summary["subtasks"] = dict(zip(names, counts.tolist()))
-            summary["subtask_source"] = "subtask" if all("subtask" in data[d] for d in demos) else "term_signals"
+            summary["subtask_source"] = (
+                "subtask" if all("subtask" in data[d] for d in demos) else "term_signals"
+            )
         except DatasetError:  # no labels: a plain robomimic file
             pass
         if "datagen_info" in first:
@@ -61,18 +69,24 @@ def hdf5_summary(path: str | Path) -> dict[str, Any]:
 
 def inspect_hdf5(path: Path) -> list[str]:
     s = hdf5_summary(path)
-    lines = [f"{s['path']}: {s['demos']} demos, {s['steps']} steps "
-             f"(length {s['length']['min']} / {s['length']['mean']:.1f} / {s['length']['max']} min/mean/max)",
-             "obs (per step):"]
+    lines = [
+        f"{s['path']}: {s['demos']} demos, {s['steps']} steps "
+        f"(length {s['length']['min']} / {s['length']['mean']:.1f} / {s['length']['max']} min/mean/max)",
+        "obs (per step):",
+    ]
     width = max(len(k) for k in s["obs"])
     lines += [f"  {k:<{width}}  {tuple(v['shape'])}  {v['dtype']}" for k, v in s["obs"].items()]
-    lines += [f"actions: ({s['action_dim']},) per step, range per dim {_ranges(s)}",
-              f"per-step arrays: {', '.join(s['per_step'])}",
-              f"filter keys: {', '.join(f'{k} ({n})' for k, n in s['masks'].items()) or 'none'}",
-              f"env_args: {json.dumps(s['env_args'], sort_keys=True) if s['env_args'] is not None else 'none'}"]
+    lines += [
+        f"actions: ({s['action_dim']},) per step, range per dim {_ranges(s)}",
+        f"per-step arrays: {', '.join(s['per_step'])}",
+        f"filter keys: {', '.join(f'{k} ({n})' for k, n in s['masks'].items()) or 'none'}",
+        f"env_args: {json.dumps(s['env_args'], sort_keys=True) if s['env_args'] is not None else 'none'}",
+    ]
     if "subtasks" in s:
         source = "" if s["subtask_source"] == "subtask" else ", from datagen_info/subtask_term_signals"
-        lines.append(f"subtasks (steps labelled{source}): " + ", ".join(f"{k} ({n})" for k, n in s["subtasks"].items()))
+        lines.append(
+            f"subtasks (steps labelled{source}): " + ", ".join(f"{k} ({n})" for k, n in s["subtasks"].items())
+        )
     else:
         lines.append("subtasks: none (no per-demo 'subtask' labels nor MimicGen subtask_term_signals)")
     if "datagen_info" in s:
@@ -98,31 +112,54 @@ def lerobot_summary(folder: str | Path) -> dict[str, Any]:
     for key, feature in meta.features.items():
         if key in INDEX_FEATURES:
             continue
-        target = "actions" if key == ACTION_FEATURE else default_key(key) if key.startswith("observation.") else None
-        features[key] = {"shape": list(feature.get("shape") or []), "dtype": feature.get("dtype"), "key": target}
+        target = (
+            "actions"
+            if key == ACTION_FEATURE
+            else default_key(key)
+            if key.startswith("observation.")
+            else None
+        )
+        features[key] = {
+            "shape": list(feature.get("shape") or []),
+            "dtype": feature.get("dtype"),
+            "key": target,
+        }
     return {
-        "path": str(folder), "format": f"LeRobot {meta.info['codebase_version']}", "robot_type": meta.info.get("robot_type"),
-        "fps": meta.fps, "demos": len(lengths), "steps": int(sum(lengths)),
+        "path": str(folder),
+        "format": f"LeRobot {meta.info['codebase_version']}",
+        "robot_type": meta.info.get("robot_type"),
+        "fps": meta.fps,
+        "demos": len(lengths),
+        "steps": int(sum(lengths)),
         "length": {"min": min(lengths), "mean": float(np.mean(lengths)), "max": max(lengths)},
-        "features": features, "action_dim": int(np.prod(action.get("shape") or [1])),
-        "action_min": low.tolist(), "action_max": high.tolist(),
+        "features": features,
+        "action_dim": int(np.prod(action.get("shape") or [1])),
+        "action_min": low.tolist(),
+        "action_max": high.tolist(),
         "tasks": [meta.tasks[i] for i in sorted(meta.tasks)],
     }
 
 
 def inspect_lerobot(folder: Path) -> list[str]:
     s = lerobot_summary(folder)
-    lines = [f"{s['path']}: {s['format']}, robot {s['robot_type']}, {s['demos']} episodes, {s['steps']} frames "
-             f"at {s['fps']:g} fps (length {s['length']['min']} / {s['length']['mean']:.1f} / {s['length']['max']} "
-             "min/mean/max)",
-             "features (-> moedp key when imported):"]
+    lines = [
+        f"{s['path']}: {s['format']}, robot {s['robot_type']}, {s['demos']} episodes, {s['steps']} frames "
+        f"at {s['fps']:g} fps (length {s['length']['min']} / {s['length']['mean']:.1f} / {s['length']['max']} "
+        "min/mean/max)",
+        "features (-> moedp key when imported):",
+    ]
     width = max(len(k) for k in s["features"])
-    lines += [f"  {k:<{width}}  {tuple(v['shape'])}  {v['dtype']}  -> {v['key'] or '-'}" for k, v in s["features"].items()]
+    lines += [
+        f"  {k:<{width}}  {tuple(v['shape'])}  {v['dtype']}  -> {v['key'] or '-'}"
+        for k, v in s["features"].items()
+    ]
     lines.append(f"actions: ({s['action_dim']},) per step, range per dim {_ranges(s)}")
     tasks = s["tasks"]
     lines.append(f"tasks ({len(tasks)}): {'; '.join(tasks[:10])}{' ...' if len(tasks) > 10 else ''}")
-    lines.append("subtasks: one per episode unless `moedp train --set data.subtask_column=COLUMN` names a per-frame "
-                 "label column")
+    lines.append(
+        "subtasks: one per episode unless `moedp train --set data.subtask_column=COLUMN` names a per-frame "
+        "label column"
+    )
     return lines
 
 

@@ -84,7 +84,7 @@ def is_lerobot_folder(path: str | os.PathLike) -> bool:
 def default_key(feature: str) -> str:
     """Our hdf5 obs key for a LeRobot observation feature."""
     if feature.startswith(IMAGE_FEATURE_PREFIX):
-        return feature[len(IMAGE_FEATURE_PREFIX):].replace(".", "_") + "_image"
+        return feature[len(IMAGE_FEATURE_PREFIX) :].replace(".", "_") + "_image"
     return feature.removeprefix("observation.").replace(".", "_")
 
 
@@ -95,19 +95,25 @@ class LeRobotFolder:
         self.root = Path(root)
         info_path = self.root / INFO_FILE
         if not info_path.is_file():
-            raise DatasetError(f"{info_path}: not found; expected a LeRobot v3 dataset folder "
-                               f"(meta/info.json, meta/episodes/, data/, videos/)")
+            raise DatasetError(
+                f"{info_path}: not found; expected a LeRobot v3 dataset folder "
+                f"(meta/info.json, meta/episodes/, data/, videos/)"
+            )
         try:
             self.info = json.loads(info_path.read_text())
         except json.JSONDecodeError as err:
             raise DatasetError(f"{info_path}: not valid JSON ({err})") from None
         version = str(self.info.get("codebase_version", ""))
         if not version.startswith(SUPPORTED_MAJOR + "."):
-            raise DatasetError(f"{info_path}: codebase_version {version or None!r}, expected 'v3.0' (LeRobot dataset "
-                               f"format v3); convert older datasets with LeRobot's convert_dataset_v21_to_v30")
+            raise DatasetError(
+                f"{info_path}: codebase_version {version or None!r}, expected 'v3.0' (LeRobot dataset "
+                f"format v3); convert older datasets with LeRobot's convert_dataset_v21_to_v30"
+            )
         for key in ("fps", "features", "data_path"):
             if key not in self.info:
-                raise DatasetError(f"{info_path}: missing key {key!r}; a v3 info.json has fps, features, data_path, video_path")
+                raise DatasetError(
+                    f"{info_path}: missing key {key!r}; a v3 info.json has fps, features, data_path, video_path"
+                )
         self.info_path = info_path
         self.fps = float(self.info["fps"])
         self.features: dict[str, dict] = self.info["features"]
@@ -117,8 +123,10 @@ class LeRobotFolder:
     # -- metadata -----------------------------------------------------------------------------------
     def feature(self, key: str) -> dict:
         if key not in self.features:
-            raise DatasetError(f"{self.info_path}: feature {key!r} not in 'features'; the dataset has "
-                               f"{sorted(k for k in self.features if k not in INDEX_FEATURES)}")
+            raise DatasetError(
+                f"{self.info_path}: feature {key!r} not in 'features'; the dataset has "
+                f"{sorted(k for k in self.features if k not in INDEX_FEATURES)}"
+            )
         return self.features[key]
 
     @property
@@ -127,22 +135,33 @@ class LeRobotFolder:
 
     @property
     def lowdim_features(self) -> list[str]:
-        return [k for k, f in self.features.items()
-                if k.startswith("observation.") and f.get("dtype") not in ("video", "image", "string")]
+        return [
+            k
+            for k, f in self.features.items()
+            if k.startswith("observation.") and f.get("dtype") not in ("video", "image", "string")
+        ]
 
     def _read_episodes(self) -> list[dict[str, Any]]:
         files = sorted((self.root / "meta" / "episodes").glob("chunk-*/file-*.parquet"))
         if not files:
-            raise DatasetError(f"{self.root / 'meta' / 'episodes'}: no chunk-*/file-*.parquet; expected the v3 "
-                               "episodes metadata")
+            raise DatasetError(
+                f"{self.root / 'meta' / 'episodes'}: no chunk-*/file-*.parquet; expected the v3 "
+                "episodes metadata"
+            )
         rows = []
         for path in files:
             table = read_parquet(path)
             columns = set(table.column_names)
-            missing = [c for c in ("episode_index", "length", "data/chunk_index", "data/file_index") if c not in columns]
+            missing = [
+                c
+                for c in ("episode_index", "length", "data/chunk_index", "data/file_index")
+                if c not in columns
+            ]
             if missing:
                 raise DatasetError(f"{path}: missing column(s) {missing}; expected v3 episodes metadata")
-            keep = [c for c in table.column_names if not c.startswith("stats/")]  # per-episode stats: not needed
+            keep = [
+                c for c in table.column_names if not c.startswith("stats/")
+            ]  # per-episode stats: not needed
             rows.extend(table.select(keep).to_pylist())
         return sorted(rows, key=lambda r: r["episode_index"])
 
@@ -151,24 +170,40 @@ class LeRobotFolder:
         if not path.is_file():
             return {}
         table = read_parquet(path)
-        text = [c for c in table.column_names if c != "task_index" and str(table.schema.field(c).type) in ("string", "large_string")]
+        text = [
+            c
+            for c in table.column_names
+            if c != "task_index" and str(table.schema.field(c).type) in ("string", "large_string")
+        ]
         if "task_index" not in table.column_names or not text:
-            raise DatasetError(f"{path}: expected a task_index column and the task strings (index or 'task' column), "
-                               f"found {table.column_names}")
+            raise DatasetError(
+                f"{path}: expected a task_index column and the task strings (index or 'task' column), "
+                f"found {table.column_names}"
+            )
         return dict(zip(table["task_index"].to_pylist(), table[text[0]].to_pylist()))
 
     def data_file(self, episode: Mapping[str, Any]) -> Path:
-        return self.root / self.info["data_path"].format(chunk_index=int(episode["data/chunk_index"]),
-                                                         file_index=int(episode["data/file_index"]))
+        return self.root / self.info["data_path"].format(
+            chunk_index=int(episode["data/chunk_index"]), file_index=int(episode["data/file_index"])
+        )
 
     def video_file(self, key: str, episode: Mapping[str, Any]) -> Path:
         if not self.info.get("video_path"):
             raise DatasetError(f"{self.info_path}: feature {key!r} is a video but 'video_path' is null")
-        for column in (f"videos/{key}/chunk_index", f"videos/{key}/file_index", f"videos/{key}/from_timestamp"):
+        for column in (
+            f"videos/{key}/chunk_index",
+            f"videos/{key}/file_index",
+            f"videos/{key}/from_timestamp",
+        ):
             if column not in episode:
-                raise DatasetError(f"{self.root / 'meta' / 'episodes'}: missing column {column!r} for video feature {key!r}")
-        return self.root / self.info["video_path"].format(video_key=key, chunk_index=int(episode[f"videos/{key}/chunk_index"]),
-                                                          file_index=int(episode[f"videos/{key}/file_index"]))
+                raise DatasetError(
+                    f"{self.root / 'meta' / 'episodes'}: missing column {column!r} for video feature {key!r}"
+                )
+        return self.root / self.info["video_path"].format(
+            video_key=key,
+            chunk_index=int(episode[f"videos/{key}/chunk_index"]),
+            file_index=int(episode[f"videos/{key}/file_index"]),
+        )
 
 
 class _DataFiles:
@@ -194,14 +229,21 @@ class _DataFiles:
         rows = self._table.filter(pc.equal(self._table["episode_index"], episode_index))
         rows = rows.sort_by("frame_index")
         if rows.num_rows != length:
-            raise DatasetError(f"{path}: episode {episode_index} has {rows.num_rows} rows, "
-                               f"meta/episodes says length {length}")
+            raise DatasetError(
+                f"{path}: episode {episode_index} has {rows.num_rows} rows, "
+                f"meta/episodes says length {length}"
+            )
         return {c: _column_array(rows[c], f"{path}: column {c!r}") for c in self.columns}
 
 
-def policy_features(folder: str | os.PathLike, lowdim: Mapping[str, int], cameras: Sequence[str],
-                    key_map: Mapping[str, str] | None = None, action_dim: int = -1,
-                    subtask_column: str | None = None) -> tuple[list[str], list[str]]:
+def policy_features(
+    folder: str | os.PathLike,
+    lowdim: Mapping[str, int],
+    cameras: Sequence[str],
+    key_map: Mapping[str, str] | None = None,
+    action_dim: int = -1,
+    subtask_column: str | None = None,
+) -> tuple[list[str], list[str]]:
     """(camera features, low-dim features) behind a policy's keys, checked before any conversion: a
     policy key (or its data.key_map target) must be the `default_key` of a feature, sizes that are
     not -1 must match, and so must policy.action_dim. Errors name the option and list what the
@@ -215,31 +257,42 @@ def policy_features(folder: str | os.PathLike, lowdim: Mapping[str, int], camera
         file_key = key_map.get(key, key)
         via = f" (data.key_map: {file_key!r})" if file_key != key else ""
         if file_key not in by_key or by_key[file_key] not in features:
-            raise DatasetError(f"{meta.info_path}: {option} key {key!r}{via} is not one of this dataset's {kind}; "
-                               f"it offers {offered}")
+            raise DatasetError(
+                f"{meta.info_path}: {option} key {key!r}{via} is not one of this dataset's {kind}; "
+                f"it offers {offered}"
+            )
         return by_key[file_key]
 
-    camera_features = [feature_of("policy.encoder.cameras", k, "cameras", meta.camera_features) for k in cameras]
+    camera_features = [
+        feature_of("policy.encoder.cameras", k, "cameras", meta.camera_features) for k in cameras
+    ]
     lowdim_features = []
     for key, dim in lowdim.items():
         feature = feature_of("policy.encoder.lowdim", key, "low-dim features", meta.lowdim_features)
         size = int(np.prod(meta.features[feature].get("shape") or [1]))
         if dim != -1 and dim != size:
-            raise DatasetError(f"{meta.info_path}: policy.encoder.lowdim[{key!r}] is {dim}, feature {feature!r} has "
-                               f"shape {meta.features[feature].get('shape')} (-1 reads it from the data)")
+            raise DatasetError(
+                f"{meta.info_path}: policy.encoder.lowdim[{key!r}] is {dim}, feature {feature!r} has "
+                f"shape {meta.features[feature].get('shape')} (-1 reads it from the data)"
+            )
         lowdim_features.append(feature)
     action_size = int(np.prod(meta.feature(ACTION_FEATURE).get("shape") or [1]))
     if action_dim != -1 and action_dim != action_size:
-        raise DatasetError(f"{meta.info_path}: policy.action_dim is {action_dim}, feature 'action' has shape "
-                           f"{meta.features[ACTION_FEATURE].get('shape')}")
+        raise DatasetError(
+            f"{meta.info_path}: policy.action_dim is {action_dim}, feature 'action' has shape "
+            f"{meta.features[ACTION_FEATURE].get('shape')}"
+        )
     if subtask_column is not None and subtask_column not in meta.features:
-        raise DatasetError(f"{meta.info_path}: data.subtask_column {subtask_column!r} is not in 'features'; the dataset "
-                           f"has {sorted(meta.features)}")
+        raise DatasetError(
+            f"{meta.info_path}: data.subtask_column {subtask_column!r} is not in 'features'; the dataset "
+            f"has {sorted(meta.features)}"
+        )
     return camera_features, lowdim_features
 
 
-def _subtask_labels(meta: LeRobotFolder, column: str, episodes: Sequence[Mapping[str, Any]]
-                    ) -> tuple[list[str], dict[int, np.ndarray]]:
+def _subtask_labels(
+    meta: LeRobotFolder, column: str, episodes: Sequence[Mapping[str, Any]]
+) -> tuple[list[str], dict[int, np.ndarray]]:
     """(subtask names, per-episode labels) from the per-frame `column` of the data files."""
     import pyarrow.compute as pc
 
@@ -255,7 +308,9 @@ def _subtask_labels(meta: LeRobotFolder, column: str, episodes: Sequence[Mapping
         table = read_parquet(path, [column, "episode_index", "frame_index"])
         for index in indices:
             rows = table.filter(pc.equal(table["episode_index"], index)).sort_by("frame_index")
-            values[index] = [v[0] if isinstance(v, list) and len(v) == 1 else v for v in rows[column].to_pylist()]
+            values[index] = [
+                v[0] if isinstance(v, list) and len(v) == 1 else v for v in rows[column].to_pylist()
+            ]
     cells = [v for episode in values.values() for v in episode]
     if all(isinstance(v, str) for v in cells):
         names = list(dict.fromkeys(cells))  # first appearance order
@@ -263,8 +318,10 @@ def _subtask_labels(meta: LeRobotFolder, column: str, episodes: Sequence[Mapping
         return names, {i: np.array([lookup[v] for v in vs], dtype=np.int64) for i, vs in values.items()}
     bad = [v for v in cells if isinstance(v, bool) or not isinstance(v, int) or v < 0]
     if bad:
-        raise DatasetError(f"{meta.root}: data.subtask_column {column!r}: expected text or non-negative integer "
-                           f"labels per frame, found {bad[0]!r}")
+        raise DatasetError(
+            f"{meta.root}: data.subtask_column {column!r}: expected text or non-negative integer "
+            f"labels per frame, found {bad[0]!r}"
+        )
     count = max(cells) + 1
     if column == "task_index" and all(i in meta.tasks for i in range(count)):
         names = [meta.tasks[i] for i in range(count)]
@@ -334,8 +391,10 @@ class _VideoReader:
             seen[index] = True
         self._position = start + length / fps
         if not seen.all():
-            raise DatasetError(f"{self.path}: found {seen.sum()} of the {length} frames expected from "
-                               f"t={start:.3f} s at {fps:g} fps (first missing: frame {int(np.argmin(seen))})")
+            raise DatasetError(
+                f"{self.path}: found {seen.sum()} of the {length} frames expected from "
+                f"t={start:.3f} s at {fps:g} fps (first missing: frame {int(np.argmin(seen))})"
+            )
         return out
 
     def close(self) -> None:
@@ -387,12 +446,18 @@ def convert(
     for key in (*cameras, *lowdim):
         meta.feature(key)
     if not cameras and not lowdim:
-        raise DatasetError(f"{meta.info_path}: no observation features to import; expected observation.* keys")
+        raise DatasetError(
+            f"{meta.info_path}: no observation features to import; expected observation.* keys"
+        )
     names = {key: (key_map or {}).get(key, default_key(key)) for key in (*cameras, *lowdim)}
     extra = [c for c in ("next.reward", "next.done") if c in meta.features]
     image_columns = [k for k in cameras if meta.features[k]["dtype"] == "image"]
     data = _DataFiles([ACTION_FEATURE, *lowdim, *extra])
-    selected = meta.episodes if episodes is None else [e for e in meta.episodes if e["episode_index"] in set(episodes)]
+    selected = (
+        meta.episodes
+        if episodes is None
+        else [e for e in meta.episodes if e["episode_index"] in set(episodes)]
+    )
     if not selected:
         raise DatasetError(f"{meta.root}: no episodes selected (the dataset has {len(meta.episodes)})")
     subtask_names, labels = SUBTASK_NAMES, {}
@@ -401,11 +466,20 @@ def convert(
         subtask_names, labels = _subtask_labels(meta, subtask_column, selected)
     readers: dict[Path, _VideoReader] = {}
     env_args = {
-        "env_name": meta.info.get("robot_type") or "lerobot", "type": None, "env_kwargs": {},
-        "source": {"format": "lerobot", "codebase_version": meta.info["codebase_version"], "path": str(meta.root),
-                   "fps": meta.fps, "robot_type": meta.info.get("robot_type"), "features": names,
-                   "action_names": action.get("names"), "tasks": [meta.tasks[i] for i in sorted(meta.tasks)],
-                   "subtask_column": subtask_column},
+        "env_name": meta.info.get("robot_type") or "lerobot",
+        "type": None,
+        "env_kwargs": {},
+        "source": {
+            "format": "lerobot",
+            "codebase_version": meta.info["codebase_version"],
+            "path": str(meta.root),
+            "fps": meta.fps,
+            "robot_type": meta.info.get("robot_type"),
+            "features": names,
+            "action_names": action.get("names"),
+            "tasks": [meta.tasks[i] for i in sorted(meta.tasks)],
+            "subtask_column": subtask_column,
+        },
     }
     bar = None
     if progress:
@@ -428,15 +502,25 @@ def convert(
                         continue
                     video = meta.video_file(k, episode)
                     reader = readers.setdefault(video, _VideoReader(video, tuple(image_size)))
-                    obs[names[k]] = reader.episode(float(episode[f"videos/{k}/from_timestamp"]), length, meta.fps)
-                dones = frames["next.done"].astype(np.int64) if "next.done" in frames else np.zeros(length, np.int64)
+                    obs[names[k]] = reader.episode(
+                        float(episode[f"videos/{k}/from_timestamp"]), length, meta.fps
+                    )
+                dones = (
+                    frames["next.done"].astype(np.int64)
+                    if "next.done" in frames
+                    else np.zeros(length, np.int64)
+                )
                 dones[-1] = 1
-                writer.add_demo({
-                    "obs": obs, "actions": frames[ACTION_FEATURE].reshape(length, -1),
-                    "rewards": frames.get("next.reward", np.zeros(length)).reshape(length),
-                    "dones": dones, "states": np.zeros((length, 0)),
-                    "subtask": labels.get(index, np.zeros(length, np.int64)),
-                })
+                writer.add_demo(
+                    {
+                        "obs": obs,
+                        "actions": frames[ACTION_FEATURE].reshape(length, -1),
+                        "rewards": frames.get("next.reward", np.zeros(length)).reshape(length),
+                        "dones": dones,
+                        "states": np.zeros((length, 0)),
+                        "subtask": labels.get(index, np.zeros(length, np.int64)),
+                    }
+                )
                 if bar is not None:
                     bar.update(1)
     finally:

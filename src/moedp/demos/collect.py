@@ -71,6 +71,7 @@ START_AROUND = ("home", "objects")
 class RandomStarts:
     """Where recording starts (`--start-spread`, `--skill-starts`, `--start-around`; `run_episode`).
     The default records every demo from home, as the scripted expert starts."""
+
     spread: float = 0.0  # m: how far from its centre a random start may be; 0: none
     skill_prob: float = 0.0  # per skill, the chance of a random start before it; 0: only the demo's start
     around: str = "home"  # centres: home, or home and (at home's height) above every object and fixture
@@ -83,8 +84,10 @@ class RandomStarts:
         if self.around not in START_AROUND:
             raise CollectError(f"--start-around {self.around!r}: expected one of {START_AROUND}")
         if (self.skill_prob or self.around != "home") and not self.spread:
-            raise CollectError("--skill-starts and --start-around need --start-spread M "
-                               "(how far from its centre a random start may be)")
+            raise CollectError(
+                "--skill-starts and --start-around need --start-spread M "
+                "(how far from its centre a random start may be)"
+            )
 
     def env_args(self) -> dict[str, Any]:
         """What the dataset's env_args record (nothing for the default)."""
@@ -97,9 +100,18 @@ def episode_seed(base_seed: int, attempt: int) -> int:
     return int(np.random.SeedSequence([base_seed, attempt]).generate_state(1)[0])
 
 
-def collect(task: str, episodes: int, out: str | Path, observations: str = "lowdim", workers: int = 2,
-            seed: int = 0, max_attempts: int | None = None, progress: bool = True,
-            overwrite: bool = False, starts: RandomStarts = RandomStarts()) -> CollectStats:
+def collect(
+    task: str,
+    episodes: int,
+    out: str | Path,
+    observations: str = "lowdim",
+    workers: int = 2,
+    seed: int = 0,
+    max_attempts: int | None = None,
+    progress: bool = True,
+    overwrite: bool = False,
+    starts: RandomStarts = RandomStarts(),
+) -> CollectStats:
     """Collect ``episodes`` successful expert episodes of ``task`` into ``out``; an existing ``out``
     is replaced only with ``overwrite`` (checked before anything runs). ``starts``: where the
     recording starts (`run_episode`); with random skill starts an episode is stored as one demo
@@ -132,8 +144,10 @@ def collect(task: str, episodes: int, out: str | Path, observations: str = "lowd
         env_args = _dataset_env_args(runner.env_args())
         env_args |= starts.env_args()
         seeds = [episode_seed(seed, i) for i in range(max_attempts)]
-        with DatasetWriter(out, env_args, task_spec.subtask_names) as writer, \
-                progress_bar(total=episodes, unit="episode", desc=f"collect {task}", disable=not progress) as bar:
+        with (
+            DatasetWriter(out, env_args, task_spec.subtask_names) as writer,
+            progress_bar(total=episodes, unit="episode", desc=f"collect {task}", disable=not progress) as bar,
+        ):
             for stretches in runner.episodes(seeds, starts):  # in attempt order
                 attempts += 1
                 if stretches is not None:
@@ -147,17 +161,24 @@ def collect(task: str, episodes: int, out: str | Path, observations: str = "lowd
                 if successes == episodes:
                     break
             if successes < episodes:
-                raise CollectError(f"only {successes} of {attempts} attempts of {task} succeeded, "
-                                   f"{episodes} needed; raise --max-attempts (nothing written to {out})")
+                raise CollectError(
+                    f"only {successes} of {attempts} attempts of {task} succeeded, "
+                    f"{episodes} needed; raise --max-attempts (nothing written to {out})"
+                )
     return CollectStats(attempts, successes, steps, time.monotonic() - start, demos)
 
 
 def _dataset_env_args(env_kwargs: dict[str, Any]) -> dict[str, Any]:
     """Robomimic's env_args (env_name, type, env_kwargs) plus moedp's task fields.
     ``env_kwargs`` is ``env.env_args``: ``sim.make_env(**env_kwargs)`` rebuilds the env."""
-    return {"env_name": env_kwargs["task"], "type": ROBOMIMIC_ROBOSUITE_TYPE, "env_kwargs": env_kwargs,
-            "task": env_kwargs["task"], "observations": env_kwargs["observations"],
-            "disturbance": env_kwargs["disturbance"]}
+    return {
+        "env_name": env_kwargs["task"],
+        "type": ROBOMIMIC_ROBOSUITE_TYPE,
+        "env_kwargs": env_kwargs,
+        "task": env_kwargs["task"],
+        "observations": env_kwargs["observations"],
+        "disturbance": env_kwargs["disturbance"],
+    }
 
 
 class _EpisodeRunner:
@@ -287,7 +308,9 @@ def _random_start(env, expert, target: np.ndarray, lift: bool, obs: dict, info: 
     return obs, info
 
 
-def run_episode(env, seed: int, horizon: int, starts: RandomStarts = RandomStarts()) -> list[dict[str, Any]] | None:
+def run_episode(
+    env, seed: int, horizon: int, starts: RandomStarts = RandomStarts()
+) -> list[dict[str, Any]] | None:
     """One expert episode of at most ``horizon`` recorded steps: its recorded stretches if it
     succeeded, else None. Each stretch becomes one demo; without random skill starts there is one,
     the whole episode.

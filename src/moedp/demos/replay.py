@@ -26,8 +26,14 @@ def is_image_key(key: str) -> bool:
     return key.endswith("_image")
 
 
-def replay(path: str | Path, demo: str | int = 0, video: str | Path | None = None, camera: str = "agentview",
-           size: int = 256, overwrite: bool = False) -> dict[str, float]:
+def replay(
+    path: str | Path,
+    demo: str | int = 0,
+    video: str | Path | None = None,
+    camera: str = "agentview",
+    size: int = 256,
+    overwrite: bool = False,
+) -> dict[str, float]:
     """Set each stored state of ``demo``; returns the max abs deviation per obs key (for
     images, the mean abs pixel difference of the worst frame). Renders ``camera`` into
     ``video`` when given; an existing ``video`` is replaced only with ``overwrite``."""
@@ -39,10 +45,14 @@ def replay(path: str | Path, demo: str | int = 0, video: str | Path | None = Non
         env_kwargs = f.env_args.get("env_kwargs")
         data = f.read_demo(demo)
     if not isinstance(env_kwargs, dict) or "task" not in env_kwargs:
-        raise DatasetError(f"{path}: data.attrs['env_args'] lacks 'env_kwargs' with a 'task'; "
-                           "expected a file written by `moedp collect`")
+        raise DatasetError(
+            f"{path}: data.attrs['env_args'] lacks 'env_kwargs' with a 'task'; "
+            "expected a file written by `moedp collect`"
+        )
     if "states" not in data:
-        raise DatasetError(f"{path}: missing key 'data/{_demo_name(demo)}/states'; replay needs the stored states")
+        raise DatasetError(
+            f"{path}: missing key 'data/{_demo_name(demo)}/states'; replay needs the stored states"
+        )
 
     env = sim.make_env(**env_kwargs)
     try:
@@ -54,8 +64,10 @@ def replay(path: str | Path, demo: str | int = 0, video: str | Path | None = Non
                 obs = env.observe()
                 for key, stored in data["obs"].items():
                     if key not in obs:
-                        raise DatasetError(f"{path}: obs key '{key}' is not produced by the rebuilt env "
-                                           f"(it produces {sorted(obs)})")
+                        raise DatasetError(
+                            f"{path}: obs key '{key}' is not produced by the rebuilt env "
+                            f"(it produces {sorted(obs)})"
+                        )
                     diff = np.abs(np.asarray(obs[key], dtype=np.float64) - stored[t])
                     # images: a one-pixel shift of an edge is a 255 max, so judge by the frame's mean
                     frame_deviation = diff.mean() if is_image_key(key) else diff.max(initial=0.0)

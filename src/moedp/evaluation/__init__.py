@@ -11,8 +11,12 @@
 from moedp.lazy_exports import lazy_exports
 
 _MODULE_OF = {
-    "EvalError": "loop", "EvalResult": "loop", "evaluate": "loop", "evaluate_run": "loop",
-    "ConditionError": "conditions", "NOMINAL": "conditions",
+    "EvalError": "loop",
+    "EvalResult": "loop",
+    "evaluate": "loop",
+    "evaluate_run": "loop",
+    "ConditionError": "conditions",
+    "NOMINAL": "conditions",
 }
 
 __all__ = sorted(_MODULE_OF)

@@ -32,7 +32,9 @@ class ConditionError(ConfigError):
 def _terms(text: str) -> list[str]:
     terms = [t.strip() for t in str(text).split(",")]
     for term in terms:
-        if term not in CONDITION_GROUPS and not (term.startswith(DISTURBED_PREFIX) and term[len(DISTURBED_PREFIX):]):
+        if term not in CONDITION_GROUPS and not (
+            term.startswith(DISTURBED_PREFIX) and term[len(DISTURBED_PREFIX) :]
+        ):
             where = f" in {text!r}" if term != str(text).strip() else ""
             raise ConditionError(f"unknown condition {term!r}{where}: expected {CONDITIONS_HELP}")
     return terms
@@ -49,10 +51,14 @@ def expand_conditions(text: str, disturbance_objects: Sequence[str], task: str =
     names: list[str] = []
     for term in _terms(text):
         if term != NOMINAL and not disturbed:
-            raise ConditionError(f"condition {term!r}: {task} has no disturbance objects; only 'nominal' is available")
+            raise ConditionError(
+                f"condition {term!r}: {task} has no disturbance objects; only 'nominal' is available"
+            )
         if term.startswith(DISTURBED_PREFIX) and term not in disturbed:
-            raise ConditionError(f"unknown condition {term!r} for {task}; expected one of "
-                                 f"{', '.join([NOMINAL, *disturbed])} (or the groups {', '.join(CONDITION_GROUPS)})")
+            raise ConditionError(
+                f"unknown condition {term!r} for {task}; expected one of "
+                f"{', '.join([NOMINAL, *disturbed])} (or the groups {', '.join(CONDITION_GROUPS)})"
+            )
         expanded = {NOMINAL: [NOMINAL], DISTURBED: disturbed, BOTH: [NOMINAL, *disturbed]}.get(term, [term])
         names += [name for name in expanded if name not in names]
     return names
@@ -60,4 +66,4 @@ def expand_conditions(text: str, disturbance_objects: Sequence[str], task: str =
 
 def disturbed_object(condition: str) -> str | None:
     """The object a concrete condition disturbs (None for nominal)."""
-    return None if condition == NOMINAL else condition[len(DISTURBED_PREFIX):]
+    return None if condition == NOMINAL else condition[len(DISTURBED_PREFIX) :]

@@ -171,7 +171,9 @@ class EvalResult:
         """Write out_dir/routing.npz, then out_dir/eval.json (each atomically); returns eval.json's path."""
         out_dir = Path(out_dir)
         with atomic_path(out_dir / ROUTING_FILE) as tmp, open(tmp, "wb") as f:
-            np.savez_compressed(f, **self.routing_arrays())  # a file object: savez would append ".npz" to a path
+            np.savez_compressed(
+                f, **self.routing_arrays()
+            )  # a file object: savez would append ".npz" to a path
         with atomic_path(out_dir / EVAL_FILE) as tmp:
             tmp.write_text(json.dumps(self.to_json(), indent=2) + "\n")
         return out_dir / EVAL_FILE
@@ -204,11 +206,23 @@ class _Running:
     done_steps: list | None = None  # first env step each subtask was done, from the worker
 
 
-def evaluate(policy, task: str, episodes: int = 50, conditions=(NOMINAL,), workers: int = 2,
-             sampler: str | None = None, num_inference_steps: int | None = None, seed: int = 0,
-             video_dir: str | Path | None = None, videos_per_condition: int = DEFAULT_VIDEOS_PER_CONDITION,
-             max_steps: int | None = None, progress: bool = True, controller=None,
-             pool: WorkerPool | None = None, task_failure: bool = True) -> EvalResult:
+def evaluate(
+    policy,
+    task: str,
+    episodes: int = 50,
+    conditions=(NOMINAL,),
+    workers: int = 2,
+    sampler: str | None = None,
+    num_inference_steps: int | None = None,
+    seed: int = 0,
+    video_dir: str | Path | None = None,
+    videos_per_condition: int = DEFAULT_VIDEOS_PER_CONDITION,
+    max_steps: int | None = None,
+    progress: bool = True,
+    controller=None,
+    pool: WorkerPool | None = None,
+    task_failure: bool = True,
+) -> EvalResult:
     """Run `episodes` episodes of `task` per condition with `policy` (a DiffusionPolicy).
 
     sampler / num_inference_steps: None uses the policy config's. max_steps cuts every episode
@@ -225,19 +239,26 @@ def evaluate(policy, task: str, episodes: int = 50, conditions=(NOMINAL,), worke
     if episodes < 1:
         raise EvalError(f"episodes must be >= 1, got {episodes}")
     if sampler is not None and sampler not in policy.samplers:
-        raise EvalError(f"sampler must be one of {', '.join(sorted(policy.samplers))} or None, got {sampler!r}")
+        raise EvalError(
+            f"sampler must be one of {', '.join(sorted(policy.samplers))} or None, got {sampler!r}"
+        )
     if num_inference_steps is not None and num_inference_steps < 1:
         raise EvalError(f"num_inference_steps must be >= 1 or None, got {num_inference_steps}")
     if max_steps is not None and max_steps < 1:
         raise EvalError(f"max_steps must be >= 1 or None, got {max_steps}")
     if videos_per_condition < 0:
         raise EvalError(f"videos_per_condition must be >= 0, got {videos_per_condition}")
-    if controller is not None and not (callable(getattr(controller, "reset", None))
-                                       and callable(getattr(controller, "override", None))):
-        raise EvalError("controller must have reset(env_index, info) and override(env_index, obs, info) methods")
+    if controller is not None and not (
+        callable(getattr(controller, "reset", None)) and callable(getattr(controller, "override", None))
+    ):
+        raise EvalError(
+            "controller must have reset(env_index, info) and override(env_index, obs, info) methods"
+        )
     max_steps = min(max_steps or task_spec.horizon, task_spec.horizon)
     config = policy.config
-    spec = eval_env_spec(policy, task, frame=getattr(controller, "frame_request", None), task_failure=task_failure)
+    spec = eval_env_spec(
+        policy, task, frame=getattr(controller, "frame_request", None), task_failure=task_failure
+    )
     plan = _plan(task, conditions, episodes, seed, video_dir, videos_per_condition)
 
     owns_pool = pool is None
@@ -262,21 +283,37 @@ def evaluate(policy, task: str, episodes: int = 50, conditions=(NOMINAL,), worke
             timing["env_steps"] += records[run.plan.index]["steps"]
             running.pop(slot, None)
             done = [r for r in records if r is not None]
-            bar.set_postfix(condition=run.plan.condition, success=f"{sum(r['success'] for r in done) / len(done):.0%}",
-                            refresh=False)
+            bar.set_postfix(
+                condition=run.plan.condition,
+                success=f"{sum(r['success'] for r in done) / len(done):.0%}",
+                refresh=False,
+            )
             bar.update(1)
 
         while queue or running:
             starts = {slot: queue.popleft() for slot in range(pool.size) if slot not in running and queue}
-            resets = pool.request({slot: ("reset", EpisodeStart(p.disturbance, p.seed, max_steps, p.video_path))
-                                   for slot, p in starts.items()}) if starts else {}
+            resets = (
+                pool.request(
+                    {
+                        slot: ("reset", EpisodeStart(p.disturbance, p.seed, max_steps, p.video_path))
+                        for slot, p in starts.items()
+                    }
+                )
+                if starts
+                else {}
+            )
             for slot, reply in resets.items():
                 runner = runners[slot]
                 runner.reset(seed=starts[slot].seed)  # the episode's own noise: independent of its neighbours
                 for obs in reply.obs:
                     runner.observe(obs)
-                run = _Running(starts[slot], runner, reply.info or {}, frame=reply.frame,
-                               done_steps=reply.subtask_done_steps)
+                run = _Running(
+                    starts[slot],
+                    runner,
+                    reply.info or {},
+                    frame=reply.frame,
+                    done_steps=reply.subtask_done_steps,
+                )
                 if reply.done:
                     finish(slot, run, reply)
                     continue
@@ -304,31 +341,56 @@ def evaluate(policy, task: str, episodes: int = 50, conditions=(NOMINAL,), worke
         if owns_pool:
             pool.close()
     wall = time.monotonic() - started
-    timing |= {"wall_seconds": wall, "env_steps_per_second": timing["env_steps"] / max(wall, 1e-9),
-               "worker_restarts": pool.restarts - restarts}
-    settings = {"episodes_per_condition": episodes, "workers": pool.size, "sampler": sampler or config.diffusion.sampler,
-                "precision": policy.precision,
-                "num_inference_steps": num_inference_steps or policy.default_inference_steps(sampler or config.diffusion.sampler),
-                "seed": seed, "eval_seed_tag": EVAL_SEED_TAG, "max_steps": max_steps,
-                "n_obs_steps": config.n_obs_steps, "n_action_steps": config.n_action_steps,
-                "policy": {"moe": config.is_moe, "num_experts": config.moe.num_experts if config.is_moe else None,
-                           "top_k": config.moe.top_k if config.is_moe else None},
-                "controller": type(controller).__name__ if controller is not None else None}
+    timing |= {
+        "wall_seconds": wall,
+        "env_steps_per_second": timing["env_steps"] / max(wall, 1e-9),
+        "worker_restarts": pool.restarts - restarts,
+    }
+    settings = {
+        "episodes_per_condition": episodes,
+        "workers": pool.size,
+        "sampler": sampler or config.diffusion.sampler,
+        "precision": policy.precision,
+        "num_inference_steps": num_inference_steps
+        or policy.default_inference_steps(sampler or config.diffusion.sampler),
+        "seed": seed,
+        "eval_seed_tag": EVAL_SEED_TAG,
+        "max_steps": max_steps,
+        "n_obs_steps": config.n_obs_steps,
+        "n_action_steps": config.n_action_steps,
+        "policy": {
+            "moe": config.is_moe,
+            "num_experts": config.moe.num_experts if config.is_moe else None,
+            "top_k": config.moe.top_k if config.is_moe else None,
+        },
+        "controller": type(controller).__name__ if controller is not None else None,
+    }
     return EvalResult(task, list(task_spec.subtask_names), conditions, settings, records, timing)
 
 
-def eval_env_spec(policy, task: str, frame: tuple[str, int] | None = None, task_failure: bool = True) -> EnvSpec:
+def eval_env_spec(
+    policy, task: str, frame: tuple[str, int] | None = None, task_failure: bool = True
+) -> EnvSpec:
     """The worker env spec a policy needs on a task: its observation keys, cameras and history;
     frame: (camera, size) rendered for a controller after every chunk (None: no frames)."""
     encoder = policy.config.encoder
     height, width = encoder.image_size
     if encoder.cameras and height != width:
-        raise EvalError(f"policy encoder.image_size must be square for the simulator's cameras, got {encoder.image_size}")
-    return EnvSpec(task=task, observations="image" if encoder.cameras else "lowdim",
-                   obs_keys=(*encoder.lowdim, *encoder.cameras), image_size=int(height),
-                   history=policy.config.n_obs_steps, video_camera=VIDEO_CAMERA, video_size=VIDEO_SIZE,
-                   frame_camera=frame[0] if frame else None, frame_size=int(frame[1]) if frame else VIDEO_SIZE,
-                   task_failure=bool(task_failure))
+        raise EvalError(
+            f"policy encoder.image_size must be square for the simulator's cameras, got {encoder.image_size}"
+        )
+    return EnvSpec(
+        task=task,
+        observations="image" if encoder.cameras else "lowdim",
+        obs_keys=(*encoder.lowdim, *encoder.cameras),
+        image_size=int(height),
+        history=policy.config.n_obs_steps,
+        video_camera=VIDEO_CAMERA,
+        video_size=VIDEO_SIZE,
+        frame_camera=frame[0] if frame else None,
+        frame_size=int(frame[1]) if frame else VIDEO_SIZE,
+        task_failure=bool(task_failure),
+    )
 
 
 def _plan(task, conditions, episodes, seed, video_dir, videos_per_condition) -> list[_Planned]:
@@ -338,23 +400,35 @@ def _plan(task, conditions, episodes, seed, video_dir, videos_per_condition) -> 
             video = None
             if video_dir is not None and k < videos_per_condition:
                 video = str(Path(video_dir) / f"{condition.replace(':', '-')}_ep{k:03d}.mp4")
-            plan.append(_Planned(len(plan), condition, disturbance_of(task, condition), k, eval_seed(seed, k), video))
+            plan.append(
+                _Planned(len(plan), condition, disturbance_of(task, condition), k, eval_seed(seed, k), video)
+            )
     return plan
 
 
 def _check_observations(description: dict, config, task: str) -> None:
     shapes = description["obs_shapes"]
-    wrong = [f"{key} {shapes.get(key, 'missing')} (policy expects {field.shape})"
-             for key, field in config.observation_spec().items() if shapes.get(key) != field.shape]
+    wrong = [
+        f"{key} {shapes.get(key, 'missing')} (policy expects {field.shape})"
+        for key, field in config.observation_spec().items()
+        if shapes.get(key) != field.shape
+    ]
     if wrong:
         available = ", ".join(f"{k} {v}" for k, v in shapes.items())
-        raise EvalError(f"the policy's observations do not fit task {task!r}: {'; '.join(wrong)}. "
-                        f"The env provides: {available}")
+        raise EvalError(
+            f"the policy's observations do not fit task {task!r}: {'; '.join(wrong)}. "
+            f"The env provides: {available}"
+        )
 
 
 def _controller_info(run: _Running) -> dict:
-    info = {**run.info, "episode_index": run.plan.index, "condition": run.plan.condition, "seed": run.plan.seed,
-            "step": run.steps}
+    info = {
+        **run.info,
+        "episode_index": run.plan.index,
+        "condition": run.plan.condition,
+        "seed": run.plan.seed,
+        "step": run.steps,
+    }
     if run.frame is not None:
         info["frame"] = run.frame
     return info
@@ -379,8 +453,12 @@ def _policy_step(running: dict[int, _Running], controller, generator) -> dict[in
         actions[slot] = run.runner.take_actions()
         call = {"step": run.steps, "subtask": int(run.info.get("subtask_index", -1))}
         if (r := run.runner.routing) is not None:
-            call |= {"probs": r.probs[-1].cpu().numpy(), "indices": r.indices[-1].cpu().numpy(),
-                     "weights": r.weights[-1].cpu().numpy(), "overridden": bool(r.overridden)}
+            call |= {
+                "probs": r.probs[-1].cpu().numpy(),
+                "indices": r.indices[-1].cpu().numpy(),
+                "weights": r.weights[-1].cpu().numpy(),
+                "overridden": bool(r.overridden),
+            }
         run.calls.append(call)
     return actions
 
@@ -393,7 +471,9 @@ def _episode_record(run: _Running, reply: Reply, config, task_spec) -> dict[str,
     done = [name for name, d in zip(subtask_names, info.get("subtasks_done", [])) if d]
     disturbance = info.get("disturbance") or {}
     steps = reply.steps if reply.info is not None else run.steps
-    done_steps = (reply.subtask_done_steps if reply.info is not None else run.done_steps) or [None] * len(subtask_names)
+    done_steps = (reply.subtask_done_steps if reply.info is not None else run.done_steps) or [None] * len(
+        subtask_names
+    )
     return {
         "index": run.plan.index,
         "condition": run.plan.condition,
@@ -417,8 +497,10 @@ def _episode_record(run: _Running, reply: Reply, config, task_spec) -> dict[str,
 
 
 def _routing_arrays(calls: list[dict], config) -> dict[str, np.ndarray]:
-    arrays = {"steps": np.array([c["step"] for c in calls], dtype=np.int64),
-              "subtask": np.array([c["subtask"] for c in calls], dtype=np.int64)}
+    arrays = {
+        "steps": np.array([c["step"] for c in calls], dtype=np.int64),
+        "subtask": np.array([c["subtask"] for c in calls], dtype=np.int64),
+    }
     if not config.is_moe:
         return arrays
     n = config.moe.num_experts
@@ -428,19 +510,33 @@ def _routing_arrays(calls: list[dict], config) -> dict[str, np.ndarray]:
     for row, c in enumerate(calls):
         indices[row, : len(c["indices"])] = c["indices"]
         weights[row, : len(c["weights"])] = c["weights"]
-    arrays |= {"probs": np.array([c["probs"] for c in calls], dtype=np.float32).reshape(len(calls), n),
-               "indices": indices, "weights": weights,
-               "overridden": np.array([c["overridden"] for c in calls], dtype=bool)}
+    arrays |= {
+        "probs": np.array([c["probs"] for c in calls], dtype=np.float32).reshape(len(calls), n),
+        "indices": indices,
+        "weights": weights,
+        "overridden": np.array([c["overridden"] for c in calls], dtype=bool),
+    }
     return arrays
 
 
 # --- a run folder (`moedp eval`) -------------------------------------------------------------
-def evaluate_run(run_dir: str | os.PathLike, checkpoint: str | None = None, episodes: int | None = None,
-                 conditions: str | None = None, workers: int | None = None, sampler: str | None = None,
-                 num_inference_steps: int | None = None, seed: int = 0, max_episode_steps: int | None = None,
-                 video_dir: str | os.PathLike | None = None, videos: int | None = None,
-                 out: str | os.PathLike | None = None, overwrite: bool = False,
-                 device: str = "cpu", precision: str = "fp32") -> tuple[EvalResult, Path]:
+def evaluate_run(
+    run_dir: str | os.PathLike,
+    checkpoint: str | None = None,
+    episodes: int | None = None,
+    conditions: str | None = None,
+    workers: int | None = None,
+    sampler: str | None = None,
+    num_inference_steps: int | None = None,
+    seed: int = 0,
+    max_episode_steps: int | None = None,
+    video_dir: str | os.PathLike | None = None,
+    videos: int | None = None,
+    out: str | os.PathLike | None = None,
+    overwrite: bool = False,
+    device: str = "cpu",
+    precision: str = "fp32",
+) -> tuple[EvalResult, Path]:
     """`moedp eval`: evaluate a run folder's policy (the checkpoint rule of moedp.run_folder), with
     the run's own eval settings where an option is left out; saved to `out` (default
     RUN/eval/<checkpoint>-<conditions>). Returns (result, out)."""
@@ -457,23 +553,35 @@ def evaluate_run(run_dir: str | os.PathLike, checkpoint: str | None = None, epis
     names = conditions_for(task, conditions)  # a bad condition fails before the policy loads
     policy = DiffusionPolicy.from_pretrained(policy_dir, map_location=device)
     apply_precision(policy, precision, device)  # auto: bf16 where the hardware has it
-    result = evaluate(policy, task, episodes=episodes or eval_config.get("episodes", 50), conditions=names,
-                      workers=workers or eval_config.get("workers", 2), sampler=sampler or eval_config.get("sampler"),
-                      num_inference_steps=num_inference_steps or (None if sampler else eval_config.get("num_inference_steps")),
-                      seed=seed, video_dir=video_dir,
-                      videos_per_condition=DEFAULT_VIDEOS_PER_CONDITION if videos is None else videos,
-                      max_steps=max_episode_steps)
+    result = evaluate(
+        policy,
+        task,
+        episodes=episodes or eval_config.get("episodes", 50),
+        conditions=names,
+        workers=workers or eval_config.get("workers", 2),
+        sampler=sampler or eval_config.get("sampler"),
+        num_inference_steps=num_inference_steps
+        or (None if sampler else eval_config.get("num_inference_steps")),
+        seed=seed,
+        video_dir=video_dir,
+        videos_per_condition=DEFAULT_VIDEOS_PER_CONDITION if videos is None else videos,
+        max_steps=max_episode_steps,
+    )
     result.save(out)
     return result, out
 
 
 def format_summary(result: EvalResult) -> str:
     t = result.timing
-    lines = [f"{result.task}: {result.settings['sampler']}-{result.settings['num_inference_steps']}, "
-             f"{t['env_steps']} env steps in {t['wall_seconds']:.0f} s ({t['env_steps_per_second']:.0f} steps/s)",
-             f"  {'condition':28s} {'success':>8s} {'steps':>7s} {'subtasks':>8s} {'fired':>6s}  failures"]
+    lines = [
+        f"{result.task}: {result.settings['sampler']}-{result.settings['num_inference_steps']}, "
+        f"{t['env_steps']} env steps in {t['wall_seconds']:.0f} s ({t['env_steps_per_second']:.0f} steps/s)",
+        f"  {'condition':28s} {'success':>8s} {'steps':>7s} {'subtasks':>8s} {'fired':>6s}  failures",
+    ]
     for condition, s in result.summary.items():
         failures = ", ".join(f"{k} {v}" for k, v in s["failures"].items()) or "-"
-        lines.append(f"  {condition:28s} {s['success_rate']:8.0%} {s['mean_steps']:7.1f} "
-                     f"{s['mean_subtasks_completed']:8.2f} {s['disturbance_fired_rate']:6.0%}  {failures}")
+        lines.append(
+            f"  {condition:28s} {s['success_rate']:8.0%} {s['mean_steps']:7.1f} "
+            f"{s['mean_subtasks_completed']:8.2f} {s['disturbance_fired_rate']:6.0%}  {failures}"
+        )
     return "\n".join(lines)

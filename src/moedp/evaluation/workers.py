@@ -109,7 +109,9 @@ class EpisodeRunner:
 
             self.video = VideoWriter(start.video_path, fps=20)
             self.video.add(self._video_frame())
-        return Reply([self._keep(obs)], info, 0, frame=self._frame(), subtask_done_steps=list(self._done_steps))
+        return Reply(
+            [self._keep(obs)], info, 0, frame=self._frame(), subtask_done_steps=list(self._done_steps)
+        )
 
     def step(self, actions: np.ndarray) -> Reply:
         env, start = self.env, self.start
@@ -141,8 +143,16 @@ class EpisodeRunner:
                 done = True
                 failure = None if success else ("task failed" if terminated else "timeout")
                 break
-        reply = Reply(history[-self.spec.history:], info, env.step_count, done, success, failure,
-                      frame=None if done else self._frame(), subtask_done_steps=list(self._done_steps))
+        reply = Reply(
+            history[-self.spec.history :],
+            info,
+            env.step_count,
+            done,
+            success,
+            failure,
+            frame=None if done else self._frame(),
+            subtask_done_steps=list(self._done_steps),
+        )
         if done:
             reply.video_path = self._close_video(keep=True)
         return reply
@@ -159,8 +169,13 @@ class EpisodeRunner:
             from moedp import sim
 
             self.envs[disturbance] = sim.make_env(
-                self.spec.task, observations=self.spec.observations, disturbance=disturbance, seed=0,
-                image_size=self.spec.image_size, task_failure=self.spec.task_failure)
+                self.spec.task,
+                observations=self.spec.observations,
+                disturbance=disturbance,
+                seed=0,
+                image_size=self.spec.image_size,
+                task_failure=self.spec.task_failure,
+            )
         return self.envs[disturbance]
 
     def _frame(self) -> np.ndarray | None:
@@ -184,12 +199,17 @@ class EpisodeRunner:
         self._warnings = counts
         if fired:
             return "MuJoCo warning " + ", ".join(fired)
-        bad = [k for k, v in obs.items() if np.issubdtype(np.asarray(v).dtype, np.floating) and not np.isfinite(v).all()]
+        bad = [
+            k
+            for k, v in obs.items()
+            if np.issubdtype(np.asarray(v).dtype, np.floating) and not np.isfinite(v).all()
+        ]
         return f"non-finite observation {', '.join(bad)}" if bad else None
 
     def _video_frame(self) -> np.ndarray:
-        return self.env.render(camera=self.spec.video_camera, size=self.spec.video_size,
-                               reflections=self.spec.video_reflections)
+        return self.env.render(
+            camera=self.spec.video_camera, size=self.spec.video_size, reflections=self.spec.video_reflections
+        )
 
     def _close_video(self, keep: bool) -> str | None:
         if self.video is None:
@@ -276,8 +296,10 @@ class WorkerPool:
                 answers[slot] = self._crashed(slot)
         waiting = [slot for slot in messages if slot not in answers]
         while waiting:
-            ready = wait([self._conns[s] for s in waiting] + [self._procs[s].sentinel for s in waiting],
-                         timeout=self.reply_timeout)
+            ready = wait(
+                [self._conns[s] for s in waiting] + [self._procs[s].sentinel for s in waiting],
+                timeout=self.reply_timeout,
+            )
             if not ready:
                 for slot in waiting:
                     answers[slot] = self._crashed(slot, f"no answer for {self.reply_timeout:.0f} s")
@@ -318,8 +340,9 @@ class WorkerPool:
     # --- internals ---------------------------------------------------------------
     def _start(self, slot: int) -> None:
         parent, child = self._context.Pipe()
-        proc = self._context.Process(target=_worker_main, args=(child, self.spec), daemon=True,
-                                     name=f"moedp-eval-worker-{slot}")
+        proc = self._context.Process(
+            target=_worker_main, args=(child, self.spec), daemon=True, name=f"moedp-eval-worker-{slot}"
+        )
         proc.start()
         child.close()  # only the worker holds its end, so its death shows up as EOF here
         self._procs[slot], self._conns[slot] = proc, parent

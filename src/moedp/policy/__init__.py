@@ -11,9 +11,21 @@ from moedp.lazy_exports import lazy_exports
 
 _MODULE_OF = {
     "CheckpointError": "checkpoint",
-    **dict.fromkeys(["DenseMlpConfig", "DiffusionConfig", "EncoderConfig", "MlpDenoiserConfig", "MoEConfig",
-                     "ObservationField", "PolicyConfig", "UnetConfig"], "config"),
-    "DiffusionPolicy": "diffusion_policy", "PolicyOutput": "diffusion_policy",
+    **dict.fromkeys(
+        [
+            "DenseMlpConfig",
+            "DiffusionConfig",
+            "EncoderConfig",
+            "MlpDenoiserConfig",
+            "MoEConfig",
+            "ObservationField",
+            "PolicyConfig",
+            "UnetConfig",
+        ],
+        "config",
+    ),
+    "DiffusionPolicy": "diffusion_policy",
+    "PolicyOutput": "diffusion_policy",
     "EMA": "ema",
     **dict.fromkeys(["MAX_ABS_VALUE", "NonFiniteError", "check_finite"], "finite"),
     **dict.fromkeys(["MoE", "RouterOverride", "RoutingInfo", "entropy_loss", "load_balance_loss"], "moe"),

@@ -38,7 +38,12 @@ def bottleneck_fields() -> tuple[str, ...]:
 
 def bottleneck_of(policy_config) -> str:
     """The kind of a PolicyConfig (or of its JSON dict): the one bottleneck field set, else none."""
-    def value(name: str):
-        return policy_config.get(name) if isinstance(policy_config, dict) else getattr(policy_config, name, None)
 
-    return next((kind for kind, b in BOTTLENECKS.items() if b.field is not None and value(b.field) is not None), NONE)
+    def value(name: str):
+        return (
+            policy_config.get(name) if isinstance(policy_config, dict) else getattr(policy_config, name, None)
+        )
+
+    return next(
+        (kind for kind, b in BOTTLENECKS.items() if b.field is not None and value(b.field) is not None), NONE
+    )

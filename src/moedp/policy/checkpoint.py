@@ -54,7 +54,9 @@ def read_json(path: str | Path):
     return parse_json(text, str(path))
 
 
-def save_tensors(path: str | Path, tensors: dict[str, torch.Tensor], metadata: dict[str, str] | None = None) -> None:
+def save_tensors(
+    path: str | Path, tensors: dict[str, torch.Tensor], metadata: dict[str, str] | None = None
+) -> None:
     """safetensors file with the tensors' checksum in its metadata (write it to a temporary path)."""
     tensors = {k: v.detach().cpu().contiguous() for k, v in tensors.items()}
     save_file(tensors, str(path), metadata={**(metadata or {}), "sha256": tensor_checksum(tensors)})
@@ -68,14 +70,20 @@ def load_tensors(path: str | Path, finite: bool = False) -> tuple[dict[str, torc
             metadata = f.metadata() or {}
             tensors = {k: f.get_tensor(k) for k in f.keys()}
     except (SafetensorError, OSError, RuntimeError) as e:
-        raise CheckpointError(f"{path}: not a readable safetensors file, truncated or corrupted? ({e})") from None
+        raise CheckpointError(
+            f"{path}: not a readable safetensors file, truncated or corrupted? ({e})"
+        ) from None
     if "sha256" in metadata and tensor_checksum(tensors) != metadata["sha256"]:
-        raise CheckpointError(f"{path}: the tensor data does not match its checksum (corrupted on disk or in transit)")
+        raise CheckpointError(
+            f"{path}: the tensor data does not match its checksum (corrupted on disk or in transit)"
+        )
     if finite:
         bad = [k for k, v in tensors.items() if v.is_floating_point() and not bool(v.isfinite().all())]
         if bad:
-            raise CheckpointError(f"{path}: non-finite values (NaN or inf) in {len(bad)} tensor(s): {', '.join(bad[:5])}"
-                                  f"{' ...' if len(bad) > 5 else ''}; a diverged run? use an earlier checkpoint")
+            raise CheckpointError(
+                f"{path}: non-finite values (NaN or inf) in {len(bad)} tensor(s): {', '.join(bad[:5])}"
+                f"{' ...' if len(bad) > 5 else ''}; a diverged run? use an earlier checkpoint"
+            )
     return tensors, metadata
 
 
@@ -97,31 +105,39 @@ def load_checkpoint(directory: str | Path) -> tuple[dict, dict[str, torch.Tensor
     config_path, weights_path = directory / CONFIG_FILE, directory / WEIGHTS_FILE
     for path in (config_path, weights_path):
         if not path.is_file():
-            raise CheckpointError(f"{path}: file not found (a policy checkpoint has {CONFIG_FILE} and {WEIGHTS_FILE})")
+            raise CheckpointError(
+                f"{path}: file not found (a policy checkpoint has {CONFIG_FILE} and {WEIGHTS_FILE})"
+            )
     config = read_json(config_path)
     state, metadata = load_tensors(weights_path, finite=True)
     if metadata.get("format") != FORMAT:
         raise CheckpointError(f"{weights_path}: format {metadata.get('format')!r}, expected {FORMAT!r}")
     if "config" not in metadata:
-        raise CheckpointError(f"{weights_path}: its metadata holds no 'config' (the policy config the "
-                              "weights were saved with); not written by moedp's save_pretrained?")
+        raise CheckpointError(
+            f"{weights_path}: its metadata holds no 'config' (the policy config the "
+            "weights were saved with); not written by moedp's save_pretrained?"
+        )
     saved_config = parse_json(metadata["config"], f"{weights_path}: metadata 'config'")
     for source, value in ((config_path, config), (f"{weights_path}: metadata 'config'", saved_config)):
         if not isinstance(value, dict):
-            raise CheckpointError(f"{source}: expected a JSON object (a policy config), "
-                                  f"got {type(value).__name__}")
+            raise CheckpointError(
+                f"{source}: expected a JSON object (a policy config), got {type(value).__name__}"
+            )
     missing = [key for key in REQUIRED_CONFIG_KEYS if key not in config]
     if missing:
-        raise CheckpointError(f"{config_path}: no {', '.join(repr(k) for k in missing)}; a policy config "
-                              f"gives {', '.join(REQUIRED_CONFIG_KEYS)} (a default would silently make another "
-                              "policy)")
+        raise CheckpointError(
+            f"{config_path}: no {', '.join(repr(k) for k in missing)}; a policy config "
+            f"gives {', '.join(REQUIRED_CONFIG_KEYS)} (a default would silently make another "
+            "policy)"
+        )
     try:
         differences = _diff(saved_config, config)
     except RecursionError:
         raise CheckpointError(f"{config_path}: nested too deeply to be a policy config") from None
     if differences:
         raise CheckpointError(
-            f"{config_path} does not match the configuration stored in {weights_path}: " + "; ".join(differences[:10])
+            f"{config_path} does not match the configuration stored in {weights_path}: "
+            + "; ".join(differences[:10])
         )
     return config, state
 
@@ -132,7 +148,8 @@ def check_state_dict(expected: dict[str, torch.Tensor], found: dict[str, torch.T
     problems += [f"unexpected {k}" for k in found if k not in expected]
     problems += [
         f"{k}: shape {tuple(found[k].shape)}, model expects {tuple(v.shape)}"
-        for k, v in expected.items() if k in found and found[k].shape != v.shape
+        for k, v in expected.items()
+        if k in found and found[k].shape != v.shape
     ]
     if problems:
         shown = "; ".join(problems[:10]) + (f"; ... ({len(problems)} problems)" if len(problems) > 10 else "")
@@ -143,7 +160,9 @@ def _diff(a, b, path: str = "") -> list[str]:
     if isinstance(a, dict) and isinstance(b, dict):
         out = []
         if set(a) == set(b) and list(a) != list(b):
-            out.append(f"{path or 'config'}: keys in order {list(a)} in the weights vs {list(b)} in config.json")
+            out.append(
+                f"{path or 'config'}: keys in order {list(a)} in the weights vs {list(b)} in config.json"
+            )
         for key in sorted(set(a) | set(b)):
             sub = f"{path}.{key}" if path else key
             if key not in a or key not in b:

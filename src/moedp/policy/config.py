@@ -120,21 +120,27 @@ class PolicyConfig:
     encoder: EncoderConfig = field(default_factory=EncoderConfig)
     moe: MoEConfig | None = field(default_factory=MoEConfig)  # None -> plain Diffusion Policy
     dense: DenseMlpConfig | None = None  # the dp_mlp baseline's dense layer (only without moe)
-    denoiser: str = "unet"  # a name in moedp.policy.denoisers.DENOISERS: "unet" (DP's), "mlp" (config in `mlp`)
+    denoiser: str = (
+        "unet"  # a name in moedp.policy.denoisers.DENOISERS: "unet" (DP's), "mlp" (config in `mlp`)
+    )
     unet: UnetConfig = field(default_factory=UnetConfig)
     mlp: MlpDenoiserConfig = field(default_factory=MlpDenoiserConfig)
     diffusion: DiffusionConfig = field(default_factory=DiffusionConfig)
 
     def __post_init__(self) -> None:
         if self.n_action_steps < 1 or self.action_dim == 0 or self.action_dim < -1:  # -1: read from the data
-            raise ValueError(f"n_action_steps and action_dim must be >= 1, got {self.n_action_steps} and {self.action_dim}")
+            raise ValueError(
+                f"n_action_steps and action_dim must be >= 1, got {self.n_action_steps} and {self.action_dim}"
+            )
         if self.n_obs_steps < 1 or self.horizon < self.n_obs_steps - 1 + self.n_action_steps:
             raise ValueError(
                 f"horizon ({self.horizon}) must cover n_obs_steps-1 + n_action_steps "
                 f"({self.n_obs_steps - 1} + {self.n_action_steps})"
             )
         if self.moe is not None and not 1 <= self.moe.top_k <= self.moe.num_experts:
-            raise ValueError(f"moe.top_k must be in [1, num_experts={self.moe.num_experts}], got {self.moe.top_k}")
+            raise ValueError(
+                f"moe.top_k must be in [1, num_experts={self.moe.num_experts}], got {self.moe.top_k}"
+            )
         layers = [name for name in bottleneck_fields() if getattr(self, name) is not None]
         if len(layers) > 1:
             raise ValueError(f"{' and '.join(layers)} are alternatives: set at most one of them")
@@ -162,8 +168,9 @@ class PolicyConfig:
         encoder = self.encoder
         spec = {key: ObservationField((int(dim),), LOWDIM_DTYPE) for key, dim in encoder.lowdim.items()}
         height, width = encoder.image_size
-        return spec | {camera: ObservationField((int(height), int(width), 3), IMAGE_DTYPE)
-                       for camera in encoder.cameras}
+        return spec | {
+            camera: ObservationField((int(height), int(width), 3), IMAGE_DTYPE) for camera in encoder.cameras
+        }
 
     @property
     def bottleneck(self) -> str:
@@ -189,8 +196,14 @@ def _from_dict(cls: type, data: Any, path: str) -> Any:
     unknown = sorted(set(data) - set(fields))
     if unknown:
         raise ValueError(f"unknown config key(s) {', '.join(path + '.' + k if path else k for k in unknown)}")
-    nested = {"encoder": EncoderConfig, "moe": MoEConfig, "dense": DenseMlpConfig, "unet": UnetConfig, "mlp": MlpDenoiserConfig,
-              "diffusion": DiffusionConfig}
+    nested = {
+        "encoder": EncoderConfig,
+        "moe": MoEConfig,
+        "dense": DenseMlpConfig,
+        "unet": UnetConfig,
+        "mlp": MlpDenoiserConfig,
+        "diffusion": DiffusionConfig,
+    }
     kwargs = {}
     for name, value in data.items():
         if cls is PolicyConfig and name in nested and value is not None:

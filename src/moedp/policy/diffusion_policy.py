@@ -78,7 +78,10 @@ class DiffusionPolicy(nn.Module):
             prediction_type="epsilon",
         )
         self.train_scheduler = DDPMScheduler(**schedule)
-        self.samplers = {"ddpm": DDPMScheduler(**schedule), "ddim": DDIMScheduler(**schedule, set_alpha_to_one=True)}
+        self.samplers = {
+            "ddpm": DDPMScheduler(**schedule),
+            "ddim": DDIMScheduler(**schedule, set_alpha_to_one=True),
+        }
         self._ddim_tables: dict[int, list[tuple[torch.Tensor, ...]]] = {}  # steps -> ddim_coefficients
 
     # -- set-up ---------------------------------------------------------------------------------
@@ -105,8 +108,9 @@ class DiffusionPolicy(nn.Module):
         return self.num_parameters() - (self.moe.num_experts - self.moe.top_k) * per_expert
 
     # -- the forward path shared by training and inference ---------------------------------------
-    def condition(self, obs: dict[str, torch.Tensor], override: RouterOverride | None = None,
-                  few_rows: bool = False):
+    def condition(
+        self, obs: dict[str, torch.Tensor], override: RouterOverride | None = None, few_rows: bool = False
+    ):
         """Observations of To steps -> (global condition (B, To*d), routing info or None).
         few_rows: the MoE's route for a few rows without gradient (MoE.forward)."""
         obs = {k: v[:, : self.config.n_obs_steps] for k, v in obs.items()}
@@ -117,7 +121,9 @@ class DiffusionPolicy(nn.Module):
         if self.moe is not None:
             z, routing = self.moe(z, override, few_rows=few_rows)
         elif override is not None:
-            raise ValueError("a router override was given, but this policy has no MoE layer (config.moe is None)")
+            raise ValueError(
+                "a router override was given, but this policy has no MoE layer (config.moe is None)"
+            )
         return z.flatten(1), routing
 
     def compute_loss(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, dict[str, float]]:
@@ -127,7 +133,9 @@ class DiffusionPolicy(nn.Module):
         with autocast(self.precision, actions.device):
             cond, routing = self.condition(batch["obs"])
         noise = torch.randn_like(actions)
-        steps = torch.randint(0, self.config.diffusion.num_train_timesteps, (actions.shape[0],), device=actions.device)
+        steps = torch.randint(
+            0, self.config.diffusion.num_train_timesteps, (actions.shape[0],), device=actions.device
+        )
         noisy = self.train_scheduler.add_noise(actions, noise, steps)
         with autocast(self.precision, actions.device):
             predicted = self.denoiser(noisy, steps, cond)
@@ -139,9 +147,13 @@ class DiffusionPolicy(nn.Module):
             entropy = entropy_loss(routing)  # the router's mean entropy, nats (ln N: uniform)
             loss = loss + moe.load_balance_weight * load + self.entropy_weight * entropy
             scalars |= {"load_balance_loss": load, "entropy_loss": entropy}
-            scalars |= {f"expert_usage/{i:02d}": share for i, share in enumerate(expert_usage(routing).unbind())}
+            scalars |= {
+                f"expert_usage/{i:02d}": share for i, share in enumerate(expert_usage(routing).unbind())
+            }
         scalars["loss"] = loss
-        values = torch.stack([v.detach().float() for v in scalars.values()]).tolist()  # one device sync for all
+        values = torch.stack(
+            [v.detach().float() for v in scalars.values()]
+        ).tolist()  # one device sync for all
         return loss, dict(zip(scalars, values))
 
     def forward(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, dict[str, float]]:
@@ -182,9 +194,13 @@ class DiffusionPolicy(nn.Module):
             cond, routing = self.condition(obs, override, few_rows=self.fast_sampling)
         shape = (cond.shape[0], self.config.horizon, self.config.action_dim)
         if noise is None:
-            noise = torch.randn(shape, generator=generator, device="cpu" if generator is None else generator.device)
+            noise = torch.randn(
+                shape, generator=generator, device="cpu" if generator is None else generator.device
+            )
         elif tuple(noise.shape) != shape:
-            raise ValueError(f"noise must have shape {shape} (batch, horizon, action_dim), got {tuple(noise.shape)}")
+            raise ValueError(
+                f"noise must have shape {shape} (batch, horizon, action_dim), got {tuple(noise.shape)}"
+            )
         x = noise.to(cond.device, torch.float32)
         denoise = self._denoise_fast if self.fast_sampling else self._denoise_reference
         x = denoise(x, cond, sampler, steps, generator)
@@ -194,8 +210,9 @@ class DiffusionPolicy(nn.Module):
         check_finite({"action": action_pred}, "predicted")  # e.g. from NaN weights: never to a robot
         return PolicyOutput(action, action_pred, routing.detach() if routing is not None else None)
 
-    def _denoise_reference(self, x: torch.Tensor, cond: torch.Tensor, sampler: str, steps: int,
-                           generator: torch.Generator | None) -> torch.Tensor:
+    def _denoise_reference(
+        self, x: torch.Tensor, cond: torch.Tensor, sampler: str, steps: int, generator: torch.Generator | None
+    ) -> torch.Tensor:
         scheduler = self.samplers[sampler]
         scheduler.set_timesteps(steps)
         for t in scheduler.timesteps:
@@ -205,8 +222,9 @@ class DiffusionPolicy(nn.Module):
             x = scheduler.step(eps, t, x, generator=generator).prev_sample
         return x
 
-    def _denoise_fast(self, x: torch.Tensor, cond: torch.Tensor, sampler: str, steps: int,
-                      generator: torch.Generator | None) -> torch.Tensor:
+    def _denoise_fast(
+        self, x: torch.Tensor, cond: torch.Tensor, sampler: str, steps: int, generator: torch.Generator | None
+    ) -> torch.Tensor:
         scheduler = self.samplers[sampler]
         scheduler.set_timesteps(steps)
         timesteps = scheduler.timesteps
@@ -216,16 +234,20 @@ class DiffusionPolicy(nn.Module):
         if self.precision == "fp32":
             film, spec = recordings.film(self.denoiser, steps_all, cond_all)
             film = film(steps_all, cond_all)
-            film_at = [[f[j * b:(j + 1) * b] for f in film] for j in range(k)]
-            trunk = recordings.trunk(self.denoiser, spec, x, film_at[0], conv_as_matmul=x.device.type == "cpu")
+            film_at = [[f[j * b : (j + 1) * b] for f in film] for j in range(k)]
+            trunk = recordings.trunk(
+                self.denoiser, spec, x, film_at[0], conv_as_matmul=x.device.type == "cpu"
+            )
         else:  # a recording under autocast would keep the bf16 copy of the weights it saw as constants
             with autocast(self.precision, cond.device):
                 film, spec = tree_flatten(self.denoiser.film(steps_all, cond_all))
-            film_at = [[f[j * b:(j + 1) * b] for f in film] for j in range(k)]
+            film_at = [[f[j * b : (j + 1) * b] for f in film] for j in range(k)]
             trunk = functools.partial(self._trunk_autocast, spec, x.device.type == "cpu")
         if sampler == "ddim":
             clip = scheduler.config.clip_sample_range if scheduler.config.clip_sample else None
-            for j, (sqrt_beta, sqrt_alpha, sqrt_alpha_prev, sqrt_direction) in enumerate(self._ddim_table(steps)):
+            for j, (sqrt_beta, sqrt_alpha, sqrt_alpha_prev, sqrt_direction) in enumerate(
+                self._ddim_table(steps)
+            ):
                 eps = trunk(x, film_at[j])
                 x0 = (x - sqrt_beta * eps) / sqrt_alpha
                 if clip is not None:
@@ -236,7 +258,9 @@ class DiffusionPolicy(nn.Module):
             x = scheduler.step(trunk(x, film_at[j]), t, x, generator=generator).prev_sample
         return x
 
-    def _trunk_autocast(self, spec, conv_as_matmul: bool, x: torch.Tensor, film: list[torch.Tensor]) -> torch.Tensor:
+    def _trunk_autocast(
+        self, spec, conv_as_matmul: bool, x: torch.Tensor, film: list[torch.Tensor]
+    ) -> torch.Tensor:
         """The denoiser's trunk in this policy's precision, its noise prediction in float32."""
         with autocast(self.precision, x.device):
             return self.denoiser.trunk(x, tree_unflatten(film, spec), conv_as_matmul).float()
@@ -272,7 +296,9 @@ class DiffusionPolicy(nn.Module):
         return hub.push_policy(self, repo_id, **kwargs)
 
     @classmethod
-    def from_pretrained(cls, directory: str | Path, map_location: str | torch.device = "cpu") -> "DiffusionPolicy":
+    def from_pretrained(
+        cls, directory: str | Path, map_location: str | torch.device = "cpu"
+    ) -> "DiffusionPolicy":
         """directory: a policy folder, or a Hub repo id org/name[@revision] (moedp.hub.resolve_pretrained)."""
         directory = hub.resolve_pretrained(directory)
         config_dict, state = load_checkpoint(directory)

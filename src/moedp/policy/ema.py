@@ -15,8 +15,14 @@ class EMA:
     early steps follow the model closely, later ones average over ~1/(1-max_decay) steps.
     """
 
-    def __init__(self, model: nn.Module, power: float = 0.75, inv_gamma: float = 1.0,
-                 min_decay: float = 0.0, max_decay: float = 0.9999):
+    def __init__(
+        self,
+        model: nn.Module,
+        power: float = 0.75,
+        inv_gamma: float = 1.0,
+        min_decay: float = 0.0,
+        max_decay: float = 0.9999,
+    ):
         self.model = copy.deepcopy(model).eval().requires_grad_(False)
         self.power, self.inv_gamma = power, inv_gamma
         self.min_decay, self.max_decay = min_decay, max_decay
@@ -40,8 +46,10 @@ class EMA:
         """(EMA tensors to average, the model's, EMA tensors to copy, the model's), rebuilt only
         when a tensor's storage changes."""
         params, buffers = list(model.parameters()), list(model.buffers())
-        key = (tuple(t.data_ptr() for t in (*params, *buffers, *self.model.parameters(), *self.model.buffers())),
-               tuple(p.requires_grad for p in params))  # storage, not identity: `.to()` swaps a tensor's data
+        key = (
+            tuple(t.data_ptr() for t in (*params, *buffers, *self.model.parameters(), *self.model.buffers())),
+            tuple(p.requires_grad for p in params),
+        )  # storage, not identity: `.to()` swaps a tensor's data
         if getattr(self, "_pairs_key", None) != key:
             averaged, trained, copied, sources = [], [], [], []
             for ema_p, p in zip(self.model.parameters(), params):

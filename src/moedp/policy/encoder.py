@@ -41,7 +41,9 @@ def resnet18_trunk(width: float = 1.0) -> nn.Sequential:
         stride = 1 if stage == 0 else 2
         downsample = None
         if stride != 1 or in_ch != out_ch:
-            downsample = nn.Sequential(nn.Conv2d(in_ch, out_ch, 1, stride=stride, bias=False), group_norm(out_ch))
+            downsample = nn.Sequential(
+                nn.Conv2d(in_ch, out_ch, 1, stride=stride, bias=False), group_norm(out_ch)
+            )
         layers.append(BasicBlock(in_ch, out_ch, stride, downsample, norm_layer=group_norm))
         layers.append(BasicBlock(out_ch, out_ch, norm_layer=group_norm))
         in_ch = out_ch
@@ -72,7 +74,9 @@ class CameraEncoder(nn.Module):
         self.backbone = resnet18_trunk(config.backbone_width)
         with torch.no_grad():
             fmap = self.backbone(torch.zeros(1, 3, *self.crop_size))
-        self.keypoints = SpatialSoftmax(self.backbone.out_channels, config.num_keypoints, fmap.shape[2], fmap.shape[3])
+        self.keypoints = SpatialSoftmax(
+            self.backbone.out_channels, config.num_keypoints, fmap.shape[2], fmap.shape[3]
+        )
         self.project = nn.Linear(2 * config.num_keypoints, config.camera_feature_dim)
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
@@ -84,7 +88,9 @@ class CameraEncoder(nn.Module):
         images = random_crop(images, self.crop_size) if self.training else center_crop(images, self.crop_size)
         # float32 channels-last first, then normalised in place: elementwise ops on the crop's
         # strided view take ~4 ms a camera, on a dense tensor ~0.3 ms
-        dense = torch.empty(images.shape, device=images.device, memory_format=torch.channels_last).copy_(images)
+        dense = torch.empty(images.shape, device=images.device, memory_format=torch.channels_last).copy_(
+            images
+        )
         images = normalize_image(dense, out=dense)
         return self.project(self.keypoints(self.backbone(images)))
 
@@ -92,7 +98,7 @@ class CameraEncoder(nn.Module):
 def center_crop(images: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
     h, w = images.shape[-2:]
     top, left = (h - size[0]) // 2, (w - size[1]) // 2
-    return images[..., top:top + size[0], left:left + size[1]]
+    return images[..., top : top + size[0], left : left + size[1]]
 
 
 def random_crop(images: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
@@ -127,7 +133,9 @@ class ObsEncoder(nn.Module):
             b, t = images.shape[:2]
             expected = (3, *self.config.image_size)
             if tuple(images.shape[2:]) != expected:
-                raise ValueError(f"observation {name!r}: expected images of shape {expected}, got {tuple(images.shape[2:])}")
+                raise ValueError(
+                    f"observation {name!r}: expected images of shape {expected}, got {tuple(images.shape[2:])}"
+                )
             feats = encoder(images.reshape(b * t, *images.shape[2:]))
             features.append(feats.view(b, t, -1))
         for key, dim in self.config.lowdim.items():

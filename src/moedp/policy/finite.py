@@ -20,7 +20,9 @@ class NonFiniteError(MoedpError, ValueError):
     """An observation or action holding NaN, inf or a value beyond +-MAX_ABS_VALUE."""
 
 
-def check_finite(values: Mapping[str, torch.Tensor | np.ndarray], what: str, max_abs: float = MAX_ABS_VALUE) -> None:
+def check_finite(
+    values: Mapping[str, torch.Tensor | np.ndarray], what: str, max_abs: float = MAX_ABS_VALUE
+) -> None:
     """Raise NonFiniteError naming the first key of `values` with a value that is NaN, inf or
     beyond +-max_abs (integer arrays, e.g. uint8 camera frames, are always fine)."""
     for key, value in values.items():
@@ -34,5 +36,7 @@ def check_finite(values: Mapping[str, torch.Tensor | np.ndarray], what: str, max
                 continue
             bad = ~(value.abs() <= max_abs)
             index, first = bad.nonzero()[0].tolist(), value[bad][0].item()
-        raise NonFiniteError(f"{what} {key!r}: {int(bad.sum())} value(s) NaN, inf or beyond +-{max_abs:g} "
-                             f"(first {float(first)!r} at index {list(map(int, index))})")
+        raise NonFiniteError(
+            f"{what} {key!r}: {int(bad.sum())} value(s) NaN, inf or beyond +-{max_abs:g} "
+            f"(first {float(first)!r} at index {list(map(int, index))})"
+        )

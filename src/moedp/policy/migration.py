@@ -50,8 +50,12 @@ def stack_per_expert_optimizer_state(optimizer_state: dict, model: nn.Module) ->
     groups = optimizer_state["param_groups"]
     if len(groups) != 1 or len(groups[0]["params"]) == len(params):
         return optimizer_state
-    stacked = {id(p): (stack, position) for stack in model.modules() if isinstance(stack, ExpertStack)
-               for position, p in enumerate(stack.parameters())}  # position 2l: weight_l, 2l + 1: bias_l
+    stacked = {
+        id(p): (stack, position)
+        for stack in model.modules()
+        if isinstance(stack, ExpertStack)
+        for position, p in enumerate(stack.parameters())
+    }  # position 2l: weight_l, 2l + 1: bias_l
     new_to_old: list[list[int]] = []
     old = 0
     for p in params:
@@ -65,12 +69,16 @@ def stack_per_expert_optimizer_state(optimizer_state: dict, model: nn.Module) ->
             block, old = old, old + stack.num_experts * per_expert
         new_to_old.append([block + i * per_expert + position for i in range(stack.num_experts)])
     if old != len(groups[0]["params"]):
-        raise ValueError(f"the optimiser state has {len(groups[0]['params'])} tensors; this model has "
-                         f"{len(params)}, or {old} in the per-expert layout")
+        raise ValueError(
+            f"the optimiser state has {len(groups[0]['params'])} tensors; this model has "
+            f"{len(params)}, or {old} in the per-expert layout"
+        )
     state = {}
     for new, olds in enumerate(new_to_old):
         entries = [optimizer_state["state"][i] for i in olds if i in optimizer_state["state"]]
         if len(entries) == len(olds):  # tensors without optimiser state yet stay without
-            state[new] = {key: torch.stack([e[key] for e in entries]) if len(olds) > 1 and value.ndim else value
-                          for key, value in entries[0].items()}
+            state[new] = {
+                key: torch.stack([e[key] for e in entries]) if len(olds) > 1 and value.ndim else value
+                for key, value in entries[0].items()
+            }
     return {"state": state, "param_groups": [{**groups[0], "params": list(range(len(params)))}]}

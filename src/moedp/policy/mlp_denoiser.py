@@ -44,12 +44,17 @@ class MlpDenoiser(nn.Module):
         super().__init__()
         e, d, act = config.step_embed_dim, config.hidden_dim, config.activation
         self.step_encoder = nn.Sequential(
-            SinusoidalStepEmbedding(e), nn.Linear(e, 4 * e), make_activation(act, "mlp.activation"), nn.Linear(4 * e, e)
+            SinusoidalStepEmbedding(e),
+            nn.Linear(e, 4 * e),
+            make_activation(act, "mlp.activation"),
+            nn.Linear(4 * e, e),
         )
         film_dim = e + cond_dim
         self.inp = nn.Linear(horizon * action_dim + film_dim, d)
         self.blocks = nn.ModuleList(FiLMResidualMlpBlock(d, film_dim, act) for _ in range(config.num_blocks))
-        self.head = nn.Sequential(nn.LayerNorm(d), make_activation(act, "mlp.activation"), nn.Linear(d, horizon * action_dim))
+        self.head = nn.Sequential(
+            nn.LayerNorm(d), make_activation(act, "mlp.activation"), nn.Linear(d, horizon * action_dim)
+        )
 
     def film(self, steps: torch.Tensor, cond: torch.Tensor) -> list:
         """[the FiLM input, each block's FiLM (1 + scale, bias)] for diffusion steps (B,) and

@@ -43,8 +43,13 @@ class RoutingInfo:
         return self.probs.shape[-1]
 
     def detach(self) -> "RoutingInfo":
-        return RoutingInfo(self.logits.detach(), self.probs.detach(), self.indices.detach(),
-                           self.weights.detach(), self.overridden)
+        return RoutingInfo(
+            self.logits.detach(),
+            self.probs.detach(),
+            self.indices.detach(),
+            self.weights.detach(),
+            self.overridden,
+        )
 
 
 class RouterOverride:
@@ -59,7 +64,9 @@ class RouterOverride:
         if weights.ndim not in (1, 2):
             raise ValueError(f"override weights must be (N,) or (B, N), got shape {tuple(weights.shape)}")
         if not weights.isfinite().all() or (weights < 0).any() or not (weights > 0).any(dim=-1).all():
-            raise ValueError("override weights must be finite and non-negative with at least one positive entry per sample")
+            raise ValueError(
+                "override weights must be finite and non-negative with at least one positive entry per sample"
+            )
         self.weights = weights
 
     @classmethod
@@ -94,7 +101,9 @@ class RouterOverride:
             return w.expand(*leading_shape, num_experts)
         if w.shape[0] != leading_shape[0]:
             raise ValueError(f"per-sample override has {w.shape[0]} rows, the batch has {leading_shape[0]}")
-        return w.view(w.shape[0], *([1] * (len(leading_shape) - 1)), num_experts).expand(*leading_shape, num_experts)
+        return w.view(w.shape[0], *([1] * (len(leading_shape) - 1)), num_experts).expand(
+            *leading_shape, num_experts
+        )
 
 
 def _mlp(dims: list[int], activation: str) -> nn.Sequential:
@@ -144,13 +153,16 @@ class MoE(nn.Module):
             raise ValueError(f"pruning {experts} would leave at most top_k = {self.top_k} experts")
         self.pruned[list(experts)] = True
 
-    def forward(self, z: torch.Tensor, override: RouterOverride | None = None,
-                few_rows: bool = False) -> tuple[torch.Tensor, RoutingInfo]:
+    def forward(
+        self, z: torch.Tensor, override: RouterOverride | None = None, few_rows: bool = False
+    ) -> tuple[torch.Tensor, RoutingInfo]:
         """few_rows: at most FEW_ROWS (row, expert) assignments and no gradient, each selected
         expert runs on its rows directly (the sampler's batch-1 path: ~4x fewer kernels than the
         packed dispatch); the same sums, to float rounding."""
         with full_precision(z.device):  # the choice of experts and the auxiliary losses in float32
-            logits = self.router(z.float()).masked_fill(self.pruned, float("-inf"))  # a no-op until one is pruned
+            logits = self.router(z.float()).masked_fill(
+                self.pruned, float("-inf")
+            )  # a no-op until one is pruned
             probs = logits.softmax(dim=-1)
         if override is None:
             weights, indices = probs.topk(self.top_k, dim=-1)
@@ -182,9 +194,13 @@ class MoE(nn.Module):
         slot = torch.arange(expert.numel(), device=z.device) - (counts.cumsum(0) - counts)[expert]
         capacity, d = int(counts.max()), flat_z.shape[-1]
         packed_row = expert * capacity + slot  # each assignment's row in the (N * capacity, d) packing
-        h = flat_z.new_zeros(self.num_experts * capacity, d).index_copy(0, packed_row, flat_z.index_select(0, row))
+        h = flat_z.new_zeros(self.num_experts * capacity, d).index_copy(
+            0, packed_row, flat_z.index_select(0, row)
+        )
         h = self.experts.packed(h.view(self.num_experts, capacity, d))
-        h = h.reshape(-1, h.shape[-1]).index_select(0, packed_row)  # index_select: ~2x faster than h[expert, slot]
+        h = h.reshape(-1, h.shape[-1]).index_select(
+            0, packed_row
+        )  # index_select: ~2x faster than h[expert, slot]
         out = flat_z.new_zeros(flat_z.shape).index_add(0, row, h * weight.unsqueeze(-1))
         return out.view(z.shape)
 
@@ -224,8 +240,12 @@ class ExpertStack(nn.Module):
         experts = [_mlp(dims, activation) for _ in range(num_experts)]  # the per-expert init, draw for draw
         for layer in range(self.num_layers):
             linear = [e[2 * layer] for e in experts]
-            self.register_parameter(f"weight_{layer}", nn.Parameter(torch.stack([m.weight.detach() for m in linear])))
-            self.register_parameter(f"bias_{layer}", nn.Parameter(torch.stack([m.bias.detach() for m in linear])))
+            self.register_parameter(
+                f"weight_{layer}", nn.Parameter(torch.stack([m.weight.detach() for m in linear]))
+            )
+            self.register_parameter(
+                f"bias_{layer}", nn.Parameter(torch.stack([m.bias.detach() for m in linear]))
+            )
         self.activation = make_activation(activation, "moe.activation")
         self.register_load_state_dict_pre_hook(_stack_per_expert_keys)
 

@@ -35,7 +35,9 @@ class Normalizer(nn.Module):
             hi = torch.as_tensor(np.asarray(stats[key]["max"]), dtype=torch.float32).flatten()
             expected = getattr(self, _name(key, "min")).shape
             if lo.shape != expected or hi.shape != expected:
-                raise ValueError(f"normaliser statistics for {key!r}: expected shape {tuple(expected)}, got {tuple(lo.shape)}")
+                raise ValueError(
+                    f"normaliser statistics for {key!r}: expected shape {tuple(expected)}, got {tuple(lo.shape)}"
+                )
             span = hi - lo
             flat = span < RANGE_EPS
             scale = torch.where(flat, torch.ones_like(span), 2.0 / span.clamp_min(RANGE_EPS))

@@ -23,8 +23,10 @@ from moedp.errors import ConfigError
 
 # torch is imported inside the functions: the commands read PRECISIONS for their --help without it
 PRECISIONS = ("auto", "fp32", "bf16")
-PRECISION_HELP = ("the policy's arithmetic: fp32 (default), bf16, or auto (bf16 on a GPU that has it; fp32 on a "
-                  "CPU, where sampling in fp32 is faster)")
+PRECISION_HELP = (
+    "the policy's arithmetic: fp32 (default), bf16, or auto (bf16 on a GPU that has it; fp32 on a "
+    "CPU, where sampling in fp32 is faster)"
+)
 AUTO = "auto"
 CPU_BF16_FLAGS = ("avx512_bf16", "amx_bf16")
 CPUINFO = "/proc/cpuinfo"
@@ -79,7 +81,9 @@ def check_precision(name: str) -> str:
     return name
 
 
-def resolve_precision(name: str, device, cpuinfo: str = CPUINFO, purpose: str = "training") -> tuple[str, str]:
+def resolve_precision(
+    name: str, device, cpuinfo: str = CPUINFO, purpose: str = "training"
+) -> tuple[str, str]:
     """`name` (auto | fp32 | bf16) -> (fp32 | bf16, a one-line note saying what was chosen and why).
 
     purpose "inference": `auto` stays fp32 on a CPU whatever its flags, because the sampler's fp32 fast

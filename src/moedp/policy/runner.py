@@ -43,9 +43,11 @@ import torch
 from moedp.policy.moe import RouterOverride, RoutingInfo
 
 BLENDS = ("replace", "crossfade")
-BLEND_HELP = ("how a chunk that arrives while the last one still has actions queued takes over: replace "
-              "(the new chunk's actions from this step on) or crossfade (a linear ramp from the queued "
-              "actions to the new ones over the steps both cover)")
+BLEND_HELP = (
+    "how a chunk that arrives while the last one still has actions queued takes over: replace "
+    "(the new chunk's actions from this step on) or crossfade (a linear ramp from the queued "
+    "actions to the new ones over the steps both cover)"
+)
 
 
 def max_prefetch(config) -> int:
@@ -58,9 +60,11 @@ def check_prefetch(prefetch: int, blend: str, config) -> None:
     """ValueError naming the setting unless `prefetch` and `blend` suit a policy of `config`."""
     top = max_prefetch(config)
     if isinstance(prefetch, bool) or not isinstance(prefetch, int) or not 0 <= prefetch <= top:
-        raise ValueError(f"prefetch must be an integer in [0, {top}] for this policy (horizon {config.horizon}, "
-                         f"n_obs_steps {config.n_obs_steps}, n_action_steps {config.n_action_steps}); "
-                         f"got {prefetch!r}")
+        raise ValueError(
+            f"prefetch must be an integer in [0, {top}] for this policy (horizon {config.horizon}, "
+            f"n_obs_steps {config.n_obs_steps}, n_action_steps {config.n_action_steps}); "
+            f"got {prefetch!r}"
+        )
     if blend not in BLENDS:
         raise ValueError(f"blend must be one of {list(BLENDS)}, got {blend!r}")
 
@@ -89,8 +93,14 @@ class Chunk:
 class PolicyRunner:
     """One episode's observation window, action queue, override and noise generator."""
 
-    def __init__(self, policy, sampler: str | None = None, num_inference_steps: int | None = None,
-                 prefetch: int = 0, blend: str = "replace"):
+    def __init__(
+        self,
+        policy,
+        sampler: str | None = None,
+        num_inference_steps: int | None = None,
+        prefetch: int = 0,
+        blend: str = "replace",
+    ):
         self.policy = policy
         self.sampler, self.num_inference_steps = sampler, num_inference_steps
         config = policy.config
@@ -113,7 +123,9 @@ class PolicyRunner:
         self.newest_step = 0
         self.predictions = 0  # chunks received since reset()
         self.pending: ChunkRequest | None = None  # asked for, not yet received
-        self.last_lag: int | None = None  # steps executed between the last received chunk's request and its arrival
+        self.last_lag: int | None = (
+            None  # steps executed between the last received chunk's request and its arrival
+        )
 
     @property
     def override(self) -> RouterOverride | None:
@@ -126,8 +138,10 @@ class PolicyRunner:
         if override is not None:
             weights = override.weights
             if not (weights.ndim == 1 or (weights.ndim == 2 and weights.shape[0] == 1)):
-                raise ValueError(f"a runner's override must be for one episode (weights of shape (N,)); "
-                                 f"got weights of shape {tuple(weights.shape)}")
+                raise ValueError(
+                    f"a runner's override must be for one episode (weights of shape (N,)); "
+                    f"got weights of shape {tuple(weights.shape)}"
+                )
         self._override = override
 
     def reset(self, seed: int | None = None) -> None:
@@ -229,7 +243,9 @@ class PolicyRunner:
         return torch.randn((config.horizon, config.action_dim), generator=self.generator)
 
 
-def predict_chunks(runners: list[PolicyRunner], generator: torch.Generator | None = None) -> list[PolicyRunner]:
+def predict_chunks(
+    runners: list[PolicyRunner], generator: torch.Generator | None = None
+) -> list[PolicyRunner]:
     """Predict one chunk for every runner whose action queue is empty, in one `predict_action`
     call per override group (`predict_requests`), and queue it; returns those runners."""
     due = [r for r in runners if r.needs_prediction]
@@ -253,8 +269,11 @@ def predict_requests(requests: list[ChunkRequest], generator: torch.Generator | 
     if not requests:
         return []
     first = requests[0].runner
-    if any((r.runner.policy, r.runner.sampler, r.runner.num_inference_steps)
-           != (first.policy, first.sampler, first.num_inference_steps) for r in requests):
+    if any(
+        (r.runner.policy, r.runner.sampler, r.runner.num_inference_steps)
+        != (first.policy, first.sampler, first.num_inference_steps)
+        for r in requests
+    ):
         raise ValueError("predict_chunks: the runners must share one policy, sampler and num_inference_steps")
     policy = first.policy
     device = next(policy.parameters()).device
@@ -268,19 +287,30 @@ def predict_requests(requests: list[ChunkRequest], generator: torch.Generator | 
         batch = [requests[i] for i in group]
         obs = {key: torch.stack([r.window[key] for r in batch]) for key in batch[0].window}
         obs = {key: (v.float() if v.is_floating_point() else v).to(device) for key, v in obs.items()}
-        override = (RouterOverride(torch.stack([r.override.weights.reshape(-1).float() for r in batch]))
-                    if group is overridden else None)
+        override = (
+            RouterOverride(torch.stack([r.override.weights.reshape(-1).float() for r in batch]))
+            if group is overridden
+            else None
+        )
         step_generator = generator if generator is not None or len(batch) > 1 else batch[0].runner.generator
-        out = policy.predict_action(obs, override=override, sampler=first.sampler,
-                                    num_inference_steps=first.num_inference_steps, generator=step_generator,
-                                    noise=torch.stack([r.noise for r in batch]))
+        out = policy.predict_action(
+            obs,
+            override=override,
+            sampler=first.sampler,
+            num_inference_steps=first.num_inference_steps,
+            generator=step_generator,
+            noise=torch.stack([r.noise for r in batch]),
+        )
         # the action for the newest observation's step and the next ones: n_action_steps
         # (predict_action's chunk), plus the prefetch margin from the rest of the horizon
         predicted = out.action_pred.detach().cpu().double().numpy()
         r = out.routing
         for row, (i, request) in enumerate(zip(group, batch)):
             length = request.runner.chunk_length
-            routing = None if r is None else RoutingInfo(r.logits[row], r.probs[row], r.indices[row],
-                                                         r.weights[row], r.overridden)
+            routing = (
+                None
+                if r is None
+                else RoutingInfo(r.logits[row], r.probs[row], r.indices[row], r.weights[row], r.overridden)
+            )
             chunks[i] = Chunk(request, predicted[row, start : start + length], routing)
     return [chunks[i] for i in range(len(requests))]

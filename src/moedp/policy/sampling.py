@@ -36,7 +36,7 @@ def ddim_coefficients(scheduler) -> list[tuple[torch.Tensor, ...]]:
         alpha = scheduler.alphas_cumprod[t]
         alpha_prev = scheduler.alphas_cumprod[prev] if prev >= 0 else scheduler.final_alpha_cumprod
         sigma = 0.0 * scheduler._get_variance(t, prev) ** 0.5  # eta = 0: deterministic
-        out.append(((1 - alpha) ** 0.5, alpha ** 0.5, alpha_prev ** 0.5, (1 - alpha_prev - sigma ** 2) ** 0.5))
+        out.append(((1 - alpha) ** 0.5, alpha**0.5, alpha_prev**0.5, (1 - alpha_prev - sigma**2) ** 0.5))
     return out
 
 
@@ -76,17 +76,30 @@ class Recordings:
         """(function (steps, cond) -> denoiser.film(steps, cond) flattened, the nesting)."""
         return self._get(denoiser, ("film",), lambda: _Film(denoiser), (steps, cond))
 
-    def trunk(self, denoiser: nn.Module, spec: TreeSpec, x: torch.Tensor, flat: list[torch.Tensor],
-              conv_as_matmul: bool):
+    def trunk(
+        self,
+        denoiser: nn.Module,
+        spec: TreeSpec,
+        x: torch.Tensor,
+        flat: list[torch.Tensor],
+        conv_as_matmul: bool,
+    ):
         """Function (x, flat) -> denoiser.trunk(x, tree_unflatten(flat, spec), conv_as_matmul)."""
-        traced, _ = self._get(denoiser, ("trunk", spec, conv_as_matmul),
-                              lambda: _Trunk(denoiser, spec, conv_as_matmul), (x, flat))
+        traced, _ = self._get(
+            denoiser,
+            ("trunk", spec, conv_as_matmul),
+            lambda: _Trunk(denoiser, spec, conv_as_matmul),
+            (x, flat),
+        )
         return traced
 
     def _get(self, denoiser: nn.Module, kind: tuple, wrapper, inputs: tuple):
         flat, _ = tree_flatten(inputs)
-        key = (*kind, tuple((t.shape, t.dtype, t.device) for t in flat),
-               tuple(p.data_ptr() for p in denoiser.parameters()))
+        key = (
+            *kind,
+            tuple((t.shape, t.dtype, t.device) for t in flat),
+            tuple(p.data_ptr() for p in denoiser.parameters()),
+        )
         cache = self._by_denoiser.setdefault(denoiser, OrderedDict())
         if key not in cache:
             module = wrapper().eval()

@@ -85,8 +85,9 @@ class FiLMResidualBlock(nn.Module):
         """(scale, bias), each (B, out_ch, 1), from the condition."""
         return self.film(cond).unsqueeze(-1).chunk(2, dim=1)
 
-    def modulated(self, x: torch.Tensor, terms: tuple[torch.Tensor, torch.Tensor],
-                  conv_as_matmul: bool = False) -> torch.Tensor:
+    def modulated(
+        self, x: torch.Tensor, terms: tuple[torch.Tensor, torch.Tensor], conv_as_matmul: bool = False
+    ) -> torch.Tensor:
         scale, bias = terms
         h = self.conv2(scale * self.conv1(x, conv_as_matmul) + bias, conv_as_matmul)
         return h + apply_conv(self.residual, x, conv_as_matmul)
@@ -119,13 +120,17 @@ class ConditionalUnet1D(nn.Module):
 
     def film_blocks(self) -> list[FiLMResidualBlock]:
         """Every FiLM block, in the order `trunk` applies them."""
-        return [m for level in (*self.down, self.mid, *self.up) for m in level if isinstance(m, FiLMResidualBlock)]
+        return [
+            m for level in (*self.down, self.mid, *self.up) for m in level if isinstance(m, FiLMResidualBlock)
+        ]
 
     def film(self, steps: torch.Tensor, cond: torch.Tensor) -> list[tuple[torch.Tensor, torch.Tensor]]:
         """Each block's FiLM (scale, bias) for diffusion steps (B,) and condition (B, cond_dim)."""
         return list(self.film_terms(steps, cond))
 
-    def film_terms(self, steps: torch.Tensor, cond: torch.Tensor) -> Iterator[tuple[torch.Tensor, torch.Tensor]]:
+    def film_terms(
+        self, steps: torch.Tensor, cond: torch.Tensor
+    ) -> Iterator[tuple[torch.Tensor, torch.Tensor]]:
         """`film`, computed as `trunk` asks for it: training keeps the order of operations (and so
         the order in which gradients are summed) of a block computing its own FiLM."""
         film = torch.cat([self.step_encoder(steps), cond], dim=-1)
@@ -135,22 +140,30 @@ class ConditionalUnet1D(nn.Module):
         """actions: (B, H, Da) noisy; steps: (B,) diffusion steps; cond: (B, cond_dim) -> noise (B, H, Da)."""
         return self.trunk(actions, self.film_terms(steps, cond))
 
-    def trunk(self, actions: torch.Tensor, film: Iterable[tuple[torch.Tensor, torch.Tensor]],
-              conv_as_matmul: bool = False) -> torch.Tensor:
+    def trunk(
+        self,
+        actions: torch.Tensor,
+        film: Iterable[tuple[torch.Tensor, torch.Tensor]],
+        conv_as_matmul: bool = False,
+    ) -> torch.Tensor:
         """The denoiser given `film(steps, cond)`; conv_as_matmul: every convolution as a matrix
         product (the sampler's CPU path)."""
         terms = iter(film)
         x = actions.transpose(1, 2)
         skips = []
         for block1, block2, downsample in self.down:
-            x = block2.modulated(block1.modulated(x, next(terms), conv_as_matmul), next(terms), conv_as_matmul)
+            x = block2.modulated(
+                block1.modulated(x, next(terms), conv_as_matmul), next(terms), conv_as_matmul
+            )
             skips.append(x)
             x = apply_conv(downsample, x, conv_as_matmul)
         for block in self.mid:
             x = block.modulated(x, next(terms), conv_as_matmul)
         for block1, block2, upsample in self.up:
             x = torch.cat([x, skips.pop()], dim=1)
-            x = block2.modulated(block1.modulated(x, next(terms), conv_as_matmul), next(terms), conv_as_matmul)
+            x = block2.modulated(
+                block1.modulated(x, next(terms), conv_as_matmul), next(terms), conv_as_matmul
+            )
             x = apply_conv(upsample, x, conv_as_matmul)
         head, out = self.head
         return apply_conv(out, head(x, conv_as_matmul), conv_as_matmul).transpose(1, 2)
@@ -159,6 +172,8 @@ class ConditionalUnet1D(nn.Module):
 def build(config, cond_dim: int) -> ConditionalUnet1D:
     """The registered builder (moedp.policy.denoisers): the UNet halves the horizon at each level."""
     levels = len(config.unet.down_dims) - 1
-    if config.horizon % (2 ** levels):
-        raise ValueError(f"horizon {config.horizon} must be divisible by 2**{levels} for down_dims {config.unet.down_dims}")
+    if config.horizon % (2**levels):
+        raise ValueError(
+            f"horizon {config.horizon} must be divisible by 2**{levels} for down_dims {config.unet.down_dims}"
+        )
     return ConditionalUnet1D(config.action_dim, cond_dim, config.unet)

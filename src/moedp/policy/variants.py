@@ -62,17 +62,39 @@ class Variant:
 
 MOE_DP, DP = "moe_dp", "dp"  # the paper's two methods: the report's reference columns
 
-VARIANTS: dict[str, Variant] = {v.name: v for v in (
-    Variant(MOE_DP, "MoE-DP", "moe", settings=lambda moe: moe, help="the task's MoE layer (default)",
-            colour="#d95f02"),
-    Variant(DP, "DP", "none", help="Diffusion Policy, nothing between encoder and denoiser", colour="#8c8c8c"),
-    Variant("dp_mlp", "DP-MLP", "dense", colour="#4d4d4d",
+VARIANTS: dict[str, Variant] = {
+    v.name: v
+    for v in (
+        Variant(
+            MOE_DP,
+            "MoE-DP",
+            "moe",
+            settings=lambda moe: moe,
+            help="the task's MoE layer (default)",
+            colour="#d95f02",
+        ),
+        Variant(
+            DP, "DP", "none", help="Diffusion Policy, nothing between encoder and denoiser", colour="#8c8c8c"
+        ),
+        Variant(
+            "dp_mlp",
+            "DP-MLP",
+            "dense",
+            colour="#4d4d4d",
             settings=lambda moe: DenseMlpConfig(hidden_factor=2 * moe.top_k, activation=moe.activation),
-            help="DP with a dense MLP of MoE-DP's active compute"),
-    Variant("dp_mlp_wide", "DP-MLP-wide", "dense", colour="#1f78b4", own_headline_scope=True,
+            help="DP with a dense MLP of MoE-DP's active compute",
+        ),
+        Variant(
+            "dp_mlp_wide",
+            "DP-MLP-wide",
+            "dense",
+            colour="#1f78b4",
+            own_headline_scope=True,
             settings=lambda moe: DenseMlpConfig(hidden_factor=2 * moe.num_experts, activation=moe.activation),
-            help="DP with a dense MLP of about MoE-DP's total parameters"),
-)}
+            help="DP with a dense MLP of about MoE-DP's total parameters",
+        ),
+    )
+}
 
 # `moedp sweep --methods` names for MoE-DP with auxiliary losses switched off (the paper's
 # Table V): name -> (the variant it trains, its --set values, what it leaves out). Its
@@ -108,5 +130,14 @@ def label_of(name: str) -> str:
     return VARIANTS[name].label if name in VARIANTS else name
 
 
-__all__ = ["ABLATIONS", "DP", "MOE_DP", "VARIANTS", "Variant", "get_variant", "label_of", "label_of_policy",
-           "variants_help"]
+__all__ = [
+    "ABLATIONS",
+    "DP",
+    "MOE_DP",
+    "VARIANTS",
+    "Variant",
+    "get_variant",
+    "label_of",
+    "label_of_policy",
+    "variants_help",
+]

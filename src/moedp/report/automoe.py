@@ -54,7 +54,9 @@ def read_automoe(folders: list[Path]) -> AutoMoe:
             search.train_seconds += run.wall_seconds or 0.0
             scored = run.path / "eval" / SCORE_EVAL / "eval.json"
             if scored.is_file():
-                search.scoring_seconds += json.loads(scored.read_text()).get("timing", {}).get("wall_seconds", 0.0)
+                search.scoring_seconds += (
+                    json.loads(scored.read_text()).get("timing", {}).get("wall_seconds", 0.0)
+                )
         else:
             (found.adaptive if run.is_adaptive else found.fixed).append(run)
     for folder in folders:
@@ -67,14 +69,20 @@ def read_automoe(folders: list[Path]) -> AutoMoe:
     return found
 
 
-MOE_SPELLING = {"num_experts": "{:g} experts", "top_k": "top-{:g}", "load_balance_weight": "λ {:.2g}",
-                "entropy_weight": "β {:.2g}"}
+MOE_SPELLING = {
+    "num_experts": "{:g} experts",
+    "top_k": "top-{:g}",
+    "load_balance_weight": "λ {:.2g}",
+    "entropy_weight": "β {:.2g}",
+}
 
 
 def moe_text(moe: dict) -> str:
     """A MoE setting as the table spells it, "16 experts, top-2, λ 0.1, β 0.01", of what it names
     (values as numbers or, from best.set, as written)."""
-    return ", ".join(form.format(float(moe[key])) for key, form in MOE_SPELLING.items() if moe.get(key) is not None)
+    return ", ".join(
+        form.format(float(moe[key])) for key, form in MOE_SPELLING.items() if moe.get(key) is not None
+    )
 
 
 def chosen_moe(chosen: list[str]) -> dict:
@@ -90,8 +98,10 @@ def setting(runs: list[Run]) -> str:
     for run in runs:
         text = moe_text(run.policy.get("moe") or {})
         if run.is_adaptive:
-            text += (f"; adapting every {run.adaptive['every_steps']} steps (prune share "
-                     f"{run.adaptive.get('prune_share', 0):g}, target entropy {run.adaptive.get('target_entropy')})")
+            text += (
+                f"; adapting every {run.adaptive['every_steps']} steps (prune share "
+                f"{run.adaptive.get('prune_share', 0):g}, target entropy {run.adaptive.get('target_entropy')})"
+            )
         starts.append(text)
     text = " / ".join(dict.fromkeys(starts))
     ends = [run.adapted for run in runs if run.is_adaptive and run.adapted]
@@ -110,14 +120,22 @@ def automoe_markdown(reference: list[Run], found: AutoMoe, metric: str = "last")
     lines = []
     for task in tasks:
         search = found.searches.get(task)
-        groups = [("paper Table 2", [r for r in reference if r.task == task and r.variant == "LE"
-                                     and not r.is_adaptive], False),
-                  ("`--auto-moe` choice", [r for r in found.fixed if r.task == task], True),
-                  ("adaptive (in-run)", [r for r in found.adaptive if r.task == task], False)]
+        groups = [
+            (
+                "paper Table 2",
+                [r for r in reference if r.task == task and r.variant == "LE" and not r.is_adaptive],
+                False,
+            ),
+            ("`--auto-moe` choice", [r for r in found.fixed if r.task == task], True),
+            ("adaptive (in-run)", [r for r in found.adaptive if r.task == task], False),
+        ]
         conditions = conditions_of([r for _, runs, _ in groups for r in runs])
-        lines += [f"**{task}**", "",
-                  "| setting | MoE | " + " | ".join(conditions) + " | training per run (min) | search |",
-                  "| --- | --- | " + " | ".join("---" for _ in conditions) + " | --- | --- |"]
+        lines += [
+            f"**{task}**",
+            "",
+            "| setting | MoE | " + " | ".join(conditions) + " | training per run (min) | search |",
+            "| --- | --- | " + " | ".join("---" for _ in conditions) + " | --- | --- |",
+        ]
         for label, runs, searched in groups:
             runs = sorted(runs, key=lambda r: r.seed)
             settings = setting(runs)
@@ -135,5 +153,7 @@ def automoe_markdown(reference: list[Run], found: AutoMoe, metric: str = "last")
 def _search_text(search: Search | None) -> str:
     if search is None:
         return "not run"
-    return (f"{search.trials} trials: {search.train_seconds / 60:.0f} core-min training + "
-            f"{search.scoring_seconds / 60:.0f} core-min closed-loop scoring")
+    return (
+        f"{search.trials} trials: {search.train_seconds / 60:.0f} core-min training + "
+        f"{search.scoring_seconds / 60:.0f} core-min closed-loop scoring"
+    )

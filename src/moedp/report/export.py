@@ -32,10 +32,16 @@ class Export:
 
 def exported_files(folder: RunFolder) -> list[Path]:
     """The run's files a results folder keeps: what `moedp report` and `moedp compare` read."""
-    candidates = [folder.config_path, folder.summary_path, folder.metrics_path,
-                  *folder.eval_root.glob(f"*/{EVAL_FILE}"),
-                  *folder.control_root.glob(f"*/{CONTROL_FILE}"), *folder.control_root.glob(f"*/{EVAL_FILE}"),
-                  folder.analysis_dir / ANALYSIS_FILE, folder.analysis_dir / SKILL_MAP_FILE]
+    candidates = [
+        folder.config_path,
+        folder.summary_path,
+        folder.metrics_path,
+        *folder.eval_root.glob(f"*/{EVAL_FILE}"),
+        *folder.control_root.glob(f"*/{CONTROL_FILE}"),
+        *folder.control_root.glob(f"*/{EVAL_FILE}"),
+        folder.analysis_dir / ANALYSIS_FILE,
+        folder.analysis_dir / SKILL_MAP_FILE,
+    ]
     return [path for path in candidates if path.is_file()]
 
 
@@ -44,7 +50,9 @@ def save_half_weights(run: str | Path, out: str | Path) -> None:
     casts back to the model's float32 when loading)."""
     from moedp.policy import DiffusionPolicy
 
-    DiffusionPolicy.from_pretrained(RunFolder(run).resolve_checkpoint(LATEST)[1]).save_pretrained(out, half=True)
+    DiffusionPolicy.from_pretrained(RunFolder(run).resolve_checkpoint(LATEST)[1]).save_pretrained(
+        out, half=True
+    )
 
 
 def keep_weights(run: Path, dst: Path) -> bool:
@@ -67,7 +75,9 @@ def export_runs(root: str | Path, to: str | Path, say: Callable[[str], None] = p
         run = marker.parent
         progress = json.loads(marker.read_text())
         trial = is_trial(run)
-        if not trial and progress.get("step", 0) < progress.get("total_steps", 0):  # rewritten at each checkpoint
+        if not trial and progress.get("step", 0) < progress.get(
+            "total_steps", 0
+        ):  # rewritten at each checkpoint
             say(f"skipped {run}: still training ({progress['step']}/{progress['total_steps']} steps)")
             done.skipped += 1
             continue

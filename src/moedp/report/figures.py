@@ -26,35 +26,58 @@ ABLATION_COLOURS = {"L": "#1b9e77", "E": "#7570b3", "N": "#e7298a"}  # LE is MoE
 
 def method_colours() -> dict[str, str]:
     """Report variant -> colour: DP and the other variants, MoE-DP (LE), then the ablation's."""
-    return {**{name: v.colour for name, v in VARIANTS.items() if name != MOE_DP}, REF_MOE: VARIANTS[MOE_DP].colour,
-            **ABLATION_COLOURS}
+    return {
+        **{name: v.colour for name, v in VARIANTS.items() if name != MOE_DP},
+        REF_MOE: VARIANTS[MOE_DP].colour,
+        **ABLATION_COLOURS,
+    }
 
 
 def method_labels() -> dict[str, str]:
-    return {**{name: v.label for name, v in VARIANTS.items() if name != MOE_DP}, REF_MOE: VARIANTS[MOE_DP].label}
+    return {
+        **{name: v.label for name, v in VARIANTS.items() if name != MOE_DP},
+        REF_MOE: VARIANTS[MOE_DP].label,
+    }
 
 
-def _bar_values(groups: dict, preset: str, task: str, variants: tuple[str, ...], metric: str,
-                labels: list[str], values: dict[str, tuple[list, list]]) -> None:
+def _bar_values(
+    groups: dict,
+    preset: str,
+    task: str,
+    variants: tuple[str, ...],
+    metric: str,
+    labels: list[str],
+    values: dict[str, tuple[list, list]],
+) -> None:
     """Append one bar group per condition of (preset, task): mean and std over seeds per variant."""
     members = {v: groups.get((preset, task, v), []) for v in variants}
     for condition in conditions_of([r for v in variants for r in members[v]]):
         # long task ids would run into their neighbours: wrap them on the underscores
-        labels.append(f"{textwrap.fill(task.replace('_', ' '), 16)}\n{condition.replace('disturbed:', 'dist. ')}")
+        labels.append(
+            f"{textwrap.fill(task.replace('_', ' '), 16)}\n{condition.replace('disturbed:', 'dist. ')}"
+        )
         for variant in variants:
             c = cell(members[variant], condition, metric)
             values[variant][0].append(c.mean or 0.0)
             values[variant][1].append(np.nan if c.std is None else c.std)  # no error bar from one seed
 
 
-def _grouped_bars(labels: list[str], values: dict[str, tuple[list, list]], names: dict[str, str], title: str,
-                  path: Path) -> Path:
+def _grouped_bars(
+    labels: list[str], values: dict[str, tuple[list, list]], names: dict[str, str], title: str, path: Path
+) -> Path:
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(max(4.0, 0.65 * len(values) * len(labels)), 3.2))
     x, width = np.arange(len(labels)), 0.76 / len(values)
     for i, (variant, (means, stds)) in enumerate(values.items()):
-        ax.bar(x + (i - (len(values) - 1) / 2) * width, means, width, yerr=stds, capsize=3,
-               color=method_colours()[variant], label=names.get(variant, variant))
+        ax.bar(
+            x + (i - (len(values) - 1) / 2) * width,
+            means,
+            width,
+            yerr=stds,
+            capsize=3,
+            color=method_colours()[variant],
+            label=names.get(variant, variant),
+        )
     ax.set_xticks(x, labels, fontsize=7)
     ax.set_ylabel("success (%)")
     ax.set_ylim(0, 122)  # room above 100 % for a one-row legend that covers no bar
@@ -106,12 +129,16 @@ def learning_curves(runs: list[Run], path: Path) -> Path | None:
         return None
 
     def periodic(run):
-        return [(e.order[1], e.success.get("nominal")) for e in run.evaluations if e.name.startswith("epoch_")]
+        return [
+            (e.order[1], e.success.get("nominal")) for e in run.evaluations if e.name.startswith("epoch_")
+        ]
 
     by_task: dict[tuple[str, str], list[Run]] = {}
     colours, names = method_colours(), method_labels()
     order = {v: i for i, v in enumerate(colours)}  # DP, MoE-DP, then the ablation's variants
-    for run in sorted(runs, key=lambda r: (r.preset, r.task, order.get(r.variant, len(order)), r.variant, r.seed)):
+    for run in sorted(
+        runs, key=lambda r: (r.preset, r.task, order.get(r.variant, len(order)), r.variant, r.seed)
+    ):
         by_task.setdefault((run.preset, run.task), []).append(run)
     panels = [("loss", key, members) for key, members in by_task.items()]
     for key, members in by_task.items():
@@ -122,7 +149,7 @@ def learning_curves(runs: list[Run], path: Path) -> Path | None:
     rows = -(-len(panels) // cols)
     plt = pyplot()
     fig, axes = plt.subplots(rows, cols, figsize=(3.4 * cols, 2.6 * rows), squeeze=False)
-    for ax in axes.flat[len(panels):]:
+    for ax in axes.flat[len(panels) :]:
         ax.set_visible(False)
     for ax, (kind, (preset, task), members) in zip(axes.flat, panels):
         seeds = Counter(run.variant for run in members)
@@ -130,8 +157,14 @@ def learning_curves(runs: list[Run], path: Path) -> Path | None:
             n = seeds.pop(run.variant, None)  # one legend entry per variant, on its first run
             label = None if n is None else f"{names.get(run.variant, run.variant)} ({n} seed{'s' * (n > 1)})"
             xy = zip(*run.losses) if kind == "loss" else zip(*periodic(run))
-            ax.plot(*xy, lw=1, alpha=0.8, color=colours.get(run.variant), label=label,
-                    **({} if kind == "loss" else {"marker": "o", "ms": 3}))
+            ax.plot(
+                *xy,
+                lw=1,
+                alpha=0.8,
+                color=colours.get(run.variant),
+                label=label,
+                **({} if kind == "loss" else {"marker": "o", "ms": 3}),
+            )
         if kind == "loss":
             ax.set_yscale("log")
         ax.set_xlabel("step" if kind == "loss" else "epoch", fontsize=8)

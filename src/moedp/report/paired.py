@@ -28,8 +28,11 @@ def pair_runs(a: list[Run], b: list[Run]) -> tuple[list[tuple[Run, Run]], list[R
     """(pairs by (task, method, seed), in that order, both sides evaluated; the other runs)."""
     key = lambda run: (run.task, run.method, run.seed)  # noqa: E731
     by_key = {key(run): run for run in b}
-    pairs = [(run, by_key[key(run)]) for run in sorted(a, key=key)
-             if key(run) in by_key and run.evaluations and by_key[key(run)].evaluations]
+    pairs = [
+        (run, by_key[key(run)])
+        for run in sorted(a, key=key)
+        if key(run) in by_key and run.evaluations and by_key[key(run)].evaluations
+    ]
     paired = {key(x) for x, _ in pairs}
     return pairs, [run for run in [*a, *b] if key(run) not in paired]
 
@@ -52,27 +55,51 @@ def paired_markdown(a: list[Run], b: list[Run], labels: tuple[str, str]) -> list
         groups[(x.task, x.method)].append((x, y))
     lines: list[str] = []
     for (task, method), group in groups.items():
-        conditions = [c for c in group[0][0].conditions if all(c in x.conditions and c in y.conditions for x, y in group)]
+        conditions = [
+            c
+            for c in group[0][0].conditions
+            if all(c in x.conditions and c in y.conditions for x, y in group)
+        ]
         head = ["seed", "steps", f"loss {labels[0]}", f"loss {labels[1]}"]
         for condition in conditions:
             head += [f"{condition} {labels[0]}", f"{condition} {labels[1]}"]
-        lines += [f"**{task}, {method}** (success %, recovered / fired in brackets)", "",
-                  "| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
+        lines += [
+            f"**{task}, {method}** (success %, recovered / fired in brackets)",
+            "",
+            "| " + " | ".join(head) + " |",
+            "|" + " --- |" * len(head),
+        ]
         for x, y in group:
-            row = [str(x.seed), f"{x.steps} / {y.steps}", f"{final_loss(x) or float('nan'):.4f}",
-                   f"{final_loss(y) or float('nan'):.4f}"]
+            row = [
+                str(x.seed),
+                f"{x.steps} / {y.steps}",
+                f"{final_loss(x) or float('nan'):.4f}",
+                f"{final_loss(y) or float('nan'):.4f}",
+            ]
             for condition in conditions:
-                row += [_pct(x.last_success(condition)) + _recovered(x, condition),
-                        _pct(y.last_success(condition)) + _recovered(y, condition)]
+                row += [
+                    _pct(x.last_success(condition)) + _recovered(x, condition),
+                    _pct(y.last_success(condition)) + _recovered(y, condition),
+                ]
             lines.append("| " + " | ".join(row) + " |")
-        mean = ["mean", "", f"{np.mean([final_loss(x) for x, _ in group]):.4f}",
-                f"{np.mean([final_loss(y) for _, y in group]):.4f}"]
+        mean = [
+            "mean",
+            "",
+            f"{np.mean([final_loss(x) for x, _ in group]):.4f}",
+            f"{np.mean([final_loss(y) for _, y in group]):.4f}",
+        ]
         for condition in conditions:
-            mean += [_pct(np.mean([x.last_success(condition) for x, _ in group])),
-                     _pct(np.mean([y.last_success(condition) for _, y in group]))]
+            mean += [
+                _pct(np.mean([x.last_success(condition) for x, _ in group])),
+                _pct(np.mean([y.last_success(condition) for _, y in group])),
+            ]
         lines += ["| " + " | ".join(f"**{v}**" if v else v for v in mean) + " |", ""]
     if alone:
-        lines.append("Not paired (no partner, or not evaluated yet): " + ", ".join(
-            f"{run.path} ({run.task}, {run.method}, seed {run.seed}{'' if run.evaluations else ', no evaluation'})"
-            for run in alone))
+        lines.append(
+            "Not paired (no partner, or not evaluated yet): "
+            + ", ".join(
+                f"{run.path} ({run.task}, {run.method}, seed {run.seed}{'' if run.evaluations else ', no evaluation'})"
+                for run in alone
+            )
+        )
     return lines

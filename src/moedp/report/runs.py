@@ -62,7 +62,9 @@ class Run:
     losses: list[tuple[int, float]] = field(default_factory=list)  # (step, train/diffusion_loss)
     skills: SkillScores | None = None  # MoE-DP runs that `moedp analyze` has seen
     policy: dict = field(default_factory=dict)  # config.json's "policy" (sizes for parameter counts)
-    adaptive: dict = field(default_factory=dict)  # config.json's "adaptive" (the in-run MoE adaptation; off: {})
+    adaptive: dict = field(
+        default_factory=dict
+    )  # config.json's "adaptive" (the in-run MoE adaptation; off: {})
     adapted: dict = field(default_factory=dict)  # summary.json's "adaptive": what that adaptation ended with
 
     @property
@@ -112,7 +114,7 @@ class ControlResult:
 
 
 def aux_variant(moe: dict | None) -> str:
-    """"dp" without an MoE layer; else which auxiliary losses were on (paper Table V):
+    """ "dp" without an MoE layer; else which auxiliary losses were on (paper Table V):
     LE both, L load balance only, E entropy only, N neither."""
     if moe is None:
         return DP
@@ -134,10 +136,13 @@ def _evaluation(path: Path) -> Evaluation:
     name = path.parent.name
     match = re.fullmatch(r"epoch_(\d+)", name)
     order = (0, int(match.group(1)), "") if match else (1, 0, name)
-    return Evaluation(name, order,
-                      success={c: float(s["success_rate"]) for c, s in data["summary"].items()},
-                      episodes={c: int(s["episodes"]) for c, s in data["summary"].items()},
-                      recovered=_recovered(data))
+    return Evaluation(
+        name,
+        order,
+        success={c: float(s["success_rate"]) for c, s in data["summary"].items()},
+        episodes={c: int(s["episodes"]) for c, s in data["summary"].items()},
+        recovered=_recovered(data),
+    )
 
 
 def _recovered(data: dict) -> dict[str, tuple[int, int]]:
@@ -155,8 +160,14 @@ def _recovered(data: dict) -> dict[str, tuple[int, int]]:
 
             task = task or sim.get_task(data["task"])
             obj = disturbed_object(e["condition"])
-            e = {**e, "recovered": recovered(task, {"fired": True, "object": obj, "step": e["disturbance_step"]},
-                                             e.get("subtask_done_steps") or {})}
+            e = {
+                **e,
+                "recovered": recovered(
+                    task,
+                    {"fired": True, "object": obj, "step": e["disturbance_step"]},
+                    e.get("subtask_done_steps") or {},
+                ),
+            }
         flags.setdefault(e["condition"], []).append(bool(e["recovered"]))
     return {c: (sum(f), len(f)) for c, f in flags.items()}
 
@@ -167,13 +178,19 @@ def _skill_scores(path: Path) -> SkillScores | None:
     data = _json(path)
     demos, experts = data.get("demos") or {}, data.get("num_experts")
     try:
-        return SkillScores(purity=float(demos["purity"]), purity_chance=float(demos["purity_chance"]),
-                           nmi=float(demos["nmi"]), entropy=float(demos["mean_entropy_normalised"]),
-                           experts_used=int(demos["experts_used"]), num_experts=int(experts),
-                           busiest_share=max(map(float, demos["utilisation"])))
+        return SkillScores(
+            purity=float(demos["purity"]),
+            purity_chance=float(demos["purity_chance"]),
+            nmi=float(demos["nmi"]),
+            entropy=float(demos["mean_entropy_normalised"]),
+            experts_used=int(demos["experts_used"]),
+            num_experts=int(experts),
+            busiest_share=max(map(float, demos["utilisation"])),
+        )
     except (KeyError, TypeError, ValueError) as err:
-        raise ReportError(f"{path}: no usable demos scores ({err!r}); expected an analysis.json written by "
-                          "`moedp analyze`") from None
+        raise ReportError(
+            f"{path}: no usable demos scores ({err!r}); expected an analysis.json written by `moedp analyze`"
+        ) from None
 
 
 def read_run(path: str | os.PathLike) -> Run:
@@ -182,11 +199,15 @@ def read_run(path: str | os.PathLike) -> Run:
     config = _json(folder.config_path)
     for key in ("task", "method", "seed", "policy"):
         if key not in config:
-            raise ReportError(f"{folder.config_path}: no {key!r} key; expected a config written by `moedp train`")
+            raise ReportError(
+                f"{folder.config_path}: no {key!r} key; expected a config written by `moedp train`"
+            )
     if config["task"] is None:
         raise ReportError(f"{path}: trained without a task, so it has no simulated evaluation to report")
     summary = _json(folder.summary_path) if folder.summary_path.is_file() else {}
-    evaluations = sorted((_evaluation(p) for p in folder.eval_root.glob("*/eval.json")), key=lambda e: e.order)
+    evaluations = sorted(
+        (_evaluation(p) for p in folder.eval_root.glob("*/eval.json")), key=lambda e: e.order
+    )
     losses = []
     if folder.metrics_path.is_file():
         for line in folder.metrics_path.read_text().splitlines():
@@ -199,11 +220,22 @@ def read_run(path: str | os.PathLike) -> Run:
         wall = _json(state).get("wall_time") if state.is_file() else None
     method = config["method"]
     variant = aux_variant(config["policy"]["moe"]) if method == MOE_DP else method
-    return Run(path=path, task=config["task"], method=method, variant=variant, policy=config["policy"],
-               seed=int(config["seed"]), preset=config.get("preset") or "custom", steps=int(summary.get("step", 0)),
-               wall_seconds=wall, evaluations=evaluations, losses=losses,
-               skills=_skill_scores(folder.analysis_dir / "analysis.json"),
-               adaptive=config.get("adaptive") or {}, adapted=summary.get("adaptive") or {})
+    return Run(
+        path=path,
+        task=config["task"],
+        method=method,
+        variant=variant,
+        policy=config["policy"],
+        seed=int(config["seed"]),
+        preset=config.get("preset") or "custom",
+        steps=int(summary.get("step", 0)),
+        wall_seconds=wall,
+        evaluations=evaluations,
+        losses=losses,
+        skills=_skill_scores(folder.analysis_dir / "analysis.json"),
+        adaptive=config.get("adaptive") or {},
+        adapted=summary.get("adaptive") or {},
+    )
 
 
 def read_control(path: Path) -> ControlResult:
@@ -214,11 +246,19 @@ def read_control(path: Path) -> ControlResult:
     summary = data["summary"]
     evaluation = path.parent / "eval.json"  # written beside control.json; it names the task's own order
     names = _json(evaluation).get("subtask_names") if evaluation.is_file() else None
-    return ControlResult(path=path, task=task, controller=data["controller"], order=list(data["order"]),
-                         successes=int(summary["successes"]), episodes=int(summary["episodes"]), run=run,
-                         expert_choice=data.get("expert_choice", "shares"),
-                         demonstrated=None if names is None else list(data["order"]) == list(names),
-                         context=data.get("context", "real"), prefix_done=_prefix_done(data))
+    return ControlResult(
+        path=path,
+        task=task,
+        controller=data["controller"],
+        order=list(data["order"]),
+        successes=int(summary["successes"]),
+        episodes=int(summary["episodes"]),
+        run=run,
+        expert_choice=data.get("expert_choice", "shares"),
+        demonstrated=None if names is None else list(data["order"]) == list(names),
+        context=data.get("context", "real"),
+        prefix_done=_prefix_done(data),
+    )
 
 
 def _prefix_done(control: dict) -> float | None:
@@ -238,8 +278,9 @@ def _prefix_done(control: dict) -> float | None:
     return sum(lengths) / len(lengths)
 
 
-def find(paths: list[str | os.PathLike], control_paths: list[str | os.PathLike] = ()
-         ) -> tuple[list[Run], list[ControlResult]]:
+def find(
+    paths: list[str | os.PathLike], control_paths: list[str | os.PathLike] = ()
+) -> tuple[list[Run], list[ControlResult]]:
     """Every run folder (a folder with config.json and an eval/ or summary.json) at or below
     the given paths, and every control.json below them and below control_paths (whose runs, e.g.
     policies trained on other demos, stay out of the other tables)."""
@@ -247,7 +288,9 @@ def find(paths: list[str | os.PathLike], control_paths: list[str | os.PathLike] 
     controls: dict[Path, ControlResult] = {}
     for given in [*paths, *control_paths]:
         if not Path(given).exists():
-            raise ReportError(f"{given}: no such file or folder; expected run folders or a folder holding them")
+            raise ReportError(
+                f"{given}: no such file or folder; expected run folders or a folder holding them"
+            )
     for given in paths:
         root = Path(given)
         name = RunFolder(root).config_path.name
@@ -264,9 +307,13 @@ def find(paths: list[str | os.PathLike], control_paths: list[str | os.PathLike] 
         key = control.run.resolve()
         if key not in steered:
             folder = RunFolder(control.run)
-            steered[key] = read_run(control.run) if folder.config_path.is_file() and folder.eval_root.is_dir() else None
+            steered[key] = (
+                read_run(control.run) if folder.config_path.is_file() and folder.eval_root.is_dir() else None
+            )
         control.nominal = steered[key].last_success(NOMINAL) if steered[key] else None
     if not runs and not controls:
-        raise ReportError(f"no run folders under {', '.join(map(str, paths))}: expected folders written by "
-                          "`moedp train` (config.json + summary.json)")
+        raise ReportError(
+            f"no run folders under {', '.join(map(str, paths))}: expected folders written by "
+            "`moedp train` (config.json + summary.json)"
+        )
     return list(runs.values()), list(controls.values())

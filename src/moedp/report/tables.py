@@ -30,17 +30,29 @@ PAPER_TABLE1: dict[str, dict[str, tuple[float, float]]] = {
     "coffee_preparation": {NOMINAL: (52.7, 51.3), "disturbed:mug": (10.0, 16.0)},
     "mug_cleanup": {NOMINAL: (59.3, 62.0), "disturbed:mug": (32.7, 35.3)},
     "kitchen_cleanup": {NOMINAL: (52.7, 96.7), "disturbed:hammer": (12.0, 82.7)},
-    "table_cleanup": {NOMINAL: (100.0, 100.0), **{f"disturbed:{c}_cube": (2.0, 98.0) for c in ("red", "green", "blue")}},
-    "pick_two_cubes": {NOMINAL: (85.0, 90.0), "disturbed:green_cube": (5.0, 60.0), "disturbed:red_cube": (75.0, 90.0)},
+    "table_cleanup": {
+        NOMINAL: (100.0, 100.0),
+        **{f"disturbed:{c}_cube": (2.0, 98.0) for c in ("red", "green", "blue")},
+    },
+    "pick_two_cubes": {
+        NOMINAL: (85.0, 90.0),
+        "disturbed:green_cube": (5.0, 60.0),
+        "disturbed:red_cube": (75.0, 90.0),
+    },
     # the paper's row says "Cube" for the object put back; the issue and our task disturb the duck
     "duck_place_drawer_close": {NOMINAL: (90.0, 90.0), "disturbed:duck": (5.0, 70.0)},
-    "duck_place_bowl_transport": {NOMINAL: (95.0, 100.0), "disturbed:duck": (20.0, 55.0),
-                                  "disturbed:strawberry": (35.0, 80.0)},
+    "duck_place_bowl_transport": {
+        NOMINAL: (95.0, 100.0),
+        "disturbed:duck": (20.0, 55.0),
+        "disturbed:strawberry": (35.0, 80.0),
+    },
 }
 # The paper's own average rows, over all of its rows (7 nominal + disturbed rows in Table I, 5 in
 # Table II): quoted beside the tables; the tables compare with the paper's mean over *our* rows.
-PAPER_AVERAGE = {"sim": {NOMINAL: (74.1, 79.1), "disturbed": (17.8, 53.8)},
-                 "real": {NOMINAL: (90.0, 93.3), "disturbed": (28.0, 71.0)}}
+PAPER_AVERAGE = {
+    "sim": {NOMINAL: (74.1, 79.1), "disturbed": (17.8, 53.8)},
+    "real": {NOMINAL: (90.0, 93.3), "disturbed": (28.0, 71.0)},
+}
 # The paper's Table II ("real-world") tasks; averaged apart from the simulation tasks, as there.
 REAL_ROBOT_TASKS = ("pick_two_cubes", "duck_place_drawer_close", "duck_place_bowl_transport")
 AVERAGE_LABEL = {"sim": "average, simulation tasks", "real": "average, real-robot tasks"}
@@ -48,11 +60,17 @@ AVERAGE_LABEL = {"sim": "average, simulation tasks", "real": "average, real-robo
 PAPER_ABLATION: dict[str, dict[str, tuple[float, float, float, float]]] = {
     "hammer_cleanup": {NOMINAL: (84.0, 82.0, 83.0, 82.7), "disturbed:hammer": (33.3, 19.7, 26.5, 22.7)},
     "kitchen_cleanup": {NOMINAL: (96.7, 86.0, 93.0, 86.0), "disturbed:hammer": (82.7, 65.3, 74.7, 54.7)},
-    "table_cleanup": {NOMINAL: (100.0, 96.7, 98.3, 99.3),
-                      **{f"disturbed:{c}_cube": (98.0, 33.3, 64.7, 44.0) for c in ("red", "green", "blue")}},
+    "table_cleanup": {
+        NOMINAL: (100.0, 96.7, 98.3, 99.3),
+        **{f"disturbed:{c}_cube": (98.0, 33.3, 64.7, 44.0) for c in ("red", "green", "blue")},
+    },
 }
 # Table IV: (human, VLM) successes out of 10, for a new subtask order
-PAPER_CONTROL = {"pick_two_cubes": (7, 6), "duck_place_drawer_close": (9, 5), "duck_place_bowl_transport": (9, 5)}
+PAPER_CONTROL = {
+    "pick_two_cubes": (7, 6),
+    "duck_place_drawer_close": (9, 5),
+    "duck_place_bowl_transport": (9, 5),
+}
 # A run's report variant is its method (moedp.policy.variants), except that MoE-DP runs are told
 # apart by their auxiliary losses: LE both (MoE-DP itself), L, E, N (the ablation's, paper Table V)
 ABLATION_VARIANTS = ("LE", "L", "E", "N")
@@ -73,8 +91,11 @@ def dense_variants() -> tuple[str, ...]:
 
 def variant_labels() -> dict[str, str]:
     moe = VARIANTS[MOE_DP].label
-    return {**{name: v.label for name, v in VARIANTS.items() if name != MOE_DP}, REF_MOE: moe,
-            **{v: f"{moe} {v}" for v in ABLATION_VARIANTS[1:]}}
+    return {
+        **{name: v.label for name, v in VARIANTS.items() if name != MOE_DP},
+        REF_MOE: moe,
+        **{v: f"{moe} {v}" for v in ABLATION_VARIANTS[1:]},
+    }
 
 
 @dataclass
@@ -177,8 +198,11 @@ def _average_row(cells: dict[str, Cell], task: str, condition: str) -> dict[str,
     if not (cells.get(REF_DP) and cells[REF_DP].rates and cells.get(REF_MOE) and cells[REF_MOE].rates):
         return None
     paper = _paper_row(task, condition)
-    return {**{v: c.mean for v, c in cells.items()},
-            "paper dp": paper[0] if paper else None, "paper LE": paper[1] if paper else None}
+    return {
+        **{v: c.mean for v, c in cells.items()},
+        "paper dp": paper[0] if paper else None,
+        "paper LE": paper[1] if paper else None,
+    }
 
 
 def _average_cells(rows: list[dict[str, float | None]], variants: list[str]) -> str:
@@ -196,9 +220,14 @@ def table1_markdown(runs: list[Run], metric: str) -> list[str]:
     for preset in sorted({p for p, _, _ in groups}):
         variants = _present(groups, preset, table1)
         tasks = sorted({t for p, t, _ in groups if p == preset})
-        lines += [f"**{preset}** — metric: {_metric_name(metric)}", "",
-                  "| task | condition | " + " | ".join(labels[v] for v in variants) + " | paper DP | paper MoE-DP |",
-                  "| --- | --- | " + " | ".join("---" for _ in variants) + " | --- | --- |"]
+        lines += [
+            f"**{preset}** — metric: {_metric_name(metric)}",
+            "",
+            "| task | condition | "
+            + " | ".join(labels[v] for v in variants)
+            + " | paper DP | paper MoE-DP |",
+            "| --- | --- | " + " | ".join("---" for _ in variants) + " | --- | --- |",
+        ]
         averages: dict[tuple[str, str], list[dict[str, float | None]]] = defaultdict(list)
         for task in tasks:
             group = "real" if task in REAL_ROBOT_TASKS else "sim"
@@ -208,19 +237,29 @@ def table1_markdown(runs: list[Run], metric: str) -> list[str]:
                 paper = _paper_row(task, condition)
                 if (row := _average_row(cells, task, condition)) is not None:
                     averages[group, _kind(condition)].append(row)
-                lines.append(f"| {task} | {condition} | " + " | ".join(cells[v].text() for v in variants) + " | "
-                             f"{_fmt(paper[0]) if paper else '–'} | {_fmt(paper[1]) if paper else '–'} |")
+                lines.append(
+                    f"| {task} | {condition} | " + " | ".join(cells[v].text() for v in variants) + " | "
+                    f"{_fmt(paper[0]) if paper else '–'} | {_fmt(paper[1]) if paper else '–'} |"
+                )
         for group in ("sim", "real"):
             for kind in (NOMINAL, "disturbed"):
                 rows = averages.get((group, kind), [])
                 if not rows:
                     continue
-                lines.append(f"| **{AVERAGE_LABEL[group]}** | {_rows_label(kind, rows)} | {_average_cells(rows, variants)} |")
+                lines.append(
+                    f"| **{AVERAGE_LABEL[group]}** | {_rows_label(kind, rows)} | {_average_cells(rows, variants)} |"
+                )
         if averages:
-            quoted = "; ".join(f"{AVERAGE_LABEL[g].split(', ')[1]} {k} {PAPER_AVERAGE[g][k][0]} / {PAPER_AVERAGE[g][k][1]}"
-                               for g in ("sim", "real") for k in (NOMINAL, "disturbed"))
-            lines += ["", "Average rows: ours over the rows both DP and MoE-DP have, the paper's over the same "
-                      f"rows. The paper's own averages over all its rows (DP / MoE-DP): {quoted}."]
+            quoted = "; ".join(
+                f"{AVERAGE_LABEL[g].split(', ')[1]} {k} {PAPER_AVERAGE[g][k][0]} / {PAPER_AVERAGE[g][k][1]}"
+                for g in ("sim", "real")
+                for k in (NOMINAL, "disturbed")
+            )
+            lines += [
+                "",
+                "Average rows: ours over the rows both DP and MoE-DP have, the paper's over the same "
+                f"rows. The paper's own averages over all its rows (DP / MoE-DP): {quoted}.",
+            ]
         lines.append("")
     return lines
 
@@ -243,14 +282,22 @@ def headline_markdown(runs: list[Run], metric: str = "last") -> list[str]:
     # the ablation's rows are where its loss variants ran (a dense baseline elsewhere adds none);
     # likewise the parameter-matched dense baseline's: it ran on a few tasks only
     ablation = {t for _, t in ablation_tasks(groups)}
-    scopes = [("simulation tasks (Table I)", lambda t: t not in REAL_ROBOT_TASKS),
-              ("real-robot tasks (Table II)", lambda t: t in REAL_ROBOT_TASKS),
-              _task_set_scope("ablation tasks", ablation),
-              *(_task_set_scope(f"{v.label} tasks", {t for _, t, g in groups if g == name})
-                for name, v in VARIANTS.items() if v.own_headline_scope)]
-    lines = [f"metric: {_metric_name(metric)}; mean over rows (task × condition) of the mean over seeds", "",
-             "| rows | " + " | ".join(labels[v] for v in variants) + " | paper DP | paper MoE-DP |",
-             "| --- | " + " | ".join("---" for _ in variants) + " | --- | --- |"]
+    scopes = [
+        ("simulation tasks (Table I)", lambda t: t not in REAL_ROBOT_TASKS),
+        ("real-robot tasks (Table II)", lambda t: t in REAL_ROBOT_TASKS),
+        _task_set_scope("ablation tasks", ablation),
+        *(
+            _task_set_scope(f"{v.label} tasks", {t for _, t, g in groups if g == name})
+            for name, v in VARIANTS.items()
+            if v.own_headline_scope
+        ),
+    ]
+    lines = [
+        f"metric: {_metric_name(metric)}; mean over rows (task × condition) of the mean over seeds",
+        "",
+        "| rows | " + " | ".join(labels[v] for v in variants) + " | paper DP | paper MoE-DP |",
+        "| --- | " + " | ".join("---" for _ in variants) + " | --- | --- |",
+    ]
     presets = sorted({p for p, _, _ in groups})
     for preset in presets:
         for name, in_scope in scopes:
@@ -287,8 +334,10 @@ def parameters_markdown(runs: list[Run]) -> list[str]:
     if not seen:
         return []
     variants = [v for v in table1 if any(k[2] == v for k in seen)]
-    lines = ["| preset | task | " + " | ".join(labels[v] for v in variants) + " |",
-             "| --- | --- | " + " | ".join("---" for _ in variants) + " |"]
+    lines = [
+        "| preset | task | " + " | ".join(labels[v] for v in variants) + " |",
+        "| --- | --- | " + " | ".join("---" for _ in variants) + " |",
+    ]
     for preset, task in sorted({(p, t) for p, t, _ in seen}):
         texts = []
         for v in variants:
@@ -302,7 +351,13 @@ def recovery_markdown(runs: list[Run]) -> list[str]:
     """Per disturbed row and method: in how many episodes of the last evaluations (summed over
     seeds) the policy completed the subtask the disturbance interrupted, of those where it fired."""
     groups = group_runs(runs)
-    order = (*table1_variants()[:-1], "N", "L", "E", REF_MOE)  # DP and the baselines, then fewest losses first
+    order = (
+        *table1_variants()[:-1],
+        "N",
+        "L",
+        "E",
+        REF_MOE,
+    )  # DP and the baselines, then fewest losses first
     variants = [v for v in order if any(g == v for _, _, g in groups)]
     rows = []
     for preset, task in sorted({(p, t) for p, t, _ in groups}):
@@ -318,8 +373,12 @@ def recovery_markdown(runs: list[Run]) -> list[str]:
     if not rows:
         return []
     labels = variant_labels()
-    return ["| preset | task | condition | " + " | ".join(labels[v] for v in variants) + " |",
-            "| --- | --- | --- | " + " | ".join("---" for _ in variants) + " |", *rows, ""]
+    return [
+        "| preset | task | condition | " + " | ".join(labels[v] for v in variants) + " |",
+        "| --- | --- | --- | " + " | ".join("---" for _ in variants) + " |",
+        *rows,
+        "",
+    ]
 
 
 def ablation_markdown(runs: list[Run], metric: str) -> list[str]:
@@ -333,10 +392,14 @@ def ablation_markdown(runs: list[Run], metric: str) -> list[str]:
     dense = [v for v in dense_variants() if any(g == v and (p, t) in tasks for p, t, g in groups)]
     labels = variant_labels()
     columns = [*ABLATION_VARIANTS, *dense]
-    lines = [f"metric: {_metric_name(metric)}", "",
-             "| preset | task | condition | " + " | ".join(labels[v] if v in dense else v for v in columns)
-             + " | paper LE / L / E / N |",
-             "| --- | --- | --- | " + " | ".join("---" for _ in columns) + " | --- |"]
+    lines = [
+        f"metric: {_metric_name(metric)}",
+        "",
+        "| preset | task | condition | "
+        + " | ".join(labels[v] if v in dense else v for v in columns)
+        + " | paper LE / L / E / N |",
+        "| --- | --- | --- | " + " | ".join("---" for _ in columns) + " | --- |",
+    ]
     # (preset, kind) -> [({variant: our mean}, the paper's row)]
     averages: dict[tuple[str, str], list[tuple[dict[str, float | None], tuple | None]]] = defaultdict(list)
     for preset, task in tasks:
@@ -346,14 +409,24 @@ def ablation_markdown(runs: list[Run], metric: str) -> list[str]:
             paper = PAPER_ABLATION.get(task, {}).get(condition)
             if all(cells[v].rates for v in ABLATION_VARIANTS):
                 averages[preset, _kind(condition)].append(({v: c.mean for v, c in cells.items()}, paper))
-            lines.append(f"| {preset} | {task} | {condition} | " + " | ".join(cells[v].text() for v in columns) + " | "
-                         + (" / ".join(_fmt(p) for p in paper) if paper else "–") + " |")
+            lines.append(
+                f"| {preset} | {task} | {condition} | "
+                + " | ".join(cells[v].text() for v in columns)
+                + " | "
+                + (" / ".join(_fmt(p) for p in paper) if paper else "–")
+                + " |"
+            )
     for (preset, kind), rows in sorted(averages.items(), key=lambda kv: (kv[0][0], kv[0][1] != NOMINAL)):
         ours = [_fmt(_same_rows_mean([r[0] for r in rows], v)) for v in columns]
         papers = [r[1] for r in rows if r[1] is not None]
-        paper = " / ".join(_fmt(_mean([p[i] for p in papers])) for i in range(len(ABLATION_VARIANTS))) if papers else "–"
-        lines.append(f"| {preset} | **average** | {_rows_label(kind, rows)} | "
-                     + " | ".join(ours) + f" | {paper} |")
+        paper = (
+            " / ".join(_fmt(_mean([p[i] for p in papers])) for i in range(len(ABLATION_VARIANTS)))
+            if papers
+            else "–"
+        )
+        lines.append(
+            f"| {preset} | **average** | {_rows_label(kind, rows)} | " + " | ".join(ours) + f" | {paper} |"
+        )
     return lines + [""]
 
 
@@ -364,8 +437,11 @@ def ablation_skills_markdown(runs: list[Run]) -> list[str]:
     tasks = ablation_tasks(groups)
     if not tasks:
         return []
-    lines = ["| preset | task | variant | seeds | purity (chance) | NMI | routing entropy / ln N | experts used "
-             "| busiest expert's share |", "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    lines = [
+        "| preset | task | variant | seeds | purity (chance) | NMI | routing entropy / ln N | experts used "
+        "| busiest expert's share |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
     for preset, task in tasks:
         for variant in ABLATION_VARIANTS:
             members = groups.get((preset, task, variant), [])
@@ -376,9 +452,11 @@ def ablation_skills_markdown(runs: list[Run]) -> list[str]:
             def avg(name: str) -> float:
                 return statistics.fmean(getattr(s, name) for s in scores)
 
-            lines.append(f"| {preset} | {task} | {variant} | {len(scores)} | {avg('purity'):.2f} ({avg('purity_chance'):.2f}) "
-                         f"| {avg('nmi'):.2f} | {avg('entropy'):.2f} | {avg('experts_used'):.1f} of {scores[0].num_experts} "
-                         f"| {avg('busiest_share'):.2f} |")
+            lines.append(
+                f"| {preset} | {task} | {variant} | {len(scores)} | {avg('purity'):.2f} ({avg('purity_chance'):.2f}) "
+                f"| {avg('nmi'):.2f} | {avg('entropy'):.2f} | {avg('experts_used'):.1f} of {scores[0].num_experts} "
+                f"| {avg('busiest_share'):.2f} |"
+            )
     return lines + [""]
 
 
@@ -387,31 +465,48 @@ def control_markdown(controls: list[ControlResult]) -> list[str]:
     Beside each, the steered policy's own nominal success: a remedy must not buy the order with it."""
     if not controls:
         return []
-    lines = ["| task | controller | experts | context | commanded order | order seen in demos | successes | "
-             "subtasks done in order (mean) | policy nominal | paper, new order (human / VLM) | run |",
-             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
-    for c in sorted(controls, key=lambda c: (c.task, c.run.parts[-3:], c.controller, c.demonstrated is False,
-                                             c.order, c.context, c.expert_choice)):
+    lines = [
+        "| task | controller | experts | context | commanded order | order seen in demos | successes | "
+        "subtasks done in order (mean) | policy nominal | paper, new order (human / VLM) | run |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for c in sorted(
+        controls,
+        key=lambda c: (
+            c.task,
+            c.run.parts[-3:],
+            c.controller,
+            c.demonstrated is False,
+            c.order,
+            c.context,
+            c.expert_choice,
+        ),
+    ):
         paper = PAPER_CONTROL.get(c.task) if c.demonstrated is not True else None
         seen = {True: "yes", False: "no", None: "?"}[c.demonstrated]
         prefix = f"{c.prefix_done:.1f} of {len(c.order)}" if c.prefix_done is not None else "–"
         nominal = f"{100 * c.nominal:.0f} %" if c.nominal is not None else "–"
-        lines.append(f"| {c.task} | {c.controller} | {c.expert_choice} | {c.context} | {' → '.join(c.order)} | {seen} | "
-                     f"{c.successes}/{c.episodes} | {prefix} | {nominal} | "
-                     f"{f'{paper[0]}/10 / {paper[1]}/10' if paper else '–'} | `{'/'.join(c.run.parts[-3:])}` |")
+        lines.append(
+            f"| {c.task} | {c.controller} | {c.expert_choice} | {c.context} | {' → '.join(c.order)} | {seen} | "
+            f"{c.successes}/{c.episodes} | {prefix} | {nominal} | "
+            f"{f'{paper[0]}/10 / {paper[1]}/10' if paper else '–'} | `{'/'.join(c.run.parts[-3:])}` |"
+        )
     return lines + [""]
 
 
 def runs_markdown(runs: list[Run]) -> list[str]:
-    lines = ["| preset | task | variant | seed | steps | train wall (min) | evaluations | folder |",
-             "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    lines = [
+        "| preset | task | variant | seed | steps | train wall (min) | evaluations | folder |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
     for r in sorted(runs, key=lambda r: (r.preset, r.task, r.variant, r.seed)):
         wall = f"{r.wall_seconds / 60:.1f}" if r.wall_seconds else "–"
         evals = ", ".join(e.name for e in r.evaluations) or "none"
-        lines.append(f"| {r.preset} | {r.task} | {r.variant} | {r.seed} | {r.steps} | {wall} | {evals} | `{r.path}` |")
+        lines.append(
+            f"| {r.preset} | {r.task} | {r.variant} | {r.seed} | {r.steps} | {wall} | {evals} | `{r.path}` |"
+        )
     return lines + [""]
 
 
 def _metric_name(metric: str) -> str:
-    return {"max": "best evaluation during training (the paper's metric)",
-            "last": "last evaluation"}[metric]
+    return {"max": "best evaluation during training (the paper's metric)", "last": "last evaluation"}[metric]

@@ -45,12 +45,16 @@ if TYPE_CHECKING:  # imported where used: reading a run's paths needs none of th
 CONFIG_FILE = "config.json"
 SKILL_MAP_FILE = "skill_map.json"  # the format: moedp.skills.skill_map
 CONTROL_FILE = "control.json"  # RUN/control/<name>/: what moedp control found (moedp.control.rollout)
-BEST, LATEST = "best", "latest"  # RUN/checkpoints/<name>: the best evaluated one (if the run evaluates), the last
+BEST, LATEST = (
+    "best",
+    "latest",
+)  # RUN/checkpoints/<name>: the best evaluated one (if the run evaluates), the last
 CHECKPOINT_NAMES = (BEST, LATEST)  # the default order: the first that exists is used
 POLICY_FILES = ("config.json", "model.safetensors")  # a policy folder (moedp.policy.checkpoint)
 POLICY_DIR = "policy"  # RUN/checkpoints/<name>/policy: the EMA weights every command loads
-CHECKPOINT_HELP = ("best, latest, or a policy folder's path or Hub repo id (default: best if the run has one, "
-                   "else latest)")
+CHECKPOINT_HELP = (
+    "best, latest, or a policy folder's path or Hub repo id (default: best if the run has one, else latest)"
+)
 
 
 @dataclass(frozen=True)
@@ -134,7 +138,11 @@ class RunFolder:
     def skill_map_path(self) -> Path:
         """The run's skill map: the one written for it (moedp analyze), else the one it came with."""
         written = self.out / SKILL_MAP_FILE
-        return written if written.is_file() or not (self.path / SKILL_MAP_FILE).is_file() else self.path / SKILL_MAP_FILE
+        return (
+            written
+            if written.is_file() or not (self.path / SKILL_MAP_FILE).is_file()
+            else self.path / SKILL_MAP_FILE
+        )
 
     @property
     def skill_map_out_path(self) -> Path:
@@ -159,7 +167,9 @@ class RunFolder:
     def read_config(self) -> dict:
         """config.json as a dict; a missing or malformed file is a one-line RunFolderError."""
         if not self.config_path.is_file():
-            raise RunFolderError(f"--run {self.path}: no {CONFIG_FILE}; expected a run folder written by `moedp train`")
+            raise RunFolderError(
+                f"--run {self.path}: no {CONFIG_FILE}; expected a run folder written by `moedp train`"
+            )
         try:
             return json.loads(self.config_path.read_text())
         except json.JSONDecodeError as err:
@@ -191,14 +201,18 @@ class RunFolder:
         except (TypeError, ValueError) as err:
             raise RunFolderError(f"{self.config_path}: {err}") from None
         if not config.data.dataset:
-            raise RunFolderError(f"{self.config_path}: no data.dataset; cannot tell which demos the run trained on")
+            raise RunFolderError(
+                f"{self.config_path}: no data.dataset; cannot tell which demos the run trained on"
+            )
         path = Path(config.data.dataset)
         beside = self.path / path.name  # a LeRobot import lives in the run folder: follow a moved run
         if not path.is_file() and beside.is_file() and path.parent.name == self.path.name:
             path = beside
         if not path.is_file():
-            raise RunFolderError(f"{self.config_path}: data.dataset {path} does not exist "
-                                 f"(moved? runs from before absolute paths stored it relative to where train ran)")
+            raise RunFolderError(
+                f"{self.config_path}: data.dataset {path} does not exist "
+                f"(moved? runs from before absolute paths stored it relative to where train ran)"
+            )
         train, valid = config.split_demos(path)
         return TrainingData(path, dict(config.data.key_map or {}), train, valid)
 
@@ -206,17 +220,21 @@ class RunFolder:
         """(name, policy folder) by the module's checkpoint rule."""
         if checkpoint is not None and str(checkpoint) not in CHECKPOINT_NAMES:
             return resolve_policy_path(checkpoint)
-        for name in ([str(checkpoint)] if checkpoint else CHECKPOINT_NAMES):
+        for name in [str(checkpoint)] if checkpoint else CHECKPOINT_NAMES:
             path = self.policy_dir(name)
             if path is not None:
                 if checkpoint is None and name != CHECKPOINT_NAMES[0]:
-                    print(f"{self.path}: no {CHECKPOINT_NAMES[0]} checkpoint (no evaluation during training); "
-                          f"using {name}")
+                    print(
+                        f"{self.path}: no {CHECKPOINT_NAMES[0]} checkpoint (no evaluation during training); "
+                        f"using {name}"
+                    )
                 return name, path
         found = sorted(p.name for p in self.checkpoints.glob("*") if (p / POLICY_DIR).is_dir())
         wanted = checkpoint or " or ".join(CHECKPOINT_NAMES)
-        raise RunFolderError(f"--run {self.path}: no checkpoints/{wanted}/policy; checkpoints in this run: "
-                             f"{', '.join(found) or 'none'}")
+        raise RunFolderError(
+            f"--run {self.path}: no checkpoints/{wanted}/policy; checkpoints in this run: "
+            f"{', '.join(found) or 'none'}"
+        )
 
 
 def locate(path: str | os.PathLike, option: str = "--run") -> Path:
@@ -233,8 +251,10 @@ def open_run(run: str | os.PathLike) -> RunFolder:
     folder = RunFolder(locate(run))
     if folder.path != Path(run) and not folder.is_run():
         kind = "a policy folder (DiffusionPolicy.push_to_hub)" if is_policy_folder(folder.path) else "no run"
-        raise RunFolderError(f"--run {run}: the Hub repo holds {kind}, not a run pushed by moedp.hub.push_run "
-                             f"(config.json + checkpoints/); give a policy as --checkpoint {run}")
+        raise RunFolderError(
+            f"--run {run}: the Hub repo holds {kind}, not a run pushed by moedp.hub.push_run "
+            f"(config.json + checkpoints/); give a policy as --checkpoint {run}"
+        )
     return folder
 
 
@@ -252,11 +272,15 @@ def resolve_policy_path(path: str | os.PathLike) -> tuple[str, Path]:
         return str(path), path / POLICY_DIR
     if RunFolder(path).is_run():
         return RunFolder(path).resolve_checkpoint()
-    raise RunFolderError(f"--checkpoint {path}: expected {', '.join(CHECKPOINT_NAMES)}, a policy folder "
-                         f"({' + '.join(POLICY_FILES)}) or a run folder written by `moedp train`")
+    raise RunFolderError(
+        f"--checkpoint {path}: expected {', '.join(CHECKPOINT_NAMES)}, a policy folder "
+        f"({' + '.join(POLICY_FILES)}) or a run folder written by `moedp train`"
+    )
 
 
-def resolve_checkpoint(run: str | os.PathLike, checkpoint: str | os.PathLike | None = None) -> tuple[str, Path]:
+def resolve_checkpoint(
+    run: str | os.PathLike, checkpoint: str | os.PathLike | None = None
+) -> tuple[str, Path]:
     """(name, policy folder) of `run` by the checkpoint rule (see the module docstring)."""
     return RunFolder(run).resolve_checkpoint(checkpoint)
 

@@ -58,13 +58,20 @@ class StepResult:
     predicted: bool  # this step predicted a new chunk
     queued: int  # actions of that chunk left after this one
     compute_ms: float = 0.0  # policy time of the chunk that took over at this step (0 when none did)
-    waited_ms: float = 0.0  # time this step waited for the policy (with --prefetch: only when the queue ran dry)
+    waited_ms: float = (
+        0.0  # time this step waited for the policy (with --prefetch: only when the queue ran dry)
+    )
     lag: int | None = None  # steps executed between that chunk's observation and now (0 unless prefetching)
 
 
 class PolicyClient:
-    def __init__(self, url: str = f"ws://127.0.0.1:{DEFAULT_PORT}", token: str | None = None,
-                 timeout: float = 30.0, max_message_bytes: int = DEFAULT_MAX_MESSAGE_BYTES):
+    def __init__(
+        self,
+        url: str = f"ws://127.0.0.1:{DEFAULT_PORT}",
+        token: str | None = None,
+        timeout: float = 30.0,
+        max_message_bytes: int = DEFAULT_MAX_MESSAGE_BYTES,
+    ):
         from websockets.exceptions import InvalidStatus
         from websockets.sync.client import connect
 
@@ -72,13 +79,15 @@ class PolicyClient:
         self._next_id = 0
         headers = {"Authorization": authorization_header(token)} if token is not None else None
         try:
-            self._connection = connect(url, max_size=max_message_bytes, open_timeout=timeout,
-                                       additional_headers=headers)
+            self._connection = connect(
+                url, max_size=max_message_bytes, open_timeout=timeout, additional_headers=headers
+            )
         except InvalidStatus as err:  # 401: missing or wrong token; 503: the server's connection limit
             status = err.response.status_code
             body = err.response.body.decode(errors="replace").strip()
-            raise PolicyServerError("unauthorized" if status == 401 else "refused",
-                                    f"HTTP {status} from {url}: {body}") from None
+            raise PolicyServerError(
+                "unauthorized" if status == 401 else "refused", f"HTTP {status} from {url}: {body}"
+            ) from None
 
     def call(self, method: str, params: dict[str, Any] | None = None) -> dict[str, Any]:
         """Send one request and wait for its reply; PolicyServerError if refused."""
@@ -91,7 +100,9 @@ class PolicyClient:
         except ConnectionClosed as err:
             reason = err.rcvd.reason if err.rcvd is not None else "no close frame"
             code = err.rcvd.code if err.rcvd is not None else None
-            raise PolicyServerError("connection_closed", f"the server closed the connection (code {code}: {reason})") from None
+            raise PolicyServerError(
+                "connection_closed", f"the server closed the connection (code {code}: {reason})"
+            ) from None
         refused_unread = answer.get("ok") is False and answer.get("id") is None  # e.g. busy: never decoded
         if answer.get("id") != self._next_id and not refused_unread:
             raise PolicyServerError("protocol", f"reply id {answer.get('id')!r} for request {self._next_id}")
@@ -112,20 +123,35 @@ class PolicyClient:
     def step(self, observation: dict[str, Any]) -> StepResult:
         """This step's observation (low-dim (D,), cameras (H, W, 3) uint8) -> the action to execute now."""
         result = self.call("step", {"observation": _arrays(observation)})
-        return StepResult(result["action"], result["routing"], result["step"], result["predicted"],
-                          result["queued"], result.get("compute_ms", 0.0), result.get("waited_ms", 0.0),
-                          result.get("lag"))
+        return StepResult(
+            result["action"],
+            result["routing"],
+            result["step"],
+            result["predicted"],
+            result["queued"],
+            result.get("compute_ms", 0.0),
+            result.get("waited_ms", 0.0),
+            result.get("lag"),
+        )
 
     def act(self, observation: dict[str, Any], seed: int | None = None) -> ActResult:
         """One observation step (low-dim (D,), cameras (H, W, 3) uint8) -> a new action chunk."""
         result = self.call("act", {"observation": _arrays(observation), "seed": seed})
         return ActResult(result["action"], result["routing"], result["step"], result.get("compute_ms", 0.0))
 
-    def override(self, experts: list[int] | dict[int, float] | None = None, skill: str | None = None) -> dict | None:
+    def override(
+        self, experts: list[int] | dict[int, float] | None = None, skill: str | None = None
+    ) -> dict | None:
         """Force experts (indices, or index -> weight), or a skill's experts; neither clears it."""
         if experts is not None and skill is not None:
             raise ValueError("give experts or skill, not both")
-        params = {"experts": experts} if experts is not None else {"skill": skill} if skill is not None else {"none": True}
+        params = (
+            {"experts": experts}
+            if experts is not None
+            else {"skill": skill}
+            if skill is not None
+            else {"none": True}
+        )
         return self.call("override", params)["override"]
 
     def close(self) -> None:
@@ -139,7 +165,10 @@ class PolicyClient:
 
 
 def _arrays(observation: dict[str, Any]) -> dict[str, np.ndarray]:
-    return {k: np.asarray(v, dtype=np.float32) if not isinstance(v, np.ndarray) else v for k, v in observation.items()}
+    return {
+        k: np.asarray(v, dtype=np.float32) if not isinstance(v, np.ndarray) else v
+        for k, v in observation.items()
+    }
 
 
 def _writable(value: Any) -> Any:

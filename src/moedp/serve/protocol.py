@@ -49,7 +49,9 @@ DEFAULT_MAX_CONNECTIONS = 64
 # most SMALL_REQUEST_BYTES (low-dim observations, two 84x84 frames) are always taken.
 DEFAULT_MAX_BUFFERED_BYTES = 64 * 2**20
 SMALL_REQUEST_BYTES = 64 * 2**10
-TOKEN_ENV = "MOEDP_SERVE_TOKEN"  # where `moedp serve` and the client read a token not given on the command line
+TOKEN_ENV = (
+    "MOEDP_SERVE_TOKEN"  # where `moedp serve` and the client read a token not given on the command line
+)
 METHODS = ("info", "reset", "step", "act", "override")
 ARRAY_KEYS = frozenset({"dtype", "shape", "bytes"})
 # An observation is a few keys of arrays: tens of values. A message of millions of tiny values
@@ -60,8 +62,22 @@ MAX_OBJECTS = 8192  # values in one message, map keys included (a low-dim key as
 MAX_DEPTH = 8  # maps/arrays inside each other (a request: message, params, observation, array, shape)
 MAX_STR_BYTES = 1024  # one string (methods, keys, dtype and skill names)
 # numeric dtypes only: no object/void/str arrays can be built from a message
-ALLOWED_DTYPES = frozenset({"bool", "uint8", "int8", "uint16", "int16", "uint32", "int32", "uint64", "int64",
-                            "float16", "float32", "float64"})
+ALLOWED_DTYPES = frozenset(
+    {
+        "bool",
+        "uint8",
+        "int8",
+        "uint16",
+        "int16",
+        "uint32",
+        "int32",
+        "uint64",
+        "int64",
+        "float16",
+        "float32",
+        "float64",
+    }
+)
 
 
 def is_loopback(host: str) -> bool:
@@ -83,7 +99,9 @@ class ProtocolError(MoedpError, ValueError):
 def _encode_default(obj: Any) -> Any:
     if isinstance(obj, np.ndarray):
         if obj.dtype.name not in ALLOWED_DTYPES:
-            raise TypeError(f"cannot send an array of dtype {obj.dtype}; expected one of {sorted(ALLOWED_DTYPES)}")
+            raise TypeError(
+                f"cannot send an array of dtype {obj.dtype}; expected one of {sorted(ALLOWED_DTYPES)}"
+            )
         array = np.ascontiguousarray(obj, dtype=obj.dtype.newbyteorder("<"))
         return {"dtype": obj.dtype.name, "shape": list(array.shape), "bytes": array.tobytes()}
     if isinstance(obj, np.generic):
@@ -104,7 +122,9 @@ def _decode_array(obj: dict) -> Any:
         raise ProtocolError("array 'bytes' must be a msgpack bin value")
     expected = int(np.prod(shape, dtype=np.int64)) * np.dtype(dtype).itemsize
     if len(raw) != expected:
-        raise ProtocolError(f"array of dtype {dtype} and shape {shape} needs {expected} bytes, got {len(raw)}")
+        raise ProtocolError(
+            f"array of dtype {dtype} and shape {shape} needs {expected} bytes, got {len(raw)}"
+        )
     array = np.frombuffer(raw, dtype=np.dtype(dtype).newbyteorder("<")).reshape(shape)
     # native order without a copy where it already is (a read-only view of the message's bytes:
     # the server copies what it keeps, the client hands out copies)
@@ -130,12 +150,35 @@ def _binary(data: bytes | str) -> bytes:
 
 
 # msgpack's fixed-size values: first byte -> bytes in all (nil, bools, floats, ints of 8-64 bits)
-_FIXED_SIZE = {0xC0: 1, 0xC2: 1, 0xC3: 1, 0xCA: 5, 0xCB: 9, 0xCC: 2, 0xCD: 3, 0xCE: 5, 0xCF: 9,
-               0xD0: 2, 0xD1: 3, 0xD2: 5, 0xD3: 9}
+_FIXED_SIZE = {
+    0xC0: 1,
+    0xC2: 1,
+    0xC3: 1,
+    0xCA: 5,
+    0xCB: 9,
+    0xCC: 2,
+    0xCD: 3,
+    0xCE: 5,
+    0xCF: 9,
+    0xD0: 2,
+    0xD1: 3,
+    0xD2: 5,
+    0xD3: 9,
+}
 _INT_TYPES = frozenset({0xCC, 0xCD, 0xCE, 0xCF, 0xD0, 0xD1, 0xD2, 0xD3})
 # first byte -> (kind, length field size): str/bin/array/map with a 1, 2 or 4-byte big-endian length
-_SIZED = {0xD9: ("str", 1), 0xDA: ("str", 2), 0xDB: ("str", 4), 0xC4: ("bin", 1), 0xC5: ("bin", 2),
-          0xC6: ("bin", 4), 0xDC: ("array", 2), 0xDD: ("array", 4), 0xDE: ("map", 2), 0xDF: ("map", 4)}
+_SIZED = {
+    0xD9: ("str", 1),
+    0xDA: ("str", 2),
+    0xDB: ("str", 4),
+    0xC4: ("bin", 1),
+    0xC5: ("bin", 2),
+    0xC6: ("bin", 4),
+    0xDC: ("array", 2),
+    0xDD: ("array", 4),
+    0xDE: ("map", 2),
+    0xDF: ("map", 4),
+}
 
 
 def check_shape(data: bytes) -> None:
@@ -178,7 +221,7 @@ def check_shape(data: bytes) -> None:
             kind, width = _SIZED[first]
             if pos + 1 + width > end:
                 raise ProtocolError("not valid msgpack (the message ends inside a header)")
-            count = int.from_bytes(data[pos + 1: pos + 1 + width], "big")
+            count = int.from_bytes(data[pos + 1 : pos + 1 + width], "big")
             pos += 1 + width
         elif first == 0xC1:
             raise ProtocolError(f"not valid msgpack (byte 0xc1 at offset {pos})")
@@ -208,9 +251,15 @@ def unpack(data: bytes | str) -> dict[str, Any]:
     data = _binary(data)
     check_shape(data)
     try:
-        message = msgpack.unpackb(data, object_hook=_decode_array, raw=False, strict_map_key=False,
-                                  max_str_len=MAX_STR_BYTES, max_array_len=MAX_OBJECTS,
-                                  max_map_len=MAX_OBJECTS)
+        message = msgpack.unpackb(
+            data,
+            object_hook=_decode_array,
+            raw=False,
+            strict_map_key=False,
+            max_str_len=MAX_STR_BYTES,
+            max_array_len=MAX_OBJECTS,
+            max_map_len=MAX_OBJECTS,
+        )
     except ProtocolError:
         raise
     except Exception as err:  # msgpack raises several unrelated types for corrupt input
@@ -231,7 +280,9 @@ def authorization_header(token: str) -> str:
 def check_token(token: str) -> None:
     """A token must travel in an HTTP header: printable (any language), no outer whitespace."""
     if not token or not token.isprintable() or token != token.strip():
-        raise ValueError("the token must be non-empty printable text (any UTF-8) without leading or trailing spaces")
+        raise ValueError(
+            "the token must be non-empty printable text (any UTF-8) without leading or trailing spaces"
+        )
 
 
 def reply(request_id: Any, result: dict[str, Any]) -> dict[str, Any]:

@@ -122,8 +122,16 @@ class Session:
 class PolicyService:
     """The methods of the protocol on one policy, independent of the transport."""
 
-    def __init__(self, policy, skills=None, sampler: str | None = None, num_inference_steps: int | None = None,
-                 prefetch: int = 0, blend: str = "replace", simulated_latency_s: float = 0.0):
+    def __init__(
+        self,
+        policy,
+        skills=None,
+        sampler: str | None = None,
+        num_inference_steps: int | None = None,
+        prefetch: int = 0,
+        blend: str = "replace",
+        simulated_latency_s: float = 0.0,
+    ):
         """prefetch, blend: asynchronous `step` (moedp.policy.runner); ValueError if the policy
         cannot have them. simulated_latency_s: added to every prediction (a slower computer or
         network, for trying a control loop against it)."""
@@ -138,18 +146,29 @@ class PolicyService:
         self.observation_spec = config.observation_spec()
         self.num_experts = config.moe.num_experts if config.moe is not None else 0
         # one worker: predictions are serialised (DDIM/DDPM schedulers are stateful)
-        self.executor = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="moedp-policy")
+        self.executor = concurrent.futures.ThreadPoolExecutor(
+            max_workers=1, thread_name_prefix="moedp-policy"
+        )
 
     def new_session(self) -> Session:
-        return Session(PolicyRunner(self.policy, self.sampler, self.num_inference_steps, self.prefetch, self.blend))
+        return Session(
+            PolicyRunner(self.policy, self.sampler, self.num_inference_steps, self.prefetch, self.blend)
+        )
 
     # -- methods ------------------------------------------------------------------------------------
     def info(self, session: Session, params: dict) -> dict:
         c = self.policy.config
         return {
-            "observation": {k: {"shape": list(f.shape), "dtype": f.dtype} for k, f in self.observation_spec.items()},
-            "action_dim": c.action_dim, "n_obs_steps": c.n_obs_steps, "n_action_steps": c.n_action_steps,
-            "horizon": c.horizon, "num_experts": self.num_experts, "prefetch": self.prefetch, "blend": self.blend,
+            "observation": {
+                k: {"shape": list(f.shape), "dtype": f.dtype} for k, f in self.observation_spec.items()
+            },
+            "action_dim": c.action_dim,
+            "n_obs_steps": c.n_obs_steps,
+            "n_action_steps": c.n_action_steps,
+            "horizon": c.horizon,
+            "num_experts": self.num_experts,
+            "prefetch": self.prefetch,
+            "blend": self.blend,
             "skills": list(self.skills.subtask_names) if self.skills is not None else [],
         }
 
@@ -164,7 +183,9 @@ class PolicyService:
     def check_observation(self, observation: Any) -> dict[str, torch.Tensor]:
         """One observation step -> {key: tensor}, or RequestError naming the key and what was expected."""
         if not isinstance(observation, dict):
-            raise RequestError(f"params.observation must be a map of key -> array, got {type(observation).__name__}")
+            raise RequestError(
+                f"params.observation must be a map of key -> array, got {type(observation).__name__}"
+            )
         missing = [k for k in self.observation_spec if k not in observation]
         if missing:
             raise RequestError(f"observation is missing key(s) {missing}; expected {self._expected()}")
@@ -173,8 +194,10 @@ class PolicyService:
             value = observation[key]
             if field.is_image:
                 if not isinstance(value, np.ndarray) or value.dtype != np.uint8 or value.shape != field.shape:
-                    raise RequestError(f"observation {key!r}: expected a uint8 array of shape {field.shape} "
-                                       f"(H, W, RGB), got {_describe(value)}")
+                    raise RequestError(
+                        f"observation {key!r}: expected a uint8 array of shape {field.shape} "
+                        f"(H, W, RGB), got {_describe(value)}"
+                    )
                 out[key] = torch.from_numpy(value.copy())
                 continue
             if isinstance(value, list):
@@ -182,10 +205,18 @@ class PolicyService:
                     with np.errstate(over="ignore"):
                         value = np.asarray(value, dtype=np.float32)
                 except (TypeError, ValueError):
-                    raise RequestError(f"observation {key!r}: expected a list of {field.shape[0]} numbers") from None
-            if not isinstance(value, np.ndarray) or value.dtype.kind not in "fiu" or value.shape != field.shape:
-                raise RequestError(f"observation {key!r}: expected a numeric array of shape {field.shape}, "
-                                   f"got {_describe(value)}")
+                    raise RequestError(
+                        f"observation {key!r}: expected a list of {field.shape[0]} numbers"
+                    ) from None
+            if (
+                not isinstance(value, np.ndarray)
+                or value.dtype.kind not in "fiu"
+                or value.shape != field.shape
+            ):
+                raise RequestError(
+                    f"observation {key!r}: expected a numeric array of shape {field.shape}, "
+                    f"got {_describe(value)}"
+                )
             out[key] = torch.from_numpy(value.astype(np.float32))
         try:  # before the step enters the history, where it would spoil the next To - 1 predictions too
             check_finite(out, "observation")
@@ -261,47 +292,71 @@ class PolicyService:
     def act_result(self, session: Session, compute_ms: float) -> dict:
         """The chunk `act` predicted: all of it, taken out of the queue."""
         actions = session.runner.take_actions().astype(np.float32)
-        return {"action": actions, "step": session.runner.steps, "compute_ms": compute_ms,
-                "routing": self._routing(session)}
+        return {
+            "action": actions,
+            "step": session.runner.steps,
+            "compute_ms": compute_ms,
+            "routing": self._routing(session),
+        }
 
     def step_result(self, session: Session, compute_ms: float | None, waited_ms: float) -> dict:
         """The next action of the queue (`step`); compute_ms: of the chunk that took over at this
         step (None: none did)."""
         runner = session.runner
         action = runner.pop_action().astype(np.float32)
-        return {"action": action, "step": runner.steps, "predicted": compute_ms is not None,
-                "queued": len(runner.actions), "compute_ms": compute_ms or 0.0, "waited_ms": waited_ms,
-                "lag": runner.last_lag if compute_ms is not None else None, "routing": self._routing(session)}
+        return {
+            "action": action,
+            "step": runner.steps,
+            "predicted": compute_ms is not None,
+            "queued": len(runner.actions),
+            "compute_ms": compute_ms or 0.0,
+            "waited_ms": waited_ms,
+            "lag": runner.last_lag if compute_ms is not None else None,
+            "routing": self._routing(session),
+        }
 
     def _routing(self, session: Session) -> dict | None:
         r = session.runner.routing
         if r is None:
             return None
-        return {"indices": r.indices.cpu().numpy().astype(np.int64), "weights": r.weights.float().cpu().numpy(),
-                "probs": r.probs.float().cpu().numpy(), "overridden": bool(r.overridden)}
+        return {
+            "indices": r.indices.cpu().numpy().astype(np.int64),
+            "weights": r.weights.float().cpu().numpy(),
+            "probs": r.probs.float().cpu().numpy(),
+            "overridden": bool(r.overridden),
+        }
 
     def override(self, session: Session, params: dict) -> dict:
         from moedp.policy.moe import RouterOverride
 
         given = [k for k in ("experts", "skill", "none") if k in params]
         if len(given) != 1:
-            raise RequestError("override: give exactly one of params.experts ([i, ...] or {i: weight}), "
-                               "params.skill (a subtask name) or params.none (true); "
-                               f"got {_short(sorted(map(str, params)))}")
+            raise RequestError(
+                "override: give exactly one of params.experts ([i, ...] or {i: weight}), "
+                "params.skill (a subtask name) or params.none (true); "
+                f"got {_short(sorted(map(str, params)))}"
+            )
         if given == ["none"]:
             session.runner.override = session.override_summary = None
             return {"override": None}
         if self.num_experts == 0:
-            raise RequestError("override: this policy has no MoE layer (a DP run); only {'none': true} applies")
+            raise RequestError(
+                "override: this policy has no MoE layer (a DP run); only {'none': true} applies"
+            )
         if given == ["experts"]:
             weights = self._expert_weights(params["experts"])
         else:
             weights = self._skill_weights(params["skill"])
         try:
-            session.runner.override = RouterOverride.experts({int(e): float(w) for e, w in weights.items()}, self.num_experts)
+            session.runner.override = RouterOverride.experts(
+                {int(e): float(w) for e, w in weights.items()}, self.num_experts
+            )
         except ValueError as err:
             raise RequestError(f"override: {err}") from None
-        session.override_summary = {"experts": [int(e) for e in weights], "weights": [float(w) for w in weights.values()]}
+        session.override_summary = {
+            "experts": [int(e) for e in weights],
+            "weights": [float(w) for w in weights.values()],
+        }
         return {"override": session.override_summary}
 
     def _expert_weights(self, experts: Any) -> dict[int, float]:
@@ -312,11 +367,15 @@ class PolicyService:
         elif isinstance(experts, dict):
             indices = list(experts)
         else:
-            raise RequestError("override: params.experts must be a list of indices or a map index -> "
-                               f"weight, got {_describe(experts)}")
+            raise RequestError(
+                "override: params.experts must be a list of indices or a map index -> "
+                f"weight, got {_describe(experts)}"
+            )
         if not indices or not all(_is_int(e) for e in indices):
-            raise RequestError("override: params.experts must name integer experts in "
-                               f"[0, {self.num_experts}), got {_short(experts)}")
+            raise RequestError(
+                "override: params.experts must name integer experts in "
+                f"[0, {self.num_experts}), got {_short(experts)}"
+            )
         if len(set(indices)) != len(indices):
             raise RequestError(f"override: params.experts names an expert twice: {_short(experts)}")
         if isinstance(experts, list):
@@ -324,8 +383,10 @@ class PolicyService:
         for e, w in experts.items():
             numeric = isinstance(w, (int, float)) and not isinstance(w, bool)
             if not numeric or not 0 <= w <= MAX_ABS_VALUE:  # False for NaN
-                raise RequestError(f"override: the weight of expert {e} must be finite and non-negative, "
-                                   f"at most {MAX_ABS_VALUE:g}, got {_short(w)}")
+                raise RequestError(
+                    f"override: the weight of expert {e} must be finite and non-negative, "
+                    f"at most {MAX_ABS_VALUE:g}, got {_short(w)}"
+                )
         return {e: float(w) for e, w in experts.items()}
 
     def _skill_weights(self, skill: Any) -> dict[int, float]:
@@ -333,10 +394,14 @@ class PolicyService:
         from moedp.skills.skill_map import SkillMapError
 
         if self.skills is None:
-            raise RequestError("override: this run has no skill map (RUN/skill_map.json); make it with "
-                               "`moedp analyze --run RUN`, or override by expert index")
+            raise RequestError(
+                "override: this run has no skill map (RUN/skill_map.json); make it with "
+                "`moedp analyze --run RUN`, or override by expert index"
+            )
         if not isinstance(skill, str):
-            raise RequestError(f"override: params.skill must be a subtask name (a string), got {_describe(skill)}")
+            raise RequestError(
+                f"override: params.skill must be a subtask name (a string), got {_describe(skill)}"
+            )
         try:
             shares = self.skills.shares_for(skill)
         except SkillMapError as err:
@@ -348,8 +413,14 @@ class PolicyService:
         return {e: s / total for e, s in shares.items()}
 
     def _expected(self) -> str:
-        return "{" + ", ".join(f"{k}: {f.shape} {'uint8' if f.is_image else 'float'}"
-                               for k, f in self.observation_spec.items()) + "}"
+        return (
+            "{"
+            + ", ".join(
+                f"{k}: {f.shape} {'uint8' if f.is_image else 'float'}"
+                for k, f in self.observation_spec.items()
+            )
+            + "}"
+        )
 
     def close(self) -> None:
         self.executor.shutdown(wait=True)
@@ -392,18 +463,32 @@ class PolicyServer:
     """WebSocket transport for a PolicyService. `start()` runs it on a background thread,
     `wait()` blocks until it stops, `stop()` stops it (the CLI, tests and notebooks alike)."""
 
-    def __init__(self, service: PolicyService, host: str = "127.0.0.1", port: int = 0, token: str | None = None,
-                 max_message_bytes: int = DEFAULT_MAX_MESSAGE_BYTES, idle_timeout_s: float = DEFAULT_IDLE_TIMEOUT_S,
-                 max_connections: int = DEFAULT_MAX_CONNECTIONS, max_buffered_bytes: int | None = None):
+    def __init__(
+        self,
+        service: PolicyService,
+        host: str = "127.0.0.1",
+        port: int = 0,
+        token: str | None = None,
+        max_message_bytes: int = DEFAULT_MAX_MESSAGE_BYTES,
+        idle_timeout_s: float = DEFAULT_IDLE_TIMEOUT_S,
+        max_connections: int = DEFAULT_MAX_CONNECTIONS,
+        max_buffered_bytes: int | None = None,
+    ):
         if not is_loopback(host) and not token:
-            raise ValueError(f"--host {host}: serving beyond this machine needs --token (every connection must present it); "
-                             "bind to 127.0.0.1 for local use")
+            raise ValueError(
+                f"--host {host}: serving beyond this machine needs --token (every connection must present it); "
+                "bind to 127.0.0.1 for local use"
+            )
         if token is not None:
             check_token(token)
         if max_buffered_bytes is None:  # room for two of the largest requests at least
             max_buffered_bytes = max(DEFAULT_MAX_BUFFERED_BYTES, 2 * max_message_bytes)
-        for name, value in (("max_message_bytes", max_message_bytes), ("idle_timeout_s", idle_timeout_s),
-                            ("max_connections", max_connections), ("max_buffered_bytes", max_buffered_bytes)):
+        for name, value in (
+            ("max_message_bytes", max_message_bytes),
+            ("idle_timeout_s", idle_timeout_s),
+            ("max_connections", max_connections),
+            ("max_buffered_bytes", max_buffered_bytes),
+        ):
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 < value < math.inf:
                 raise ValueError(f"{name} must be > 0 and finite, got {value!r}")
         if not isinstance(port, int) or isinstance(port, bool) or not 0 <= port <= 65535:
@@ -412,11 +497,17 @@ class PolicyServer:
         # the header as the handshake parser keeps it (raw bytes as surrogates), compared as bytes
         # (hmac.compare_digest refuses non-ASCII str)
         self._authorization = authorization_header(token).encode() if token else None
-        self.max_message_bytes, self.idle_timeout_s, self.max_connections = max_message_bytes, idle_timeout_s, max_connections
+        self.max_message_bytes, self.idle_timeout_s, self.max_connections = (
+            max_message_bytes,
+            idle_timeout_s,
+            max_connections,
+        )
         self.max_buffered_bytes = max_buffered_bytes
         self.buffered_bytes = 0  # large requests held now, all connections together (event-loop side)
         # decoding runs off the event loop, beside (not behind) the policy worker
-        self._decoder = concurrent.futures.ThreadPoolExecutor(max_workers=2, thread_name_prefix="moedp-decode")
+        self._decoder = concurrent.futures.ThreadPoolExecutor(
+            max_workers=2, thread_name_prefix="moedp-decode"
+        )
         self._websocket_server = None
         self._loop: asyncio.AbstractEventLoop | None = None
         self._thread: threading.Thread | None = None
@@ -436,15 +527,18 @@ class PolicyServer:
         if self._authorization is not None:
             headers = request.headers.get_all("Authorization")
             if len(headers) > 1:  # which one would count is anyone's guess: refuse, as a proxy would
-                return connection.respond(HTTPStatus.BAD_REQUEST,
-                                          f"moedp serve: {len(headers)} Authorization headers; send one\n")
+                return connection.respond(
+                    HTTPStatus.BAD_REQUEST, f"moedp serve: {len(headers)} Authorization headers; send one\n"
+                )
             given = (headers[0] if headers else "").encode("ascii", "surrogateescape")
             if not hmac.compare_digest(given, self._authorization):
                 return connection.respond(HTTPStatus.UNAUTHORIZED, "moedp serve: missing or wrong token\n")
         # open (authenticated) connections; the one asking is not open yet
         if len(self._websocket_server.connections) >= self.max_connections:
-            return connection.respond(HTTPStatus.SERVICE_UNAVAILABLE,
-                                      f"moedp serve: {self.max_connections} connections already open (the limit)\n")
+            return connection.respond(
+                HTTPStatus.SERVICE_UNAVAILABLE,
+                f"moedp serve: {self.max_connections} connections already open (the limit)\n",
+            )
         return None
 
     async def _handle(self, connection) -> None:
@@ -467,10 +561,15 @@ class PolicyServer:
                 received_large = received_large or size > 0
                 if self.buffered_bytes + size > self.max_buffered_bytes:
                     del data  # refused unread: what is held stays within the budget
-                    answer = error_reply(None, "busy", (
-                        f"the server holds {self.buffered_bytes / 2**20:.1f} MiB of requests over "
-                        f"{SMALL_REQUEST_BYTES // 1024} KiB (the limit is "
-                        f"{self.max_buffered_bytes / 2**20:g} MiB); retry, or send a smaller one"))
+                    answer = error_reply(
+                        None,
+                        "busy",
+                        (
+                            f"the server holds {self.buffered_bytes / 2**20:.1f} MiB of requests over "
+                            f"{SMALL_REQUEST_BYTES // 1024} KiB (the limit is "
+                            f"{self.max_buffered_bytes / 2**20:g} MiB); retry, or send a smaller one"
+                        ),
+                    )
                 else:
                     self.buffered_bytes += size
                     holder = [data]
@@ -528,8 +627,15 @@ class PolicyServer:
         # max_queue=1: websockets' own read-ahead, a backstop to _reading's pause. No compression:
         # arrays barely shrink, and with permessage-deflate one 256 KiB read could inflate into
         # dozens of max_size messages before anything is paused
-        async with serve(self._handle, self.host, self.port, max_size=self.max_message_bytes, max_queue=1,
-                         compression=None, process_request=self._process_request) as server:
+        async with serve(
+            self._handle,
+            self.host,
+            self.port,
+            max_size=self.max_message_bytes,
+            max_queue=1,
+            compression=None,
+            process_request=self._process_request,
+        ) as server:
             self._websocket_server = server
             self.port = server.sockets[0].getsockname()[1]  # the real one when port 0 was asked
             self._ready.set()
@@ -542,6 +648,7 @@ class PolicyServer:
 
     def start(self, timeout: float = 10.0) -> "PolicyServer":
         _tune_heap()
+
         def main():
             self._loop = asyncio.new_event_loop()
             try:

@@ -18,7 +18,16 @@ def _drop_robosuite_import_noise(record: logging.LogRecord) -> bool:
     # robosuite warns at import about optional extras (private macros, robosuite_models,
     # mink) that this project does not use.
     msg = record.getMessage()
-    return not any(s in msg for s in ("macro file", "setup_macros", "robosuite_models", "mink", "Loading controller configuration"))
+    return not any(
+        s in msg
+        for s in (
+            "macro file",
+            "setup_macros",
+            "robosuite_models",
+            "mink",
+            "Loading controller configuration",
+        )
+    )
 
 
 logging.getLogger("robosuite_logs").addFilter(_drop_robosuite_import_noise)

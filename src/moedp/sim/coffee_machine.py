@@ -24,7 +24,13 @@ class CoffeeMachineObject(MujocoXMLObject):
     """
 
     def __init__(self, name: str = "coffee_machine"):
-        super().__init__(str(ASSETS / "coffee_machine.xml"), name=name, joints=None, obj_type="all", duplicate_collision_geoms=True)
+        super().__init__(
+            str(ASSETS / "coffee_machine.xml"),
+            name=name,
+            joints=None,
+            obj_type="all",
+            duplicate_collision_geoms=True,
+        )
 
 
 class CoffeeMachine:
@@ -79,12 +85,18 @@ class CoffeeMachine:
         and ``above`` m over the walls' top."""
         x, y, z = self.to_local(world, point) - self.HOLDER_FLOOR
         inner = self.HOLDER_INNER_HALF
-        return bool(abs(x) <= inner and abs(y) <= inner and -0.005 <= z <= self.HOLDER_TOP_Z - self.HOLDER_FLOOR[2] + above)
+        return bool(
+            abs(x) <= inner
+            and abs(y) <= inner
+            and -0.005 <= z <= self.HOLDER_TOP_Z - self.HOLDER_FLOOR[2] + above
+        )
 
     def on_tray(self, world, point, margin: float = 0.02) -> bool:
         """Whether a world point (an object's bottom centre) rests on the tray, ``margin`` m in from its edges."""
         x, y, z = self.to_local(world, point) - self.TRAY_CENTRE
-        return bool(abs(x) <= self.TRAY_HALF[0] - margin and abs(y) <= self.TRAY_HALF[1] - margin and abs(z) < 0.01)
+        return bool(
+            abs(x) <= self.TRAY_HALF[0] - margin and abs(y) <= self.TRAY_HALF[1] - margin and abs(z) < 0.01
+        )
 
     def top_z(self, world) -> float:
         return float(world.pos(self.name)[2] + self.TOP_Z)

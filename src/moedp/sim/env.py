@@ -112,7 +112,9 @@ class TaskScene(ManipulationEnv):
                 origin, surface, placed = self.table_offset[:2], self.table_offset[2], fixtures + movables
             else:  # on top of a fixture (e.g. a pot on the stove)
                 if p.on not in self.fixtures:
-                    raise ValueError(f"{self.task.name}: {spec.name} is placed on {p.on!r}, which is not a fixture of the task")
+                    raise ValueError(
+                        f"{self.task.name}: {spec.name} is placed on {p.on!r}, which is not a fixture of the task"
+                    )
                 origin = self.world.pos(p.on)[:2]
                 surface = self.world.pos(p.on)[2] + self.fixtures[p.on].top_offset[2]
                 placed = movables
@@ -210,8 +212,11 @@ class TaskEnv(gym.Env):
         # Like robosuite's object-state: absolute pose plus the object's offset from the gripper
         # (world frame): the quantity a reaching policy needs, given directly instead of
         # leaving a small CPU-trained network to learn the subtraction.
-        self.object_layout = [x for n in self.world.movable_names
-                              for x in ((f"{n}_pos", 3), (f"{n}_quat", 4), (f"{n}_to_robot0_eef_pos", 3))]
+        self.object_layout = [
+            x
+            for n in self.world.movable_names
+            for x in ((f"{n}_pos", 3), (f"{n}_quat", 4), (f"{n}_to_robot0_eef_pos", 3))
+        ]
         self.object_layout += [(j, 1) for j in self.world.fixture_joints]
         object_dim = sum(size for _, size in self.object_layout)
         spaces = {
@@ -222,7 +227,9 @@ class TaskEnv(gym.Env):
         }
         if observations == "image":
             for cam in CAMERAS:
-                spaces[f"{cam}_image"] = gym.spaces.Box(0, 255, (self.image_size, self.image_size, 3), np.uint8)
+                spaces[f"{cam}_image"] = gym.spaces.Box(
+                    0, 255, (self.image_size, self.image_size, 3), np.uint8
+                )
         self.observation_space = gym.spaces.Dict(spaces)
         low, high = self.scene.action_spec
         self.action_space = gym.spaces.Box(low.astype(np.float32), high.astype(np.float32))
@@ -315,7 +322,10 @@ class TaskEnv(gym.Env):
             "robot0_eef_quat": {"min": -np.ones(4), "max": np.ones(4)},
             "robot0_gripper_qpos": {"min": -0.05 * np.ones(2), "max": 0.05 * np.ones(2)},
             "object": {"min": np.concatenate(lo), "max": np.concatenate(hi)},
-            "action": {"min": self.action_space.low.astype(np.float64), "max": self.action_space.high.astype(np.float64)},
+            "action": {
+                "min": self.action_space.low.astype(np.float64),
+                "max": self.action_space.high.astype(np.float64),
+            },
         }
 
     @property

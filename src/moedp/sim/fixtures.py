@@ -24,7 +24,9 @@ class DrawerObject(MujocoXMLObject):
     """
 
     def __init__(self, name: str = "drawer"):
-        super().__init__(str(ASSETS / "drawer.xml"), name=name, joints=None, obj_type="all", duplicate_collision_geoms=True)
+        super().__init__(
+            str(ASSETS / "drawer.xml"), name=name, joints=None, obj_type="all", duplicate_collision_geoms=True
+        )
 
 
 class MugObject(MujocoXMLObject):
@@ -35,7 +37,11 @@ class MugObject(MujocoXMLObject):
 
     def __init__(self, name: str = "mug"):
         super().__init__(
-            str(ASSETS / "mug.xml"), name=name, joints=[dict(type="free", damping="0.0005")], obj_type="all", duplicate_collision_geoms=True
+            str(ASSETS / "mug.xml"),
+            name=name,
+            joints=[dict(type="free", damping="0.0005")],
+            obj_type="all",
+            duplicate_collision_geoms=True,
         )
 
 
@@ -52,7 +58,11 @@ class HammerObject(MujocoXMLObject):
 
     def __init__(self, name: str = "hammer"):
         super().__init__(
-            str(ASSETS / "hammer.xml"), name=name, joints=[dict(type="free", damping="0.0005")], obj_type="all", duplicate_collision_geoms=True
+            str(ASSETS / "hammer.xml"),
+            name=name,
+            joints=[dict(type="free", damping="0.0005")],
+            obj_type="all",
+            duplicate_collision_geoms=True,
         )
 
 

@@ -25,7 +25,9 @@ class StoveObject(MujocoXMLObject):
     (rad; -0.25 off, +0.25 on). Origin: centre of its bottom face; the switch faces local -x."""
 
     def __init__(self, name: str = "stove"):
-        super().__init__(str(ASSETS / "stove.xml"), name=name, joints=None, obj_type="all", duplicate_collision_geoms=True)
+        super().__init__(
+            str(ASSETS / "stove.xml"), name=name, joints=None, obj_type="all", duplicate_collision_geoms=True
+        )
 
 
 class PotObject(MujocoXMLObject):
@@ -33,7 +35,11 @@ class PotObject(MujocoXMLObject):
 
     def __init__(self, name: str = "pot"):
         super().__init__(
-            str(ASSETS / "pot.xml"), name=name, joints=[dict(type="free", damping="0.0005")], obj_type="all", duplicate_collision_geoms=True
+            str(ASSETS / "pot.xml"),
+            name=name,
+            joints=[dict(type="free", damping="0.0005")],
+            obj_type="all",
+            duplicate_collision_geoms=True,
         )
 
 
@@ -41,12 +47,20 @@ class ServingBoardObject(MujocoXMLObject):
     """A round board (16 cm across, 1.2 cm thick) welded to the table; origin at its bottom centre."""
 
     def __init__(self, name: str = "serving_board"):
-        super().__init__(str(ASSETS / "serving_board.xml"), name=name, joints=None, obj_type="all", duplicate_collision_geoms=True)
+        super().__init__(
+            str(ASSETS / "serving_board.xml"),
+            name=name,
+            joints=None,
+            obj_type="all",
+            duplicate_collision_geoms=True,
+        )
 
 
 def bread_cube(name: str) -> BoxObject:
     """A 4 cm cube of bread: light (300 kg/m^3) and grippy, like the task cubes."""
-    return BoxObject(name=name, size=[BREAD_HALF] * 3, rgba=list(BREAD_RGBA), density=300.0, friction=(1.5, 0.005, 0.0001))
+    return BoxObject(
+        name=name, size=[BREAD_HALF] * 3, rgba=list(BREAD_RGBA), density=300.0, friction=(1.5, 0.005, 0.0001)
+    )
 
 
 def _local_to_world(world, name: str, local) -> np.ndarray:
@@ -145,7 +159,10 @@ class Pot:
 
     def handle_points(self, world) -> tuple[np.ndarray, np.ndarray]:
         """Grasp points on the +x and the -x handle (world)."""
-        return tuple(_local_to_world(world, self.name, [s * self.GRASP_RADIUS, 0.0, self.HANDLE_Z]) for s in (1.0, -1.0))
+        return tuple(
+            _local_to_world(world, self.name, [s * self.GRASP_RADIUS, 0.0, self.HANDLE_Z])
+            for s in (1.0, -1.0)
+        )
 
     def handle_point(self, world, toward) -> np.ndarray:
         """Grasp point of the handle pointing most along the world direction ``toward`` (x, y)."""

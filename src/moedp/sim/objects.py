@@ -63,4 +63,3 @@ class Container(CompositeObject):
             joints=None,  # fixtures do not move; no free joint keeps the state small
             density=1000.0,
         )
-

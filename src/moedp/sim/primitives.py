@@ -152,7 +152,9 @@ class Expert:
         yaw = self.gripper_yaw if yaw is None else yaw
         return self.servo.action(self.world, pos, yaw, gripper, self.style.max_step * speed)
 
-    def move(self, target, yaw: float | None, gripper: float, safe_z: float, tol: float = 0.015) -> np.ndarray:
+    def move(
+        self, target, yaw: float | None, gripper: float, safe_z: float, tol: float = 0.015
+    ) -> np.ndarray:
         """Approach/move/lift: rise to ``safe_z`` if far away, travel there, then descend."""
         eef = self.world.eef_pos
         target = np.asarray(target, dtype=float)
@@ -186,7 +188,13 @@ class Grasp:
     squeezed is True once the fingers closed on the object for ``close_steps`` steps.
     """
 
-    def __init__(self, obj: str, point: Target, yaw: Callable[[World, "Expert"], float], safe_z: Callable[[Expert], float]):
+    def __init__(
+        self,
+        obj: str,
+        point: Target,
+        yaw: Callable[[World, "Expert"], float],
+        safe_z: Callable[[Expert], float],
+    ):
         self.obj, self.point, self.yaw, self.safe_z = obj, point, yaw, safe_z
         self.closing = 0
 
@@ -283,10 +291,20 @@ class Pull(Skill):
     Use it for opening drawers (direction pointing out of the cabinet).
     """
 
-    def __init__(self, handle: str, grip_point: Target, grip_yaw: float, direction, finished: Predicate, clearance: Callable[[World], float]):
+    def __init__(
+        self,
+        handle: str,
+        grip_point: Target,
+        grip_yaw: float,
+        direction,
+        finished: Predicate,
+        clearance: Callable[[World], float],
+    ):
         self.direction = np.asarray(direction, dtype=float) / np.linalg.norm(direction)
         self.finished, self.clearance = finished, clearance
-        self.grasp = Grasp(handle, grip_point, yaw=lambda w, e: grip_yaw, safe_z=lambda e: clearance(e.world) + e.style.carry)
+        self.grasp = Grasp(
+            handle, grip_point, yaw=lambda w, e: grip_yaw, safe_z=lambda e: clearance(e.world) + e.style.carry
+        )
         self.handle, self.grip_point, self.grip_yaw = handle, grip_point, grip_yaw
         self.pulling = False
 
@@ -318,7 +336,15 @@ class Push(Skill):
     Use it for closing drawers or sliding objects.
     """
 
-    def __init__(self, contact_point: Target, direction, finished: Predicate, clearance: Callable[[World], float], yaw: float = 0.0, standoff: float = 0.06):
+    def __init__(
+        self,
+        contact_point: Target,
+        direction,
+        finished: Predicate,
+        clearance: Callable[[World], float],
+        yaw: float = 0.0,
+        standoff: float = 0.06,
+    ):
         self.contact_point, self.finished, self.clearance = contact_point, finished, clearance
         self.direction = np.asarray(direction, dtype=float) / np.linalg.norm(direction)
         self.yaw, self.standoff = yaw, standoff
@@ -347,7 +373,9 @@ class Push(Skill):
 class Press(Skill):
     """Descend with closed fingers onto ``point(world)`` until ``finished(world)``."""
 
-    def __init__(self, point: Target, finished: Predicate, clearance: Callable[[World], float], depth: float = 0.02):
+    def __init__(
+        self, point: Target, finished: Predicate, clearance: Callable[[World], float], depth: float = 0.02
+    ):
         self.point, self.finished, self.clearance, self.depth = point, finished, clearance, depth
 
     def done(self, world: World) -> bool:
@@ -376,14 +404,27 @@ class Swing(Skill):
 
     GRACE_STEPS = 4
 
-    def __init__(self, handle: str, handle_point: Target, pivot: Target, turn: int, finished: Predicate,
-                 clearance: Callable[[World], float], yaw_near: float = 0.75 * np.pi, lead: float = 0.3):
+    def __init__(
+        self,
+        handle: str,
+        handle_point: Target,
+        pivot: Target,
+        turn: int,
+        finished: Predicate,
+        clearance: Callable[[World], float],
+        yaw_near: float = 0.75 * np.pi,
+        lead: float = 0.3,
+    ):
         if turn not in (-1, 1):
             raise ValueError(f"turn must be +1 (counter-clockwise) or -1 (clockwise), got {turn!r}")
         self.handle, self.handle_point, self.pivot, self.turn = handle, handle_point, pivot, turn
         self.finished, self.clearance, self.lead = finished, clearance, lead
-        self.grasp = Grasp(handle, handle_point, yaw=lambda w, e: self._tangent_yaw(w, yaw_near),
-                           safe_z=lambda e: clearance(e.world) + e.style.carry)
+        self.grasp = Grasp(
+            handle,
+            handle_point,
+            yaw=lambda w, e: self._tangent_yaw(w, yaw_near),
+            safe_z=lambda e: clearance(e.world) + e.style.carry,
+        )
         self.swinging = False
         self.ungripped = 0
 

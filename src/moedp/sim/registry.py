@@ -13,13 +13,24 @@ from moedp.sim.task import Task
 
 _TASKS: dict[str, type[Task]] = {}
 # Paper order first; tasks not listed here follow alphabetically.
-PREFERRED_ORDER = ("table_cleanup", "hammer_cleanup", "mug_cleanup", "kitchen", "kitchen_cleanup", "coffee_preparation",
-                   "pick_two_cubes", "duck_place_drawer_close", "duck_place_bowl_transport")
+PREFERRED_ORDER = (
+    "table_cleanup",
+    "hammer_cleanup",
+    "mug_cleanup",
+    "kitchen",
+    "kitchen_cleanup",
+    "coffee_preparation",
+    "pick_two_cubes",
+    "duck_place_drawer_close",
+    "duck_place_bowl_transport",
+)
 
 
 def register(cls: type[Task]) -> type[Task]:
     if cls.name in _TASKS and _TASKS[cls.name] is not cls:
-        raise ValueError(f"task name {cls.name!r} registered twice ({_TASKS[cls.name].__module__}, {cls.__module__})")
+        raise ValueError(
+            f"task name {cls.name!r} registered twice ({_TASKS[cls.name].__module__}, {cls.__module__})"
+        )
     _TASKS[cls.name] = cls
     return cls
 

@@ -24,7 +24,13 @@ class BowlObject(MujocoXMLObject):
     """A light bowl (about 0.08 kg, 17.6 cm across, 5.6 cm tall); origin at the centre of its bottom."""
 
     def __init__(self, name: str = "bowl"):
-        super().__init__(str(ASSETS / "bowl.xml"), name=name, joints=[dict(FREE_JOINT)], obj_type="all", duplicate_collision_geoms=True)
+        super().__init__(
+            str(ASSETS / "bowl.xml"),
+            name=name,
+            joints=[dict(FREE_JOINT)],
+            obj_type="all",
+            duplicate_collision_geoms=True,
+        )
 
 
 class DuckObject(MujocoXMLObject):
@@ -39,7 +45,13 @@ class DuckObject(MujocoXMLObject):
     HEIGHT = 0.061
 
     def __init__(self, name: str = "duck"):
-        super().__init__(str(ASSETS / "duck.xml"), name=name, joints=[dict(FREE_JOINT)], obj_type="all", duplicate_collision_geoms=True)
+        super().__init__(
+            str(ASSETS / "duck.xml"),
+            name=name,
+            joints=[dict(FREE_JOINT)],
+            obj_type="all",
+            duplicate_collision_geoms=True,
+        )
 
 
 class StrawberryObject(MujocoXMLObject):
@@ -52,7 +64,13 @@ class StrawberryObject(MujocoXMLObject):
     HEIGHT = 0.0535
 
     def __init__(self, name: str = "strawberry"):
-        super().__init__(str(ASSETS / "strawberry.xml"), name=name, joints=[dict(FREE_JOINT)], obj_type="all", duplicate_collision_geoms=True)
+        super().__init__(
+            str(ASSETS / "strawberry.xml"),
+            name=name,
+            joints=[dict(FREE_JOINT)],
+            obj_type="all",
+            duplicate_collision_geoms=True,
+        )
 
 
 class PodObject(MujocoXMLObject):
@@ -62,7 +80,13 @@ class PodObject(MujocoXMLObject):
     HALF_HEIGHT = 0.015
 
     def __init__(self, name: str = "pod"):
-        super().__init__(str(ASSETS / "pod.xml"), name=name, joints=[dict(FREE_JOINT)], obj_type="all", duplicate_collision_geoms=True)
+        super().__init__(
+            str(ASSETS / "pod.xml"),
+            name=name,
+            joints=[dict(FREE_JOINT)],
+            obj_type="all",
+            duplicate_collision_geoms=True,
+        )
 
 
 class TargetAreaObject(MujocoXMLObject):
@@ -72,7 +96,13 @@ class TargetAreaObject(MujocoXMLObject):
     TOP = 0.002
 
     def __init__(self, name: str = "target_area"):
-        super().__init__(str(ASSETS / "target_area.xml"), name=name, joints=None, obj_type="all", duplicate_collision_geoms=True)
+        super().__init__(
+            str(ASSETS / "target_area.xml"),
+            name=name,
+            joints=None,
+            obj_type="all",
+            duplicate_collision_geoms=True,
+        )
 
 
 class Bowl:

@@ -79,7 +79,9 @@ class Task:
     description: ClassVar[str] = ""
     horizon: ClassVar[int]  # control steps (20 Hz) before truncation
     disturbance_objects: ClassVar[tuple[str, ...]] = ()
-    placing_subtasks: ClassVar[dict[str, str]] = {}  # object -> subtask, where `placing_subtask`'s naming rule fails
+    placing_subtasks: ClassVar[
+        dict[str, str]
+    ] = {}  # object -> subtask, where `placing_subtask`'s naming rule fails
 
     def __init__(self) -> None:
         self.subtasks: tuple[Subtask, ...] = tuple(self.build_subtasks())
@@ -127,8 +129,10 @@ class Task:
         for name in self.subtask_names:
             if object_name in name and not name.startswith("pick_"):
                 return name
-        raise ValueError(f"task {self.name!r}: no subtask places {object_name!r}; set {type(self).__name__}"
-                         f".placing_subtasks (subtasks: {', '.join(self.subtask_names)})")
+        raise ValueError(
+            f"task {self.name!r}: no subtask places {object_name!r}; set {type(self).__name__}"
+            f".placing_subtasks (subtasks: {', '.join(self.subtask_names)})"
+        )
 
     def __repr__(self) -> str:
         return f"<Task {self.name}: {', '.join(self.subtask_names)}>"

@@ -113,9 +113,15 @@ class SkillMap:
     # -- persistence ------------------------------------------------------------------------------
     def to_json(self) -> str:
         data = asdict(self)
-        ordered = {"format": data.pop("format"), "task": data.pop("task"), "source": data.pop("source"),
-                   "checkpoint": data.pop("checkpoint"), "num_experts": data.pop("num_experts"),
-                   "share_threshold": data.pop("share_threshold"), **data}
+        ordered = {
+            "format": data.pop("format"),
+            "task": data.pop("task"),
+            "source": data.pop("source"),
+            "checkpoint": data.pop("checkpoint"),
+            "num_experts": data.pop("num_experts"),
+            "share_threshold": data.pop("share_threshold"),
+            **data,
+        }
         return json.dumps(ordered, indent=2) + "\n"
 
     @classmethod
@@ -133,10 +139,14 @@ class SkillMap:
             data["experts"] = [ExpertPhase(**e) for e in data["experts"]]
             skills = cls(**data)
         except (KeyError, TypeError) as err:
-            raise SkillMapError(f"{source}: missing or unexpected field ({err}); see moedp.skills.skill_map") from None
+            raise SkillMapError(
+                f"{source}: missing or unexpected field ({err}); see moedp.skills.skill_map"
+            ) from None
         if len(skills.experts) != skills.num_experts or len(skills.subtasks) != len(skills.subtask_names):
-            raise SkillMapError(f"{source}: {len(skills.experts)} expert entries for num_experts={skills.num_experts}, "
-                                f"{len(skills.subtasks)} subtask entries for {len(skills.subtask_names)} subtask_names")
+            raise SkillMapError(
+                f"{source}: {len(skills.experts)} expert entries for num_experts={skills.num_experts}, "
+                f"{len(skills.subtasks)} subtask entries for {len(skills.subtask_names)} subtask_names"
+            )
         return skills
 
     def save(self, path: str | os.PathLike) -> Path:
@@ -149,21 +159,26 @@ class SkillMap:
     def load(cls, path: str | os.PathLike) -> "SkillMap":
         path = Path(path)
         if not path.is_file():
-            raise SkillMapError(f"{path}: no skill map; make it with `moedp analyze --run RUN` "
-                                f"or moedp.skills.build.build_skill_map(RUN)")
+            raise SkillMapError(
+                f"{path}: no skill map; make it with `moedp analyze --run RUN` "
+                f"or moedp.skills.build.build_skill_map(RUN)"
+            )
         return cls.from_json(path.read_text(), source=str(path))
 
 
-def skill_map_from_counts(counts: np.ndarray, subtask_names: list[str],
-                          share_threshold: float = DEFAULT_SHARE_THRESHOLD, **meta) -> SkillMap:
+def skill_map_from_counts(
+    counts: np.ndarray, subtask_names: list[str], share_threshold: float = DEFAULT_SHARE_THRESHOLD, **meta
+) -> SkillMap:
     """Build the map from an (N experts, S subtasks) dominant-expert co-occurrence count matrix.
 
     meta: task, source, checkpoint (recorded as given).
     """
     counts = np.asarray(counts, dtype=np.int64)
     if counts.ndim != 2 or counts.shape[1] != len(subtask_names):
-        raise ValueError(f"counts must be (num_experts, {len(subtask_names)}) for subtasks {subtask_names}, "
-                         f"got shape {counts.shape}")
+        raise ValueError(
+            f"counts must be (num_experts, {len(subtask_names)}) for subtasks {subtask_names}, "
+            f"got shape {counts.shape}"
+        )
     if not 0 <= share_threshold <= 1:
         raise ValueError(f"share_threshold must be in [0, 1], got {share_threshold}")
     subtasks = []
@@ -185,9 +200,22 @@ def skill_map_from_counts(counts: np.ndarray, subtask_names: list[str],
         calls = int(row.sum())
         if calls:
             phase_index = int(row.argmax())
-            experts.append(ExpertPhase(e, calls, subtask_names[phase_index], phase_index,
-                                       round(float(row[phase_index] / calls), 6)))
+            experts.append(
+                ExpertPhase(
+                    e,
+                    calls,
+                    subtask_names[phase_index],
+                    phase_index,
+                    round(float(row[phase_index] / calls), 6),
+                )
+            )
         else:
             experts.append(ExpertPhase(e, 0, None, None, 0.0))
-    return SkillMap(num_experts=counts.shape[0], subtask_names=list(subtask_names), subtasks=subtasks,
-                    experts=experts, share_threshold=share_threshold, **meta)
+    return SkillMap(
+        num_experts=counts.shape[0],
+        subtask_names=list(subtask_names),
+        subtasks=subtasks,
+        experts=experts,
+        share_threshold=share_threshold,
+        **meta,
+    )

@@ -32,8 +32,12 @@ from moedp.sweep.grid import SweepError
 # the search space: what the paper's Table 2 varies per task, around its values
 EXPERTS, TOP_K = (4, 8, 16), (1, 2, 4)
 LAMBDA, BETA = (0.01, 0.3), (0.001, 0.1)  # log-uniform ranges: load balancing, entropy weights
-KEYS = {"num_experts": "policy.moe.num_experts", "top_k": "policy.moe.top_k",
-        "load_balance_weight": "policy.moe.load_balance_weight", "entropy_weight": "policy.moe.entropy_weight"}
+KEYS = {
+    "num_experts": "policy.moe.num_experts",
+    "top_k": "policy.moe.top_k",
+    "load_balance_weight": "policy.moe.load_balance_weight",
+    "entropy_weight": "policy.moe.entropy_weight",
+}
 BEST_FILE = "best.set"
 SEARCH_FOLDER = "auto_moe"  # ROOT/<this>/<task>/<trial id>: a search's trials; best.set beside them
 SCORE_EVAL = "auto_moe"  # RUN/eval/<this>: a scored configuration's closed-loop evaluation
@@ -81,12 +85,16 @@ class AutoMoeSpec:
         from moedp.training.resolve import resolve_config
 
         if self.task not in sim.task_names():
-            raise SweepError(f"--tasks {self.task}: unknown task; expected one of {', '.join(sim.task_names())}")
+            raise SweepError(
+                f"--tasks {self.task}: unknown task; expected one of {', '.join(sim.task_names())}"
+            )
         if self.preset not in PRESETS:
             raise SweepError(f"--preset {self.preset}: expected one of {', '.join(sorted(PRESETS))}")
         searched = [s for s in self.sets if s.partition("=")[0] in KEYS.values()]
         if searched:
-            raise SweepError(f"--set {searched[0]}: --auto-moe searches {', '.join(KEYS.values())}; leave them out")
+            raise SweepError(
+                f"--set {searched[0]}: --auto-moe searches {', '.join(KEYS.values())}; leave them out"
+            )
         try:
             resolve_config(self.preset, self.task, MOE_DP, self.sets)
         except ConfigError as err:
@@ -96,8 +104,12 @@ class AutoMoeSpec:
 def search_space():
     from ray import tune
 
-    return {"num_experts": tune.choice(EXPERTS), "top_k": tune.choice(TOP_K),
-            "load_balance_weight": tune.loguniform(*LAMBDA), "entropy_weight": tune.loguniform(*BETA)}
+    return {
+        "num_experts": tune.choice(EXPERTS),
+        "top_k": tune.choice(TOP_K),
+        "load_balance_weight": tune.loguniform(*LAMBDA),
+        "entropy_weight": tune.loguniform(*BETA),
+    }
 
 
 def overrides(choice: dict) -> list[str]:
@@ -124,12 +136,22 @@ def run_trial(spec: AutoMoeSpec, choice: dict, run: Path, report) -> None:
     from moedp.sweep.cell import CellError, train_run
 
     for rung in range(1, spec.rungs + 1):
-        train_run(run, spec.preset, spec.task, MOE_DP, spec.seed, [*spec.sets, *overrides(choice)], spec.data,
-                  rung * spec.rung_steps)
+        train_run(
+            run,
+            spec.preset,
+            spec.task,
+            MOE_DP,
+            spec.seed,
+            [*spec.sets, *overrides(choice)],
+            spec.data,
+            rung * spec.rung_steps,
+        )
         latest = latest_valid_loss(run)
         if latest is None:
-            raise CellError(f"{run}: no valid/loss after {rung * spec.rung_steps} steps: the data needs validation demos "
-                            "(mask/valid, or --set data.valid_fraction=0.1) and a rung as long as an epoch (--rung-steps)")
+            raise CellError(
+                f"{run}: no valid/loss after {rung * spec.rung_steps} steps: the data needs validation demos "
+                "(mask/valid, or --set data.valid_fraction=0.1) and a rung as long as an epoch (--rung-steps)"
+            )
         progress = json.loads(RunFolder(run).summary_path.read_text())
         report(*latest)
         if progress["step"] >= progress["total_steps"]:
@@ -140,6 +162,7 @@ def run_trial(spec: AutoMoeSpec, choice: dict, run: Path, report) -> None:
 class Scoring:
     """How the shortlist is scored in closed loop (not part of the search's identity: the same
     search can be scored again with other settings)."""
+
     top: int = 0  # configurations scored (0: choose by valid/loss alone)
     episodes: int = 20
     conditions: str = "both"
@@ -167,15 +190,25 @@ def score(row: dict, scoring: Scoring) -> dict:
     run = RunFolder(row["run"])
     out = run.path / "eval" / SCORE_EVAL
     if not (out / "eval.json").is_file():
-        evaluate_latest(run.path, out, scoring.episodes, scoring.conditions, workers=scoring.workers, threads=1,
-                        max_episode_steps=scoring.max_episode_steps)
+        evaluate_latest(
+            run.path,
+            out,
+            scoring.episodes,
+            scoring.conditions,
+            workers=scoring.workers,
+            threads=1,
+            max_episode_steps=scoring.max_episode_steps,
+        )
     analysis = run.analysis_dir / "analysis.json"
     if not analysis.is_file():
         analyze_run(run.path, checkpoint=LATEST, eval_dir=out, timelines=1)
     summary = json.loads((out / "eval.json").read_text())["summary"]
     success = {condition: float(s["success_rate"]) for condition, s in summary.items()}
-    return {"success": success, "mean_success": sum(success.values()) / len(success),
-            "purity": float(json.loads(analysis.read_text())["demos"]["purity"])}
+    return {
+        "success": success,
+        "mean_success": sum(success.values()) / len(success),
+        "purity": float(json.loads(analysis.read_text())["demos"]["purity"]),
+    }
 
 
 def choose(rows: list[dict], scoring: Scoring) -> dict | None:

@@ -41,8 +41,16 @@ def training_done(run: Path, max_train_steps: int | None) -> bool:
     return progress["step"] >= min(progress["total_steps"], max_train_steps or progress["total_steps"])
 
 
-def train_run(run: Path, preset: str, task: str, method: str, seed: int, sets: list[str], data: str | Path,
-              until_step: int | None) -> None:
+def train_run(
+    run: Path,
+    preset: str,
+    task: str,
+    method: str,
+    seed: int,
+    sets: list[str],
+    data: str | Path,
+    until_step: int | None,
+) -> None:
     """Train the run folder `run` up to `until_step` steps: a new run of (preset, task, method,
     seed, sets) on data/<task>.hdf5, or the run there resumed, which the seed and sets may only
     repeat (a resumed run continues as configured)."""
@@ -56,8 +64,10 @@ def train_run(run: Path, preset: str, task: str, method: str, seed: int, sets: l
             changed = [f"seed: {config.seed} -> {seed}"] if seed != config.seed else []
             changed += overridden_values(config, sets)
             if changed:
-                raise CellError(f"`moedp train` failed: {run}: the cell would change the run's config "
-                                f"({'; '.join(changed)})")
+                raise CellError(
+                    f"`moedp train` failed: {run}: the cell would change the run's config "
+                    f"({'; '.join(changed)})"
+                )
             train(config, run, resume=True, until_step=until_step)
         else:
             config = resolve_config(preset, task, method, sets, seed=seed)
@@ -65,8 +75,15 @@ def train_run(run: Path, preset: str, task: str, method: str, seed: int, sets: l
             train(config, run, until_step=until_step)
 
 
-def evaluate_latest(run: Path, out: Path, episodes: int, conditions: str, workers: int, threads: int,
-                    max_episode_steps: int | None) -> None:
+def evaluate_latest(
+    run: Path,
+    out: Path,
+    episodes: int,
+    conditions: str,
+    workers: int,
+    threads: int,
+    max_episode_steps: int | None,
+) -> None:
     """Evaluate the run's latest weights into `out` (eval.json + routing.npz)."""
     import torch
 
@@ -75,8 +92,16 @@ def evaluate_latest(run: Path, out: Path, episodes: int, conditions: str, worker
 
     torch.set_num_threads(threads)
     with stage("eval"):
-        evaluate_run(run, checkpoint=LATEST, episodes=episodes, conditions=conditions, workers=workers,
-                     max_episode_steps=max_episode_steps, out=out, device=default_device())
+        evaluate_run(
+            run,
+            checkpoint=LATEST,
+            episodes=episodes,
+            conditions=conditions,
+            workers=workers,
+            max_episode_steps=max_episode_steps,
+            out=out,
+            device=default_device(),
+        )
 
 
 def analyze_run(run: Path, **options) -> None:
@@ -92,13 +117,28 @@ def analyze_run(run: Path, **options) -> None:
 
 
 def train(spec: SweepSpec, task: str, method: str, seed: int, run: Path) -> None:
-    train_run(run, spec.preset, task, base_method(method), seed, spec.train_overrides(method), spec.data,
-              spec.max_train_steps)
+    train_run(
+        run,
+        spec.preset,
+        task,
+        base_method(method),
+        seed,
+        spec.train_overrides(method),
+        spec.data,
+        spec.max_train_steps,
+    )
 
 
 def evaluate(spec: SweepSpec, run: Path) -> None:
-    evaluate_latest(run, final_eval_dir(run), spec.episodes, spec.conditions, workers=spec.cpus_per_trial,
-                    threads=spec.cpus_per_trial, max_episode_steps=spec.max_episode_steps)
+    evaluate_latest(
+        run,
+        final_eval_dir(run),
+        spec.episodes,
+        spec.conditions,
+        workers=spec.cpus_per_trial,
+        threads=spec.cpus_per_trial,
+        max_episode_steps=spec.max_episode_steps,
+    )
 
 
 def analyze(spec: SweepSpec, run: Path) -> None:

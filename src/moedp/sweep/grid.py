@@ -107,7 +107,9 @@ class SweepSpec:
         """The config.json `moedp train` would write for a cell, sizes read from the data left at -1."""
         from moedp.training.resolve import resolve_config
 
-        config = resolve_config(self.preset, task, base_method(method), self.train_overrides(method), seed=seed)
+        config = resolve_config(
+            self.preset, task, base_method(method), self.train_overrides(method), seed=seed
+        )
         return json.loads(config.to_json())
 
     def check_existing_runs(self) -> None:
@@ -125,11 +127,16 @@ class SweepSpec:
             except RunFolderError as err:
                 raise SweepError(f"--root {self.root}: {err}") from None
             wanted = self.train_config(task, method, seed)
-            changed = [f"{k}: {a!r} here, {b!r} in the sweep" for k, a, b in config_differences(found, wanted)
-                       if k != "data.dataset" and b != INFER]
+            changed = [
+                f"{k}: {a!r} here, {b!r} in the sweep"
+                for k, a, b in config_differences(found, wanted)
+                if k != "data.dataset" and b != INFER
+            ]
             if changed:
-                raise SweepError(f"--root {self.root}: {folder.path} was trained otherwise ({'; '.join(changed[:3])}); "
-                                 "give another --root, or the options that run was trained with")
+                raise SweepError(
+                    f"--root {self.root}: {folder.path} was trained otherwise ({'; '.join(changed[:3])}); "
+                    "give another --root, or the options that run was trained with"
+                )
 
     def check(self) -> None:
         """Every option's value, before Ray starts: tasks, methods, seeds, and the --set values
@@ -162,4 +169,3 @@ class SweepSpec:
 
 
 INFER = -1  # moedp.training.config.INFER_FROM_DATA: a size `moedp train` reads from the data
-

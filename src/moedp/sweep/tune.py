@@ -54,7 +54,9 @@ def connect(num_cpus: int | None) -> str:
     # command's own niceness instead (`nice -n 5 moedp sweep ...` to yield); a cluster keeps its own.
     os.environ.setdefault("RAY_worker_niceness", "0")
     # "local": a Ray of our own, even where `ray start` has left one running (RAY_ADDRESS says to use that)
-    ray.init(address="local", num_cpus=cpus, include_dashboard=False, object_store_memory=LOCAL_OBJECT_STORE_BYTES)
+    ray.init(
+        address="local", num_cpus=cpus, include_dashboard=False, object_store_memory=LOCAL_OBJECT_STORE_BYTES
+    )
     return f"this machine ({cpus} CPUs)"
 
 
@@ -63,7 +65,9 @@ def write_spec(spec: SweepSpec | AutoMoeSpec) -> None:
     if path.is_file():
         before = json.loads(path.read_text())["data"]
         if before != spec.data:
-            raise SweepError(f"--data {spec.data}: this sweep's runs were trained on {before}; give that --data")
+            raise SweepError(
+                f"--data {spec.data}: this sweep's runs were trained on {before}; give that --data"
+            )
         return
     with atomic_path(path) as tmp:
         tmp.write_text(spec.to_json())
@@ -75,13 +79,25 @@ def build_tuner(spec: SweepSpec, retries: int) -> tuple[tune.Tuner, bool]:
     path = str(spec.experiment_dir)
     if tune.Tuner.can_restore(path):
         return tune.Tuner.restore(path, trainable, resume_unfinished=True, restart_errored=True), True
-    param_space = {"spec": spec.to_json(), "task": tune.grid_search(spec.tasks),
-                   "method": tune.grid_search(spec.methods), "seed": tune.grid_search(spec.seeds)}
-    run_config = train.RunConfig(name=spec.name, storage_path=str(Path(spec.root) / "sweeps"), verbose=1,
-                                 failure_config=train.FailureConfig(max_failures=retries))
+    param_space = {
+        "spec": spec.to_json(),
+        "task": tune.grid_search(spec.tasks),
+        "method": tune.grid_search(spec.methods),
+        "seed": tune.grid_search(spec.seeds),
+    }
+    run_config = train.RunConfig(
+        name=spec.name,
+        storage_path=str(Path(spec.root) / "sweeps"),
+        verbose=1,
+        failure_config=train.FailureConfig(max_failures=retries),
+    )
     # reusing a trial process for the next cell spares it starting Python and importing torch again
-    tune_config = tune.TuneConfig(trial_name_creator=trial_name, trial_dirname_creator=trial_name, reuse_actors=True)
-    return tune.Tuner(trainable, param_space=param_space, tune_config=tune_config, run_config=run_config), False
+    tune_config = tune.TuneConfig(
+        trial_name_creator=trial_name, trial_dirname_creator=trial_name, reuse_actors=True
+    )
+    return tune.Tuner(
+        trainable, param_space=param_space, tune_config=tune_config, run_config=run_config
+    ), False
 
 
 def collect_missing_demos(spec: SweepSpec | AutoMoeSpec, workers: int) -> None:
@@ -100,8 +116,13 @@ def collect_missing_demos(spec: SweepSpec | AutoMoeSpec, workers: int) -> None:
                 raise SweepError(str(err)) from None
 
 
-def run_sweep(spec: SweepSpec, retries: int = 1, num_cpus: int | None = None, collect_workers: int = 2,
-              say: Callable[[str], None] = print) -> list[dict]:
+def run_sweep(
+    spec: SweepSpec,
+    retries: int = 1,
+    num_cpus: int | None = None,
+    collect_workers: int = 2,
+    say: Callable[[str], None] = print,
+) -> list[dict]:
     """Every cell of `spec` to done or failed, `say`ing where it starts; returns results.json's
     rows (also written)."""
     collect_missing_demos(spec, collect_workers)
@@ -109,7 +130,9 @@ def run_sweep(spec: SweepSpec, retries: int = 1, num_cpus: int | None = None, co
     where = connect(num_cpus)
     try:
         tuner, resumed = build_tuner(spec, retries)
-        say(f"{'resuming' if resumed else 'starting'} {spec.experiment_dir} ({len(spec.cells())} cells) on {where}")
+        say(
+            f"{'resuming' if resumed else 'starting'} {spec.experiment_dir} ({len(spec.cells())} cells) on {where}"
+        )
         grid = tuner.fit()
         rows = [_row(spec, result) for result in grid]
     finally:
@@ -135,8 +158,12 @@ def trial_error(result) -> str | None:
 
 def _row(spec: SweepSpec, result) -> dict:
     c = result.config
-    row = {"task": c["task"], "method": c["method"], "seed": c["seed"],
-           "run": str(cell_dir(spec.root, c["task"], c["method"], c["seed"]))}
+    row = {
+        "task": c["task"],
+        "method": c["method"],
+        "seed": c["seed"],
+        "run": str(cell_dir(spec.root, c["task"], c["method"], c["seed"])),
+    }
     if (error := trial_error(result)) is not None:
         return {**row, "status": "failed", "error": error}
     success = {k.partition("/")[2]: v for k, v in (result.metrics or {}).items() if k.startswith("success/")}
@@ -156,9 +183,14 @@ def auto_moe_trial(config: dict) -> None:
     auto_moe.run_trial(spec, choice, run, lambda step, loss: train.report({"valid_loss": loss, "step": step}))
 
 
-def run_auto_moe(spec: AutoMoeSpec, retries: int = 1, num_cpus: int | None = None, collect_workers: int = 2,
-                 scoring: auto_moe.Scoring = auto_moe.Scoring(),
-                 say: Callable[[str], None] = print) -> tuple[list[dict], Path | None]:
+def run_auto_moe(
+    spec: AutoMoeSpec,
+    retries: int = 1,
+    num_cpus: int | None = None,
+    collect_workers: int = 2,
+    scoring: auto_moe.Scoring = auto_moe.Scoring(),
+    say: Callable[[str], None] = print,
+) -> tuple[list[dict], Path | None]:
     """ASHA over spec's search space, then `scoring` of the shortlist, `say`ing where it starts;
     returns results.json's rows and the best.set written (None when every trial failed)."""
     from ray.tune.schedulers import ASHAScheduler
@@ -173,13 +205,24 @@ def run_auto_moe(spec: AutoMoeSpec, retries: int = 1, num_cpus: int | None = Non
         if resumed:
             tuner = tune.Tuner.restore(path, trainable, resume_unfinished=True, restart_errored=True)
         else:
-            scheduler = ASHAScheduler(metric="valid_loss", mode="min", max_t=spec.rungs, grace_period=1, reduction_factor=2)
-            tuner = tune.Tuner(trainable, param_space={"spec": spec.to_json(), **auto_moe.search_space()},
-                               tune_config=tune.TuneConfig(num_samples=spec.samples, scheduler=scheduler),
-                               run_config=train.RunConfig(name=spec.name, storage_path=str(Path(spec.root) / "sweeps"),
-                                                          verbose=1, failure_config=train.FailureConfig(max_failures=retries)))
-        say(f"{'resuming' if resumed else 'starting'} {spec.experiment_dir} "
-            f"({spec.samples} configurations of {spec.task}, ASHA on valid/loss) on {where}")
+            scheduler = ASHAScheduler(
+                metric="valid_loss", mode="min", max_t=spec.rungs, grace_period=1, reduction_factor=2
+            )
+            tuner = tune.Tuner(
+                trainable,
+                param_space={"spec": spec.to_json(), **auto_moe.search_space()},
+                tune_config=tune.TuneConfig(num_samples=spec.samples, scheduler=scheduler),
+                run_config=train.RunConfig(
+                    name=spec.name,
+                    storage_path=str(Path(spec.root) / "sweeps"),
+                    verbose=1,
+                    failure_config=train.FailureConfig(max_failures=retries),
+                ),
+            )
+        say(
+            f"{'resuming' if resumed else 'starting'} {spec.experiment_dir} "
+            f"({spec.samples} configurations of {spec.task}, ASHA on valid/loss) on {where}"
+        )
         grid = tuner.fit()
         rows = [_auto_moe_row(spec, result) for result in grid]
     finally:
@@ -201,4 +244,10 @@ def _auto_moe_row(spec: AutoMoeSpec, result) -> dict:
         return {**row, "status": "failed", "error": error}
     rungs = int(metrics.get("training_iteration", 0))
     status = "done" if rungs >= spec.rungs else "stopped by ASHA" if rungs else "unfinished"
-    return {**row, "status": status, "rungs": rungs, "step": metrics.get("step"), "valid_loss": metrics.get("valid_loss")}
+    return {
+        **row,
+        "status": status,
+        "rungs": rungs,
+        "step": metrics.get("step"),
+        "valid_loss": metrics.get("valid_loss"),
+    }

@@ -17,10 +17,16 @@ Names are loaded on first use: `resolve_config` does not import torch.
 from moedp.lazy_exports import lazy_exports
 
 _MODULE_OF = {
-    "TrainConfig": "config", "apply_overrides": "config",
-    "PRESETS": "presets", "make_preset": "presets",
-    "read_set_file": "resolve", "resolve_config": "resolve",
-    "Trainer": "trainer", "TrainingError": "trainer", "TrainingInterrupted": "trainer", "train": "trainer",
+    "TrainConfig": "config",
+    "apply_overrides": "config",
+    "PRESETS": "presets",
+    "make_preset": "presets",
+    "read_set_file": "resolve",
+    "resolve_config": "resolve",
+    "Trainer": "trainer",
+    "TrainingError": "trainer",
+    "TrainingInterrupted": "trainer",
+    "train": "trainer",
 }
 
 __all__ = sorted(_MODULE_OF)

@@ -42,10 +42,14 @@ class AdaptiveMoE:
         if not 0.0 <= config.prune_share < 1.0:
             raise ValueError(f"adaptive.prune_share must be in [0, 1), got {config.prune_share}")
         if config.target_entropy is not None and not 0.0 < config.target_entropy < 1.0:
-            raise ValueError(f"adaptive.target_entropy must be in (0, 1) (a fraction of ln experts), "
-                             f"got {config.target_entropy}")
+            raise ValueError(
+                f"adaptive.target_entropy must be in (0, 1) (a fraction of ln experts), "
+                f"got {config.target_entropy}"
+            )
         self.config, self.total_steps = config, total_steps
-        self.enabled = config.every_steps > 0 and (config.prune_share > 0 or config.target_entropy is not None)
+        self.enabled = config.every_steps > 0 and (
+            config.prune_share > 0 or config.target_entropy is not None
+        )
         if self.enabled and policy.moe is None:
             raise ValueError(f"adaptive.* adapts the MoE layer; this method has none (use method {MOE_DP})")
         # never fewer than top_k + 1: MoE.prune refuses to leave only the experts every row runs
@@ -72,7 +76,7 @@ class AdaptiveMoE:
         device, probs = next(policy.parameters()).device, []
         try:
             for start in range(0, len(self._probe), PROBE_BATCH):  # batches: image windows are large
-                obs = self.train_set.__getitems__(self._probe[start:start + PROBE_BATCH])["obs"]
+                obs = self.train_set.__getitems__(self._probe[start : start + PROBE_BATCH])["obs"]
                 _, routing = policy.condition({k: v.to(device) for k, v in obs.items()})
                 probs.append(routing.probs.reshape(-1, routing.num_experts).double())
         finally:
@@ -89,8 +93,11 @@ class AdaptiveMoE:
             return None
         shares, entropy = self.measure(policy)
         active = policy.moe.active_experts
-        entry: dict[str, Any] = {"step": step, "entropy": round(entropy, 4),
-                                 "shares": [round(float(s), 4) for s in shares]}
+        entry: dict[str, Any] = {
+            "step": step,
+            "entropy": round(entropy, 4),
+            "shares": [round(float(s), 4) for s in shares],
+        }
         notes = []
         if cfg.prune_share > 0 and step <= cfg.prune_until * self.total_steps:
             unused = [i for i in active if shares[i] < cfg.prune_share / len(active)]
@@ -102,28 +109,40 @@ class AdaptiveMoE:
                 notes.append(f"pruned experts {prune} ({len(active) - len(prune)} left)")
         if cfg.target_entropy is not None:
             factor = math.exp(cfg.entropy_gain * (entropy - cfg.target_entropy))
-            self.entropy_weight = min(max(self.entropy_weight * factor, MIN_ENTROPY_WEIGHT), cfg.max_entropy_weight)
+            self.entropy_weight = min(
+                max(self.entropy_weight * factor, MIN_ENTROPY_WEIGHT), cfg.max_entropy_weight
+            )
             policy.entropy_weight = self.entropy_weight
         entry["entropy_weight"] = self.entropy_weight
         entry["active"] = len(policy.moe.active_experts)
         self.history.append(entry)
         if not notes:
             return None
-        return (f"step {step}: adaptive MoE: " + "; ".join(notes)
-                + f"; router entropy {entropy:.2f} x ln N, beta {self.entropy_weight:.4g}")
+        return (
+            f"step {step}: adaptive MoE: "
+            + "; ".join(notes)
+            + f"; router entropy {entropy:.2f} x ln N, beta {self.entropy_weight:.4g}"
+        )
 
     def scalars(self) -> dict[str, float]:
         """What the log line carries (the last measurement's figures)."""
         if not self.history:
             return {}
         last = self.history[-1]
-        return {"adaptive/entropy_weight": last["entropy_weight"], "adaptive/active_experts": last["active"],
-                "adaptive/router_entropy": last["entropy"]}
+        return {
+            "adaptive/entropy_weight": last["entropy_weight"],
+            "adaptive/active_experts": last["active"],
+            "adaptive/router_entropy": last["entropy"],
+        }
 
     def summary(self) -> dict[str, Any] | None:
         if not self.enabled:
             return None
         last = self.history[-1] if self.history else {}
         pruned = sorted(i for entry in self.history for i in entry.get("pruned", []))
-        return {"active_experts": last.get("active"), "pruned": pruned,
-                "entropy_weight": self.entropy_weight, "router_entropy": last.get("entropy")}
+        return {
+            "active_experts": last.get("active"),
+            "pruned": pruned,
+            "entropy_weight": self.entropy_weight,
+            "router_entropy": last.get("entropy"),
+        }

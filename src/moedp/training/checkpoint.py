@@ -46,8 +46,13 @@ from moedp.policy.checkpoint import CheckpointError, load_tensors, read_json, sa
 from moedp.run_folder import LATEST
 
 COMPLETE_MARKER = "train_state.json"  # written last: a directory without it is incomplete
-CHECKPOINT_FILES = ("policy/config.json", "policy/model.safetensors", "model.safetensors",
-                    "optimizer.safetensors", COMPLETE_MARKER)
+CHECKPOINT_FILES = (
+    "policy/config.json",
+    "policy/model.safetensors",
+    "model.safetensors",
+    "optimizer.safetensors",
+    COMPLETE_MARKER,
+)
 
 
 def _split_tensors(obj: Any, prefix: str, tensors: dict[str, torch.Tensor]) -> Any:
@@ -77,8 +82,9 @@ def is_complete(directory: Path) -> bool:
     return Path(directory).is_dir() and all((Path(directory) / f).is_file() for f in CHECKPOINT_FILES)
 
 
-def save_training_checkpoint(directory: Path, ema_policy, model_state: dict, optimizer_state: dict,
-                             train_state: dict[str, Any]) -> None:
+def save_training_checkpoint(
+    directory: Path, ema_policy, model_state: dict, optimizer_state: dict, train_state: dict[str, Any]
+) -> None:
     """Write and publish a checkpoint (see the module docstring). A write that fails (disk full,
     read-only folder) removes its temp folder, keeps the previous checkpoint and raises a
     CheckpointError naming the folder."""
@@ -105,15 +111,21 @@ def save_training_checkpoint(directory: Path, ema_policy, model_state: dict, opt
         remove_tree(tmp)
         if isinstance(err, (OSError, SafetensorError)):
             kept = find_checkpoint(directory.parent, directory.name)
-            kept_note = f"{kept.name} (step {_step_of(kept)}) is kept" if kept else "no earlier checkpoint exists"
-            raise CheckpointError(f"{directory}: could not write the checkpoint ({_io_reason(err)}); the "
-                                  f"partial one was removed, {kept_note}") from None
+            kept_note = (
+                f"{kept.name} (step {_step_of(kept)}) is kept" if kept else "no earlier checkpoint exists"
+            )
+            raise CheckpointError(
+                f"{directory}: could not write the checkpoint ({_io_reason(err)}); the "
+                f"partial one was removed, {kept_note}"
+            ) from None
         raise
     try:
         _publish(tmp, directory)
     except OSError as err:  # the renames failed: what is on disk is still recoverable on resume
-        raise CheckpointError(f"{directory}: could not publish the checkpoint ({err.strerror or err}); "
-                              f"{tmp} holds it, `moedp train --resume` picks it up") from None
+        raise CheckpointError(
+            f"{directory}: could not publish the checkpoint ({err.strerror or err}); "
+            f"{tmp} holds it, `moedp train --resume` picks it up"
+        ) from None
 
 
 def _io_reason(err: Exception) -> str:
@@ -191,8 +203,10 @@ def incomplete_checkpoint_error(checkpoints: Path, name: str = LATEST) -> Checkp
     for folder in (Path(checkpoints) / name, Path(checkpoints) / f"{name}.old"):
         if folder.is_dir() and not is_complete(folder):
             missing = [f for f in CHECKPOINT_FILES if not (folder / f).is_file()]
-            return CheckpointError(f"{folder}: incomplete training checkpoint (no {', '.join(missing)}); "
-                                   f"restore the files, or delete {folder} to start the run again from step 0")
+            return CheckpointError(
+                f"{folder}: incomplete training checkpoint (no {', '.join(missing)}); "
+                f"restore the files, or delete {folder} to start the run again from step 0"
+            )
     return None
 
 
@@ -214,8 +228,9 @@ def recover_checkpoint(checkpoints: Path, name: str = LATEST) -> list[str]:
             fsync_dir(checkpoints)
         else:
             _publish(newest, directory)
-        notes.append(f"published {newest.name} (step {step}) as {directory} "
-                     "(a kill interrupted its publication)")
+        notes.append(
+            f"published {newest.name} (step {step}) as {directory} (a kill interrupted its publication)"
+        )
     for path, step in candidates:
         owner = tmp_owner(path)
         if path != newest and owner is not None and not alive(owner[1]):
@@ -239,8 +254,10 @@ def load_training_checkpoint(directory: Path) -> tuple[dict, dict, dict]:
         optimizer_state = _join_tensors(state.pop("optimizer"), optim_tensors)
         optimizer_state["state"] = {int(k): v for k, v in optimizer_state["state"].items()}
     except (KeyError, ValueError, TypeError, AttributeError, RecursionError) as e:
-        raise CheckpointError(f"{path}: 'optimizer' does not describe {directory / 'optimizer.safetensors'} "
-                              f"({type(e).__name__}: {e})") from None
+        raise CheckpointError(
+            f"{path}: 'optimizer' does not describe {directory / 'optimizer.safetensors'} "
+            f"({type(e).__name__}: {e})"
+        ) from None
     return model_state, optimizer_state, state
 
 
@@ -266,23 +283,35 @@ def _check_train_state(state: Any, path: Path) -> None:
     if "adaptive" in state and not isinstance(state["adaptive"], dict):
         fail("adaptive", "an object")
     optimizer = state.get("optimizer")
-    if not (isinstance(optimizer, dict) and isinstance(optimizer.get("state"), dict)
-            and isinstance(optimizer.get("param_groups"), list)):
+    if not (
+        isinstance(optimizer, dict)
+        and isinstance(optimizer.get("state"), dict)
+        and isinstance(optimizer.get("param_groups"), list)
+    ):
         fail("optimizer", "an object with 'state' and 'param_groups' (torch's optimizer state_dict)")
 
 
-_SIZE_MISMATCH = re.compile(r"size mismatch for (\S+): copying a param with shape torch\.Size\(\[(.*?)\]\) "
-                            r"from checkpoint, the shape in current model is torch\.Size\(\[(.*?)\]\)")
+_SIZE_MISMATCH = re.compile(
+    r"size mismatch for (\S+): copying a param with shape torch\.Size\(\[(.*?)\]\) "
+    r"from checkpoint, the shape in current model is torch\.Size\(\[(.*?)\]\)"
+)
 
 
 def unfit_checkpoint_error(directory: Path, config_path: Path, err: Exception) -> CheckpointError:
     """The one-line error for weights or an optimiser state that do not fit the configured policy
     (torch's message spans lines: the first problems are kept, shapes written short)."""
-    problems = [f"{name}: [{saved}] saved, [{configured}] configured"
-                for name, saved, configured in _SIZE_MISMATCH.findall(str(err))]
+    problems = [
+        f"{name}: [{saved}] saved, [{configured}] configured"
+        for name, saved, configured in _SIZE_MISMATCH.findall(str(err))
+    ]
     if not problems:
-        problems = [line.strip() for line in str(err).splitlines()
-                    if line.strip() and not line.startswith("Error(s) in loading state_dict")]
+        problems = [
+            line.strip()
+            for line in str(err).splitlines()
+            if line.strip() and not line.startswith("Error(s) in loading state_dict")
+        ]
     shown = "; ".join(problems[:3])[:400] + (f"; ... ({len(problems)} problems)" if len(problems) > 3 else "")
-    return CheckpointError(f"{directory}: does not fit the policy configured in {config_path} ({shown}); "
-                           "was the config changed after the run started?")
+    return CheckpointError(
+        f"{directory}: does not fit the policy configured in {config_path} ({shown}); "
+        "was the config changed after the run started?"
+    )

@@ -29,7 +29,9 @@ class DataConfig:
     num_demos: int | None = None  # first N demos (of the filter key's); None: all
     valid_fraction: float = 0.0  # > 0: hold out this fraction of the training demos instead of mask/valid
     key_map: dict[str, str] = field(default_factory=dict)  # policy obs key -> key in the file
-    subtask_column: str | None = None  # LeRobot import: per-frame column of subtask labels (None: one subtask)
+    subtask_column: str | None = (
+        None  # LeRobot import: per-frame column of subtask labels (None: one subtask)
+    )
     num_workers: int = 0  # DataLoader worker processes
 
 
@@ -54,7 +56,9 @@ class EvalConfig:
     sampler: str = "ddpm"
     num_inference_steps: int | None = None  # None: the sampler's default (DDPM 100, DDIM 10)
     max_steps: int | None = None  # cut episodes short (quick checks); None: the task's horizon
-    videos: int = 1  # mp4s per condition of each evaluation during training (RUN/eval/epoch_NNNN/videos); 0: none
+    videos: int = (
+        1  # mp4s per condition of each evaluation during training (RUN/eval/epoch_NNNN/videos); 0: none
+    )
 
 
 @dataclass
@@ -76,10 +80,14 @@ class AdaptiveMoEConfig:
     and steer beta so that the router's entropy reaches a target. Off by default."""
 
     every_steps: int = 0  # how often the router is measured (on fixed training windows); 0: off
-    prune_share: float = 0.0  # prune experts that win fewer than this share of a uniform router's windows; 0: none
+    prune_share: float = (
+        0.0  # prune experts that win fewer than this share of a uniform router's windows; 0: none
+    )
     prune_until: float = 0.5  # fraction of the step budget after which the experts stay as they are
     min_experts: int = 0  # never fewer active experts (at least top_k + 1)
-    target_entropy: float | None = None  # mean router entropy / ln(active experts) to steer to; None: beta fixed
+    target_entropy: float | None = (
+        None  # mean router entropy / ln(active experts) to steer to; None: beta fixed
+    )
     entropy_gain: float = 1.0  # beta *= exp(gain * (entropy fraction - target)) at each measurement
     max_entropy_weight: float = 1.0  # beta is kept within [1e-5, this]
 
@@ -90,7 +98,9 @@ class TrainConfig:
     method: str = MOE_DP  # a name in moedp.policy.variants.VARIANTS
     preset: str = "cpu_lowdim"
     seed: int = 0
-    threads: int | str | None = None  # torch intra-op threads: a number, "auto" (training/threads.py) or None (torch's default)
+    threads: int | str | None = (
+        None  # torch intra-op threads: a number, "auto" (training/threads.py) or None (torch's default)
+    )
     # the networks' arithmetic: fp32, bf16 or auto (bf16 where the hardware has it); config.json of a
     # run holds what was chosen (policy/precision.py)
     precision: str = "fp32"
@@ -124,8 +134,9 @@ class TrainConfig:
         (data.filter_key, data.num_demos, data.valid_fraction, seed): what the trainer trains on."""
         from moedp.data.dataset import split_demos
 
-        return split_demos(dataset, self.data.num_demos, self.data.valid_fraction, self.seed,
-                           filter_key=self.data.filter_key)
+        return split_demos(
+            dataset, self.data.num_demos, self.data.valid_fraction, self.seed, filter_key=self.data.filter_key
+        )
 
     def to_json(self) -> str:
         return json.dumps(self.to_dict(), indent=2)
@@ -138,9 +149,17 @@ class TrainConfig:
         if unknown:
             raise ValueError(f"unknown config key(s) {', '.join(unknown)}")
         if isinstance(data.get("data"), dict) and "filter_key" not in data["data"]:
-            data["data"] = {**data["data"], "filter_key": None}  # a run from before filter keys used every demo
-        sections = {"data": DataConfig, "optim": OptimConfig, "eval": EvalConfig, "log": LogConfig,
-                    "adaptive": AdaptiveMoEConfig}
+            data["data"] = {
+                **data["data"],
+                "filter_key": None,
+            }  # a run from before filter keys used every demo
+        sections = {
+            "data": DataConfig,
+            "optim": OptimConfig,
+            "eval": EvalConfig,
+            "log": LogConfig,
+            "adaptive": AdaptiveMoEConfig,
+        }
         _check_field_types(cls, data, "")  # e.g. optim.lr="fast" in an edited config.json: one line naming it
         if isinstance(data.get("policy"), dict):
             from moedp.policy.config import REQUIRED_CONFIG_KEYS  # checkpoint's, without torch
@@ -193,13 +212,16 @@ def _as_json(value: Any) -> Any:
 def config_differences(a: Any, b: Any, path: str = "") -> list[tuple[str, Any, Any]]:
     """(dotted key, a's value, b's value) wherever two config JSON trees differ."""
     if isinstance(a, dict) and isinstance(b, dict):
-        return [d for k in sorted(set(a) | set(b))
-                for d in config_differences(a.get(k), b.get(k), f"{path}.{k}" if path else k)]
+        return [
+            d
+            for k in sorted(set(a) | set(b))
+            for d in config_differences(a.get(k), b.get(k), f"{path}.{k}" if path else k)
+        ]
     return [] if a == b else [(path, a, b)]
 
 
 def overridden_values(config: TrainConfig, overrides: list[str]) -> list[str]:
-    """"key: before -> after" for each value `overrides` would change in `config` (a resumed run
+    """ "key: before -> after" for each value `overrides` would change in `config` (a resumed run
     continues as configured, so its callers refuse any); a bad key or value raises as in
     apply_overrides."""
     before = json.loads(config.to_json())  # as config.json holds it (lists, not tuples)
@@ -217,7 +239,9 @@ def _section(cls: type, values: dict[str, Any], path: str) -> Any:
     return cls(**values)
 
 
-def apply_overrides(config: dict[str, Any], assignments: list[str], schema: type | None = None) -> dict[str, Any]:
+def apply_overrides(
+    config: dict[str, Any], assignments: list[str], schema: type | None = None
+) -> dict[str, Any]:
     """Apply `key.sub=value` strings to a config dict, each value parsed against the type of its
     field in `schema` (default TrainConfig): JSON for lists, tuples and dicts, `true`/`false` for
     booleans, numbers for int / float, `null` where the field may be None, anything else as text.
@@ -236,7 +260,9 @@ def apply_overrides(config: dict[str, Any], assignments: list[str], schema: type
             where = ".".join(parts[:i]) or "config"
             if not isinstance(node, dict):
                 if part and parts[i - 1] == "moe" and node is None:
-                    raise ValueError(f"--set {key}: this policy has no MoE layer (method {config.get('method', DP)})")
+                    raise ValueError(
+                        f"--set {key}: this policy has no MoE layer (method {config.get('method', DP)})"
+                    )
                 raise ValueError(f"--set {key}: {where} is not a config section")
             inner = _dataclass_of(field_type)
             if inner is not None:
@@ -368,5 +394,14 @@ def _convert(value: Any, tp: Any) -> Any:
     return value
 
 
-__all__ = ["AdaptiveMoEConfig", "DataConfig", "EvalConfig", "config_differences", "INFER_FROM_DATA", "LogConfig", "OptimConfig", "TrainConfig",
-           "apply_overrides"]
+__all__ = [
+    "AdaptiveMoEConfig",
+    "DataConfig",
+    "EvalConfig",
+    "config_differences",
+    "INFER_FROM_DATA",
+    "LogConfig",
+    "OptimConfig",
+    "TrainConfig",
+    "apply_overrides",
+]

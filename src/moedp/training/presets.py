@@ -54,8 +54,14 @@ def paper_image(task: str | None, method: str) -> TrainConfig:
     """Both 84x84 cameras + proprioception, ResNet18, DP's UNet (512, 1024, 2048), batch 128,
     500 epochs, 50 rollouts every 10 epochs, DDPM-100 at evaluation (DP's settings)."""
     policy = PolicyConfig(encoder=EncoderConfig(lowdim=dict(PROPRIO)), **bottleneck_for(task, method))
-    return TrainConfig(task=task, method=method, preset="paper_image", policy=policy,
-                       optim=OptimConfig(), eval=EvalConfig(sampler="ddpm"))
+    return TrainConfig(
+        task=task,
+        method=method,
+        preset="paper_image",
+        policy=policy,
+        optim=OptimConfig(),
+        eval=EvalConfig(sampler="ddpm"),
+    )
 
 
 # A step budget, not epochs: the same training time whatever the demos' length. The denoiser
@@ -76,16 +82,27 @@ def cpu_lowdim(task: str | None, method: str) -> TrainConfig:
     `--set policy.denoiser=unet` with `policy.unet.down_dims=[32,64,128]` and
     `optim.batch_size=64` gives the UNet recipe."""
     encoder = EncoderConfig(cameras=(), lowdim={**PROPRIO, "object": INFER_FROM_DATA})
-    policy = PolicyConfig(encoder=encoder, **bottleneck_for(task, method, activation="silu"),
-                          denoiser="mlp", mlp=MlpDenoiserConfig(hidden_dim=256, num_blocks=3, activation="silu"),
-                          unet=UnetConfig(down_dims=(32, 64, 128)),
-                          diffusion=DiffusionConfig(sampler="ddim", num_inference_steps=10))
-    return TrainConfig(task=task, method=method, preset="cpu_lowdim", policy=policy, threads=1,
-                       optim=OptimConfig(lr=1e-3, warmup_steps=200, batch_size=256, num_epochs=1000,
-                                         max_steps=CPU_LOWDIM_STEPS),
-                       # no evaluation during training: 100 rollouts cost as much CPU as the
-                       # training itself; `moedp eval` (or scripts/experiments.py) evaluates after
-                       eval=EvalConfig(every_epochs=0, sampler="ddim", num_inference_steps=10))
+    policy = PolicyConfig(
+        encoder=encoder,
+        **bottleneck_for(task, method, activation="silu"),
+        denoiser="mlp",
+        mlp=MlpDenoiserConfig(hidden_dim=256, num_blocks=3, activation="silu"),
+        unet=UnetConfig(down_dims=(32, 64, 128)),
+        diffusion=DiffusionConfig(sampler="ddim", num_inference_steps=10),
+    )
+    return TrainConfig(
+        task=task,
+        method=method,
+        preset="cpu_lowdim",
+        policy=policy,
+        threads=1,
+        optim=OptimConfig(
+            lr=1e-3, warmup_steps=200, batch_size=256, num_epochs=1000, max_steps=CPU_LOWDIM_STEPS
+        ),
+        # no evaluation during training: 100 rollouts cost as much CPU as the
+        # training itself; `moedp eval` (or scripts/experiments.py) evaluates after
+        eval=EvalConfig(every_epochs=0, sampler="ddim", num_inference_steps=10),
+    )
 
 
 def cpu_image(task: str | None, method: str) -> TrainConfig:
@@ -93,13 +110,21 @@ def cpu_image(task: str | None, method: str) -> TrainConfig:
     image run (the first Pick Two Cubes runs: 20k steps in bf16, ~1 h of a core, docs/cpu_recipe.md;
     image training at paper scale is a GPU job)."""
     encoder = EncoderConfig(lowdim=dict(PROPRIO), backbone_width=0.25)
-    policy = PolicyConfig(encoder=encoder, **bottleneck_for(task, method),
-                          unet=UnetConfig(down_dims=(64, 128, 256)),
-                          diffusion=DiffusionConfig(sampler="ddim", num_inference_steps=10))
-    return TrainConfig(task=task, method=method, preset="cpu_image", policy=policy,
-                       data=DataConfig(num_workers=1),
-                       optim=OptimConfig(lr=3e-4, warmup_steps=200, batch_size=32, num_epochs=10),
-                       eval=EvalConfig(every_epochs=5, episodes=20, sampler="ddim", num_inference_steps=10))
+    policy = PolicyConfig(
+        encoder=encoder,
+        **bottleneck_for(task, method),
+        unet=UnetConfig(down_dims=(64, 128, 256)),
+        diffusion=DiffusionConfig(sampler="ddim", num_inference_steps=10),
+    )
+    return TrainConfig(
+        task=task,
+        method=method,
+        preset="cpu_image",
+        policy=policy,
+        data=DataConfig(num_workers=1),
+        optim=OptimConfig(lr=3e-4, warmup_steps=200, batch_size=32, num_epochs=10),
+        eval=EvalConfig(every_epochs=5, episodes=20, sampler="ddim", num_inference_steps=10),
+    )
 
 
 PRESETS = {"paper_image": paper_image, "cpu_lowdim": cpu_lowdim, "cpu_image": cpu_image}

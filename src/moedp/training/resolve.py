@@ -41,9 +41,16 @@ def read_set_file(path: PathLike) -> list[str]:
     return sets
 
 
-def resolve_config(preset: str = "cpu_lowdim", task: str | None = None, method: str = MOE_DP,
-                   overrides: Sequence[str] = (), set_files: Sequence[PathLike] = (), *, seed: int | None = None,
-                   num_demos: int | None = None) -> TrainConfig:
+def resolve_config(
+    preset: str = "cpu_lowdim",
+    task: str | None = None,
+    method: str = MOE_DP,
+    overrides: Sequence[str] = (),
+    set_files: Sequence[PathLike] = (),
+    *,
+    seed: int | None = None,
+    num_demos: int | None = None,
+) -> TrainConfig:
     """The TrainConfig of `preset` for (task, method), `seed` and `num_demos` when given, then the
     lines of `set_files` in order, then `overrides` ("policy.moe.top_k=1"). Sizes the data
     decides (policy.action_dim, low-dim keys at -1) stay at -1 unless overridden: `train` reads

@@ -71,12 +71,25 @@ def _import_lerobot(folder: Path, out: Path, config, accelerator, reuse: bool, n
     (the features the policy uses; cameras resized to its image size) by the main process; a resumed
     run reuses it. Keys, sizes and the subtask column are checked before converting."""
     encoder = config.policy.encoder
-    cameras, lowdim = policy_features(folder, encoder.lowdim, encoder.cameras, config.data.key_map,
-                                      config.policy.action_dim, config.data.subtask_column)
+    cameras, lowdim = policy_features(
+        folder,
+        encoder.lowdim,
+        encoder.cameras,
+        config.data.key_map,
+        config.policy.action_dim,
+        config.data.subtask_column,
+    )
     if accelerator.is_main_process and not (reuse and out.is_file()):
         print(f"{note_prefix}importing LeRobot dataset {folder} into {out}")
-        convert(folder, out, image_size=tuple(encoder.image_size), cameras=cameras, lowdim=lowdim,
-                subtask_column=config.data.subtask_column, progress=True)
+        convert(
+            folder,
+            out,
+            image_size=tuple(encoder.image_size),
+            cameras=cameras,
+            lowdim=lowdim,
+            subtask_column=config.data.subtask_column,
+            progress=True,
+        )
     accelerator.wait_for_everyone()
     return out
 
@@ -96,8 +109,9 @@ class TrainingInterrupted(Exception):
         self.signal_number, self.step = signal_number, step
 
 
-def train(config, run_dir: str | Path, resume: bool = False, until_step: int | None = None,
-          note_prefix: str = "") -> dict[str, Any] | None:
+def train(
+    config, run_dir: str | Path, resume: bool = False, until_step: int | None = None, note_prefix: str = ""
+) -> dict[str, Any] | None:
     """Train `config` (a TrainConfig, e.g. from `resolve_config`) into the run folder `run_dir`, or
     with `resume` continue the run there from its last checkpoint; stop after `until_step` steps in
     total (None: the config's budget). Returns summary.json's contents on the main process (None
@@ -138,13 +152,17 @@ class Trainer:
         if self.thread_choice.start():
             torch.set_num_threads(self.thread_choice.threads)
         if config.threads == AUTO:
-            print(f"{note_prefix}threads=auto: {self.thread_choice.threads} thread(s) "
-                  f"({available_cores()} cores, {'otherwise idle' if self.thread_choice.threads > 1 else 'in use by other processes'})")
+            print(
+                f"{note_prefix}threads=auto: {self.thread_choice.threads} thread(s) "
+                f"({available_cores()} cores, {'otherwise idle' if self.thread_choice.threads > 1 else 'in use by other processes'})"
+            )
         # find_unused_parameters: DDP must not wait for a parameter a config leaves out of the loss
         # (MoE experts are always in the graph: an unselected one gets a zero gradient)
         # cpu=True on a machine without CUDA lets torchrun-launched processes use gloo (MULTI_CPU)
-        self.accelerator = Accelerator(cpu=not torch.cuda.is_available(),
-                                       kwargs_handlers=[DistributedDataParallelKwargs(find_unused_parameters=True)])
+        self.accelerator = Accelerator(
+            cpu=not torch.cuda.is_available(),
+            kwargs_handlers=[DistributedDataParallelKwargs(find_unused_parameters=True)],
+        )
         self.is_main = self.accelerator.is_main_process
         self.device = self.accelerator.device
         precision, note = resolve_precision(config.precision, self.device)
@@ -154,29 +172,49 @@ class Trainer:
         if resume:  # what a kill left behind: first finish an interrupted publication, then clean up
             if self.is_main:
                 for note in recover_checkpoint(self.run.checkpoints, LATEST) + recover_checkpoint(
-                        self.run.checkpoints, BEST):
+                    self.run.checkpoints, BEST
+                ):
                     print(f"{note_prefix}{note}")
-                for stale in remove_stale_tmp(self.run_dir) + remove_stale_tmp(self.run.checkpoints, keep=is_complete):
+                for stale in remove_stale_tmp(self.run_dir) + remove_stale_tmp(
+                    self.run.checkpoints, keep=is_complete
+                ):
                     print(f"{note_prefix}removed {stale} (left by a process killed mid-write)")
             self.accelerator.wait_for_everyone()  # every rank reads the checkpoint recovered above
 
-        dataset_path = Path(config.data.dataset or DEFAULT_DATA_DIR / f"{config.task}.hdf5").expanduser().absolute()
+        dataset_path = (
+            Path(config.data.dataset or DEFAULT_DATA_DIR / f"{config.task}.hdf5").expanduser().absolute()
+        )
         if is_lerobot_folder(dataset_path):  # converted once into the run folder, then trained from there
-            dataset_path = _import_lerobot(dataset_path, self.run_dir.absolute() / LEROBOT_IMPORT_FILE, config,
-                                           self.accelerator, reuse=resume, note_prefix=note_prefix)
+            dataset_path = _import_lerobot(
+                dataset_path,
+                self.run_dir.absolute() / LEROBOT_IMPORT_FILE,
+                config,
+                self.accelerator,
+                reuse=resume,
+                note_prefix=note_prefix,
+            )
         elif config.data.subtask_column and not resume:
-            raise ConfigError(f"data.subtask_column names a column of a LeRobot dataset; {dataset_path} "
-                              "is not one (hdf5 files carry per-demo 'subtask' labels or MimicGen term signals)")
+            raise ConfigError(
+                f"data.subtask_column names a column of a LeRobot dataset; {dataset_path} "
+                "is not one (hdf5 files carry per-demo 'subtask' labels or MimicGen term signals)"
+            )
         if dataset_path.is_dir():
-            raise DataError(f"dataset {dataset_path} is a folder without meta/info.json; expected an "
-                            "hdf5 file or a LeRobot v3 dataset folder")
+            raise DataError(
+                f"dataset {dataset_path} is a folder without meta/info.json; expected an "
+                "hdf5 file or a LeRobot v3 dataset folder"
+            )
         if not dataset_path.is_file():
-            hint = f"; make it with: moedp collect --task {config.task} --out {dataset_path}" if config.task else ""
+            hint = (
+                f"; make it with: moedp collect --task {config.task} --out {dataset_path}"
+                if config.task
+                else ""
+            )
             raise DataError(f"dataset {dataset_path} not found{hint}")
         config.data.dataset = str(dataset_path)
         encoder = config.policy.encoder
-        encoder.lowdim = resolve_lowdim(dataset_path, encoder.lowdim, config.data.key_map, INFER_FROM_DATA,
-                                        cameras=encoder.cameras)
+        encoder.lowdim = resolve_lowdim(
+            dataset_path, encoder.lowdim, config.data.key_map, INFER_FROM_DATA, cameras=encoder.cameras
+        )
         if config.policy.action_dim == INFER_FROM_DATA:
             config.policy.action_dim = action_dim_of(dataset_path)
         get_variant(config.method).keep_own_bottleneck(config.policy)  # e.g. no default MoE layer in a DP run
@@ -187,16 +225,32 @@ class Trainer:
                 raise ConfigError(f"eval.conditions: {e}") from None
         train_demos, valid_demos = config.split_demos(dataset_path)
         if self.is_main and not resume:
-            print(f"{note_prefix}{len(train_demos)} training demos"
-                  + (f", {len(valid_demos)} for valid/loss" if valid_demos else "")
-                  + f" (data.filter_key {config.data.filter_key}, data.valid_fraction {config.data.valid_fraction})")
-        load = dict(lowdim=encoder.lowdim, cameras=encoder.cameras, image_size=tuple(encoder.image_size),
-                    action_dim=config.policy.action_dim, key_map=config.data.key_map)
+            print(
+                f"{note_prefix}{len(train_demos)} training demos"
+                + (f", {len(valid_demos)} for valid/loss" if valid_demos else "")
+                + f" (data.filter_key {config.data.filter_key}, data.valid_fraction {config.data.valid_fraction})"
+            )
+        load = dict(
+            lowdim=encoder.lowdim,
+            cameras=encoder.cameras,
+            image_size=tuple(encoder.image_size),
+            action_dim=config.policy.action_dim,
+            key_map=config.data.key_map,
+        )
         p = config.policy
-        self.train_set = SequenceDataset(load_episodes(dataset_path, demos=train_demos, **load),
-                                         p.horizon, p.n_obs_steps, p.n_action_steps)
-        self.valid_set = (SequenceDataset(load_episodes(dataset_path, demos=valid_demos, **load),
-                                          p.horizon, p.n_obs_steps, p.n_action_steps) if valid_demos else None)
+        self.train_set = SequenceDataset(
+            load_episodes(dataset_path, demos=train_demos, **load), p.horizon, p.n_obs_steps, p.n_action_steps
+        )
+        self.valid_set = (
+            SequenceDataset(
+                load_episodes(dataset_path, demos=valid_demos, **load),
+                p.horizon,
+                p.n_obs_steps,
+                p.n_action_steps,
+            )
+            if valid_demos
+            else None
+        )
         for data in (self.train_set, self.valid_set):
             if data is not None:
                 _check_finite_episodes(data.episodes, dataset_path)
@@ -204,8 +258,10 @@ class Trainer:
         world = self.accelerator.num_processes
         self.steps_per_epoch = len(self.train_set) // config.optim.batch_size // world
         if self.steps_per_epoch == 0:
-            raise ConfigError(f"{len(self.train_set)} windows cannot fill one batch of "
-                              f"{config.optim.batch_size} per process; lower optim.batch_size")
+            raise ConfigError(
+                f"{len(self.train_set)} windows cannot fill one batch of "
+                f"{config.optim.batch_size} per process; lower optim.batch_size"
+            )
         self.total_steps = config.optim.num_epochs * self.steps_per_epoch
         if config.optim.max_steps:
             self.total_steps = min(self.total_steps, config.optim.max_steps)
@@ -213,9 +269,13 @@ class Trainer:
         torch.manual_seed(config.seed)  # identical initial weights on every rank
         policy = DiffusionPolicy(config.policy).set_precision(config.precision)  # the EMA copy inherits it
         policy.fit_normalizer(self.train_set.normalizer_stats())
-        optimizer = torch.optim.AdamW(policy.parameters(), lr=config.optim.lr, betas=tuple(config.optim.betas),
-                                      weight_decay=config.optim.weight_decay,
-                                      fused=True)  # one kernel for all tensors: ~15% of a small CPU step
+        optimizer = torch.optim.AdamW(
+            policy.parameters(),
+            lr=config.optim.lr,
+            betas=tuple(config.optim.betas),
+            weight_decay=config.optim.weight_decay,
+            fused=True,
+        )  # one kernel for all tensors: ~15% of a small CPU step
         self.step = self.epoch = self.batch_in_epoch = 0
         self.history: list[dict[str, Any]] = []
         self.log_window: list[dict[str, float]] = []  # steps since the last log line (kept across a resume)
@@ -239,16 +299,29 @@ class Trainer:
             model_state, optim_state, state = load_training_checkpoint(checkpoint)
             try:  # e.g. config.json's policy edited after the run started: one line, no traceback
                 policy.load_state_dict(model_state)
-                optimizer.load_state_dict(stack_per_expert_optimizer_state(optim_state, policy))  # runs begun before stacking
+                optimizer.load_state_dict(
+                    stack_per_expert_optimizer_state(optim_state, policy)
+                )  # runs begun before stacking
                 if "adaptive" in state:
                     self.adaptive.load_state_dict(state["adaptive"], policy)
             except (RuntimeError, ValueError, KeyError, TypeError) as err:
                 raise unfit_checkpoint_error(checkpoint, self.run.config_path, err) from None
-            self.step, self.epoch, self.batch_in_epoch = state["step"], state["epoch"], state["batch_in_epoch"]
-            self.history, self.best_score, self.wall_time = state["history"], state["best_score"], state["wall_time"]
+            self.step, self.epoch, self.batch_in_epoch = (
+                state["step"],
+                state["epoch"],
+                state["batch_in_epoch"],
+            )
+            self.history, self.best_score, self.wall_time = (
+                state["history"],
+                state["best_score"],
+                state["wall_time"],
+            )
             self.log_window = state.get("log_window", [])
             self.wall_seconds = self.wall_time
-            ema_state = (state["ema_step"], DiffusionPolicy.from_pretrained(checkpoint / "policy").state_dict())
+            ema_state = (
+                state["ema_step"],
+                DiffusionPolicy.from_pretrained(checkpoint / "policy").state_dict(),
+            )
         policy.to(self.device)
         self.ema = EMA(policy, power=config.ema_power, max_decay=config.ema_max_decay)
         if ema_state is not None:
@@ -258,9 +331,10 @@ class Trainer:
         if self.is_main:
             self.run_dir.mkdir(parents=True, exist_ok=True)
         # on resume TensorBoard hides the events the killed process logged after the checkpoint
-        self.logger = _Logger(self.run_dir, config, enabled=self.is_main, purge_step=self.step if resume else None)
+        self.logger = _Logger(
+            self.run_dir, config, enabled=self.is_main, purge_step=self.step if resume else None
+        )
         if self.is_main:  # last: a start that failed (e.g. W&B) leaves no config.json to block --out
-
             write_text_atomic(self.run.config_path, config.to_json() + "\n")
             self._trim_metrics()
 
@@ -268,8 +342,9 @@ class Trainer:
     def fit(self, until_step: int | None = None) -> dict[str, Any]:
         cfg = self.config
         stop = self.total_steps if until_step is None else min(until_step, self.total_steps)
-        bar = progress_bar(total=self.total_steps, initial=self.step, desc="train", unit="step",
-                           disable=not self.is_main)
+        bar = progress_bar(
+            total=self.total_steps, initial=self.step, desc="train", unit="step", disable=not self.is_main
+        )
         rank = self.accelerator.process_index
         started = last_log = time.perf_counter()
         window = self.log_window
@@ -295,10 +370,12 @@ class Trainer:
                     group["lr"] = lr
                 loss, logs = self.model(batch)
                 if not math.isfinite(logs["loss"]):  # stop before it reaches the weights or a checkpoint
-                    raise TrainingError(f"non-finite loss ({logs}) at step {self.step + 1} (epoch "
-                                        f"{self.epoch}, batch {self.batch_in_epoch}); the batch's windows come from "
-                                        f"demos {self._batch_demos(self.epoch, self.batch_in_epoch)} of "
-                                        f"{cfg.data.dataset}; nothing was saved for this step")
+                    raise TrainingError(
+                        f"non-finite loss ({logs}) at step {self.step + 1} (epoch "
+                        f"{self.epoch}, batch {self.batch_in_epoch}); the batch's windows come from "
+                        f"demos {self._batch_demos(self.epoch, self.batch_in_epoch)} of "
+                        f"{cfg.data.dataset}; nothing was saved for this step"
+                    )
                 self.accelerator.backward(loss)
                 if cfg.optim.grad_clip_norm:
                     self.accelerator.clip_grad_norm_(self.model.parameters(), cfg.optim.grad_clip_norm)
@@ -314,25 +391,32 @@ class Trainer:
                 bar.set_postfix(loss=f"{logs['loss']:.4f}", epoch=self.epoch, refresh=False)
                 if self.step % THREAD_CHECK_STEPS == 0 and self.thread_choice.check():
                     torch.set_num_threads(1)
-                    progress_write(f"{self.note_prefix}threads=auto: other processes use a core; "
-                                   f"1 thread from step {self.step} on")
+                    progress_write(
+                        f"{self.note_prefix}threads=auto: other processes use a core; "
+                        f"1 thread from step {self.step} on"
+                    )
                 if self.step % cfg.log.every_steps == 0:
                     now = time.perf_counter()
                     samples = len(window) * cfg.optim.batch_size * self.accelerator.num_processes
-                    keys = [k for k in window[-1] if all(k in w for w in window)]  # a resumed window may predate a key
+                    keys = [
+                        k for k in window[-1] if all(k in w for w in window)
+                    ]  # a resumed window may predate a key
                     means = {f"train/{k}": sum(w[k] for w in window) / len(window) for k in keys}
                     extra = {"train/lr": lr, "train/samples_per_s": samples / max(1e-9, now - last_log)}
                     if self.thread_choice.threads:
                         extra["train/threads"] = self.thread_choice.threads
                     extra |= self.adaptive.scalars()
                     if self.device.type == "cuda":
-                        extra["train/peak_gpu_memory_gb"] = torch.cuda.max_memory_allocated(self.device) / 2**30
+                        extra["train/peak_gpu_memory_gb"] = (
+                            torch.cuda.max_memory_allocated(self.device) / 2**30
+                        )
                     self.logger.scalars(self.step, {**means, **extra})
                     self.logger.expert_usage(self.step, means)
                     last_log = now
                     window.clear()
                 if self.step % cfg.log.checkpoint_every_steps == 0 and (
-                        time.monotonic() - self._last_save_time >= cfg.log.checkpoint_min_seconds):
+                    time.monotonic() - self._last_save_time >= cfg.log.checkpoint_min_seconds
+                ):
                     self._save(LATEST, started)
                 if self.step >= stop or self._stop_signal is not None:
                     break
@@ -350,7 +434,10 @@ class Trainer:
         thread only: under `accelerate launch` every rank must stop at the same step."""
         previous = {}
         if self.accelerator.num_processes == 1 and threading.current_thread() is threading.main_thread():
-            previous = {number: signal.signal(number, self._on_stop_signal) for number in (signal.SIGTERM, signal.SIGINT)}
+            previous = {
+                number: signal.signal(number, self._on_stop_signal)
+                for number in (signal.SIGTERM, signal.SIGINT)
+            }
         try:
             yield
         finally:
@@ -361,8 +448,10 @@ class Trainer:
         if self._stop_signal is not None and number == signal.SIGINT:
             raise KeyboardInterrupt
         self._stop_signal = number
-        progress_write(f"{self.note_prefix}{signal.Signals(number).name}: stopping after step {self.step + 1} "
-                       "(saving latest); Ctrl-C again to stop at once")
+        progress_write(
+            f"{self.note_prefix}{signal.Signals(number).name}: stopping after step {self.step + 1} "
+            "(saving latest); Ctrl-C again to stop at once"
+        )
 
     def _adapt(self) -> None:
         """The adaptive MoE's measurement and decisions for this step; the EMA copy routes as
@@ -378,7 +467,7 @@ class Trainer:
         cfg, world, rank = self.config, self.accelerator.num_processes, self.accelerator.process_index
         order = np.random.default_rng([cfg.seed, epoch]).permutation(len(self.train_set))
         bs = cfg.optim.batch_size
-        batches = [order[i * bs:(i + 1) * bs].tolist() for i in range(self.steps_per_epoch * world)]
+        batches = [order[i * bs : (i + 1) * bs].tolist() for i in range(self.steps_per_epoch * world)]
         return batches[rank::world]
 
     def _batch_demos(self, epoch: int, batch: int) -> list[str]:
@@ -389,8 +478,13 @@ class Trainer:
         mine = self._batches(epoch)[skip:]
         # the dataset's __getitems__ returns the batch already stacked: collate passes it through
         return torch.utils.data.DataLoader(
-            self.train_set, batch_sampler=mine, num_workers=self.config.data.num_workers, collate_fn=_batched,
-            pin_memory=self.device.type == "cuda", persistent_workers=False)
+            self.train_set,
+            batch_sampler=mine,
+            num_workers=self.config.data.num_workers,
+            collate_fn=_batched,
+            pin_memory=self.device.type == "cuda",
+            persistent_workers=False,
+        )
 
     def _end_of_epoch(self, started: float) -> None:
         cfg = self.config
@@ -407,7 +501,9 @@ class Trainer:
 
     def _validation_loss(self) -> float:
         policy = self.ema.model
-        loader = torch.utils.data.DataLoader(self.valid_set, batch_size=self.config.optim.batch_size, collate_fn=_batched)
+        loader = torch.utils.data.DataLoader(
+            self.valid_set, batch_size=self.config.optim.batch_size, collate_fn=_batched
+        )
         total, count = 0.0, 0
         with torch.no_grad(), _seeded(self.config.seed):
             for batch in loader:
@@ -423,17 +519,29 @@ class Trainer:
             out = self.run.epoch_eval_dir(self.epoch)
             # sampling in the precision `auto` picks for inference (fp32 on a CPU: its fast path is quicker)
             apply_precision(self.ema.model, AUTO_PRECISION, self.device)
-            result = evaluate(self.ema.model, task=cfg.task, episodes=cfg.eval.episodes,
-                              conditions=cfg.eval.conditions, workers=cfg.eval.workers,
-                              sampler=cfg.eval.sampler, num_inference_steps=cfg.eval.num_inference_steps,
-                              seed=cfg.seed, max_steps=cfg.eval.max_steps, progress=True,
-                              video_dir=out / "videos" if cfg.eval.videos else None,
-                              videos_per_condition=cfg.eval.videos)
+            result = evaluate(
+                self.ema.model,
+                task=cfg.task,
+                episodes=cfg.eval.episodes,
+                conditions=cfg.eval.conditions,
+                workers=cfg.eval.workers,
+                sampler=cfg.eval.sampler,
+                num_inference_steps=cfg.eval.num_inference_steps,
+                seed=cfg.seed,
+                max_steps=cfg.eval.max_steps,
+                progress=True,
+                video_dir=out / "videos" if cfg.eval.videos else None,
+                videos_per_condition=cfg.eval.videos,
+            )
             self.ema.model.set_precision(cfg.precision)  # validation losses in the run's own precision
             result.save(out)
             rates = {c: s["success_rate"] for c, s in result.summary.items()}
-            entry = {"step": self.step, "epoch": self.epoch, "success": rates,
-                     "score": sum(rates.values()) / len(rates)}
+            entry = {
+                "step": self.step,
+                "epoch": self.epoch,
+                "success": rates,
+                "score": sum(rates.values()) / len(rates),
+            }
             self.history.append(entry)
             self.logger.scalars(self.step, {f"eval/{c}/success_rate": r for c, r in rates.items()})
         self.accelerator.wait_for_everyone()
@@ -446,13 +554,25 @@ class Trainer:
         self.accelerator.wait_for_everyone()
         if self.is_main:
             self.wall_seconds = self.wall_time + time.perf_counter() - started
-            state = {"step": self.step, "epoch": self.epoch, "batch_in_epoch": self.batch_in_epoch,
-                     "ema_step": self.ema.step, "history": self.history, "best_score": self.best_score,
-                     "wall_time": self.wall_seconds, "log_window": self.log_window,
-                     "adaptive": self.adaptive.state_dict()}
+            state = {
+                "step": self.step,
+                "epoch": self.epoch,
+                "batch_in_epoch": self.batch_in_epoch,
+                "ema_step": self.ema.step,
+                "history": self.history,
+                "best_score": self.best_score,
+                "wall_time": self.wall_seconds,
+                "log_window": self.log_window,
+                "adaptive": self.adaptive.state_dict(),
+            }
             unwrapped = self.accelerator.unwrap_model(self.model)
-            save_training_checkpoint(self.run.checkpoint(name), self.ema.model, unwrapped.state_dict(),
-                                     self.optimizer.state_dict(), state)
+            save_training_checkpoint(
+                self.run.checkpoint(name),
+                self.ema.model,
+                unwrapped.state_dict(),
+                self.optimizer.state_dict(),
+                state,
+            )
             write_text_atomic(self.run.summary_path, json.dumps(self._summary(), indent=1) + "\n")
         self._last_save_time = time.monotonic()
         self.accelerator.wait_for_everyone()
@@ -460,7 +580,9 @@ class Trainer:
     def _summary(self) -> dict[str, Any]:
         conditions = sorted({c for h in self.history for c in h["success"]})
         return {
-            "step": self.step, "epoch": self.epoch, "total_steps": self.total_steps,
+            "step": self.step,
+            "epoch": self.epoch,
+            "total_steps": self.total_steps,
             "precision": self.config.precision,
             "evaluations": len(self.history),
             # the paper's metric: the best success over evaluations during training
@@ -499,7 +621,11 @@ def _next_second_after(tb_dir: Path) -> None:
     """TensorBoard reads a run's event files in name order, and a name is the second it was opened
     followed by a per-process counter compared as text (".9" after ".10"). A resume's purge only
     hides the dropped steps if its file sorts last, so it must not open in the second of the last one."""
-    opened = [int(p.name.split(".")[3]) for p in tb_dir.glob("events.out.tfevents.*") if p.name.split(".")[3].isdigit()]
+    opened = [
+        int(p.name.split(".")[3])
+        for p in tb_dir.glob("events.out.tfevents.*")
+        if p.name.split(".")[3].isdigit()
+    ]
     if opened and (wait := max(opened) + 1 - time.time()) > 0:
         time.sleep(wait)
 
@@ -522,9 +648,17 @@ class _Logger:
             try:
                 import wandb
             except ImportError:
-                raise ConfigError("log.wandb=true needs the wandb extra: pip install 'moedp[wandb]'") from None
-            self.wandb = wandb.init(project=config.log.wandb_project, name=run_dir.name, id=run_dir.name,
-                                    dir=str(run_dir), config=config.to_dict(), resume="allow")
+                raise ConfigError(
+                    "log.wandb=true needs the wandb extra: pip install 'moedp[wandb]'"
+                ) from None
+            self.wandb = wandb.init(
+                project=config.log.wandb_project,
+                name=run_dir.name,
+                id=run_dir.name,
+                dir=str(run_dir),
+                config=config.to_dict(),
+                resume="allow",
+            )
 
     def record(self, entry: dict[str, Any]) -> None:
         if self.enabled:
@@ -538,8 +672,12 @@ class _Logger:
         if not self.enabled or self.tb is None or not shares:
             return
         counts = np.round(np.asarray(shares) * 10_000).astype(np.int64)
-        self.tb.add_histogram("train/expert_usage", np.repeat(np.arange(len(shares)), counts), step,
-                              bins=np.arange(len(shares) + 1) - 0.5)
+        self.tb.add_histogram(
+            "train/expert_usage",
+            np.repeat(np.arange(len(shares)), counts),
+            step,
+            bins=np.arange(len(shares) + 1) - 0.5,
+        )
         self.tb.flush()
 
     def scalars(self, step: int, values: dict[str, float]) -> None:
@@ -562,7 +700,9 @@ def _check_finite_episodes(episodes, path: Path) -> None:
     from moedp.policy.finite import MAX_ABS_VALUE
 
     def demos_of(rows: np.ndarray) -> str:
-        demos = sorted({episodes.names[int(np.searchsorted(episodes.bounds[:, 1], r, side="right"))] for r in rows})
+        demos = sorted(
+            {episodes.names[int(np.searchsorted(episodes.bounds[:, 1], r, side="right"))] for r in rows}
+        )
         return f"{', '.join(demos[:5])}{' ...' if len(demos) > 5 else ''}"
 
     non_finite, absurd = [], []
@@ -578,14 +718,20 @@ def _check_finite_episodes(episodes, path: Path) -> None:
         large_rows = np.flatnonzero(large.any(axis=1))
         if len(large_rows):
             peak = float(np.abs(flat[large]).max())
-            absurd.append(f"{key}: {len(large_rows)} step(s) in demo(s) {demos_of(large_rows)}, up to {peak:.3g}")
+            absurd.append(
+                f"{key}: {len(large_rows)} step(s) in demo(s) {demos_of(large_rows)}, up to {peak:.3g}"
+            )
     if non_finite:
-        raise DataError(f"{path} holds NaN or inf values ({'; '.join(non_finite)}); "
-                        "fix or drop those demos (data.num_demos, data filter keys)")
+        raise DataError(
+            f"{path} holds NaN or inf values ({'; '.join(non_finite)}); "
+            "fix or drop those demos (data.num_demos, data filter keys)"
+        )
     if absurd:
-        raise DataError(f"{path} holds values beyond +-{MAX_ABS_VALUE:g} ({'; '.join(absurd)}); "
-                        "no robot reports or takes such a value: fix or drop those demos (data.num_demos, data "
-                        "filter keys)")
+        raise DataError(
+            f"{path} holds values beyond +-{MAX_ABS_VALUE:g} ({'; '.join(absurd)}); "
+            "no robot reports or takes such a value: fix or drop those demos (data.num_demos, data "
+            "filter keys)"
+        )
 
 
 def _batched(batch):

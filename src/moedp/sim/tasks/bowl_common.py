@@ -48,7 +48,11 @@ def bowl_subtasks(obj: str, bowl: Bowl) -> list[Subtask]:
 
     return [
         Subtask(f"pick_{obj}", achieved=picked, lost=back_on_table),
-        Subtask(f"place_{obj}", achieved=lambda w: rests_in_bowl(w, obj, bowl), lost=lambda w: not in_bowl(w, obj, bowl)),
+        Subtask(
+            f"place_{obj}",
+            achieved=lambda w: rests_in_bowl(w, obj, bowl),
+            lost=lambda w: not in_bowl(w, obj, bowl),
+        ),
     ]
 
 
@@ -78,6 +82,11 @@ def into_bowl(
         held_below = w.eef_pos[2] - w.pos(obj)[2] if w.is_grasped(obj) else object_height
         return bowl.rim_top_z(w) + 0.03 + held_below
 
-    return PickPlace(obj, release, placed=lambda w: rests_in_bowl(w, obj, bowl), clearance=clearance,
-                     grasp_point=grasp_point,
-                     grasp_yaw=lambda w, e: nearest_symmetric_yaw(finger_heading(w), PREFERRED_YAW, np.pi))
+    return PickPlace(
+        obj,
+        release,
+        placed=lambda w: rests_in_bowl(w, obj, bowl),
+        clearance=clearance,
+        grasp_point=grasp_point,
+        grasp_yaw=lambda w, e: nearest_symmetric_yaw(finger_heading(w), PREFERRED_YAW, np.pi),
+    )

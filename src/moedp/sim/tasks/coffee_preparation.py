@@ -33,7 +33,9 @@ DRAWER_POS = (0.2, 0.2, 0.0)
 # which the opened drawer uncovers, 4 cm or more from its front wall and from the cabinet so the
 # hand fits, and near the middle across (the hand spans the drawer's width)
 POD_X, POD_Y = (-0.095, -0.03), (-0.02, 0.02)
-LID_OPENED = 1.45  # rad: the "open_lid" subtask (the pod's way in is clear from 1.3 rad, all the holder from 1.55)
+LID_OPENED = (
+    1.45  # rad: the "open_lid" subtask (the pod's way in is clear from 1.3 rad, all the holder from 1.55)
+)
 LID_OPEN_TARGET = 1.6  # rad the expert swings it to
 LID_CLOSED = 0.05  # rad or less counts as closed
 SETTLED_SPEED = 0.05  # m/s
@@ -50,8 +52,10 @@ def mug_rim_heading(world) -> float:
 @register
 class CoffeePreparation(Task):
     name = "coffee_preparation"
-    description = ("Put the mug on the coffee machine's tray, open the lid, open the drawer, "
-                   "put the pod from the drawer into the pod holder, close the lid.")
+    description = (
+        "Put the mug on the coffee machine's tray, open the lid, open the drawer, "
+        "put the pod from the drawer into the pod holder, close the lid."
+    )
     horizon = 900
     disturbance_objects = (MUG,)
 
@@ -68,7 +72,9 @@ class CoffeePreparation(Task):
         drawer = Drawer(DRAWER)
         spot = [rng.uniform(*POD_X), rng.uniform(*POD_Y), Drawer.FLOOR_Z + PodObject.HALF_HEIGHT + 0.001]
         yaw = rng.uniform(-np.pi, np.pi)
-        world.set_pose(POD, drawer.to_world(world, spot), np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)]))
+        world.set_pose(
+            POD, drawer.to_world(world, spot), np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
+        )
 
     # --- predicates ------------------------------------------------------------------
     def mug_on_tray(self, w) -> bool:
@@ -91,22 +97,37 @@ class CoffeePreparation(Task):
             return not self.mug_on_tray(w) and not w.is_grasped(MUG) and w.pos(MUG)[2] < w.table_top + 0.01
 
         def pod_picked(w):
-            return self.pod_in_holder(w) or (w.is_grasped(POD) and w.pos(POD)[2] > w.table_top + Drawer.FLOOR_Z + PodObject.HALF_HEIGHT + LIFT_HEIGHT)
+            return self.pod_in_holder(w) or (
+                w.is_grasped(POD)
+                and w.pos(POD)[2] > w.table_top + Drawer.FLOOR_Z + PodObject.HALF_HEIGHT + LIFT_HEIGHT
+            )
 
         def pod_dropped(w):
             # let go of anywhere but over or in the holder, and come to rest
-            return (not w.is_grasped(POD) and not machine.in_holder(w, w.pos(POD), above=0.05)
-                    and w.speed(POD) < SETTLED_SPEED)
+            return (
+                not w.is_grasped(POD)
+                and not machine.in_holder(w, w.pos(POD), above=0.05)
+                and w.speed(POD) < SETTLED_SPEED
+            )
 
         return [
             Subtask("pick_mug", achieved=mug_picked, lost=mug_back_on_table),
-            Subtask("mug_on_tray", achieved=lambda w: self.mug_on_tray(w) and not w.is_grasped(MUG),
-                    lost=lambda w: not self.mug_on_tray(w)),
+            Subtask(
+                "mug_on_tray",
+                achieved=lambda w: self.mug_on_tray(w) and not w.is_grasped(MUG),
+                lost=lambda w: not self.mug_on_tray(w),
+            ),
             # latched: closing it again before the pod is in undoes it
-            Subtask("open_lid", achieved=lambda w: machine.lid_angle(w) >= LID_OPENED,
-                    lost=lambda w: lid_closed(w) and not self.pod_in_holder(w)),
-            Subtask("open_drawer", achieved=lambda w: drawer.opening(w) >= OPENED,
-                    lost=lambda w: drawer.opening(w) < CLOSED and drawer.contains(w, w.pos(POD))),
+            Subtask(
+                "open_lid",
+                achieved=lambda w: machine.lid_angle(w) >= LID_OPENED,
+                lost=lambda w: lid_closed(w) and not self.pod_in_holder(w),
+            ),
+            Subtask(
+                "open_drawer",
+                achieved=lambda w: drawer.opening(w) >= OPENED,
+                lost=lambda w: drawer.opening(w) < CLOSED and drawer.contains(w, w.pos(POD)),
+            ),
             Subtask("pick_pod", achieved=pod_picked, lost=pod_dropped),
             Subtask("pod_in_holder", achieved=self.pod_placed, lost=lambda w: not self.pod_in_holder(w)),
             Subtask("close_lid", achieved=lambda w: lid_closed(w) and self.pod_in_holder(w)),
@@ -114,8 +135,13 @@ class CoffeePreparation(Task):
 
     def success(self, world, done) -> bool:
         machine = CoffeeMachine(MACHINE)
-        return (self.mug_on_tray(world) and not world.is_grasped(MUG) and self.pod_in_holder(world)
-                and not world.is_grasped(POD) and machine.lid_angle(world) < LID_CLOSED)
+        return (
+            self.mug_on_tray(world)
+            and not world.is_grasped(MUG)
+            and self.pod_in_holder(world)
+            and not world.is_grasped(POD)
+            and machine.lid_angle(world) < LID_CLOSED
+        )
 
     # --- expert ----------------------------------------------------------------------
     def make_expert(self, world, seed, output_max) -> Expert:
@@ -153,18 +179,45 @@ class CoffeePreparation(Task):
             return self.pod_in_holder(w) or angle >= LID_OPEN_TARGET or (angle >= LID_OPENED and not held)
 
         skills = [
-            PickPlace(MUG, mug_release, placed=self.mug_on_tray,
-                      clearance=lambda w: machine.to_world(w, machine.TRAY_CENTRE)[2] + MugObject.RIM_HEIGHT,
-                      grasp_point=mug_rim_point,
-                      grasp_yaw=lambda w, e: nearest_symmetric_yaw(mug_rim_heading(w), PREFERRED_YAW, np.pi)),
-            Swing(MACHINE, machine.post_point, machine.pin, turn=-1, finished=lid_opened, clearance=lid_clearance),
-            KnobPull(DRAWER, drawer.handle_point, knob_yaw, out,
-                     finished=lambda w: drawer.opening(w) >= OPEN_TARGET or pod_started(w),
-                     clearance=lambda w: w.table_top + 0.1),
-            PickPlace(POD, pod_release, placed=self.pod_placed,
-                      clearance=lambda w: machine.top_z(w) + PodObject.HALF_HEIGHT,
-                      grasp_point=pod_point, grasp_yaw=lambda w, e: np.pi / 2),
-            Swing(MACHINE, machine.post_point, machine.pin, turn=1,
-                  finished=lambda w: machine.lid_angle(w) < LID_CLOSED, clearance=lid_clearance),
+            PickPlace(
+                MUG,
+                mug_release,
+                placed=self.mug_on_tray,
+                clearance=lambda w: machine.to_world(w, machine.TRAY_CENTRE)[2] + MugObject.RIM_HEIGHT,
+                grasp_point=mug_rim_point,
+                grasp_yaw=lambda w, e: nearest_symmetric_yaw(mug_rim_heading(w), PREFERRED_YAW, np.pi),
+            ),
+            Swing(
+                MACHINE,
+                machine.post_point,
+                machine.pin,
+                turn=-1,
+                finished=lid_opened,
+                clearance=lid_clearance,
+            ),
+            KnobPull(
+                DRAWER,
+                drawer.handle_point,
+                knob_yaw,
+                out,
+                finished=lambda w: drawer.opening(w) >= OPEN_TARGET or pod_started(w),
+                clearance=lambda w: w.table_top + 0.1,
+            ),
+            PickPlace(
+                POD,
+                pod_release,
+                placed=self.pod_placed,
+                clearance=lambda w: machine.top_z(w) + PodObject.HALF_HEIGHT,
+                grasp_point=pod_point,
+                grasp_yaw=lambda w, e: np.pi / 2,
+            ),
+            Swing(
+                MACHINE,
+                machine.post_point,
+                machine.pin,
+                turn=1,
+                finished=lambda w: machine.lid_angle(w) < LID_CLOSED,
+                clearance=lid_clearance,
+            ),
         ]
         return Expert(world, skills, Servo(output_max), seed)

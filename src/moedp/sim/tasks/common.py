@@ -31,4 +31,3 @@ def container_subtasks(obj: str, container: str, extents: np.ndarray) -> list[Su
         Subtask(f"pick_{obj}", achieved=picked, lost=back_on_table),
         Subtask(f"place_{obj}", achieved=lambda w: in_container(w) and not w.is_grasped(obj)),
     ]
-

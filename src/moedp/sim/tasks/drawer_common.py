@@ -35,8 +35,14 @@ PREFERRED_YAW = 0.75 * np.pi
 def pick_at(obj, release, placed, clearance, point, finger_heading) -> PickPlace:
     """`PickPlace` grasping ``point(world)`` with the fingers closing along the heading
     ``finger_heading(world)`` (mod pi, taking the one nearest `PREFERRED_YAW`)."""
-    return PickPlace(obj, release, placed, clearance, grasp_point=point,
-                     grasp_yaw=lambda w, e: nearest_symmetric_yaw(finger_heading(w), PREFERRED_YAW, np.pi))
+    return PickPlace(
+        obj,
+        release,
+        placed,
+        clearance,
+        grasp_point=point,
+        grasp_yaw=lambda w, e: nearest_symmetric_yaw(finger_heading(w), PREFERRED_YAW, np.pi),
+    )
 
 
 class KnobPull(Pull):
@@ -104,8 +110,11 @@ class DrawerCleanup(Task):
 
         return [
             # latched: closing it again before the object is in undoes it
-            Subtask("open_drawer", achieved=lambda w: drawer.opening(w) >= OPENED,
-                    lost=lambda w: closed(w) and not self.in_drawer(w)),
+            Subtask(
+                "open_drawer",
+                achieved=lambda w: drawer.opening(w) >= OPENED,
+                lost=lambda w: closed(w) and not self.in_drawer(w),
+            ),
             Subtask(f"{self.item}_in_drawer", achieved=self.placed, lost=lambda w: not self.in_drawer(w)),
             Subtask("close_drawer", achieved=lambda w: closed(w) and self.in_drawer(w)),
         ]
@@ -132,10 +141,22 @@ class DrawerCleanup(Task):
             return target
 
         skills = [
-            KnobPull(DRAWER, drawer.handle_point, knob_yaw, out,
-                     finished=lambda w: drawer.opening(w) >= OPEN_TARGET or self.placed(w), clearance=knob_clearance),
+            KnobPull(
+                DRAWER,
+                drawer.handle_point,
+                knob_yaw,
+                out,
+                finished=lambda w: drawer.opening(w) >= OPEN_TARGET or self.placed(w),
+                clearance=knob_clearance,
+            ),
             self.item_skill(world, drawer, release),
-            KnobPull(DRAWER, drawer.handle_point, knob_yaw, -out,
-                     finished=lambda w: drawer.opening(w) < CLOSED, clearance=knob_clearance),
+            KnobPull(
+                DRAWER,
+                drawer.handle_point,
+                knob_yaw,
+                -out,
+                finished=lambda w: drawer.opening(w) < CLOSED,
+                clearance=knob_clearance,
+            ),
         ]
         return Expert(world, skills, Servo(output_max), seed)

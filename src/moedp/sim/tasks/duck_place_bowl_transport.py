@@ -35,8 +35,11 @@ SET_DOWN_HEIGHT = 0.006  # m above the mat where the expert lets go of the bowl'
 def bowl_on_target(w, bowl: Bowl) -> bool:
     """The bowl stands upright on the mat with its centre near the mat's centre."""
     offset = w.pos(BOWL) - w.pos(TARGET)
-    return bool(np.hypot(offset[0], offset[1]) < ON_TARGET and abs(offset[2] - TargetAreaObject.TOP) < 0.01
-                and bowl.upright(w, 0.98))
+    return bool(
+        np.hypot(offset[0], offset[1]) < ON_TARGET
+        and abs(offset[2] - TargetAreaObject.TOP) < 0.01
+        and bowl.upright(w, 0.98)
+    )
 
 
 @register
@@ -68,16 +71,28 @@ class DuckPlaceBowlTransport(Task):
             *bowl_subtasks(DUCK, bowl),
             *bowl_subtasks(STRAWBERRY, bowl),
             # latched: lost if the bowl is put down again off the mat, or spills
-            Subtask("pick_bowl", achieved=bowl_picked,
-                    lost=lambda w: not both_in(w) or (not w.is_grasped(BOWL) and w.pos(BOWL)[2] < w.table_top + 0.01
-                                                      and not bowl_on_target(w, bowl))),
+            Subtask(
+                "pick_bowl",
+                achieved=bowl_picked,
+                lost=lambda w: (
+                    not both_in(w)
+                    or (
+                        not w.is_grasped(BOWL)
+                        and w.pos(BOWL)[2] < w.table_top + 0.01
+                        and not bowl_on_target(w, bowl)
+                    )
+                ),
+            ),
             Subtask("place_bowl", achieved=lambda w: self.success(w, [])),
         ]
 
     def success(self, world, done) -> bool:
         bowl = Bowl(BOWL)
-        return (bowl_on_target(world, bowl) and not world.is_grasped(BOWL)
-                and all(in_bowl(world, o, bowl) and not world.is_grasped(o) for o in (DUCK, STRAWBERRY)))
+        return (
+            bowl_on_target(world, bowl)
+            and not world.is_grasped(BOWL)
+            and all(in_bowl(world, o, bowl) and not world.is_grasped(o) for o in (DUCK, STRAWBERRY))
+        )
 
     def make_expert(self, world, seed, output_max) -> Expert:
         bowl = Bowl(BOWL)
@@ -90,17 +105,31 @@ class DuckPlaceBowlTransport(Task):
 
         def release_bowl(w):
             target = world.pos(TARGET) + np.array([0.0, 0.0, TargetAreaObject.TOP + SET_DOWN_HEIGHT])
-            held = w.eef_pos - w.pos(BOWL) if w.is_grasped(BOWL) else bowl.rim_point(w, rim_heading(w), RIM_GRASP_DEPTH) - w.pos(BOWL)
+            held = (
+                w.eef_pos - w.pos(BOWL)
+                if w.is_grasped(BOWL)
+                else bowl.rim_point(w, rim_heading(w), RIM_GRASP_DEPTH) - w.pos(BOWL)
+            )
             return target + held
 
         skills = [
             into_bowl(DUCK, bowl, SLOTS[DUCK], duck_grasp_point, duck_finger_heading, DuckObject.HEIGHT),
-            into_bowl(STRAWBERRY, bowl, SLOTS[STRAWBERRY], strawberry_point,
-                      lambda w: PREFERRED_YAW, StrawberryObject.HEIGHT),
-            PickPlace(BOWL, release_bowl, placed=lambda w: self.success(w, []),
-                      clearance=lambda w: w.table_top + Bowl.RIM_Z,
-                      grasp_point=lambda w: bowl.rim_point(w, rim_heading(w), RIM_GRASP_DEPTH),
-                      # the fingers close along the radius
-                      grasp_yaw=lambda w, e: nearest_symmetric_yaw(rim_heading(w), PREFERRED_YAW, np.pi)),
+            into_bowl(
+                STRAWBERRY,
+                bowl,
+                SLOTS[STRAWBERRY],
+                strawberry_point,
+                lambda w: PREFERRED_YAW,
+                StrawberryObject.HEIGHT,
+            ),
+            PickPlace(
+                BOWL,
+                release_bowl,
+                placed=lambda w: self.success(w, []),
+                clearance=lambda w: w.table_top + Bowl.RIM_Z,
+                grasp_point=lambda w: bowl.rim_point(w, rim_heading(w), RIM_GRASP_DEPTH),
+                # the fingers close along the radius
+                grasp_yaw=lambda w, e: nearest_symmetric_yaw(rim_heading(w), PREFERRED_YAW, np.pi),
+            ),
         ]
         return Expert(world, skills, Servo(output_max), seed)

@@ -61,7 +61,11 @@ class DuckPlaceDrawerClose(Task):
         ]
 
     def success(self, world, done) -> bool:
-        return Drawer(DRAWER).opening(world) < CLOSED and in_bowl(world, DUCK, Bowl(BOWL)) and not world.is_grasped(DUCK)
+        return (
+            Drawer(DRAWER).opening(world) < CLOSED
+            and in_bowl(world, DUCK, Bowl(BOWL))
+            and not world.is_grasped(DUCK)
+        )
 
     def make_expert(self, world, seed, output_max) -> Expert:
         drawer, bowl = Drawer(DRAWER), Bowl(BOWL)
@@ -70,7 +74,13 @@ class DuckPlaceDrawerClose(Task):
         knob_yaw = nearest_symmetric_yaw(float(np.arctan2(out[1], out[0])) + np.pi / 2, PREFERRED_YAW, np.pi)
         skills = [
             into_bowl(DUCK, bowl, (0.0, 0.0), duck_grasp_point, duck_finger_heading, DuckObject.HEIGHT),
-            KnobPull(DRAWER, drawer.handle_point, knob_yaw, -out,
-                     finished=lambda w: drawer.opening(w) < CLOSED, clearance=lambda w: w.table_top + 0.1),
+            KnobPull(
+                DRAWER,
+                drawer.handle_point,
+                knob_yaw,
+                -out,
+                finished=lambda w: drawer.opening(w) < CLOSED,
+                clearance=lambda w: w.table_top + 0.1,
+            ),
         ]
         return Expert(world, skills, Servo(output_max), seed)

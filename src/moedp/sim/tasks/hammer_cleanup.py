@@ -37,5 +37,11 @@ class HammerCleanup(DrawerCleanup):
         # grasp the handle at the hammer's origin, fingers closing across it; carry the hammer
         # (4 cm tall, hanging from the grip site) above the cabinet top
         clearance = lambda w: drawer.top_z(w) + 2 * HammerObject.HALF_HEIGHT  # noqa: E731
-        return pick_at(HAMMER, release, self.placed, clearance,
-                       point=lambda w: w.pos(HAMMER), finger_heading=lambda w: w.yaw(HAMMER) + np.pi / 2)
+        return pick_at(
+            HAMMER,
+            release,
+            self.placed,
+            clearance,
+            point=lambda w: w.pos(HAMMER),
+            finger_heading=lambda w: w.yaw(HAMMER) + np.pi / 2,
+        )

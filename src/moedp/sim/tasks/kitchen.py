@@ -39,15 +39,21 @@ HANDLE_SIDE = (0.0, -1.0)  # the expert holds the pot by its right-hand handle
 @register
 class Kitchen(Task):
     name = "kitchen"
-    description = ("Switch the stove on, put the pot on the stove, put the bread in the pot, "
-                   "move the pot to the serving board, switch the stove off.")
+    description = (
+        "Switch the stove on, put the pot on the stove, put the bread in the pot, "
+        "move the pot to the serving board, switch the stove off."
+    )
     horizon = 900
     disturbance_objects = (BREAD, POT)
 
     def movables(self) -> list[Movable]:
         return [
             # handles within 15 deg of left-right, so the right one is clear of the robot's arm
-            Movable(POT, PotObject, Placement(x=(-0.1, -0.04), y=(-0.03, 0.03), yaw=(np.pi / 2 - 0.25, np.pi / 2 + 0.25))),
+            Movable(
+                POT,
+                PotObject,
+                Placement(x=(-0.1, -0.04), y=(-0.03, 0.03), yaw=(np.pi / 2 - 0.25, np.pi / 2 + 0.25)),
+            ),
             Movable(BREAD, bread_cube, Placement(x=(-0.1, 0.0), y=(-0.3, -0.15))),
         ]
 
@@ -77,7 +83,11 @@ class Kitchen(Task):
             Subtask("pot_on_stove", achieved=self.pot_on_stove, lost=self.pot_back_on_table),
             Subtask("bread_in_pot", achieved=self.bread_in_pot),
             # latched: a pot still rocking after the drop stays served; lifting it undoes it
-            Subtask("pot_served", achieved=self.served, lost=lambda w: not ServingBoard(BOARD).holds(w, POT, settled=False)),
+            Subtask(
+                "pot_served",
+                achieved=self.served,
+                lost=lambda w: not ServingBoard(BOARD).holds(w, POT, settled=False),
+            ),
             Subtask("stove_off", achieved=lambda w: stove.is_off(w) and self.served(w)),
         ]
 
@@ -94,11 +104,23 @@ class Kitchen(Task):
             return target
 
         skills = [
-            Press(stove.on_point, finished=lambda w: stove.is_on(w) or self.served(w), clearance=switch_clearance),
-            Until(carry_pot(stove.hob_centre, self.pot_on_stove, switch_clearance, HANDLE_SIDE),
-                  finished=lambda w: (self.pot_on_stove(w) and not w.is_grasped(POT)) or self.bread_in_pot(w) or self.served(w)),
-            PickPlace(BREAD, bread_release, placed=lambda w: pot.contains(w, w.pos(BREAD)),
-                      clearance=lambda w: pot.rim_centre(w)[2] + BREAD_HALF + 0.012),
+            Press(
+                stove.on_point,
+                finished=lambda w: stove.is_on(w) or self.served(w),
+                clearance=switch_clearance,
+            ),
+            Until(
+                carry_pot(stove.hob_centre, self.pot_on_stove, switch_clearance, HANDLE_SIDE),
+                finished=lambda w: (
+                    (self.pot_on_stove(w) and not w.is_grasped(POT)) or self.bread_in_pot(w) or self.served(w)
+                ),
+            ),
+            PickPlace(
+                BREAD,
+                bread_release,
+                placed=lambda w: pot.contains(w, w.pos(BREAD)),
+                clearance=lambda w: pot.rim_centre(w)[2] + BREAD_HALF + 0.012,
+            ),
             carry_pot(board.centre, self.served, switch_clearance, HANDLE_SIDE),
             Press(stove.off_point, finished=stove.is_off, clearance=switch_clearance),
         ]

@@ -57,7 +57,11 @@ class KitchenCleanup(HammerCleanup):
         return [
             *super().build_subtasks(),
             # latched: a pot still rocking after the drop stays put away; lifting it undoes it
-            Subtask("pot_on_cabinet", achieved=self.pot_on_cabinet, lost=lambda w: not self.pot_on_cabinet(w, settled=False)),
+            Subtask(
+                "pot_on_cabinet",
+                achieved=self.pot_on_cabinet,
+                lost=lambda w: not self.pot_on_cabinet(w, settled=False),
+            ),
         ]
 
     def success(self, world, done) -> bool:

@@ -58,5 +58,11 @@ def carry_pot(goal: Callable, placed: Predicate, clearance: Callable, toward) ->
     def grasp_yaw(w, e):
         return nearest_symmetric_yaw(pot.handle_heading(w) + np.pi / 2, PREFERRED_YAW, np.pi)
 
-    return PickPlace(POT, release, placed, clearance=lambda w: clearance(w) + Pot.HANDLE_Z + 0.01,
-                     grasp_point=lambda w: pot.handle_point(w, toward), grasp_yaw=grasp_yaw)
+    return PickPlace(
+        POT,
+        release,
+        placed,
+        clearance=lambda w: clearance(w) + Pot.HANDLE_Z + 0.01,
+        grasp_point=lambda w: pot.handle_point(w, toward),
+        grasp_yaw=grasp_yaw,
+    )

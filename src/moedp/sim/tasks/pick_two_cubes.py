@@ -32,19 +32,29 @@ class PickTwoCubes(Task):
         # y <= -0.03 keeps each cube 12 cm from the container wall (y = 0.09), room for the hand
         spots = Placement(x=(-0.12, 0.12), y=(-0.24, -0.03))
         return [
-            Movable(cube, lambda name: objects.cube(name, CUBE_HALF, objects.COLOURS[name.split("_")[0]]), spots)
+            Movable(
+                cube, lambda name: objects.cube(name, CUBE_HALF, objects.COLOURS[name.split("_")[0]]), spots
+            )
             for cube in ORDER
         ]
 
     def fixtures(self) -> list[Fixture]:
-        return [Fixture(CONTAINER, lambda name: objects.Container(name, CONTAINER_INNER, CONTAINER_HEIGHT), CONTAINER_POS)]
+        return [
+            Fixture(
+                CONTAINER,
+                lambda name: objects.Container(name, CONTAINER_INNER, CONTAINER_HEIGHT),
+                CONTAINER_POS,
+            )
+        ]
 
     def build_subtasks(self) -> list[Subtask]:
         return [s for cube in ORDER for s in container_subtasks(cube, CONTAINER, EXTENTS)]
 
     def failed(self, world) -> bool:
         # red went in while green was not there: the wrong order
-        return world.inside("red_cube", CONTAINER, EXTENTS) and not world.inside("green_cube", CONTAINER, EXTENTS)
+        return world.inside("red_cube", CONTAINER, EXTENTS) and not world.inside(
+            "green_cube", CONTAINER, EXTENTS
+        )
 
     def make_expert(self, world, seed, output_max) -> Expert:
         rim = world.table_top + CONTAINER_HEIGHT
@@ -55,8 +65,12 @@ class PickTwoCubes(Task):
             return lambda w: w.pos(CONTAINER) + offset
 
         skills = [
-            PickPlace(cube, release_at(cube), placed=lambda w, c=cube: w.inside(c, CONTAINER, EXTENTS),
-                      clearance=lambda w: rim + 2 * CUBE_HALF)
+            PickPlace(
+                cube,
+                release_at(cube),
+                placed=lambda w, c=cube: w.inside(c, CONTAINER, EXTENTS),
+                clearance=lambda w: rim + 2 * CUBE_HALF,
+            )
             for cube in ORDER
         ]
         return Expert(world, skills, Servo(output_max), seed)

@@ -35,7 +35,9 @@ class TableCleanup(Task):
         # ~20 cm long along the finger axis and hit the wall when grasping closer cubes
         spots = Placement(x=(-0.14, 0.14), y=(-0.26, -0.03))
         return [
-            Movable(cube, lambda name: objects.cube(name, CUBE_HALF, objects.COLOURS[name.split("_")[0]]), spots)
+            Movable(
+                cube, lambda name: objects.cube(name, CUBE_HALF, objects.COLOURS[name.split("_")[0]]), spots
+            )
             for cube in CUBES
         ]
 
@@ -61,8 +63,12 @@ class TableCleanup(Task):
 
         extents = np.array([*BIN_INNER, BIN_HEIGHT / 2])
         skills = [
-            PickPlace(cube, release_at(cube), placed=lambda w, c=cube: w.inside(c, BIN, extents),
-                      clearance=lambda w: bin_top + 2 * CUBE_HALF)
+            PickPlace(
+                cube,
+                release_at(cube),
+                placed=lambda w, c=cube: w.inside(c, BIN, extents),
+                clearance=lambda w: bin_top + 2 * CUBE_HALF,
+            )
             for cube in CUBES
         ]
         return Expert(world, skills, servo, seed)
