@@ -16,7 +16,7 @@ from pathlib import Path
 
 from moedp.evaluation.records import EVAL_FILE
 from moedp.report.runs import read_run
-from moedp.run_folder import CONTROL_FILE, LATEST, SKILL_MAP_FILE, RunFolder
+from moedp.run_folder import CONTROL_FILE, LATEST, SKILL_MAP_FILE, SUMMARY_FILE, RunFolder
 from moedp.sweep.auto_moe import BEST_FILE, is_trial
 from moedp.sweep.grid import final_eval_dir
 
@@ -71,7 +71,7 @@ def export_runs(root: str | Path, to: str | Path, say: Callable[[str], None] = p
     line per run skipped and why."""
     root, to = Path(root), Path(to)
     done = Export()
-    for marker in sorted(root.rglob("summary.json")):  # a run folder (checkpoints hold config.json too)
+    for marker in sorted(root.rglob(SUMMARY_FILE)):  # a run folder (checkpoints hold config.json too)
         run = marker.parent
         progress = json.loads(marker.read_text())
         trial = is_trial(run)
@@ -92,7 +92,7 @@ def export_runs(root: str | Path, to: str | Path, say: Callable[[str], None] = p
             done.copied += 1
         # runs from before summary.json carried the wall time: keep the one the report found in
         # the checkpoint, which is not exported
-        summary = to / run.relative_to(root) / "summary.json"
+        summary = RunFolder(to / run.relative_to(root)).summary_path
         data = json.loads(summary.read_text())
         if data.get("wall_seconds") is None and (wall := read_run(run).wall_seconds) is not None:
             data["wall_seconds"] = round(wall, 1)

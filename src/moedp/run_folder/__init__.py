@@ -43,6 +43,7 @@ if TYPE_CHECKING:  # imported where used: reading a run's paths needs none of th
     from moedp.training.config import TrainConfig
 
 CONFIG_FILE = "config.json"
+SUMMARY_FILE = "summary.json"  # training progress, rewritten at each checkpoint
 SKILL_MAP_FILE = "skill_map.json"  # the format: moedp.skills.skill_map
 CONTROL_FILE = "control.json"  # RUN/control/<name>/: what moedp control found (moedp.control.rollout)
 BEST, LATEST = (
@@ -95,7 +96,7 @@ class RunFolder:
 
     @property
     def summary_path(self) -> Path:
-        return self.path / "summary.json"
+        return self.path / SUMMARY_FILE
 
     @property
     def metrics_path(self) -> Path:
