@@ -690,7 +690,7 @@ def test_demo_context_shows_the_green_cube_placed_while_red_goes_first(two_demos
 
     # red first: pick_red_cube is commanded with nothing done; in its demos green is already in
     shown = context.view(first, 2, [False] * 4)
-    green, red = slice(0, 10), slice(10, 20)
+    red = slice(10, 20)  # the red cube's features; green's are 0:10
     np.testing.assert_array_equal(shown["object"][red], first["object"][red])  # the real red cube
     assert not np.allclose(shown["object"][0:3], first["object"][0:3])
     pick_red_steps = context.demo_obs["object"][context.rows[2]]

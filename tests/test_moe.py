@@ -168,11 +168,11 @@ def per_expert_layout(layer: MoE, prefix: str = "") -> dict[str, torch.Tensor]:
     """The layer's weights under the keys of the per-expert layout (nn.ModuleList of
     nn.Sequential(Linear, activation, Linear)) that checkpoints used before ExpertStack."""
     state = {f"{prefix}router.weight": layer.router.weight.detach().clone()}
-    for l in range(layer.experts.num_layers):
-        weight, bias = layer.experts.layer(l)
+    for index in range(layer.experts.num_layers):
+        weight, bias = layer.experts.layer(index)
         for i in range(layer.num_experts):
-            state[f"{prefix}experts.{i}.{2 * l}.weight"] = weight[i].detach().clone()
-            state[f"{prefix}experts.{i}.{2 * l}.bias"] = bias[i].detach().clone()
+            state[f"{prefix}experts.{i}.{2 * index}.weight"] = weight[i].detach().clone()
+            state[f"{prefix}experts.{i}.{2 * index}.bias"] = bias[i].detach().clone()
     return state
 
 

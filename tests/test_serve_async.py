@@ -83,7 +83,7 @@ def test_a_slow_policy_is_hidden_behind_the_queue_and_its_chunk_is_aligned(polic
     assert stalled <= len(taken)  # at most the odd step per chunk when the loop ran late
 
 
-def test_the_cli_checks_prefetch_against_the_runs_horizon_before_loading(run_dir):
+def test_the_cli_checks_prefetch_against_the_runs_horizon_before_loading(run_dir):  # noqa: F811 (a fixture)
     from moedp.cli import main as moedp
 
     with pytest.raises(

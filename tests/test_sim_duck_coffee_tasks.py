@@ -123,7 +123,7 @@ def test_coffee_scene_pod_in_closed_drawer_lid_closed_and_observed():
         poses = []
         for seed in (0, 1):
             obs, info = env.reset(seed=seed)
-            world, drawer, machine = env.world, Drawer(), CoffeeMachine()
+            world, drawer = env.world, Drawer()
             labels = [name for name, _ in env.object_layout]
             assert labels[-2:] == ["coffee_machine_lid_hinge", "drawer_slide"]
             assert np.allclose(obs["object"][-2:], 0.0, atol=1e-6)

@@ -340,7 +340,6 @@ class Trainer:
 
     # -- the loop ----------------------------------------------------------------------------------
     def fit(self, until_step: int | None = None) -> dict[str, Any]:
-        cfg = self.config
         stop = self.total_steps if until_step is None else min(until_step, self.total_steps)
         bar = progress_bar(
             total=self.total_steps, initial=self.step, desc="train", unit="step", disable=not self.is_main
