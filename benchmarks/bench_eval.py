@@ -1,6 +1,7 @@
 """Wall time of an evaluation: N nominal + N disturbed episodes with a tiny untrained policy.
 
-    python benchmarks/bench_eval.py [--task table_cleanup] [--episodes 50] [--workers 2] [--max-episode-steps K]
+    python benchmarks/bench_eval.py [--task table_cleanup] [--episodes 50] [--workers 2]
+        [--max-episode-steps K]
 
 An untrained policy never succeeds, so every episode runs to the horizon: the worst case.
 Prints figures; asserts nothing.

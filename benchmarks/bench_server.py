@@ -12,7 +12,8 @@ authenticated attackers (each its own process) sending expensive messages as fas
 answers them: issue 45's 7.9 MiB of 2.75 M one-letter strings, alternating with the costliest
 shape the header walk has to count (7.9 MiB of 15-entry lists, refused at MAX_OBJECTS values).
 
-    python benchmarks/bench_server.py [--repeats 50] [--threads 1] [--task table_cleanup] [--presets cpu_lowdim ...]
+    python benchmarks/bench_server.py [--repeats 50] [--threads 1] [--task table_cleanup]
+        [--presets cpu_lowdim ...]
     python benchmarks/bench_server.py --flood [--repeats 100] [--presets cpu_lowdim]
     python benchmarks/bench_server.py --decode-attack [--repeats 100] [--presets cpu_lowdim]
 """
@@ -141,9 +142,9 @@ def flood(policy: DiffusionPolicy, obs: dict, repeats: int) -> None:
             stop.set()
             attacker.join(30)
             print(
-                f"  while an {label} client sends {len(flood_message()) / 1e6:.1f} MB messages ({count} tries, "
-                f"{count / seconds:.1f}/s, all refused): {loaded[0]:.2f} / {loaded[1]:.2f} ms, "
-                f"p95 {loaded[1] / idle[1]:.2f}x idle",
+                f"  while an {label} client sends {len(flood_message()) / 1e6:.1f} MB messages ({count} "
+                f"tries, {count / seconds:.1f}/s, all refused): {loaded[0]:.2f} / {loaded[1]:.2f} ms, p95 "
+                f"{loaded[1] / idle[1]:.2f}x idle",
                 flush=True,
             )
         with PolicyClient(server.url, token="good") as client:
@@ -286,8 +287,8 @@ def main() -> None:
                 remote, transport = remote + times, transport + overheads
         lp, rp, tp = (np.percentile(x, [50, 95]) for x in (local, remote, transport))
         print(
-            f"{preset:<11} {lp[0]:>9.2f} / {lp[1]:>7.2f} {rp[0]:>7.2f} / {rp[1]:>6.2f} {rp[0] - lp[0]:>+15.2f} "
-            f"{tp[0]:>8.2f} / {tp[1]:>6.2f}",
+            f"{preset:<11} {lp[0]:>9.2f} / {lp[1]:>7.2f} {rp[0]:>7.2f} / {rp[1]:>6.2f} "
+            f"{rp[0] - lp[0]:>+15.2f} {tp[0]:>8.2f} / {tp[1]:>6.2f}",
             flush=True,
         )
 

@@ -88,8 +88,9 @@ def cli_section(src: Path) -> None:
     per_command = {name: seconds(["-m", "moedp", name, "--help"]) for name in COMMANDS}
     slowest = max(per_command, key=per_command.get)
     print(
-        f"cli: `moedp --help` {top:.2f} s; slowest `moedp COMMAND --help`: {slowest} {per_command[slowest]:.2f} s "
-        f"(all {len(per_command)} commands <= {per_command[slowest]:.2f} s); a bare interpreter starts in {bare:.2f} s"
+        f"cli: `moedp --help` {top:.2f} s; slowest `moedp COMMAND --help`: {slowest} "
+        f"{per_command[slowest]:.2f} s (all {len(per_command)} commands <= {per_command[slowest]:.2f} s); a "
+        f"bare interpreter starts in {bare:.2f} s"
     )
 
 
@@ -169,14 +170,16 @@ def inference_section(torch, args) -> None:
             diff = (actions[path] - actions[ref]).abs().max().item()
             cells.append(
                 f"{path[0]} {statistics.median(wall[path]) * 1e3:6.1f} ms wall / "
-                f"{statistics.median(cpu[path]) * 1e3:6.1f} CPU ({statistics.median(cpu[ref]) / statistics.median(cpu[path]):3.1f}x)"
+                f"{statistics.median(cpu[path]) * 1e3:6.1f} CPU "
+                f"({statistics.median(cpu[ref]) / statistics.median(cpu[path]):3.1f}x)"
                 + (f" max |action diff| {diff:.1e}" if path != ref else "")
             )
         print(f"  {label:32s} " + " | ".join(cells), flush=True)
         use(paths_here[1])
         products, profiled = matrix_product_share(torch, policy, obs, args.calls)
         print(
-            f"  {'':32s} fast fp32 chunk profiled: matrix products {products * 1e3:5.1f} of {profiled * 1e3:5.1f} ms",
+            f"  {'':32s} fast fp32 chunk profiled: matrix products "
+            f"{products * 1e3:5.1f} of {profiled * 1e3:5.1f} ms",
             flush=True,
         )
 
@@ -287,27 +290,31 @@ def training_section(torch, args, core_gflops: dict[str, float]) -> None:
             gflop = step.flops() / 1e9
             parts = ", ".join(f"{k} {statistics.median(v) * 1e3:.1f}" for k, v in step.parts.items())
             print(
-                f"  {method:7s} {precision} {rate:6.2f} steps/s wall, {rate_cpu:6.2f} CPU ({1e3 / rate_cpu:6.1f} ms CPU; "
-                f"wall: {parts} ms) | {gflop:.2f} GFLOP/step -> {gflop * rate_cpu:5.1f} GFLOP/s = "
-                f"{100 * gflop * rate_cpu / core_gflops[precision]:3.0f} % of the core's {precision} matmul | "
-                f"{args.budget:,} steps: {args.budget / rate_cpu / 60:5.1f} min of a core",
+                f"  {method:7s} {precision} {rate:6.2f} steps/s wall, {rate_cpu:6.2f} CPU "
+                f"({1e3 / rate_cpu:6.1f} ms CPU; wall: {parts} ms) | {gflop:.2f} GFLOP/step -> "
+                f"{gflop * rate_cpu:5.1f} GFLOP/s = {100 * gflop * rate_cpu / core_gflops[precision]:3.0f} % "
+                f"of the core's {precision} matmul | {args.budget:,} steps: "
+                f"{args.budget / rate_cpu / 60:5.1f} min of a core",
                 flush=True,
             )
         for precision in args.precisions:
             print(
-                f"  {precision}: MoE-DP / DP step time {medians['dp', precision] / medians['moe_dp', precision]:.3f} (CPU time)"
+                f"  {precision}: MoE-DP / DP step time "
+                f"{medians['dp', precision] / medians['moe_dp', precision]:.3f} (CPU time)"
             )
         if "fp32" in args.precisions and "bf16" in args.precisions:
             for method in ("dp", "moe_dp"):
                 print(
-                    f"  {method}: bf16 / fp32 steps/s {medians[method, 'bf16'] / medians[method, 'fp32']:.2f}x (CPU time)"
+                    f"  {method}: bf16 / fp32 steps/s "
+                    f"{medians[method, 'bf16'] / medians[method, 'fp32']:.2f}x (CPU time)"
                 )
 
 
 def threads_section(torch, args) -> None:
     steps = {method: TrainStep(torch, method, args) for method in ("dp", "moe_dp")}
     print(
-        f"threads: cpu_lowdim steps/s with 1 and 2 torch threads, alternating {args.seconds:.0f}-s windows; {load()}"
+        "threads: cpu_lowdim steps/s with 1 and 2 torch threads, "
+        f"alternating {args.seconds:.0f}-s windows; {load()}"
     )
     for method, step in steps.items():
         rate = {}
@@ -315,7 +322,8 @@ def threads_section(torch, args) -> None:
             torch.set_num_threads(threads)
             rate[threads] = steps_per_second(step, args.seconds)[0]
         print(
-            f"  {method:7s} 1 thread {rate[1]:6.2f}, 2 threads {rate[2]:6.2f} steps/s -> {rate[2] / rate[1]:.2f}x",
+            f"  {method:7s} 1 thread {rate[1]:6.2f}, 2 threads "
+            f"{rate[2]:6.2f} steps/s -> {rate[2] / rate[1]:.2f}x",
             flush=True,
         )
     torch.set_num_threads(1)
@@ -394,9 +402,9 @@ def train_cli_section(args) -> None:
         variants.insert(0, (f"baseline {args.baseline_src}", args.baseline_src, ["--set", "threads=1"]))
     rates, totals = train_runs(variants, common, 32, args.train_rounds)
     print(
-        f"train_cli: moedp train --preset cpu_image --policy {args.method} on {args.dataset}, {args.train_steps} steps, "
-        f"eval off, median of {args.train_rounds} alternating rounds; steps/s from metrics.jsonl after the first "
-        f"window; {load()}"
+        f"train_cli: moedp train --preset cpu_image --policy {args.method} on {args.dataset}, "
+        f"{args.train_steps} steps, eval off, median of {args.train_rounds} alternating rounds; steps/s from "
+        f"metrics.jsonl after the first window; {load()}"
     )
     base = rates[variants[0][0]]
     for label, _, _ in variants:

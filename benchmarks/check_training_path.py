@@ -128,7 +128,10 @@ def main() -> int:
                 f"{'' if first_diff is None else f' (first difference at step {first_diff})'}; "
                 f"largest relative difference per logged loss: "
                 + ", ".join(f"{k[6:]} {v:.2e}" for k, v in worst.items())
-                + f"; final loss new {new[-1]['train/loss']:.6f} old {old[-1]['train/loss']:.6f} -> {'OK' if ok else 'DIFFERENT'}",
+                + (
+                    f"; final loss new {new[-1]['train/loss']:.6f} old {old[-1]['train/loss']:.6f} "
+                    f"-> {'OK' if ok else 'DIFFERENT'}"
+                ),
                 flush=True,
             )
     return 1 if failed else 0

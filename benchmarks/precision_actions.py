@@ -4,7 +4,8 @@ noise, sampled once in each precision. Prints the largest and mean absolute diff
 action's own units and relative to each action dimension's range in the data.
 
     python benchmarks/precision_actions.py results/cpu_lowdim/pick_two_cubes/moe_dp/seed0 \\
-        results/cpu_lowdim/pick_two_cubes/dp/seed0 [--windows 512] [--batch 64] [--dataset data/pick_two_cubes.hdf5]
+        results/cpu_lowdim/pick_two_cubes/dp/seed0 [--windows 512] [--batch 64] \\
+        [--dataset data/pick_two_cubes.hdf5]
 
 --dataset: the run's demo file where it is now (committed runs store the path they trained from).
 """

@@ -67,7 +67,8 @@ def main() -> None:
         "Small low-dim policies for `moedp demo`, trained by the project (EMA weights of the final",
         "checkpoint, stored as float16). Regenerate with `scripts/bundle_demo_weights.py`.",
         "",
-        "| policy | task | preset | seed | steps | final evaluation (success) | recovered (of fired) | evaluated on |",
+        "| policy | task | preset | seed | steps | final evaluation "
+        "(success) | recovered (of fired) | evaluated on |",
         "| --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for name, i in info.items():

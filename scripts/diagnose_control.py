@@ -274,7 +274,8 @@ def phase_summary(episodes: list[dict], order: list[str]) -> list[dict]:
                 "calls": len(calls),
                 "closest_eef_distance_median": float(np.nanmedian(closest)),
                 "closest_eef_distance_other_objects_median": float(np.nanmedian(others)) if others else None,
-                "first_grasped": grasped,  # episodes by the first object held while this subtask was commanded
+                # episodes by the first object held while this subtask was commanded
+                "first_grasped": grasped,
                 "nn_object_median": median(calls, "nn_object"),
                 "nn_commanded_object_median": median(calls, "nn_commanded_object"),
                 "nn_other_objects_median": median(calls, "nn_other_objects"),
@@ -308,10 +309,10 @@ def _count(values) -> dict:
 def markdown_table(diagnoses: list[dict]) -> str:
     """One row per (order, expert choice, commanded subtask): the figures of `phase_summary`."""
     header = (
-        "| order | expert choice | success | commanded subtask | done | closest gripper-commanded object (cm) | "
-        "closest gripper-other object (cm) | first object held | NN object slots | NN commanded object | "
-        "NN other objects | NN object slots, any subtask | free router's top-1 in this phase | "
-        "free top-k meets forced |"
+        "| order | expert choice | success | commanded subtask | done | closest gripper-commanded object "
+        "(cm) | closest gripper-other object (cm) | first object held | NN object slots | NN commanded "
+        "object | NN other objects | NN object slots, any subtask | free router's top-1 in this phase | free "
+        "top-k meets forced |"
     )
     lines = [header, "|" + " --- |" * 14]
 

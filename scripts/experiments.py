@@ -2,7 +2,8 @@
 `table1` and `ablation` are grids run by `moedp sweep` (Ray Tune; `RAY_ADDRESS` for a cluster).
 
     python scripts/experiments.py table1 --tasks table_cleanup pick_two_cubes --seeds 0 1 2
-        [--methods moe_dp dp dp_mlp dp_mlp_wide] [--root runs/cpu_lowdim] [--data data] [--demos 100] [--episodes 50]
+        [--methods moe_dp dp dp_mlp dp_mlp_wide] [--root runs/cpu_lowdim] [--data data] [--demos 100]
+        [--episodes 50]
         [--conditions both] [--eval-every N] [--set key=value ...]
     python scripts/experiments.py ablation --tasks hammer_cleanup table_cleanup --seeds 0 1 2
         [--variants LE L E N] [same options]
@@ -10,10 +11,12 @@
         [--seeds 0] [--episodes 10] [--controller oracle] [--expert-choice shares|masked|masked_top1]
         [--context real|demo]
     python scripts/experiments.py automoe --tasks table_cleanup kitchen_cleanup --seeds 0 1 2
-        [--variants chosen adaptive] [--root runs/automoe] [--reference runs/cpu_lowdim] [--samples 16] [--rung-steps 2000] [--rungs 4]
+        [--variants chosen adaptive] [--root runs/automoe] [--reference runs/cpu_lowdim] [--samples 16]
+        [--rung-steps 2000] [--rungs 4]
         [--score-top 3] [--score-episodes 20] [same options as table1]
     python scripts/experiments.py export --root runs/cpu_lowdim --to results/cpu_lowdim   # = moedp export
-    moedp report results/cpu_lowdim --controls results/control_remedies --automoe results/automoe --out docs/results.md --notes results/NOTES.md --overwrite
+    moedp report results/cpu_lowdim --controls results/control_remedies --automoe results/automoe \\
+        --out docs/results.md --notes results/NOTES.md --overwrite
 
 Every stage is skipped when its output exists and resumed when it was interrupted, so a
 command can be run again and again on a machine that may stop at any moment. Per (task,
@@ -140,7 +143,8 @@ def control(args: argparse.Namespace) -> None:
                 )
             summary = json.loads((out / CONTROL_FILE).read_text())["summary"]
             print(
-                f"{task} seed{seed} {args.controller} {args.order}: {summary['successes']}/{summary['episodes']}"
+                f"{task} seed{seed} {args.controller} {args.order}: "
+                f"{summary['successes']}/{summary['episodes']}"
             )
 
 
@@ -225,7 +229,8 @@ def export(args: argparse.Namespace) -> None:
     """`moedp export`: the runs' small JSON files and float16 EMA weights, for committing."""
     done = export_runs(args.root, args.to)
     print(
-        f"copied {done.copied} files from {args.root} to {args.to}; {done.weights} runs there have kept weights"
+        f"copied {done.copied} files from {args.root} to "
+        f"{args.to}; {done.weights} runs there have kept weights"
     )
 
 

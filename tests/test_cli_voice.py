@@ -1,7 +1,7 @@
-"""One CLI voice (issue 44, item 4): every command answers a wrong option value with exit status 2
-and one line `moedp COMMAND: error: ...` in under a second of CPU time, before anything loads, writing nothing;
-suggestions for typos; --print-config; help on every option; plain progress lines off a terminal.
-Real subprocesses of `python -m moedp` in an empty working folder."""
+"""One CLI voice (issue 44, item 4): every command answers a wrong option value with exit status 2 and
+one line `moedp COMMAND: error: ...` in under a second of CPU time, before anything loads, writing
+nothing; suggestions for typos; --print-config; help on every option; plain progress lines off a
+terminal. Real subprocesses of `python -m moedp` in an empty working folder."""
 
 from __future__ import annotations
 

@@ -111,7 +111,7 @@ def test_the_script_writes_a_diagnosis_of_both_orders(tmp_path):
         assert d["matches_control_run"] is None  # no `moedp control` result to compare with
     table = (out / "table.md").read_text()
     assert (
-        "| pick_red_cube > place_red_cube > pick_green_cube > place_green_cube | shares | 0/1 | pick_red_cube |"
-        in table
+        "| pick_red_cube > place_red_cube > pick_green_cube "
+        "> place_green_cube | shares | 0/1 | pick_red_cube |" in table
     )
     assert (out / "distance-shares.png").stat().st_size > 1000

@@ -270,7 +270,8 @@ def test_a_full_disk_during_a_checkpoint_keeps_the_last_one_and_leaves_no_partia
         latest = run / "checkpoints" / "latest"
         assert said(train_argv(demos, run, "--max-train-steps", "6"), capsys) == (
             1,
-            f"{latest}: could not write the checkpoint (No space left on device); the partial one was removed, "
+            f"{latest}: could not write the checkpoint (No space "
+            "left on device); the partial one was removed, "
             "latest (step 2) is kept",
         )
         assert not list(run.rglob("*.tmp")) and sorted(p.name for p in (run / "checkpoints").iterdir()) == [

@@ -112,7 +112,7 @@ def test_resume_refuses_a_conflicting_seed_or_set(tmp_path, dataset):
     )
 
 
-# --- a resume from a damaged or edited run folder: one line naming the file and key, nothing changed ---------
+# --- a resume from a damaged or edited run folder: one line naming the file and key, nothing changed ---
 
 
 def _edit_json(relative: str, change):

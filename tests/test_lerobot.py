@@ -322,8 +322,9 @@ def _train(lerobot_dir, run, *sets):
     [
         (
             ['policy.encoder.cameras=["front_image"]'],
-            r"info\.json: policy.encoder.cameras key 'front_image' is not one of this dataset's cameras; it offers "
-            r"top_image \(observation.images.top\), wrist_image \(observation.images.wrist\), state \(observation.state\)",
+            r"info\.json: policy.encoder.cameras key 'front_image' is not one of this dataset's cameras; it "
+            r"offers top_image \(observation.images.top\), wrist_image \(observation.images.wrist\), state "
+            r"\(observation.state\)",
         ),
         (
             ['policy.encoder.lowdim={"joints": -1}'],

@@ -20,7 +20,8 @@ BUNDLED = __import__("moedp.apps.demo", fromlist=["BUNDLED"]).BUNDLED
 def _cpuinfo(tmp_path, name: str, flags: str) -> str:
     path = tmp_path / name
     path.write_text(
-        f"processor\t: 0\nflags\t\t: fpu sse2 avx2 {flags}\n\nprocessor\t: 1\nflags\t\t: fpu sse2 avx2 {flags}\n"
+        "processor\t: 0\nflags\t\t: fpu sse2 avx2 "
+        f"{flags}\n\nprocessor\t: 1\nflags\t\t: fpu sse2 avx2 {flags}\n"
     )
     return str(path)
 

@@ -223,8 +223,8 @@ def test_control_results_are_read_from_the_run_they_steered(tmp_path):
     ) == rows[0]
     # how far the episodes got in the commanded order: 2, 1, 0 (wrong first subtask) and 0 of 2
     assert (
-        "| pick_two_cubes | oracle | masked | demo | pick_red → pick_green | no | 7/10 | 0.8 of 2 | 100 % | 7/10 / 6/10 |"
-        in rows[1]
+        "| pick_two_cubes | oracle | masked | demo | pick_red → "
+        "pick_green | no | 7/10 | 0.8 of 2 | 100 % | 7/10 / 6/10 |" in rows[1]
     )
 
 

@@ -207,8 +207,8 @@ def test_a_root_whose_run_was_trained_otherwise_is_refused(tmp_path):
     run = tmp_path / "runs" / "table_cleanup" / "dp" / "seed0"
     env = {**os.environ, "PYTHONPATH": SRC}
     code = (
-        "import json, sys; from moedp.sweep.grid import SweepSpec; "
-        "s = SweepSpec(tasks=['table_cleanup'], methods=['dp'], seeds=[0], root=sys.argv[1], data=sys.argv[1]); "
+        "import json, sys; from moedp.sweep.grid import SweepSpec; s = SweepSpec(tasks=['table_cleanup'], "
+        "methods=['dp'], seeds=[0], root=sys.argv[1], data=sys.argv[1]); "
         "print(json.dumps(s.train_config('table_cleanup', 'dp', 0)))"
     )
     made = subprocess.run(

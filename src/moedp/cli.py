@@ -105,7 +105,9 @@ def build_parser(full: Iterable[str] = COMMANDS) -> argparse.ArgumentParser:
     imported and their arguments added (all by default)."""
     parser = Parser(
         prog="moedp",
-        description="Mixture-of-Experts enhanced Diffusion Policy: tasks, training, evaluation, analysis, control.",
+        description=(
+            "Mixture-of-Experts enhanced Diffusion Policy: tasks, training, evaluation, analysis, control."
+        ),
         epilog="Errors: exit status 2 for a command line that cannot work as given (checked before anything "
         "loads), 1 for work that failed.",
     )

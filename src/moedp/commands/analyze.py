@@ -53,13 +53,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--timelines",
         type=non_negative,
         default=DEFAULT_TIMELINES,
-        help=f"timeline PNGs per record: the first K demos and K episodes per condition (default {DEFAULT_TIMELINES})",
+        help=(
+            f"timeline PNGs per record: the first K demos and K episodes per condition "
+            f"(default {DEFAULT_TIMELINES})"
+        ),
     )
     parser.add_argument(
         "--share-threshold",
         type=share,
         default=DEFAULT_SHARE_THRESHOLD,
-        help=f"skill map: keep experts with at least this share of a subtask (default {DEFAULT_SHARE_THRESHOLD})",
+        help=(
+            f"skill map: keep experts with at least this share of a subtask "
+            f"(default {DEFAULT_SHARE_THRESHOLD})"
+        ),
     )
     parser.add_argument("--video", action="store_true", help="also re-run episodes and write overlay videos")
     parser.add_argument(

@@ -215,7 +215,8 @@ def run(args: argparse.Namespace) -> int:
     fallbacks = ", ".join(f"{k} {v}" for k, v in s["fallbacks"].items()) or "none"
     print(
         f"{args.controller} control, order {' -> '.join(report['order'])}: {s['successes']}/{s['episodes']} "
-        f"in the commanded order (task goal reached: {s['task_successes']}); fallbacks to the router: {fallbacks}"
+        f"in the commanded order (task goal reached: {s['task_successes']}); fallbacks to the router: "
+        f"{fallbacks}"
     )
     videos = [e["video"] for e in done.result.episodes if e.get("video")]
     print(

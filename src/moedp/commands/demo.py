@@ -1,4 +1,5 @@
-"""`moedp demo`: the bundled DP and MoE-DP (or your runs) side by side: videos, timeline, success table (moedp.apps.demo)."""
+"""`moedp demo`: the bundled DP and MoE-DP (or your runs) side by side: videos, timeline, success
+table (moedp.apps.demo)."""
 
 from __future__ import annotations
 

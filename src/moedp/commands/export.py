@@ -40,6 +40,7 @@ def run(args: argparse.Namespace) -> int:
 
     done = export_runs(args.root, args.to)
     print(
-        f"copied {done.copied} files from {args.root} to {args.to}; {done.weights} runs there have kept weights"
+        f"copied {done.copied} files from {args.root} to "
+        f"{args.to}; {done.weights} runs there have kept weights"
     )
     return 0

@@ -59,7 +59,8 @@ def run(args: argparse.Namespace) -> int:
     print(f"{args.file} {demo}: max |stored obs - obs recomputed from states|")
     for key, value in deviation.items():
         print(
-            f"  {key:28s} {value:.3g}{'  (mean |pixel diff| of the worst frame)' if is_image_key(key) else ''}"
+            f"  {key:28s} "
+            f"{value:.3g}{'  (mean |pixel diff| of the worst frame)' if is_image_key(key) else ''}"
         )
     if args.video is not None:
         print(f"wrote {args.video}")

@@ -18,10 +18,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.description = (
         "Train and evaluate every (task, method, seed) cell as a Ray Tune trial, into ordinary run folders "
         "ROOT/<task>/<method>/seed<k> (moedp report ROOT reads them; eval/final holds each cell's evaluation "
-        "of its last weights). Local: one trial per --cpus-per-trial cores of this machine. Cluster: start Ray "
-        "with `ray start`, set RAY_ADDRESS, run the same command (ROOT and --data on storage every node sees). "
-        "Run the same command again after a kill: finished cells are kept, the others resume where they "
-        "stopped; a failed cell is retried --retries times, then recorded in ROOT/sweeps/<name>/results.json."
+        "of its last weights). Local: one trial per --cpus-per-trial cores of this machine. Cluster: start "
+        "Ray with `ray start`, set RAY_ADDRESS, run the same command (ROOT and --data on storage every node "
+        "sees). Run the same command again after a kill: finished cells are kept, the others resume where "
+        "they stopped; a failed cell is retried --retries times, then recorded in "
+        "ROOT/sweeps/<name>/results.json."
     )
     parser.add_argument("--tasks", nargs="+", required=True, help="simulation tasks (moedp tasks)")
     parser.add_argument(
@@ -98,9 +99,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     auto = parser.add_argument_group(
         "--auto-moe",
         "instead of a grid, choose one task's MoE settings (num_experts, top_k, load_balance_weight, "
-        "entropy_weight) by ASHA on valid/loss: MoE-DP runs in ROOT/auto_moe/<task>/<trial>, the winner's settings "
-        "in ROOT/auto_moe/<task>/best.set for `moedp train --set-file`; with --score-top K the K lowest losses are "
-        "evaluated in closed loop (--episodes, --condition, --max-episode-steps) and the best success wins",
+        "entropy_weight) by ASHA on valid/loss: MoE-DP runs in ROOT/auto_moe/<task>/<trial>, the winner's "
+        "settings in ROOT/auto_moe/<task>/best.set for `moedp train --set-file`; with --score-top K the K "
+        "lowest losses are evaluated in closed loop (--episodes, --condition, --max-episode-steps) and the "
+        "best success wins",
     )
     auto.add_argument(
         "--auto-moe", action="store_true", help="search the MoE settings of the one --tasks value"
@@ -176,7 +178,8 @@ def run(args: argparse.Namespace) -> int:
     print(f"{done} of {len(rows)} cells done; results in {spec.experiment_dir / RESULTS_FILE}")
     if done < len(rows):
         print(
-            "moedp sweep: run the same command again to retry the failed cells and continue the unfinished ones"
+            "moedp sweep: run the same command again to retry "
+            "the failed cells and continue the unfinished ones"
         )
         return 1
     return 0
@@ -248,7 +251,8 @@ def run_auto_moe(args: argparse.Namespace) -> int:
     print(f"results in {spec.experiment_dir / 'results.json'}")
     if best is None:
         print(
-            "moedp sweep --auto-moe: no configuration reported a validation loss; run the same command again to retry"
+            "moedp sweep --auto-moe: no configuration reported a "
+            "validation loss; run the same command again to retry"
         )
         return 1
     print(f"wrote {best}: moedp train --task {spec.task} --set-file {best} --out RUN")

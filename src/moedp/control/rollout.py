@@ -1,4 +1,5 @@
-"""Controlled rollouts (`moedp control`): a trained MoE-DP run under a controller that commands a subtask order.
+"""Controlled rollouts (`moedp control`): a trained MoE-DP run under a controller that commands a
+subtask order.
 
     moedp control --run runs/NAME --controller oracle|terminal|vlm --order "3,4,1,2" [--episodes 10]
                   [--workers 2] [--checkpoint best] [--condition nominal] [--vlm-url URL --vlm-model M]

@@ -2,7 +2,8 @@
 
 While the episode plays, type a line and press Enter:
     3  or  place_red_cube     run that subtask next (its skill-map experts are forced until it is done)
-    e5                        force expert 5 (0-based, as in routing.npz and skill_map.json) until the next line
+    e5                        force expert 5 (0-based, as in routing.npz and skill_map.json) until
+                              the next line
     r                         let the router decide again
     ?                         this help
 Nothing typed means the router decides. The current camera view is written to a PNG file at
@@ -163,7 +164,8 @@ class TerminalController(SkillController):
 
 
 def build(setup) -> TerminalController:
-    """The registered builder (moedp.control.registry): the camera view goes to --frame, else OUT/frame.png."""
+    """The registered builder (moedp.control.registry): the camera view goes to --frame, else
+    OUT/frame.png."""
     return TerminalController(
         setup.skills,
         setup.order,

@@ -373,8 +373,8 @@ def summarisation_messages(
         text_part(
             f"A robot arm runs a learned policy made of {skills.num_experts} experts; a router activates one "
             f"expert at a time. Task: {task_description}\nIts skills (subtasks), numbered: "
-            f"{describe_subtasks(subtask_names)}.\nBelow are frames of one demonstration in the training order, "
-            "each labelled with the skill in progress and the expert the router activated."
+            f"{describe_subtasks(subtask_names)}.\nBelow are frames of one demonstration in the "
+            "training order, each labelled with the skill in progress and the expert the router activated."
         )
     ]
     for f in frames:
@@ -388,9 +388,9 @@ def summarisation_messages(
         ]
     parts.append(
         text_part(
-            "Write a concise knowledge base for a planner that will see one image at a time: for every skill, "
-            "what the scene looks like while it is in progress and once it is finished, and what must be true "
-            "before it can start. Use the skill names exactly as given."
+            "Write a concise knowledge base for a planner that will see one image at a time: for every "
+            "skill, what the scene looks like while it is in progress and once it is finished, and what must "
+            "be true before it can start. Use the skill names exactly as given."
         )
     )
     return [{"role": "user", "content": parts}]
@@ -465,9 +465,10 @@ def execution_messages(
     )
     steps = "; ".join(f"{k + 1}) {name}" for k, name in enumerate(goal))
     user = (
-        f"Goal: do the skills in exactly this order: {steps}.\nSkills: {describe_subtasks(subtask_names)}.\n"
-        f"Your previous choice: {previous or 'none yet'}.\nThe image shows the scene now. Decide which skills "
-        "of the goal are finished and which one must run now. Answer with JSON only: "
+        f"Goal: do the skills in exactly this order: {steps}.\nSkills: "
+        f"{describe_subtasks(subtask_names)}.\nYour previous choice: {previous or 'none yet'}.\n"
+        "The image shows the scene now. Decide which skills of the goal are finished and which one must "
+        "run now. Answer with JSON only: "
         '{"subtask": "<skill name>"}, or {"subtask": "done"} when the whole goal is finished.'
     )
     return [

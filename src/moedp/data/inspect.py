@@ -143,8 +143,8 @@ def lerobot_summary(folder: str | Path) -> dict[str, Any]:
 def inspect_lerobot(folder: Path) -> list[str]:
     s = lerobot_summary(folder)
     lines = [
-        f"{s['path']}: {s['format']}, robot {s['robot_type']}, {s['demos']} episodes, {s['steps']} frames "
-        f"at {s['fps']:g} fps (length {s['length']['min']} / {s['length']['mean']:.1f} / {s['length']['max']} "
+        f"{s['path']}: {s['format']}, robot {s['robot_type']}, {s['demos']} episodes, {s['steps']} frames at "
+        f"{s['fps']:g} fps (length {s['length']['min']} / {s['length']['mean']:.1f} / {s['length']['max']} "
         "min/mean/max)",
         "features (-> moedp key when imported):",
     ]

@@ -6,7 +6,8 @@ A v3 folder (what `LeRobotDataset` writes and the Hub serves)::
     meta/stats.json, meta/tasks.parquet     statistics; task strings (pandas index) -> task_index
     meta/episodes/chunk-*/file-*.parquet    one row per episode: episode_index, length,
                                             data/chunk_index, data/file_index,
-                                            videos/<key>/{chunk_index, file_index, from_timestamp, to_timestamp}
+                                            videos/<key>/{chunk_index, file_index, from_timestamp,
+                                                          to_timestamp}
     data/chunk-*/file-*.parquet             one row per frame, many episodes per file: episode_index,
                                             frame_index, timestamp, action, observation.state, ...
     videos/<key>/chunk-*/file-*.mp4         many episodes per file, back to back (AV1 by default)
@@ -112,7 +113,8 @@ class LeRobotFolder:
         for key in ("fps", "features", "data_path"):
             if key not in self.info:
                 raise DatasetError(
-                    f"{info_path}: missing key {key!r}; a v3 info.json has fps, features, data_path, video_path"
+                    f"{info_path}: missing key {key!r}; a v3 info.json "
+                    "has fps, features, data_path, video_path"
                 )
         self.info_path = info_path
         self.fps = float(self.info["fps"])

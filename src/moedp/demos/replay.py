@@ -1,7 +1,8 @@
 """`moedp replay`: check a dataset by replaying its stored states, like robomimic's
 playback_dataset.py with states.
 
-    moedp replay data/hammer_cleanup.hdf5 --demo 0 --video demo0.mp4 [--overwrite] [--camera agentview] [--size 256]
+    moedp replay data/hammer_cleanup.hdf5 --demo 0 --video demo0.mp4 [--overwrite] [--camera agentview]
+        [--size 256]
 
 The env is rebuilt from the file's env_args; every stored state is set in turn and the
 observation recomputed from it. The largest difference from the stored observation, per

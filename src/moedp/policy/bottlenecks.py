@@ -3,8 +3,8 @@
 | kind | `PolicyConfig` field | layer | what it is |
 | --- | --- | --- | --- |
 | `none` | - | - | z' = z: Diffusion Policy |
-| `moe` | `moe` (`MoEConfig`) | `moe.MoE` | the routed Mixture of Experts (MoE-DP); routing, overrides, aux losses |
-| `dense` | `dense` (`DenseMlpConfig`) | `moe.DenseMlp` | one dense MLP d -> hidden -> d (the dp_mlp baselines) |
+| `moe` | `moe` (`MoEConfig`) | `moe.MoE` | the routed Mixture of Experts (MoE-DP) |
+| `dense` | `dense` (`DenseMlpConfig`) | `moe.DenseMlp` | one dense MLP d -> hidden -> d (dp_mlp) |
 
 A policy has at most one: the kind is the `PolicyConfig` field that is set. The field names are
 also the weights' name prefixes (`moe.`, `dense.`), so checkpoints keep loading. A method

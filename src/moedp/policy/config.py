@@ -154,7 +154,8 @@ class PolicyConfig:
             raise ValueError(f"moe.router must be 'linear' or 'mlp', got {self.moe.router!r}")
         if self.moe is not None and self.moe.load_balance_fraction not in ("argmax", "topk"):
             raise ValueError(
-                f"moe.load_balance_fraction must be 'argmax' or 'topk', got {self.moe.load_balance_fraction!r}"
+                "moe.load_balance_fraction must be 'argmax' or "
+                f"'topk', got {self.moe.load_balance_fraction!r}"
             )
 
     @property

@@ -8,7 +8,8 @@ Data flow of one prediction, top to bottom:
 
 With `config.moe = None` the MoE is skipped (z' = z): that is the DP baseline, the same class
 and the same code path otherwise. With `config.dense` set instead, z' = MLP(z), one dense MLP
-of the MoE's active width (the dp_mlp baseline: DP plus the MoE's extra compute, no routing). Training loss: L = L_diff + lambda L_load + beta L_entropy.
+of the MoE's active width (the dp_mlp baseline: DP plus the MoE's extra compute, no routing).
+Training loss: L = L_diff + lambda L_load + beta L_entropy.
 """
 
 from __future__ import annotations

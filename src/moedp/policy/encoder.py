@@ -134,7 +134,8 @@ class ObsEncoder(nn.Module):
             expected = (3, *self.config.image_size)
             if tuple(images.shape[2:]) != expected:
                 raise ValueError(
-                    f"observation {name!r}: expected images of shape {expected}, got {tuple(images.shape[2:])}"
+                    f"observation {name!r}: expected images of shape "
+                    f"{expected}, got {tuple(images.shape[2:])}"
                 )
             feats = encoder(images.reshape(b * t, *images.shape[2:]))
             features.append(feats.view(b, t, -1))

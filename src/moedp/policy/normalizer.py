@@ -36,7 +36,8 @@ class Normalizer(nn.Module):
             expected = getattr(self, _name(key, "min")).shape
             if lo.shape != expected or hi.shape != expected:
                 raise ValueError(
-                    f"normaliser statistics for {key!r}: expected shape {tuple(expected)}, got {tuple(lo.shape)}"
+                    f"normaliser statistics for {key!r}: expected "
+                    f"shape {tuple(expected)}, got {tuple(lo.shape)}"
                 )
             span = hi - lo
             flat = span < RANGE_EPS

@@ -100,7 +100,8 @@ def setting(runs: list[Run]) -> str:
         if run.is_adaptive:
             text += (
                 f"; adapting every {run.adaptive['every_steps']} steps (prune share "
-                f"{run.adaptive.get('prune_share', 0):g}, target entropy {run.adaptive.get('target_entropy')})"
+                f"{run.adaptive.get('prune_share', 0):g}, target entropy "
+                f"{run.adaptive.get('target_entropy')})"
             )
         starts.append(text)
     text = " / ".join(dict.fromkeys(starts))

@@ -10,8 +10,9 @@ each method's parameter counts, under both metrics — the
 paper's (best evaluation during training) and the last evaluation —, the auxiliary-loss
 ablation (Table V) where LE/L/E/N runs exist, with each variant's skill scores, the control
 results (Table IV) from RUN/control/*/control.json, the automatic MoE configuration
-against Table 2's where --automoe folders are given (moedp.report.automoe), a list of the runs behind them, and figures
-(Table I bars, ablation bars, learning curves) written to <out stem>_figures/ beside it.
+against Table 2's where --automoe folders are given (moedp.report.automoe), a list of the runs
+behind them, and figures (Table I bars, ablation bars, learning curves) written to <out
+stem>_figures/ beside it.
 --notes adds a hand-written file (the discussion): what comes before its line `<!-- more -->` (the
 answer, one short paragraph) right under the opening table, the rest under "## Notes" after the
 tables, so that the numbers come first; without the line, all of it under the opening table. An

@@ -98,7 +98,8 @@ def paired_markdown(a: list[Run], b: list[Run], labels: tuple[str, str]) -> list
         lines.append(
             "Not paired (no partner, or not evaluated yet): "
             + ", ".join(
-                f"{run.path} ({run.task}, {run.method}, seed {run.seed}{'' if run.evaluations else ', no evaluation'})"
+                f"{run.path} ({run.task}, {run.method}, seed "
+                f"{run.seed}{'' if run.evaluations else ', no evaluation'})"
                 for run in alone
             )
         )

@@ -2,7 +2,8 @@
 (in %), each with the seeds and episodes behind it, beside the paper's number for reference.
 
     headline_markdown        every method's averages on the same rows, beside the paper's on those rows
-    table1_markdown          DP (and the dense baselines) vs MoE-DP per (task, condition), plus the average rows (paper Tab. I / II)
+    table1_markdown          DP (and the dense baselines) vs MoE-DP per (task, condition), plus the
+                             average rows (paper Tab. I / II)
     parameters_markdown      total and active parameters of every method per task
     ablation_markdown        MoE-DP auxiliary-loss variants LE / L / E / N, plus the average rows (Tab. V)
     ablation_skills_markdown the router's split of the demos per variant (the ablation's discussion)
@@ -247,7 +248,8 @@ def table1_markdown(runs: list[Run], metric: str) -> list[str]:
                 if not rows:
                     continue
                 lines.append(
-                    f"| **{AVERAGE_LABEL[group]}** | {_rows_label(kind, rows)} | {_average_cells(rows, variants)} |"
+                    f"| **{AVERAGE_LABEL[group]}** | {_rows_label(kind, rows)} "
+                    f"| {_average_cells(rows, variants)} |"
                 )
         if averages:
             quoted = "; ".join(
@@ -453,9 +455,9 @@ def ablation_skills_markdown(runs: list[Run]) -> list[str]:
                 return statistics.fmean(getattr(s, name) for s in scores)
 
             lines.append(
-                f"| {preset} | {task} | {variant} | {len(scores)} | {avg('purity'):.2f} ({avg('purity_chance'):.2f}) "
-                f"| {avg('nmi'):.2f} | {avg('entropy'):.2f} | {avg('experts_used'):.1f} of {scores[0].num_experts} "
-                f"| {avg('busiest_share'):.2f} |"
+                f"| {preset} | {task} | {variant} | {len(scores)} | {avg('purity'):.2f} "
+                f"({avg('purity_chance'):.2f}) | {avg('nmi'):.2f} | {avg('entropy'):.2f} | "
+                f"{avg('experts_used'):.1f} of {scores[0].num_experts} | {avg('busiest_share'):.2f} |"
             )
     return lines + [""]
 
@@ -487,8 +489,8 @@ def control_markdown(controls: list[ControlResult]) -> list[str]:
         prefix = f"{c.prefix_done:.1f} of {len(c.order)}" if c.prefix_done is not None else "–"
         nominal = f"{100 * c.nominal:.0f} %" if c.nominal is not None else "–"
         lines.append(
-            f"| {c.task} | {c.controller} | {c.expert_choice} | {c.context} | {' → '.join(c.order)} | {seen} | "
-            f"{c.successes}/{c.episodes} | {prefix} | {nominal} | "
+            f"| {c.task} | {c.controller} | {c.expert_choice} | {c.context} | {' → '.join(c.order)} | {seen} "
+            f"| {c.successes}/{c.episodes} | {prefix} | {nominal} | "
             f"{f'{paper[0]}/10 / {paper[1]}/10' if paper else '–'} | `{'/'.join(c.run.parts[-3:])}` |"
         )
     return lines + [""]

@@ -2,19 +2,19 @@
 
 Methods (params -> result):
 
-    info      {}                                     -> observation keys/shapes, action_dim, n_obs_steps,
-                                                        n_action_steps, num_experts, skills
-    reset     {"seed": int | None}                   -> {}            new episode: forget the observations
-                                                                      and queued actions
-    step      {"observation": {key: array}}          -> {"action": (Da,) float32, "step": n, "predicted": bool,
-                                                         "queued": q, "compute_ms": t, "waited_ms": w,
-                                                         "lag": l | None, "routing": ... | None}
+    info      {}                             -> observation keys/shapes, action_dim, n_obs_steps,
+                                                n_action_steps, num_experts, skills
+    reset     {"seed": int | None}           -> {}            new episode: forget the observations
+                                                              and queued actions
+    step      {"observation": {key: array}}  -> {"action": (Da,) float32, "step": n, "predicted": bool,
+                                                 "queued": q, "compute_ms": t, "waited_ms": w,
+                                                 "lag": l | None, "routing": ... | None}
     act       {"observation": {key: array}, "seed": int | None}
-                                                     -> {"action": (Ta, Da) float32, "step": n, "compute_ms": t,
-                                                         "routing": {"indices", "weights", "probs": (To, .),
-                                                                     "overridden": bool} | None}
+                                             -> {"action": (Ta, Da) float32, "step": n, "compute_ms": t,
+                                                 "routing": {"indices", "weights", "probs": (To, .),
+                                                             "overridden": bool} | None}
     override  exactly one of {"experts": [i, ...] | {i: w}}, {"skill": name}, {"none": true}
-                                                     -> {"override": {"experts": [...], "weights": [...]} | None}
+                                             -> {"override": {"experts": [...], "weights": [...]} | None}
 
 One observation step per `step` or `act`, without batch or time dims: low-dim keys (D,),
 cameras (H, W, 3) uint8. Each connection runs its own `moedp.policy.runner.PolicyRunner`: the
@@ -476,7 +476,8 @@ class PolicyServer:
     ):
         if not is_loopback(host) and not token:
             raise ValueError(
-                f"--host {host}: serving beyond this machine needs --token (every connection must present it); "
+                f"--host {host}: serving beyond this machine needs "
+                "--token (every connection must present it); "
                 "bind to 127.0.0.1 for local use"
             )
         if token is not None:

@@ -92,7 +92,8 @@ class CoffeeMachine:
         )
 
     def on_tray(self, world, point, margin: float = 0.02) -> bool:
-        """Whether a world point (an object's bottom centre) rests on the tray, ``margin`` m in from its edges."""
+        """Whether a world point (an object's bottom centre) rests on the tray, ``margin`` m in from
+        its edges."""
         x, y, z = self.to_local(world, point) - self.TRAY_CENTRE
         return bool(
             abs(x) <= self.TRAY_HALF[0] - margin and abs(y) <= self.TRAY_HALF[1] - margin and abs(z) < 0.01

@@ -113,7 +113,8 @@ class TaskScene(ManipulationEnv):
             else:  # on top of a fixture (e.g. a pot on the stove)
                 if p.on not in self.fixtures:
                     raise ValueError(
-                        f"{self.task.name}: {spec.name} is placed on {p.on!r}, which is not a fixture of the task"
+                        f"{self.task.name}: {spec.name} is placed on "
+                        f"{p.on!r}, which is not a fixture of the task"
                     )
                 origin = self.world.pos(p.on)[:2]
                 surface = self.world.pos(p.on)[2] + self.fixtures[p.on].top_offset[2]

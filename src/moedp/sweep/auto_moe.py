@@ -11,11 +11,11 @@ to ROOT/auto_moe/<task>/best.set:
     policy.moe.num_experts=8
     ...
 
-With `Scoring.top` K > 0 (`--score-top`) the validation loss only shortlists: the K configurations with the lowest
-loss among those trained longest are scored in closed loop (an evaluation of their latest weights
-into RUN/eval/auto_moe, and their analysis for the skill purity on the demos), and the one with
-the highest mean success over the evaluated conditions wins (lower loss breaks a tie). A low
-denoising loss does not make a policy that finishes its subtasks.
+With `Scoring.top` K > 0 (`--score-top`) the validation loss only shortlists: the K configurations
+with the lowest loss among those trained longest are scored in closed loop (an evaluation of their
+latest weights into RUN/eval/auto_moe, and their analysis for the skill purity on the demos), and
+the one with the highest mean success over the evaluated conditions wins (lower loss breaks a tie).
+A low denoising loss does not make a policy that finishes its subtasks.
 """
 
 from __future__ import annotations

@@ -131,7 +131,8 @@ def run_sweep(
     try:
         tuner, resumed = build_tuner(spec, retries)
         say(
-            f"{'resuming' if resumed else 'starting'} {spec.experiment_dir} ({len(spec.cells())} cells) on {where}"
+            f"{'resuming' if resumed else 'starting'} "
+            f"{spec.experiment_dir} ({len(spec.cells())} cells) on {where}"
         )
         grid = tuner.fit()
         rows = [_row(spec, result) for result in grid]

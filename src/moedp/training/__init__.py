@@ -2,7 +2,7 @@
 
     from moedp.training import resolve_config, train
     config = resolve_config("cpu_lowdim", "table_cleanup", "moe_dp", ["optim.lr=3e-4"])
-    summary = train(config, "runs/tc_moe")             # train(config, "runs/tc_moe", resume=True) continues it
+    summary = train(config, "runs/tc_moe")  # train(config, "runs/tc_moe", resume=True) continues it
 
 config.py      TrainConfig (what RUN/config.json holds) and `--set KEY=VALUE` overrides
 presets.py     the named presets (cpu_lowdim, paper_image, ...)

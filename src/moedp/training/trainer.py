@@ -1,6 +1,8 @@
-"""Training (`moedp train`): fit DP or MoE-DP on demonstrations, with periodic nominal/disturbed evaluation.
+"""Training (`moedp train`): fit DP or MoE-DP on demonstrations, with periodic nominal/disturbed
+evaluation.
 
-    moedp train --task table_cleanup --policy moe_dp --preset cpu_lowdim --out runs/tc_moe [--seed S] [--set k=v]
+    moedp train --task table_cleanup --policy moe_dp --preset cpu_lowdim --out runs/tc_moe \\
+        [--seed S] [--set k=v]
     moedp train --resume runs/tc_moe
     accelerate launch -m moedp train ...      (one process per device; rank 0 writes files)
 
@@ -153,8 +155,9 @@ class Trainer:
             torch.set_num_threads(self.thread_choice.threads)
         if config.threads == AUTO:
             print(
-                f"{note_prefix}threads=auto: {self.thread_choice.threads} thread(s) "
-                f"({available_cores()} cores, {'otherwise idle' if self.thread_choice.threads > 1 else 'in use by other processes'})"
+                f"{note_prefix}threads=auto: {self.thread_choice.threads} thread(s) ({available_cores()} "
+                "cores, "
+                f"{'otherwise idle' if self.thread_choice.threads > 1 else 'in use by other processes'})"
             )
         # find_unused_parameters: DDP must not wait for a parameter a config leaves out of the loss
         # (MoE experts are always in the graph: an unselected one gets a zero gradient)
@@ -228,7 +231,10 @@ class Trainer:
             print(
                 f"{note_prefix}{len(train_demos)} training demos"
                 + (f", {len(valid_demos)} for valid/loss" if valid_demos else "")
-                + f" (data.filter_key {config.data.filter_key}, data.valid_fraction {config.data.valid_fraction})"
+                + (
+                    f" (data.filter_key {config.data.filter_key}, "
+                    f"data.valid_fraction {config.data.valid_fraction})"
+                )
             )
         load = dict(
             lowdim=encoder.lowdim,

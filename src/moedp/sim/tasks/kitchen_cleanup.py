@@ -34,7 +34,10 @@ SHELF_HALF = np.array([0.13 - 0.055, 0.14 - 0.055])
 @register
 class KitchenCleanup(HammerCleanup):
     name = "kitchen_cleanup"
-    description = "Open the drawer, put the hammer in it, close the drawer, put the pot from the stove onto the cabinet."
+    description = (
+        "Open the drawer, put the hammer in it, close the drawer, "
+        "put the pot from the stove onto the cabinet."
+    )
     horizon = 900
 
     def movables(self) -> list[Movable]:
