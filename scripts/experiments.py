@@ -227,11 +227,7 @@ def automoe_summary(args: argparse.Namespace) -> str:
 
 def export(args: argparse.Namespace) -> None:
     """`moedp export`: the runs' small JSON files and float16 EMA weights, for committing."""
-    done = export_runs(args.root, args.to)
-    print(
-        f"copied {done.copied} files from {args.root} to "
-        f"{args.to}; {done.weights} runs there have kept weights"
-    )
+    print(export_runs(args.root, args.to).summary)
 
 
 def main() -> None:

@@ -38,9 +38,5 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--to {args.to}: inside --root {args.root}; export to another folder")
     from moedp.report.export import export_runs
 
-    done = export_runs(args.root, args.to)
-    print(
-        f"copied {done.copied} files from {args.root} to "
-        f"{args.to}; {done.weights} runs there have kept weights"
-    )
+    print(export_runs(args.root, args.to).summary)
     return 0

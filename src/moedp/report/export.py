@@ -25,9 +25,18 @@ ANALYSIS_FILE = "analysis.json"  # moedp analyze's summary, in RUN/analysis/
 
 @dataclass
 class Export:
+    root: Path
+    to: Path
     copied: int = 0  # files copied
     weights: int = 0  # runs below TO that hold their float16 weights
     skipped: int = 0  # runs left out: still training or not evaluated yet
+
+    @property
+    def summary(self) -> str:
+        return (
+            f"copied {self.copied} files from {self.root} to {self.to}; "
+            f"{self.weights} runs there have kept weights"
+        )
 
 
 def exported_files(folder: RunFolder) -> list[Path]:
@@ -70,7 +79,7 @@ def export_runs(root: str | Path, to: str | Path, say: Callable[[str], None] = p
     """Export every finished run folder below `root` to `to`, keeping the layout; `say` gets one
     line per run skipped and why."""
     root, to = Path(root), Path(to)
-    done = Export()
+    done = Export(root, to)
     for marker in sorted(root.rglob(SUMMARY_FILE)):  # a run folder (checkpoints hold config.json too)
         run = marker.parent
         progress = json.loads(marker.read_text())
