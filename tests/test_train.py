@@ -205,6 +205,14 @@ def test_sigkill_at_any_moment_leaves_a_resumable_run(tmp_path, dataset):
     assert summary["step"] == summary["total_steps"]
 
 
+def free_port() -> int:
+    import socket
+
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        return probe.getsockname()[1]
+
+
 @pytest.mark.slow
 def test_two_process_accelerate_run_keeps_replicas_identical(tmp_path, dataset):
     run = tmp_path / "run"
@@ -222,6 +230,8 @@ def test_two_process_accelerate_run_keeps_replicas_identical(tmp_path, dataset):
         "no",
         "--dynamo_backend",
         "no",
+        "--main_process_port",  # a free one: accelerate's default 29500 may be held by another job
+        str(free_port()),
         "-m",
         "moedp",
         "train",
