@@ -3,7 +3,7 @@
 
     python scripts/experiments.py table1 --tasks table_cleanup pick_two_cubes --seeds 0 1 2
         [--methods moe_dp dp dp_mlp dp_mlp_wide] [--root runs/cpu_lowdim] [--data data] [--demos 100]
-        [--episodes 50]
+        [--episodes 50] [--preset cpu_lowdim|cpu_image]
         [--conditions both] [--eval-every N] [--set key=value ...]
     python scripts/experiments.py ablation --tasks hammer_cleanup table_cleanup --seeds 0 1 2
         [--variants LE L E N] [same options]
@@ -77,6 +77,8 @@ def sweep(args: argparse.Namespace, methods: list[str]) -> None:
             str(args.data),
             "--demos",
             str(args.demos),
+            "--preset",
+            args.preset,
             "--episodes",
             str(args.episodes),
             "--condition",
@@ -184,6 +186,8 @@ def automoe(args: argparse.Namespace) -> None:
                     str(args.data),
                     "--demos",
                     str(args.demos),
+                    "--preset",
+                    args.preset,
                     "--samples",
                     str(args.samples),
                     "--rung-steps",
@@ -287,6 +291,11 @@ def main() -> None:
     for p in (t1, ab, am):
         p.add_argument("--data", type=Path, default=Path("data"))
         p.add_argument("--demos", type=int, default=100)
+        p.add_argument(
+            "--preset",
+            default="cpu_lowdim",
+            help="training preset; an image one (cpu_image) trains on <data>/<task>_image.hdf5",
+        )
         p.add_argument(
             "--conditions",
             type=condition_grammar,

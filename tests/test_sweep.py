@@ -551,3 +551,20 @@ def test_local_trials_run_at_the_commands_niceness_not_rays():
     assert out.returncode == 0, out.stderr
     driver, worker = out.stdout.split()[-2:]
     assert int(worker) == int(driver) >= 3  # Ray's own default would put the worker 15 above the driver
+
+
+@pytest.mark.slow
+def test_an_image_preset_sweep_collects_its_demos_with_camera_frames(tmp_path):
+    """The grid's demos follow what its policies see: cpu_image collects <task>_image.hdf5 with frames."""
+    import h5py
+
+    from moedp.sweep.grid import SweepSpec
+    from moedp.sweep.tune import collect_missing_demos
+
+    spec = SweepSpec(tasks=["pick_two_cubes"], methods=["dp"], seeds=[0], root=str(tmp_path / "runs"),
+                     data=str(tmp_path / "data"), demos=1, preset="cpu_image")
+    collect_missing_demos(spec, workers=1)
+    assert sorted(p.name for p in (tmp_path / "data").iterdir()) == ["pick_two_cubes_image.hdf5"]
+    with h5py.File(tmp_path / "data" / "pick_two_cubes_image.hdf5") as f:
+        frames = f["data/demo_0/obs/agentview_image"]
+        assert frames.dtype == "uint8" and frames.shape[1:] == (84, 84, 3)

@@ -14,7 +14,7 @@ from pathlib import Path
 
 from moedp.errors import MoedpError
 from moedp.run_folder import LATEST, RunFolder, is_moe_run
-from moedp.sweep.grid import SweepSpec, base_method, cell_dir, dataset_path, final_eval_dir
+from moedp.sweep.grid import SweepSpec, base_method, cell_dir, dataset_path, final_eval_dir, observations_of
 
 
 class CellError(MoedpError, RuntimeError):
@@ -71,7 +71,8 @@ def train_run(
             train(config, run, resume=True, until_step=until_step)
         else:
             config = resolve_config(preset, task, method, sets, seed=seed)
-            config.data.dataset = str(Path(dataset_path(data, task)).expanduser().absolute())
+            demos = dataset_path(data, task, observations_of(config.policy.encoder.cameras))
+            config.data.dataset = str(Path(demos).expanduser().absolute())
             train(config, run, until_step=until_step)
 
 

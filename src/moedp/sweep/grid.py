@@ -58,8 +58,14 @@ def final_eval_dir(run: str | Path) -> Path:
     return RunFolder(run).eval_root / FINAL_EVAL
 
 
-def dataset_path(data: str | Path, task: str) -> Path:
-    return Path(data) / f"{task}.hdf5"
+def dataset_path(data: str | Path, task: str, observations: str = "lowdim") -> Path:
+    """<data>/<task>.hdf5; demos with camera frames (observations "image"): <data>/<task>_image.hdf5."""
+    return Path(data) / (f"{task}.hdf5" if observations == "lowdim" else f"{task}_{observations}.hdf5")
+
+
+def observations_of(cameras) -> str:
+    """The demos a policy with these cameras trains on: "image" (frames stored) or "lowdim"."""
+    return "image" if cameras else "lowdim"
 
 
 @dataclass
@@ -68,7 +74,7 @@ class SweepSpec:
     methods: list[str]
     seeds: list[int]
     root: str  # absolute: trials run in Tune's own working folders, on any node of a cluster
-    data: str  # absolute; <data>/<task>.hdf5, collected before the trials start when missing
+    data: str  # absolute; dataset_path(data, task, ...), collected before the trials start when missing
     demos: int = 100
     preset: str = "cpu_lowdim"
     sets: list[str] = field(default_factory=list)  # --set for every cell's `moedp train`

@@ -103,15 +103,20 @@ def build_tuner(spec: SweepSpec, retries: int) -> tuple[tune.Tuner, bool]:
 def collect_missing_demos(spec: SweepSpec | AutoMoeSpec, workers: int) -> None:
     """Demos before trials: two trials of one task must not both collect its file."""
     from moedp.demos.collect import collect
+    from moedp.policy.variants import DP
     from moedp.sweep.cell import stage
-    from moedp.sweep.grid import dataset_path
+    from moedp.sweep.grid import dataset_path, observations_of
+    from moedp.training.resolve import resolve_config
 
     for task in spec.tasks if isinstance(spec, SweepSpec) else [spec.task]:
-        path = dataset_path(spec.data, task)
+        # what the preset's policies see (the same for every method): frames are stored for cameras
+        cameras = resolve_config(spec.preset, task, DP, spec.sets).policy.encoder.cameras
+        observations = observations_of(cameras)
+        path = dataset_path(spec.data, task, observations)
         if not path.exists():
             try:
                 with stage("collect"):
-                    collect(task, spec.demos, path, workers=workers, seed=0)
+                    collect(task, spec.demos, path, observations=observations, workers=workers, seed=0)
             except CellError as err:
                 raise SweepError(str(err)) from None
 
