@@ -36,12 +36,27 @@ from moedp.sim.registry import get_task
 
 def start_server(run: Path, latency_ms: float, prefetch: int, blend: str) -> tuple[subprocess.Popen, str]:
     """`moedp serve` on a free port, one torch thread; (process, url) once it listens."""
-    argv = [sys.executable, "-m", "moedp", "serve", "--run", str(run), "--port", "0",
-            "--simulate-latency-ms", str(latency_ms)]
+    argv = [
+        sys.executable,
+        "-m",
+        "moedp",
+        "serve",
+        "--run",
+        str(run),
+        "--port",
+        "0",
+        "--simulate-latency-ms",
+        str(latency_ms),
+    ]
     if prefetch:
         argv += ["--prefetch", str(prefetch), "--blend", blend]
-    process = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                               env={**os.environ, "OMP_NUM_THREADS": "1"})
+    process = subprocess.Popen(
+        argv,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        env={**os.environ, "OMP_NUM_THREADS": "1"},
+    )
     lines = []
     for line in process.stdout:
         lines.append(line)
@@ -75,8 +90,16 @@ def episode(client: PolicyClient, env, keys: list[str], seed: int, max_steps: in
         else:
             deadline = time.perf_counter()  # running late: the next period starts now
     wall = time.perf_counter() - started
-    return {"seed": seed, "success": success, "steps": steps, "wall_s": wall, "hz": steps / wall,
-            "chunks": chunks, "waiting_steps": waits, "waited_ms": waited_ms}
+    return {
+        "seed": seed,
+        "success": success,
+        "steps": steps,
+        "wall_s": wall,
+        "hz": steps / wall,
+        "chunks": chunks,
+        "waiting_steps": waits,
+        "waited_ms": waited_ms,
+    }
 
 
 def measure(run: Path, latency_ms: float, prefetch: int, blend: str, episodes: int, condition: str) -> dict:
@@ -95,14 +118,24 @@ def measure(run: Path, latency_ms: float, prefetch: int, blend: str, episodes: i
         process.wait(10)
         env.close()
     chunks = sum(r["chunks"] for r in records)
-    return {"run": str(run), "task": task, "method": config["method"], "condition": condition,
-            "latency_ms": latency_ms, "mode": f"async (prefetch {prefetch}, {blend})" if prefetch else "sync",
-            "episodes": episodes, "success_rate": float(np.mean([r["success"] for r in records])),
-            "control_hz": float(np.sum([r["steps"] for r in records]) / np.sum([r["wall_s"] for r in records])),
-            "waiting_step_share": float(sum(r["waiting_steps"] for r in records) / sum(r["steps"] for r in records)),
-            "waited_ms_per_chunk": float(sum(r["waited_ms"] for r in records) / max(chunks, 1)),
-            "mean_steps": float(np.mean([r["steps"] for r in records])),
-            "load_average": os.getloadavg()[0], "episodes_detail": records}
+    return {
+        "run": str(run),
+        "task": task,
+        "method": config["method"],
+        "condition": condition,
+        "latency_ms": latency_ms,
+        "mode": f"async (prefetch {prefetch}, {blend})" if prefetch else "sync",
+        "episodes": episodes,
+        "success_rate": float(np.mean([r["success"] for r in records])),
+        "control_hz": float(np.sum([r["steps"] for r in records]) / np.sum([r["wall_s"] for r in records])),
+        "waiting_step_share": float(
+            sum(r["waiting_steps"] for r in records) / sum(r["steps"] for r in records)
+        ),
+        "waited_ms_per_chunk": float(sum(r["waited_ms"] for r in records) / max(chunks, 1)),
+        "mean_steps": float(np.mean([r["steps"] for r in records])),
+        "load_average": os.getloadavg()[0],
+        "episodes_detail": records,
+    }
 
 
 def main() -> None:
@@ -116,17 +149,39 @@ def main() -> None:
     parser.add_argument("--condition", default="nominal", help="nominal or disturbed:OBJECT")
     parser.add_argument("--out", type=Path, help="append one JSON line per measurement")
     args = parser.parse_args()
-    print("| method | latency, ms | mode | success | control loop, Hz | steps that waited | waited per chunk, ms |")
-    print("| --- | --- | --- | --- | --- | --- | --- |", flush=True)
+    columns = [
+        "method",
+        "latency, ms",
+        "mode",
+        "success",
+        "control loop, Hz",
+        "steps that waited",
+        "waited per chunk, ms",
+    ]
+    print("| " + " | ".join(columns) + " |")
+    print("|" + " --- |" * len(columns), flush=True)
     for run in args.runs:
         for latency in args.latency_ms:
             for mode in args.modes:
-                row = measure(run, latency, args.prefetch if mode == "async" else 0, args.blend, args.episodes,
-                              args.condition)
+                row = measure(
+                    run,
+                    latency,
+                    args.prefetch if mode == "async" else 0,
+                    args.blend,
+                    args.episodes,
+                    args.condition,
+                )
                 successes = round(row["success_rate"] * row["episodes"])
-                print(f"| {row['method']} | {latency:g} | {row['mode']} | {successes} / {row['episodes']} | "
-                      f"{row['control_hz']:.1f} | {row['waiting_step_share']:.1%} | {row['waited_ms_per_chunk']:.0f} |",
-                      flush=True)
+                cells = [
+                    row["method"],
+                    f"{latency:g}",
+                    row["mode"],
+                    f"{successes} / {row['episodes']}",
+                    f"{row['control_hz']:.1f}",
+                    f"{row['waiting_step_share']:.1%}",
+                    f"{row['waited_ms_per_chunk']:.0f}",
+                ]
+                print("| " + " | ".join(cells) + " |", flush=True)
                 if args.out is not None:
                     with args.out.open("a") as out:
                         out.write(json.dumps(row) + "\n")
