@@ -20,7 +20,7 @@ from pathlib import Path
 
 from moedp.commands import CHECKPOINT_DEFAULT, CHECKPOINT_HELP, RUN_HELP, UsageError, positive
 from moedp.policy.precision import PRECISION_HELP, PRECISIONS
-from moedp.policy.runner import BLEND_HELP, BLENDS
+from moedp.policy.prefetch import BLEND_HELP, BLENDS
 from moedp.serve.protocol import (
     DEFAULT_IDLE_TIMEOUT_S,
     DEFAULT_MAX_CONNECTIONS,
@@ -164,7 +164,7 @@ def prefetch_problem(prefetch: int, policy_section: dict) -> str | None:
     from types import SimpleNamespace
 
     from moedp.policy.config import PolicyConfig
-    from moedp.policy.runner import check_prefetch
+    from moedp.policy.prefetch import check_prefetch
 
     defaults = PolicyConfig()
     shape = SimpleNamespace(

@@ -82,7 +82,8 @@ import torch
 
 from moedp.errors import MoedpError
 from moedp.policy.finite import MAX_ABS_VALUE, NonFiniteError, check_finite
-from moedp.policy.runner import Chunk, ChunkRequest, PolicyRunner, check_prefetch, predict_requests
+from moedp.policy.prefetch import check_prefetch
+from moedp.policy.runner import Chunk, ChunkRequest, PolicyRunner, predict_requests
 from moedp.serve.protocol import (
     DEFAULT_IDLE_TIMEOUT_S,
     DEFAULT_MAX_BUFFERED_BYTES,
