@@ -561,8 +561,15 @@ def test_an_image_preset_sweep_collects_its_demos_with_camera_frames(tmp_path):
     from moedp.sweep.grid import SweepSpec
     from moedp.sweep.tune import collect_missing_demos
 
-    spec = SweepSpec(tasks=["pick_two_cubes"], methods=["dp"], seeds=[0], root=str(tmp_path / "runs"),
-                     data=str(tmp_path / "data"), demos=1, preset="cpu_image")
+    spec = SweepSpec(
+        tasks=["pick_two_cubes"],
+        methods=["dp"],
+        seeds=[0],
+        root=str(tmp_path / "runs"),
+        data=str(tmp_path / "data"),
+        demos=1,
+        preset="cpu_image",
+    )
     collect_missing_demos(spec, workers=1)
     assert sorted(p.name for p in (tmp_path / "data").iterdir()) == ["pick_two_cubes_image.hdf5"]
     with h5py.File(tmp_path / "data" / "pick_two_cubes_image.hdf5") as f:
