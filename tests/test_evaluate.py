@@ -330,3 +330,10 @@ def test_cli_evaluates_a_run_folder(policy, tmp_path, capsys):
     report = json.loads((run / "eval" / "best-nominal" / "eval.json").read_text())
     assert report["summary"]["nominal"]["episodes"] == 1 and report["settings"]["workers"] == 1
     assert report["settings"]["sampler"] == "ddim" and report["episodes"][0]["steps"] == TA
+    # another Ta than training's: that many actions per prediction, kept apart from RUN/eval
+    status, err = exit_status(["eval", "--run", str(run), "--n-action-steps", "16"], capsys)
+    assert status == 2 and "--n-action-steps: at most 15" in err
+    assert main(["eval", "--run", str(run), "--max-episode-steps", str(TA), "--n-action-steps", "4"]) == 0
+    report = json.loads((run / "inference" / "ta4-best-nominal" / "eval.json").read_text())
+    assert report["settings"]["n_action_steps"] == 4 and report["episodes"][0]["policy_calls"] == TA // 4
+    assert sorted(p.name for p in (run / "eval").iterdir()) == ["best-nominal"]

@@ -150,6 +150,22 @@ def check_out(path: str | os.PathLike, overwrite: bool, option: str = "--out", a
         raise CommandError(f"{option} {path}: cannot be written: {reason}")
 
 
+def chunk_shape(run_config: dict):
+    """(horizon, n_obs_steps, n_action_steps) of a run's policy as attributes, read from its
+    config.json without loading anything (PolicyConfig's defaults where the file has none)."""
+    from types import SimpleNamespace
+
+    from moedp.policy.config import PolicyConfig
+
+    section, defaults = run_config.get("policy") or {}, PolicyConfig()
+    return SimpleNamespace(
+        **{
+            key: section.get(key, getattr(defaults, key))
+            for key in ("horizon", "n_obs_steps", "n_action_steps")
+        }
+    )
+
+
 DEVICE = re.compile(r"(cpu|cuda|cuda:\d+|mps|meta|xpu(:\d+)?)")
 
 

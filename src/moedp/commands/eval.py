@@ -88,6 +88,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="torch threads for the policy (default 1: small nets, busy CPUs)",
     )
     parser.add_argument("--precision", choices=PRECISIONS, default="fp32", help=PRECISION_HELP)
+    parser.add_argument(
+        "--n-action-steps",
+        type=positive(int),
+        default=None,
+        metavar="TA",
+        help="execute TA actions of each predicted chunk instead of the run's (at most horizon - "
+        "n_obs_steps + 1; results then default to RUN/inference/ta<TA>-..., outside RUN/eval)",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -96,6 +104,7 @@ def run(args: argparse.Namespace) -> int:
         check_device_spelling,
         check_out,
         check_run,
+        chunk_shape,
         device_problem,
     )
     from moedp.evaluation.records import EVAL_FILE, ROUTING_FILE
@@ -104,7 +113,21 @@ def run(args: argparse.Namespace) -> int:
     checked = check_run(args.run, args.checkpoint)
     conditions = args.condition or (checked.config.get("eval") or {}).get("conditions", "both")
     check_conditions(checked.task, conditions)
-    out = args.out if args.out is not None else checked.run.eval_dir(checked.checkpoint, conditions)
+    if args.n_action_steps is not None:
+        shape = chunk_shape(checked.config)
+        top = shape.horizon - shape.n_obs_steps + 1
+        if args.n_action_steps > top:
+            from moedp.commands import UsageError
+
+            raise UsageError(
+                f"--n-action-steps: at most {top} for this run (horizon - n_obs_steps + 1), "
+                f"got {args.n_action_steps}"
+            )
+    out = (
+        args.out
+        if args.out is not None
+        else checked.run.eval_dir(checked.checkpoint, conditions, args.n_action_steps)
+    )
     check_out(out / EVAL_FILE, args.overwrite, "--out", "--out DIR")
     if args.video_dir is not None:
         check_out(args.video_dir, True, "--video-dir")
@@ -144,6 +167,7 @@ def run(args: argparse.Namespace) -> int:
             overwrite=args.overwrite,
             device=device,
             precision=precision,
+            n_action_steps=args.n_action_steps,
         )
     except (EvalError, ConditionError, CheckpointError, RunFolderError) as err:
         raise CommandError(str(err)) from None

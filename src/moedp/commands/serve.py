@@ -159,22 +159,13 @@ def check_device(name: str) -> str | None:
     return device_problem(name)  # a GPU this machine lacks
 
 
-def prefetch_problem(prefetch: int, policy_section: dict) -> str | None:
+def prefetch_problem(prefetch: int, run_config: dict) -> str | None:
     """Why --prefetch does not suit the run's policy (None: it does), from its config alone."""
-    from types import SimpleNamespace
-
-    from moedp.policy.config import PolicyConfig
+    from moedp.commands.checks import chunk_shape
     from moedp.policy.prefetch import check_prefetch
 
-    defaults = PolicyConfig()
-    shape = SimpleNamespace(
-        **{
-            key: policy_section.get(key, getattr(defaults, key))
-            for key in ("horizon", "n_obs_steps", "n_action_steps")
-        }
-    )
     try:
-        check_prefetch(prefetch, "replace", shape)
+        check_prefetch(prefetch, "replace", chunk_shape(run_config))
     except ValueError as err:
         return f"--prefetch: {err}"
     return None
@@ -204,7 +195,7 @@ def run(args: argparse.Namespace) -> int:
 
     try:
         run = open_run(args.run)
-        problem = prefetch_problem(args.prefetch, run.read_config().get("policy", {}))
+        problem = prefetch_problem(args.prefetch, run.read_config())
         if problem is not None:
             raise UsageError(problem)
         name, path = run.resolve_checkpoint(args.checkpoint)

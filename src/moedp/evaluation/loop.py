@@ -536,10 +536,13 @@ def evaluate_run(
     overwrite: bool = False,
     device: str = "cpu",
     precision: str = "fp32",
+    n_action_steps: int | None = None,
 ) -> tuple[EvalResult, Path]:
     """`moedp eval`: evaluate a run folder's policy (the checkpoint rule of moedp.run_folder), with
     the run's own eval settings where an option is left out; saved to `out` (default
-    RUN/eval/<checkpoint>-<conditions>). Returns (result, out)."""
+    RUN/eval/<checkpoint>-<conditions>, see RunFolder.eval_dir). n_action_steps: execute that many
+    actions of each predicted chunk instead of the run's (inference only; at most horizon -
+    n_obs_steps + 1). Returns (result, out)."""
     run = open_run(run_dir)  # a local run, or org/name from the Hugging Face cache
     run_config = run.read_config()
     if not run_config.get("task"):
@@ -547,12 +550,19 @@ def evaluate_run(
     eval_config = run_config.get("eval") or {}
     name, policy_dir = run.resolve_checkpoint(checkpoint)
     conditions = conditions or eval_config.get("conditions", "both")
-    out = Path(out) if out is not None else run.eval_dir(name, conditions)
+    out = Path(out) if out is not None else run.eval_dir(name, conditions, n_action_steps)
     refuse_existing(out / EVAL_FILE, overwrite, EvalError, "--out DIR")
     task = run_config["task"]
     names = conditions_for(task, conditions)  # a bad condition fails before the policy loads
     policy = DiffusionPolicy.from_pretrained(policy_dir, map_location=device)
     apply_precision(policy, precision, device)  # auto: bf16 where the hardware has it
+    if n_action_steps is not None:
+        top = policy.config.horizon - policy.config.n_obs_steps + 1
+        if not 1 <= n_action_steps <= top:
+            raise EvalError(
+                f"n_action_steps must be in [1, {top}] (horizon - n_obs_steps + 1), got {n_action_steps}"
+            )
+        policy.config.n_action_steps = n_action_steps  # what each chunk executes; training never saw it
     result = evaluate(
         policy,
         task,

@@ -127,9 +127,14 @@ class RunFolder:
     def eval_root(self) -> Path:
         return self.out / "eval"
 
-    def eval_dir(self, checkpoint: str, conditions: str) -> Path:
-        """moedp eval's default output: RUN/eval/<checkpoint>-<conditions>."""
-        return self.eval_root / f"{Path(checkpoint).name}-{conditions.replace(':', '_').replace(',', '+')}"
+    def eval_dir(self, checkpoint: str, conditions: str, n_action_steps: int | None = None) -> Path:
+        """moedp eval's default output: RUN/eval/<checkpoint>-<conditions>; executing another
+        n_action_steps than the run trained with, RUN/inference/ta<N>-<checkpoint>-<conditions>
+        (outside eval/, so that the report does not count it as the run's success)."""
+        name = f"{Path(checkpoint).name}-{conditions.replace(':', '_').replace(',', '+')}"
+        if n_action_steps is None:
+            return self.eval_root / name
+        return self.out / "inference" / f"ta{n_action_steps}-{name}"
 
     @property
     def analysis_dir(self) -> Path:
