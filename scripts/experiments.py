@@ -53,7 +53,9 @@ def ensure_analyzed(run: Path, workers: int) -> None:
     what `control` steers with."""
     analysis = RunFolder(run).analysis_dir
     if not (analysis / "analysis.json").exists() or not (analysis / "skill_map.json").exists():
-        assert moedp(["analyze", "--run", str(run), "--workers", str(workers), "--overwrite"]) == 0
+        code = moedp(["analyze", "--run", str(run), "--workers", str(workers), "--overwrite"])
+        if code:  # not an assert: `python -O` would skip the analysis itself
+            raise SystemExit(code)
 
 
 def sweep(args: argparse.Namespace, methods: list[str]) -> None:
