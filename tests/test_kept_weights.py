@@ -25,6 +25,11 @@ def test_kept_weights_load_and_predict_one_chunk(folder):
         k: (policy.normalizer.unnormalize(k, torch.rand(1, config.n_obs_steps, d, generator=g) * 2 - 1))
         for k, d in config.encoder.lowdim.items()
     }
+    height, width = config.encoder.image_size
+    for camera in config.encoder.cameras:  # image policies: frames as the env gives them, uint8 RGB
+        obs[camera] = torch.randint(
+            0, 256, (1, config.n_obs_steps, height, width, 3), generator=g, dtype=torch.uint8
+        )
     out = policy.predict_action(obs, generator=g)
     assert out.action.shape == (1, config.n_action_steps, config.action_dim)
     assert torch.isfinite(out.action).all()
