@@ -114,8 +114,9 @@ def run(args: argparse.Namespace) -> int:
     conditions = args.condition or (checked.config.get("eval") or {}).get("conditions", "both")
     check_conditions(checked.task, conditions)
     if args.n_action_steps is not None:
-        shape = chunk_shape(checked.config)
-        top = shape.horizon - shape.n_obs_steps + 1
+        from moedp.policy.prefetch import actions_ahead
+
+        top = actions_ahead(chunk_shape(checked.config))
         if args.n_action_steps > top:
             from moedp.commands import UsageError
 

@@ -72,6 +72,7 @@ from moedp.evaluation.records import EVAL_FILE, ROUTING_FILE, recovered, routing
 from moedp.evaluation.workers import EnvSpec, EpisodeStart, Reply, WorkerPool, video_tmp_path
 from moedp.policy import DiffusionPolicy
 from moedp.policy.precision import apply_precision
+from moedp.policy.prefetch import actions_ahead
 from moedp.policy.runner import PolicyRunner, predict_chunks
 from moedp.progress import progress_bar
 from moedp.run_folder import open_run
@@ -557,7 +558,7 @@ def evaluate_run(
     policy = DiffusionPolicy.from_pretrained(policy_dir, map_location=device)
     apply_precision(policy, precision, device)  # auto: bf16 where the hardware has it
     if n_action_steps is not None:
-        top = policy.config.horizon - policy.config.n_obs_steps + 1
+        top = actions_ahead(policy.config)
         if not 1 <= n_action_steps <= top:
             raise EvalError(
                 f"n_action_steps must be in [1, {top}] (horizon - n_obs_steps + 1), got {n_action_steps}"

@@ -11,10 +11,16 @@ BLEND_HELP = (
 )
 
 
+def actions_ahead(config) -> int:
+    """How many of a chunk's actions are for the newest observation's step and after it:
+    horizon - n_obs_steps + 1. The most a chunk can execute (`moedp eval --n-action-steps`)."""
+    return config.horizon - config.n_obs_steps + 1
+
+
 def max_prefetch(config) -> int:
-    """The largest `prefetch` a policy allows: a chunk holds horizon - n_obs_steps + 1 actions
-    from its newest observation's step on; prefetching uses n_action_steps + prefetch + 1."""
-    return config.horizon - config.n_obs_steps - config.n_action_steps
+    """The largest `prefetch` a policy allows: prefetching keeps n_action_steps + prefetch + 1 of
+    a chunk's actions_ahead."""
+    return actions_ahead(config) - config.n_action_steps - 1
 
 
 def check_prefetch(prefetch: int, blend: str, config) -> None:
