@@ -16,6 +16,7 @@ from moedp.report.tables import (
     cell,
     control_markdown,
     headline_markdown,
+    metrics_measured,
     parameters_markdown,
     recovery_markdown,
     table1_markdown,
@@ -72,6 +73,17 @@ def test_max_is_over_all_evaluations_and_last_is_the_final_one(tmp_path):
     assert [e.name for e in run.evaluations] == ["epoch_0005", "epoch_0010", "final"]
     assert run.max_success("nominal") == 0.9 and run.last_success("nominal") == 0.7
     assert run.wall_seconds == 600.0 and run.losses[0] == (50, 0.02)
+
+
+def test_the_paper_metric_gets_its_own_table_only_where_a_run_was_evaluated_twice(tmp_path):
+    write_run(tmp_path, "dp", 0, {"final": {"nominal": 0.5}})
+    write_run(tmp_path, "moe_dp", 0, {"final": {"nominal": 0.7}})
+    runs, _ = find([tmp_path])
+    assert metrics_measured(runs) == ("last",)
+    write_run(tmp_path, "moe_dp", 1, {"epoch_0005": {"nominal": 0.9}, "final": {"nominal": 0.7}})
+    runs, _ = find([tmp_path])
+    assert metrics_measured(runs) == ("max", "last")
+    assert "(the paper's metric: best evaluation during training)" in table1_markdown(runs, "max")[0]
 
 
 def test_cells_average_over_seeds_and_name_what_is_behind_them(tmp_path):
@@ -353,7 +365,9 @@ def test_cli_writes_markdown_and_figures_and_rejects_a_path_without_runs(tmp_pat
     out = tmp_path / "docs" / "results.md"
     assert moedp(["report", str(tmp_path / "runs"), "--out", str(out), "--notes", str(notes)]) == 0
     text = out.read_text()
-    assert "(the paper's metric)" in text and "last evaluation" in text and "<!-- more -->" not in text
+    # one evaluation per run: no table claims the paper's best-during-training metric
+    assert "paper's metric" not in text and "last evaluation of each run" in text
+    assert "<!-- more -->" not in text
     # the answer above the tables, the provenance below them
     assert (
         text.index("Our honest paragraph.")

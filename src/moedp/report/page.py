@@ -6,8 +6,8 @@
 RUNS are run folders or folders holding them (searched recursively). The markdown opens with one
 table of every method's averages on the same rows beside the paper's on those rows, then
 Table I (DP, the dense baselines where run, MoE-DP; nominal and each disturbance, average rows) and
-each method's parameter counts, under both metrics — the
-paper's (best evaluation during training) and the last evaluation —, the auxiliary-loss
+each method's parameter counts, under the last evaluation of each run and, where some run was
+evaluated more than once, the best of them (the paper's metric) too, the auxiliary-loss
 ablation (Table V) where LE/L/E/N runs exist, with each variant's skill scores, the control
 results (Table IV) from RUN/control/*/control.json, the automatic MoE configuration
 against Table 2's where --automoe folders are given (moedp.report.automoe), a list of the runs
@@ -32,6 +32,7 @@ from moedp.report.tables import (
     ablation_skills_markdown,
     control_markdown,
     headline_markdown,
+    metrics_measured,
     parameters_markdown,
     recovery_markdown,
     runs_markdown,
@@ -69,8 +70,9 @@ def build(
     automoe = read_automoe(automoe_paths) if automoe_paths else None
     lead, rest = split_notes(notes)
     figures = figures_dir(out)
-    bars = table1_bars(runs, figures / "table1.png")
-    ablation_figure = ablation_bars(runs, figures / "ablation.png")
+    bar_metric = metrics_measured(runs)[0]  # the paper's where the runs have it, else the last evaluation
+    bars = table1_bars(runs, figures / "table1.png", bar_metric)
+    ablation_figure = ablation_bars(runs, figures / "ablation.png", bar_metric)
     curves = learning_curves(runs, figures / "learning_curves.png")
     # the command that regenerates this file: it exists by then, so it needs --overwrite
     command = (
@@ -100,7 +102,7 @@ def build(
             "(hidden = top-k × the experts' 2d); DP-MLP-wide: of about its total parameters.",
             "",
         ]
-        for metric in ("max", "last"):
+        for metric in metrics_measured(runs):
             lines += table1_markdown(runs, metric)
         if bars:
             lines += [f"![Table I bars]({_rel(bars, out)})", ""]
@@ -118,7 +120,7 @@ def build(
                 "",
                 *parameters,
             ]
-    if ablation := ablation_markdown(runs, "max") + ablation_markdown(runs, "last"):
+    if ablation := [line for metric in metrics_measured(runs) for line in ablation_markdown(runs, metric)]:
         lines += [
             "## Auxiliary-loss ablation (paper Table V)",
             "",

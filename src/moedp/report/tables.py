@@ -510,5 +510,18 @@ def runs_markdown(runs: list[Run]) -> list[str]:
     return lines + [""]
 
 
+def metrics_measured(runs: list[Run]) -> tuple[str, ...]:
+    """The metrics these runs can tell apart. "max" (best of a run's evaluations, the paper's
+    best-during-training metric) is its own table only where some run was evaluated more than once
+    on a condition; with one evaluation per run it is the last one under another name."""
+    repeated = any(
+        sum(condition in e.success for e in r.evaluations) > 1 for r in runs for condition in r.conditions
+    )
+    return METRICS if repeated else ("last",)
+
+
 def _metric_name(metric: str) -> str:
-    return {"max": "best evaluation during training (the paper's metric)", "last": "last evaluation"}[metric]
+    return {
+        "max": "best of each run's evaluations (the paper's metric: best evaluation during training)",
+        "last": "last evaluation of each run",
+    }[metric]
