@@ -563,3 +563,16 @@ def test_compare_pairs_runs_seed_for_seed_and_lists_the_unpaired(tmp_path, capsy
         moedp(["compare", str(a), str(b), "--labels", "fp32", "bf16", "--out", str(tmp_path / "c.md")]) == 0
     )
     assert (tmp_path / "c.md").read_text() == "\n".join(lines) + "\n"
+
+
+def test_an_exported_run_finds_its_skill_map_in_its_analysis_folder(tmp_path):
+    from moedp.run_folder import RunFolder
+
+    run = write_run(tmp_path, "moe_dp", 0, {"final": {"nominal": 0.5}})
+    folder = RunFolder(run)
+    assert folder.skill_map_path == run / "skill_map.json"  # none yet: where analyze writes it
+    (run / "analysis").mkdir()
+    (run / "analysis" / "skill_map.json").write_text("{}")  # what `moedp export` keeps
+    assert folder.skill_map_path == run / "analysis" / "skill_map.json"
+    (run / "skill_map.json").write_text("{}")
+    assert folder.skill_map_path == run / "skill_map.json"

@@ -142,13 +142,14 @@ class RunFolder:
 
     @property
     def skill_map_path(self) -> Path:
-        """The run's skill map: the one written for it (moedp analyze), else the one it came with."""
-        written = self.out / SKILL_MAP_FILE
-        return (
-            written
-            if written.is_file() or not (self.path / SKILL_MAP_FILE).is_file()
-            else self.path / SKILL_MAP_FILE
-        )
+        """The run's skill map: the one written for it (moedp analyze), else the one it came with,
+        else its analysis folder's copy (all a run exported by `moedp export` keeps); the first
+        when none exists."""
+        candidates = [self.out / SKILL_MAP_FILE, self.path / SKILL_MAP_FILE]
+        candidates.append(self.analysis_dir / SKILL_MAP_FILE)
+        if self.path != self.out:
+            candidates.append(self.path / "analysis" / SKILL_MAP_FILE)
+        return next((c for c in candidates if c.is_file()), candidates[0])
 
     @property
     def skill_map_out_path(self) -> Path:
