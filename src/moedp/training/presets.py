@@ -105,9 +105,15 @@ def cpu_lowdim(task: str | None, method: str) -> TrainConfig:
     )
 
 
+# The image runs of docs/cpu_recipe.md ("The image policy on the CPU"): 20k steps at batch 32, bf16
+# where the CPU has it, took 50-115 minutes of a shared core each; one evaluation after training.
+CPU_IMAGE_STEPS = 20_000
+
+
 def cpu_image(task: str | None, method: str) -> TrainConfig:
-    """Both cameras at a quarter-width ResNet18 and a small UNet, batch 32: a CPU smoke-scale
-    image run (the first Pick Two Cubes runs: 20k steps in bf16, ~1 h of a core, docs/cpu_recipe.md;
+    """Both cameras at a quarter-width ResNet18-GN and the UNet (64, 128, 256), batch 32, lr 3e-4
+    with 200 warm-up steps and a cosine over 20k steps, bf16 where the hardware computes it
+    (precision auto), DDIM-10: the recipe of the image runs in results/image (docs/cpu_recipe.md;
     image training at paper scale is a GPU job)."""
     encoder = EncoderConfig(lowdim=dict(PROPRIO), backbone_width=0.25)
     policy = PolicyConfig(
@@ -121,9 +127,14 @@ def cpu_image(task: str | None, method: str) -> TrainConfig:
         method=method,
         preset="cpu_image",
         policy=policy,
-        data=DataConfig(num_workers=1),
-        optim=OptimConfig(lr=3e-4, warmup_steps=200, batch_size=32, num_epochs=10),
-        eval=EvalConfig(every_epochs=5, episodes=20, sampler="ddim", num_inference_steps=10),
+        threads=1,
+        precision="auto",
+        data=DataConfig(num_workers=0),
+        optim=OptimConfig(
+            lr=3e-4, warmup_steps=200, batch_size=32, num_epochs=1000, max_steps=CPU_IMAGE_STEPS
+        ),
+        # as cpu_lowdim: 100 rollouts with both cameras cost half an hour of a core; evaluate after
+        eval=EvalConfig(every_epochs=0, episodes=20, sampler="ddim", num_inference_steps=10),
     )
 
 
