@@ -26,7 +26,9 @@ Per episode where the disturbance fired, from the firing step on:
 "same as eval/final" compares outcomes and subtask times with the run's eval/final: kept weights
 are float16, so an episode can diverge from the one the float32 weights played.
 
-Writes OUT/diagnosis.json (per episode, per call) and OUT/table.md; prints the table.
+Writes OUT/diagnosis.json (per episode, with the gripper's distance to the target at each call
+after the disturbance), OUT/table.md and OUT/after_disturbance.png (that distance, one line per
+episode, coloured by outcome); prints the table.
 """
 
 from __future__ import annotations
@@ -122,6 +124,9 @@ def episode_figures(record, calls, routing, args, context) -> dict:
         "to_target_empty": bool(empty_near_target),
         "reopened": any(gripper_gap(calls[i]["obs"]) > args.open_gap for i in window),
         "window_calls": len(window),
+        # every call from the firing on: steps since it fired, gripper-to-target distance (xy, m)
+        "trace_steps": [calls[i]["step"] - fired for i in after],
+        "trace_target_xy": [float(np.linalg.norm(calls[i]["obs"][EEF][:2] - target_xy)) for i in after],
     }
     if OBJECT in calls[0]["obs"]:
         out["closest_to_object_cm"] = 100 * min(
@@ -272,6 +277,41 @@ def markdown_table(diagnoses: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
+OUTCOME_COLOURS = {"placed again": "tab:green", "re-grasped": "tab:orange", "never re-grasped": "tab:red"}
+
+
+def plot_traces(diagnoses: list[dict], path: Path, radius: float) -> None:
+    """One panel per run: the gripper's xy distance to the place target after the disturbance, one
+    line per fired episode coloured by its outcome, a dot where it re-grasped."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(
+        1, len(diagnoses), figsize=(4.2 * len(diagnoses), 3.4), sharey=True, squeeze=False
+    )
+    for ax, d in zip(axes[0], diagnoses):
+        for e in d["fired_episodes"]:
+            steps, dist = np.array(e["trace_steps"]), 100 * np.array(e["trace_target_xy"])
+            ax.plot(steps, dist, color=OUTCOME_COLOURS[e["outcome"]], lw=0.7, alpha=0.6)
+            if e["steps_to_regrasp"] is not None:
+                k = int(np.searchsorted(steps, e["steps_to_regrasp"]))
+                ax.scatter(steps[k], dist[k], s=8, color="k", zorder=3)
+        ax.axhline(100 * radius, color="0.5", ls="--", lw=0.8)
+        outcomes = Counter(e["outcome"] for e in d["fired_episodes"])
+        ax.set_title(
+            f"{d['label']}: {d['successes']}/{d['episodes']}\n"
+            + ", ".join(f"{k} {outcomes[k]}" for k in OUTCOME_COLOURS),
+            fontsize=8,
+        )
+        ax.set_xlabel("env steps after the disturbance")
+    axes[0, 0].set_ylabel("gripper to the place target, xy (cm)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -305,6 +345,7 @@ def main(argv: list[str] | None = None) -> int:
         json.dumps({"object": args.object, "runs": diagnoses}, indent=1) + "\n"
     )
     (args.out / "table.md").write_text(markdown_table(diagnoses))
+    plot_traces(diagnoses, args.out / "after_disturbance.png", args.target_radius)
     print((args.out / "table.md").read_text())
     return 0
 

@@ -53,7 +53,7 @@ def figures(calls, place_done=None):
     return diagnose.episode_figures(record, calls, None, args, context)
 
 
-def test_carrying_on_to_the_container_empty_then_coming_back_counts_as_a_late_regrasp():
+def test_carrying_on_to_the_container_empty_then_coming_back_counts_as_a_late_regrasp(tmp_path):
     calls = [
         call(96, CUBE + [0, 0, 0.05], 0.04, "red_cube", subtask=3),  # lifted, before the disturbance
         call(104, CUBE + [0, 0, 0.05], 0.0),  # the cube is back on the table, the fingers close on air
@@ -64,6 +64,10 @@ def test_carrying_on_to_the_container_empty_then_coming_back_counts_as_a_late_re
     out = figures(calls)
     assert out["outcome"] == "re-grasped" and out["steps_to_regrasp"] == 28
     assert out["to_target_empty"] and out["reopened"] and out["window_calls"] == 3
+    assert out["trace_steps"] == [4, 12, 20, 28] and abs(out["trace_target_xy"][1] - 0.01) < 1e-9
+    run = {"label": "toy", "successes": 0, "episodes": 1, "fired_episodes": [out]}
+    load_script().plot_traces([run], tmp_path / "after.png", 0.06)
+    assert (tmp_path / "after.png").read_bytes()[:4] == b"\x89PNG"
 
 
 def test_staying_over_the_cube_with_closed_fingers_is_never_regrasped_and_never_at_the_target():
