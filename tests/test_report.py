@@ -75,6 +75,19 @@ def test_max_is_over_all_evaluations_and_last_is_the_final_one(tmp_path):
     assert run.wall_seconds == 600.0 and run.losses[0] == (50, 0.02)
 
 
+def test_snapshot_evaluations_sort_before_final_and_a_best_cell_names_its_own_episodes(tmp_path):
+    evals = {"step_15000-nominal": {"nominal": 0.9}, "step_5000-nominal": {"nominal": 0.1}}
+    run = write_run(tmp_path, "moe_dp", 0, {**evals, "final": {"nominal": 0.8}})
+    summary = {"nominal": {"success_rate": 0.9, "episodes": 20}}  # the snapshot had 20 episodes
+    snapshot = run / "eval" / "step_15000-nominal" / "eval.json"
+    snapshot.write_text(json.dumps({"task": TASK, "summary": summary}))
+    (found,), _ = find([tmp_path])
+    assert [e.name for e in found.evaluations] == ["step_5000-nominal", "step_15000-nominal", "final"]
+    assert found.last_success("nominal") == 0.8
+    assert cell([found], "nominal", "max").text() == "90.0 (1×20)"
+    assert cell([found], "nominal", "last").text() == "80.0 (1×50)"
+
+
 def test_the_paper_metric_gets_its_own_table_only_where_a_run_was_evaluated_twice(tmp_path):
     write_run(tmp_path, "dp", 0, {"final": {"nominal": 0.5}})
     write_run(tmp_path, "moe_dp", 0, {"final": {"nominal": 0.7}})

@@ -1,8 +1,9 @@
 """Reading finished runs for the report: what was trained, and every evaluation of it.
 
 A run folder (written by `moedp train`) holds config.json, summary.json, metrics.jsonl and
-eval/<name>/eval.json: `epoch_NNNN` for evaluations during training, `final` (or any other
-name) for those made afterwards (`moedp eval --out RUN/eval/final`). Control rollouts live in
+eval/<name>/eval.json: `epoch_NNNN` for evaluations during training (and `step_N[-...]` for a
+snapshot of training step N evaluated later), `final` (or any other name) for those made
+afterwards (`moedp eval --out RUN/eval/final`). Control rollouts live in
 RUN/control/<name>/control.json, the skill decomposition of an MoE-DP run (`moedp analyze`) in
 RUN/analysis/analysis.json.
 """
@@ -71,14 +72,22 @@ class Run:
     def is_adaptive(self) -> bool:
         return self.adaptive.get("every_steps", 0) > 0
 
+    def evaluation(self, condition: str, metric: str = "last") -> Evaluation | None:
+        """The evaluation behind a metric: the run's last one of the condition, or ("max", the
+        paper's metric) its best (the earliest of equals); None when none has the condition."""
+        found = [e for e in self.evaluations if condition in e.success]
+        if not found:
+            return None
+        return max(found, key=lambda e: e.success[condition]) if metric == "max" else found[-1]
+
     def max_success(self, condition: str) -> float | None:
         """The paper's metric: the best success rate over all evaluations of the run."""
-        rates = [e.success[condition] for e in self.evaluations if condition in e.success]
-        return max(rates) if rates else None
+        best = self.evaluation(condition, "max")
+        return best.success[condition] if best else None
 
     def last_success(self, condition: str) -> float | None:
-        rates = [e.success[condition] for e in self.evaluations if condition in e.success]
-        return rates[-1] if rates else None
+        last = self.evaluation(condition)
+        return last.success[condition] if last else None
 
     def recovered(self, condition: str) -> tuple[int, int] | None:
         """(recovered, fired) in the run's last evaluation of the condition."""
@@ -134,8 +143,10 @@ def _evaluation(path: Path) -> Evaluation:
     if "summary" not in data:
         raise ReportError(f"{path}: no 'summary' key; expected an eval.json written by `moedp eval`")
     name = path.parent.name
-    match = re.fullmatch(r"epoch_(\d+)", name)
-    order = (0, int(match.group(1)), "") if match else (1, 0, name)
+    # during training: epoch_NNNN (the trainer's), step_N[-conditions] (a snapshot of step N
+    # evaluated afterwards, as the image learning curves were); then the others (final, ...) by name
+    match = re.fullmatch(r"(?:epoch_|step_)(\d+)(?:-.*)?", name)
+    order = (0, int(match.group(1)), name) if match else (1, 0, name)
     return Evaluation(
         name,
         order,

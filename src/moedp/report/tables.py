@@ -131,10 +131,10 @@ class Cell:
 def cell(runs: list[Run], condition: str, metric: str) -> Cell:
     rates, episodes = [], []
     for run in runs:
-        rate = run.max_success(condition) if metric == "max" else run.last_success(condition)
-        if rate is not None:
-            rates.append(rate)
-            episodes.append(run.episodes(condition) or 0)
+        # the episodes of the evaluation behind the rate: a best one may have had fewer
+        if (evaluation := run.evaluation(condition, metric)) is not None:
+            rates.append(evaluation.success[condition])
+            episodes.append(evaluation.episodes.get(condition, 0))
     return Cell(rates, episodes)
 
 
