@@ -563,6 +563,8 @@ def test_compare_pairs_runs_seed_for_seed_and_lists_the_unpaired(tmp_path, capsy
         write_run(b, "moe_dp", seed, {"final": {"nominal": y, "disturbed:cube": y / 2}})
     write_run(a, "dp", 0, {"final": {"nominal": 0.5}})  # no partner
     write_run(b, "moe_dp", 2, {})  # not evaluated yet
+    # the ablation's entropy-only run of seed 0: an MoE-DP too, but not the paper's LE
+    write_run(a, "moe_dp_E", 0, {"final": {"nominal": 0.1}}, moe={**MOE, "load_balance_weight": 0})
     runs_a, _ = find([a])
     runs_b, _ = find([b])
     lines = paired_markdown(runs_a, runs_b, ("fp32", "bf16"))
@@ -572,6 +574,7 @@ def test_compare_pairs_runs_seed_for_seed_and_lists_the_unpaired(tmp_path, capsy
     assert table[2][6:8] == ["45", "40"]
     assert final_loss(runs_a[0]) == pytest.approx((1 / 50 + 1 / 100 + 1 / 150) / 3)
     assert "dp, seed 0" in lines[-1] and "seed 2, no evaluation" in lines[-1]
+    assert "(table_cleanup, moe_dp E, seed 0)" in lines[-1]
     assert (
         moedp(["compare", str(a), str(b), "--labels", "fp32", "bf16", "--out", str(tmp_path / "c.md")]) == 0
     )

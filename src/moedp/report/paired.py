@@ -1,10 +1,11 @@
 """Two sets of runs side by side, seed for seed: e.g. the same recipe in float32 and in bf16.
 
-Runs pair by (task, method, seed). Per pair: the final diffusion loss (mean of the last
-LOSS_LOGS logged values, since one log is one batch) and the last evaluation's success on each
-condition both evaluated, with the disturbed conditions' recovered counts; then per (task,
-method) the mean over the seeds both sides have. Runs without a partner, or not evaluated yet
-on either side, are listed, not dropped silently.
+Runs pair by (task, variant, seed): the method, and for MoE-DP its auxiliary-loss variant, so
+an ablation's L / E / N runs never stand in for the paper's LE. Per pair: the final diffusion
+loss (mean of the last LOSS_LOGS logged values, since one log is one batch) and the last
+evaluation's success on each condition both evaluated, with the disturbed conditions' recovered
+counts; then per (task, variant) the mean over the seeds both sides have. Runs without a
+partner, or not evaluated yet on either side, are listed, not dropped silently.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ import numpy as np
 
 from moedp.evaluation.conditions import NOMINAL
 from moedp.report.runs import Run
+from moedp.report.tables import REF_MOE
 
 LOSS_LOGS = 10
 
@@ -24,9 +26,14 @@ def final_loss(run: Run) -> float | None:
     return float(np.mean(losses)) if losses else None
 
 
+def name(run: Run) -> str:
+    """The method, with an MoE-DP run's auxiliary-loss variant where it is not the paper's."""
+    return run.method if run.variant in (run.method, REF_MOE) else f"{run.method} {run.variant}"
+
+
 def pair_runs(a: list[Run], b: list[Run]) -> tuple[list[tuple[Run, Run]], list[Run]]:
-    """(pairs by (task, method, seed), in that order, both sides evaluated; the other runs)."""
-    key = lambda run: (run.task, run.method, run.seed)  # noqa: E731
+    """(pairs by (task, variant, seed), in that order, both sides evaluated; the other runs)."""
+    key = lambda run: (run.task, run.variant, run.seed)  # noqa: E731
     by_key = {key(run): run for run in b}
     pairs = [
         (run, by_key[key(run)])
@@ -52,7 +59,7 @@ def paired_markdown(a: list[Run], b: list[Run], labels: tuple[str, str]) -> list
     pairs, alone = pair_runs(a, b)
     groups: dict[tuple[str, str], list[tuple[Run, Run]]] = defaultdict(list)
     for x, y in pairs:
-        groups[(x.task, x.method)].append((x, y))
+        groups[(x.task, name(x))].append((x, y))
     lines: list[str] = []
     for (task, method), group in groups.items():
         conditions = [
@@ -98,7 +105,7 @@ def paired_markdown(a: list[Run], b: list[Run], labels: tuple[str, str]) -> list
         lines.append(
             "Not paired (no partner, or not evaluated yet): "
             + ", ".join(
-                f"{run.path} ({run.task}, {run.method}, seed "
+                f"{run.path} ({run.task}, {name(run)}, seed "
                 f"{run.seed}{'' if run.evaluations else ', no evaluation'})"
                 for run in alone
             )
