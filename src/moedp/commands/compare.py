@@ -2,7 +2,8 @@
 
     moedp compare results/cpu_lowdim runs/bf16 --labels fp32 bf16 [--out FILE.md]
 
-A and B are run folders or folders holding them; runs pair by (task, method, seed).
+A and B are run folders or folders holding them; runs pair by (task, method, seed), MoE-DP runs
+also by their auxiliary-loss variant.
 """
 
 from __future__ import annotations
