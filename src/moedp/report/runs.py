@@ -94,10 +94,6 @@ class Run:
         counts = [e.recovered.get(condition, (0, 0)) for e in self.evaluations if condition in e.success]
         return counts[-1] if counts else None
 
-    def episodes(self, condition: str) -> int | None:
-        counts = [e.episodes[condition] for e in self.evaluations if condition in e.episodes]
-        return counts[-1] if counts else None
-
     @property
     def conditions(self) -> list[str]:
         seen: dict[str, None] = {}

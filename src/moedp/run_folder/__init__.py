@@ -145,11 +145,9 @@ class RunFolder:
         """The run's skill map: the one written for it (moedp analyze), else the one it came with,
         else its analysis folder's copy (all a run exported by `moedp export` keeps); the first
         when none exists."""
-        candidates = [self.out / SKILL_MAP_FILE, self.path / SKILL_MAP_FILE]
-        candidates.append(self.analysis_dir / SKILL_MAP_FILE)
-        if self.path != self.out:
-            candidates.append(self.path / "analysis" / SKILL_MAP_FILE)
-        return next((c for c in candidates if c.is_file()), candidates[0])
+        candidates = [self.out, self.path, self.analysis_dir, self.path / "analysis"]
+        paths = [folder / SKILL_MAP_FILE for folder in candidates]
+        return next((p for p in paths if p.is_file()), paths[0])
 
     @property
     def skill_map_out_path(self) -> Path:
