@@ -104,6 +104,9 @@ def episode_figures(record, calls, routing, args, context) -> dict:
     after = [i for i, c in enumerate(calls) if c["step"] >= fired]
     regrasp = next((i for i in after if calls[i]["grasped"] == obj), None)
     window = [i for i in after if regrasp is None or i < regrasp]
+    # the interrupted pick before the disturbance: a stage the policy has seen
+    pick_index = context["pick_index"]
+    picking = [i for i, c in enumerate(calls) if c["step"] < fired and c["subtask_index"] == pick_index]
     target_xy = context["target"][:2]
     empty_near_target = [
         i
@@ -132,27 +135,19 @@ def episode_figures(record, calls, routing, args, context) -> dict:
         out["closest_to_object_cm"] = 100 * min(
             (to_eef(calls[i]["obs"][OBJECT], obj, context["slots"]) for i in window), default=float("nan")
         )
-    pick_index = context["pick_index"]
     if routing is not None and "probs" in routing and context["skills"] is not None:
         top1 = np.argmax(routing["probs"], axis=1)
         out["router_phases"] = dict(Counter(str(context["skills"].phase_of(int(top1[i]))) for i in window))
-        # the same stage before the disturbance: the router on a pick it has seen
-        before = [i for i, c in enumerate(calls) if c["step"] < fired and c["subtask_index"] == pick_index]
         out["router_phases_before"] = dict(
-            Counter(str(context["skills"].phase_of(int(top1[i]))) for i in before)
+            Counter(str(context["skills"].phase_of(int(top1[i]))) for i in picking)
         )
     if context["demos"] is not None:
         features, _, by_subtask = context["demos"]
-        pick = features[by_subtask[context["pick_index"]]]
+        pick = features[by_subtask[pick_index]]
         lowdim = context["policy"].config.encoder.lowdim
         inputs = flat_input(context["policy"], {k: np.stack([c["obs"][k] for c in calls]) for k in lowdim})
-        before = [
-            i
-            for i, c in enumerate(calls)
-            if c["step"] < fired and c["subtask_index"] == context["pick_index"]
-        ]
         cols = object_feature_columns(context["policy"])
-        for name, rows in (("after", window), ("before", before)):
+        for name, rows in (("after", window), ("before", picking)):
             out[f"nn_pick_{name}"] = float(np.median(nearest(inputs[rows], pick))) if rows else None
             out[f"nn_pick_{name}_objects"] = (
                 float(np.median(nearest(inputs[rows][:, cols], pick[:, cols]))) if rows else None
@@ -193,7 +188,6 @@ def diagnose_run(path: Path, args) -> dict:
         if data is not None and Path(data).is_file():
             demos = demo_steps(policy, data, len(names))
     context = {
-        "names": names,
         "place_subtask": place,
         "pick_index": names.index(pick),
         "target": target_position(task, args.target),

@@ -8,7 +8,6 @@ from pathlib import Path
 import numpy as np
 
 SCRIPT = Path(__file__).parents[1] / "scripts" / "diagnose_disturbance.py"
-NAMES = ["pick_green_cube", "place_green_cube", "pick_red_cube", "place_red_cube"]
 TARGET = np.array([0.05, 0.18, 0.83])
 CUBE = np.array([0.0, -0.1, 0.83])
 
@@ -40,9 +39,8 @@ def figures(calls, place_done=None):
         "subtask_done_steps": {"pick_red_cube": 90, "place_red_cube": place_done},
     }
     context = {
-        "names": NAMES,
         "place_subtask": "place_red_cube",
-        "pick_index": 2,
+        "pick_index": 2,  # of pick_green_cube, place_green_cube, pick_red_cube, place_red_cube
         "target": TARGET,
         "slots": {},
         "skills": None,
