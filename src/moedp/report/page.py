@@ -70,7 +70,8 @@ def build(
     automoe = read_automoe(automoe_paths) if automoe_paths else None
     lead, rest = split_notes(notes)
     figures = figures_dir(out)
-    bar_metric = metrics_measured(runs)[0]  # the paper's where the runs have it, else the last evaluation
+    metrics = metrics_measured(runs)
+    bar_metric = metrics[0]  # the paper's where the runs have it, else the last evaluation
     bars = table1_bars(runs, figures / "table1.png", bar_metric)
     ablation_figure = ablation_bars(runs, figures / "ablation.png", bar_metric)
     curves = learning_curves(runs, figures / "learning_curves.png")
@@ -102,7 +103,7 @@ def build(
             "(hidden = top-k × the experts' 2d); DP-MLP-wide: of about its total parameters.",
             "",
         ]
-        for metric in metrics_measured(runs):
+        for metric in metrics:
             lines += table1_markdown(runs, metric)
         if bars:
             lines += [f"![Table I bars]({_rel(bars, out)})", ""]
@@ -120,7 +121,7 @@ def build(
                 "",
                 *parameters,
             ]
-    if ablation := [line for metric in metrics_measured(runs) for line in ablation_markdown(runs, metric)]:
+    if ablation := [line for metric in metrics for line in ablation_markdown(runs, metric)]:
         lines += [
             "## Auxiliary-loss ablation (paper Table V)",
             "",
