@@ -311,22 +311,33 @@ def training_section(torch, args, core_gflops: dict[str, float]) -> None:
 
 
 def threads_section(torch, args) -> None:
-    steps = {method: TrainStep(torch, method, args) for method in ("dp", "moe_dp")}
-    print(
-        "threads: cpu_lowdim steps/s with 1 and 2 torch threads, "
-        f"alternating {args.seconds:.0f}-s windows; {load()}"
-    )
-    for method, step in steps.items():
-        rate = {}
-        for threads in (1, 2):
-            torch.set_num_threads(threads)
-            rate[threads] = steps_per_second(step, args.seconds)[0]
+    """A run alone on both cores against one: each preset's DP and MoE-DP step in each precision,
+    1 and 2 intra-op threads in alternating windows (so both see the same load), medians."""
+    for preset in args.presets:
+        steps = {
+            (method, precision): TrainStep(torch, method, args, preset, precision)
+            for method in ("dp", "moe_dp")
+            for precision in args.precisions
+        }
+        seconds = args.seconds * (3 if preset == "cpu_image" else 1)
+        rates = {(key, threads): [] for key in steps for threads in (1, 2)}
+        for _ in range(args.rounds):
+            for key, step in steps.items():
+                for threads in (1, 2):
+                    torch.set_num_threads(threads)
+                    rates[key, threads].append(steps_per_second(step, seconds)[0])
+        torch.set_num_threads(1)
         print(
-            f"  {method:7s} 1 thread {rate[1]:6.2f}, 2 threads "
-            f"{rate[2]:6.2f} steps/s -> {rate[2] / rate[1]:.2f}x",
-            flush=True,
+            f"threads: {preset} steps/s (wall) with 1 and 2 torch threads, median of {args.rounds} "
+            f"alternating {seconds:.0f}-s windows; {load()}"
         )
-    torch.set_num_threads(1)
+        for method, precision in steps:
+            one, two = (statistics.median(rates[(method, precision), t]) for t in (1, 2))
+            print(
+                f"  {method:7s} {precision} 1 thread {one:6.2f}, 2 threads {two:6.2f} steps/s "
+                f"-> {two / one:.2f}x",
+                flush=True,
+            )
 
 
 def train_runs(
