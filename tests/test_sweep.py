@@ -245,6 +245,34 @@ def test_a_run_from_before_a_config_field_existed_still_counts_as_the_sweeps(tmp
         spec.check_existing_runs()
 
 
+def test_a_run_trained_with_precision_auto_counts_as_the_sweeps(tmp_path):
+    """cpu_image's precision is auto, and config.json records what auto chose (bf16 or fp32): that
+    run is the sweep's own, one trained in the other precision is not."""
+    from moedp.policy.precision import default_device, resolve_precision
+    from moedp.sweep.grid import SweepError, SweepSpec
+
+    spec = SweepSpec(
+        tasks=["pick_two_cubes"],
+        methods=["dp"],
+        seeds=[0],
+        root=str(tmp_path),
+        data=str(tmp_path),
+        preset="cpu_image",
+    )
+    config = spec.train_config("pick_two_cubes", "dp", 0)
+    chosen = resolve_precision("auto", default_device())[0]
+    config["precision"] = chosen  # as the trainer writes it
+    run = tmp_path / "pick_two_cubes" / "dp" / "seed0"
+    run.mkdir(parents=True)
+    (run / "config.json").write_text(json.dumps(config))
+    spec.check_existing_runs()
+    other = {"bf16": "fp32", "fp32": "bf16"}[chosen]
+    config["precision"] = other
+    (run / "config.json").write_text(json.dumps(config))
+    with pytest.raises(SweepError, match=f"precision: '{other}' here, '{chosen}' in the sweep"):
+        spec.check_existing_runs()
+
+
 def test_a_sweep_killed_mid_training_resumes_where_it_stopped(tmp_path):
     args = [
         "--tasks",

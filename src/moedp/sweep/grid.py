@@ -110,12 +110,16 @@ class SweepSpec:
         return [*method_overrides(method), *self.sets]
 
     def train_config(self, task: str, method: str, seed: int) -> dict:
-        """The config.json `moedp train` would write for a cell, sizes read from the data left at -1."""
+        """The config.json `moedp train` would write for a cell on this machine, sizes read from the
+        data left at -1: precision `auto` is written as what it chooses here (the trainer records the
+        arithmetic a run used)."""
+        from moedp.policy.precision import default_device, resolve_precision
         from moedp.training.resolve import resolve_config
 
         config = resolve_config(
             self.preset, task, base_method(method), self.train_overrides(method), seed=seed
         )
+        config.precision = resolve_precision(config.precision, default_device())[0]
         return json.loads(config.to_json())
 
     def check_existing_runs(self) -> None:
