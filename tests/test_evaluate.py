@@ -98,8 +98,8 @@ def test_simulation_errors_and_instability_fail_the_episode_with_a_reason():
         runner.reset(start)
         step = runner.env.step
 
-        def blow_up(action):  # what MuJoCo does on divergence: warn, then reset the state
-            out = step(action)
+        def blow_up(action, **kw):  # what MuJoCo does on divergence: warn, then reset the state
+            out = step(action, **kw)
             runner.env.world.data.warning[mujoco.mjtWarning.mjWARN_BADQACC].number += 1
             return out
 
@@ -109,12 +109,43 @@ def test_simulation_errors_and_instability_fail_the_episode_with_a_reason():
         assert reply.steps == 1
 
         runner.reset(start)
-        runner.env.step = lambda action: (_ for _ in ()).throw(RuntimeError("mjData diverged"))
+        runner.env.step = lambda action, **kw: (_ for _ in ()).throw(RuntimeError("mjData diverged"))
         reply = runner.step(np.zeros((TA, 7)))
         assert reply.failure == "simulation unstable: RuntimeError: mjData diverged"
         assert None not in runner.envs  # the broken env is dropped, the next reset rebuilds it
     finally:
         runner.close()
+
+
+def test_an_image_worker_renders_only_the_observations_it_returns():
+    """A chunk's reply holds its last n_obs_steps observations; the steps before them are not
+    rendered, and the frames it returns are those of an env that rendered every step."""
+    from moedp import sim
+    from moedp.evaluation.workers import EnvSpec
+
+    keys = ("robot0_eef_pos", "robot0_gripper_qpos", "agentview_image", "robot0_eye_in_hand_image")
+    runner = EpisodeRunner(EnvSpec("pick_two_cubes", "image", keys, history=2))
+    every_step = sim.make_env("pick_two_cubes", observations="image", seed=0)
+    try:
+        start = EpisodeStart(None, eval_seed(0, 0), max_steps=100)
+        runner.reset(start)
+        obs, _ = every_step.reset(seed=start.seed)
+        renders = []
+        render = runner.env._render
+        runner.env._render = lambda *a, **kw: renders.append(a[0]) or render(*a, **kw)
+        chunk = np.tile([0.3, -0.2, -0.3, 0, 0, 0, -1.0], (TA, 1))
+        reply = runner.step(chunk)
+        expected = [every_step.step(action)[0] for action in chunk][-2:]
+        assert len(renders) == 2 * 2  # two steps, two cameras
+        assert len(reply.obs) == 2 and reply.steps == TA and not reply.done
+        for got, want in zip(reply.obs, expected):
+            assert sorted(got) == sorted(keys)
+            for key in keys:
+                np.testing.assert_array_equal(got[key], want[key])
+        assert not np.array_equal(reply.obs[0]["agentview_image"], obs["agentview_image"])  # it moved
+    finally:
+        runner.close()
+        every_step.close()
 
 
 @pytest.mark.slow

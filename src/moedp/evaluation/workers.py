@@ -59,7 +59,9 @@ class EpisodeStart:
 class Reply:
     """A worker's answer to a reset or a chunk of actions."""
 
-    obs: list[dict[str, np.ndarray]]  # the latest observations, oldest first (at most `history`)
+    # a chunk's last `history` observations, oldest first (fewer when the episode ended before
+    # them: the steps before those are not observed, so an image env does not render them)
+    obs: list[dict[str, np.ndarray]]
     info: dict | None  # the env's info after the last good step; None only when the worker crashed
     # or the reset failed
     steps: int  # env steps since the reset
@@ -117,12 +119,15 @@ class EpisodeRunner:
         env, start = self.env, self.start
         history: list[dict] = []
         info, success, failure, done = self._info, False, None, False  # info: of the last good step
-        for action in np.asarray(actions, dtype=np.float64):
+        actions = np.asarray(actions, dtype=np.float64)
+        # the reply keeps the chunk's last `history` observations: only those need camera frames
+        kept_from = len(actions) - self.spec.history
+        for i, action in enumerate(actions):
             if not np.isfinite(action).all():
                 failure, done = "non-finite action", True
                 break
             try:
-                obs, _, terminated, truncated, info = env.step(action)
+                obs, _, terminated, truncated, info = env.step(action, images=i >= kept_from)
             except Exception as err:
                 failure, done = f"simulation unstable: {_describe(err)}", True
                 self.envs.pop(start.disturbance, None)  # rebuild it rather than trust its state
@@ -131,10 +136,11 @@ class EpisodeRunner:
             if unstable:
                 failure, done = f"simulation unstable: {unstable}", True
                 break
-            history.append(self._keep(obs))
-            for i, subtask_done in enumerate(info["subtasks_done"]):
-                if subtask_done and self._done_steps[i] is None:
-                    self._done_steps[i] = env.step_count
+            if i >= kept_from:
+                history.append(self._keep(obs))
+            for j, subtask_done in enumerate(info["subtasks_done"]):
+                if subtask_done and self._done_steps[j] is None:
+                    self._done_steps[j] = env.step_count
             self._info = info
             if self.video is not None:
                 self.video.add(self._video_frame())

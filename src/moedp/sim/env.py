@@ -246,7 +246,10 @@ class TaskEnv(gym.Env):
         self._reset_episode()
         return self._observation(), self._info()
 
-    def step(self, action):
+    def step(self, action, images: bool = True):
+        """Gymnasium's step. images=False leaves the camera frames out of this step's observation:
+        on an image env they are most of a step's cost, and a caller that keeps only some steps'
+        observations (a policy reads the last n_obs_steps of each chunk) need not render the rest."""
         action = np.asarray(action, dtype=np.float64)
         if action.shape != (7,):
             raise ValueError(f"action must have shape (7,) (xyz, axis-angle, gripper); got {action.shape}")
@@ -261,7 +264,7 @@ class TaskEnv(gym.Env):
         info = self._info()
         terminated = info["success"] or self.tracker.has_failed
         truncated = not terminated and self._step >= self.task.horizon
-        return self._observation(), float(info["success"]), terminated, truncated, info
+        return self._observation(images), float(info["success"]), terminated, truncated, info
 
     def observe(self) -> dict:
         """The observation of the current state (e.g. after `set_state`)."""
@@ -370,7 +373,7 @@ class TaskEnv(gym.Env):
         renderer.update_scene(self.world.data, camera=camera, scene_option=self._render_options[cheap])
         return renderer.render()  # mujoco.Renderer already returns rows top-first (upright)
 
-    def _observation(self) -> dict:
+    def _observation(self, images: bool = True) -> dict:
         w = self.world
         parts = []
         eef = w.eef_pos
@@ -384,7 +387,7 @@ class TaskEnv(gym.Env):
             "robot0_gripper_qpos": w.gripper_qpos,
             "object": np.concatenate(parts) if parts else np.zeros(0),
         }
-        if self.observations == "image":
+        if images and self.observations == "image":
             for cam in CAMERAS:
                 obs[f"{cam}_image"] = self._render(cam, self.image_size, cheap=True)
         return obs
