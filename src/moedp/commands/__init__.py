@@ -108,3 +108,25 @@ def deprecated_alias(parser: argparse.ArgumentParser, old: str, new: argparse.Ac
         default=argparse.SUPPRESS,
         help=argparse.SUPPRESS,
     )
+
+
+def add_sampling_options(parser: argparse.ArgumentParser) -> None:
+    """--sampler and --num-inference-steps (and its old spelling --steps), by default the run's own."""
+    parser.add_argument(
+        "--sampler", choices=("ddpm", "ddim"), default=None, help="default: the run's eval.sampler"
+    )
+    inference_steps = parser.add_argument(
+        "--num-inference-steps",
+        type=positive(int),
+        default=None,
+        help="denoising steps (default: the run's, else the sampler's)",
+    )
+    deprecated_alias(parser, "--steps", inference_steps)
+
+
+def add_max_episode_steps(parser: argparse.ArgumentParser, help: str) -> None:
+    """--max-episode-steps (and its old spelling --max-steps): cut episodes short, in env steps."""
+    max_episode_steps = parser.add_argument(
+        "--max-episode-steps", type=positive(int), default=None, help=help
+    )
+    deprecated_alias(parser, "--max-steps", max_episode_steps)

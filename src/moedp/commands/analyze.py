@@ -9,8 +9,8 @@ from moedp.commands import (
     CHECKPOINT_DEFAULT,
     CHECKPOINT_HELP,
     RUN_HELP,
+    add_max_episode_steps,
     conditions,
-    deprecated_alias,
     non_negative,
     positive,
 )
@@ -80,13 +80,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=None,
         help="disturbed condition shown beside nominal, e.g. disturbed:red_cube (default: the first)",
     )
-    max_episode_steps = parser.add_argument(
-        "--max-episode-steps",
-        type=positive(int),
-        default=None,
-        help="cut the video episodes after this many env steps",
-    )
-    deprecated_alias(parser, "--max-steps", max_episode_steps)
+    add_max_episode_steps(parser, "cut the video episodes after this many env steps")
     parser.add_argument(
         "--workers", type=positive(int), default=2, help="env workers for the video episodes (default 2)"
     )

@@ -10,8 +10,9 @@ from moedp.commands import (
     CHECKPOINT_DEFAULT,
     CHECKPOINT_HELP,
     RUN_HELP,
+    add_max_episode_steps,
+    add_sampling_options,
     conditions,
-    deprecated_alias,
     non_negative,
     positive,
 )
@@ -62,20 +63,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--seed", type=int, default=0, help="evaluation seed (episode k: the same scene as `moedp eval`)"
     )
-    max_episode_steps = parser.add_argument(
-        "--max-episode-steps", type=positive(int), default=None, help="cut episodes after this many env steps"
-    )
-    deprecated_alias(parser, "--max-steps", max_episode_steps)
-    parser.add_argument(
-        "--sampler", choices=("ddpm", "ddim"), default=None, help="default: the run's eval.sampler"
-    )
-    inference_steps = parser.add_argument(
-        "--num-inference-steps",
-        type=positive(int),
-        default=None,
-        help="denoising steps (default: the run's, else the sampler's)",
-    )
-    deprecated_alias(parser, "--steps", inference_steps)
+    add_max_episode_steps(parser, "cut episodes after this many env steps")
+    add_sampling_options(parser)
     parser.add_argument(
         "--video-dir", type=Path, default=None, help="write mp4s of the first --videos episodes here"
     )

@@ -6,7 +6,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from moedp.commands import CHECKPOINT_HELP, conditions, deprecated_alias, positive
+from moedp.commands import CHECKPOINT_HELP, add_max_episode_steps, conditions, positive
 from moedp.policy.precision import PRECISION_HELP, PRECISIONS
 
 BUNDLED_TASK = (
@@ -33,13 +33,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--episodes", type=positive(int), default=3, help="episodes per condition and policy (default 3)"
     )
     parser.add_argument("--workers", type=positive(int), default=2, help="env worker processes (default 2)")
-    max_episode_steps = parser.add_argument(
-        "--max-episode-steps",
-        type=positive(int),
-        default=None,
-        help="cut episodes after this many env steps (quick checks)",
-    )
-    deprecated_alias(parser, "--max-steps", max_episode_steps)
+    add_max_episode_steps(parser, "cut episodes after this many env steps (quick checks)")
     parser.add_argument(
         "--out", type=Path, default=Path("moedp-demo"), help="output folder (default ./moedp-demo)"
     )

@@ -9,8 +9,9 @@ from moedp.commands import (
     CHECKPOINT_DEFAULT,
     CHECKPOINT_HELP,
     RUN_HELP,
+    add_max_episode_steps,
+    add_sampling_options,
     conditions,
-    deprecated_alias,
     non_negative,
     positive,
 )
@@ -39,16 +40,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=None,
         help="env worker processes (default: the run's eval.workers, else 2)",
     )
-    parser.add_argument(
-        "--sampler", choices=("ddpm", "ddim"), default=None, help="default: the run's eval.sampler"
-    )
-    inference_steps = parser.add_argument(
-        "--num-inference-steps",
-        type=positive(int),
-        default=None,
-        help="denoising steps (default: the run's, else the sampler's)",
-    )
-    deprecated_alias(parser, "--steps", inference_steps)
+    add_sampling_options(parser)
     parser.add_argument(
         "--seed",
         type=int,
@@ -56,13 +48,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="evaluation seed; episode k gets the same scene in every condition, and "
         "(DDIM) the same diffusion noise whatever --workers",
     )
-    max_episode_steps = parser.add_argument(
-        "--max-episode-steps",
-        type=positive(int),
-        default=None,
-        help="cut episodes after this many env steps (default: task horizon)",
-    )
-    deprecated_alias(parser, "--max-steps", max_episode_steps)
+    add_max_episode_steps(parser, "cut episodes after this many env steps (default: task horizon)")
     parser.add_argument(
         "--video-dir",
         type=Path,
