@@ -150,7 +150,7 @@ class EpisodeRunner:
                 failure = None if success else ("task failed" if terminated else "timeout")
                 break
         reply = Reply(
-            history[-self.spec.history :],
+            history,  # only the kept steps were appended
             info,
             env.step_count,
             done,
