@@ -23,7 +23,8 @@ batches of the preset's shapes; FLOPs counted with torch's FlopCounterMode (forw
 train_cli: `moedp train --preset cpu_image` (eval off, one thread unless the row says two) for
 --train-steps steps on --dataset, its steps/s read from metrics.jsonl (the logged windows after the
 first), for --baseline-src (e.g. `git archive 9297cc1 src | tar -x -C /tmp/old`) and this tree in
-alternating rounds; the baseline has no precision setting and runs as it always did.
+alternating rounds; the baseline has no precision setting and runs as it always did. Its last two
+rows swap the UNet for cpu_lowdim's MLP denoiser (256 x 3, SiLU): a change of recipe, not of code.
 """
 
 from __future__ import annotations
@@ -409,6 +410,18 @@ def train_cli_section(args) -> None:
         ),
         ("this tree, bf16, 2 threads", args.src, ["--set", "threads=2", "--set", "precision=bf16"]),
     ]
+    # cpu_lowdim's denoiser on the image encoder: the lever that is a change of recipe, not of code
+    mlp: list[str] = []
+    for setting in ("denoiser=mlp", "mlp.hidden_dim=256", "mlp.num_blocks=3", "mlp.activation=silu"):
+        mlp += ["--set", f"policy.{setting}"]
+    for threads in (1, 2):
+        variants.append(
+            (
+                f"this tree, bf16, MLP denoiser, {threads} thread{'s' * (threads > 1)}",
+                args.src,
+                ["--set", f"threads={threads}", "--set", "precision=bf16", *mlp],
+            )
+        )
     if args.baseline_src is not None:
         variants.insert(0, (f"baseline {args.baseline_src}", args.baseline_src, ["--set", "threads=1"]))
     rates, totals = train_runs(variants, common, 32, args.train_rounds)
