@@ -37,6 +37,7 @@ from pathlib import Path
 
 from moedp.cli import main as moedp
 from moedp.commands import conditions as condition_grammar
+from moedp.commands.export import add_arguments as add_export_arguments
 from moedp.control.order import CONTEXTS, EXPERT_CHOICES
 from moedp.policy.variants import VARIANTS as METHODS
 from moedp.report.export import export_runs
@@ -233,7 +234,7 @@ def automoe_summary(args: argparse.Namespace) -> str:
 
 def export(args: argparse.Namespace) -> None:
     """`moedp export`: the runs' small JSON files and float16 EMA weights, for committing."""
-    print(export_runs(args.root, args.to).summary)
+    print(export_runs(args.root, args.to, weight_seeds=args.weight_seeds).summary)
 
 
 def main() -> None:
@@ -316,8 +317,7 @@ def main() -> None:
             help="cores this grid's Ray may use (default: all; give 1 to run "
             "two grids side by side, one per core)",
         )
-    ex.add_argument("--root", type=Path, default=Path("runs/cpu_lowdim"))
-    ex.add_argument("--to", type=Path, default=Path("results/cpu_lowdim"))
+    add_export_arguments(ex)  # the options of `moedp export`, spelled there
     args = parser.parse_args()
     {"table1": table1, "ablation": ablation, "control": control, "automoe": automoe, "export": export}[
         args.experiment

@@ -466,6 +466,22 @@ def test_export_keeps_float16_weights_not_training_checkpoints_and_skips_unfinis
     assert not (to / TASK / "dp" / "seed1").exists() and "final evaluation not written yet" in out
 
 
+def test_export_keeps_the_weights_of_the_named_seeds_only(tmp_path):
+    from moedp.policy import DiffusionPolicy, PolicyConfig
+
+    root, to = tmp_path / "runs", tmp_path / "results"
+    for seed in (0, 1):
+        run = write_run(root, "dp", seed, {"final": {"nominal": 0.5}})
+        config = PolicyConfig.from_dict(json.loads((run / "config.json").read_text())["policy"])
+        DiffusionPolicy(config).save_pretrained(run / "checkpoints" / "latest" / "policy")
+    argv = ["export", "--root", str(root), "--to", str(to), "--weight-seeds", "0"]
+    out = subprocess.run([sys.executable, "-m", "moedp", *argv], capture_output=True, text=True, check=True)
+    kept = to / TASK / "dp" / "seed0" / "checkpoints" / "latest" / "policy" / "model.safetensors"
+    assert kept.is_file() and "1 runs there have kept weights" in out.stdout
+    left = to / TASK / "dp" / "seed1"
+    assert (left / "eval" / "final" / "eval.json").is_file() and not (left / "checkpoints").exists()
+
+
 def test_dense_baseline_is_a_column_of_table1_ablation_and_headline_with_parameter_counts(tmp_path):
     for task in (TASK, "hammer_cleanup"):
         write_run(tmp_path, "dp", 0, {"final": {"nominal": 0.2, "disturbed:hammer": 0.1}}, task=task)

@@ -3,7 +3,8 @@
     moedp export --root runs/cpu_lowdim --to results/cpu_lowdim
 
 Every run folder below --root is copied to the same place below --to (config, summary, metrics,
-evaluations, control, analysis, and RUN/checkpoints/latest/policy in float16); runs still
+evaluations, control, analysis, and RUN/checkpoints/latest/policy in float16, or with
+--weight-seeds only for those seeds' runs); runs still
 training or not yet evaluated are skipped and said so. `moedp report` then reads --to.
 """
 
@@ -27,6 +28,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="where the exported runs go, same layout; files there are replaced "
         "(default: results/cpu_lowdim)",
     )
+    parser.add_argument(
+        "--weight-seeds",
+        type=int,
+        nargs="+",
+        metavar="SEED",
+        help="keep the float16 weights of these seeds' runs only (default: every run's)",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -38,5 +46,5 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--to {args.to}: inside --root {args.root}; export to another folder")
     from moedp.report.export import export_runs
 
-    print(export_runs(args.root, args.to).summary)
+    print(export_runs(args.root, args.to, weight_seeds=args.weight_seeds).summary)
     return 0

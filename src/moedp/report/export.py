@@ -3,14 +3,15 @@ small JSON files (config, summary, metrics, evaluations, control, analysis) to t
 below TO, with its final EMA weights in float16 (RUN/checkpoints/latest/policy, ~1-2 MB), never
 the training checkpoints (optimiser state, full-precision copies). Runs still training or not yet
 evaluated are skipped: the tables need their final cell. An --auto-moe trial (ASHA may stop it
-early) gives its small files and its search's choice (best.set), no weights.
+early) gives its small files and its search's choice (best.set), no weights. `weight_seeds` keeps
+the weights of those seeds' runs only: an image policy's are ~15 MB a run.
 """
 
 from __future__ import annotations
 
 import json
 import shutil
-from collections.abc import Callable
+from collections.abc import Callable, Collection
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -54,6 +55,10 @@ def exported_files(folder: RunFolder) -> list[Path]:
     return [path for path in candidates if path.is_file()]
 
 
+def _seed(run: Path) -> int:
+    return int(json.loads(RunFolder(run).config_path.read_text())["seed"])
+
+
 def save_half_weights(run: str | Path, out: str | Path) -> None:
     """The run's latest EMA policy, saved to `out` as float16 (half the size; `from_pretrained`
     casts back to the model's float32 when loading)."""
@@ -75,9 +80,14 @@ def keep_weights(run: Path, dst: Path) -> bool:
     return True
 
 
-def export_runs(root: str | Path, to: str | Path, say: Callable[[str], None] = print) -> Export:
+def export_runs(
+    root: str | Path,
+    to: str | Path,
+    say: Callable[[str], None] = print,
+    weight_seeds: Collection[int] | None = None,
+) -> Export:
     """Export every finished run folder below `root` to `to`, keeping the layout; `say` gets one
-    line per run skipped and why."""
+    line per run skipped and why. Weights go with every run, or with the runs of `weight_seeds`."""
     root, to = Path(root), Path(to)
     done = Export(root, to)
     for marker in sorted(root.rglob(SUMMARY_FILE)):  # a run folder (checkpoints hold config.json too)
@@ -109,6 +119,6 @@ def export_runs(root: str | Path, to: str | Path, say: Callable[[str], None] = p
         if trial:
             if (best := run.parent / BEST_FILE).is_file():
                 shutil.copyfile(best, to / best.relative_to(root))
-        else:
+        elif weight_seeds is None or _seed(run) in weight_seeds:
             done.weights += keep_weights(run, to / run.relative_to(root))
     return done
