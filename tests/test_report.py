@@ -480,6 +480,10 @@ def test_export_keeps_the_weights_of_the_named_seeds_only(tmp_path):
     assert kept.is_file() and "1 runs there have kept weights" in out.stdout
     left = to / TASK / "dp" / "seed1"
     assert (left / "eval" / "final" / "eval.json").is_file() and not (left / "checkpoints").exists()
+    none = tmp_path / "no_weights"  # the option with no seed: the small files only
+    argv = ["export", "--root", str(root), "--to", str(none), "--weight-seeds"]
+    out = subprocess.run([sys.executable, "-m", "moedp", *argv], capture_output=True, text=True, check=True)
+    assert "0 runs there have kept weights" in out.stdout and not list(none.rglob("model.safetensors"))
 
 
 def test_dense_baseline_is_a_column_of_table1_ablation_and_headline_with_parameter_counts(tmp_path):

@@ -31,9 +31,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--weight-seeds",
         type=int,
-        nargs="+",
+        nargs="*",
         metavar="SEED",
-        help="keep the float16 weights of these seeds' runs only (default: every run's)",
+        help="keep the float16 weights of these seeds' runs only; with no SEED, of none "
+        "(default: every run's)",
     )
 
 
