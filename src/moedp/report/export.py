@@ -55,10 +55,6 @@ def exported_files(folder: RunFolder) -> list[Path]:
     return [path for path in candidates if path.is_file()]
 
 
-def _seed(run: Path) -> int:
-    return int(json.loads(RunFolder(run).config_path.read_text())["seed"])
-
-
 def save_half_weights(run: str | Path, out: str | Path) -> None:
     """The run's latest EMA policy, saved to `out` as float16 (half the size; `from_pretrained`
     casts back to the model's float32 when loading)."""
@@ -119,6 +115,6 @@ def export_runs(
         if trial:
             if (best := run.parent / BEST_FILE).is_file():
                 shutil.copyfile(best, to / best.relative_to(root))
-        elif weight_seeds is None or _seed(run) in weight_seeds:
+        elif weight_seeds is None or int(RunFolder(run).read_config()["seed"]) in weight_seeds:
             done.weights += keep_weights(run, to / run.relative_to(root))
     return done
