@@ -207,13 +207,17 @@ def matrix_product_share(torch, policy, obs, calls: int) -> tuple[float, float]:
 class TrainStep:
     """One trainer step (as Trainer.fit does it) on a fixed synthetic batch."""
 
-    def __init__(self, torch, method: str, args, preset_name: str = "cpu_lowdim", precision: str = "fp32"):
+    def __init__(
+        self, torch, method: str, args, preset_name: str = "cpu_lowdim", precision: str = "fp32", edit=None
+    ):
+        """edit: PolicyConfig -> PolicyConfig, a change to the preset's policy (image_step_levers.py)."""
         from moedp.policy import EMA
         from moedp.training.presets import make_preset
 
         preset = make_preset(preset_name, args.task, method)
         self.torch, self.batch_size = torch, preset.optim.batch_size
-        self.policy = make_policy(torch, preset.policy, args.object_dim).train()
+        config = preset.policy if edit is None else edit(preset.policy)
+        self.policy = make_policy(torch, config, args.object_dim).train()
         if hasattr(self.policy, "set_precision"):  # an older --src has no precision setting
             self.policy.set_precision(precision)
         config = self.policy.config

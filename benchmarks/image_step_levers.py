@@ -25,48 +25,31 @@ import torch
 import torch.nn.functional as F
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_speed import make_policy, observation  # noqa: E402
+from bench_speed import TrainStep  # noqa: E402
 
-from moedp.policy import EMA  # noqa: E402
 from moedp.policy.config import MlpDenoiserConfig  # noqa: E402
-from moedp.training.presets import make_preset  # noqa: E402
 
 
 def training_step(denoiser: str = "unet", hidden: int = 256, unet_fp32: bool = False):
     """(one training step as a callable, the policy's parameter count)."""
-    preset = make_preset("cpu_image", "pick_two_cubes", "moe_dp")
-    config = preset.policy
-    if denoiser == "mlp":
+
+    def edit(config):
+        if denoiser == "unet":
+            return config
         mlp = MlpDenoiserConfig(hidden_dim=hidden, num_blocks=3, activation="silu")
-        config = dataclasses.replace(config, denoiser="mlp", mlp=mlp)
-    policy = make_policy(torch, config, object_dim=0).train()
-    policy.set_precision("bf16")
+        return dataclasses.replace(config, denoiser="mlp", mlp=mlp)
+
+    where = argparse.Namespace(task="pick_two_cubes", object_dim=0)
+    step = TrainStep(torch, "moe_dp", where, "cpu_image", "bf16", edit=edit)
     if unet_fp32:
-        forward = policy.denoiser.forward
+        forward = step.policy.denoiser.forward
 
         def float32_denoiser(x, t, cond):
             with torch.autocast("cpu", enabled=False):
                 return forward(x.float(), t, cond.float())
 
-        policy.denoiser.forward = float32_denoiser
-    config = policy.config
-    batch = {
-        "obs": observation(torch, config, 32),
-        "action": torch.rand(32, config.horizon, config.action_dim) * 2 - 1,
-    }
-    optimizer = torch.optim.AdamW(policy.parameters(), lr=preset.optim.lr, fused=True)
-    ema = EMA(policy, power=preset.ema_power, max_decay=preset.ema_max_decay)
-
-    def step():
-        loss, _ = policy(batch)
-        loss.backward()
-        optimizer.step()
-        optimizer.zero_grad(set_to_none=True)
-        ema.update(policy)
-
-    for _ in range(3):
-        step()
-    return step, sum(p.numel() for p in policy.parameters())
+        step.policy.denoiser.forward = float32_denoiser
+    return step, sum(p.numel() for p in step.policy.parameters())
 
 
 def cpu_ms(fn, seconds: float) -> float:
