@@ -26,7 +26,7 @@ TASK = "table_cleanup"
 MOE = {"num_experts": 16, "top_k": 2, "load_balance_weight": 0.1, "entropy_weight": 0.01}
 
 
-def write_run(root, folder, seed, evals, moe=MOE, task=TASK, episodes=50, wall=600.0):
+def write_run(root, folder, seed, evals, moe=MOE, task=TASK, episodes=50, wall=600.0, **config_keys):
     """evals: {eval folder name: {condition: success rate}}; folder: the method, or moe_dp_<variant>"""
     run = root / task / folder / f"seed{seed}"
     method = "moe_dp" if folder.startswith("moe_dp") else folder
@@ -40,6 +40,7 @@ def write_run(root, folder, seed, evals, moe=MOE, task=TASK, episodes=50, wall=6
     if method.startswith("dp_mlp"):
         policy["dense"] = {"hidden_factor": 4 if method == "dp_mlp" else 32}
     config = {"task": task, "method": method, "preset": "cpu_lowdim", "seed": seed, "policy": policy}
+    config.update(config_keys)
     (run / "config.json").write_text(json.dumps(config))
     (run / "summary.json").write_text(json.dumps({"step": 9500, "total_steps": 9500, "wall_seconds": wall}))
     (run / "metrics.jsonl").write_text(
@@ -86,6 +87,22 @@ def test_snapshot_evaluations_sort_before_final_and_a_best_cell_names_its_own_ep
     assert found.last_success("nominal") == 0.8
     assert cell([found], "nominal", "max").text() == "90.0 (1×20)"
     assert cell([found], "nominal", "last").text() == "80.0 (1×50)"
+
+
+def test_one_preset_trained_two_ways_gets_a_table_each_labelled_with_precision_and_steps(tmp_path):
+    fp32 = {"optim": {"max_steps": 28000, "num_epochs": 1000}}  # before `precision` existed: float32
+    bf16 = {"optim": {"max_steps": 56000, "num_epochs": 1000}, "precision": "bf16"}
+    write_run(tmp_path / "a", "dp", 0, {"final": {"nominal": 0.2}}, **fp32)
+    write_run(tmp_path / "a", "moe_dp", 0, {"final": {"nominal": 0.9}}, **fp32)
+    write_run(tmp_path / "b", "dp", 0, {"final": {"nominal": 0.8}}, **bf16)
+    write_run(tmp_path / "b", "moe_dp", 0, {"final": {"nominal": 0.7}}, **bf16)
+    runs, _ = find([tmp_path])
+    recipes = ["cpu_lowdim (bf16, 56k steps)"] * 2 + ["cpu_lowdim (fp32, 28k steps)"] * 2
+    assert sorted(r.recipe for r in runs) == recipes
+    text = "\n".join(table1_markdown(runs, "last"))
+    old, new = text.split("**cpu_lowdim (fp32, 28k steps)**")
+    assert "**cpu_lowdim (bf16, 56k steps)**" in old and "| 80.0 (1×50) | 70.0 (1×50) |" in old
+    assert "| 20.0 (1×50) | 90.0 (1×50) |" in new  # not averaged with the bf16 runs
 
 
 def test_the_paper_metric_gets_its_own_table_only_where_a_run_was_evaluated_twice(tmp_path):

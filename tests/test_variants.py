@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -109,5 +110,6 @@ def test_a_registered_variant_is_swept_and_reported(tmp_path, toy_variant):
     assert report.returncode == 0, report.stderr
     page = page_path.read_text()
     assert f"| task | condition | {LABEL} | paper DP | paper MoE-DP |" in page  # Table I's column
-    assert f"| preset | task | {LABEL} |" in page  # its parameter counts
-    assert f"| cpu_lowdim | table_cleanup | {NAME} | 0 | 3 |" in page  # the runs table
+    assert f"| recipe | task | {LABEL} |" in page  # its parameter counts
+    # the runs table: 3 of the recipe's 6 steps (--max-train-steps); the precision is what `auto` chose
+    assert re.search(rf"\| cpu_lowdim \((fp32|bf16), 6 steps\) \| table_cleanup \| {NAME} \| 0 \| 3 \|", page)

@@ -42,15 +42,15 @@ def method_labels() -> dict[str, str]:
 
 def _bar_values(
     groups: dict,
-    preset: str,
+    recipe: str,
     task: str,
     variants: tuple[str, ...],
     metric: str,
     labels: list[str],
     values: dict[str, tuple[list, list]],
 ) -> None:
-    """Append one bar group per condition of (preset, task): mean and std over seeds per variant."""
-    members = {v: groups.get((preset, task, v), []) for v in variants}
+    """Append one bar group per condition of (recipe, task): mean and std over seeds per variant."""
+    members = {v: groups.get((recipe, task, v), []) for v in variants}
     for condition in conditions_of([r for v in variants for r in members[v]]):
         # long task ids would run into their neighbours: wrap them on the underscores
         labels.append(
@@ -96,32 +96,32 @@ def _metric_title(metric: str) -> str:
 
 
 def table1_bars(runs: list[Run], path: Path, metric: str = "max") -> Path | None:
-    """One bar per method (DP, the dense baselines where run, MoE-DP) per (preset, task, condition);
+    """One bar per method (DP, the dense baselines where run, MoE-DP) per (recipe, task, condition);
     error bars are the std over seeds."""
     table1 = table1_variants()
     groups = group_runs([r for r in runs if r.variant in table1])
     variants = tuple(v for v in table1 if any(g == v for _, _, g in groups))
     labels, values = [], {v: ([], []) for v in variants}
-    for preset, task in sorted({(p, t) for p, t, _ in groups}):
-        _bar_values(groups, preset, task, variants, metric, labels, values)
+    for recipe, task in sorted({(p, t) for p, t, _ in groups}):
+        _bar_values(groups, recipe, task, variants, metric, labels, values)
     if not labels:
         return None
     return _grouped_bars(labels, values, method_labels(), f"DP vs MoE-DP ({_metric_title(metric)})", path)
 
 
 def ablation_bars(runs: list[Run], path: Path, metric: str = "max") -> Path | None:
-    """LE / L / E / N bars per (preset, task, condition) for the tasks with two or more variants."""
+    """LE / L / E / N bars per (recipe, task, condition) for the tasks with two or more variants."""
     groups = group_runs([r for r in runs if r.variant in ABLATION_VARIANTS])
     labels, values = [], {v: ([], []) for v in ABLATION_VARIANTS}
-    for preset, task in ablation_tasks(groups):
-        _bar_values(groups, preset, task, ABLATION_VARIANTS, metric, labels, values)
+    for recipe, task in ablation_tasks(groups):
+        _bar_values(groups, recipe, task, ABLATION_VARIANTS, metric, labels, values)
     if not labels:
         return None
     return _grouped_bars(labels, values, {}, f"auxiliary-loss ablation ({_metric_title(metric)})", path)
 
 
 def learning_curves(runs: list[Run], path: Path) -> Path | None:
-    """One panel per (preset, task): diffusion loss against step, one colour per variant and a
+    """One panel per (recipe, task): diffusion loss against step, one colour per variant and a
     line per seed; then a success-against-epoch panel per task where runs were evaluated during
     training. (All tasks on one axis hid which curve was which once there were a dozen runs.)"""
     runs = [r for r in runs if r.losses]
@@ -137,21 +137,21 @@ def learning_curves(runs: list[Run], path: Path) -> Path | None:
     colours, names = method_colours(), method_labels()
     order = {v: i for i, v in enumerate(colours)}  # DP, MoE-DP, then the ablation's variants
     for run in sorted(
-        runs, key=lambda r: (r.preset, r.task, order.get(r.variant, len(order)), r.variant, r.seed)
+        runs, key=lambda r: (r.recipe, r.task, order.get(r.variant, len(order)), r.variant, r.seed)
     ):
-        by_task.setdefault((run.preset, run.task), []).append(run)
+        by_task.setdefault((run.recipe, run.task), []).append(run)
     panels = [("loss", key, members) for key, members in by_task.items()]
     for key, members in by_task.items():
         if evaluated := [r for r in members if len(periodic(r)) > 1]:
             panels.append(("success", key, evaluated))
-    one_preset = len({preset for preset, _ in by_task}) == 1
+    one_recipe = len({recipe for recipe, _ in by_task}) == 1
     cols = min(3, len(panels))
     rows = -(-len(panels) // cols)
     plt = pyplot()
     fig, axes = plt.subplots(rows, cols, figsize=(3.4 * cols, 2.6 * rows), squeeze=False)
     for ax in axes.flat[len(panels) :]:
         ax.set_visible(False)
-    for ax, (kind, (preset, task), members) in zip(axes.flat, panels):
+    for ax, (kind, (recipe, task), members) in zip(axes.flat, panels):
         seeds = Counter(run.variant for run in members)
         for run in members:
             n = seeds.pop(run.variant, None)  # one legend entry per variant, on its first run
@@ -169,7 +169,7 @@ def learning_curves(runs: list[Run], path: Path) -> Path | None:
             ax.set_yscale("log")
         ax.set_xlabel("step" if kind == "loss" else "epoch", fontsize=8)
         ax.set_ylabel("diffusion loss" if kind == "loss" else "nominal success", fontsize=8)
-        ax.set_title(task if one_preset else f"{preset}: {task}", fontsize=8)
+        ax.set_title(task if one_recipe else f"{recipe}: {task}", fontsize=8)
         ax.tick_params(labelsize=7)
         ax.legend(fontsize=6)
     fig.tight_layout()

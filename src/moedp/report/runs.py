@@ -57,7 +57,7 @@ class Run:
     variant: str  # the method, or for an MoE-DP run its auxiliary-loss variant: LE, L, E, N
     seed: int
     preset: str
-    steps: int
+    steps: int  # the optimiser steps the run took (summary.json)
     wall_seconds: float | None
     evaluations: list[Evaluation] = field(default_factory=list)
     losses: list[tuple[int, float]] = field(default_factory=list)  # (step, train/diffusion_loss)
@@ -67,6 +67,14 @@ class Run:
         default_factory=dict
     )  # config.json's "adaptive" (the in-run MoE adaptation; off: {})
     adapted: dict = field(default_factory=dict)  # summary.json's "adaptive": what that adaptation ended with
+    precision: str = "fp32"  # config.json's: the arithmetic the run trained in (runs from before it: fp32)
+    budget: str = ""  # the training length asked for: "28k steps", "500 epochs"
+
+    @property
+    def recipe(self) -> str:
+        """What the tables group by: the preset with its precision and training length, so runs of
+        one preset trained two ways (float32 28k steps, bf16 56k) are never averaged together."""
+        return f"{self.preset} ({self.precision}, {self.budget})" if self.budget else self.preset
 
     @property
     def is_adaptive(self) -> bool:
@@ -242,7 +250,16 @@ def read_run(path: str | os.PathLike) -> Run:
         skills=_skill_scores(folder.analysis_dir / "analysis.json"),
         adaptive=config.get("adaptive") or {},
         adapted=summary.get("adaptive") or {},
+        precision=config.get("precision") or "fp32",
+        budget=_budget(config.get("optim") or {}),
     )
+
+
+def _budget(optim: dict) -> str:
+    steps, epochs = optim.get("max_steps"), optim.get("num_epochs")
+    if steps:
+        return f"{steps // 1000}k steps" if steps % 1000 == 0 else f"{steps} steps"
+    return f"{epochs} epochs" if epochs else ""
 
 
 def read_control(path: Path) -> ControlResult:

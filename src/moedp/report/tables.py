@@ -139,10 +139,10 @@ def cell(runs: list[Run], condition: str, metric: str) -> Cell:
 
 
 def group_runs(runs: list[Run]) -> dict[tuple[str, str, str], list[Run]]:
-    """(preset, task, variant) -> its runs, by seed."""
+    """(recipe, task, variant) -> its runs, by seed (Run.recipe: preset, precision, length)."""
     groups: dict[tuple[str, str, str], list[Run]] = defaultdict(list)
     for run in runs:
-        groups[(run.preset, run.task, run.variant)].append(run)
+        groups[(run.recipe, run.task, run.variant)].append(run)
     for members in groups.values():
         members.sort(key=lambda r: r.seed)
     return groups
@@ -166,7 +166,7 @@ def _mean(values: list[float | None]) -> float | None:
 
 
 def ablation_tasks(groups: dict[tuple[str, str, str], list[Run]]) -> list[tuple[str, str]]:
-    """(preset, task) pairs with runs of two or more auxiliary-loss variants: LE alone is no ablation."""
+    """(recipe, task) pairs with runs of two or more auxiliary-loss variants: LE alone is no ablation."""
     return sorted({(p, t) for p, t, _ in groups if sum((p, t, v) in groups for v in ABLATION_VARIANTS) > 1})
 
 
@@ -179,8 +179,8 @@ def _rows_label(kind: str, rows: list) -> str:
     return f"{kind} ({len(rows)} row{'s' if len(rows) != 1 else ''})"
 
 
-def _present(groups: dict, preset: str, variants: tuple[str, ...]) -> list[str]:
-    return [v for v in variants if any(p == preset and g == v for p, _, g in groups)]
+def _present(groups: dict, recipe: str, variants: tuple[str, ...]) -> list[str]:
+    return [v for v in variants if any(p == recipe and g == v for p, _, g in groups)]
 
 
 def _paper_row(task: str, condition: str) -> tuple[float, float] | None:
@@ -213,16 +213,16 @@ def _average_cells(rows: list[dict[str, float | None]], variants: list[str]) -> 
 
 def table1_markdown(runs: list[Run], metric: str) -> list[str]:
     """DP (and the dense baselines, where run) vs MoE-DP with the paper's auxiliary losses, one
-    table per preset. Average rows pool the rows that DP and MoE-DP both have; a dense column's
+    table per recipe. Average rows pool the rows that DP and MoE-DP both have; a dense column's
     average is given only where it has all of them, and the paper's over the same rows."""
     table1, labels = table1_variants(), variant_labels()
     groups = group_runs([r for r in runs if r.variant in table1])
     lines: list[str] = []
-    for preset in sorted({p for p, _, _ in groups}):
-        variants = _present(groups, preset, table1)
-        tasks = sorted({t for p, t, _ in groups if p == preset})
+    for recipe in sorted({p for p, _, _ in groups}):
+        variants = _present(groups, recipe, table1)
+        tasks = sorted({t for p, t, _ in groups if p == recipe})
         lines += [
-            f"**{preset}** — metric: {_metric_name(metric)}",
+            f"**{recipe}** — metric: {_metric_name(metric)}",
             "",
             "| task | condition | "
             + " | ".join(labels[v] for v in variants)
@@ -232,7 +232,7 @@ def table1_markdown(runs: list[Run], metric: str) -> list[str]:
         averages: dict[tuple[str, str], list[dict[str, float | None]]] = defaultdict(list)
         for task in tasks:
             group = "real" if task in REAL_ROBOT_TASKS else "sim"
-            members = {v: groups.get((preset, task, v), []) for v in variants}
+            members = {v: groups.get((recipe, task, v), []) for v in variants}
             for condition in conditions_of([r for m in members.values() for r in m]):
                 cells = {v: cell(members[v], condition, metric) for v in variants}
                 paper = _paper_row(task, condition)
@@ -300,13 +300,13 @@ def headline_markdown(runs: list[Run], metric: str = "last") -> list[str]:
         "| rows | " + " | ".join(labels[v] for v in variants) + " | paper DP | paper MoE-DP |",
         "| --- | " + " | ".join("---" for _ in variants) + " | --- | --- |",
     ]
-    presets = sorted({p for p, _, _ in groups})
-    for preset in presets:
+    recipes = sorted({p for p, _, _ in groups})
+    for recipe in recipes:
         for name, in_scope in scopes:
             for kind in (NOMINAL, "disturbed"):
                 rows: list[dict[str, float | None]] = []
-                for task in sorted({t for p, t, _ in groups if p == preset and in_scope(t)}):
-                    members = {v: groups.get((preset, task, v), []) for v in variants}
+                for task in sorted({t for p, t, _ in groups if p == recipe and in_scope(t)}):
+                    members = {v: groups.get((recipe, task, v), []) for v in variants}
                     for condition in conditions_of(members[REF_DP] + members[REF_MOE]):
                         if _kind(condition) != kind:
                             continue
@@ -315,7 +315,7 @@ def headline_markdown(runs: list[Run], metric: str = "last") -> list[str]:
                             rows.append(row)
                 if rows:
                     label = f"{name}, {_rows_label(kind, rows)}"
-                    label = f"{preset}: {label}" if len(presets) > 1 else label
+                    label = f"{recipe}: {label}" if len(recipes) > 1 else label
                     lines.append(f"| {label} | {_average_cells(rows, variants)} |")
     return lines + [""]
 
@@ -328,7 +328,7 @@ def parameters_markdown(runs: list[Run]) -> list[str]:
     table1, labels = table1_variants(), variant_labels()
     seen: dict[tuple[str, str, str], tuple[int, int]] = {}
     for run in runs:
-        key = (run.preset, run.task, run.variant)
+        key = (run.recipe, run.task, run.variant)
         if key in seen or run.variant not in table1 or not run.policy:
             continue
         policy = DiffusionPolicy(PolicyConfig.from_dict(run.policy))
@@ -337,15 +337,15 @@ def parameters_markdown(runs: list[Run]) -> list[str]:
         return []
     variants = [v for v in table1 if any(k[2] == v for k in seen)]
     lines = [
-        "| preset | task | " + " | ".join(labels[v] for v in variants) + " |",
+        "| recipe | task | " + " | ".join(labels[v] for v in variants) + " |",
         "| --- | --- | " + " | ".join("---" for _ in variants) + " |",
     ]
-    for preset, task in sorted({(p, t) for p, t, _ in seen}):
+    for recipe, task in sorted({(p, t) for p, t, _ in seen}):
         texts = []
         for v in variants:
-            counts = seen.get((preset, task, v))
+            counts = seen.get((recipe, task, v))
             texts.append("–" if counts is None else f"{counts[0] / 1e3:.1f}k / {counts[1] / 1e3:.1f}k")
-        lines.append(f"| {preset} | {task} | " + " | ".join(texts) + " |")
+        lines.append(f"| {recipe} | {task} | " + " | ".join(texts) + " |")
     return lines + [""]
 
 
@@ -362,21 +362,21 @@ def recovery_markdown(runs: list[Run]) -> list[str]:
     )  # DP and the baselines, then fewest losses first
     variants = [v for v in order if any(g == v for _, _, g in groups)]
     rows = []
-    for preset, task in sorted({(p, t) for p, t, _ in groups}):
-        members = [r for (p, t, _), rs in groups.items() if (p, t) == (preset, task) for r in rs]
+    for recipe, task in sorted({(p, t) for p, t, _ in groups}):
+        members = [r for (p, t, _), rs in groups.items() if (p, t) == (recipe, task) for r in rs]
         for condition in [c for c in conditions_of(members) if c != NOMINAL]:
             texts = []
             for v in variants:
-                counts = [c for r in groups.get((preset, task, v), []) if (c := r.recovered(condition))]
+                counts = [c for r in groups.get((recipe, task, v), []) if (c := r.recovered(condition))]
                 done, fired = sum(c[0] for c in counts), sum(c[1] for c in counts)
                 texts.append(f"{done}/{fired} ({100 * done / fired:.0f}%)" if fired else "–")
             if any(t != "–" for t in texts):
-                rows.append(f"| {preset} | {task} | {condition} | " + " | ".join(texts) + " |")
+                rows.append(f"| {recipe} | {task} | {condition} | " + " | ".join(texts) + " |")
     if not rows:
         return []
     labels = variant_labels()
     return [
-        "| preset | task | condition | " + " | ".join(labels[v] for v in variants) + " |",
+        "| recipe | task | condition | " + " | ".join(labels[v] for v in variants) + " |",
         "| --- | --- | --- | " + " | ".join("---" for _ in variants) + " |",
         *rows,
         "",
@@ -397,28 +397,28 @@ def ablation_markdown(runs: list[Run], metric: str) -> list[str]:
     lines = [
         f"metric: {_metric_name(metric)}",
         "",
-        "| preset | task | condition | "
+        "| recipe | task | condition | "
         + " | ".join(labels[v] if v in dense else v for v in columns)
         + " | paper LE / L / E / N |",
         "| --- | --- | --- | " + " | ".join("---" for _ in columns) + " | --- |",
     ]
-    # (preset, kind) -> [({variant: our mean}, the paper's row)]
+    # (recipe, kind) -> [({variant: our mean}, the paper's row)]
     averages: dict[tuple[str, str], list[tuple[dict[str, float | None], tuple | None]]] = defaultdict(list)
-    for preset, task in tasks:
-        members = [r for v in ABLATION_VARIANTS for r in groups.get((preset, task, v), [])]
+    for recipe, task in tasks:
+        members = [r for v in ABLATION_VARIANTS for r in groups.get((recipe, task, v), [])]
         for condition in conditions_of(members):
-            cells = {v: cell(groups.get((preset, task, v), []), condition, metric) for v in columns}
+            cells = {v: cell(groups.get((recipe, task, v), []), condition, metric) for v in columns}
             paper = PAPER_ABLATION.get(task, {}).get(condition)
             if all(cells[v].rates for v in ABLATION_VARIANTS):
-                averages[preset, _kind(condition)].append(({v: c.mean for v, c in cells.items()}, paper))
+                averages[recipe, _kind(condition)].append(({v: c.mean for v, c in cells.items()}, paper))
             lines.append(
-                f"| {preset} | {task} | {condition} | "
+                f"| {recipe} | {task} | {condition} | "
                 + " | ".join(cells[v].text() for v in columns)
                 + " | "
                 + (" / ".join(_fmt(p) for p in paper) if paper else "–")
                 + " |"
             )
-    for (preset, kind), rows in sorted(averages.items(), key=lambda kv: (kv[0][0], kv[0][1] != NOMINAL)):
+    for (recipe, kind), rows in sorted(averages.items(), key=lambda kv: (kv[0][0], kv[0][1] != NOMINAL)):
         ours = [_fmt(_same_rows_mean([r[0] for r in rows], v)) for v in columns]
         papers = [r[1] for r in rows if r[1] is not None]
         paper = (
@@ -427,7 +427,7 @@ def ablation_markdown(runs: list[Run], metric: str) -> list[str]:
             else "–"
         )
         lines.append(
-            f"| {preset} | **average** | {_rows_label(kind, rows)} | " + " | ".join(ours) + f" | {paper} |"
+            f"| {recipe} | **average** | {_rows_label(kind, rows)} | " + " | ".join(ours) + f" | {paper} |"
         )
     return lines + [""]
 
@@ -440,13 +440,13 @@ def ablation_skills_markdown(runs: list[Run]) -> list[str]:
     if not tasks:
         return []
     lines = [
-        "| preset | task | variant | seeds | purity (chance) | NMI | routing entropy / ln N | experts used "
+        "| recipe | task | variant | seeds | purity (chance) | NMI | routing entropy / ln N | experts used "
         "| busiest expert's share |",
         "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
-    for preset, task in tasks:
+    for recipe, task in tasks:
         for variant in ABLATION_VARIANTS:
-            members = groups.get((preset, task, variant), [])
+            members = groups.get((recipe, task, variant), [])
             if not members:
                 continue
             scores = [r.skills for r in members]
@@ -455,7 +455,7 @@ def ablation_skills_markdown(runs: list[Run]) -> list[str]:
                 return statistics.fmean(getattr(s, name) for s in scores)
 
             lines.append(
-                f"| {preset} | {task} | {variant} | {len(scores)} | {avg('purity'):.2f} "
+                f"| {recipe} | {task} | {variant} | {len(scores)} | {avg('purity'):.2f} "
                 f"({avg('purity_chance'):.2f}) | {avg('nmi'):.2f} | {avg('entropy'):.2f} | "
                 f"{avg('experts_used'):.1f} of {scores[0].num_experts} | {avg('busiest_share'):.2f} |"
             )
@@ -498,14 +498,14 @@ def control_markdown(controls: list[ControlResult]) -> list[str]:
 
 def runs_markdown(runs: list[Run]) -> list[str]:
     lines = [
-        "| preset | task | variant | seed | steps | train wall (min) | evaluations | folder |",
+        "| recipe | task | variant | seed | steps | train wall (min) | evaluations | folder |",
         "| --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
-    for r in sorted(runs, key=lambda r: (r.preset, r.task, r.variant, r.seed)):
+    for r in sorted(runs, key=lambda r: (r.recipe, r.task, r.variant, r.seed)):
         wall = f"{r.wall_seconds / 60:.1f}" if r.wall_seconds else "–"
         evals = ", ".join(e.name for e in r.evaluations) or "none"
         lines.append(
-            f"| {r.preset} | {r.task} | {r.variant} | {r.seed} | {r.steps} | {wall} | {evals} | `{r.path}` |"
+            f"| {r.recipe} | {r.task} | {r.variant} | {r.seed} | {r.steps} | {wall} | {evals} | `{r.path}` |"
         )
     return lines + [""]
 
