@@ -67,18 +67,22 @@ def paper_image(task: str | None, method: str) -> TrainConfig:
 # A step budget, not epochs: the same training time whatever the demos' length. The denoiser
 # is a residual MLP (a deviation from DP's UNet) with SiLU instead of Mish (4.5x cheaper on the
 # CPU): on 2 cores it sees far more samples per second than UNet (32, 64, 128) and reached higher
-# success in the same time (docs/cpu_recipe.md). One thread: DP ~28.7, MoE-DP ~24-25.7 steps/s
-# of CPU time (2026-12-18, benchmarks/bench_speed.py), so 28k steps take ~16 / ~18-19 minutes of
-# a core (longer when the core is shared). One thread per run, always: a second thread is 7-50x
-# slower whenever the other core is busy (measured), and a run alone on the machine could not be
-# measured; two runs side by side use both cores.
-CPU_LOWDIM_STEPS = 28_000
+# success in the same time (docs/cpu_recipe.md). bf16 where the CPU computes it: a step costs about
+# half the float32 one, so 56k bf16 steps take the wall time of the 28k float32 steps of
+# results/cpu_lowdim, and raised nominal success for DP on both tasks and MoE-DP on Kitchen Cleanup
+# (docs/cpu_recipe.md, "The same wall time in bf16"). On a CPU without bf16 (precision auto falls
+# back to float32) the same 56k steps take twice as long. One thread per run, always: a second
+# thread is 7-50x slower whenever the other core is busy (measured); two runs side by side use
+# both cores.
+CPU_LOWDIM_STEPS = 56_000
 
 
 def cpu_lowdim(task: str | None, method: str) -> TrainConfig:
     """State-only policy sized for 2 cores: proprioception + object state (with object-minus-
     gripper offsets), MLP denoiser 256 x 3 residual blocks, SiLU (denoiser and MoE experts),
-    batch 256, lr 1e-3 with 200 warm-up steps and a cosine decay over 28k steps, DDIM-10.
+    batch 256, lr 1e-3 with 200 warm-up steps and a cosine decay over 56k steps, bf16 where the
+    hardware computes it (precision auto), DDIM-10. The float32 28k-step recipe of
+    results/cpu_lowdim: `--set precision=fp32 --set optim.max_steps=28000`.
     `--set policy.denoiser=unet` with `policy.unet.down_dims=[32,64,128]` and
     `optim.batch_size=64` gives the UNet recipe."""
     encoder = EncoderConfig(cameras=(), lowdim={**PROPRIO, "object": INFER_FROM_DATA})
@@ -96,6 +100,7 @@ def cpu_lowdim(task: str | None, method: str) -> TrainConfig:
         preset="cpu_lowdim",
         policy=policy,
         threads=1,
+        precision="auto",
         optim=OptimConfig(
             lr=1e-3, warmup_steps=200, batch_size=256, num_epochs=1000, max_steps=CPU_LOWDIM_STEPS
         ),
