@@ -105,6 +105,34 @@ def test_one_preset_trained_two_ways_gets_a_table_each_labelled_with_precision_a
     assert "| 20.0 (1×50) | 90.0 (1×50) |" in new  # not averaged with the bf16 runs
 
 
+def test_headline_scopes_are_per_recipe_an_ablation_of_one_is_no_row_of_the_other(tmp_path):
+    fp32 = {"optim": {"max_steps": 28000}}
+    bf16 = {"optim": {"max_steps": 56000}, "precision": "bf16"}
+    none = {**MOE, "load_balance_weight": 0, "entropy_weight": 0}
+    for root, keys in (("a", fp32), ("b", bf16)):
+        write_run(tmp_path / root, "dp", 0, {"final": {"nominal": 0.2}}, **keys)
+        write_run(tmp_path / root, "moe_dp", 0, {"final": {"nominal": 0.6}}, **keys)
+    write_run(tmp_path / "a_none", "moe_dp", 0, {"final": {"nominal": 0.4}}, moe=none, **fp32)
+    lines = headline_markdown(find([tmp_path])[0])
+    assert any(
+        line.startswith("| cpu_lowdim (fp32, 28k steps): ablation tasks (table_cleanup)") for line in lines
+    )
+    assert any(line.startswith("| cpu_lowdim (bf16, 56k steps): simulation tasks") for line in lines)
+    assert not any(line.startswith("| cpu_lowdim (bf16, 56k steps): ablation") for line in lines)
+
+
+def test_automoe_table2_rows_are_runs_of_the_searched_runs_recipe(tmp_path):
+    write_run(tmp_path / "runs", "moe_dp", 0, {"final": {"nominal": 0.5}})
+    longer = {"optim": {"max_steps": 56000}, "precision": "bf16"}
+    write_run(tmp_path / "runs_56k", "moe_dp", 0, {"final": {"nominal": 0.9}}, **longer)
+    chosen = {**MOE, "num_experts": 8}
+    write_run(tmp_path / "automoe" / "chosen", "moe_dp", 0, {"final": {"nominal": 0.7}}, moe=chosen)
+    reference, _ = find([tmp_path / "runs", tmp_path / "runs_56k"])
+    text = automoe_markdown(reference, read_automoe([tmp_path / "automoe"]))
+    row = next(line for line in text if line.startswith("| paper Table 2"))
+    assert "50.0 (1×50)" in row and "90.0" not in row  # not the 56k run: trained another way
+
+
 def test_the_paper_metric_gets_its_own_table_only_where_a_run_was_evaluated_twice(tmp_path):
     write_run(tmp_path, "dp", 0, {"final": {"nominal": 0.5}})
     write_run(tmp_path, "moe_dp", 0, {"final": {"nominal": 0.7}})

@@ -121,10 +121,19 @@ def automoe_markdown(reference: list[Run], found: AutoMoe, metric: str = "last")
     lines = []
     for task in tasks:
         search = found.searches.get(task)
+        # the Table 2 rows trained as the search's runs were (preset, precision, steps), where known
+        recipes = {r.recipe for r in found.fixed + found.adaptive if r.task == task}
         groups = [
             (
                 "paper Table 2",
-                [r for r in reference if r.task == task and r.variant == "LE" and not r.is_adaptive],
+                [
+                    r
+                    for r in reference
+                    if r.task == task
+                    and r.variant == "LE"
+                    and not r.is_adaptive
+                    and (not recipes or r.recipe in recipes)
+                ],
                 False,
             ),
             ("`--auto-moe` choice", [r for r in found.fixed if r.task == task], True),

@@ -281,19 +281,22 @@ def headline_markdown(runs: list[Run], metric: str = "last") -> list[str]:
         return []
     labels = variant_labels()
     groups = group_runs(runs)
-    # the ablation's rows are where its loss variants ran (a dense baseline elsewhere adds none);
-    # likewise the parameter-matched dense baseline's: it ran on a few tasks only
-    ablation = {t for _, t in ablation_tasks(groups)}
-    scopes = [
-        ("simulation tasks (Table I)", lambda t: t not in REAL_ROBOT_TASKS),
-        ("real-robot tasks (Table II)", lambda t: t in REAL_ROBOT_TASKS),
-        _task_set_scope("ablation tasks", ablation),
-        *(
-            _task_set_scope(f"{v.label} tasks", {t for _, t, g in groups if g == name})
-            for name, v in VARIANTS.items()
-            if v.own_headline_scope
-        ),
-    ]
+
+    def scopes(recipe: str) -> list:
+        # the ablation's rows are where its loss variants ran with this recipe (a dense baseline
+        # elsewhere adds none); likewise the parameter-matched dense baseline's: a few tasks only
+        ablation = {t for p, t in ablation_tasks(groups) if p == recipe}
+        return [
+            ("simulation tasks (Table I)", lambda t: t not in REAL_ROBOT_TASKS),
+            ("real-robot tasks (Table II)", lambda t: t in REAL_ROBOT_TASKS),
+            _task_set_scope("ablation tasks", ablation),
+            *(
+                _task_set_scope(f"{v.label} tasks", {t for p, t, g in groups if p == recipe and g == name})
+                for name, v in VARIANTS.items()
+                if v.own_headline_scope
+            ),
+        ]
+
     lines = [
         f"metric: {_metric_name(metric)}; mean over rows (task × condition) of the mean over seeds",
         "",
@@ -302,7 +305,7 @@ def headline_markdown(runs: list[Run], metric: str = "last") -> list[str]:
     ]
     recipes = sorted({p for p, _, _ in groups})
     for recipe in recipes:
-        for name, in_scope in scopes:
+        for name, in_scope in scopes(recipe):
             for kind in (NOMINAL, "disturbed"):
                 rows: list[dict[str, float | None]] = []
                 for task in sorted({t for p, t, _ in groups if p == recipe and in_scope(t)}):
