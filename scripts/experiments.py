@@ -15,8 +15,9 @@
         [--rung-steps 2000] [--rungs 4]
         [--score-top 3] [--score-episodes 20] [same options as table1]
     python scripts/experiments.py export --root runs/cpu_lowdim --to results/cpu_lowdim   # = moedp export
-    moedp report results/cpu_lowdim results/bf16_lowdim_56k results/image --controls results/control_remedies \\
-        --automoe results/automoe --out docs/results.md --notes results/NOTES.md --overwrite
+    moedp report results/cpu_lowdim results/bf16_lowdim_56k results/image \\
+        --controls results/control_remedies --automoe results/automoe --out docs/results.md \\
+        --notes results/NOTES.md --overwrite
 
 Every stage is skipped when its output exists and resumed when it was interrupted, so a
 command can be run again and again on a machine that may stop at any moment. Per (task,
